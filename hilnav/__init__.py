@@ -1,0 +1,8 @@
+"""hilnav — umbrella package holding the `hilnav` command line and the version."""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("hilnav")
+except PackageNotFoundError:  # running from a source tree without installation
+    __version__ = "0.0.0+src"

@@ -1,0 +1,3 @@
+from hilnav.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""identify — offline identification of sensor-error statistics from recordings (not yet built)."""

@@ -1,0 +1,130 @@
+"""Earth model: radii, gravity, and the absolute rate of the ENU frame ω_L.
+
+Spherical Earth (the seed's: R = 6 371 000 m, constant g) by default; WGS-84 radii and
+Somigliana normal gravity as an option. Angles in rad, heights in m, velocities ENU in m/s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from nav.constants import (
+    G0,
+    OMEGA_EARTH,
+    R_EARTH,
+    WGS84_A,
+    WGS84_E2,
+    WGS84_GAMMA_E,
+    WGS84_K,
+)
+from nav.exceptions import HilnavError
+
+
+@dataclass(frozen=True)
+class Earth:
+    """Earth model parameters.
+
+    kind: ``"sphere"`` (radius ``radius_m``, gravity ``g_mps2``) or ``"wgs84"``
+    (meridian/prime-vertical radii and Somigliana normal gravity with a free-air term).
+    """
+
+    kind: Literal["sphere", "wgs84"] = "sphere"
+    radius_m: float = R_EARTH
+    g_mps2: float = G0
+    rate_radps: float = OMEGA_EARTH
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("sphere", "wgs84"):
+            raise HilnavError(f"earth model kind {self.kind!r} unknown; allowed: 'sphere', 'wgs84'")
+        if not (self.radius_m > 0 and self.g_mps2 > 0 and self.rate_radps >= 0):
+            raise HilnavError("earth model needs radius_m > 0, g_mps2 > 0, rate_radps >= 0")
+
+    @property
+    def code(self) -> int:
+        """0 for the sphere, 1 for WGS-84 (the integer numba kernels take)."""
+        return 0 if self.kind == "sphere" else 1
+
+    def radii(self, lat: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """(R_M meridian, R_N prime vertical) radii of curvature in m."""
+        lat = np.asarray(lat, dtype=float)
+        if self.kind == "sphere":
+            r = np.full_like(lat, self.radius_m)
+            return r, r.copy()
+        s2 = np.sin(lat) ** 2
+        w = np.sqrt(1.0 - WGS84_E2 * s2)
+        rn = WGS84_A / w
+        rm = WGS84_A * (1.0 - WGS84_E2) / w**3
+        return rm, rn
+
+    def gravity(self, lat: np.ndarray | float, h: np.ndarray | float) -> np.ndarray:
+        """Magnitude of gravity (plumb-bob, pointing down) in m/s²."""
+        lat = np.asarray(lat, dtype=float)
+        h = np.asarray(h, dtype=float)
+        if self.kind == "sphere":
+            return np.full(np.broadcast(lat, h).shape, self.g_mps2)
+        s2 = np.sin(lat) ** 2
+        g0 = WGS84_GAMMA_E * (1.0 + WGS84_K * s2) / np.sqrt(1.0 - WGS84_E2 * s2)
+        return g0 * (1.0 - 2.0 * h / WGS84_A)  # first-order free-air reduction
+
+    def omega_ie_l(self, lat: np.ndarray | float) -> np.ndarray:
+        """Earth rate in ENU, rad/s: (0, U cos φ, U sin φ); shape (..., 3)."""
+        lat = np.asarray(lat, dtype=float)
+        u = self.rate_radps
+        return np.stack([np.zeros_like(lat), u * np.cos(lat), u * np.sin(lat)], axis=-1)
+
+    def omega_el_l(self, v_enu: np.ndarray, lat: np.ndarray | float, h: np.ndarray | float) -> np.ndarray:
+        """Transport rate ω_EL in ENU, rad/s: (−V_N/(R_M+h), V_E/(R_N+h), V_E tan φ/(R_N+h))."""
+        v = np.asarray(v_enu, dtype=float)
+        lat = np.asarray(lat, dtype=float)
+        h = np.asarray(h, dtype=float)
+        rm, rn = self.radii(lat)
+        ve, vn = v[..., 0], v[..., 1]
+        return np.stack([-vn / (rm + h), ve / (rn + h), ve * np.tan(lat) / (rn + h)], axis=-1)
+
+    def omega_l(self, v_enu: np.ndarray, lat: np.ndarray | float, h: np.ndarray | float) -> np.ndarray:
+        """Absolute rate of the ENU frame ω_L = Ω_ie + ω_EL in ENU, rad/s (method.md §1.4)."""
+        return self.omega_ie_l(lat) + self.omega_el_l(v_enu, lat, h)
+
+    def position_rates(
+        self, v_enu: np.ndarray, lat: np.ndarray | float, h: np.ndarray | float
+    ) -> np.ndarray:
+        """(dφ/dt, dλ/dt, dh/dt) in rad/s, rad/s, m/s from ENU velocity."""
+        v = np.asarray(v_enu, dtype=float)
+        lat = np.asarray(lat, dtype=float)
+        h = np.asarray(h, dtype=float)
+        rm, rn = self.radii(lat)
+        return np.stack(
+            [v[..., 1] / (rm + h), v[..., 0] / ((rn + h) * np.cos(lat)), v[..., 2]], axis=-1
+        )
+
+
+SPHERE = Earth()
+WGS84 = Earth(kind="wgs84")
+
+
+def specific_force_l(
+    earth: Earth, dv_dt: np.ndarray, v_enu: np.ndarray, lat: np.ndarray | float, h: np.ndarray | float
+) -> np.ndarray:
+    """Ideal specific force in ENU, m/s²: f = dV/dt + (2Ω_ie + ω_EL) × V + (0, 0, g).
+
+    ``dv_dt`` is the analytic derivative of the ENU velocity relative to Earth (method.md §1.4).
+    """
+    v = np.asarray(v_enu, dtype=float)
+    w = 2.0 * earth.omega_ie_l(lat) + earth.omega_el_l(v, lat, h)
+    f = np.asarray(dv_dt, dtype=float) + np.cross(w, v)
+    f[..., 2] += earth.gravity(lat, h)
+    return f
+
+
+def gyro_rate_b(
+    c_bl: np.ndarray, omega_bl_b: np.ndarray, omega_l: np.ndarray
+) -> np.ndarray:
+    """Ideal gyro output ω_B = ω_{B−L} + C_L^B ω_L in body axes, rad/s (method.md §1.4).
+
+    ``c_bl``: C_B^L, shape (..., 3, 3); ``omega_bl_b``: body rate relative to L in B;
+    ``omega_l``: absolute rate of L in L.
+    """
+    return np.asarray(omega_bl_b, dtype=float) + np.einsum("...ji,...j->...i", c_bl, omega_l)
