@@ -1,0 +1,65 @@
+"""The trajectory that every scene (Cessna 6-DOF, car, static) hands to the ideal-sensor stage.
+
+Samples at the scene's internal rate on an integer-ns time grid t_k = t0_ns + k·dt_ns.
+Position is the flat-Earth displacement from the origin in the local ENU frame (the seed's
+flat, non-rotating-Earth model); `sim.ideal_sensors` maps it onto latitude/longitude on the
+sphere and adds Earth rate, transport rate and Coriolis terms (method.md §1.4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nav.exceptions import HilnavError
+
+
+@dataclass
+class Trajectory:
+    """Kinematic truth at the internal rate (SI units, frames of nav.frames).
+
+    pos_enu_m:   (N, 3) displacement from the origin, E/N/Up, m
+    vel_enu_mps: (N, 3) velocity relative to Earth, ENU, m/s
+    acc_enu_mps2:(N, 3) analytic dV/dt (not a finite difference), ENU, m/s²
+    c_bl:        (N, 3, 3) C_B^L, body (X right wing, Y fwd, Z up) to ENU
+    omega_bl_b:  (N, 3) body rate relative to L in B, rad/s (dC/dt = C [ω×])
+    origin:      (lat0 rad, lon0 rad, h0 m) of the flat-Earth origin
+    extra:       optional named (N, ...) arrays a scene wants to keep as truth (α, β, IAS, ...)
+    """
+
+    t0_ns: int
+    dt_ns: int
+    pos_enu_m: np.ndarray
+    vel_enu_mps: np.ndarray
+    acc_enu_mps2: np.ndarray
+    c_bl: np.ndarray
+    omega_bl_b: np.ndarray
+    origin: tuple[float, float, float]
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.pos_enu_m)
+        if self.dt_ns <= 0:
+            raise HilnavError(f"trajectory dt_ns must be > 0, got {self.dt_ns}")
+        shapes = {
+            "pos_enu_m": (n, 3),
+            "vel_enu_mps": (n, 3),
+            "acc_enu_mps2": (n, 3),
+            "c_bl": (n, 3, 3),
+            "omega_bl_b": (n, 3),
+        }
+        for name, shape in shapes.items():
+            a = getattr(self, name)
+            if a.shape != shape:
+                raise HilnavError(f"trajectory {name} has shape {a.shape}, expected {shape}")
+            if not np.all(np.isfinite(a)):
+                raise HilnavError(f"trajectory {name} contains NaN or inf")
+
+    def __len__(self) -> int:
+        return len(self.pos_enu_m)
+
+    @property
+    def t_ns(self) -> np.ndarray:
+        """Sample times, int64 ns (computed from integers, never accumulated)."""
+        return self.t0_ns + np.arange(len(self), dtype=np.int64) * np.int64(self.dt_ns)
