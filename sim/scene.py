@@ -1,0 +1,510 @@
+"""Scene files: the TOML that says what to simulate and what to write into the recording.
+
+A scene names only what it needs (docs/scenes.md): a vehicle (``cessna`` with an aircraft
+data file, ``car`` with a route, ``static``), its initial state, a pilot schedule (Cessna),
+the environment (Earth model, wind), the sensors with their error-model file (absent →
+ideal) and the outputs (IMU serial and/or CAN profile, NMEA sentences and/or UBX NAV-PVT,
+GNSS rate, truth channels). Nothing that is not named is computed.
+
+Validation is pydantic with ``extra="forbid"`` everywhere: every bad value becomes a
+:class:`nav.exceptions.HilnavError` naming the file, the key path and the allowed values.
+Units are SI unless the key name says otherwise (``…_deg``, ``…_kias``, ``…_ft``).
+"""
+
+from __future__ import annotations
+
+import tomllib
+import zlib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from nav.exceptions import HilnavError
+
+SCENE_DIR = Path(__file__).parent / "data" / "scenes"
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# --------------------------------------------------------------------------- scene header
+class SceneHeader(_Strict):
+    """``[scene]``: name, duration, master seed and the GPS/UTC start time."""
+
+    name: str = ""
+    description: str = ""
+    duration_s: float = Field(gt=0, le=48 * 3600)
+    seed: int = Field(default=0, ge=0, lt=2**63)
+    start_utc: str = "2026-01-01T00:00:00Z"  #: UTC time of t = 0 (ISO 8601)
+    leap_seconds: int = Field(default=18, ge=0, le=100)  #: GPS − UTC, s
+
+    @field_validator("start_utc")
+    @classmethod
+    def _iso(cls, v: str) -> str:
+        start_utc_ns(v)
+        return v
+
+
+def start_utc_ns(text: str) -> int:
+    """ISO-8601 UTC time → integer ns since the Unix epoch."""
+    t = np.datetime64(text.rstrip("Zz"), "ns") if text else None
+    if t is None or np.isnat(t):
+        raise ValueError(f"not an ISO-8601 UTC time: {text!r}")
+    return int(t.astype(np.int64))
+
+
+class Integration(_Strict):
+    """``[integration]``: internal rate (a multiple of 600 Hz for the IMU's control samples) and scheme."""
+
+    rate_hz: int = Field(default=600, gt=0, le=20_000)
+    integrator: Literal["rk4", "rk2", "euler"] = "rk4"
+    chunk_s: float = Field(default=60.0, gt=0, le=3600)  #: render chunk length (memory bound)
+
+    @field_validator("rate_hz")
+    @classmethod
+    def _multiple(cls, v: int) -> int:
+        if v % 100:
+            raise ValueError("must be a multiple of 100 Hz (10 ms IMU frames), e.g. 600, 1200, 2400")
+        return v
+
+
+# --------------------------------------------------------------------------- vehicles
+class CessnaVehicle(_Strict):
+    kind: Literal["cessna"]
+    aircraft: str = "c172p"  #: built-in aircraft name or path to an aircraft TOML
+
+
+class CarVehicle(_Strict):
+    kind: Literal["car"]
+
+
+class StaticVehicle(_Strict):
+    kind: Literal["static"]
+
+
+Vehicle = Annotated[CessnaVehicle | CarVehicle | StaticVehicle, Field(discriminator="kind")]
+
+
+class Initial(_Strict):
+    """``[initial]``: position of the flat-Earth origin and the vehicle's initial state."""
+
+    lat_deg: float = Field(ge=-89.9, le=89.9)
+    lon_deg: float = Field(ge=-180, le=180)
+    h_m: float = Field(default=0.0, ge=-500, le=20_000)
+    heading_deg: float = Field(default=0.0, ge=-360, le=360)
+    speed_mps: float = Field(default=0.0, ge=0, le=120)
+    pitch_deg: float = Field(default=0.0, ge=-30, le=30)  #: static scene / car road grade
+    roll_deg: float = Field(default=0.0, ge=-60, le=60)  #: static scene only
+
+
+# --------------------------------------------------------------------------- pilot (Cessna)
+class PilotPhase(_Strict):
+    """One ``[[pilot]]`` phase of the scripted pilot; ``phase`` picks its meaning.
+
+    takeoff  : full throttle roll, rotate at ``rotate_kias``, climb out at ``kias``
+    climb    : climb at ``kias`` (throttle ``throttle``) to ``altitude_ft`` (MSL)
+    cruise   : autopilot: hold ``altitude_ft``, ``kias`` and ``heading_deg`` for ``duration_s``
+    turn     : bank ``bank_deg`` (sign ignored; shortest way) to ``heading_deg``
+    descend  : descend at ``kias`` with ``throttle`` to ``altitude_ft``
+    land     : final approach at ``kias``, flare at ``flare_ft`` AGL, touch down, brake to a stop
+    """
+
+    phase: Literal["takeoff", "climb", "cruise", "turn", "descend", "land"]
+    kias: float | None = Field(default=None, gt=30, le=160)
+    rotate_kias: float | None = Field(default=None, gt=30, le=100)
+    altitude_ft: float | None = Field(default=None, ge=-1000, le=14_000)
+    heading_deg: float | None = Field(default=None, ge=-360, le=360)
+    bank_deg: float | None = Field(default=None, gt=0, le=60)
+    throttle: float | None = Field(default=None, ge=0, le=1)
+    duration_s: float | None = Field(default=None, gt=0)
+    flare_ft: float | None = Field(default=None, gt=0, le=100)
+
+    _required = {
+        "takeoff": ("rotate_kias", "kias"),
+        "climb": ("kias", "altitude_ft"),
+        "cruise": ("kias", "altitude_ft", "duration_s"),
+        "turn": ("heading_deg", "bank_deg"),
+        "descend": ("kias", "altitude_ft"),
+        "land": ("kias",),
+    }
+
+    @model_validator(mode="after")
+    def _needs(self) -> PilotPhase:
+        need = self._required[self.phase]  # type: ignore[index]
+        missing = [k for k in need if getattr(self, k) is None]
+        if missing:
+            raise ValueError(f"phase {self.phase!r} needs {', '.join(missing)} (required: {', '.join(need)})")
+        return self
+
+
+# --------------------------------------------------------------------------- car route
+class RouteSegment(_Strict):
+    """One ``[[route]]`` segment of the car route.
+
+    static   : stand still for ``duration_s``
+    straight : accelerate/cruise/brake along the heading: reach ``speed_mps``, hold for ``duration_s``
+               (``length_m`` instead of duration is allowed)
+    turn     : turn by ``angle_deg`` (+ right, − left) at ``yaw_rate_dps`` keeping ``speed_mps``
+    stop     : brake to a stop (then ``duration_s`` standing)
+    """
+
+    segment: Literal["static", "straight", "turn", "stop"]
+    duration_s: float | None = Field(default=None, ge=0)
+    length_m: float | None = Field(default=None, gt=0)
+    speed_mps: float | None = Field(default=None, ge=0, le=60)
+    angle_deg: float | None = Field(default=None, ge=-720, le=720)
+    yaw_rate_dps: float | None = Field(default=None, gt=0, le=60)
+    accel_mps2: float | None = Field(default=None, gt=0, le=8)
+    grade_pct: float | None = Field(default=None, ge=-15, le=15)
+
+    _required = {
+        "static": ("duration_s",),
+        "straight": ("speed_mps",),
+        "turn": ("angle_deg", "yaw_rate_dps"),
+        "stop": (),
+    }
+
+    @model_validator(mode="after")
+    def _needs(self) -> RouteSegment:
+        need = self._required[self.segment]  # type: ignore[index]
+        missing = [k for k in need if getattr(self, k) is None]
+        if missing:
+            raise ValueError(
+                f"segment {self.segment!r} needs {', '.join(missing)} (required: {', '.join(need)})"
+            )
+        if self.segment == "straight" and self.duration_s is None and self.length_m is None:
+            raise ValueError("segment 'straight' needs duration_s or length_m")
+        return self
+
+
+# --------------------------------------------------------------------------- environment
+class NoWind(_Strict):
+    model: Literal["none"]
+
+
+class GaussMarkovWind(_Strict):
+    """Mean wind plus first-order Gauss–Markov gusts per ENU axis."""
+
+    model: Literal["gauss-markov"]
+    mean_enu_mps: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    sigma_mps: float | Vec3 = 1.0
+    tau_s: float | Vec3 = 20.0
+    stream: str = "wind"  #: name of the seed stream
+
+    @field_validator("sigma_mps")
+    @classmethod
+    def _nonneg(cls, v: float | list[float]) -> float | list[float]:
+        if np.any(np.asarray(v) < 0):
+            raise ValueError("must be >= 0 (scalar or 3 values E, N, Up)")
+        return v
+
+    @field_validator("tau_s")
+    @classmethod
+    def _pos(cls, v: float | list[float]) -> float | list[float]:
+        if np.any(np.asarray(v) <= 0):
+            raise ValueError("must be > 0 s (scalar or 3 values E, N, Up)")
+        return v
+
+
+class DrydenWind(_Strict):
+    """Mean wind plus Dryden low-altitude turbulence (MIL-F-8785C)."""
+
+    model: Literal["dryden"]
+    mean_enu_mps: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    wind_20ft_mps: float = Field(default=7.7, ge=0, le=40)  #: sets σ at low altitude
+    intensity: Literal["light", "moderate", "severe"] = "light"
+    stream: str = "wind"
+
+
+Wind = Annotated[NoWind | GaussMarkovWind | DrydenWind, Field(discriminator="model")]
+
+
+class Environment(_Strict):
+    earth: Literal["sphere", "wgs84"] = "sphere"
+    earth_rate: bool = True  #: False only for debugging (gyros then read no Earth rate)
+    wind: Wind | None = None
+
+
+# --------------------------------------------------------------------------- sensors
+class ImuSensor(_Strict):
+    error_model: str | None = None  #: built-in name or path; absent → ideal
+    mount_deg: Vec3 | None = None  #: IMU mounting (heading, pitch, roll) of the IMU frame in B
+    stream: str = "imu"
+
+
+class GnssSensor(_Strict):
+    rate_hz: float = Field(default=10.0, gt=0, le=20)
+    error_model: str | None = None  #: built-in name or path (its [gnss] part); absent → ideal
+    lever_arm_b_m: Vec3 | None = None  #: antenna position in B relative to the IMU, m
+    stream: str = "gnss"
+
+    @field_validator("rate_hz")
+    @classmethod
+    def _grid(cls, v: float) -> float:
+        if (1e9 / v) % 1:
+            raise ValueError("must give an integer-ns period (e.g. 1, 2, 4, 5, 8, 10, 20 Hz)")
+        return v
+
+
+class Sensors(_Strict):
+    imu: ImuSensor | None = None
+    gnss: GnssSensor | None = None
+
+
+# --------------------------------------------------------------------------- outputs
+class ImuSerialOut(_Strict):
+    profile: Literal["hg1700-ag58", "hg1700-ag62", "hg4930"] = "hg1700-ag58"
+    source: str = "imu"
+    baud: int = Field(default=921_600, gt=0)
+
+
+class ImuCanOut(_Strict):
+    dbc: str = "hg1700"  #: built-in DBC name or path
+    source: str = "imu_can"
+    bitrate: int = Field(default=1_000_000, gt=0)
+
+
+NmeaName = Literal["GGA", "RMC", "VTG", "GST", "ZDA"]
+
+
+class NmeaOut(_Strict):
+    sentences: Annotated[list[NmeaName], Field(min_length=1)] = Field(
+        default_factory=lambda: ["GGA", "RMC"]
+    )
+    talker: Literal["GP", "GN", "GL", "GA"] = "GP"
+    source: str = "gnss"
+    baud: int = Field(default=115_200, gt=0)
+
+
+class UbxOut(_Strict):
+    messages: Annotated[list[Literal["NAV-PVT"]], Field(min_length=1)] = Field(
+        default_factory=lambda: ["NAV-PVT"]
+    )
+    source: str = "gnss_ubx"
+
+
+class TruthOut(_Strict):
+    rate_hz: int = Field(default=100, gt=0, le=1000)
+    trajectory: bool = True  #: position/velocity/attitude (+ lat/lon/h) at ``rate_hz``
+    ideal_imu: bool = True  #: ideal Δθ/Δv per 10 ms frame
+    errors: bool = True  #: realised error signals (if an error model is named)
+
+
+class Outputs(_Strict):
+    imu_serial: ImuSerialOut | None = None
+    imu_can: ImuCanOut | None = None
+    nmea: NmeaOut | None = None
+    ubx: UbxOut | None = None
+    truth: TruthOut | None = None
+
+
+# --------------------------------------------------------------------------- the scene
+class Scene(_Strict):
+    """A validated scene file (see docs/scenes.md)."""
+
+    scene: SceneHeader
+    vehicle: Vehicle
+    initial: Initial
+    integration: Integration = Field(default_factory=Integration)
+    pilot: list[PilotPhase] | None = None
+    route: list[RouteSegment] | None = None
+    environment: Environment = Field(default_factory=Environment)
+    sensors: Sensors = Field(default_factory=Sensors)
+    outputs: Outputs = Field(default_factory=Outputs)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scene:
+        kind = self.vehicle.kind
+        if kind == "cessna" and not self.pilot:
+            raise ValueError("vehicle 'cessna' needs a [[pilot]] schedule")
+        if kind != "cessna" and self.pilot:
+            raise ValueError(f"[[pilot]] is only for vehicle 'cessna', not {kind!r}")
+        if kind == "car" and not self.route:
+            raise ValueError("vehicle 'car' needs a [[route]]")
+        if kind != "car" and self.route:
+            raise ValueError(f"[[route]] is only for vehicle 'car', not {kind!r}")
+        o = self.outputs
+        if (o.imu_serial or o.imu_can) and self.sensors.imu is None:
+            raise ValueError("outputs.imu_serial/imu_can need a [sensors.imu] section")
+        if (o.nmea or o.ubx) and self.sensors.gnss is None:
+            raise ValueError("outputs.nmea/ubx need a [sensors.gnss] section")
+        if o.imu_serial and o.imu_can and o.imu_serial.source == o.imu_can.source:
+            raise ValueError("outputs.imu_serial.source and outputs.imu_can.source must differ")
+        if o.nmea and o.ubx and o.nmea.source == o.ubx.source:
+            raise ValueError("outputs.nmea.source and outputs.ubx.source must differ")
+        if self.integration.rate_hz % 600 and (o.imu_serial or o.imu_can):
+            raise ValueError(
+                "integration.rate_hz must be a multiple of 600 Hz for the IMU's 600 Hz control samples"
+            )
+        if o.truth and self.integration.rate_hz % o.truth.rate_hz:
+            raise ValueError("outputs.truth.rate_hz must divide integration.rate_hz")
+        return self
+
+    # ---- derived values
+    @property
+    def duration_ns(self) -> int:
+        return round(self.scene.duration_s * 1e9)
+
+    @property
+    def dt_ns(self) -> int:
+        return 1_000_000_000 // self.integration.rate_hz
+
+    def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None) -> Scene:
+        """A copy with the command line's ``--seed`` / ``--duration`` applied (re-validated)."""
+        data = self.model_dump()
+        if seed is not None:
+            data["scene"]["seed"] = seed
+        if duration_s is not None:
+            data["scene"]["duration_s"] = duration_s
+        return _validate(data, "command line")
+
+
+# --------------------------------------------------------------------------- seeds
+def stream_seed(master: int, name: str) -> np.random.SeedSequence:
+    """The named, independent seed stream ``name`` of the scene's master seed.
+
+    Keyed by a CRC-32 of the name (stable across runs and Python versions), so adding or
+    removing a component never changes another component's realisation.
+    """
+    return np.random.SeedSequence(entropy=master, spawn_key=(zlib.crc32(name.encode()),))
+
+
+def stream_int(master: int, name: str) -> int:
+    """The named stream as one 63-bit integer seed (for APIs that take ``seed: int``)."""
+    return int(stream_seed(master, name).generate_state(1, np.uint64)[0] >> np.uint64(1))
+
+
+# --------------------------------------------------------------------------- loading
+class LoadedScene:
+    """A scene plus where it came from (file name and text, for the recording's attachment)."""
+
+    def __init__(self, scene: Scene, origin: str, text: str) -> None:
+        self.scene = scene
+        self.origin = origin
+        self.text = text
+
+
+def builtin_scenes() -> dict[str, str]:
+    """Built-in scene names → their one-line descriptions."""
+    out = {}
+    for p in sorted(SCENE_DIR.glob("*.toml")):
+        with p.open("rb") as f:
+            out[p.stem] = tomllib.load(f).get("scene", {}).get("description", "")
+    return out
+
+
+def resolve_scene_path(name_or_path: str | Path) -> Path:
+    """A path to an existing file, or a built-in scene name → its file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
+        if not p.is_file():
+            raise HilnavError(f"scene file {str(p)!r} not found")
+        return p
+    q = SCENE_DIR / f"{name_or_path}.toml"
+    if not q.is_file():
+        allowed = ", ".join(builtin_scenes()) or "none"
+        raise HilnavError(
+            f"unknown scene {str(name_or_path)!r}; built-in scenes: {allowed} (or a .toml path)"
+        )
+    return q
+
+
+def load_scene(name_or_path: str | Path) -> LoadedScene:
+    """Load and validate a scene file (path or built-in name)."""
+    path = resolve_scene_path(name_or_path)
+    try:
+        text = path.read_text(encoding="utf-8")
+        data = tomllib.loads(text)
+    except UnicodeDecodeError as exc:
+        raise HilnavError(f"scene file {str(path)!r}: not UTF-8 text ({exc.reason})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise HilnavError(f"scene file {str(path)!r}: invalid TOML: {exc}") from None
+    except OSError as exc:
+        raise HilnavError(f"scene file {str(path)!r}: cannot read ({exc.strerror})") from None
+    return LoadedScene(_validate(data, str(path)), str(path), text)
+
+
+def _validate(data: dict[str, Any], where: str) -> Scene:
+    try:
+        return Scene.model_validate(data)
+    except ValidationError as exc:
+        raise HilnavError(f"scene file {where!r}: {_first_error(exc)}") from None
+
+
+def _first_error(exc: ValidationError) -> str:
+    """One line naming the key path and what is allowed."""
+    errors = exc.errors()
+    err = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])  # typos first
+    raw = list(err["loc"])
+    loc = [p for p in raw if not _is_union_tag(p)]
+    key = _key_path(loc)
+    typ = err["type"]
+    if typ == "extra_forbidden":
+        allowed = _allowed_keys(raw[:-1])
+        hint = f" (allowed keys: {', '.join(allowed)})" if allowed else ""
+        return f"unknown key {key!r}{hint}"
+    if typ == "missing":
+        return f"missing key {key!r}"
+    if typ == "union_tag_invalid":
+        ctx = err.get("ctx", {})
+        disc = str(ctx.get("discriminator", "kind")).strip("'")
+        full = f"{key}.{disc}" if key else disc
+        return f"key {full!r}: {ctx.get('tag')!r} not allowed (allowed: {ctx.get('expected_tags', '')})"
+    msg = err["msg"].removeprefix("Value error, ")
+    if not key:
+        return msg
+    got = err.get("input")
+    return f"key {key!r}: {msg}" + ("" if isinstance(got, dict) else f" (got {got!r})")
+
+
+def _is_union_tag(p: object) -> bool:
+    return isinstance(p, str) and p in {"cessna", "car", "static", "none", "gauss-markov", "dryden"}
+
+
+def _key_path(loc: list) -> str:
+    out = ""
+    for p in loc:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out
+
+
+def _allowed_keys(loc: list) -> list[str]:
+    """Field names of the model at ``loc`` (for 'unknown key' messages)."""
+    models: list[Any] = [Scene]
+    for p in loc:
+        if isinstance(p, int):
+            continue
+        if _is_union_tag(p):  # pick the member of a tagged union
+            models = [m for m in models if p in _tags(m)] or models
+            continue
+        model = models[0]
+        field = model.model_fields.get(p)
+        if field is None:
+            return []
+        models = _models_of(field.annotation)
+        if not models:
+            return []
+    return list(models[0].model_fields) if len(models) == 1 else []
+
+
+def _tags(model: Any) -> tuple[str, ...]:
+    for name in ("kind", "model"):
+        f = model.model_fields.get(name)
+        if f is not None and getattr(f.annotation, "__args__", None):
+            return tuple(f.annotation.__args__)
+    return ()
+
+
+def _models_of(ann: Any) -> list[Any]:
+    """The BaseModels inside an annotation like ``X | None``, ``list[X]`` or ``A | B``."""
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return [ann]
+    out: list[Any] = []
+    for a in getattr(ann, "__args__", ()) or ():
+        out += _models_of(a)
+    return out
