@@ -1,0 +1,572 @@
+"""HG1700-style asynchronous serial codec (HG4930 0x01/0x02 layout, protocols.md §1.1).
+
+Wire format: every message starts with the IMU address 0x0E and a message ID; all fields
+are little-endian; the last u16 is the plain 16-bit sum of all preceding LE u16 words.
+
+- 0x01 control, 20 B: rate X/Y/Z i16, accel X/Y/Z i16, status 1, status 2A/2B, checksum.
+- 0x02 inertial, 44 B: the same 16 B of control data, then Δθ X/Y/Z i32, Δv X/Y/Z i32, checksum.
+
+Slots run at 600 Hz; slot k carries an inertial message when ``k % 6 == 5`` (five control
+messages, then one inertial: 100 Hz). Status word 1 bits 0–1 are a rolling counter
+(``k % 4``); bits 2–3 the BIT mode (0 power-up BIT, 1 continuous BIT). Status word 2 is
+multiplexed: even slots send 2A (bit 15 = 0: software version, health bits), odd slots
+2B (bit 15 = 1: accelerometer temperature in bits 0–7, the same health bits).
+
+Power-up pattern: until power-up BIT completes the IMU sends 0x5555 in every rate/accel
+field and 0x55555555 in every Δθ/Δv field, with status 2 bit 9 (start-data) set.
+:meth:`Hg1700Encoder.powerup` emits that pattern (BIT mode 0) so a replay can mimic
+start-up; the decoder returns such frames but flags them (``ImuFrames.powerup``) and
+reports their SI values as NaN; they are also counted in ``DecodeStats.powerup_frames``.
+
+Everything is in the IMU's native axes; the body mapping lives in the profile
+(:mod:`daq.imu_profile`). Encoding and decoding whole buffers is vectorised numpy; the
+only loop (choosing non-overlapping frames among checksum-verified candidates, greedily
+left to right like a byte-wise parser) is numba-compiled and runs over candidates, not bytes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numba
+import numpy as np
+
+from daq.imu_profile import ImuProfile, get_profile, quantize_with_carry
+from nav.exceptions import HilnavError
+
+__all__ = [
+    "ADDRESS",
+    "CONTROL_LEN",
+    "INERTIAL_LEN",
+    "MSG_CONTROL",
+    "MSG_INERTIAL",
+    "POWERUP_WORD",
+    "DecodeStats",
+    "Hg1700Decoder",
+    "Hg1700Encoder",
+    "ImuFrames",
+    "decode_buffer",
+    "encode_counts",
+    "encode_frames",
+    "inertial_mask",
+    "quantize_with_carry",
+]
+
+ADDRESS = 0x0E
+MSG_CONTROL = 0x01
+MSG_INERTIAL = 0x02
+CONTROL_LEN = 20
+INERTIAL_LEN = 44
+SLOTS_PER_CYCLE = 6
+CYCLE_LEN = 5 * CONTROL_LEN + INERTIAL_LEN  # 144 B per 10 ms
+POWERUP_WORD = 0x5555
+STATUS1_CBIT = 0x0004  #: status 1 BIT mode = continuous BIT
+STATUS2_START_DATA = 0x0200  #: status 2 bit 9: 0x5555 start-up data is being sent
+STATUS2_B = 0x8000  #: status 2 bit 15: word is 2B (temperature) rather than 2A
+
+
+def inertial_mask(first_slot: int, n: int) -> np.ndarray:
+    """Boolean (n,): which of slots first_slot … first_slot+n−1 carry an inertial 0x02 message."""
+    k = np.arange(first_slot, first_slot + n, dtype=np.int64)
+    return k % SLOTS_PER_CYCLE == SLOTS_PER_CYCLE - 1
+
+
+# ----------------------------------------------------------------------------------- encoder
+
+
+def _as_counts(x: np.ndarray, lo: int, hi: int, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    a = np.asarray(x)
+    if a.shape != shape:
+        raise HilnavError(f"{name}: expected shape {shape}, got {a.shape}")
+    if a.size:
+        bad = (a < lo) | (a > hi)
+        if np.any(bad):
+            i = int(np.flatnonzero(bad.reshape(len(a), -1).any(axis=1))[0])
+            raise HilnavError(f"{name}[{i}]: {a[i].tolist()} counts outside the field range [{lo}, {hi}]")
+    return a.astype(np.int64)
+
+
+def _broadcast_u16(x: np.ndarray | int, n: int, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.int64)
+    if a.ndim == 0:
+        a = np.full(n, int(a), dtype=np.int64)
+    if a.shape != (n,):
+        raise HilnavError(f"{name}: expected a scalar or shape ({n},), got {a.shape}")
+    if np.any((a < 0) | (a > 0xFFFF)):
+        raise HilnavError(f"{name}: status words must be in [0, 0xFFFF]")
+    return a
+
+
+def encode_counts(
+    rate_counts: np.ndarray,
+    accel_counts: np.ndarray,
+    dtheta_counts: np.ndarray,
+    dv_counts: np.ndarray,
+    status1: np.ndarray | int,
+    status2: np.ndarray | int,
+    first_slot: int = 0,
+) -> tuple[bytes, np.ndarray]:
+    """Pack integer LSB counts into the wire stream.
+
+    ``rate_counts``, ``accel_counts``: (N, 3) i16 range, one row per slot; ``dtheta_counts``,
+    ``dv_counts``: (M, 3) i32 range, one row per inertial slot (M = inertial_mask(...).sum());
+    ``status1``, ``status2``: complete status words (scalar or (N,)), written verbatim.
+    Returns (bytes, int64 byte offsets of each slot's message), in wire order.
+    """
+    rate_counts = np.asarray(rate_counts)
+    n = len(rate_counts)
+    mask = inertial_mask(first_slot, n)
+    m = int(mask.sum())
+    i16 = (-32768, 32767)
+    i32 = (-(2**31), 2**31 - 1)
+    rc = _as_counts(rate_counts, *i16, "rate_counts", (n, 3))
+    ac = _as_counts(accel_counts, *i16, "accel_counts", (n, 3))
+    dth = _as_counts(dtheta_counts, *i32, "dtheta_counts", (m, 3))
+    dvc = _as_counts(dv_counts, *i32, "dv_counts", (m, 3))
+    s1 = _broadcast_u16(status1, n, "status1")
+    s2 = _broadcast_u16(status2, n, "status2")
+    if n == 0:
+        return b"", np.zeros(0, dtype=np.int64)
+    if first_slot < 0:
+        raise HilnavError(f"first_slot: must be >= 0, got {first_slot}")
+
+    # full 10 ms cycles covering the slots; pad, pack, then cut the byte range out
+    c0 = first_slot // SLOTS_PER_CYCLE
+    c1 = -(-(first_slot + n) // SLOTS_PER_CYCLE)
+    ncyc = c1 - c0
+    s0 = first_slot - c0 * SLOTS_PER_CYCLE
+    grid_slots = ncyc * SLOTS_PER_CYCLE
+    sl = slice(s0, s0 + n)
+
+    def grid(a: np.ndarray) -> np.ndarray:
+        g = np.zeros((grid_slots, *a.shape[1:]), dtype=np.int64)
+        g[sl] = a
+        return g.reshape(ncyc, SLOTS_PER_CYCLE, *a.shape[1:])
+
+    g_rate, g_acc, g_s1, g_s2 = grid(rc), grid(ac), grid(s1), grid(s2)
+    g_dth = np.zeros((grid_slots, 3), dtype=np.int64)
+    g_dv = np.zeros((grid_slots, 3), dtype=np.int64)
+    g_dth[sl][mask] = dth
+    g_dv[sl][mask] = dvc
+    g_dth = g_dth.reshape(ncyc, SLOTS_PER_CYCLE, 3)[:, -1]
+    g_dv = g_dv.reshape(ncyc, SLOTS_PER_CYCLE, 3)[:, -1]
+
+    words = np.zeros((ncyc, CYCLE_LEN // 2), dtype=np.uint16)
+    ctrl = words[:, : 5 * 10].reshape(ncyc, 5, 10)
+    iner = words[:, 5 * 10 :]
+    u16 = np.uint16
+    ctrl[:, :, 0] = ADDRESS | (MSG_CONTROL << 8)
+    ctrl[:, :, 1:4] = (g_rate[:, :5] & 0xFFFF).astype(u16)
+    ctrl[:, :, 4:7] = (g_acc[:, :5] & 0xFFFF).astype(u16)
+    ctrl[:, :, 7] = g_s1[:, :5].astype(u16)
+    ctrl[:, :, 8] = g_s2[:, :5].astype(u16)
+    ctrl[:, :, 9] = (ctrl[:, :, :9].sum(axis=-1, dtype=np.uint32) & 0xFFFF).astype(u16)
+    iner[:, 0] = ADDRESS | (MSG_INERTIAL << 8)
+    iner[:, 1:4] = (g_rate[:, 5] & 0xFFFF).astype(u16)
+    iner[:, 4:7] = (g_acc[:, 5] & 0xFFFF).astype(u16)
+    iner[:, 7] = g_s1[:, 5].astype(u16)
+    iner[:, 8] = g_s2[:, 5].astype(u16)
+    d = np.concatenate([g_dth, g_dv], axis=1) & 0xFFFFFFFF  # (ncyc, 6) as u32
+    iner[:, 9:21:2] = (d & 0xFFFF).astype(u16)
+    iner[:, 10:21:2] = (d >> 16).astype(u16)
+    iner[:, 21] = (iner[:, :21].sum(axis=-1, dtype=np.uint32) & 0xFFFF).astype(u16)
+
+    slot_len = np.where(inertial_mask(c0 * SLOTS_PER_CYCLE, grid_slots), INERTIAL_LEN, CONTROL_LEN)
+    slot_off = np.concatenate([[0], np.cumsum(slot_len)[:-1]]).astype(np.int64)
+    b0 = int(slot_off[s0])
+    b1 = int(slot_off[s0 + n - 1] + slot_len[s0 + n - 1])
+    raw = words.astype("<u2", copy=False).view(np.uint8).reshape(-1)[b0:b1]
+    return raw.tobytes(), slot_off[sl] - b0
+
+
+def _round_counts(x: np.ndarray, lsb: float, name: str) -> np.ndarray:
+    y = np.asarray(x, dtype=np.float64)
+    if y.size and not np.all(np.isfinite(y)):
+        i = int(np.flatnonzero(~np.isfinite(y).reshape(len(y), -1).all(axis=1))[0])
+        raise HilnavError(f"{name}[{i}]: non-finite value")
+    return np.rint(y / lsb).astype(np.int64)
+
+
+@dataclass
+class Hg1700Encoder:
+    """Chunked encoder: SI arrays in native axes → wire bytes, keeping slot index and Δθ/Δv residuals.
+
+    Encoding a long series in blocks gives exactly the bytes of one call.
+    ``status1`` holds the flag bits (2–15) of status word 1 (the counter bits 0–1 are set
+    from the slot index); ``status2a`` / ``status2b`` the low 15 bits of status words 2A/2B.
+    """
+
+    profile: ImuProfile | str = "hg1700-ag58"
+    first_slot: int = 0
+    carry: bool = True
+    status1: int = STATUS1_CBIT
+    status2a: int = 0x0001  #: software version 1, all health bits OK
+    status2b: int = 25  #: accelerometer temperature 25 °C
+    residual: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
+
+    def __post_init__(self) -> None:
+        self.profile = get_profile(self.profile)
+        self.next_slot = int(self.first_slot)
+
+    def _status(self, n: int, s1: np.ndarray | int | None, s2a: int | None, s2b: int | None,
+                startup: bool) -> tuple[np.ndarray, np.ndarray]:
+        k = np.arange(self.next_slot, self.next_slot + n, dtype=np.int64)
+        s1v = np.asarray(self.status1 if s1 is None else s1, dtype=np.int64)
+        s1w = (s1v & 0xFFFC) | (k & 3)
+        a = (self.status2a if s2a is None else s2a) & 0x7FFF
+        b = (self.status2b if s2b is None else s2b) & 0x7FFF
+        if startup:
+            a, b = a | STATUS2_START_DATA, b | STATUS2_START_DATA
+        s2w = np.where(k % 2 == 0, a, b | STATUS2_B)
+        return s1w, s2w
+
+    def encode(
+        self,
+        rate_rps: np.ndarray,
+        accel_mps2: np.ndarray,
+        dtheta_rad: np.ndarray,
+        dv_mps: np.ndarray,
+        *,
+        status1: np.ndarray | int | None = None,
+    ) -> tuple[bytes, np.ndarray]:
+        """Encode the next N slots.
+
+        ``rate_rps`` (N, 3) rad/s and ``accel_mps2`` (N, 3) m/s² per 600 Hz slot (rounded to
+        the LSB); ``dtheta_rad`` (M, 3) rad and ``dv_mps`` (M, 3) m/s per inertial slot among
+        them (increments over the 10 ms frame; quantised with carry unless ``carry=False``,
+        then rounded). Returns (bytes, int64 offsets of each slot relative to this block).
+        """
+        p = self.profile
+        assert isinstance(p, ImuProfile)
+        rate = np.asarray(rate_rps, dtype=np.float64)
+        n = len(rate)
+        m = int(inertial_mask(self.next_slot, n).sum())
+        for nm, a, rows in (("rate_rps", rate, n), ("accel_mps2", accel_mps2, n),
+                            ("dtheta_rad", dtheta_rad, m), ("dv_mps", dv_mps, m)):
+            if np.shape(a) != (rows, 3):
+                raise HilnavError(f"{nm}: expected shape ({rows}, 3) for slots {self.next_slot}.."
+                                  f"{self.next_slot + n - 1}, got {np.shape(a)}")
+        rc = _round_counts(rate, p.rate_lsb_rad_s, "rate_rps")
+        ac = _round_counts(accel_mps2, p.accel_lsb_mps2, "accel_mps2")
+        if self.carry:
+            dth, r0 = quantize_with_carry(dtheta_rad, p.dtheta_lsb_rad, self.residual[0])
+            dvc, r1 = quantize_with_carry(dv_mps, p.dv_lsb_mps, self.residual[1])
+        else:
+            dth = _round_counts(dtheta_rad, p.dtheta_lsb_rad, "dtheta_rad")
+            dvc = _round_counts(dv_mps, p.dv_lsb_mps, "dv_mps")
+            r0, r1 = self.residual
+        s1, s2 = self._status(n, status1, None, None, startup=False)
+        out = encode_counts(rc, ac, dth, dvc, s1, s2, self.next_slot)
+        self.residual = np.stack([r0, r1])
+        self.next_slot += n
+        return out
+
+    def powerup(self, n: int) -> tuple[bytes, np.ndarray]:
+        """The next n slots as the power-up pattern (0x5555 / 0x55555555, BIT mode 0, start-data bit)."""
+        m = int(inertial_mask(self.next_slot, n).sum())
+        s1, s2 = self._status(n, int(self.status1) & ~0x000C, None, None, startup=True)
+        w = np.full((n, 3), POWERUP_WORD, dtype=np.int64)
+        big = np.full((m, 3), 0x55555555, dtype=np.int64)
+        out = encode_counts(w, w, big, big, s1, s2, self.next_slot)
+        self.next_slot += n
+        return out
+
+
+def encode_frames(
+    rate_rps: np.ndarray,
+    accel_mps2: np.ndarray,
+    dtheta_rad: np.ndarray,
+    dv_mps: np.ndarray,
+    *,
+    profile: ImuProfile | str = "hg1700-ag58",
+    first_slot: int = 0,
+    carry: bool = True,
+) -> tuple[bytes, np.ndarray]:
+    """One-shot :meth:`Hg1700Encoder.encode` (SI, native axes → bytes + int64 slot offsets)."""
+    return Hg1700Encoder(profile, first_slot=first_slot, carry=carry).encode(rate_rps, accel_mps2, dtheta_rad, dv_mps)
+
+
+# ----------------------------------------------------------------------------------- decoder
+
+
+@dataclass
+class DecodeStats:
+    """Counters of one decode (or accumulated over a stream)."""
+
+    frames: int = 0  #: accepted messages (control + inertial)
+    control_frames: int = 0
+    inertial_frames: int = 0
+    powerup_frames: int = 0  #: accepted messages with status 2 bit 9 (start-data) set
+    checksum_errors: int = 0  #: complete candidate headers (0x0E 01|02) outside accepted frames with a bad checksum
+    resyncs: int = 0  #: runs of skipped bytes (sync lost, then regained or stream ended)
+    bytes_skipped: int = 0  #: bytes not belonging to any accepted frame
+    truncated: int = 0  #: candidate headers cut off by the end of the data (decode_buffer / finish only)
+    counter_gaps: int = 0  #: breaks in the 2-bit rolling counter between consecutive accepted frames
+
+    def __iadd__(self, other: DecodeStats) -> DecodeStats:
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+        return self
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: int(getattr(self, f.name)) for f in fields(self)}
+
+
+_RAW_FIELDS = ("offset", "msg_id", "rate_counts", "accel_counts", "status1", "status2",
+               "dtheta_counts", "dv_counts")
+
+
+@dataclass
+class ImuFrames:
+    """Decoded messages, one row each (native axes). Raw counts plus SI views via the profile.
+
+    ``offset``: byte offset of each message in the buffer (or in the whole stream, for the
+    streaming decoder); Δθ/Δv counts are 0 on control messages, their SI views NaN.
+    """
+
+    profile: ImuProfile
+    offset: np.ndarray  # int64 (N,)
+    msg_id: np.ndarray  # uint8 (N,)
+    rate_counts: np.ndarray  # int16 (N, 3)
+    accel_counts: np.ndarray  # int16 (N, 3)
+    status1: np.ndarray  # uint16 (N,)
+    status2: np.ndarray  # uint16 (N,)
+    dtheta_counts: np.ndarray  # int32 (N, 3)
+    dv_counts: np.ndarray  # int32 (N, 3)
+
+    def __len__(self) -> int:
+        return len(self.offset)
+
+    @classmethod
+    def empty(cls, profile: ImuProfile) -> ImuFrames:
+        z3 = np.zeros((0, 3))
+        return cls(profile, np.zeros(0, np.int64), np.zeros(0, np.uint8), z3.astype(np.int16),
+                   z3.astype(np.int16), np.zeros(0, np.uint16), np.zeros(0, np.uint16),
+                   z3.astype(np.int32), z3.astype(np.int32))
+
+    @classmethod
+    def concat(cls, parts: list[ImuFrames], profile: ImuProfile) -> ImuFrames:
+        if not parts:
+            return cls.empty(profile)
+        return cls(profile, *(np.concatenate([getattr(p, f) for p in parts]) for f in _RAW_FIELDS))
+
+    @property
+    def is_inertial(self) -> np.ndarray:
+        return self.msg_id == MSG_INERTIAL
+
+    @property
+    def powerup(self) -> np.ndarray:
+        return (self.status2 & STATUS2_START_DATA) != 0
+
+    @property
+    def counter(self) -> np.ndarray:
+        return (self.status1 & 3).astype(np.uint8)
+
+    def _si(self, counts: np.ndarray, lsb: float, valid: np.ndarray) -> np.ndarray:
+        out = counts.astype(np.float64) * lsb
+        out[~valid] = np.nan
+        return out
+
+    @property
+    def rate_rps(self) -> np.ndarray:
+        """Angular rate, rad/s (N, 3), NaN on power-up frames."""
+        return self._si(self.rate_counts, self.profile.rate_lsb_rad_s, ~self.powerup)
+
+    @property
+    def accel_mps2(self) -> np.ndarray:
+        """Acceleration, m/s² (N, 3), NaN on power-up frames."""
+        return self._si(self.accel_counts, self.profile.accel_lsb_mps2, ~self.powerup)
+
+    @property
+    def dtheta_rad(self) -> np.ndarray:
+        """Delta angle over the 10 ms frame, rad (N, 3); NaN on control and power-up frames."""
+        return self._si(self.dtheta_counts, self.profile.dtheta_lsb_rad, self.is_inertial & ~self.powerup)
+
+    @property
+    def dv_mps(self) -> np.ndarray:
+        """Delta velocity over the 10 ms frame, m/s (N, 3); NaN on control and power-up frames."""
+        return self._si(self.dv_counts, self.profile.dv_lsb_mps, self.is_inertial & ~self.powerup)
+
+    def to_dict(self) -> dict[str, np.ndarray]:
+        """Raw fields plus SI arrays, names carrying units."""
+        d = {f: getattr(self, f) for f in _RAW_FIELDS}
+        d.update(rate_rps=self.rate_rps, accel_mps2=self.accel_mps2, dtheta_rad=self.dtheta_rad,
+                 dv_mps=self.dv_mps, counter=self.counter, powerup=self.powerup)
+        return d
+
+
+@numba.njit(cache=True)
+def _select(pos, length, ok, n, final, in_gap):  # pragma: no cover - compiled
+    """Greedy left-to-right choice among candidate headers (sorted positions).
+
+    Returns (accepted candidate indices, checksum errors, bytes skipped, resyncs,
+    truncated, stop, in_gap): bytes before ``stop`` are decided; the rest must wait for more data.
+    """
+    acc = np.empty(len(pos), np.int64)
+    na = 0
+    cks = 0
+    skipped = 0
+    resyncs = 0
+    truncated = 0
+    end = 0
+    stop = n
+    for i in range(len(pos)):
+        p = pos[i]
+        if p < end:
+            continue
+        ln = length[i]
+        if ln == 0 or p + ln > n:
+            if final:
+                truncated += 1
+                continue
+            stop = p
+            break
+        if not ok[i]:
+            cks += 1
+            continue
+        if p > end:
+            skipped += p - end
+            if not in_gap:
+                resyncs += 1
+        in_gap = False
+        acc[na] = i
+        na += 1
+        end = p + ln
+    if stop > end:
+        skipped += stop - end
+        if not in_gap:
+            resyncs += 1
+        in_gap = True
+    return acc[:na], cks, skipped, resyncs, truncated, stop, in_gap
+
+
+def _checksums_ok(b: np.ndarray, pos: np.ndarray, nwords: int) -> np.ndarray:
+    """For frames of ``nwords`` u16 words starting at byte positions ``pos`` (all complete)."""
+    ok = np.zeros(len(pos), dtype=bool)
+    nb = len(b)
+    for parity in (0, 1):
+        sel = np.flatnonzero((pos & 1) == parity)
+        if not len(sel):
+            continue
+        m = (nb - parity) // 2
+        w = b[parity : parity + 2 * m].view("<u2")
+        idx = (pos[sel] >> 1)[:, None] + np.arange(nwords)
+        g = w[idx]
+        s = g[:, :-1].sum(axis=1, dtype=np.uint32) & 0xFFFF
+        ok[sel] = s == g[:, -1]
+    return ok
+
+
+def _gather_frames(b: np.ndarray, pos: np.ndarray, ids: np.ndarray, base: int, prof: ImuProfile) -> ImuFrames:
+    n = len(pos)
+    fr = ImuFrames(
+        prof, pos.astype(np.int64) + base, ids.astype(np.uint8),
+        np.empty((n, 3), np.int16), np.empty((n, 3), np.int16), np.empty(n, np.uint16),
+        np.empty(n, np.uint16), np.zeros((n, 3), np.int32), np.zeros((n, 3), np.int32),
+    )
+    for mid, ln in ((MSG_CONTROL, CONTROL_LEN), (MSG_INERTIAL, INERTIAL_LEN)):
+        sel = np.flatnonzero(ids == mid)
+        if not len(sel):
+            continue
+        raw = b[pos[sel][:, None] + np.arange(ln)]  # (k, ln) uint8
+        head = np.ascontiguousarray(raw[:, 2:18]).view("<i2")  # (k, 8)
+        fr.rate_counts[sel] = head[:, 0:3]
+        fr.accel_counts[sel] = head[:, 3:6]
+        fr.status1[sel] = head[:, 6].view(np.uint16)
+        fr.status2[sel] = head[:, 7].view(np.uint16)
+        if mid == MSG_INERTIAL:
+            d = np.ascontiguousarray(raw[:, 18:42]).view("<i4")
+            fr.dtheta_counts[sel] = d[:, 0:3]
+            fr.dv_counts[sel] = d[:, 3:6]
+    return fr
+
+
+def _decode(data: bytes | bytearray | memoryview | np.ndarray, final: bool, in_gap: bool, base: int,
+            prof: ImuProfile) -> tuple[ImuFrames, DecodeStats, int, bool]:
+    b = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.astype(np.uint8, copy=False)
+    n = len(b)
+    if n == 0:
+        return ImuFrames.empty(prof), DecodeStats(), 0, in_gap
+    hdr = np.flatnonzero((b[:-1] == ADDRESS) & ((b[1:] == MSG_CONTROL) | (b[1:] == MSG_INERTIAL)))
+    ids = b[hdr + 1]
+    length = np.where(ids == MSG_CONTROL, CONTROL_LEN, INERTIAL_LEN).astype(np.int64)
+    if b[-1] == ADDRESS:  # header cut after its first byte
+        hdr = np.append(hdr, n - 1)
+        ids = np.append(ids, 0).astype(np.uint8)
+        length = np.append(length, 0)
+    ok = np.zeros(len(hdr), dtype=bool)
+    complete = (length > 0) & (hdr + length <= n)
+    for mid, ln in ((MSG_CONTROL, CONTROL_LEN), (MSG_INERTIAL, INERTIAL_LEN)):
+        sel = np.flatnonzero(complete & (ids == mid))
+        ok[sel] = _checksums_ok(b, hdr[sel], ln // 2)
+    acc, cks, skipped, resyncs, trunc, stop, in_gap = _select(hdr, length, ok, n, final, in_gap)
+    frames = _gather_frames(b, hdr[acc], ids[acc], base, prof)
+    st = DecodeStats(
+        frames=len(acc), control_frames=int(np.count_nonzero(frames.msg_id == MSG_CONTROL)),
+        inertial_frames=int(np.count_nonzero(frames.msg_id == MSG_INERTIAL)),
+        powerup_frames=int(np.count_nonzero(frames.powerup)),
+        checksum_errors=int(cks), resyncs=int(resyncs), bytes_skipped=int(skipped), truncated=int(trunc),
+    )
+    return frames, st, int(stop), bool(in_gap)
+
+
+def _counter_gaps(counter: np.ndarray, prev: int | None) -> int:
+    c = counter.astype(np.int64)
+    if prev is not None and len(c):
+        c = np.concatenate([[prev], c])
+    return int(np.count_nonzero((np.diff(c) % 4) != 1))
+
+
+def decode_buffer(
+    data: bytes | bytearray | memoryview | np.ndarray, profile: ImuProfile | str = "hg1700-ag58"
+) -> tuple[ImuFrames, DecodeStats]:
+    """Decode a complete buffer: every intact message, plus counters (a cut-off tail counts as truncated)."""
+    prof = get_profile(profile)
+    frames, st, _, _ = _decode(data, True, False, 0, prof)
+    st.counter_gaps = _counter_gaps(frames.counter, None)
+    return frames, st
+
+
+class Hg1700Decoder:
+    """Streaming decoder: ``feed(chunk) -> ImuFrames`` for the messages completed by the chunk.
+
+    Split points never matter: feeding any chunking of a stream and then :meth:`finish`
+    gives the frames and counters of :func:`decode_buffer` on the whole stream. Counters
+    accumulate in :attr:`stats`; frame offsets count from the start of the stream.
+    """
+
+    def __init__(self, profile: ImuProfile | str = "hg1700-ag58") -> None:
+        self.profile = get_profile(profile)
+        self.stats = DecodeStats()
+        self._buf = b""
+        self._base = 0  # stream offset of self._buf[0]
+        self._in_gap = False
+        self._last_counter: int | None = None
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back waiting for the rest of a message."""
+        return len(self._buf)
+
+    def _run(self, data: bytes, final: bool) -> ImuFrames:
+        buf = self._buf + bytes(data) if self._buf else bytes(data)
+        frames, st, stop, self._in_gap = _decode(buf, final, self._in_gap, self._base, self.profile)
+        if final:
+            stop = len(buf)
+        st.counter_gaps = _counter_gaps(frames.counter, self._last_counter)
+        if len(frames):
+            self._last_counter = int(frames.counter[-1])
+        self._buf = buf[stop:]
+        self._base += stop
+        self.stats += st
+        return frames
+
+    def feed(self, data: bytes | bytearray | memoryview) -> ImuFrames:
+        """Decode what ``data`` completes; keeps an incomplete tail (< 44 B) for the next call."""
+        return self._run(bytes(data), final=False)
+
+    def finish(self) -> ImuFrames:
+        """End of stream: decide the held-back tail (counted as truncated/skipped)."""
+        frames = self._run(b"", final=True)
+        self._in_gap = False
+        return frames
