@@ -1,0 +1,564 @@
+"""Acquisition sources for the logger: serial ports (IMU, GNSS) and CAN buses.
+
+Source syntax (one command-line value per source)::
+
+    --serial NAME=PORT[@BAUD[:KEY=VALUE[,KEY=VALUE...]]]      IMU serial stream
+    --gnss   NAME=PORT[@BAUD[:KEY=VALUE[,KEY=VALUE...]]]      GNSS receiver (NMEA and/or UBX)
+    --can    NAME=INTERFACE:CHANNEL[@BITRATE[:KEY=VALUE,...]] any python-can interface
+
+PORT is a device path (``/dev/ttyUSB0``) or any pyserial URL (``loop://``, ``spy://...``,
+``socket://host:port``, ``rfc2217://...``); BAUD in bit/s. The text after the *last* ``@`` is the
+baud (or CAN bit rate) and the options, so ports may contain ``:``. Serial keys: ``profile``
+(IMU scale-factor profile, imu only), ``format`` (``8N1``, ``8E1``, ``8O1``, ``8N2``, ``7E1``…),
+``rtscts`` (0/1), ``proto`` (gnss only: ``nmea``, ``ubx``, ``mixed``). CAN keys: ``profile``
+(CAN profile / DBC name, stored as metadata) and any python-can bus keyword
+(``sleep_after_open=0``, ``tty_baudrate=115200``, ``receive_own_messages=false`` …).
+
+Each source runs in its own reader thread (:meth:`Source.run`): it stamps every read with the
+logger's one host clock (:class:`daq.clock.HostClock`, UTC ns), hands it to the sink, and on loss
+(unplugged adapter, EIO on a closed pty, CAN bus error) tells the sink, closes the port and
+re-opens it with exponential back-off until stopped. Decoding for the status line happens
+elsewhere (the reader only queues a copy of the bytes), so it can never slow the recording.
+"""
+
+from __future__ import annotations
+
+import collections
+import re
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from daq.clock import HostClock
+from nav.exceptions import HilnavError
+
+#: serial line formats: name -> (bytesize, parity, stopbits)
+SERIAL_FORMATS = {
+    "8N1": (8, "N", 1),
+    "8E1": (8, "E", 1),
+    "8O1": (8, "O", 1),
+    "8N2": (8, "N", 2),
+    "7E1": (7, "E", 1),
+    "7O1": (7, "O", 1),
+}
+GNSS_PROTOS = {"nmea": "gnss-nmea", "ubx": "gnss-ubx", "mixed": "gnss-mixed"}
+DEFAULT_BAUD = {"imu-serial": 921600, "gnss": 115200}
+MAX_BAUD = 16_000_000
+#: python-can interfaces the logger refuses: udp_multicast sends on the machine's LAN interface
+REFUSED_CAN_INTERFACES = {"udp_multicast": "it sends on the LAN interface; use slcan over a pty or socketcan"}
+#: CAN frames per stored batch at most, and the longest a batch waits (ns)
+CAN_BATCH_MAX = 2000
+CAN_BATCH_NS = 100_000_000
+#: CAN flags (recording format): bit0 extended id, bit1 remote, bit2 error frame, bit3 rx-from-bus
+FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR, FLAG_RX = 1, 2, 4, 8
+
+_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.-]*$")
+_TAIL_RE = re.compile(r"^(?P<rate>[^:]*)(?::(?P<opts>.*))?$")
+
+
+def imu_profile_names() -> list[str]:
+    """Allowed IMU profile names (from ``daq.imu_profile`` when present)."""
+    try:
+        from daq import imu_profile
+
+        names = getattr(imu_profile, "PROFILES", None)
+        if names:
+            return sorted(names)
+    except ImportError:
+        pass
+    return ["hg1700-ag58", "hg1700-ag62", "hg4930"]
+
+
+# --------------------------------------------------------------------------- specs
+
+
+@dataclass(frozen=True)
+class SerialSpec:
+    """A serial source: name, recording kind, pyserial port/URL, baud (bit/s), line format, options."""
+
+    name: str
+    kind: str
+    port: str
+    baud: int
+    line_format: str = "8N1"
+    rtscts: bool = False
+    profile: str | None = None
+    text: str = ""
+
+    def settings(self) -> dict[str, Any]:
+        s: dict[str, Any] = {
+            "port": self.port,
+            "baud_bps": self.baud,
+            "format": self.line_format,
+            "rtscts": self.rtscts,
+            "spec": self.text,
+        }
+        if self.profile:
+            s["profile"] = self.profile
+        return s
+
+
+@dataclass(frozen=True)
+class CanSpec:
+    """A CAN source: python-can interface and channel, bit rate (bit/s) and bus keywords."""
+
+    name: str
+    interface: str
+    channel: str
+    bitrate: int | None = None
+    profile: str | None = None
+    bus_kwargs: dict[str, Any] = field(default_factory=dict)
+    text: str = ""
+    kind: str = "can"
+
+    def settings(self) -> dict[str, Any]:
+        s: dict[str, Any] = {"interface": self.interface, "channel": self.channel, "spec": self.text}
+        if self.bitrate is not None:
+            s["bitrate_bps"] = self.bitrate
+        if self.profile:
+            s["profile"] = self.profile
+        s.update({f"bus_{k}": v for k, v in self.bus_kwargs.items()})
+        return s
+
+
+def _split_name(text: str, option: str) -> tuple[str, str]:
+    name, sep, rest = text.partition("=")
+    if not sep or not rest:
+        raise HilnavError(f"{option} {text!r}: expected NAME=PORT[@RATE[:KEY=VALUE,...]]")
+    name = name.strip()
+    if not _NAME_RE.match(name):
+        raise HilnavError(f"{option} {text!r}: source name {name!r} must match [A-Za-z_][A-Za-z0-9_.-]*")
+    return name, rest
+
+
+def _split_rate(rest: str, text: str, option: str, what: str) -> tuple[str, str | None, dict[str, str]]:
+    """Split ``PORT[@RATE[:OPTS]]`` at the last ``@``; returns (port, rate text or None, options)."""
+    if "@" not in rest:
+        return rest, None, {}
+    port, _, tail = rest.rpartition("@")
+    if not port:
+        raise HilnavError(f"{option} {text!r}: empty port before '@'")
+    m = _TAIL_RE.match(tail)
+    assert m is not None
+    opts: dict[str, str] = {}
+    if m.group("opts"):
+        for item in m.group("opts").split(","):
+            key, sep, value = item.partition("=")
+            if not sep or not key.strip():
+                raise HilnavError(f"{option} {text!r}: option {item!r} is not KEY=VALUE")
+            opts[key.strip()] = value.strip()
+    return port, m.group("rate"), opts
+
+
+def _parse_rate(rate: str | None, text: str, option: str, what: str, default: int | None) -> int | None:
+    if rate is None:
+        return default
+    r = rate.strip().lower()
+    mult = 1
+    if r.endswith("k"):
+        r, mult = r[:-1], 1000
+    elif r.endswith("m"):
+        r, mult = r[:-1], 1_000_000
+    if not r.isdigit() or int(r) * mult <= 0 or int(r) * mult > MAX_BAUD:
+        raise HilnavError(
+            f"{option} {text!r}: bad {what} {rate!r}; expected a positive integer in bit/s "
+            f"(e.g. 921600, 1000000, 500k, 1M) up to {MAX_BAUD}"
+        )
+    return int(r) * mult
+
+
+def parse_serial_spec(text: str, *, gnss: bool = False) -> SerialSpec:
+    """Parse a ``--serial`` (IMU) or ``--gnss`` value; raises HilnavError naming the bad part."""
+    option = "--gnss" if gnss else "--serial"
+    name, rest = _split_name(text, option)
+    port, rate, opts = _split_rate(rest, text, option, "baud rate")
+    if not port.strip():
+        raise HilnavError(f"{option} {text!r}: empty port")
+    baud = _parse_rate(rate, text, option, "baud rate", DEFAULT_BAUD["gnss" if gnss else "imu-serial"])
+    assert baud is not None
+    allowed = {"format", "rtscts", "proto"} if gnss else {"format", "rtscts", "profile"}
+    for key in opts:
+        if key not in allowed:
+            raise HilnavError(
+                f"{option} {text!r}: unknown option {key!r}; allowed: {', '.join(sorted(allowed))}"
+            )
+    fmt = opts.get("format", "8N1").upper()
+    if fmt not in SERIAL_FORMATS:
+        raise HilnavError(f"{option} {text!r}: unknown format {fmt!r}; allowed: {', '.join(SERIAL_FORMATS)}")
+    rtscts_text = opts.get("rtscts", "0").lower()
+    if rtscts_text not in {"0", "1", "true", "false"}:
+        raise HilnavError(f"{option} {text!r}: rtscts must be 0 or 1, not {rtscts_text!r}")
+    profile = None
+    if gnss:
+        proto = opts.get("proto", "mixed").lower()
+        if proto not in GNSS_PROTOS:
+            raise HilnavError(
+                f"{option} {text!r}: unknown proto {proto!r}; allowed: {', '.join(GNSS_PROTOS)}"
+            )
+        kind = GNSS_PROTOS[proto]
+    else:
+        kind = "imu-serial"
+        profile = opts.get("profile", "hg1700-ag58")
+        names = imu_profile_names()
+        if profile not in names:
+            raise HilnavError(f"{option} {text!r}: unknown profile {profile!r}; allowed: {', '.join(names)}")
+    return SerialSpec(
+        name=name,
+        kind=kind,
+        port=port,
+        baud=baud,
+        line_format=fmt,
+        rtscts=rtscts_text in {"1", "true"},
+        profile=profile,
+        text=text,
+    )
+
+
+def _typed(value: str) -> Any:
+    low = value.lower()
+    if low in {"true", "false"}:
+        return low == "true"
+    for conv in (int, float):
+        try:
+            return conv(value)
+        except ValueError:
+            pass
+    return value
+
+
+def parse_can_spec(text: str) -> CanSpec:
+    """Parse a ``--can NAME=INTERFACE:CHANNEL[@BITRATE[:KEY=VALUE,...]]`` value."""
+    import can
+
+    option = "--can"
+    name, rest = _split_name(text, option)
+    iface, sep, chan_rest = rest.partition(":")
+    iface = iface.strip()
+    if not sep or not chan_rest:
+        raise HilnavError(
+            f"{option} {text!r}: expected NAME=INTERFACE:CHANNEL[@BITRATE], e.g. can0=socketcan:can0@500000"
+        )
+    if iface in REFUSED_CAN_INTERFACES:
+        raise HilnavError(
+            f"{option} {text!r}: interface {iface!r} is refused: {REFUSED_CAN_INTERFACES[iface]}"
+        )
+    valid = sorted(set(can.VALID_INTERFACES) - set(REFUSED_CAN_INTERFACES))
+    if iface not in valid:
+        raise HilnavError(f"{option} {text!r}: unknown CAN interface {iface!r}; allowed: {', '.join(valid)}")
+    channel, rate, opts = _split_rate(chan_rest, text, option, "bit rate")
+    if not channel.strip():
+        raise HilnavError(f"{option} {text!r}: empty channel")
+    bitrate = _parse_rate(rate, text, option, "bit rate", None) if rate else None
+    profile = opts.pop("profile", None)
+    kwargs = {k: _typed(v) for k, v in opts.items()}
+    for bad in ("interface", "channel", "bitrate"):
+        if bad in kwargs:
+            raise HilnavError(
+                f"{option} {text!r}: option {bad!r} belongs in the INTERFACE:CHANNEL@BITRATE part"
+            )
+    return CanSpec(
+        name=name,
+        interface=iface,
+        channel=channel,
+        bitrate=bitrate,
+        profile=profile,
+        bus_kwargs=kwargs,
+        text=text,
+    )
+
+
+# --------------------------------------------------------------------------- sink
+
+
+class Sink(Protocol):
+    """Where sources deliver data (the logger). Methods are called from reader threads."""
+
+    def on_bytes(self, source: str, data: bytes, t_ns: int) -> None: ...
+
+    def on_can(self, source: str, batch: dict[str, np.ndarray]) -> None: ...
+
+    def on_event(self, source: str, t_ns: int, kind: str, text: str) -> None: ...
+
+
+class SourceLost(Exception):
+    """The device went away (read error, EIO, bus error); the source re-opens it."""
+
+
+@dataclass
+class SourceStats:
+    """Counters a reader thread updates (plain ints: single writer, readers tolerate staleness)."""
+
+    bytes: int = 0
+    reads: int = 0
+    frames: int = 0
+    error_frames: int = 0
+    losses: int = 0
+    reopens: int = 0
+    state: str = "closed"
+    last_error: str = ""
+
+
+# --------------------------------------------------------------------------- sources
+
+
+class Source:
+    """Base: open/close a device and run the reader loop with loss handling and back-off."""
+
+    kind: str
+    name: str
+
+    def __init__(
+        self, spec: SerialSpec | CanSpec, clock: HostClock, *, backoff_s: tuple[float, float] = (0.05, 2.0)
+    ):
+        self.spec = spec
+        self.name = spec.name
+        self.kind = spec.kind
+        self.clock = clock
+        self.stats = SourceStats()
+        self.backoff_s = backoff_s
+        #: copies of what was read, for the status decoder (drained by the monitor thread)
+        self.monitor: collections.deque[Any] = collections.deque(maxlen=100_000)
+        self.thread: threading.Thread | None = None
+
+    # subclasses implement these
+    def open(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def pump(self, stop: threading.Event, sink: Sink) -> None:
+        """Read until ``stop`` is set (return) or the device is lost (raise SourceLost)."""
+        raise NotImplementedError
+
+    def settings(self) -> dict[str, Any]:
+        return self.spec.settings()
+
+    def open_checked(self) -> None:
+        """First open, before anything is recorded: any failure is a one-line HilnavError."""
+        try:
+            self.open()
+        except HilnavError:
+            raise
+        except Exception as exc:
+            raise HilnavError(f"cannot open {self._option()} {self.spec.text!r}: {_one_line(exc)}") from None
+        self.stats.state = "ok"
+
+    def _option(self) -> str:
+        return (
+            "--can"
+            if isinstance(self.spec, CanSpec)
+            else ("--serial" if self.kind == "imu-serial" else "--gnss")
+        )
+
+    def run(self, stop: threading.Event, sink: Sink) -> None:
+        """Reader thread body: pump; on loss report, close, re-open with back-off; close on stop."""
+        delay = self.backoff_s[0]
+        is_open = self.stats.state == "ok"
+        while not stop.is_set():
+            if not is_open:
+                try:
+                    self.open()
+                except Exception as exc:  # still gone: wait and retry
+                    self.stats.last_error = _one_line(exc)
+                    stop.wait(delay)
+                    delay = min(2 * delay, self.backoff_s[1])
+                    continue
+                is_open = True
+                self.stats.reopens += 1
+                self.stats.state = "ok"
+                delay = self.backoff_s[0]
+                sink.on_event(
+                    self.name,
+                    self.clock.now_ns(),
+                    "source-reopened",
+                    f"{self.name}: re-opened {self._where()}",
+                )
+            try:
+                self.pump(stop, sink)
+            except SourceLost as exc:
+                self.stats.losses += 1
+                self.stats.state = "lost"
+                self.stats.last_error = str(exc)
+                sink.on_event(self.name, self.clock.now_ns(), "source-lost", f"{self.name}: {exc}")
+                self._close_quietly()
+                is_open = False
+                stop.wait(delay)
+        if is_open:
+            self._close_quietly()
+        self.stats.state = "closed"
+
+    def _where(self) -> str:
+        s = self.spec
+        return f"{s.interface}:{s.channel}" if isinstance(s, CanSpec) else s.port
+
+    def _close_quietly(self) -> None:
+        try:
+            self.close()
+        except Exception:  # a vanished device may fail to close; nothing to save
+            pass
+
+
+class SerialSource(Source):
+    """A serial port (device path or pyserial URL); every OS read is stored as it arrived."""
+
+    read_timeout_s = 0.1
+
+    def __init__(self, spec: SerialSpec, clock: HostClock, **kw: Any):
+        super().__init__(spec, clock, **kw)
+        self.spec: SerialSpec = spec
+        self._ser: Any = None
+
+    def open(self) -> None:
+        import serial
+
+        bytesize, parity, stopbits = SERIAL_FORMATS[self.spec.line_format]
+        self._ser = serial.serial_for_url(
+            self.spec.port,
+            baudrate=self.spec.baud,
+            bytesize=bytesize,
+            parity=parity,
+            stopbits=stopbits,
+            rtscts=self.spec.rtscts,
+            timeout=self.read_timeout_s,
+        )
+
+    def close(self) -> None:
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            ser.close()
+
+    def pump(self, stop: threading.Event, sink: Sink) -> None:
+        import serial
+
+        ser = self._ser
+        stats = self.stats
+        monitor = self.monitor
+        clock = self.clock
+        while not stop.is_set():
+            try:
+                data = ser.read(1)  # blocks up to read_timeout_s for the first byte
+                if data:
+                    waiting = ser.in_waiting
+                    if waiting:
+                        data += ser.read(waiting)
+            except (serial.SerialException, OSError) as exc:
+                raise SourceLost(f"read failed on {self.spec.port}: {_one_line(exc)}") from None
+            if not data:
+                continue
+            t_ns = clock.now_ns()
+            stats.bytes += len(data)
+            stats.reads += 1
+            sink.on_bytes(self.name, data, t_ns)
+            monitor.append(data)
+
+
+class CanSource(Source):
+    """A python-can bus; frames batched (≤ CAN_BATCH_NS, ≤ CAN_BATCH_MAX) with per-frame host times.
+
+    Batches carry ``t_ns`` (host receive time, UTC ns), ``hw_t_ns`` (python-can's message time
+    stamp, ns on the interface's own base — the kernel's for socketcan; 0 if none), ``arb_id``,
+    ``dlc``, ``data`` (N, 8) uint8 and ``flags``.
+    """
+
+    recv_timeout_s = 0.02
+
+    def __init__(self, spec: CanSpec, clock: HostClock, **kw: Any):
+        super().__init__(spec, clock, **kw)
+        self.spec: CanSpec = spec
+        self._bus: Any = None
+
+    def open(self) -> None:
+        import can
+
+        kwargs = dict(self.spec.bus_kwargs)
+        if self.spec.bitrate is not None:
+            kwargs["bitrate"] = self.spec.bitrate
+        self._bus = can.Bus(interface=self.spec.interface, channel=self.spec.channel, **kwargs)
+
+    def close(self) -> None:
+        bus, self._bus = self._bus, None
+        if bus is not None:
+            bus.shutdown()
+
+    def pump(self, stop: threading.Event, sink: Sink) -> None:
+        import can
+
+        bus = self._bus
+        stats = self.stats
+        clock = self.clock
+        t_l: list[int] = []
+        hw_l: list[float] = []
+        id_l: list[int] = []
+        dlc_l: list[int] = []
+        fl_l: list[int] = []
+        data = bytearray()
+        t_first = 0
+
+        def emit() -> None:
+            nonlocal data
+            n = len(t_l)
+            if not n:
+                return
+            hw = np.asarray(hw_l, dtype=np.float64)
+            batch = {
+                "t_ns": np.asarray(t_l, dtype=np.int64),
+                "hw_t_ns": np.round(hw * 1e9).astype(np.int64),
+                "arb_id": np.asarray(id_l, dtype=np.uint32),
+                "dlc": np.asarray(dlc_l, dtype=np.uint8),
+                "data": np.frombuffer(bytes(data), dtype=np.uint8).reshape(n, 8).copy(),
+                "flags": np.asarray(fl_l, dtype=np.uint8),
+            }
+            for lst in (t_l, hw_l, id_l, dlc_l, fl_l):
+                lst.clear()
+            data = bytearray()
+            sink.on_can(self.name, batch)
+            self.monitor.append(batch)
+
+        pad = bytes(8)
+        try:
+            while not stop.is_set():
+                try:
+                    msg = bus.recv(timeout=self.recv_timeout_s)
+                except (can.CanError, OSError, ValueError) as exc:
+                    raise SourceLost(f"CAN receive failed on {self._where()}: {_one_line(exc)}") from None
+                except Exception as exc:  # e.g. serial.SerialException from slcan
+                    raise SourceLost(f"CAN receive failed on {self._where()}: {_one_line(exc)}") from None
+                now = clock.now_ns()
+                if msg is not None:
+                    if not t_l:
+                        t_first = now
+                    flags = (
+                        (FLAG_EXTENDED if msg.is_extended_id else 0)
+                        | (FLAG_REMOTE if msg.is_remote_frame else 0)
+                        | (FLAG_ERROR if msg.is_error_frame else 0)
+                        | (FLAG_RX if msg.is_rx else 0)
+                    )
+                    payload = bytes(msg.data[:8])
+                    t_l.append(now)
+                    hw_l.append(msg.timestamp or 0.0)
+                    id_l.append(msg.arbitration_id)
+                    dlc_l.append(min(msg.dlc, 15))
+                    fl_l.append(flags)
+                    data += payload + pad[len(payload) :]
+                    stats.frames += 1
+                    if msg.is_error_frame:
+                        stats.error_frames += 1
+                if t_l and (now - t_first >= CAN_BATCH_NS or len(t_l) >= CAN_BATCH_MAX):
+                    emit()
+        finally:
+            emit()  # frames received before a stop or a loss are never dropped
+
+
+def make_source(spec: SerialSpec | CanSpec, clock: HostClock, **kw: Any) -> Source:
+    """The source object for a parsed spec."""
+    if isinstance(spec, CanSpec):
+        return CanSource(spec, clock, **kw)
+    return SerialSource(spec, clock, **kw)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 200 else text[:197] + "..."

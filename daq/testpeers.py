@@ -1,0 +1,355 @@
+"""Real peers for logger tests and benchmarks, no hardware needed.
+
+- :class:`PtyLink`: a raw pseudo-terminal pair with a stable symlink path; ``reopen()`` closes it
+  (the reader sees EIO, as with an unplugged USB adapter) and makes a fresh pty behind the same
+  symlink.
+- ``python -m daq.testpeers serial-writer``: a separate process that feeds frames (bytes +
+  offsets from an ``.npz``) through a pty at a byte rate on an absolute schedule, optionally
+  dropping the pty mid-run, and saves every frame's send time (CLOCK_MONOTONIC ns).
+- ``python -m daq.testpeers slcan-peer``: a separate process that plays a USB-CAN adapter speaking
+  the slcan (LAWICEL) ASCII protocol on the pty master: answers ``C``/``S8``/``O``/``V``…, and
+  once opened sends frames as ``t``/``T`` lines at a frame rate, saving their send times.
+- :func:`hg1700_traffic`, :func:`can_traffic`: deterministic test traffic (seeded).
+
+Peers print ``ready <path>`` on stdout when the port exists and start sending when ``--go-file``
+appears (serial) or when the logger opens the channel (slcan ``O``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import select
+import subprocess
+import sys
+import termios
+import time
+import tty
+from pathlib import Path
+
+import numpy as np
+
+NS = 1_000_000_000
+
+
+# --------------------------------------------------------------------------- pty
+
+
+class PtyLink:
+    """A raw pty pair whose slave is reachable at ``link`` (a symlink, replaced atomically)."""
+
+    def __init__(self, link: str | Path):
+        self.link = Path(link)
+        self.master = -1
+        self.slave = -1
+        self.open()
+
+    def open(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave, termios.TCSANOW)
+        attrs = termios.tcgetattr(self.slave)
+        attrs[3] &= ~termios.ECHO
+        termios.tcsetattr(self.slave, termios.TCSANOW, attrs)
+        tmp = self.link.with_name(self.link.name + f".tmp{os.getpid()}")
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        os.symlink(os.ttyname(self.slave), tmp)
+        os.replace(tmp, self.link)
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            if fd >= 0:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self.master = self.slave = -1
+
+    def reopen(self, gap_s: float = 0.0) -> None:
+        """Drop the pty (readers get EIO), wait ``gap_s``, then a new pty behind the same link."""
+        self.close()
+        with contextlib.suppress(FileNotFoundError):
+            self.link.unlink()
+        time.sleep(gap_s)
+        self.open()
+
+    def write_all(self, data: bytes | memoryview) -> None:
+        view = memoryview(data)
+        while view:
+            n = os.write(self.master, view)
+            view = view[n:]
+
+    def unlink(self) -> None:
+        with contextlib.suppress(FileNotFoundError):
+            self.link.unlink()
+
+
+# --------------------------------------------------------------------------- traffic
+
+
+def _standin_hg1700(n: int, rng: np.random.Generator) -> tuple[bytes, np.ndarray]:
+    """Private stand-in encoder of the HG1700-style stream, used only while ``daq.hg1700`` lacks one.
+
+    Frames k with k % 6 == 5 are 0x02 (44 B), others 0x01 (20 B); status word 1 carries the
+    2-bit counter k % 4; checksum = 16-bit sum of the LE words before it.
+    """
+    kinds = np.where(np.arange(n) % 6 == 5, 2, 1)
+    sizes = np.where(kinds == 2, 44, 20)
+    offsets = np.zeros(n, dtype=np.int64)
+    offsets[1:] = np.cumsum(sizes)[:-1]
+    buf = np.zeros(int(sizes.sum()), dtype=np.uint8)
+    for kind, size in ((1, 20), (2, 44)):
+        idx = np.flatnonzero(kinds == kind)
+        words = rng.integers(0, 65536, size=(idx.size, size // 2), dtype=np.uint32)
+        words[:, 0] = 0x0E | (kind << 8)
+        words[:, 7] = (words[:, 7] & ~np.uint32(3)) | (idx % 4).astype(np.uint32)
+        words[:, 8] &= 0x7FFF
+        words[:, -1] = words[:, :-1].sum(axis=1) & 0xFFFF
+        frames = words.astype("<u2").view(np.uint8).reshape(idx.size, size)
+        pos = offsets[idx][:, None] + np.arange(size)
+        buf[pos] = frames
+    return buf.tobytes(), offsets
+
+
+def hg1700_traffic(n_frames: int, seed: int = 1) -> tuple[bytes, np.ndarray]:
+    """``n_frames`` HG1700-style frames (5×0x01 + 1×0x02 pattern): wire bytes and int64 frame offsets."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+    try:
+        from daq import hg1700
+
+        enc = getattr(hg1700, "encode_random", None)
+        if enc is not None:
+            return enc(n_frames, rng)
+    except ImportError:
+        pass
+    return _standin_hg1700(n_frames, rng)
+
+
+def can_traffic(
+    n_frames: int,
+    seed: int = 2,
+    *,
+    ids: tuple[int, ...] = (0x120, 0x121, 0x122, 0x123),
+    extended_every: int = 0,
+) -> dict[str, np.ndarray]:
+    """Deterministic CAN frames: arb_id cycling over ``ids``, dlc 8, random data; flags bit0 = extended."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+    arb = np.asarray(ids, dtype=np.uint32)[np.arange(n_frames) % len(ids)]
+    flags = np.zeros(n_frames, dtype=np.uint8)
+    if extended_every:
+        ext = np.arange(n_frames) % extended_every == extended_every - 1
+        arb = arb.copy()
+        arb[ext] = 0x18FF0000 | (np.arange(n_frames)[ext] & 0xFFFF)
+        flags[ext] = 1
+    return {
+        "arb_id": arb,
+        "dlc": np.full(n_frames, 8, dtype=np.uint8),
+        "data": rng.integers(0, 256, size=(n_frames, 8), dtype=np.uint8),
+        "flags": flags,
+    }
+
+
+def slcan_lines(arb_id: np.ndarray, dlc: np.ndarray, data: np.ndarray, flags: np.ndarray) -> list[bytes]:
+    """slcan (LAWICEL) receive lines for the frames: ``tIIILDD..\\r`` / ``TIIIIIIIILDD..\\r``."""
+    out = []
+    for i in range(len(arb_id)):
+        n = int(dlc[i])
+        payload = bytes(data[i, :n]).hex().upper()
+        if flags[i] & 1:
+            out.append(f"T{int(arb_id[i]):08X}{n}{payload}\r".encode())
+        else:
+            out.append(f"t{int(arb_id[i]):03X}{n}{payload}\r".encode())
+    return out
+
+
+# --------------------------------------------------------------------------- serial writer
+
+
+def _wait_go(go_file: str | None, timeout_s: float = 60.0) -> None:
+    if not go_file:
+        return
+    t_end = time.monotonic() + timeout_s
+    while not os.path.exists(go_file):
+        if time.monotonic() > t_end:
+            raise SystemExit(f"testpeers: no go file {go_file} after {timeout_s} s")
+        time.sleep(0.005)
+
+
+def serial_writer(args: argparse.Namespace) -> int:
+    """Feed frames through a pty at ``rate_bps`` bytes/s; save per-frame send times."""
+    z = np.load(args.frames)
+    data = z["data"].tobytes()
+    offsets = z["offsets"].astype(np.int64)
+    n = offsets.size
+    ends = np.append(offsets[1:], len(data))
+    link = PtyLink(args.link)
+    print(f"ready {args.link}", flush=True)
+    _wait_go(args.go_file)
+    # frame k is due when its last byte would have left a UART at rate_bps (integer ns)
+    due = np.asarray(ends, dtype=np.int64) * NS // int(args.rate_bps)
+    sent = np.full(n, -1, dtype=np.int64)
+    drop_at = int(args.drop_after_s * NS) if args.drop_after_s else None
+    t0 = time.monotonic_ns()
+    k = 0
+    paused_ns = 0
+    dropped = False
+    try:
+        while k < n:
+            now = time.monotonic_ns() - t0 - paused_ns
+            if drop_at is not None and not dropped and now >= drop_at:
+                dropped = True
+                t_drop = time.monotonic_ns()
+                link.reopen(args.drop_gap_s)
+                time.sleep(args.resume_after_s)
+                paused_ns += time.monotonic_ns() - t_drop
+                print(f"reopened {k}", flush=True)
+                continue
+            j = int(np.searchsorted(due, now, side="right"))
+            if j > k:
+                link.write_all(memoryview(data)[offsets[k] : ends[j - 1]])
+                sent[k:j] = time.monotonic_ns()
+                k = j
+            else:
+                time.sleep(max(0.0, min(0.002, (int(due[k]) - now) / NS)))
+        time.sleep(args.linger_s)
+    finally:
+        np.savez(args.sent, sent_mono_ns=sent, n_sent=np.int64((sent >= 0).sum()))
+        link.close()
+        link.unlink()
+    print(f"done {int((sent >= 0).sum())}", flush=True)
+    return 0
+
+
+# --------------------------------------------------------------------------- slcan peer
+
+
+def slcan_peer(args: argparse.Namespace) -> int:
+    """Act as an slcan USB-CAN adapter on a pty: answer commands, send frames once opened."""
+    z = np.load(args.frames)
+    lines = slcan_lines(z["arb_id"], z["dlc"], z["data"], z["flags"])
+    n = len(lines)
+    link = PtyLink(args.link)
+    print(f"ready {args.link}", flush=True)
+    sent = np.full(n, -1, dtype=np.int64)
+    commands: list[str] = []
+    rx = bytearray()
+    opened = False
+    t_open = 0
+    k = 0
+    t_end_idle = None
+    period_ns = NS / float(args.rate_fps)
+    group = max(1, int(args.group))
+    try:
+        while True:
+            now = time.monotonic_ns()
+            if opened and k < n:
+                due_k = t_open + int(k * period_ns)
+                timeout = max(0.0, (due_k - now) / NS) if due_k > now else 0.0
+            else:
+                timeout = 0.05
+            r, _, _ = select.select([link.master], [], [], min(timeout, 0.05))
+            if r:
+                try:
+                    chunk = os.read(link.master, 4096)
+                except OSError:
+                    chunk = b""
+                rx += chunk
+                while b"\r" in rx:
+                    line, _, rest = bytes(rx).partition(b"\r")
+                    rx = bytearray(rest)
+                    cmd = line.decode(errors="replace")
+                    commands.append(cmd)
+                    reply = b"\r"
+                    if cmd.startswith("O") or cmd.startswith("L"):
+                        if not opened:
+                            opened = True
+                            t_open = time.monotonic_ns() + int(args.start_delay_s * NS) - int(k * period_ns)
+                    elif cmd.startswith("C"):
+                        opened = False
+                    elif cmd.startswith("V"):
+                        reply = b"V1013\r"
+                    elif cmd.startswith("N"):
+                        reply = b"NA123\r"
+                    elif cmd.startswith("F"):
+                        reply = b"F00\r"
+                    link.write_all(reply)
+            now = time.monotonic_ns()
+            if opened and k < n:
+                j = min(n, max(k, int((now - t_open) // period_ns) + 1))
+                j = min(j, k + group * 64)
+                if j > k:
+                    link.write_all(b"".join(lines[k:j]))
+                    sent[k:j] = time.monotonic_ns()
+                    k = j
+            if k >= n:
+                if t_end_idle is None:
+                    t_end_idle = time.monotonic() + args.linger_s
+                elif time.monotonic() > t_end_idle:
+                    break
+    finally:
+        np.savez(args.sent, sent_mono_ns=sent, n_sent=np.int64((sent >= 0).sum()))
+        Path(args.sent).with_suffix(".cmds.txt").write_text("\n".join(commands))
+        link.close()
+        link.unlink()
+    print(f"done {k}", flush=True)
+    return 0
+
+
+# --------------------------------------------------------------------------- process helpers
+
+
+def start_peer(
+    argv: list[str], *, cwd: str | Path | None = None, timeout_s: float = 20.0
+) -> subprocess.Popen:
+    """Start ``python -m daq.testpeers ARGV`` and wait for its ``ready`` line."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "daq.testpeers", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=cwd,
+    )
+    assert proc.stdout is not None
+    r, _, _ = select.select([proc.stdout], [], [], timeout_s)
+    line = proc.stdout.readline() if r else ""
+    if not line.startswith("ready"):
+        proc.kill()
+        err = proc.stderr.read() if proc.stderr else ""
+        raise RuntimeError(f"test peer {argv[0]} did not start: {line!r} {err[-500:]}")
+    return proc
+
+
+def save_frames(path: str | Path, data: bytes, offsets: np.ndarray) -> None:
+    np.savez(path, data=np.frombuffer(data, dtype=np.uint8), offsets=np.asarray(offsets, dtype=np.int64))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m daq.testpeers")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    w = sub.add_parser("serial-writer")
+    w.add_argument("--link", required=True)
+    w.add_argument("--frames", required=True, help=".npz with data (uint8) and offsets (int64)")
+    w.add_argument("--rate-bps", type=float, default=100_000.0, help="byte rate, B/s")
+    w.add_argument("--sent", required=True, help=".npz to write send times to")
+    w.add_argument("--go-file")
+    w.add_argument(
+        "--drop-after-s", type=float, default=0.0, help="drop the pty after this many s (0: never)"
+    )
+    w.add_argument("--drop-gap-s", type=float, default=0.3, help="how long no pty exists")
+    w.add_argument("--resume-after-s", type=float, default=1.0, help="wait after re-creating before sending")
+    w.add_argument("--linger-s", type=float, default=0.5)
+    w.set_defaults(func=serial_writer)
+    s = sub.add_parser("slcan-peer")
+    s.add_argument("--link", required=True)
+    s.add_argument("--frames", required=True, help=".npz with arb_id, dlc, data (N,8), flags")
+    s.add_argument("--rate-fps", type=float, default=1000.0)
+    s.add_argument("--group", type=int, default=1)
+    s.add_argument("--sent", required=True)
+    s.add_argument("--start-delay-s", type=float, default=0.05)
+    s.add_argument("--linger-s", type=float, default=1.0)
+    s.set_defaults(func=slcan_peer)
+    args = p.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
