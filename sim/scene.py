@@ -14,7 +14,6 @@ Units are SI unless the key name says otherwise (``…_deg``, ``…_kias``, ``�
 from __future__ import annotations
 
 import tomllib
-import zlib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -158,7 +157,8 @@ class RouteSegment(_Strict):
     length_m: float | None = Field(default=None, gt=0)
     speed_mps: float | None = Field(default=None, ge=0, le=60)
     angle_deg: float | None = Field(default=None, ge=-720, le=720)
-    yaw_rate_dps: float | None = Field(default=None, gt=0, le=60)
+    yaw_rate_dps: float | None = Field(default=None, gt=0, le=57)
+    ramp_s: float | None = Field(default=None, gt=0, le=30)  #: yaw-rate ramp in/out of a turn
     accel_mps2: float | None = Field(default=None, gt=0, le=8)
     grade_pct: float | None = Field(default=None, ge=-15, le=15)
 
@@ -368,10 +368,12 @@ class Scene(_Strict):
 def stream_seed(master: int, name: str) -> np.random.SeedSequence:
     """The named, independent seed stream ``name`` of the scene's master seed.
 
-    Keyed by a CRC-32 of the name (stable across runs and Python versions), so adding or
-    removing a component never changes another component's realisation.
+    Keyed by the name as in :mod:`sim.errors.streams` (SHA-256 spawn key, stable across runs
+    and Python versions), so adding or removing a component never changes another's realisation.
     """
-    return np.random.SeedSequence(entropy=master, spawn_key=(zlib.crc32(name.encode()),))
+    from sim.errors.streams import stream_key
+
+    return np.random.SeedSequence(entropy=master, spawn_key=stream_key(name))
 
 
 def stream_int(master: int, name: str) -> int:
