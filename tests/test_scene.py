@@ -1,0 +1,148 @@
+"""Scene files: built-ins validate, bad files give one-line errors naming file, key and allowed values."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hilnav.cli import main
+from nav.exceptions import HilnavError
+from sim.scene import SCENE_DIR, builtin_scenes, load_scene, stream_int, stream_seed
+
+STATIC = (SCENE_DIR / "static.toml").read_text()
+
+
+def test_builtin_scenes_all_validate() -> None:
+    names = builtin_scenes()
+    assert set(names) == {"cessna-pattern", "cessna-cross-country", "car-loop", "static"}
+    for name in names:
+        sc = load_scene(name).scene
+        assert sc.scene.name == name
+        assert names[name]  # every built-in has a description
+    assert load_scene("cessna-cross-country").scene.scene.duration_s >= 3600
+    assert 900 <= load_scene("cessna-pattern").scene.scene.duration_s <= 1800
+    assert 3000 <= load_scene("car-loop").scene.scene.duration_s <= 4500
+
+
+def test_car_loop_has_long_straights_turns_of_both_signs_and_static_start() -> None:
+    route = load_scene("car-loop").scene.route
+    assert route is not None
+    assert route[0].segment == "static" and route[0].duration_s >= 300
+    angles = [s.angle_deg for s in route if s.segment == "turn"]
+    assert any(a > 0 for a in angles) and any(a < 0 for a in angles)
+    assert sum(angles) % 360 == 0  # the loop's heading closes
+    assert max(s.duration_s or 0 for s in route if s.segment == "straight") >= 300
+
+
+def test_cessna_pattern_schedule_flies_a_whole_pattern() -> None:
+    phases = [p.phase for p in load_scene("cessna-pattern").scene.pilot or []]
+    assert phases[0] == "takeoff" and phases[-1] == "land"
+    for need in ("climb", "turn", "cruise", "descend"):
+        assert need in phases
+
+
+def _write(tmp_path: Path, text: str, name: str = "bad.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+BAD = [
+    # (replacement of the static scene text, substrings the message must contain)
+    (("[vehicle]", "[vehicel]"), ["unknown key 'vehicel'", "allowed keys:", "vehicle"]),
+    (("rate_hz = 600", "rate_hzz = 600"), ["integration.rate_hzz", "allowed keys: rate_hz"]),
+    (("rate_hz = 600", "rate_hz = 600\nintegrator = 'rk5'"), ["integration.integrator", "'rk4'", "'euler'"]),
+    (('kind = "static"', 'kind = "boat"'), ["vehicle.kind", "'boat'", "'cessna', 'car', 'static'"]),
+    (('["GGA", "RMC"]', '["GGA", "XYZ"]'), ["outputs.nmea.sentences[1]", "'VTG'", "XYZ"]),
+    (("lat_deg = 55.0", "lat_deg = 95.0"), ["initial.lat_deg", "89.9", "95.0"]),
+    (("duration_s = 1800\n", ""), ["missing key 'scene.duration_s'"]),
+    (("rate_hz = 600", "rate_hz = 650"), ["integration.rate_hz", "multiple of 100"]),
+    (("rate_hz = 1\n", "rate_hz = 3\n"), ["sensors.gnss.rate_hz", "integer-ns period"]),
+    (('profile = "hg1700-ag58"', 'profile = "hg9999"'), ["outputs.imu_serial.profile", "'hg1700-ag62'"]),
+]
+
+
+@pytest.mark.parametrize(("edit", "needles"), BAD, ids=[b[1][0][:30] for b in BAD])
+def test_bad_scene_file_one_line_error_through_cli(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], edit: tuple[str, str], needles: list[str]
+) -> None:
+    old, new = edit
+    assert old in STATIC
+    path = _write(tmp_path, STATIC.replace(old, new, 1))
+    assert main(["sim", "check", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("hilnav: error: scene file ")
+    assert str(path) in err
+    for n in needles:
+        assert n in err, (n, err)
+
+
+def test_wind_errors_name_the_wind_keys(tmp_path: Path) -> None:
+    cases = {
+        '[environment.wind]\nmodel = "gauss-markov"\ntau_s = -1\n': "environment.wind.tau_s",
+        '[environment.wind]\nmodel = "dryden"\nsigma = 1\n': "unknown key 'environment.wind.sigma'",
+        '[environment.wind]\nmodel = "gusty"\n': "'none', 'gauss-markov', 'dryden'",
+    }
+    for extra, needle in cases.items():
+        with pytest.raises(HilnavError) as ei:
+            load_scene(_write(tmp_path, STATIC + "\n[environment]\n" + extra))
+        assert needle in str(ei.value)
+
+
+def test_cross_section_rules(tmp_path: Path) -> None:
+    with pytest.raises(HilnavError, match=r"\[\[pilot\]\] is only for vehicle 'cessna'"):
+        load_scene(_write(tmp_path, STATIC + '\n[[pilot]]\nphase = "land"\nkias = 65\n'))
+    with pytest.raises(HilnavError, match=r"pilot\[0\].*needs rotate_kias"):
+        text = STATIC.replace('kind = "static"', 'kind = "cessna"')
+        load_scene(_write(tmp_path, text + '\n[[pilot]]\nphase = "takeoff"\nkias = 74\n'))
+    with pytest.raises(HilnavError, match=r"outputs.nmea/ubx need a \[sensors.gnss\]"):
+        load_scene(_write(tmp_path, STATIC.replace("[sensors.gnss]\nrate_hz = 1\n", "[sensors.x]\n")
+                          .replace('[sensors.x]\nerror_model = "hg1700-ag58"\n', "")))
+    with pytest.raises(HilnavError, match="invalid TOML"):
+        load_scene(_write(tmp_path, STATIC + "\n[[["))
+    with pytest.raises(HilnavError, match="not found"):
+        load_scene(tmp_path / "nope.toml")
+    with pytest.raises(HilnavError, match="built-in scenes: car-loop, cessna-cross-country"):
+        load_scene("cessna-patern")
+
+
+def test_overrides_are_validated() -> None:
+    sc = load_scene("static").scene
+    assert sc.with_overrides(seed=7, duration_s=2.5).scene.seed == 7
+    with pytest.raises(HilnavError, match=r"command line.*scene\.duration_s"):
+        sc.with_overrides(duration_s=-1)
+
+
+def test_named_streams_are_independent_and_stable() -> None:
+    a = stream_seed(5, "wind").generate_state(4)
+    assert np.array_equal(a, stream_seed(5, "wind").generate_state(4))
+    assert not np.array_equal(a, stream_seed(5, "gnss").generate_state(4))
+    assert not np.array_equal(a, stream_seed(6, "wind").generate_state(4))
+    assert stream_int(5, "wind") == stream_int(5, "wind") != stream_int(5, "imu")
+
+
+def test_cli_scenes_lists_builtins(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "scenes"]) == 0
+    out = capsys.readouterr().out
+    for name in builtin_scenes():
+        assert name in out
+
+
+def test_cli_check_builtin_ok(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["sim", "check", "cessna-pattern"]) == 0
+    out = capsys.readouterr().out
+    assert "ok" in out and "cessna" in out and "gauss-markov" in out
+
+
+def test_console_script_bad_scene_exit_2_no_traceback(tmp_path: Path) -> None:
+    path = _write(tmp_path, STATIC.replace("seed = 1", "seeed = 1"))
+    r = subprocess.run([sys.executable, "-m", "hilnav", "sim", "check", str(path)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines() == [r.stderr.strip()]
+    assert "unknown key 'scene.seeed'" in r.stderr
