@@ -1,0 +1,123 @@
+"""Recording format version 1: constants, topic names and the block codec.
+
+A *block* is the payload of one MCAP message on a raw or truth channel: a handful of
+named little-endian numpy arrays (docs/recording-format.md, "Block layout"):
+
+    magic  b"HNB1"                      4 bytes
+    n_arrays                            uint32
+    n_arrays descriptors:
+        name_len uint8, name (ASCII), dtype_len uint8, dtype (numpy str, e.g. "<i8"),
+        ndim uint8, shape ndim × uint64
+    zero padding to a multiple of 8 bytes
+    each array's C-order bytes, each padded with zeros to a multiple of 8 bytes
+
+Times inside blocks are int64 nanoseconds on the recording's clock.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+from nav.exceptions import HilnavError
+
+#: the version of the recording format this code writes and the newest it reads
+FORMAT_VERSION = 1
+
+#: MCAP header profile of hilnav recordings
+PROFILE = "hilnav"
+
+#: MCAP message encoding of block channels
+BLOCK_ENCODING = "hilnav.block"
+
+SOURCE_KINDS = ("imu-serial", "can", "gnss-nmea", "gnss-ubx", "gnss-mixed")
+BYTES_KINDS = ("imu-serial", "gnss-nmea", "gnss-ubx", "gnss-mixed")
+
+#: metadata record names reserved by the format
+META_HILNAV = "hilnav"
+META_RECORDING = "recording"
+META_SOURCE_PREFIX = "hilnav.source."
+META_RECOVERY = "hilnav.recovery"
+
+RAW_PREFIX = "/raw/"
+TRUTH_PREFIX = "/truth/"
+DECODED_PREFIX = "/decoded/"
+EVENTS_TOPIC = "/events"
+
+#: CAN flag bits (the ``flags`` array of CAN blocks)
+CAN_EXTENDED = 1
+CAN_REMOTE = 2
+CAN_ERROR = 4
+CAN_RX = 8
+
+_MAGIC = b"HNB1"
+_ALLOWED_DTYPES = frozenset(["|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f4", "<f8", "|b1"])
+
+
+def _pad8(n: int) -> int:
+    return (-n) % 8
+
+
+def encode_block(arrays: dict[str, np.ndarray]) -> bytes:
+    """Serialise named arrays (allowed dtypes: (u)int8–64, float32/64, bool) into one block."""
+    head = [_MAGIC, struct.pack("<I", len(arrays))]
+    bodies: list[bytes] = []
+    for name, a in arrays.items():
+        a = np.ascontiguousarray(a)
+        dt = a.dtype.newbyteorder("<") if a.dtype.byteorder == ">" else a.dtype
+        code = dt.str
+        if code not in _ALLOWED_DTYPES:
+            raise HilnavError(
+                f"block array {name!r}: dtype {a.dtype} not allowed "
+                f"(allowed: {', '.join(sorted(_ALLOWED_DTYPES))})"
+            )
+        nb = name.encode("ascii")
+        head.append(
+            struct.pack("<B", len(nb))
+            + nb
+            + struct.pack("<B", len(code))
+            + code.encode()
+            + struct.pack(f"<B{a.ndim}Q", a.ndim, *a.shape)
+        )
+        raw = a.astype(dt, copy=False).tobytes()
+        bodies.append(raw + b"\0" * _pad8(len(raw)))
+    h = b"".join(head)
+    return b"".join([h, b"\0" * _pad8(len(h)), *bodies])
+
+
+def decode_block(buf: bytes | memoryview, where: str = "block") -> dict[str, np.ndarray]:
+    """Parse a block into read-only arrays that view ``buf`` (no copy); ``where`` names it in errors."""
+    try:
+        if bytes(buf[:4]) != _MAGIC:
+            raise HilnavError(f"{where}: not a hilnav block (bad magic {bytes(buf[:4])!r})")
+        (n,) = struct.unpack_from("<I", buf, 4)
+        pos = 8
+        descs = []
+        for _ in range(n):
+            (ln,) = struct.unpack_from("<B", buf, pos)
+            name = bytes(buf[pos + 1 : pos + 1 + ln]).decode("ascii")
+            pos += 1 + ln
+            (ld,) = struct.unpack_from("<B", buf, pos)
+            code = bytes(buf[pos + 1 : pos + 1 + ld]).decode("ascii")
+            pos += 1 + ld
+            if code not in _ALLOWED_DTYPES:
+                raise HilnavError(f"{where}: array {name!r} has unsupported dtype {code!r}")
+            (nd,) = struct.unpack_from("<B", buf, pos)
+            shape = struct.unpack_from(f"<{nd}Q", buf, pos + 1)
+            pos += 1 + 8 * nd
+            descs.append((name, np.dtype(code), shape))
+        pos += _pad8(pos)
+        out: dict[str, np.ndarray] = {}
+        for name, dt, shape in descs:
+            count = int(np.prod(shape, dtype=np.int64))
+            nbytes = count * dt.itemsize
+            if pos + nbytes > len(buf):
+                raise HilnavError(f"{where}: array {name!r} runs past the end of the block")
+            out[name] = np.frombuffer(buf, dtype=dt, count=count, offset=pos).reshape(shape)
+            pos += nbytes + _pad8(nbytes)
+        return out
+    except (struct.error, UnicodeDecodeError, ValueError) as exc:
+        if isinstance(exc, HilnavError):
+            raise
+        raise HilnavError(f"{where}: corrupt block ({exc})") from None

@@ -1,0 +1,344 @@
+"""RecordingReader: reads a finished hilnav recording (written or recovered) into numpy arrays.
+
+Blocks are decoded to arrays that view the MCAP message bytes; whole-source reads
+concatenate them. A file that is not MCAP, not a hilnav recording, of a newer format
+version, unfinished (writer killed: no footer) or corrupt raises :class:`HilnavError` with a
+one-line message (for unfinished files: run ``hilnav log recover``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import SeekingReader
+from mcap.records import Channel
+from mcap.stream_reader import StreamReader
+
+from daq.recording_format import (
+    DECODED_PREFIX,
+    EVENTS_TOPIC,
+    FORMAT_VERSION,
+    META_HILNAV,
+    META_SOURCE_PREFIX,
+    RAW_PREFIX,
+    TRUTH_PREFIX,
+    decode_block,
+)
+from nav.exceptions import HilnavError
+
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass(frozen=True)
+class SourceInfo:
+    """A wire source: kind (imu-serial, can, gnss-…), settings as written, MCAP topic."""
+
+    kind: str
+    settings: dict
+    topic: str
+
+
+@dataclass(frozen=True)
+class Event:
+    """A recording event: time (ns), source name, kind (e.g. "source-lost"), free text."""
+
+    t_ns: int
+    source: str
+    kind: str
+    text: str
+
+
+@dataclass(frozen=True)
+class Block:
+    """One stored block: ``arrays`` has ``t_ns`` (int64 ns) and the block's columns.
+
+    block: "bytes" (offset int64 into data uint8), "can" (arb_id, dlc, flags, data (N, 8)) or
+    "arrays" (truth columns).
+    """
+
+    source: str
+    block: str
+    arrays: dict[str, np.ndarray]
+
+    @property
+    def t_ns(self) -> np.ndarray:
+        return self.arrays["t_ns"]
+
+    @property
+    def data(self) -> bytes:
+        """Raw bytes of a bytes block (CAN: the (N, 8) payload array flattened)."""
+        return self.arrays["data"].tobytes()
+
+    @property
+    def offsets(self) -> np.ndarray:
+        return self.arrays["offset"]
+
+
+@contextlib.contextmanager
+def _mcap_errors(path: Path) -> Iterator[None]:
+    """Turn anything the mcap library or a decompressor raises on a damaged file into one line."""
+    try:
+        yield
+    except HilnavError:
+        raise
+    except Exception as exc:  # file-decoding boundary: mcap, zstd, lz4, struct all raise their own
+        raise HilnavError(
+            f"{path}: corrupt recording ({type(exc).__name__}: {exc}); try `hilnav log recover {path}`"
+        ) from None
+
+
+def check_mcap_file(path: Path) -> int:
+    """Size of ``path`` after checking it is an MCAP file that was finished; else HilnavError."""
+    if not path.is_file():
+        raise HilnavError(f"{path}: no such file")
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(8)
+        if head != _MAGIC[: len(head)] or len(head) < 8:
+            if len(head) < 8 and head == _MAGIC[: len(head)]:
+                raise HilnavError(f"{path}: truncated to {size} bytes, not even an MCAP header")
+            raise HilnavError(f"{path}: not an MCAP file (bad magic at offset 0)")
+        f.seek(max(size - 8, 0))
+        tail = f.read(8)
+    if size < 8 + 9 + 8 + 29 or tail != _MAGIC:
+        raise HilnavError(
+            f"{path}: recording is not finished (no MCAP footer: the writer was killed or "
+            f"the file was cut); run `hilnav log recover {path}`"
+        )
+    return size
+
+
+def _trim(blk: dict[str, np.ndarray], block: str, start_ns: int | None, end_ns: int | None) -> dict | None:
+    t = blk["t_ns"]
+    i0 = 0 if start_ns is None else int(np.searchsorted(t, start_ns, "left"))
+    i1 = t.size if end_ns is None else int(np.searchsorted(t, end_ns, "left"))
+    if i0 == 0 and i1 == t.size:
+        return blk
+    if i1 <= i0:
+        return None
+    if block == "bytes":
+        off = blk["offset"]
+        b0 = int(off[i0])
+        b1 = int(off[i1]) if i1 < t.size else blk["data"].size
+        return {"t_ns": t[i0:i1], "offset": off[i0:i1] - b0, "data": blk["data"][b0:b1]}
+    return {k: v[i0:i1] for k, v in blk.items()}
+
+
+class RecordingReader:
+    """Read a finished hilnav recording (see docs/recording-format.md)."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self.size = check_mcap_file(self.path)
+        with open(self.path, "rb") as f, _mcap_errors(self.path):
+            r = SeekingReader(f, validate_crcs=True)
+            self.header = r.get_header()
+            summary = r.get_summary()
+            meta: dict[str, dict[str, str]] = {}
+            for m in r.iter_metadata():
+                meta.setdefault(m.name, {}).update(m.metadata)
+            if summary is not None:
+                self._channels: dict[int, Channel] = dict(summary.channels)
+                self.statistics = summary.statistics
+            else:  # summary-less file (e.g. closed after a disk-full error): scan once
+                f.seek(0)
+                self._channels = {
+                    rec.id: rec
+                    for rec in StreamReader(f, validate_crcs=True).records
+                    if isinstance(rec, Channel)
+                }
+                self.statistics = None
+            self.attachment_info: dict[str, tuple[str, int]] = {}
+            if summary is not None:
+                self.attachment_info = {
+                    a.name: (a.media_type, a.data_size) for a in summary.attachment_indexes
+                }
+            else:
+                self.attachment_info = {a.name: (a.media_type, len(a.data)) for a in r.iter_attachments()}
+        self.metadata = meta
+        hil = meta.get(META_HILNAV)
+        if hil is None:
+            raise HilnavError(
+                f"{self.path}: an MCAP file but not a hilnav recording (no '{META_HILNAV}' metadata record)"
+            )
+        try:
+            self.format_version = int(hil.get("format_version", ""))
+        except ValueError:
+            raise HilnavError(
+                f"{self.path}: metadata 'hilnav' key 'format_version' is "
+                f"{hil.get('format_version')!r}, not an integer"
+            ) from None
+        if self.format_version > FORMAT_VERSION or self.format_version < 1:
+            raise HilnavError(
+                f"{self.path}: recording format version {self.format_version} is not supported "
+                f"(this hilnav reads 1..{FORMAT_VERSION}); upgrade hilnav"
+            )
+        self.block_max_span_ns = int(hil.get("block_max_span_ns", "0") or 0)
+        self.sources: dict[str, SourceInfo] = {}
+        for name, rec in meta.items():
+            if name.startswith(META_SOURCE_PREFIX):
+                try:
+                    settings = json.loads(rec.get("settings_json", "{}"))
+                except json.JSONDecodeError:
+                    raise HilnavError(
+                        f"{self.path}: metadata {name!r} key 'settings_json' is not JSON"
+                    ) from None
+                src = name[len(META_SOURCE_PREFIX) :]
+                self.sources[src] = SourceInfo(
+                    rec.get("kind", ""), settings, rec.get("topic", RAW_PREFIX + src)
+                )
+        self.topics: dict[str, Channel] = {c.topic: c for c in self._channels.values()}
+        self.truth_channels = sorted(
+            t[len(TRUTH_PREFIX) :] for t in self.topics if t.startswith(TRUTH_PREFIX)
+        )
+        self.decoded_channels = sorted(
+            t[len(DECODED_PREFIX) :] for t in self.topics if t.startswith(DECODED_PREFIX)
+        )
+
+    # ------------------------------------------------------------------ low level
+    def message_count(self, topic: str) -> int | None:
+        """Number of MCAP messages on a topic (from the summary; None if the file has none)."""
+        ch = self.topics.get(topic)
+        if ch is None or self.statistics is None:
+            return None if ch is not None else 0
+        return int(self.statistics.channel_message_counts.get(ch.id, 0))
+
+    def iter_messages(
+        self, topics: Iterable[str], start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[tuple[str, int, bytes]]:
+        """(topic, log_time ns, data) in log-time order for the given topics."""
+        topics = [t for t in topics if t in self.topics]
+        if not topics:
+            return
+        kw: dict[str, Any] = {}
+        if start_ns is not None:
+            kw["starting_at"] = max(int(start_ns), 0)
+        if end_ns is not None:
+            kw["ending_before"] = max(int(end_ns), 0)
+        with open(self.path, "rb") as f, _mcap_errors(self.path):
+            r = SeekingReader(f, validate_crcs=True)
+            for _schema, channel, msg in r.iter_messages(topics=topics, log_time_order=True, **kw):
+                yield channel.topic, msg.log_time, msg.data
+
+    def _topic(self, name: str, prefix: str, what: str) -> str:
+        topic = prefix + name
+        if topic not in self.topics:
+            known = sorted(t[len(prefix) :] for t in self.topics if t.startswith(prefix))
+            if prefix == RAW_PREFIX and name in self.sources:
+                return topic  # declared but never written: empty
+            raise HilnavError(f"{self.path}: no {what} {name!r} (known: {', '.join(known) or 'none'})")
+        return topic
+
+    def _blocks(self, topic: str) -> list[dict[str, np.ndarray]]:
+        return [
+            decode_block(d, f"{self.path} {topic} block at t={t} ns")
+            for _, t, d in self.iter_messages([topic])
+        ]
+
+    # ------------------------------------------------------------------ whole-channel reads
+    def read_bytes(self, source: str) -> tuple[bytes, np.ndarray, np.ndarray]:
+        """All raw bytes of a serial/GNSS source, with start offset and time (ns) of each stored piece."""
+        topic = self._topic(source, RAW_PREFIX, "source")
+        if source in self.sources and self.sources[source].kind == "can":
+            raise HilnavError(f"{self.path}: source {source!r} is CAN; use read_can")
+        blocks = self._blocks(topic)
+        if not blocks:
+            return b"", np.zeros(0, np.int64), np.zeros(0, np.int64)
+        sizes = np.array([b["data"].size for b in blocks], np.int64)
+        base = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        offs = np.concatenate([b["offset"] + o for b, o in zip(blocks, base, strict=True)])
+        t = np.concatenate([b["t_ns"] for b in blocks])
+        return b"".join(b["data"] for b in blocks), offs, t
+
+    def _concat(
+        self, blocks: list[dict[str, np.ndarray]], empty: dict[str, np.ndarray]
+    ) -> dict[str, np.ndarray]:
+        if not blocks:
+            return empty
+        return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
+
+    def read_can(self, source: str) -> dict[str, np.ndarray]:
+        """CAN frames of a source: t_ns int64, arb_id uint32, dlc uint8, data (N, 8) uint8, flags uint8."""
+        topic = self._topic(source, RAW_PREFIX, "source")
+        if source in self.sources and self.sources[source].kind != "can":
+            raise HilnavError(
+                f"{self.path}: source {source!r} is {self.sources[source].kind}; use read_bytes"
+            )
+        empty = {
+            "t_ns": np.zeros(0, np.int64),
+            "arb_id": np.zeros(0, np.uint32),
+            "dlc": np.zeros(0, np.uint8),
+            "flags": np.zeros(0, np.uint8),
+            "data": np.zeros((0, 8), np.uint8),
+        }
+        return self._concat(self._blocks(topic), empty)
+
+    def read_truth(self, channel: str) -> dict[str, np.ndarray]:
+        """Truth arrays of a channel (leading dim N), including t_ns (int64 ns)."""
+        return self._concat(
+            self._blocks(self._topic(channel, TRUTH_PREFIX, "truth channel")), {"t_ns": np.zeros(0, np.int64)}
+        )
+
+    def read_decoded(self, name: str) -> tuple[np.ndarray, list[dict]]:
+        """Times (ns) and JSON messages of a viewing channel /decoded/<name>."""
+        topic = self._topic(name, DECODED_PREFIX, "decoded channel")
+        ts, msgs = [], []
+        for _, t, d in self.iter_messages([topic]):
+            ts.append(t)
+            msgs.append(json.loads(d))
+        return np.array(ts, np.int64), msgs
+
+    def iter_blocks(
+        self,
+        source: str | Iterable[str] | None = None,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+    ) -> Iterator[Block]:
+        """Blocks of one source, several, or all raw sources (None), in time order, rows in [start, end)."""
+        if source is None:
+            names = list(self.sources)
+        elif isinstance(source, str):
+            names = [source]
+        else:
+            names = list(source)
+        topics = {self._topic(n, RAW_PREFIX, "source"): n for n in names}
+        kinds = {
+            t: ("can" if self.sources.get(n, SourceInfo("", {}, t)).kind == "can" else "bytes")
+            for t, n in topics.items()
+        }
+        first = None if start_ns is None else int(start_ns) - max(self.block_max_span_ns, 0)
+        if start_ns is not None and self.block_max_span_ns <= 0:
+            first = None
+        for topic, t, d in self.iter_messages(topics, first, end_ns):
+            blk = _trim(
+                decode_block(d, f"{self.path} {topic} block at t={t} ns"), kinds[topic], start_ns, end_ns
+            )
+            if blk is not None:
+                yield Block(topics[topic], kinds[topic], blk)
+
+    def events(self) -> list[Event]:
+        """Recording events in time order."""
+        out = []
+        for _, t, d in self.iter_messages([EVENTS_TOPIC]):
+            m = json.loads(d)
+            out.append(
+                Event(
+                    t,
+                    str(m.get("source", m.get("name", ""))),
+                    str(m.get("kind", "")),
+                    str(m.get("text", m.get("message", ""))),
+                )
+            )
+        return out
+
+    def attachments(self) -> dict[str, bytes]:
+        """Attachments, name → bytes."""
+        with open(self.path, "rb") as f, _mcap_errors(self.path):
+            return {a.name: a.data for a in SeekingReader(f, validate_crcs=True).iter_attachments()}

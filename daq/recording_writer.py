@@ -1,0 +1,707 @@
+"""RecordingWriter: writes a hilnav recording (MCAP, format version 1; docs/recording-format.md).
+
+Wire data and truth are buffered per channel and stored as *blocks* (one MCAP message holds
+many frames/reads plus an int64 time and offset per piece), cut so that a block never spans
+more than ``block_s`` seconds of its own time stamps. The MCAP writer renders into an
+in-memory sink; this class alone writes the file descriptor, so it always knows the last
+offset that ends on a complete record. ``flush()`` (called by the logger about once a second,
+and automatically by any ``write_*`` once ``flush_interval_s`` of wall time has passed)
+emits every pending block, closes the MCAP chunk, writes it and fsyncs: a writer killed
+afterwards loses nothing older than that flush (``hilnav log recover``). A write error such
+as a full disk (ENOSPC) truncates the file back to its last complete record, appends a
+minimal MCAP tail (DataEnd, Footer, magic) so the file stays readable as it is, and raises
+:class:`HilnavError`.
+
+All times are integer nanoseconds (receive time for logged data, scheduled send time for
+rendered data) and must be ≥ 0 and non-decreasing per channel.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import re
+import struct
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
+from mcap.writer import Writer as _McapWriter
+
+from daq import foxglove
+from daq.recording_format import (
+    BLOCK_ENCODING,
+    CAN_EXTENDED,
+    DECODED_PREFIX,
+    EVENTS_TOPIC,
+    FORMAT_VERSION,
+    META_HILNAV,
+    META_RECORDING,
+    META_SOURCE_PREFIX,
+    PROFILE,
+    RAW_PREFIX,
+    SOURCE_KINDS,
+    TRUTH_PREFIX,
+    encode_block,
+)
+from nav.exceptions import HilnavError
+
+try:
+    _VERSION = version("hilnav")
+except PackageNotFoundError:  # source tree without installation
+    _VERSION = "0.0.0+src"
+
+_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
+_ARRAY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+_MCAP_MAGIC = b"\x89MCAP0\r\n"
+#: DataEnd (crc 0) + Footer (no summary) + magic: the smallest valid end of an MCAP file
+_MINIMAL_TAIL = struct.pack("<BQI", 0x0F, 4, 0) + struct.pack("<BQQQI", 0x02, 20, 0, 0, 0) + _MCAP_MAGIC
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_EVENT_LEVELS = {"disk-full": 4, "source-lost": 3, "checksum-error-burst": 3}
+
+
+class _Sink:
+    """File-like target of the MCAP writer: keeps whole records in memory until drained."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+        self.pos = 0
+
+    def write(self, data: bytes | memoryview) -> int:
+        self.buf += data
+        self.pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self.pos
+
+    def flush(self) -> None:
+        pass
+
+
+@dataclass
+class _Channel:
+    """Pending rows of one block channel (a raw source or a truth channel)."""
+
+    name: str
+    topic: str
+    block: str  # "bytes" | "can" | "arrays"
+    channel_id: int
+    spec: dict[str, tuple[str, tuple[int, ...]]] | None = None  # arrays: dtype str, trailing shape
+    t: list[np.ndarray] = field(default_factory=list)
+    cols: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    data: list[bytes] = field(default_factory=list)
+    nbytes: int = 0
+    first_t: int | None = None
+    last_t: int = -1
+    seq: int = 0
+
+    def clear(self) -> None:
+        self.t, self.cols, self.data, self.nbytes, self.first_t = [], {}, [], 0, None
+
+
+def _int_array(x: Any, name: str, where: str) -> np.ndarray:
+    a = np.asarray(x)
+    if a.ndim != 1 or not (np.issubdtype(a.dtype, np.integer) or a.size == 0):
+        raise HilnavError(
+            f"{where}: {name} must be a 1-D integer array (got dtype {a.dtype}, shape {a.shape})"
+        )
+    return a.astype(np.int64, copy=False)
+
+
+def _check_times(t: np.ndarray, last: int, where: str) -> None:
+    if t.size == 0:
+        return
+    if t[0] < 0:
+        raise HilnavError(f"{where}: t_ns must be >= 0 (index 0 is {int(t[0])})")
+    if t[0] < last:
+        raise HilnavError(f"{where}: t_ns goes backwards ({int(t[0])} after {last} ns)")
+    d = np.diff(t)
+    if d.size and d.min() < 0:
+        i = int(np.argmin(d)) + 1
+        raise HilnavError(f"{where}: t_ns must be non-decreasing (index {i}: {int(t[i])} < {int(t[i - 1])})")
+
+
+def _str_dict(values: dict, where: str) -> dict[str, str]:
+    if not isinstance(values, dict):
+        raise HilnavError(f"{where}: metadata must be a dict of str -> str")
+    for k, v in values.items():
+        if not isinstance(k, str) or not isinstance(v, str):
+            raise HilnavError(f"{where}: metadata key {k!r} must map str -> str (got {type(v).__name__})")
+    return dict(values)
+
+
+class RecordingWriter:
+    """Write one recording; see the module docstring and docs/recording-format.md.
+
+    path: output file (created/truncated). metadata: str→str stored as the "recording" record.
+    flush_interval_s: automatic flush period (wall clock) checked on every write_*.
+    block_s: maximum time span of one block, s. compression: "zstd", "lz4" or "none".
+    fsync: fsync the file at each flush (durability against power loss, not only process death).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        metadata: dict[str, str] | None = None,
+        flush_interval_s: float = 1.0,
+        block_s: float = 0.5,
+        compression: str = "zstd",
+        chunk_size: int = 1 << 20,
+        max_block_bytes: int = 1 << 20,
+        fsync: bool = True,
+    ) -> None:
+        self.path = Path(path)
+        if compression not in _COMPRESSION:
+            raise HilnavError(f"compression {compression!r} unknown (allowed: {', '.join(_COMPRESSION)})")
+        if not flush_interval_s > 0 or not block_s > 0:
+            raise HilnavError("flush_interval_s and block_s must be > 0")
+        meta = _str_dict(metadata, f"{self.path}: metadata") if metadata else None
+        self._lock = threading.RLock()
+        self._flush_interval = float(flush_interval_s)
+        self._block_ns = round(block_s * 1e9)
+        self._max_block_bytes = int(max_block_bytes)
+        self._fsync = fsync
+        self._broken: str | None = None
+        self._closed = False
+        try:
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        except OSError as exc:
+            raise HilnavError(f"cannot create recording {self.path}: {exc.strerror}") from None
+        self._written = 0  # file offset that ends on a complete record
+        self._durable_t_ns = -1
+        self._emitted_t_ns = -1
+        self._sink = _Sink()
+        self._mcap = _McapWriter(self._sink, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._mcap.start(profile=PROFILE, library=f"hilnav {_VERSION}; {LIBRARY_IDENTIFIER}")
+        self._mcap.add_metadata(
+            META_HILNAV,
+            {
+                "format_version": str(FORMAT_VERSION),
+                "software": f"hilnav {_VERSION}",
+                "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                "block_max_span_ns": str(self._block_ns),
+                "time_unit": "ns",
+            },
+        )
+        if meta:
+            self._mcap.add_metadata(META_RECORDING, meta)
+        self._channels: dict[str, _Channel] = {}  # key: topic
+        self._sources: dict[str, str] = {}  # name -> kind
+        self._json_channels: dict[str, int] = {}  # topic -> channel id
+        self._schemas: dict[str, int] = {}
+        self._drain()
+        self._last_flush = time.monotonic()
+
+    # ------------------------------------------------------------------ context manager
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if not self._closed and self._broken is None:
+            self.close()
+
+    # ------------------------------------------------------------------ sources & metadata
+    def add_source(self, name: str, kind: str, *, settings: dict | None = None) -> None:
+        """Declare a wire source (kind in SOURCE_KINDS); settings (JSON-able) go to metadata."""
+        with self._lock:
+            self._check_open()
+            if not isinstance(name, str) or not _NAME_RE.match(name):
+                raise HilnavError(f"source name {name!r} invalid (letters, digits, _ . -; at most 64)")
+            if name in self._sources:
+                raise HilnavError(f"source {name!r} added twice")
+            if kind not in SOURCE_KINDS:
+                raise HilnavError(
+                    f"source {name!r}: kind {kind!r} unknown (allowed: {', '.join(SOURCE_KINDS)})"
+                )
+            try:
+                settings_json = json.dumps(settings or {}, sort_keys=True)
+            except (TypeError, ValueError) as exc:
+                raise HilnavError(f"source {name!r}: settings not JSON-serialisable ({exc})") from None
+            topic = RAW_PREFIX + name
+            block = "can" if kind == "can" else "bytes"
+            cid = self._mcap.register_channel(
+                topic,
+                BLOCK_ENCODING,
+                0,
+                {
+                    "hilnav.block": block,
+                    "hilnav.source": name,
+                    "hilnav.kind": kind,
+                    "hilnav.settings": settings_json,
+                },
+            )
+            self._channels[topic] = _Channel(name, topic, block, cid)
+            self._sources[name] = kind
+            self._mcap.add_metadata(
+                META_SOURCE_PREFIX + name,
+                {
+                    "kind": kind,
+                    "topic": topic,
+                    "block": block,
+                    "settings_json": settings_json,
+                    "channel_id": str(cid),
+                },
+            )
+            self._drain()
+
+    def set_metadata(self, name: str, values: dict[str, str]) -> None:
+        """Add a metadata record (str→str); names starting with "hilnav" are reserved."""
+        with self._lock:
+            self._check_open()
+            if not isinstance(name, str) or not name or name.startswith("hilnav"):
+                raise HilnavError(f"metadata name {name!r} invalid (non-empty, not starting with 'hilnav')")
+            self._mcap.add_metadata(name, _str_dict(values, f"metadata {name!r}"))
+            self._drain()
+
+    def attach(self, name: str, data: bytes, media_type: str) -> None:
+        """Store a file (scene, error model) as an MCAP attachment."""
+        with self._lock:
+            self._check_open()
+            if not isinstance(data, bytes | bytearray | memoryview):
+                raise HilnavError(f"attachment {name!r}: data must be bytes")
+            now = time.time_ns()
+            self._mcap.add_attachment(
+                create_time=now, log_time=now, name=str(name), media_type=str(media_type), data=bytes(data)
+            )
+            self._drain()
+
+    # ------------------------------------------------------------------ wire data
+    def _source(self, source: str, block: str, where: str) -> _Channel:
+        self._check_open()
+        ch = self._channels.get(RAW_PREFIX + source) if isinstance(source, str) else None
+        if ch is None:
+            raise HilnavError(
+                f"{where}: source {source!r} not added (known: {', '.join(self._sources) or 'none'})"
+            )
+        if ch.block != block:
+            raise HilnavError(
+                f"{where}: source {source!r} is of kind {self._sources[source]!r}, "
+                f"which takes {'write_can' if ch.block == 'can' else 'write_bytes/write_frames'}"
+            )
+        return ch
+
+    def write_bytes(self, source: str, data: bytes, t_ns: int) -> None:
+        """Store one serial read as it arrived; t_ns = receive time (int ns)."""
+        with self._lock:
+            ch = self._source(source, "bytes", "write_bytes")
+            if not isinstance(data, bytes | bytearray | memoryview):
+                raise HilnavError(f"write_bytes({source!r}): data must be bytes, not {type(data).__name__}")
+            if not isinstance(t_ns, int | np.integer):
+                raise HilnavError(
+                    f"write_bytes({source!r}): t_ns must be an int (ns), not {type(t_ns).__name__}"
+                )
+            t = int(t_ns)
+            if t < 0 or t < ch.last_t:
+                raise HilnavError(
+                    f"write_bytes({source!r}): t_ns {t} must be >= 0 and >= the previous {ch.last_t}"
+                )
+            if len(data) == 0:
+                return
+            self._append(
+                ch, np.array([t], np.int64), {"offset": np.array([ch.nbytes], np.int64)}, bytes(data)
+            )
+            self._after_write(ch)
+
+    def write_frames(self, source: str, data: bytes, offsets: np.ndarray, t_ns: np.ndarray) -> None:
+        """Store a block of scheduled frames: offsets = start of each frame in data, t_ns per frame."""
+        with self._lock:
+            where = f"write_frames({source!r})"
+            ch = self._source(source, "bytes", where)
+            if not isinstance(data, bytes | bytearray | memoryview):
+                raise HilnavError(f"{where}: data must be bytes")
+            off = _int_array(offsets, "offsets", where)
+            t = _int_array(t_ns, "t_ns", where)
+            if off.size != t.size:
+                raise HilnavError(f"{where}: offsets ({off.size}) and t_ns ({t.size}) differ in length")
+            if off.size == 0:
+                if len(data):
+                    raise HilnavError(f"{where}: {len(data)} bytes but no frame offsets")
+                return
+            if off[0] != 0:
+                raise HilnavError(f"{where}: offsets[0] must be 0 (got {int(off[0])})")
+            d = np.diff(off)
+            if d.size and d.min() <= 0:
+                raise HilnavError(
+                    f"{where}: offsets must be strictly increasing (index {int(np.argmin(d)) + 1})"
+                )
+            if off[-1] >= len(data):
+                raise HilnavError(
+                    f"{where}: last offset {int(off[-1])} is not inside data ({len(data)} bytes)"
+                )
+            _check_times(t, ch.last_t, where)
+            self._append(ch, t, {"offset": off + ch.nbytes}, bytes(data))
+            self._after_write(ch)
+
+    def write_can(
+        self,
+        source: str,
+        t_ns: np.ndarray,
+        arb_id: np.ndarray,
+        dlc: np.ndarray,
+        data: np.ndarray,
+        flags: np.ndarray | None = None,
+    ) -> None:
+        """Store N CAN frames; data (N, 8) uint8; flags bit0 ext, bit1 remote, bit2 error, bit3 rx.
+
+        flags=None sets only the extended bit, for ids above 0x7FF.
+        """
+        with self._lock:
+            where = f"write_can({source!r})"
+            ch = self._source(source, "can", where)
+            t = _int_array(t_ns, "t_ns", where)
+            n = t.size
+            ids = _int_array(arb_id, "arb_id", where)
+            dl = _int_array(dlc, "dlc", where)
+            d = np.asarray(data)
+            if ids.size != n or dl.size != n:
+                raise HilnavError(
+                    f"{where}: t_ns, arb_id, dlc must have the same length ({n}, {ids.size}, {dl.size})"
+                )
+            if d.shape != (n, 8) or d.dtype != np.uint8:
+                raise HilnavError(f"{where}: data must be uint8 of shape ({n}, 8), got {d.dtype} {d.shape}")
+            if n == 0:
+                return
+            if ids.min() < 0 or ids.max() >= 1 << 29:
+                i = int(np.argmax((ids < 0) | (ids >= 1 << 29)))
+                raise HilnavError(f"{where}: arb_id must be in [0, 2**29) (index {i})")
+            if dl.min() < 0 or dl.max() > 8:
+                raise HilnavError(
+                    f"{where}: dlc must be in 0..8 (index {int(np.argmax((dl < 0) | (dl > 8)))})"
+                )
+            if flags is None:
+                fl = np.where(ids > 0x7FF, CAN_EXTENDED, 0).astype(np.uint8)
+            else:
+                f = _int_array(flags, "flags", where)
+                if f.size != n or f.min() < 0 or f.max() > 255:
+                    raise HilnavError(f"{where}: flags must be N values in 0..255")
+                fl = f.astype(np.uint8)
+            bad = (ids > 0x7FF) & ((fl & CAN_EXTENDED) == 0)
+            if bad.any():
+                raise HilnavError(
+                    f"{where}: arb_id {int(ids[bad][0]):#x} > 0x7FF needs the extended flag "
+                    f"(index {int(np.argmax(bad))})"
+                )
+            _check_times(t, ch.last_t, where)
+            self._append(
+                ch,
+                t,
+                {
+                    "arb_id": ids.astype(np.uint32),
+                    "dlc": dl.astype(np.uint8),
+                    "flags": fl,
+                    "data": np.ascontiguousarray(d),
+                },
+                None,
+            )
+            self._after_write(ch)
+
+    def write_truth(self, channel: str, t_ns: np.ndarray, **arrays: np.ndarray) -> None:
+        """Store truth rows: arrays with leading dim N, names carrying units (e.g. vel_enu_mps)."""
+        with self._lock:
+            where = f"write_truth({channel!r})"
+            self._check_open()
+            if not isinstance(channel, str) or not _NAME_RE.match(channel):
+                raise HilnavError(f"{where}: channel name invalid (letters, digits, _ . -)")
+            t = _int_array(t_ns, "t_ns", where)
+            if not arrays:
+                raise HilnavError(f"{where}: no arrays given")
+            cols: dict[str, np.ndarray] = {}
+            spec: dict[str, tuple[str, tuple[int, ...]]] = {}
+            for k, v in arrays.items():
+                if not _ARRAY_RE.match(k) or k in ("t_ns",):
+                    raise HilnavError(f"{where}: array name {k!r} invalid or reserved")
+                a = np.asarray(v)
+                if a.ndim < 1 or a.shape[0] != t.size:
+                    raise HilnavError(
+                        f"{where}: array {k!r} has shape {a.shape}, leading dim must be {t.size}"
+                    )
+                if a.dtype.kind not in "biuf":
+                    raise HilnavError(f"{where}: array {k!r} dtype {a.dtype} not numeric")
+                a = np.ascontiguousarray(a.astype(a.dtype.newbyteorder("<"), copy=False))
+                cols[k] = a
+                spec[k] = (a.dtype.str, a.shape[1:])
+            topic = TRUTH_PREFIX + channel
+            ch = self._channels.get(topic)
+            if ch is None:
+                cid = self._mcap.register_channel(
+                    topic,
+                    BLOCK_ENCODING,
+                    0,
+                    {
+                        "hilnav.block": "arrays",
+                        "hilnav.truth": channel,
+                        "hilnav.arrays": json.dumps({k: [s[0], list(s[1])] for k, s in spec.items()}),
+                    },
+                )
+                ch = self._channels[topic] = _Channel(channel, topic, "arrays", cid, spec=spec)
+            elif ch.spec != spec:
+                raise HilnavError(f"{where}: arrays {spec} differ from the channel's first block {ch.spec}")
+            _check_times(t, ch.last_t, where)
+            if t.size == 0:
+                return
+            self._append(ch, t, cols, None)
+            self._after_write(ch)
+
+    # ------------------------------------------------------------------ viewing channels & events
+    def _json_channel(self, topic: str, schema_name: str, schema: dict) -> int:
+        cid = self._json_channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema_name)
+            if sid is None:
+                sid = self._mcap.register_schema(schema_name, "jsonschema", json.dumps(schema).encode())
+                self._schemas[schema_name] = sid
+            cid = self._mcap.register_channel(topic, "json", sid)
+            self._json_channels[topic] = cid
+        return cid
+
+    def write_decoded(
+        self, name: str, schema: str | dict, t_ns: Sequence[int] | np.ndarray, messages: Sequence[dict]
+    ) -> None:
+        """Store viewing messages (JSON) on /decoded/<name>, one MCAP message each.
+
+        schema: a name in daq.foxglove.SCHEMAS (e.g. "foxglove.LocationFix") or a JSON schema
+        dict with a "title". Decimate before calling (see daq.foxglove.decimate).
+        """
+        with self._lock:
+            self._check_open()
+            if not isinstance(name, str) or not _NAME_RE.match(name):
+                raise HilnavError(f"write_decoded: name {name!r} invalid")
+            if isinstance(schema, str):
+                if schema not in foxglove.SCHEMAS:
+                    raise HilnavError(
+                        f"write_decoded({name!r}): schema {schema!r} unknown "
+                        f"(allowed: {', '.join(foxglove.SCHEMAS)}, or a JSON schema dict)"
+                    )
+                sname, sdict = schema, foxglove.SCHEMAS[schema]
+            elif isinstance(schema, dict) and isinstance(schema.get("title"), str):
+                sname, sdict = schema["title"], schema
+            else:
+                raise HilnavError(f"write_decoded({name!r}): schema must be a name or a dict with a title")
+            t = _int_array(t_ns, "t_ns", f"write_decoded({name!r})")
+            if t.size != len(messages):
+                raise HilnavError(f"write_decoded({name!r}): {t.size} times for {len(messages)} messages")
+            _check_times(t, 0, f"write_decoded({name!r})")
+            cid = self._json_channel(DECODED_PREFIX + name, sname, sdict)
+            for ti, m in zip(t.tolist(), messages, strict=True):
+                self._mcap.add_message(cid, ti, json.dumps(m, separators=(",", ":")).encode(), ti)
+            self._drain()
+            self._maybe_autoflush()
+
+    def write_location_fix(
+        self,
+        name: str,
+        t_ns: np.ndarray,
+        lat_deg: np.ndarray,
+        lon_deg: np.ndarray,
+        alt_m: np.ndarray,
+        cov_enu_m2: np.ndarray | None = None,
+        frame_id: str = "gnss",
+    ) -> None:
+        """GNSS fixes as foxglove.LocationFix (degrees, metres, ENU covariance m²)."""
+        self.write_decoded(
+            name,
+            "foxglove.LocationFix",
+            t_ns,
+            foxglove.location_fixes(t_ns, lat_deg, lon_deg, alt_m, cov_enu_m2, frame_id),
+        )
+
+    def write_pose(
+        self, name: str, t_ns: np.ndarray, pos_enu_m: np.ndarray, q_bl: np.ndarray, frame_id: str = "enu"
+    ) -> None:
+        """Attitude/position as foxglove.PoseInFrame; q_bl scalar-first q_B^L (body → ENU)."""
+        self.write_decoded(
+            name, "foxglove.PoseInFrame", t_ns, foxglove.poses(t_ns, pos_enu_m, q_bl, frame_id)
+        )
+
+    def write_scalars(self, name: str, t_ns: np.ndarray, **arrays: np.ndarray) -> None:
+        """Scalars/vectors for plotting: a JSON-schema channel with one property per array."""
+        schema, msgs = foxglove.scalars(f"hilnav.{name}", t_ns, **arrays)
+        self.write_decoded(name, schema, t_ns, msgs)
+
+    def write_event(self, source: str, t_ns: int, kind: str, text: str) -> None:
+        """Store an event (e.g. "source-lost") on /events as foxglove.Log plus source/kind fields."""
+        with self._lock:
+            self._check_open()
+            t = int(t_ns)
+            if t < 0:
+                raise HilnavError(f"write_event: t_ns must be >= 0 (got {t})")
+            cid = self._json_channel(EVENTS_TOPIC, "foxglove.Log", foxglove.SCHEMAS["foxglove.Log"])
+            msg = foxglove.log_message(t, _EVENT_LEVELS.get(kind, 2), f"{kind}: {text}", str(source))
+            msg.update(source=str(source), kind=str(kind), text=str(text))
+            self._mcap.add_message(cid, t, json.dumps(msg).encode(), t)
+            self._drain()
+            self._maybe_autoflush()
+
+    # ------------------------------------------------------------------ flush / close
+    def flush(self) -> None:
+        """Emit every pending block, finish the MCAP chunk, write and fsync: all so far is recoverable."""
+        with self._lock:
+            self._check_open()
+            for ch in self._channels.values():
+                self._emit(ch, force=True)
+            self._mcap.flush()
+            self._drain()
+            if self._fsync:
+                self._io(os.fsync, self._fd)
+            self._durable_t_ns = self._emitted_t_ns
+            self._last_flush = time.monotonic()
+
+    def close(self) -> None:
+        """Finish the file (summary, indexes, footer) and close it."""
+        with self._lock:
+            if self._closed:
+                return
+            self._check_open()
+            for ch in self._channels.values():
+                self._emit(ch, force=True)
+            self._mcap.finish()
+            self._drain()
+            if self._fsync:
+                self._io(os.fsync, self._fd)
+            os.close(self._fd)
+            self._closed = True
+
+    # ------------------------------------------------------------------ internals
+    def _check_open(self) -> None:
+        if self._broken is not None:
+            raise HilnavError(f"recording {self.path} was stopped: {self._broken}")
+        if self._closed:
+            raise HilnavError(f"recording {self.path} is already closed")
+
+    def _append(self, ch: _Channel, t: np.ndarray, cols: dict[str, np.ndarray], data: bytes | None) -> None:
+        if ch.first_t is None:
+            ch.first_t = int(t[0])
+        ch.last_t = int(t[-1])
+        ch.t.append(t)
+        for k, v in cols.items():
+            ch.cols.setdefault(k, []).append(v)
+        if data is not None:
+            ch.data.append(data)
+            ch.nbytes += len(data)
+        else:
+            ch.nbytes += sum(v.nbytes for v in cols.values()) + t.nbytes
+
+    def _after_write(self, ch: _Channel) -> None:
+        if ch.last_t - (ch.first_t or 0) >= self._block_ns or ch.nbytes >= self._max_block_bytes:
+            self._emit(ch, force=False)
+        self._maybe_autoflush()
+
+    def _maybe_autoflush(self) -> None:
+        if time.monotonic() - self._last_flush >= self._flush_interval:
+            self.flush()
+        elif self._sink.buf:
+            self._drain()
+
+    def _emit(self, ch: _Channel, force: bool) -> None:
+        """Cut the pending rows into blocks (span < block_s, size ≤ max_block_bytes) and add them."""
+        if not ch.t:
+            return
+        t = ch.t[0] if len(ch.t) == 1 else np.concatenate(ch.t)
+        cols = {k: (v[0] if len(v) == 1 else np.concatenate(v)) for k, v in ch.cols.items()}
+        payload = b"".join(ch.data) if ch.block == "bytes" else b""
+        ch.clear()
+        n = t.size
+        start = 0
+        while start < n:
+            end = start + int(np.searchsorted(t[start:], t[start] + self._block_ns, side="left"))
+            if ch.block == "bytes":
+                off = cols["offset"]
+                lim = start + int(
+                    np.searchsorted(off[start:], off[start] + self._max_block_bytes, side="left")
+                )
+                end = max(min(end, lim), start + 1)
+            if end >= n and not force:
+                break
+            self._add_block(ch, t, cols, payload, start, end)
+            start = end
+        if start < n:  # keep the incomplete last block pending
+            rest = {k: v[start:] for k, v in cols.items()}
+            if ch.block == "bytes":
+                base = int(rest["offset"][0])
+                rest["offset"] = rest["offset"] - base
+                self._append(ch, t[start:], rest, payload[base:])
+            else:
+                self._append(ch, t[start:], rest, None)
+
+    def _add_block(
+        self, ch: _Channel, t: np.ndarray, cols: dict[str, np.ndarray], payload: bytes, i0: int, i1: int
+    ) -> None:
+        tb = t[i0:i1]
+        if ch.block == "bytes":
+            off = cols["offset"]
+            b0 = int(off[i0])
+            b1 = int(off[i1]) if i1 < t.size else len(payload)
+            arrays = {
+                "t_ns": tb,
+                "offset": off[i0:i1] - b0,
+                "data": np.frombuffer(payload, np.uint8, count=b1 - b0, offset=b0),
+            }
+        else:
+            arrays = {"t_ns": tb, **{k: v[i0:i1] for k, v in cols.items()}}
+        t0 = int(tb[0])
+        self._mcap.add_message(ch.channel_id, t0, encode_block(arrays), t0, ch.seq & 0xFFFFFFFF)
+        ch.seq += 1
+        self._emitted_t_ns = max(self._emitted_t_ns, int(tb[-1]))
+        if self._sink.buf:
+            self._drain()
+
+    def _io(self, fn: Any, *args: Any) -> Any:
+        try:
+            return fn(*args)
+        except OSError as exc:
+            self._fail(exc)
+
+    def _drain(self) -> None:
+        """Write the sink's complete records to the file; on error salvage and raise."""
+        buf = self._sink.buf
+        if not buf:
+            return
+        view = memoryview(buf)
+        try:
+            done = 0
+            while done < len(view):
+                done += os.write(self._fd, view[done:])
+        except OSError as exc:
+            view.release()
+            self._fail(exc)
+        view.release()
+        self._written += len(buf)
+        self._sink.buf = bytearray()
+
+    def _fail(self, exc: OSError) -> None:
+        """Cut the file back to its last complete record, end it validly, mark broken, raise."""
+        self._sink.buf = bytearray()
+        tail_ok = False
+        try:
+            os.ftruncate(self._fd, self._written)
+            os.lseek(self._fd, self._written, os.SEEK_SET)
+            try:
+                os.write(self._fd, _MINIMAL_TAIL)
+                tail_ok = True
+            except OSError:
+                os.ftruncate(self._fd, self._written)
+            os.fsync(self._fd)
+        except OSError:
+            pass
+        try:
+            os.close(self._fd)
+        except OSError:
+            pass
+        what = "disk full" if exc.errno in (28, 122, 27) else f"write error ({exc.strerror})"
+        kept = (
+            f"data up to the last flush (t={self._durable_t_ns} ns) is kept"
+            if self._durable_t_ns >= 0
+            else "no wire data had been flushed yet"
+        )
+        how = "the file was closed and stays readable" if tail_ok else "run `hilnav log recover` on it"
+        self._broken = f"{what} while writing {self.path}; {kept}; {how}"
+        raise HilnavError(self._broken) from None
