@@ -208,8 +208,9 @@ class Hg1700Encoder:
         self.profile = get_profile(self.profile)
         self.next_slot = int(self.first_slot)
 
-    def _status(self, n: int, s1: np.ndarray | int | None, s2a: int | None, s2b: int | None,
-                startup: bool) -> tuple[np.ndarray, np.ndarray]:
+    def _status(
+        self, n: int, s1: np.ndarray | int | None, s2a: int | None, s2b: int | None, startup: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
         k = np.arange(self.next_slot, self.next_slot + n, dtype=np.int64)
         s1v = np.asarray(self.status1 if s1 is None else s1, dtype=np.int64)
         s1w = (s1v & 0xFFFC) | (k & 3)
@@ -241,11 +242,17 @@ class Hg1700Encoder:
         rate = np.asarray(rate_rps, dtype=np.float64)
         n = len(rate)
         m = int(inertial_mask(self.next_slot, n).sum())
-        for nm, a, rows in (("rate_rps", rate, n), ("accel_mps2", accel_mps2, n),
-                            ("dtheta_rad", dtheta_rad, m), ("dv_mps", dv_mps, m)):
+        for nm, a, rows in (
+            ("rate_rps", rate, n),
+            ("accel_mps2", accel_mps2, n),
+            ("dtheta_rad", dtheta_rad, m),
+            ("dv_mps", dv_mps, m),
+        ):
             if np.shape(a) != (rows, 3):
-                raise HilnavError(f"{nm}: expected shape ({rows}, 3) for slots {self.next_slot}.."
-                                  f"{self.next_slot + n - 1}, got {np.shape(a)}")
+                raise HilnavError(
+                    f"{nm}: expected shape ({rows}, 3) for slots {self.next_slot}.."
+                    f"{self.next_slot + n - 1}, got {np.shape(a)}"
+                )
         rc = _round_counts(rate, p.rate_lsb_rad_s, "rate_rps")
         ac = _round_counts(accel_mps2, p.accel_lsb_mps2, "accel_mps2")
         if self.carry:
@@ -283,7 +290,8 @@ def encode_frames(
     carry: bool = True,
 ) -> tuple[bytes, np.ndarray]:
     """One-shot :meth:`Hg1700Encoder.encode` (SI, native axes → bytes + int64 slot offsets)."""
-    return Hg1700Encoder(profile, first_slot=first_slot, carry=carry).encode(rate_rps, accel_mps2, dtheta_rad, dv_mps)
+    enc = Hg1700Encoder(profile, first_slot=first_slot, carry=carry)
+    return enc.encode(rate_rps, accel_mps2, dtheta_rad, dv_mps)
 
 
 # ----------------------------------------------------------------------------------- decoder
@@ -297,7 +305,7 @@ class DecodeStats:
     control_frames: int = 0
     inertial_frames: int = 0
     powerup_frames: int = 0  #: accepted messages with status 2 bit 9 (start-data) set
-    checksum_errors: int = 0  #: complete candidate headers (0x0E 01|02) outside accepted frames with a bad checksum
+    checksum_errors: int = 0  #: complete headers (0x0E 01|02) outside accepted frames, bad checksum
     resyncs: int = 0  #: runs of skipped bytes (sync lost, then regained or stream ended)
     bytes_skipped: int = 0  #: bytes not belonging to any accepted frame
     truncated: int = 0  #: candidate headers cut off by the end of the data (decode_buffer / finish only)
@@ -312,8 +320,16 @@ class DecodeStats:
         return {f.name: int(getattr(self, f.name)) for f in fields(self)}
 
 
-_RAW_FIELDS = ("offset", "msg_id", "rate_counts", "accel_counts", "status1", "status2",
-               "dtheta_counts", "dv_counts")
+_RAW_FIELDS = (
+    "offset",
+    "msg_id",
+    "rate_counts",
+    "accel_counts",
+    "status1",
+    "status2",
+    "dtheta_counts",
+    "dv_counts",
+)
 
 
 @dataclass
@@ -340,9 +356,17 @@ class ImuFrames:
     @classmethod
     def empty(cls, profile: ImuProfile) -> ImuFrames:
         z3 = np.zeros((0, 3))
-        return cls(profile, np.zeros(0, np.int64), np.zeros(0, np.uint8), z3.astype(np.int16),
-                   z3.astype(np.int16), np.zeros(0, np.uint16), np.zeros(0, np.uint16),
-                   z3.astype(np.int32), z3.astype(np.int32))
+        return cls(
+            profile,
+            np.zeros(0, np.int64),
+            np.zeros(0, np.uint8),
+            z3.astype(np.int16),
+            z3.astype(np.int16),
+            np.zeros(0, np.uint16),
+            np.zeros(0, np.uint16),
+            z3.astype(np.int32),
+            z3.astype(np.int32),
+        )
 
     @classmethod
     def concat(cls, parts: list[ImuFrames], profile: ImuProfile) -> ImuFrames:
@@ -390,8 +414,14 @@ class ImuFrames:
     def to_dict(self) -> dict[str, np.ndarray]:
         """Raw fields plus SI arrays, names carrying units."""
         d = {f: getattr(self, f) for f in _RAW_FIELDS}
-        d.update(rate_rps=self.rate_rps, accel_mps2=self.accel_mps2, dtheta_rad=self.dtheta_rad,
-                 dv_mps=self.dv_mps, counter=self.counter, powerup=self.powerup)
+        d.update(
+            rate_rps=self.rate_rps,
+            accel_mps2=self.accel_mps2,
+            dtheta_rad=self.dtheta_rad,
+            dv_mps=self.dv_mps,
+            counter=self.counter,
+            powerup=self.powerup,
+        )
         return d
 
 
@@ -460,9 +490,15 @@ def _checksums_ok(b: np.ndarray, pos: np.ndarray, nwords: int) -> np.ndarray:
 def _gather_frames(b: np.ndarray, pos: np.ndarray, ids: np.ndarray, base: int, prof: ImuProfile) -> ImuFrames:
     n = len(pos)
     fr = ImuFrames(
-        prof, pos.astype(np.int64) + base, ids.astype(np.uint8),
-        np.empty((n, 3), np.int16), np.empty((n, 3), np.int16), np.empty(n, np.uint16),
-        np.empty(n, np.uint16), np.zeros((n, 3), np.int32), np.zeros((n, 3), np.int32),
+        prof,
+        pos.astype(np.int64) + base,
+        ids.astype(np.uint8),
+        np.empty((n, 3), np.int16),
+        np.empty((n, 3), np.int16),
+        np.empty(n, np.uint16),
+        np.empty(n, np.uint16),
+        np.zeros((n, 3), np.int32),
+        np.zeros((n, 3), np.int32),
     )
     for mid, ln in ((MSG_CONTROL, CONTROL_LEN), (MSG_INERTIAL, INERTIAL_LEN)):
         sel = np.flatnonzero(ids == mid)
@@ -481,9 +517,13 @@ def _gather_frames(b: np.ndarray, pos: np.ndarray, ids: np.ndarray, base: int, p
     return fr
 
 
-def _decode(data: bytes | bytearray | memoryview | np.ndarray, final: bool, in_gap: bool, base: int,
-            prof: ImuProfile) -> tuple[ImuFrames, DecodeStats, int, bool]:
-    b = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.astype(np.uint8, copy=False)
+def _decode(
+    data: bytes | bytearray | memoryview | np.ndarray, final: bool, in_gap: bool, base: int, prof: ImuProfile
+) -> tuple[ImuFrames, DecodeStats, int, bool]:
+    if isinstance(data, np.ndarray):
+        b = data.astype(np.uint8, copy=False)
+    else:
+        b = np.frombuffer(data, dtype=np.uint8)
     n = len(b)
     if n == 0:
         return ImuFrames.empty(prof), DecodeStats(), 0, in_gap
@@ -502,10 +542,14 @@ def _decode(data: bytes | bytearray | memoryview | np.ndarray, final: bool, in_g
     acc, cks, skipped, resyncs, trunc, stop, in_gap = _select(hdr, length, ok, n, final, in_gap)
     frames = _gather_frames(b, hdr[acc], ids[acc], base, prof)
     st = DecodeStats(
-        frames=len(acc), control_frames=int(np.count_nonzero(frames.msg_id == MSG_CONTROL)),
+        frames=len(acc),
+        control_frames=int(np.count_nonzero(frames.msg_id == MSG_CONTROL)),
         inertial_frames=int(np.count_nonzero(frames.msg_id == MSG_INERTIAL)),
         powerup_frames=int(np.count_nonzero(frames.powerup)),
-        checksum_errors=int(cks), resyncs=int(resyncs), bytes_skipped=int(skipped), truncated=int(trunc),
+        checksum_errors=int(cks),
+        resyncs=int(resyncs),
+        bytes_skipped=int(skipped),
+        truncated=int(trunc),
     )
     return frames, st, int(stop), bool(in_gap)
 

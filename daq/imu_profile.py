@@ -64,7 +64,8 @@ class AxisMap:
 
     def spec(self) -> tuple[str, str, str]:
         """The inverse of :meth:`from_spec`."""
-        return tuple(("+" if s > 0 else "-") + _AXIS_NAMES[p] for p, s in zip(self.perm, self.sign, strict=True))  # type: ignore[return-value]
+        pairs = zip(self.perm, self.sign, strict=True)
+        return tuple(("+" if s > 0 else "-") + _AXIS_NAMES[p] for p, s in pairs)  # type: ignore[return-value]
 
     def matrix(self) -> np.ndarray:
         """C_B^IMU (3×3): native = C @ body."""
@@ -74,8 +75,8 @@ class AxisMap:
 
     def to_native(self, body: np.ndarray) -> np.ndarray:
         """Body-frame vectors (..., 3) → native IMU axes (..., 3)."""
-        b = np.asarray(body)
-        return b[..., list(self.perm)] * np.asarray(self.sign, dtype=b.dtype if b.dtype.kind == "f" else float)
+        b = np.asarray(body, dtype=float)
+        return b[..., list(self.perm)] * np.asarray(self.sign, dtype=float)
 
     def to_body(self, native: np.ndarray) -> np.ndarray:
         """Native IMU axes (..., 3) → body frame (..., 3)."""
@@ -119,15 +120,27 @@ _CONTROL_ACCEL = 2.0**-14 * 600.0 * FT
 
 PROFILES: dict[str, ImuProfile] = {
     "hg1700-ag58": ImuProfile(
-        "hg1700-ag58", _CONTROL_RATE, _CONTROL_ACCEL, 2.0**-33, 2.0**-27 * FT,
-        description="HG1700-AG11/AG58 increments (2^-33 rad, 2^-27 ft/s) in the HG4930 async 0x01/0x02 layout",
+        "hg1700-ag58",
+        _CONTROL_RATE,
+        _CONTROL_ACCEL,
+        2.0**-33,
+        2.0**-27 * FT,
+        description="HG1700-AG11/AG58 increments (2^-33 rad, 2^-27 ft/s), HG4930 async layout",
     ),
     "hg1700-ag62": ImuProfile(
-        "hg1700-ag62", _CONTROL_RATE, _CONTROL_ACCEL, 2.0**-33, 2.0**-26 * FT,
-        description="HG1700-AG17/AG62 increments (2^-33 rad, 2^-26 ft/s) in the HG4930 async 0x01/0x02 layout",
+        "hg1700-ag62",
+        _CONTROL_RATE,
+        _CONTROL_ACCEL,
+        2.0**-33,
+        2.0**-26 * FT,
+        description="HG1700-AG17/AG62 increments (2^-33 rad, 2^-26 ft/s), HG4930 async layout",
     ),
     "hg4930": ImuProfile(
-        "hg4930", _CONTROL_RATE, _CONTROL_ACCEL, 2.0**-33, 2.0**-27 * FT,
+        "hg4930",
+        _CONTROL_RATE,
+        _CONTROL_ACCEL,
+        2.0**-33,
+        2.0**-27 * FT,
         description="HG4930 standard async (Honeywell manual: 2^-33 rad, 2^-27 ft/s)",
     ),
 }
