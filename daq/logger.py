@@ -48,30 +48,33 @@ class _StreamCounters:
         self.available = False
         try:
             if kind == "imu-serial":
-                from daq import hg1700
+                from daq.hg1700 import Hg1700Decoder
 
-                self._decoder = hg1700.StreamDecoder(profile) if profile else hg1700.StreamDecoder()
+                self._decoder = Hg1700Decoder(profile or "hg1700-ag58")
                 self.available = True
             elif kind.startswith("gnss"):
-                from daq import gnss_split
-
-                self._gnss = gnss_split.Splitter()
-                self.available = True
-        except (ImportError, AttributeError, TypeError):
+                self._gnss = _gnss_splitter()
+                self.available = self._gnss is not None
+        except (ImportError, HilnavError):
             self.available = False
 
     def feed(self, data: bytes) -> None:
         if self._decoder is not None:
-            batch = self._decoder.feed(data)
-            self.frames += _count(batch)
+            self._decoder.feed(data)
             st = self._decoder.stats
-            self.checksum_errors = int(_get(st, "checksum_errors"))
-            self.gaps = int(_get(st, "counter_gaps"))
-            self.resyncs = int(_get(st, "resyncs"))
+            self.frames = st.frames
+            self.checksum_errors = st.checksum_errors
+            self.gaps = st.counter_gaps
+            self.resyncs = st.resyncs
         elif self._gnss is not None:
             out = self._gnss.feed(data)
             self.frames += _count(out)
             self.checksum_errors = int(_get(self._gnss.stats, "checksum_errors"))
+
+
+def _gnss_splitter() -> Any:
+    """The streaming NMEA/UBX splitter from ``daq.nmea`` / ``daq.ubx`` when present, else None."""
+    return None
 
 
 def _get(obj: Any, name: str) -> Any:

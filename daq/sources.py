@@ -540,7 +540,7 @@ class CanSource(Source):
                     t_l.append(now)
                     hw_l.append(msg.timestamp or 0.0)
                     id_l.append(msg.arbitration_id)
-                    dlc_l.append(min(msg.dlc, 15))
+                    dlc_l.append(min(msg.dlc, 8))
                     fl_l.append(flags)
                     data += payload + pad[len(payload) :]
                     stats.frames += 1

@@ -86,42 +86,18 @@ class PtyLink:
 # --------------------------------------------------------------------------- traffic
 
 
-def _standin_hg1700(n: int, rng: np.random.Generator) -> tuple[bytes, np.ndarray]:
-    """Private stand-in encoder of the HG1700-style stream, used only while ``daq.hg1700`` lacks one.
+def hg1700_traffic(n_frames: int, seed: int = 1, profile: str = "hg1700-ag58") -> tuple[bytes, np.ndarray]:
+    """``n_frames`` HG1700-style slots (5×0x01 + 1×0x02 per 10 ms) of random motion, encoded with
+    :class:`daq.hg1700.Hg1700Encoder`: wire bytes and int64 frame offsets."""
+    from daq.hg1700 import Hg1700Encoder, inertial_mask
 
-    Frames k with k % 6 == 5 are 0x02 (44 B), others 0x01 (20 B); status word 1 carries the
-    2-bit counter k % 4; checksum = 16-bit sum of the LE words before it.
-    """
-    kinds = np.where(np.arange(n) % 6 == 5, 2, 1)
-    sizes = np.where(kinds == 2, 44, 20)
-    offsets = np.zeros(n, dtype=np.int64)
-    offsets[1:] = np.cumsum(sizes)[:-1]
-    buf = np.zeros(int(sizes.sum()), dtype=np.uint8)
-    for kind, size in ((1, 20), (2, 44)):
-        idx = np.flatnonzero(kinds == kind)
-        words = rng.integers(0, 65536, size=(idx.size, size // 2), dtype=np.uint32)
-        words[:, 0] = 0x0E | (kind << 8)
-        words[:, 7] = (words[:, 7] & ~np.uint32(3)) | (idx % 4).astype(np.uint32)
-        words[:, 8] &= 0x7FFF
-        words[:, -1] = words[:, :-1].sum(axis=1) & 0xFFFF
-        frames = words.astype("<u2").view(np.uint8).reshape(idx.size, size)
-        pos = offsets[idx][:, None] + np.arange(size)
-        buf[pos] = frames
-    return buf.tobytes(), offsets
-
-
-def hg1700_traffic(n_frames: int, seed: int = 1) -> tuple[bytes, np.ndarray]:
-    """``n_frames`` HG1700-style frames (5×0x01 + 1×0x02 pattern): wire bytes and int64 frame offsets."""
     rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
-    try:
-        from daq import hg1700
-
-        enc = getattr(hg1700, "encode_random", None)
-        if enc is not None:
-            return enc(n_frames, rng)
-    except ImportError:
-        pass
-    return _standin_hg1700(n_frames, rng)
+    m = int(inertial_mask(0, n_frames).sum())
+    rate = rng.normal(0.0, 0.5, size=(n_frames, 3))  # rad/s
+    accel = rng.normal(0.0, 5.0, size=(n_frames, 3)) + np.array([0.0, 0.0, 9.81])  # m/s²
+    dtheta = rng.normal(0.0, 0.5, size=(m, 3)) * 0.01  # rad per 10 ms frame
+    dv = (rng.normal(0.0, 5.0, size=(m, 3)) + np.array([0.0, 0.0, 9.81])) * 0.01  # m/s per frame
+    return Hg1700Encoder(profile).encode(rate, accel, dtheta, dv)
 
 
 def can_traffic(
@@ -205,8 +181,8 @@ def serial_writer(args: argparse.Namespace) -> int:
                 continue
             j = int(np.searchsorted(due, now, side="right"))
             if j > k:
+                sent[k:j] = time.monotonic_ns()  # stamped before the write: no reader can precede it
                 link.write_all(memoryview(data)[offsets[k] : ends[j - 1]])
-                sent[k:j] = time.monotonic_ns()
                 k = j
             else:
                 time.sleep(max(0.0, min(0.002, (int(due[k]) - now) / NS)))
@@ -277,8 +253,8 @@ def slcan_peer(args: argparse.Namespace) -> int:
                 j = min(n, max(k, int((now - t_open) // period_ns) + 1))
                 j = min(j, k + group * 64)
                 if j > k:
+                    sent[k:j] = time.monotonic_ns()  # stamped before the write
                     link.write_all(b"".join(lines[k:j]))
-                    sent[k:j] = time.monotonic_ns()
                     k = j
             if k >= n:
                 if t_end_idle is None:

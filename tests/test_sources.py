@@ -1,0 +1,340 @@
+"""daq.sources / daq.clock: source syntax, real serial (pty, pyserial URL) and CAN (python-can virtual) readers."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import can
+import numpy as np
+import pytest
+
+from daq.clock import HostClock
+from daq.hg1700 import decode_buffer
+from daq.sources import (
+    FLAG_ERROR,
+    FLAG_EXTENDED,
+    FLAG_REMOTE,
+    FLAG_RX,
+    CanSource,
+    SerialSource,
+    parse_can_spec,
+    parse_serial_spec,
+)
+from daq.testpeers import PtyLink, hg1700_traffic
+from nav.exceptions import HilnavError
+
+
+class Collect:
+    """A sink that keeps everything (what the logger would hand to the recording)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.reads: list[tuple[bytes, int]] = []
+        self.batches: list[dict[str, np.ndarray]] = []
+        self.events: list[tuple[str, int, str, str]] = []
+
+    def on_bytes(self, source: str, data: bytes, t_ns: int) -> None:
+        with self.lock:
+            self.reads.append((data, t_ns))
+
+    def on_can(self, source: str, batch: dict[str, np.ndarray]) -> None:
+        with self.lock:
+            self.batches.append(batch)
+
+    def on_event(self, source: str, t_ns: int, kind: str, text: str) -> None:
+        with self.lock:
+            self.events.append((source, t_ns, kind, text))
+
+    def data(self) -> bytes:
+        with self.lock:
+            return b"".join(d for d, _ in self.reads)
+
+    def kinds(self) -> list[str]:
+        with self.lock:
+            return [e[2] for e in self.events]
+
+
+def wait_until(cond, timeout_s: float = 5.0) -> bool:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+def run_source(src, sink):
+    stop = threading.Event()
+    th = threading.Thread(target=src.run, args=(stop, sink), daemon=True)
+    th.start()
+    return stop, th
+
+
+# ----------------------------------------------------------------------------- syntax
+
+
+def test_serial_spec_device_baud_profile():
+    s = parse_serial_spec("imu=/dev/ttyUSB0@921600:profile=hg1700-ag62,format=8E1,rtscts=1")
+    assert (s.name, s.kind, s.port, s.baud, s.profile, s.line_format, s.rtscts) == (
+        "imu",
+        "imu-serial",
+        "/dev/ttyUSB0",
+        921600,
+        "hg1700-ag62",
+        "8E1",
+        True,
+    )
+    assert s.settings()["baud_bps"] == 921600
+
+
+def test_serial_spec_urls_with_colons_and_defaults():
+    s = parse_serial_spec("imu=socket://127.0.0.1:7000@1M")
+    assert (s.port, s.baud, s.profile) == ("socket://127.0.0.1:7000", 1_000_000, "hg1700-ag58")
+    assert parse_serial_spec("x=loop://").port == "loop://"
+    assert parse_serial_spec("x=loop://").baud == 921600  # IMU default
+    g = parse_serial_spec("gps=spy:///dev/ttyACM0?file=/tmp/x.txt@115200:proto=ubx", gnss=True)
+    assert (g.port, g.baud, g.kind) == ("spy:///dev/ttyACM0?file=/tmp/x.txt", 115200, "gnss-ubx")
+    assert parse_serial_spec("gps=/dev/ttyACM0", gnss=True).kind == "gnss-mixed"
+    assert parse_serial_spec("gps=/dev/ttyACM0", gnss=True).baud == 115200
+
+
+@pytest.mark.parametrize(
+    ("text", "gnss", "needle"),
+    [
+        ("imu=/dev/ttyUSB0@92160O", False, "bad baud rate '92160O'"),
+        ("imu=/dev/ttyUSB0@-5", False, "bad baud rate"),
+        ("imu=/dev/ttyUSB0@0", False, "bad baud rate"),
+        ("imu=/dev/ttyUSB0@921600:profile=hg9999", False, "unknown profile 'hg9999'; allowed: hg1700-ag58"),
+        (
+            "imu=/dev/ttyUSB0@921600:parity=E",
+            False,
+            "unknown option 'parity'; allowed: format, profile, rtscts",
+        ),
+        ("imu=/dev/ttyUSB0@921600:format=9Z1", False, "unknown format '9Z1'"),
+        ("imu=/dev/ttyUSB0@921600:rtscts=yes", False, "rtscts must be 0 or 1"),
+        ("imu=/dev/ttyUSB0@921600:profile", False, "is not KEY=VALUE"),
+        ("/dev/ttyUSB0@921600", False, "expected NAME=PORT"),
+        ("9imu=/dev/ttyUSB0", False, "source name '9imu'"),
+        ("gps=/dev/ttyACM0@115200:proto=rtcm", True, "unknown proto 'rtcm'; allowed: nmea, ubx, mixed"),
+        ("gps=/dev/ttyACM0@115200:profile=hg1700-ag58", True, "unknown option 'profile'"),
+    ],
+)
+def test_serial_spec_errors_are_one_line(text, gnss, needle):
+    with pytest.raises(HilnavError) as err:
+        parse_serial_spec(text, gnss=gnss)
+    msg = str(err.value)
+    assert needle in msg
+    assert "\n" not in msg
+    assert text in msg  # names the argument that was wrong
+
+
+def test_can_spec():
+    c = parse_can_spec(
+        "imu_can=slcan:/dev/ttyACM1@1000000:sleep_after_open=0,tty_baudrate=115200,profile=hg1700"
+    )
+    assert (c.interface, c.channel, c.bitrate, c.profile) == ("slcan", "/dev/ttyACM1", 1_000_000, "hg1700")
+    assert c.bus_kwargs == {"sleep_after_open": 0, "tty_baudrate": 115200}
+    v = parse_can_spec("v=virtual:bus0")
+    assert (v.interface, v.channel, v.bitrate, v.bus_kwargs) == ("virtual", "bus0", None, {})
+    s = parse_can_spec("c=socketcan:can0@500k:receive_own_messages=false")
+    assert (s.bitrate, s.bus_kwargs) == (500_000, {"receive_own_messages": False})
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("c=pcanx:PCAN_USBBUS1@500000", "unknown CAN interface 'pcanx'; allowed: canalystii"),
+        ("c=udp_multicast:239.0.0.1", "refused"),
+        ("c=socketcan", "expected NAME=INTERFACE:CHANNEL"),
+        ("c=slcan:/dev/ttyACM0@fast", "bad bit rate 'fast'"),
+        ("c=slcan:/dev/ttyACM0@500000:bitrate=1", "belongs in the INTERFACE:CHANNEL@BITRATE part"),
+    ],
+)
+def test_can_spec_errors(text, needle):
+    with pytest.raises(HilnavError) as err:
+        parse_can_spec(text)
+    assert needle in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+# ----------------------------------------------------------------------------- clock
+
+
+def test_host_clock_maps_monotonic_to_utc_once():
+    clk = HostClock.start()
+    assert 0 <= clk.uncertainty_ns < 1_000_000
+    a = clk.now_ns()
+    b = clk.now_ns()
+    assert b >= a
+    assert abs(a - time.time_ns()) < 50_000_000  # UTC at start, no NTP step in a test
+    m = time.monotonic_ns()
+    assert clk.to_monotonic_ns(clk.from_monotonic_ns(m)) == m
+    arr = np.array([m, m + 1_000_000_007], dtype=np.int64)
+    assert np.array_equal(clk.from_monotonic_ns(arr) - clk.from_monotonic_ns(m), [0, 1_000_000_007])
+    meta = clk.metadata()
+    assert int(meta["t0_utc_ns"]) == clk.t0_utc_ns and int(meta["t0_mono_ns"]) == clk.t0_mono_ns
+    assert meta["t0_utc_iso"].endswith("Z")
+
+
+# ----------------------------------------------------------------------------- serial
+
+
+def test_serial_source_pyserial_url_loop():
+    """loop:// (a pyserial URL): what is written comes back and is stored as reads with times."""
+    src = SerialSource(parse_serial_spec("lp=loop://@115200"), HostClock.start())
+    src.open_checked()
+    sink = Collect()
+    stop, th = run_source(src, sink)
+    payload = bytes(range(256)) * 4
+    for i in range(0, len(payload), 100):
+        src._ser.write(payload[i : i + 100])
+    assert wait_until(lambda: len(sink.data()) >= len(payload))
+    stop.set()
+    th.join(5)
+    assert sink.data() == payload
+    times = [t for _, t in sink.reads]
+    assert times == sorted(times)
+    assert src.stats.bytes == len(payload) and src.stats.reads == len(sink.reads)
+
+
+def test_serial_source_pty_loss_and_reopen(tmp_path):
+    """A pty that vanishes (EIO) is reported, re-opened behind the same path, and nothing read is lost."""
+    link = PtyLink(tmp_path / "ttyIMU")
+    src = SerialSource(
+        parse_serial_spec(f"imu={link.link}@1000000"), HostClock.start(), backoff_s=(0.02, 0.1)
+    )
+    src.open_checked()
+    sink = Collect()
+    stop, th = run_source(src, sink)
+    data, offsets = hg1700_traffic(1200)
+    half = int(offsets[600])
+    try:
+        link.write_all(data[:half])
+        assert wait_until(lambda: len(sink.data()) >= half)
+        link.reopen(gap_s=0.15)  # unplug; re-plug 150 ms later
+        assert wait_until(lambda: "source-reopened" in sink.kinds())
+        link.write_all(data[half:])
+        assert wait_until(lambda: len(sink.data()) >= len(data))
+    finally:
+        stop.set()
+        th.join(5)
+        link.close()
+    assert sink.kinds()[:2] == ["source-lost", "source-reopened"]
+    assert "read failed" in sink.events[0][3]
+    assert src.stats.losses == 1 and src.stats.reopens == 1
+    got = sink.data()
+    assert got == data
+    frames, st = decode_buffer(got)
+    assert len(frames) == 1200 and st.checksum_errors == 0 and st.counter_gaps == 0
+
+
+def test_serial_source_unreadable_device_is_one_line_error(tmp_path):
+    src = SerialSource(parse_serial_spec(f"imu={tmp_path}/nope@921600"), HostClock.start())
+    with pytest.raises(HilnavError) as err:
+        src.open_checked()
+    assert "cannot open --serial" in str(err.value) and "nope" in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+# ----------------------------------------------------------------------------- CAN
+
+
+def test_can_source_virtual_bus_frames_batches_and_flags():
+    chan = f"t{time.monotonic_ns()}"
+    src = CanSource(parse_can_spec(f"c=virtual:{chan}"), HostClock.start())
+    src.open_checked()
+    sink = Collect()
+    stop, th = run_source(src, sink)
+    tx = can.Bus(interface="virtual", channel=chan, preserve_timestamps=True)
+    rng = np.random.default_rng(7)
+    n = 3000
+    sent = []
+    try:
+        for i in range(n):
+            kind = i % 50
+            if kind == 7:
+                msg = can.Message(
+                    arbitration_id=0x18FF1234,
+                    is_extended_id=True,
+                    data=rng.integers(0, 256, 8, dtype=np.uint8).tobytes(),
+                )
+            elif kind == 13:
+                msg = can.Message(arbitration_id=0x321, is_extended_id=False, is_remote_frame=True, dlc=4)
+            elif kind == 29:
+                msg = can.Message(arbitration_id=0, is_error_frame=True, is_extended_id=False, data=b"\x04")
+            else:
+                dlc = int(rng.integers(0, 9))
+                msg = can.Message(
+                    arbitration_id=int(0x100 + i % 16),
+                    is_extended_id=False,
+                    data=rng.integers(0, 256, dlc, dtype=np.uint8).tobytes(),
+                )
+            msg.timestamp = 1_700_000_000.0 + i * 1e-4
+            sent.append(msg)
+            tx.send(msg)
+            if i % 500 == 499:
+                time.sleep(0.06)  # spread over > 100 ms so several batches form
+        assert wait_until(lambda: src.stats.frames >= n)
+    finally:
+        stop.set()
+        th.join(5)
+        tx.shutdown()
+    b = {k: np.concatenate([x[k] for x in sink.batches]) for k in sink.batches[0]}
+    assert b["t_ns"].size == n and len(sink.batches) >= 2
+    for x in sink.batches:  # batching: at most 100 ms of host time and 2000 frames per batch
+        assert x["t_ns"][-1] - x["t_ns"][0] <= 150_000_000 and x["t_ns"].size <= 2000
+    assert np.all(np.diff(b["t_ns"]) >= 0)
+    assert np.array_equal(b["arb_id"], [m.arbitration_id for m in sent])
+    assert np.array_equal(b["dlc"], [m.dlc for m in sent])
+    for i in (0, 7, 8, 13, 29, n - 1):
+        m = sent[i]
+        assert bytes(b["data"][i, : len(m.data)]) == bytes(m.data)
+        assert not b["data"][i, len(m.data) :].any()
+    fl = b["flags"]
+    assert fl[7] & FLAG_EXTENDED and not fl[8] & FLAG_EXTENDED
+    assert fl[13] & FLAG_REMOTE and fl[29] & FLAG_ERROR and np.all(fl & FLAG_RX)
+    assert src.stats.error_frames == n // 50 + (1 if n % 50 > 29 else 0)
+    # python-can's own time stamp (here the sender's, preserved) is kept next to the host time
+    expect = np.round((1_700_000_000.0 + np.arange(n) * 1e-4) * 1e9).astype(np.int64)
+    assert np.max(np.abs(b["hw_t_ns"] - expect)) < 1000
+
+
+def test_can_source_bus_error_reopens_and_keeps_frames():
+    """recv raising (the bus went away) → source-lost, re-open with back-off, frames before and after kept."""
+    chan = f"t{time.monotonic_ns()}"
+    src = CanSource(parse_can_spec(f"c=virtual:{chan}"), HostClock.start(), backoff_s=(0.02, 0.1))
+    src.open_checked()
+    sink = Collect()
+    stop, th = run_source(src, sink)
+    tx = can.Bus(interface="virtual", channel=chan)
+    try:
+        for i in range(100):
+            tx.send(can.Message(arbitration_id=0x100, data=i.to_bytes(2, "little"), is_extended_id=False))
+        assert wait_until(lambda: src.stats.frames >= 100)
+        src._bus.shutdown()  # the adapter disappears under the reader
+        assert wait_until(lambda: "source-reopened" in sink.kinds())
+        for i in range(100, 200):
+            tx.send(can.Message(arbitration_id=0x100, data=i.to_bytes(2, "little"), is_extended_id=False))
+        assert wait_until(lambda: src.stats.frames >= 200)
+    finally:
+        stop.set()
+        th.join(5)
+        tx.shutdown()
+    assert sink.kinds()[:2] == ["source-lost", "source-reopened"]
+    data = np.concatenate([x["data"] for x in sink.batches])
+    assert np.array_equal(data[:, 0].astype(int) | (data[:, 1].astype(int) << 8), np.arange(200))
+
+
+def test_can_source_open_errors_are_one_line(tmp_path):
+    link = PtyLink(tmp_path / "ttyCAN")
+    try:
+        src = CanSource(parse_can_spec(f"c=slcan:{link.link}@123456:sleep_after_open=0"), HostClock.start())
+        with pytest.raises(HilnavError) as err:
+            src.open_checked()
+        assert "Invalid bitrate" in str(err.value) and "\n" not in str(err.value)
+    finally:
+        link.close()
+    src = CanSource(parse_can_spec(f"c=slcan:{tmp_path}/none@500000:sleep_after_open=0"), HostClock.start())
+    with pytest.raises(HilnavError, match="cannot open --can"):
+        src.open_checked()
