@@ -1,4 +1,4 @@
-"""daq.sources / daq.clock: source syntax, real serial (pty, pyserial URL) and CAN (python-can virtual) readers."""
+"""daq.sources, daq.clock: source syntax; real serial (pty, pyserial URL) and CAN (python-can virtual)."""
 
 from __future__ import annotations
 
