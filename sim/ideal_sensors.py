@@ -1,0 +1,565 @@
+"""Ideal sensor outputs from a `Trajectory` (method.md §1.4): IMU increments, 600 Hz samples, GNSS.
+
+Steps, all at the trajectory's internal rate (samples t_k = t0 + k·dt):
+
+1. Latitude/longitude on the Earth model from the flat-Earth velocity, φ̇ = V_N/(R_M+h),
+   λ̇ = V_E/((R_N+h) cos φ), by the Hermite-corrected trapezoid rule (4th order, uses the
+   analytic dV/dt); h = h0 + Up displacement.
+2. Gyro ω_B = ω_{B−L} + C_L^B ω_L (Earth + transport rate) and specific force
+   f_B = C_L^B (dV/dt + (2Ω_ie + ω_EL) × V + g·up) (`nav.earth.gyro_rate_b`, `specific_force_l`).
+3. Continuous-time signals between samples: on step [t_k, t_k+1] the cubic through the four
+   nearest samples (k−1 … k+2; one-sided at the ends). Its integral gives the exact-to-4th-order
+   increments Δθ = ∫ω_B dt, Δv = ∫f_B dt over any window (interior full-step weights
+   (−1, 13, 13, −1)/24), its values give the 600 Hz samples. Windows need not align with the
+   internal grid, so any internal rate works (e.g. 600 Hz → dt = 1 666 667 ns, which is not
+   exactly 1/600 s); when it divides the window the interpolation is exact at the samples.
+
+IMU frames: frame j covers (t0 + j·F, t0 + (j+1)·F], F = ``frame_dt_ns`` (10 ms); its time tag
+``t_frame_ns`` is the END of the window. Control samples: ``control_sub`` per frame at
+t0 + round(q·F/control_sub), q = 1 … control_sub·N, so the last one of each frame falls on the
+frame end (the inertial message carries the rates of that instant). Outputs are in the IMU's
+axes: x_IMU = C_B^IMU x_B with the optional mounting rotation ``mount`` = C_B^IMU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from nav.constants import WGS84_A, WGS84_E2, WGS84_GAMMA_E, WGS84_K
+from nav.earth import SPHERE, Earth, gyro_rate_b, specific_force_l
+from nav.exceptions import HilnavError
+from nav.frames import orthogonality_error, rotvec_to_dcm
+from sim.trajectory import Trajectory
+
+#: GPS epoch 1980-01-06T00:00:00 UTC in ns since the Unix epoch
+GPS_EPOCH_UNIX_NS = 315_964_800 * 1_000_000_000
+#: GPS − UTC leap seconds since 2017-01-01
+LEAP_SECONDS = 18
+_WEEK_NS = 604_800 * 1_000_000_000
+
+
+# --------------------------------------------------------------------------- geodetic position
+@njit(cache=True)
+def _radii(code: int, r: float, lat: float) -> tuple[float, float, float, float]:
+    """(R_M, R_N, dR_M/dφ, dR_N/dφ) for the sphere (code 0) or WGS-84 (code 1)."""
+    if code == 0:
+        return r, r, 0.0, 0.0
+    a = WGS84_A
+    e2 = WGS84_E2
+    s = math.sin(lat)
+    c = math.cos(lat)
+    w2 = 1.0 - e2 * s * s
+    w = math.sqrt(w2)
+    rm = a * (1.0 - e2) / (w2 * w)
+    rn = a / w
+    sc = e2 * s * c
+    return rm, rn, 3.0 * rm * sc / w2, rn * sc / w2
+
+
+@njit(cache=True)
+def _rates(
+    code: int, r: float, lat: float, h: float, ve: float, vn: float, vu: float, ae: float, an: float
+) -> tuple[float, float, float, float]:
+    """(φ̇, λ̇, φ̈, λ̈) from position, ENU velocity and its derivative (E, N components)."""
+    rm, rn, drm, drn = _radii(code, r, lat)
+    cl = math.cos(lat)
+    mh = rm + h
+    nh = rn + h
+    dphi = vn / mh
+    dlam = ve / (nh * cl)
+    ddphi = an / mh - vn * (vu + drm * dphi) / (mh * mh)
+    ddlam = ae / (nh * cl) - ve * (vu + drn * dphi) / (nh * nh * cl) + dlam * math.tan(lat) * dphi
+    return dphi, dlam, ddphi, ddlam
+
+
+@njit(cache=True)
+def _geodetic_kernel(
+    code: int, r: float, lat0: float, lon0: float, dt: float, h: np.ndarray, v: np.ndarray, a: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = h.shape[0]
+    lat = np.empty(n)
+    lon = np.empty(n)
+    rates = np.empty((n, 2))
+    lat[0], lon[0] = lat0, lon0
+    p0, l0, pp0, ll0 = _rates(code, r, lat0, h[0], v[0, 0], v[0, 1], v[0, 2], a[0, 0], a[0, 1])
+    rates[0, 0], rates[0, 1] = p0, l0
+    c = dt * dt / 12.0
+    iters = 1 if code == 0 else 3  # φ enters φ̇ only through R_M (WGS-84): fixed point
+    for k in range(n - 1):
+        k1 = k + 1
+        phi = lat[k] + dt * p0 + 0.5 * dt * dt * pp0  # predictor
+        for _ in range(iters):  # Hermite corrector
+            p1, l1, pp1, ll1 = _rates(code, r, phi, h[k1], v[k1, 0], v[k1, 1], v[k1, 2], a[k1, 0], a[k1, 1])
+            phi = lat[k] + 0.5 * dt * (p0 + p1) + c * (pp0 - pp1)
+        p1, l1, pp1, ll1 = _rates(code, r, phi, h[k1], v[k1, 0], v[k1, 1], v[k1, 2], a[k1, 0], a[k1, 1])
+        lat[k1] = phi
+        lon[k1] = lon[k] + 0.5 * dt * (l0 + l1) + c * (ll0 - ll1)
+        rates[k1, 0], rates[k1, 1] = p1, l1
+        p0, l0, pp0, ll0 = p1, l1, pp1, ll1
+    return lat, lon, rates
+
+
+@njit(cache=True)
+def _body_kernel(
+    code: int, r: float, g: float, u: float, lat: np.ndarray, h: np.ndarray, v: np.ndarray,
+    a: np.ndarray, c: np.ndarray, w: np.ndarray,
+) -> np.ndarray:
+    """(n, 6): ω_B = ω_{B−L} + C_L^B ω_L and f_B = C_L^B (a + (2Ω_ie + ω_EL) × V + g up)."""
+    n = lat.shape[0]
+    out = np.empty((n, 6))
+    for k in range(n):
+        rm, rn, _, _ = _radii(code, r, lat[k])
+        sl, cl = math.sin(lat[k]), math.cos(lat[k])
+        ve, vn, vu = v[k, 0], v[k, 1], v[k, 2]
+        ee = -vn / (rm + h[k])  # ω_EL
+        en = ve / (rn + h[k])
+        eu = en * sl / cl
+        ie_n, ie_u = u * cl, u * sl
+        if code == 0:
+            gk = g
+        else:
+            s2 = sl * sl
+            gk = WGS84_GAMMA_E * (1.0 + WGS84_K * s2) / math.sqrt(1.0 - WGS84_E2 * s2)
+            gk *= 1.0 - 2.0 * h[k] / WGS84_A  # as nav.earth.Earth.gravity
+        wl0, wl1, wl2 = ee, ie_n + en, ie_u + eu
+        x0, x1, x2 = ee, 2.0 * ie_n + en, 2.0 * ie_u + eu
+        fe = a[k, 0] + x1 * vu - x2 * vn
+        fn = a[k, 1] + x2 * ve - x0 * vu
+        fu = a[k, 2] + x0 * vn - x1 * ve + gk
+        for i in range(3):
+            out[k, i] = w[k, i] + c[k, 0, i] * wl0 + c[k, 1, i] * wl1 + c[k, 2, i] * wl2
+            out[k, 3 + i] = c[k, 0, i] * fe + c[k, 1, i] * fn + c[k, 2, i] * fu
+    return out
+
+
+@dataclass
+class Geodetic:
+    """Position on the Earth model at the internal samples: lat, lon (rad), h (m), rates (rad/s)."""
+
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    lat_rate: np.ndarray
+    lon_rate: np.ndarray
+
+
+def geodetic(traj: Trajectory, earth: Earth = SPHERE) -> Geodetic:
+    """Integrate φ̇ = V_N/(R_M+h), λ̇ = V_E/((R_N+h) cos φ) over the trajectory (longitude unwrapped)."""
+    lat0, lon0, h0 = traj.origin
+    if not (math.isfinite(lat0) and abs(lat0) < math.pi / 2):
+        raise HilnavError(f"trajectory origin latitude {lat0!r} rad is outside (−π/2, π/2)")
+    h = h0 + traj.pos_enu_m[:, 2]
+    lat, lon, rates = _geodetic_kernel(
+        earth.code,
+        earth.radius_m,
+        float(lat0),
+        float(lon0),
+        traj.dt_ns * 1e-9,
+        np.ascontiguousarray(h),
+        np.ascontiguousarray(traj.vel_enu_mps),
+        np.ascontiguousarray(traj.acc_enu_mps2),
+    )
+    if np.any(np.abs(lat) >= math.pi / 2):
+        raise HilnavError("trajectory passes over a pole (|latitude| reaches 90°)")
+    return Geodetic(lat=lat, lon=lon, h=h, lat_rate=rates[:, 0], lon_rate=rates[:, 1])
+
+
+# --------------------------------------------------------------------------- piecewise-cubic signals
+@njit(cache=True)
+def _stencil(i: int, n: int) -> int:
+    j0 = i - 1
+    if j0 < 0:
+        j0 = 0
+    if j0 > n - 4:
+        j0 = n - 4
+    return j0
+
+
+@njit(cache=True)
+def _antideriv(u: float) -> tuple[float, float, float, float]:
+    """∫_0^u of the Lagrange basis on nodes 0, 1, 2, 3."""
+    u2 = u * u
+    u3 = u2 * u
+    u4 = u3 * u
+    a0 = -(0.25 * u4 - 2.0 * u3 + 5.5 * u2 - 6.0 * u) / 6.0
+    a1 = (0.25 * u4 - 5.0 * u3 / 3.0 + 3.0 * u2) / 2.0
+    a2 = -(0.25 * u4 - 4.0 * u3 / 3.0 + 1.5 * u2) / 2.0
+    a3 = (0.25 * u4 - u3 + u2) / 6.0
+    return a0, a1, a2, a3
+
+
+@njit(cache=True)
+def _basis(u: float) -> tuple[float, float, float, float]:
+    return (
+        -(u - 1.0) * (u - 2.0) * (u - 3.0) / 6.0,
+        u * (u - 2.0) * (u - 3.0) / 2.0,
+        -u * (u - 1.0) * (u - 3.0) / 2.0,
+        u * (u - 1.0) * (u - 2.0) / 6.0,
+    )
+
+
+@njit(cache=True)
+def _partial(f: np.ndarray, i: int, s0: float, s1: float, out: np.ndarray) -> None:
+    """out += ∫_{s0}^{s1} p_i(s) ds (in steps) of the cubic on step i."""
+    n = f.shape[0]
+    j0 = _stencil(i, n)
+    b0, b1, b2, b3 = _antideriv(i - j0 + s0)
+    e0, e1, e2, e3 = _antideriv(i - j0 + s1)
+    w0, w1, w2, w3 = e0 - b0, e1 - b1, e2 - b2, e3 - b3
+    for c in range(f.shape[1]):
+        out[c] += w0 * f[j0, c] + w1 * f[j0 + 1, c] + w2 * f[j0 + 2, c] + w3 * f[j0 + 3, c]
+
+
+@njit(cache=True)
+def _locate(off: int, dt: int, n: int) -> tuple[int, float]:
+    k = off // dt
+    s = (off - k * dt) / dt
+    if k >= n - 1:  # the last sample: end of the last step
+        return n - 2, 1.0 + (off - (n - 1) * dt) / dt
+    return k, s
+
+
+@njit(cache=True)
+def _window_integrals(f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray) -> np.ndarray:
+    """∫ f dt (f per s, result × s) over [bounds[j], bounds[j+1]] (ns offsets from the first sample)."""
+    n, m = f.shape[0], f.shape[1]
+    nw = bounds_ns.shape[0] - 1
+    out = np.zeros((nw, m))
+    acc = np.zeros(m)
+    dt = dt_ns * 1e-9
+    for j in range(nw):
+        ka, sa = _locate(bounds_ns[j], dt_ns, n)
+        kb, sb = _locate(bounds_ns[j + 1], dt_ns, n)
+        acc[:] = 0.0
+        if ka == kb:
+            _partial(f, ka, sa, sb, acc)
+        else:
+            _partial(f, ka, sa, 1.0, acc)
+            for i in range(ka + 1, kb):
+                if i == 0 or i == n - 2:
+                    _partial(f, i, 0.0, 1.0, acc)
+                else:
+                    for c in range(m):
+                        acc[c] += (13.0 * (f[i, c] + f[i + 1, c]) - f[i - 1, c] - f[i + 2, c]) / 24.0
+            if sb > 0.0:
+                _partial(f, kb, 0.0, sb, acc)
+        for c in range(m):
+            out[j, c] = acc[c] * dt
+    return out
+
+
+@njit(cache=True)
+def _sample(f: np.ndarray, dt_ns: int, t_ns: np.ndarray) -> np.ndarray:
+    """Values of the piecewise cubic at ns offsets t_ns from the first sample."""
+    n, m = f.shape[0], f.shape[1]
+    out = np.empty((t_ns.shape[0], m))
+    for q in range(t_ns.shape[0]):
+        k, s = _locate(t_ns[q], dt_ns, n)
+        j0 = _stencil(k, n)
+        w0, w1, w2, w3 = _basis(k - j0 + s)
+        for c in range(m):
+            out[q, c] = w0 * f[j0, c] + w1 * f[j0 + 1, c] + w2 * f[j0 + 2, c] + w3 * f[j0 + 3, c]
+    return out
+
+
+def integrate_windows(f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray) -> np.ndarray:
+    """∫ f dt over consecutive windows [bounds[j], bounds[j+1]] of a signal sampled every dt_ns.
+
+    ``f`` (n ≥ 4, m) samples at 0, dt, 2dt, …; ``bounds_ns`` int64 offsets within [0, (n−1)·dt].
+    4th-order (piecewise-cubic) quadrature, exactly additive over adjacent windows.
+    """
+    f = np.ascontiguousarray(f, dtype=float)
+    if f.ndim != 2 or f.shape[0] < 4:
+        raise HilnavError(f"integrate_windows needs at least 4 samples of shape (n, m), got {f.shape}")
+    b = np.asarray(bounds_ns, dtype=np.int64)
+    if len(b) and (b[0] < 0 or b[-1] > (f.shape[0] - 1) * dt_ns or np.any(np.diff(b) < 0)):
+        raise HilnavError("integrate_windows: window bounds must be increasing and inside the samples")
+    return _window_integrals(f, int(dt_ns), b)
+
+
+def sample_signal(f: np.ndarray, dt_ns: int, t_ns: np.ndarray) -> np.ndarray:
+    """Values of the same piecewise cubic at ns offsets ``t_ns`` (inside the samples' span)."""
+    f = np.ascontiguousarray(f, dtype=float)
+    t = np.asarray(t_ns, dtype=np.int64)
+    if f.ndim != 2 or f.shape[0] < 4:
+        raise HilnavError(f"sample_signal needs at least 4 samples of shape (n, m), got {f.shape}")
+    if len(t) and (t.min() < 0 or t.max() > (f.shape[0] - 1) * dt_ns):
+        raise HilnavError("sample_signal: times must lie inside the samples' span")
+    return _sample(f, int(dt_ns), t)
+
+
+# --------------------------------------------------------------------------- truth at any time
+@dataclass
+class TruthAt:
+    """Trajectory truth interpolated at times ``t_ns`` (cubic Hermite; exact at the samples)."""
+
+    t_ns: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    pos_enu_m: np.ndarray
+    vel_enu: np.ndarray
+    c_bl: np.ndarray
+    omega_bl_b: np.ndarray
+
+
+def _hermite(y: np.ndarray, yd: np.ndarray, k: np.ndarray, s: np.ndarray, dt: float) -> np.ndarray:
+    if y.ndim == 2:
+        s = s[:, None]
+    s2, s3 = s * s, s * s * s
+    return (
+        (2 * s3 - 3 * s2 + 1) * y[k]
+        + (s3 - 2 * s2 + s) * dt * yd[k]
+        + (-2 * s3 + 3 * s2) * y[k + 1]
+        + (s3 - s2) * dt * yd[k + 1]
+    )
+
+
+def truth_at(traj: Trajectory, geo: Geodetic, t_ns: np.ndarray) -> TruthAt:
+    """Position, velocity, attitude at arbitrary times inside the trajectory (exact at samples).
+
+    Between samples: cubic Hermite for position (with V), velocity (with dV/dt), lat/lon (with
+    their rates); C_B^L = C_k exp([θ×]) with θ the integral of the linearly interpolated ω_{B−L}.
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    n, dtn = len(traj), traj.dt_ns
+    off = t - traj.t0_ns
+    if len(t) and (off.min() < 0 or off.max() > (n - 1) * dtn):
+        raise HilnavError("truth_at: times outside the trajectory")
+    if np.all(off % dtn == 0):  # on the grid: the samples themselves
+        k = off // dtn
+        return TruthAt(
+            t_ns=t, lat=geo.lat[k], lon=geo.lon[k], h=geo.h[k], pos_enu_m=traj.pos_enu_m[k],
+            vel_enu=traj.vel_enu_mps[k], c_bl=traj.c_bl[k], omega_bl_b=traj.omega_bl_b[k],
+        )
+    k = np.minimum(off // dtn, n - 2)
+    s = (off - k * dtn) / dtn
+    dt = dtn * 1e-9
+    pos = _hermite(traj.pos_enu_m, traj.vel_enu_mps, k, s, dt)
+    w0, w1 = traj.omega_bl_b[k], traj.omega_bl_b[k + 1]
+    ss = s[:, None]
+    theta = dt * (ss * w0 + 0.5 * ss * ss * (w1 - w0))
+    return TruthAt(
+        t_ns=t,
+        lat=_hermite(geo.lat, geo.lat_rate, k, s, dt),
+        lon=_hermite(geo.lon, geo.lon_rate, k, s, dt),
+        h=traj.origin[2] + pos[:, 2],
+        pos_enu_m=pos,
+        vel_enu=_hermite(traj.vel_enu_mps, traj.acc_enu_mps2, k, s, dt),
+        c_bl=traj.c_bl[k] @ rotvec_to_dcm(theta),
+        omega_bl_b=w0 + ss * (w1 - w0),
+    )
+
+
+# --------------------------------------------------------------------------- IMU
+@dataclass
+class IdealImu:
+    """Ideal IMU outputs (IMU axes) and truth at the frame boundaries.
+
+    t_frame_ns (N,): end of each frame window (int ns); dtheta (N,3) rad = ∫ω dt, dv (N,3) m/s = ∫f dt
+    t_ctrl_ns (sub·N,): control sample times; rate (sub·N,3) rad/s; accel (sub·N,3) m/s² (specific force)
+    t_truth_ns, lat, lon, h, vel_enu, c_bl: N+1 boundaries; index 0 = start of frame 0, index j+1 =
+    t_frame_ns[j]. c_bl is the BODY attitude C_B^L; ``c_imu_l`` the IMU's, C_B^L (C_B^IMU)ᵀ.
+    """
+
+    frame_dt_ns: int
+    t_frame_ns: np.ndarray
+    dtheta: np.ndarray
+    dv: np.ndarray
+    t_ctrl_ns: np.ndarray
+    rate: np.ndarray
+    accel: np.ndarray
+    t_truth_ns: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    vel_enu: np.ndarray
+    c_bl: np.ndarray
+    mount: np.ndarray
+    earth: Earth
+
+    @property
+    def c_imu_l(self) -> np.ndarray:
+        """C_IMU^L at the frame boundaries (N+1, 3, 3)."""
+        return self.c_bl @ self.mount.T
+
+
+def check_mount(mount: np.ndarray | None) -> np.ndarray:
+    """C_B^IMU as a (3,3) rotation; identity if None; HilnavError if not a proper rotation."""
+    if mount is None:
+        return np.eye(3)
+    m = np.asarray(mount, dtype=float)
+    if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+        raise HilnavError(f"IMU mount C_B^IMU must be a finite 3×3 matrix, got shape {m.shape}")
+    if orthogonality_error(m) > 1e-9 or np.linalg.det(m) < 0:
+        raise HilnavError("IMU mount C_B^IMU must be a proper rotation (orthonormal, det +1)")
+    return m
+
+
+def body_signals(traj: Trajectory, geo: Geodetic, earth: Earth) -> tuple[np.ndarray, np.ndarray]:
+    """(ω_B rad/s, f_B m/s²) in body axes at the internal samples (method.md §1.4); numba."""
+    sig = _body_signals(traj, geo, earth)
+    return sig[:, :3], sig[:, 3:]
+
+
+def _body_signals(traj: Trajectory, geo: Geodetic, earth: Earth) -> np.ndarray:
+    return _body_kernel(
+        earth.code, earth.radius_m, earth.g_mps2, earth.rate_radps, geo.lat, geo.h,
+        np.ascontiguousarray(traj.vel_enu_mps), np.ascontiguousarray(traj.acc_enu_mps2),
+        np.ascontiguousarray(traj.c_bl), np.ascontiguousarray(traj.omega_bl_b),
+    )
+
+
+def body_signals_reference(traj: Trajectory, geo: Geodetic, earth: Earth) -> tuple[np.ndarray, np.ndarray]:
+    """The same as `body_signals` through `nav.earth.gyro_rate_b` / `specific_force_l` (test oracle)."""
+    v = traj.vel_enu_mps
+    omega_l = earth.omega_l(v, geo.lat, geo.h)
+    w_b = gyro_rate_b(traj.c_bl, traj.omega_bl_b, omega_l)
+    f_l = specific_force_l(earth, traj.acc_enu_mps2, v, geo.lat, geo.h)
+    f_b = np.einsum("nji,nj->ni", traj.c_bl, f_l)
+    return w_b, f_b
+
+
+def ideal_imu(
+    traj: Trajectory,
+    *,
+    earth: Earth = SPHERE,
+    frame_dt_ns: int = 10_000_000,
+    control_sub: int = 6,
+    mount: np.ndarray | None = None,
+    earth_rate: bool = True,
+    geo: Geodetic | None = None,
+) -> IdealImu:
+    """Ideal Δθ, Δv per frame and ``control_sub`` rate/acceleration samples per frame.
+
+    ``earth_rate=False`` drops Ω_ie everywhere (gyros and Coriolis; debugging only). ``geo``
+    reuses a `geodetic` result computed with the same ``earth``. Needs ≥ 4 internal samples.
+    """
+    if not isinstance(frame_dt_ns, int | np.integer) or frame_dt_ns <= 0:
+        raise HilnavError(f"ideal_imu: frame_dt_ns must be a positive integer, got {frame_dt_ns!r}")
+    if not isinstance(control_sub, int | np.integer) or control_sub < 1:
+        raise HilnavError(f"ideal_imu: control_sub must be an integer >= 1, got {control_sub!r}")
+    if len(traj) < 4:
+        raise HilnavError(f"ideal_imu: trajectory has {len(traj)} samples, needs at least 4")
+    m = check_mount(mount)
+    if not earth_rate:
+        earth = dataclasses.replace(earth, rate_radps=0.0)
+        geo = None
+    if geo is None:
+        geo = geodetic(traj, earth)
+    span = (len(traj) - 1) * traj.dt_ns
+    nf = span // frame_dt_ns
+    if nf < 1:
+        raise HilnavError(f"ideal_imu: trajectory span {span} ns is shorter than a frame ({frame_dt_ns} ns)")
+    sig = _body_signals(traj, geo, earth)
+    bounds = np.arange(nf + 1, dtype=np.int64) * np.int64(frame_dt_ns)
+    inc = _window_integrals(sig, int(traj.dt_ns), bounds)
+    q = np.arange(1, control_sub * nf + 1, dtype=np.int64)
+    t_ctrl = (2 * q * np.int64(frame_dt_ns) + control_sub) // (2 * control_sub)
+    ctrl = _sample(sig, int(traj.dt_ns), t_ctrl)
+    truth = truth_at(traj, geo, traj.t0_ns + bounds)
+    mt = m.T
+    return IdealImu(
+        frame_dt_ns=int(frame_dt_ns),
+        t_frame_ns=traj.t0_ns + bounds[1:],
+        dtheta=inc[:, :3] @ mt,
+        dv=inc[:, 3:] @ mt,
+        t_ctrl_ns=traj.t0_ns + t_ctrl,
+        rate=ctrl[:, :3] @ mt,
+        accel=ctrl[:, 3:] @ mt,
+        t_truth_ns=truth.t_ns,
+        lat=truth.lat,
+        lon=truth.lon,
+        h=truth.h,
+        vel_enu=truth.vel_enu,
+        c_bl=truth.c_bl,
+        mount=m,
+        earth=earth,
+    )
+
+
+# --------------------------------------------------------------------------- GNSS
+@dataclass
+class IdealGnss:
+    """Ideal GNSS antenna position/velocity at the epochs.
+
+    t_ns: epoch times on the trajectory's clock (int ns); gps_ns: the same instants as GPS time
+    (ns since 1980-01-06T00:00:00, no leap seconds); lat, lon (rad), h (m), vel_enu (m/s).
+    """
+
+    t_ns: np.ndarray
+    gps_ns: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    vel_enu: np.ndarray
+
+    @property
+    def gps_week(self) -> np.ndarray:
+        return self.gps_ns // _WEEK_NS
+
+    @property
+    def tow_ns(self) -> np.ndarray:
+        """Time of week, ns."""
+        return self.gps_ns % _WEEK_NS
+
+
+def utc_to_unix_ns(utc: str | int) -> int:
+    """ISO-8601 UTC text (``2026-01-01T00:00:00Z``) or int ns since the Unix epoch → int ns."""
+    if isinstance(utc, int | np.integer):
+        return int(utc)
+    try:
+        t = np.datetime64(str(utc).strip().rstrip("Zz"), "ns")
+    except ValueError:
+        t = np.datetime64("NaT")
+    if np.isnat(t):
+        raise HilnavError(f"utc_start {utc!r} is not an ISO-8601 UTC time such as 2026-01-01T00:00:00Z")
+    return int(t.astype(np.int64))
+
+
+def ideal_gnss(
+    traj: Trajectory,
+    *,
+    rate_hz: int = 10,
+    lever_arm_b: np.ndarray | None = None,
+    utc_start: str | int = "2026-01-01T00:00:00Z",
+    leap_seconds: int = LEAP_SECONDS,
+    earth: Earth = SPHERE,
+    geo: Geodetic | None = None,
+) -> IdealGnss:
+    """GNSS epochs on the GPS-time grid (multiples of 1/rate_hz s of GPS time) inside the trajectory.
+
+    The trajectory's t0_ns is the instant ``utc_start`` (UTC); GPS = UTC + ``leap_seconds``.
+    With ``lever_arm_b`` (m, body axes) the antenna: r + C l, v + C (ω_{B−L} × l).
+    """
+    allowed = [r for r in range(1, 21) if 1_000_000_000 % r == 0]
+    if not isinstance(rate_hz, int | np.integer) or rate_hz not in allowed:
+        raise HilnavError(f"ideal_gnss: rate_hz {rate_hz!r} not allowed; allowed: {allowed}")
+    if not isinstance(leap_seconds, int | np.integer) or not 0 <= leap_seconds <= 100:
+        raise HilnavError(f"ideal_gnss: leap_seconds must be an integer in 0…100, got {leap_seconds!r}")
+    if geo is None:
+        geo = geodetic(traj, earth)
+    period = 1_000_000_000 // int(rate_hz)
+    offset = utc_to_unix_ns(utc_start) - GPS_EPOCH_UNIX_NS + int(leap_seconds) * 1_000_000_000
+    gps0 = offset  # GPS time of t0
+    gps_end = offset + (len(traj) - 1) * traj.dt_ns
+    first = -(-gps0 // period) * period
+    ne = (gps_end - first) // period + 1 if gps_end >= first else 0
+    gps = first + np.arange(ne, dtype=np.int64) * np.int64(period)
+    t = gps - offset + traj.t0_ns
+    tr = truth_at(traj, geo, t)
+    lat, lon, h, vel = tr.lat, tr.lon, tr.h, tr.vel_enu
+    if lever_arm_b is not None:
+        arm = np.asarray(lever_arm_b, dtype=float)
+        if arm.shape != (3,) or not np.all(np.isfinite(arm)):
+            raise HilnavError(f"ideal_gnss: lever_arm_b must be 3 finite numbers (m), got {lever_arm_b!r}")
+        d = tr.c_bl @ arm
+        rm, rn = earth.radii(lat)
+        lat, lon, h = lat + d[:, 1] / (rm + h), lon + d[:, 0] / ((rn + h) * np.cos(lat)), h + d[:, 2]
+        vel = vel + np.einsum("nij,nj->ni", tr.c_bl, np.cross(tr.omega_bl_b, arm))
+    return IdealGnss(t_ns=t, gps_ns=gps, lat=lat, lon=lon, h=h, vel_enu=vel)
