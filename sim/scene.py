@@ -238,16 +238,16 @@ class ImuSensor(_Strict):
 
 
 class GnssSensor(_Strict):
-    rate_hz: float = Field(default=10.0, gt=0, le=20)
+    rate_hz: int = Field(default=10, gt=0, le=20)
     error_model: str | None = None  #: built-in name or path (its [gnss] part); absent → ideal
     lever_arm_b_m: Vec3 | None = None  #: antenna position in B relative to the IMU, m
     stream: str = "gnss"
 
     @field_validator("rate_hz")
     @classmethod
-    def _grid(cls, v: float) -> float:
-        if (1e9 / v) % 1:
-            raise ValueError("must give an integer-ns period (e.g. 1, 2, 4, 5, 8, 10, 20 Hz)")
+    def _grid(cls, v: int) -> int:
+        if 1_000_000_000 % v:
+            raise ValueError("must give an integer-ns period: one of 1, 2, 4, 5, 8, 10, 16, 20 Hz")
         return v
 
 
@@ -266,7 +266,8 @@ class ImuSerialOut(_Strict):
 class ImuCanOut(_Strict):
     dbc: str = "hg1700"  #: built-in DBC name or path
     source: str = "imu_can"
-    bitrate: int = Field(default=1_000_000, gt=0)
+    bitrate: int = Field(default=1_000_000, ge=10_000, le=1_000_000)
+    control: bool = False  #: also send the 600 Hz rate/acceleration frames
 
 
 NmeaName = Literal["GGA", "RMC", "VTG", "GST", "ZDA"]
@@ -352,7 +353,7 @@ class Scene(_Strict):
 
     @property
     def dt_ns(self) -> int:
-        return 1_000_000_000 // self.integration.rate_hz
+        return round(1e9 / self.integration.rate_hz)  # 600 Hz → 1 666 667 ns (not exact; see render)
 
     def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None) -> Scene:
         """A copy with the command line's ``--seed`` / ``--duration`` applied (re-validated)."""

@@ -61,7 +61,7 @@ BAD = [
     (("lat_deg = 55.0", "lat_deg = 95.0"), ["initial.lat_deg", "89.9", "95.0"]),
     (("duration_s = 1800\n", ""), ["missing key 'scene.duration_s'"]),
     (("rate_hz = 600", "rate_hz = 650"), ["integration.rate_hz", "multiple of 100"]),
-    (("rate_hz = 1\n", "rate_hz = 3\n"), ["sensors.gnss.rate_hz", "integer-ns period"]),
+    (("rate_hz = 1\n", "rate_hz = 3\n"), ["sensors.gnss.rate_hz", "integer-ns period", "16"]),
     (('profile = "hg1700-ag58"', 'profile = "hg9999"'), ["outputs.imu_serial.profile", "'hg1700-ag62'"]),
 ]
 
