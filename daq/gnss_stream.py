@@ -1,0 +1,179 @@
+"""Streaming splitter of a GNSS byte stream that may interleave NMEA 0183 sentences and UBX frames.
+
+Scans left to right. ``$`` starts an NMEA candidate that must end in LF within
+:data:`MAX_NMEA_LEN` bytes, consist of printable ASCII, and end ``*hh`` + CR LF (CR
+optional) with the right XOR checksum; ``B5 62`` starts a UBX candidate whose length
+field is ≤ :data:`MAX_UBX_PAYLOAD` and whose Fletcher checksum matches. A failed
+candidate is counted (``nmea_bad`` / ``ubx_bad_checksum``) and the scan resumes one byte
+later, so a valid message hidden behind garbage is still found. Bytes outside accepted
+messages count as skipped; each maximal run of them is one resync. Chunking never
+changes the result: a candidate is only decided once all its bytes are there
+(:meth:`GnssSplitter.finish` decides the rest, counting cut-off candidates as truncated).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+__all__ = ["MAX_NMEA_LEN", "MAX_UBX_PAYLOAD", "GnssPiece", "GnssSplitter", "GnssStats", "split_gnss"]
+
+MAX_NMEA_LEN = 128  #: longest accepted sentence incl. ``$`` and CR LF (the standard says 82)
+MAX_UBX_PAYLOAD = 8192  #: longest accepted UBX payload, bytes
+_HEX = b"0123456789ABCDEFabcdef"
+
+
+@dataclass(frozen=True)
+class GnssPiece:
+    kind: str  #: "nmea" or "ubx"
+    data: bytes  #: the complete sentence (with ``$`` … CR LF) or frame (with sync and checksum)
+    offset: int  #: byte offset in the stream
+
+
+@dataclass
+class GnssStats:
+    nmea: int = 0
+    ubx: int = 0
+    nmea_bad: int = 0  #: ``$`` … LF candidates with a wrong/missing checksum or non-printable bytes
+    ubx_bad_checksum: int = 0  #: complete UBX candidates with a wrong checksum
+    ubx_bad_length: int = 0  #: UBX headers announcing more than MAX_UBX_PAYLOAD bytes
+    bytes_skipped: int = 0
+    resyncs: int = 0
+    truncated: int = 0  #: candidates cut off by the end of the stream (finish only)
+
+    def as_dict(self) -> dict[str, int]:
+        return {f.name: int(getattr(self, f.name)) for f in fields(self)}
+
+
+def _fletcher(b: bytes) -> tuple[int, int]:
+    a = c = 0
+    for x in b:
+        a = (a + x) & 0xFF
+        c = (c + a) & 0xFF
+    return a, c
+
+
+def _nmea_ok(s: bytes) -> bool:
+    """s: ``$`` … LF."""
+    end = len(s) - 1
+    if end >= 1 and s[end - 1] == 13:
+        end -= 1
+    star = end - 3
+    if star < 1 or s[star] != 0x2A or s[star + 1] not in _HEX or s[star + 2] not in _HEX:
+        return False
+    body = s[1:star]
+    if any(x < 32 or x > 126 or x == 0x24 for x in body):
+        return False
+    c = 0
+    for x in body:
+        c ^= x
+    return c == int(s[star + 1 : star + 3], 16)
+
+
+class GnssSplitter:
+    """``feed(chunk) -> list[GnssPiece]``; counters in :attr:`stats`."""
+
+    def __init__(self) -> None:
+        self.stats = GnssStats()
+        self._buf = b""
+        self._base = 0
+        self._in_gap = False
+
+    def _skip(self, n: int) -> None:
+        if n > 0:
+            self.stats.bytes_skipped += n
+            if not self._in_gap:
+                self.stats.resyncs += 1
+            self._in_gap = True
+
+    def _run(self, final: bool) -> list[GnssPiece]:
+        buf = self._buf
+        n = len(buf)
+        out: list[GnssPiece] = []
+        i = 0  # everything before i is decided
+        st = self.stats
+        while i < n:
+            d = buf.find(b"$", i)
+            u = buf.find(b"\xb5", i)
+            j = min(x for x in (d, u, n) if x >= 0)
+            self._skip(j - i)
+            i = j
+            if i >= n:
+                break
+            if buf[i] == 0x24:  # '$'
+                lf = buf.find(b"\n", i, i + MAX_NMEA_LEN)
+                if lf < 0:
+                    if n - i < MAX_NMEA_LEN and not final:
+                        break  # wait for more
+                    if n - i < MAX_NMEA_LEN:
+                        st.truncated += 1
+                    self._skip(1)
+                    i += 1
+                    continue
+                s = buf[i : lf + 1]
+                if _nmea_ok(s):
+                    out.append(GnssPiece("nmea", s, self._base + i))
+                    st.nmea += 1
+                    self._in_gap = False
+                    i = lf + 1
+                else:
+                    st.nmea_bad += 1
+                    self._skip(1)
+                    i += 1
+                continue
+            # 0xB5
+            if n - i < 6:
+                if not final and (n - i < 2 or buf[i + 1] == 0x62):
+                    break
+                if n - i >= 2 and buf[i + 1] == 0x62:
+                    st.truncated += 1
+                self._skip(1)
+                i += 1
+                continue
+            if buf[i + 1] != 0x62:
+                self._skip(1)
+                i += 1
+                continue
+            ln = int.from_bytes(buf[i + 4 : i + 6], "little")
+            if ln > MAX_UBX_PAYLOAD:
+                st.ubx_bad_length += 1
+                self._skip(1)
+                i += 1
+                continue
+            if n - i < 8 + ln:
+                if not final:
+                    break
+                st.truncated += 1
+                self._skip(1)
+                i += 1
+                continue
+            f = buf[i : i + 8 + ln]
+            if _fletcher(f[2:-2]) == (f[-2], f[-1]):
+                out.append(GnssPiece("ubx", f, self._base + i))
+                st.ubx += 1
+                self._in_gap = False
+                i += 8 + ln
+            else:
+                st.ubx_bad_checksum += 1
+                self._skip(1)
+                i += 1
+        self._buf = buf[i:]
+        self._base += i
+        return out
+
+    def feed(self, data: bytes | bytearray | memoryview) -> list[GnssPiece]:
+        """Split what ``data`` completes; an undecided tail is kept for the next call."""
+        self._buf += bytes(data)
+        return self._run(final=False)
+
+    def finish(self) -> list[GnssPiece]:
+        """End of stream: decide the kept tail."""
+        out = self._run(final=True)
+        self._in_gap = False
+        return out
+
+
+def split_gnss(data: bytes | bytearray | memoryview) -> tuple[list[GnssPiece], GnssStats]:
+    """Whole-buffer split: (pieces, stats)."""
+    s = GnssSplitter()
+    out = s.feed(data) + s.finish()
+    return out, s.stats

@@ -1,0 +1,246 @@
+"""NMEA 0183 sentences: byte-exact batch generation (GGA, RMC, VTG, GST, ZDA) and parsing via pynmeagps.
+
+Generation uses plain string formatting of integers computed with numpy (pynmeagps'
+builder truncates time, can print 60.00000 minutes and leaks float reprs; protocols.md
+§2.1). Formatting, identical for every sentence of a batch:
+
+- ``$`` + talker (default ``GP``) + ID + ``,``-separated fields + ``*`` + checksum + CRLF; the
+  checksum is the XOR of every byte between ``$`` and ``*``, two upper-case hex digits.
+- time ``hhmmss.ss``: UTC, rounded to the nearest 10 ms (ties up), from integer ns; a
+  rounding into the next day also moves the date.
+- latitude ``ddmm.mmmmm``, longitude ``dddmm.mmmmm`` (5 decimals of minutes ≈ 1.9 cm),
+  rounded on the integer count of 1e-5 minutes, so minutes never read 60; hemisphere N/S, E/W.
+- GGA: quality, numSV two digits, HDOP one decimal, altitude MSL and geoid separation in
+  m with two decimals, differential age and station empty.
+- RMC: status A (V when quality is 0), speed over ground in knots with 3 decimals, course
+  over ground (deg true, [0, 360)) as ddd.dd, date ``ddmmyy``, magnetic variation
+  empty, posMode (NMEA 2.3: N/A/D/R/F/E from the quality); no navStatus field.
+- VTG: course true 2 decimals, magnetic empty, speed in knots and km/h with 3 decimals, posMode.
+- GST: RMS, σ semi-major, σ semi-minor (m, 2 decimals), orientation (deg, 1 decimal),
+  σlat, σlon, σalt (m, 2 decimals).
+- ZDA: time, day and month two digits, year four digits, local zone ``00,00``.
+
+Speeds and course come from the ENU velocity: SOG = |v_EN|, COG = atan2(v_E, v_N).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from daq.gps_time import DEFAULT_LEAP_S, gps_to_utc_ns, utc_fields
+from nav.constants import KNOT
+from nav.exceptions import HilnavError
+
+__all__ = [
+    "SENTENCES",
+    "nmea_checksum",
+    "nmea_sentences",
+    "parse_nmea",
+    "split_offsets",
+]
+
+SENTENCES = ("GGA", "RMC", "VTG", "GST", "ZDA")
+_POS_MODE = {0: "N", 1: "A", 2: "D", 4: "R", 5: "F", 6: "E"}
+
+
+def nmea_checksum(body: bytes) -> int:
+    """XOR of the bytes between ``$`` and ``*`` (pass just those)."""
+    c = 0
+    for x in body:
+        c ^= x
+    return c
+
+
+def split_offsets(buf: bytes, offsets: np.ndarray) -> list[bytes]:
+    """Cut a concatenated batch into its pieces."""
+    ends = [*offsets[1:].tolist(), len(buf)]
+    return [buf[a:b] for a, b in zip(offsets.tolist(), ends, strict=True)]
+
+
+def _per_epoch(x: Any, n: int, name: str, dtype: Any = np.float64) -> np.ndarray:
+    a = np.asarray(x, dtype=dtype)
+    if a.ndim == 0:
+        a = np.full(n, a, dtype=dtype)
+    if a.shape != (n,):
+        raise HilnavError(f"{name}: expected a scalar or shape ({n},), got {a.shape}")
+    if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+        raise HilnavError(f"{name}[{int(np.flatnonzero(~np.isfinite(a))[0])}]: non-finite value")
+    return a
+
+
+def _fixed(x: np.ndarray, decimals: int) -> list[str]:
+    """Fixed-point strings of x with ``decimals`` decimals (nearest; exact ties to even)."""
+    s = 10**decimals
+    q = np.round(np.abs(x) * s).astype(np.int64)
+    neg = (x < 0) & (q > 0)
+    ip, fp = np.divmod(q, s)
+    if decimals == 0:
+        return [("-" if g else "") + str(i) for g, i in zip(neg.tolist(), ip.tolist(), strict=True)]
+    return [
+        f"{'-' if g else ''}{i}.{f:0{decimals}d}"
+        for g, i, f in zip(neg.tolist(), ip.tolist(), fp.tolist(), strict=True)
+    ]
+
+
+def _latlon(deg: np.ndarray, width: int, hemis: str) -> tuple[list[str], list[str]]:
+    q = np.round(np.abs(deg) * 6_000_000.0).astype(np.int64)  # 1e-5 arc-minutes
+    d, rem = np.divmod(q, 6_000_000)
+    mi, mf = np.divmod(rem, 100_000)
+    txt = [
+        f"{a:0{width}d}{b:02d}.{c:05d}" for a, b, c in zip(d.tolist(), mi.tolist(), mf.tolist(), strict=True)
+    ]
+    h = [hemis[1] if neg else hemis[0] for neg in (deg < 0).tolist()]
+    return txt, h
+
+
+def nmea_sentences(
+    t_gps_ns: np.ndarray,
+    lat_rad: np.ndarray,
+    lon_rad: np.ndarray,
+    h_msl_m: np.ndarray,
+    vel_enu_mps: np.ndarray,
+    *,
+    which: Sequence[str] = ("GGA", "RMC"),
+    talker: str = "GP",
+    leap_s: int = DEFAULT_LEAP_S,
+    quality: np.ndarray | int = 1,
+    num_sv: np.ndarray | int = 10,
+    hdop: np.ndarray | float = 0.9,
+    geoid_sep_m: np.ndarray | float = 0.0,
+    sigma_enu_m: Sequence[float] | np.ndarray = (1.5, 1.5, 3.0),
+    rms_m: np.ndarray | float = 1.0,
+) -> tuple[bytes, np.ndarray]:
+    """One batch of sentences, epoch by epoch in ``which`` order → (bytes, int64 sentence offsets).
+
+    ``t_gps_ns`` (N,) GPS-epoch ns; ``lat_rad``, ``lon_rad`` (N,) rad; ``h_msl_m`` (N,) m
+    above MSL; ``vel_enu_mps`` (N, 3). ``quality``, ``num_sv``, ``hdop``, ``geoid_sep_m``,
+    ``rms_m`` scalar or (N,); ``sigma_enu_m`` (3,) or (N, 3) 1-σ position errors for GST.
+    """
+    t = np.asarray(t_gps_ns, np.int64)
+    n = len(t)
+    bad = [w for w in which if w not in SENTENCES]
+    if bad:
+        raise HilnavError(f"which: unknown sentence(s) {bad}; allowed: {', '.join(SENTENCES)}")
+    if len(talker) != 2 or not talker.isalpha() or not talker.isupper():
+        raise HilnavError(f"talker: {talker!r} must be two upper-case letters (GP, GN, GL, GA, BD …)")
+    lat = np.degrees(_per_epoch(lat_rad, n, "lat_rad"))
+    lon = np.degrees(_per_epoch(lon_rad, n, "lon_rad"))
+    if np.any(np.abs(lat) > 90) or np.any(np.abs(lon) > 180):
+        raise HilnavError("lat_rad/lon_rad: outside [-π/2, π/2] / [-π, π]")
+    h = _per_epoch(h_msl_m, n, "h_msl_m")
+    v = np.asarray(vel_enu_mps, np.float64)
+    if v.shape != (n, 3):
+        raise HilnavError(f"vel_enu_mps: expected shape ({n}, 3), got {v.shape}")
+    if n == 0:
+        return b"", np.zeros(0, np.int64)
+    q = _per_epoch(quality, n, "quality", np.int64)
+    if not set(np.unique(q).tolist()) <= set(_POS_MODE):
+        raise HilnavError(f"quality: allowed values {sorted(_POS_MODE)}")
+    nsv = _per_epoch(num_sv, n, "num_sv", np.int64)
+    if np.any((nsv < 0) | (nsv > 99)):
+        raise HilnavError("num_sv: must be in [0, 99]")
+
+    # UTC, rounded to centiseconds on integers (ties up)
+    cs = (gps_to_utc_ns(t, leap_s) + 5_000_000) // 10_000_000
+    f = utc_fields(cs * 10_000_000)
+    hh, mm, ss, cc = f["hour"].tolist(), f["minute"].tolist(), f["second"].tolist(), (cs % 100).tolist()
+    times = [f"{a:02d}{b:02d}{c:02d}.{d:02d}" for a, b, c, d in zip(hh, mm, ss, cc, strict=True)]
+    need = set(which)
+    cols: dict[str, list[str]] = {}
+    if need & {"GGA", "RMC"}:
+        cols["lat"], cols["ns"] = _latlon(lat, 2, "NS")
+        cols["lon"], cols["ew"] = _latlon(lon, 3, "EW")
+    if need & {"RMC", "VTG"}:
+        sog = np.hypot(v[:, 0], v[:, 1])
+        cog = np.degrees(np.arctan2(v[:, 0], v[:, 1])) % 360.0
+        cog_q = np.round(cog * 100).astype(np.int64) % 36000
+        cols["cog"] = [f"{c // 100:03d}.{c % 100:02d}" for c in cog_q.tolist()]
+        cols["kn"] = _fixed(sog / KNOT, 3)
+        cols["kmh"] = _fixed(sog * 3.6, 3)
+        cols["mode"] = [_POS_MODE[x] for x in q.tolist()]
+    if "GGA" in need:
+        cols["alt"] = _fixed(h, 2)
+        cols["sep"] = _fixed(_per_epoch(geoid_sep_m, n, "geoid_sep_m"), 2)
+        cols["hdop"] = _fixed(_per_epoch(hdop, n, "hdop"), 1)
+    if need & {"RMC", "ZDA"}:
+        yy, mo, dd = f["year"].tolist(), f["month"].tolist(), f["day"].tolist()
+        cols["ddmmyy"] = [f"{d:02d}{m:02d}{y % 100:02d}" for y, m, d in zip(yy, mo, dd, strict=True)]
+        cols["zda"] = [f"{d:02d},{m:02d},{y:04d}" for y, m, d in zip(yy, mo, dd, strict=True)]
+    if "GST" in need:
+        sig = np.broadcast_to(np.asarray(sigma_enu_m, np.float64), (n, 3))
+        if not np.all(np.isfinite(sig)) or np.any(sig < 0):
+            raise HilnavError("sigma_enu_m: must be finite and >= 0")
+        se, sn, su = sig[:, 0], sig[:, 1], sig[:, 2]
+        cols["gst"] = [
+            f"{a},{b},{c},{o},{la},{lo},{al}"
+            for a, b, c, o, la, lo, al in zip(
+                _fixed(_per_epoch(rms_m, n, "rms_m"), 2),
+                _fixed(np.maximum(se, sn), 2),
+                _fixed(np.minimum(se, sn), 2),
+                _fixed(np.where(sn >= se, 0.0, 90.0), 1),
+                _fixed(sn, 2),
+                _fixed(se, 2),
+                _fixed(su, 2),
+                strict=True,
+            )
+        ]
+    bodies: list[str] = []
+    for i in range(n):
+        for w in which:
+            if w == "GGA":
+                b = (
+                    f"{talker}GGA,{times[i]},{cols['lat'][i]},{cols['ns'][i]},{cols['lon'][i]},{cols['ew'][i]},"
+                    f"{q[i]},{nsv[i]:02d},{cols['hdop'][i]},{cols['alt'][i]},M,{cols['sep'][i]},M,,"
+                )
+            elif w == "RMC":
+                b = (
+                    f"{talker}RMC,{times[i]},{'A' if q[i] else 'V'},{cols['lat'][i]},{cols['ns'][i]},"
+                    f"{cols['lon'][i]},{cols['ew'][i]},{cols['kn'][i]},{cols['cog'][i]},{cols['ddmmyy'][i]},"
+                    f",,{cols['mode'][i]}"
+                )
+            elif w == "VTG":
+                b = (f"{talker}VTG,{cols['cog'][i]},T,,M,{cols['kn'][i]},N,"
+                     f"{cols['kmh'][i]},K,{cols['mode'][i]}")
+            elif w == "GST":
+                b = f"{talker}GST,{times[i]},{cols['gst'][i]}"
+            else:
+                b = f"{talker}ZDA,{times[i]},{cols['zda'][i]},00,00"
+            bodies.append(b)
+    return _frame(bodies)
+
+
+def _frame(bodies: list[str]) -> tuple[bytes, np.ndarray]:
+    """``$`` + body + ``*XX\\r\\n`` for each body, checksums computed with one numpy reduceat."""
+    lens = np.fromiter((len(b) for b in bodies), np.int64, len(bodies))
+    raw = np.frombuffer("".join(bodies).encode("ascii"), np.uint8)
+    starts = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    ck = np.bitwise_xor.reduceat(raw, starts) if len(raw) else np.zeros(0, np.uint8)
+    ck = np.where(lens > 0, ck, 0)
+    hexd = np.frombuffer(b"0123456789ABCDEF", np.uint8)
+    out_len = lens + 6
+    offsets = np.concatenate([[0], np.cumsum(out_len)[:-1]]).astype(np.int64)
+    out = np.empty(int(out_len.sum()), np.uint8)
+    pos_body = np.repeat(offsets + 1 - starts, lens) + np.arange(len(raw))
+    out[pos_body] = raw
+    end = offsets + out_len
+    out[offsets] = ord("$")
+    out[end - 5] = ord("*")
+    out[end - 4] = hexd[ck >> 4]
+    out[end - 3] = hexd[ck & 15]
+    out[end - 2] = 13
+    out[end - 1] = 10
+    return out.tobytes(), offsets
+
+
+def parse_nmea(sentence: bytes) -> Any:
+    """One sentence → ``pynmeagps.NMEAMessage`` (checksum verified); HilnavError if malformed."""
+    from pynmeagps import NMEAReader
+    from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEATypeError
+
+    try:
+        return NMEAReader.parse(sentence, validate=1)
+    except (NMEAParseError, NMEAMessageError, NMEATypeError, ValueError) as e:
+        raise HilnavError(f"NMEA sentence {sentence[:20]!r}…: {e}") from None
