@@ -67,33 +67,18 @@ class _StreamCounters:
             self.gaps = st.counter_gaps
             self.resyncs = st.resyncs
         elif self._gnss is not None:
-            out = self._gnss.feed(data)
-            self.frames += _count(out)
-            self.checksum_errors = int(_get(self._gnss.stats, "checksum_errors"))
+            self._gnss.feed(data)
+            st = self._gnss.stats
+            self.frames = st.nmea + st.ubx
+            self.checksum_errors = st.nmea_bad + st.ubx_bad_checksum + st.ubx_bad_length
+            self.resyncs = st.resyncs
 
 
 def _gnss_splitter() -> Any:
-    """The streaming NMEA/UBX splitter from ``daq.nmea`` / ``daq.ubx`` when present, else None."""
-    return None
+    """The streaming NMEA/UBX splitter (``daq.gnss_stream``)."""
+    from daq.gnss_stream import GnssSplitter
 
-
-def _get(obj: Any, name: str) -> Any:
-    if isinstance(obj, dict):
-        return obj.get(name, 0)
-    return getattr(obj, name, 0)
-
-
-def _count(batch: Any) -> int:
-    if batch is None:
-        return 0
-    if isinstance(batch, dict):
-        for v in batch.values():
-            return len(v)
-        return 0
-    try:
-        return len(batch)
-    except TypeError:
-        return 0
+    return GnssSplitter()
 
 
 @dataclass
@@ -240,8 +225,12 @@ class Logger:
             self._rates[src.name] = _Rates(t=time.monotonic())
 
     def run(self) -> LoggerResult:
-        """Open, record until stopped, finish the file. Raises HilnavError on bad input or a write error."""
-        self.open_sources()
+        """Open (unless :meth:`open_sources` ran), record until stopped, finish the file.
+
+        Raises HilnavError on bad input or a write error.
+        """
+        if self.clock is None:
+            self.open_sources()
         try:
             self._create_recording()
         except BaseException:
@@ -403,7 +392,8 @@ class Logger:
                 parts.append(f"{src.name}{state} {r.fps:.0f} fr/s err {src.stats.error_frames}")
             else:
                 fr = f"{r.fps:.0f} fr/s " if c.available else ""
-                ck = f" ck {c.checksum_errors} gap {c.gaps} rs {c.resyncs}" if c.available else ""
+                gap = f" gap {c.gaps}" if src.kind == "imu-serial" else ""
+                ck = f" ck {c.checksum_errors}{gap} rs {c.resyncs}" if c.available else ""
                 parts.append(f"{src.name}{state} {fr}{_si(r.bps)}B/s{ck}")
             if src.stats.losses:
                 parts[-1] += f" lost {src.stats.losses}"
@@ -418,7 +408,9 @@ class Logger:
         self.status.flush()
 
     def _end_status(self) -> None:
-        if self.status is not None and self._status_width:
+        if self.status is not None:  # the final totals, then end the line
+            self._update_rates()
+            self._draw_status()
             self.status.write("\n")
             self.status.flush()
 

@@ -90,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         argv=getattr(args, "argv", None),
     )
+    logger.open_sources()  # every port opens (or fails with one line) before the file exists
     if not args.quiet:
         print(f"hilnav: recording {len(specs)} source(s) to {args.output} (Ctrl-C to stop)", file=sys.stderr)
     result = logger.run()

@@ -476,7 +476,10 @@ class CanSource(Source):
         kwargs = dict(self.spec.bus_kwargs)
         if self.spec.bitrate is not None:
             kwargs["bitrate"] = self.spec.bitrate
-        self._bus = can.Bus(interface=self.spec.interface, channel=self.spec.channel, **kwargs)
+        if self.spec.interface == "slcan":
+            self._bus = _bulk_slcan_class()(channel=self.spec.channel, **kwargs)
+        else:
+            self._bus = can.Bus(interface=self.spec.interface, channel=self.spec.channel, **kwargs)
 
     def close(self) -> None:
         bus, self._bus = self._bus, None
@@ -550,6 +553,58 @@ class CanSource(Source):
                     emit()
         finally:
             emit()  # frames received before a stop or a loss are never dropped
+
+
+def _bulk_slcan_class() -> type:
+    """python-can's ``slcanBus`` reading the port in bulk (its own ``_read`` makes one read(1) per byte).
+
+    Measured on the 2-core VM: the stock reader falls ~0.5 s behind at 2000 frames/s over a pty,
+    i.e. it cannot follow a loaded 1 Mbit/s bus. Only ``_read`` (bytes → one line) changes; line
+    parsing, commands and everything else stay python-can's.
+    """
+    global _BULK_SLCAN
+    if _BULK_SLCAN is not None:
+        return _BULK_SLCAN
+    import serial
+    from can.exceptions import error_check
+    from can.interfaces.slcan import slcanBus
+
+    class BulkSlcanBus(slcanBus):
+        _pos = 0
+
+        def _read(self, timeout: float | None) -> str | None:
+            deadline = serial.Timeout(timeout)
+            buf = self._buffer
+            port = self.serialPortOrig
+            while True:
+                pos = self._pos
+                i = buf.find(b"\r", pos)
+                j = buf.find(b"\a", pos, i if i >= 0 else len(buf))
+                end = j if j >= 0 else i
+                if end >= 0:
+                    line = buf[pos : end + 1].decode(errors="replace")
+                    self._pos = end + 1
+                    if self._pos > 4096:
+                        del buf[: self._pos]
+                        self._pos = 0
+                    return line
+                with error_check("Could not read from serial device"):
+                    n = port.in_waiting
+                    chunk = port.read(n if n else 1)
+                if chunk:
+                    buf += chunk
+                elif deadline.expired():
+                    return None
+
+        def flush(self) -> None:
+            self._pos = 0
+            super().flush()
+
+    _BULK_SLCAN = BulkSlcanBus
+    return BulkSlcanBus
+
+
+_BULK_SLCAN: type | None = None
 
 
 def make_source(spec: SerialSpec | CanSpec, clock: HostClock, **kw: Any) -> Source:

@@ -21,6 +21,7 @@ import argparse
 import contextlib
 import os
 import select
+import signal
 import subprocess
 import sys
 import termios
@@ -100,6 +101,20 @@ def hg1700_traffic(n_frames: int, seed: int = 1, profile: str = "hg1700-ag58") -
     return Hg1700Encoder(profile).encode(rate, accel, dtheta, dv)
 
 
+def nmea_traffic(
+    n_epochs: int, rate_hz: int = 10, t0_gps_ns: int = 1_400_000_000 * NS
+) -> tuple[bytes, np.ndarray]:
+    """GGA + RMC sentences for ``n_epochs`` epochs of a straight drive (``daq.nmea``): bytes and offsets."""
+    from daq.nmea import nmea_sentences
+
+    k = np.arange(n_epochs, dtype=np.int64)
+    t = t0_gps_ns + k * (NS // rate_hz)
+    lat = np.radians(55.75) + k * 1e-8
+    lon = np.radians(37.62) + k * 2e-8
+    vel = np.tile([8.0, 12.0, 0.0], (n_epochs, 1))
+    return nmea_sentences(t, lat, lon, np.full(n_epochs, 150.0), vel, which=("GGA", "RMC"))
+
+
 def can_traffic(
     n_frames: int,
     seed: int = 2,
@@ -164,6 +179,7 @@ def serial_writer(args: argparse.Namespace) -> int:
     due = np.asarray(ends, dtype=np.int64) * NS // int(args.rate_bps)
     sent = np.full(n, -1, dtype=np.int64)
     drop_at = int(args.drop_after_s * NS) if args.drop_after_s else None
+    quiet_ns = int(args.quiet_before_drop_s * NS)
     t0 = time.monotonic_ns()
     k = 0
     paused_ns = 0
@@ -171,6 +187,9 @@ def serial_writer(args: argparse.Namespace) -> int:
     try:
         while k < n:
             now = time.monotonic_ns() - t0 - paused_ns
+            if drop_at is not None and not dropped and now >= drop_at - quiet_ns and now < drop_at:
+                time.sleep(max(0.0, (drop_at - now) / NS))  # the device falls silent, then is unplugged
+                continue
             if drop_at is not None and not dropped and now >= drop_at:
                 dropped = True
                 t_drop = time.monotonic_ns()
@@ -186,6 +205,8 @@ def serial_writer(args: argparse.Namespace) -> int:
                 k = j
             else:
                 time.sleep(max(0.0, min(0.002, (int(due[k]) - now) / NS)))
+        np.savez(args.sent, sent_mono_ns=sent, n_sent=np.int64(n))
+        print(f"sent {n}", flush=True)
         time.sleep(args.linger_s)
     finally:
         np.savez(args.sent, sent_mono_ns=sent, n_sent=np.int64((sent >= 0).sum()))
@@ -258,6 +279,8 @@ def slcan_peer(args: argparse.Namespace) -> int:
                     k = j
             if k >= n:
                 if t_end_idle is None:
+                    np.savez(args.sent, sent_mono_ns=sent, n_sent=np.int64(n))
+                    print(f"sent {n}", flush=True)
                     t_end_idle = time.monotonic() + args.linger_s
                 elif time.monotonic() > t_end_idle:
                     break
@@ -312,6 +335,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     w.add_argument("--drop-gap-s", type=float, default=0.3, help="how long no pty exists")
     w.add_argument("--resume-after-s", type=float, default=1.0, help="wait after re-creating before sending")
+    w.add_argument(
+        "--quiet-before-drop-s", type=float, default=0.0, help="send nothing this long before the drop"
+    )
     w.add_argument("--linger-s", type=float, default=0.5)
     w.set_defaults(func=serial_writer)
     s = sub.add_parser("slcan-peer")
@@ -324,6 +350,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--linger-s", type=float, default=1.0)
     s.set_defaults(func=slcan_peer)
     args = p.parse_args(argv)
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(0))  # run the finally: save send times
     return int(args.func(args))
 
 

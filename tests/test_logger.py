@@ -1,0 +1,478 @@
+"""The logger end to end with real parts: writer processes → ptys / slcan-over-pty → logger process → MCAP.
+
+Peers are separate processes (``python -m daq.testpeers``): an HG1700-style byte feeder and an
+slcan adapter emulator on pty masters; the logger is ``python -m daq.record_cli`` (the same
+handler as ``hilnav daq record``) with python-can's real ``slcan`` interface on the slave side.
+Send times (CLOCK_MONOTONIC, stamped before each write) are compared with the recorded
+receive times through the host-clock mapping stored in the recording.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import resource
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from daq.hg1700 import decode_buffer
+from daq.logger import Logger, status_stream
+from daq.record_cli import main as record_main
+from daq.recording import RecordingReader
+from daq.sources import parse_serial_spec
+from daq.testpeers import PtyLink, can_traffic, hg1700_traffic, nmea_traffic, save_frames, start_peer
+from nav.exceptions import HilnavError
+
+NS = 1_000_000_000
+REPO = Path(__file__).resolve().parents[1]
+
+
+def logger_proc(args: list[str], **kw) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "daq.record_cli", *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
+
+
+def wait_for(path: Path, proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """Until the logger created its file (all sources are open by then) or died."""
+    t_end = time.monotonic() + timeout_s
+    while not path.exists():
+        if proc.poll() is not None:
+            raise AssertionError(f"logger exited early ({proc.returncode}): {proc.stderr.read()}")
+        assert time.monotonic() < t_end, "logger did not start"
+        time.sleep(0.01)
+    time.sleep(0.2)  # reader threads start right after the file's header is written
+
+
+def finish_peer(proc: subprocess.Popen, timeout_s: float = 30.0) -> str:
+    out, err = proc.communicate(timeout=timeout_s)
+    assert proc.returncode == 0, err
+    return out
+
+
+def stop_peer(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()  # the peer saves its send times on SIGTERM
+    proc.communicate(timeout=10)
+
+
+def mono_of(reader: RecordingReader, utc_ns: np.ndarray) -> np.ndarray:
+    """Recorded host times (UTC ns) back to CLOCK_MONOTONIC via the mapping in the recording."""
+    hc = reader.metadata["host_clock"]
+    return np.asarray(utc_ns, np.int64) - (int(hc["t0_utc_ns"]) - int(hc["t0_mono_ns"]))
+
+
+def frame_receive_times(
+    data_len: int, frame_off: np.ndarray, chunk_offsets: np.ndarray, chunk_t: np.ndarray
+) -> np.ndarray:
+    """Receive time of each frame = time of the read that delivered its last byte."""
+    ends = np.append(frame_off[1:], data_len) - 1
+    idx = np.searchsorted(chunk_offsets, ends, side="right") - 1
+    return chunk_t[idx]
+
+
+def test_three_sources_across_processes_sigint_finishes_file(tmp_path):
+    """IMU bytes over a pty, CAN over slcan-on-pty, GNSS NMEA over a pty: one logger, one clock, Ctrl-C."""
+    imu, imu_off = hg1700_traffic(6000)  # 10 s of slots, sent at 100 kB/s ≈ 1.4 s
+    save_frames(tmp_path / "imu.npz", imu, imu_off)
+    gps, gps_off = nmea_traffic(40)
+    save_frames(tmp_path / "gps.npz", gps, gps_off)
+    cf = can_traffic(2000, extended_every=5)
+    np.savez(tmp_path / "can.npz", **cf)
+    go = tmp_path / "go"
+    out = tmp_path / "drive.mcap"
+    w_imu = start_peer(
+        [
+            "serial-writer",
+            "--link",
+            str(tmp_path / "ttyIMU"),
+            "--frames",
+            str(tmp_path / "imu.npz"),
+            "--rate-bps",
+            "100000",
+            "--sent",
+            str(tmp_path / "imu_sent.npz"),
+            "--go-file",
+            str(go),
+            "--linger-s",
+            "60",
+        ]
+    )
+    w_gps = start_peer(
+        [
+            "serial-writer",
+            "--link",
+            str(tmp_path / "ttyGPS"),
+            "--frames",
+            str(tmp_path / "gps.npz"),
+            "--rate-bps",
+            "11520",
+            "--sent",
+            str(tmp_path / "gps_sent.npz"),
+            "--go-file",
+            str(go),
+            "--linger-s",
+            "60",
+        ]
+    )
+    w_can = start_peer(
+        [
+            "slcan-peer",
+            "--link",
+            str(tmp_path / "ttyCAN"),
+            "--frames",
+            str(tmp_path / "can.npz"),
+            "--rate-fps",
+            "2000",
+            "--sent",
+            str(tmp_path / "can_sent.npz"),
+            "--linger-s",
+            "60",
+        ]
+    )
+    lg = logger_proc(
+        [
+            "-o",
+            str(out),
+            "--note",
+            "test drive 1",
+            "--serial",
+            f"imu={tmp_path / 'ttyIMU'}@1000000:profile=hg1700-ag58",
+            "--can",
+            f"imu_can=slcan:{tmp_path / 'ttyCAN'}@1000000:sleep_after_open=0",
+            "--gnss",
+            f"gps={tmp_path / 'ttyGPS'}@115200:proto=nmea",
+        ]
+    )
+    try:
+        wait_for(out, lg)
+        go.touch()
+        assert w_imu.stdout.readline().startswith("sent 6000")  # the peers stay until told to go
+        assert w_gps.stdout.readline().startswith("sent 80")
+        assert w_can.stdout.readline().startswith("sent 2000")  # all CAN frames are on the wire
+        time.sleep(1.0)
+        lg.send_signal(signal.SIGINT)
+        _, err = lg.communicate(timeout=20)
+    finally:
+        for p in (w_imu, w_gps, w_can, lg):
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    for p in (w_imu, w_gps, w_can):
+        stop_peer(p)
+    assert lg.returncode == 0, err
+    assert "stopped (signal SIGINT)" in err
+    summary = {
+        ln.split(":")[1].strip(): ln for ln in err.splitlines() if ln.count(":") >= 2 and "kind=" in ln
+    }
+    assert (
+        "frames=6000 checksum_errors=0 gaps=0 resyncs=0" in summary["imu"]
+    )  # the status decoders saw it all
+    assert "frames=80 checksum_errors=0" in summary["gps"] and "frames=2000" in summary["imu_can"]
+
+    r = RecordingReader(out)  # a finished file: opens without recovery
+    assert set(r.sources) == {"imu", "imu_can", "gps"}
+    assert r.sources["imu"].kind == "imu-serial" and r.sources["imu"].settings["baud_bps"] == 1_000_000
+    assert r.sources["imu"].settings["profile"] == "hg1700-ag58"
+    assert r.sources["gps"].kind == "gnss-nmea" and r.sources["imu_can"].kind == "can"
+    assert r.metadata["recording"]["note"] == "test drive 1"
+    hc = r.metadata["host_clock"]
+    assert abs(int(hc["t0_utc_ns"]) - time.time_ns()) < 600 * NS
+
+    # IMU: every frame intact, in order, read times monotonic and never before the send time
+    data, ch_off, ch_t = r.read_bytes("imu")
+    assert data == imu
+    assert np.all(np.diff(ch_t) >= 0) and np.all(np.diff(ch_off) > 0)
+    frames, st = decode_buffer(data)
+    assert len(frames) == 6000 and st.checksum_errors == 0 and st.counter_gaps == 0 and st.resyncs == 0
+    sent = np.load(tmp_path / "imu_sent.npz")["sent_mono_ns"]
+    rx = mono_of(r, frame_receive_times(len(data), imu_off, ch_off, ch_t))
+    lat = rx - sent
+    assert lat.min() >= -int(hc["uncertainty_ns"]) - 1, "a frame was stamped before it was sent"
+    assert np.median(lat) < 0.2 * NS
+
+    gdata, _, g_t = r.read_bytes("gps")
+    assert gdata == gps and np.all(np.diff(g_t) >= 0)
+
+    # CAN over slcan: ids, extended flags and data as sent, per-frame host times
+    c = r.read_can("imu_can")
+    n = c["arb_id"].size
+    assert n == 2000
+    assert np.array_equal(c["arb_id"], cf["arb_id"])
+    assert np.array_equal(c["data"], cf["data"]) and np.array_equal(c["dlc"], cf["dlc"])
+    assert np.array_equal(c["flags"] & 1, cf["flags"])
+    assert np.all(np.diff(c["t_ns"]) >= 0)
+    csent = np.load(tmp_path / "can_sent.npz")["sent_mono_ns"]
+    clat = mono_of(r, c["t_ns"]) - csent
+    assert clat.min() >= -int(hc["uncertainty_ns"]) - 1 and np.median(clat) < 0.2 * NS
+    assert not [e for e in r.events() if e.kind == "source-lost"]
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path):
+    """SIGKILL mid-run: the recovered file holds every frame sent more than ~1 s before the kill."""
+    from daq.recover import recover
+
+    imu, imu_off = hg1700_traffic(30000)  # ≈ 7 s at 100 kB/s: still sending when the logger dies
+    save_frames(tmp_path / "imu.npz", imu, imu_off)
+    go = tmp_path / "go"
+    out = tmp_path / "killed.mcap"
+    w = start_peer(
+        [
+            "serial-writer",
+            "--link",
+            str(tmp_path / "ttyIMU"),
+            "--frames",
+            str(tmp_path / "imu.npz"),
+            "--rate-bps",
+            "100000",
+            "--sent",
+            str(tmp_path / "sent.npz"),
+            "--go-file",
+            str(go),
+        ]
+    )
+    lg = logger_proc(["-o", str(out), "--quiet", "--serial", f"imu={tmp_path / 'ttyIMU'}@1000000"])
+    try:
+        wait_for(out, lg)
+        go.touch()
+        time.sleep(2.6)
+        t_kill = time.monotonic_ns()
+        lg.kill()
+        lg.communicate(timeout=10)
+    finally:
+        if lg.poll() is None:
+            lg.kill()
+        stop_peer(w)
+    sent = np.load(tmp_path / "sent.npz")["sent_mono_ns"]
+    fixed = tmp_path / "fixed.mcap"
+    recover(out, fixed)
+    r = RecordingReader(fixed)
+    data = r.read_bytes("imu")[0]
+    assert len(data) > 0 and data == imu[: len(data)]  # an intact prefix: nothing torn or reordered
+    frames, st = decode_buffer(data)
+    n_kept = len(frames)
+    # flush period 1 s; 0.25 s allowance for the reader's own latency and scheduling on a shared VM
+    must_have = int(np.count_nonzero((sent >= 0) & (sent < t_kill - int(1.25 * NS))))
+    assert must_have > 3000
+    assert n_kept >= must_have, f"kept {n_kept} frames, but {must_have} were sent > 1.25 s before the kill"
+    assert st.checksum_errors == 0
+
+
+def test_pty_dropped_and_replugged_then_sigterm(tmp_path):
+    """The IMU's pty vanishes mid-run (EIO) and comes back: events, nothing lost, SIGTERM → exit 0."""
+    imu, imu_off = hg1700_traffic(6000)
+    save_frames(tmp_path / "imu.npz", imu, imu_off)
+    go = tmp_path / "go"
+    out = tmp_path / "replug.mcap"
+    w = start_peer(
+        [
+            "serial-writer",
+            "--link",
+            str(tmp_path / "ttyIMU"),
+            "--frames",
+            str(tmp_path / "imu.npz"),
+            "--rate-bps",
+            "100000",
+            "--sent",
+            str(tmp_path / "sent.npz"),
+            "--go-file",
+            str(go),
+            "--drop-after-s",
+            "0.7",
+            "--quiet-before-drop-s",
+            "0.2",
+            "--drop-gap-s",
+            "0.3",
+            "--resume-after-s",
+            "1.2",
+        ]
+    )
+    lg = logger_proc(["-o", str(out), "--serial", f"imu={tmp_path / 'ttyIMU'}@1000000"])
+    try:
+        wait_for(out, lg)
+        go.touch()
+        peer_out = w.stdout.readline()
+        assert peer_out.startswith("reopened")
+        assert w.stdout.readline().startswith("sent 6000")
+        time.sleep(0.3)
+        lg.send_signal(signal.SIGTERM)
+        _, err = lg.communicate(timeout=20)
+    finally:
+        for p in (w, lg):
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    assert lg.returncode == 0, err
+    assert "stopped (signal SIGTERM)" in err and "losses=1 reopens=1" in err
+    k_drop = int(peer_out.split("reopened ")[1].split()[0])  # frames sent before the pty vanished
+    assert 500 < k_drop < 6000
+    r = RecordingReader(out)
+    ev = [(e.kind, e.source) for e in r.events() if e.kind.startswith("source-")]
+    assert ev == [("source-lost", "imu"), ("source-reopened", "imu")]
+    lost_t, reopen_t = (e.t_ns for e in r.events() if e.kind.startswith("source-"))
+    data, ch_off, ch_t = r.read_bytes("imu")
+    assert data == imu  # before the loss and after the re-plug, byte for byte
+    cut = int(imu_off[k_drop])
+    i_cut = int(np.searchsorted(ch_off, cut))
+    assert ch_off[i_cut] == cut  # the first read after the re-plug starts at the first re-sent frame
+    assert ch_t[i_cut - 1] <= lost_t < reopen_t <= ch_t[i_cut]
+    frames, st = decode_buffer(data)
+    assert len(frames) == 6000 and st.checksum_errors == 0
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--serial", "imu=/dev/null@92160O"], "bad baud rate '92160O'"),
+        (["--can", "c=nosuchcan:can0@500000"], "unknown CAN interface 'nosuchcan'"),
+        (["--serial", "imu=/dev/null@921600:profile=hg1800"], "unknown profile 'hg1800'"),
+        (["--serial", "imu=/nonexistent/ttyUSB9@921600"], "cannot open --serial"),
+        (["--gnss", "g=/nonexistent/ttyACM9@115200", "--serial", "imu=loop://"], "cannot open --gnss"),
+        (["--serial", "a=loop://", "--serial", "a=loop://"], "used twice: a"),
+        ([], "no sources given"),
+        (["--serial", "a=loop://", "--duration", "-1"], "--duration must be > 0"),
+    ],
+)
+def test_bad_input_is_one_line_before_anything_is_recorded(tmp_path, capsys, args, needle):
+    out = tmp_path / "x.mcap"
+    assert record_main(["-o", str(out), *args]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hilnav: error: ") and needle in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_existing_output_is_not_overwritten(tmp_path, capsys):
+    out = tmp_path / "x.mcap"
+    out.write_bytes(b"precious")
+    assert record_main(["-o", str(out), "--serial", "a=loop://"]) == 2
+    assert "output file exists" in capsys.readouterr().err
+    assert out.read_bytes() == b"precious"
+
+
+def _feeder(
+    link: PtyLink, data: bytes, stop: threading.Event, chunk: int = 4096, pause_s: float = 0.0
+) -> None:
+    i = 0
+    while not stop.is_set() and i < len(data):
+        link.write_all(data[i : i + chunk])
+        i += chunk
+        if pause_s:
+            time.sleep(pause_s)
+
+
+def test_status_line_on_a_tty_counts_errors_and_duration_stops(tmp_path):
+    """Status on a real TTY (a pty): per-source frames/s, B/s, checksum errors, gaps; --duration stops."""
+    imu, off = hg1700_traffic(3000)
+    buf = bytearray(imu)
+    for k in (100, 700, 1300):  # corrupt one byte inside three frames
+        buf[int(off[k]) + 5] ^= 0xFF
+    link = PtyLink(tmp_path / "ttyIMU")
+    m, s = os.openpty()
+    tty_out = os.fdopen(s, "w")
+    stop = threading.Event()
+    try:
+        assert status_stream(False, tty_out) is tty_out
+        assert status_stream(True, tty_out) is None
+        assert status_stream(False, io.StringIO()) is None
+        lg = Logger(
+            tmp_path / "s.mcap",
+            [parse_serial_spec(f"imu={link.link}@1000000")],
+            duration_s=2.6,
+            status=status_stream(False, tty_out),
+        )
+        th = threading.Thread(target=_feeder, args=(link, bytes(buf), stop, 720, 0.01), daemon=True)
+
+        def start_feeding(_lg: Logger) -> None:  # after the port is open (opening flushes its input)
+            if th.ident is None:
+                th.start()
+
+        lg.on_tick = start_feeding
+        t0 = time.monotonic()
+        res = lg.run()
+        elapsed = time.monotonic() - t0
+        screen = os.read(m, 65536).decode()
+    finally:
+        stop.set()
+        link.close()
+        tty_out.close()
+        os.close(m)
+    assert res.stop_reason == "duration" and 2.5 < elapsed < 6
+    lines = [x for x in screen.split("\r") if x.strip()]
+    assert len(lines) >= 1 and "imu " in lines[-1] and "fr/s" in lines[-1] and "B/s" in lines[-1]
+    last = lines[-1]
+    assert "ck 3" in last and "gap 3" in last
+    assert res.sources["imu"]["checksum_errors"] == 3 and res.sources["imu"]["frames"] == 2997
+    r = RecordingReader(tmp_path / "s.mcap")
+    assert bytes(r.read_bytes("imu")[0]) == bytes(buf)  # corrupt bytes are stored as they arrived
+    assert any(e.kind == "decode-errors" and "checksum" in e.text for e in r.events())
+
+
+def _can_mount_tmpfs(path: Path) -> bool:
+    if os.geteuid() != 0:
+        return False
+    return (
+        subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=320k", "tmpfs", str(path)], capture_output=True
+        ).returncode
+        == 0
+    )
+
+
+def test_disk_full_is_a_clear_error_and_the_file_stays_readable(tmp_path):
+    """ENOSPC on a small tmpfs (EFBIG from RLIMIT_FSIZE if mounting is not allowed): exit 2, readable file."""
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    mounted = _can_mount_tmpfs(mnt)
+    imu, _ = hg1700_traffic(60000)  # 1.44 MB: several times the space available
+    link = PtyLink(tmp_path / "ttyIMU")
+    out = mnt / "full.mcap"
+    stop = threading.Event()
+
+    def limit() -> None:  # fallback only: the kernel's file-size limit gives EFBIG like a full disk
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))
+
+    lg = logger_proc(
+        ["-o", str(out), "--quiet", "--serial", f"imu={link.link}@1000000"],
+        preexec_fn=None if mounted else limit,
+    )
+    try:
+        wait_for(out, lg)
+        th = threading.Thread(target=_feeder, args=(link, imu, stop, 1440, 0.004), daemon=True)
+        th.start()
+        _, err = lg.communicate(timeout=40)
+        stop.set()
+        assert lg.returncode == 2, err
+        assert err.startswith("hilnav: error: ") and "disk full" in err and err.count("\n") == 1
+        assert "hilnav log recover" in err
+        r = RecordingReader(out)  # readable as it is, up to the last flush
+        data = r.read_bytes("imu")[0]
+        assert 50_000 < len(data) < len(imu) and data == imu[: len(data)]
+    finally:
+        stop.set()
+        if lg.poll() is None:
+            lg.kill()
+            lg.communicate()
+        link.close()
+        if mounted:
+            with contextlib.suppress(Exception):
+                subprocess.run(["umount", str(mnt)], check=False)
+
+
+def test_logger_rejects_missing_folder(tmp_path):
+    with pytest.raises(HilnavError, match="does not exist"):
+        Logger(tmp_path / "no" / "x.mcap", [parse_serial_spec("a=loop://")])
