@@ -59,7 +59,7 @@ def _check(args: argparse.Namespace) -> int:
         f"{sc.vehicle.kind}",
         f"{sc.scene.duration_s:g} s",
         f"{sc.integration.rate_hz} Hz {sc.integration.integrator}",
-        f"wind {sc.environment.wind.model if sc.environment.wind else 'none'}",
+        f"wind {sc.environment.wind.turbulence if sc.environment.wind else 'none'}",
         f"imu errors {sc.sensors.imu.error_model if sc.sensors.imu else '-'}",
         f"gnss {f'{sc.sensors.gnss.rate_hz:g} Hz' if sc.sensors.gnss else '-'}",
         "outputs " + (",".join(k for k, v in o.model_dump().items() if v is not None) or "none"),

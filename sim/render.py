@@ -20,16 +20,15 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from nav.constants import DEG, FT, KNOT
+from nav.constants import DEG
 from nav.exceptions import HilnavError
-from sim.scene import LoadedScene, Scene, load_scene, start_utc_ns, stream_int
+from sim.scene import CessnaVehicle, LoadedScene, Scene, load_scene, start_utc_ns, stream_int
 from sim.trajectory import Trajectory
 
 #: IMU inertial frame (Δθ/Δv) period and control samples per frame (600 Hz)
@@ -141,68 +140,26 @@ def car_route_of(scene: Scene) -> Any:
 
 
 def flight_trajectory(scene: Scene) -> Trajectory:
-    """The Cessna's 6-DOF flight under the scripted pilot (sim.flight)."""
+    """The Cessna's 6-DOF flight under the scripted pilot (sim.flight), origin at the runway."""
     from sim import flight
+    from sim.aircraft import load_aircraft
 
-    return flight.simulate_flight(  # type: ignore[attr-defined]
-        flight_aircraft(scene),
-        flight_initial(scene),
-        pilot_schedule_of(scene),
-        flight_wind(scene),
-        rate_hz=scene.integration.rate_hz,
-        integrator=scene.integration.integrator,
-        duration_s=scene.scene.duration_s,
-        seed=scene.scene.seed,
+    v, i, p = scene.vehicle, scene.initial, scene.pilot
+    assert isinstance(v, CessnaVehicle) and p is not None
+    ac = load_aircraft(v.aircraft)
+    hdg = i.heading_deg * DEG
+    if i.speed_mps > 0:  # airborne start: trimmed straight and level at that IAS
+        tr = flight.trim(ac, i.speed_mps, i.h_m + i.agl_m, heading_rad=hdg)
+        init = flight.state_from_trim(tr, i.agl_m, heading_rad=hdg)
+    else:
+        init = flight.on_runway(ac, heading_rad=hdg, h0_m=i.h_m)
+    traj = flight.simulate_flight(
+        ac, init, list(p.phases), scene.environment.wind,
+        rate_hz=scene.integration.rate_hz, integrator=scene.integration.integrator,
+        duration_s=_span_ns(scene) / 1e9, seed=scene.scene.seed, gains=p.gains,
+        origin=(i.lat_deg * DEG, i.lon_deg * DEG, i.h_m),
     )
-
-
-def flight_aircraft(scene: Scene) -> Any:
-    from sim import aircraft
-
-    return aircraft.load_aircraft(scene.vehicle.aircraft)  # type: ignore[union-attr, attr-defined]
-
-
-def flight_initial(scene: Scene) -> Any:
-    i = scene.initial
-    return {
-        "lat_rad": i.lat_deg * DEG,
-        "lon_rad": i.lon_deg * DEG,
-        "h_m": i.h_m,
-        "heading_rad": i.heading_deg * DEG,
-        "speed_mps": i.speed_mps,
-    }
-
-
-def pilot_schedule_of(scene: Scene) -> list[dict[str, Any]]:
-    """``[[pilot]]`` phases → the scripted pilot's schedule (SI units)."""
-    out = []
-    for p in scene.pilot or []:
-        d: dict[str, Any] = {"phase": p.phase}
-        if p.kias is not None:
-            d["ias_mps"] = p.kias * KNOT
-        if p.rotate_kias is not None:
-            d["rotate_ias_mps"] = p.rotate_kias * KNOT
-        if p.altitude_ft is not None:
-            d["altitude_m"] = p.altitude_ft * FT
-        if p.heading_deg is not None:
-            d["heading_rad"] = p.heading_deg * DEG
-        if p.bank_deg is not None:
-            d["bank_rad"] = p.bank_deg * DEG
-        if p.throttle is not None:
-            d["throttle"] = p.throttle
-        if p.duration_s is not None:
-            d["duration_s"] = p.duration_s
-        if p.flare_ft is not None:
-            d["flare_height_m"] = p.flare_ft * FT
-        out.append(d)
-    return out
-
-
-def flight_wind(scene: Scene) -> Any:
-    w = scene.environment.wind
-    if w is None or w.model == "none":
-        return None
-    return {**w.model_dump(), "seed": stream_int(scene.scene.seed, w.stream)}
+    return _fit_duration(traj, scene, "the flight (its last phase's 'until' held)")
 
 
 def _fit_duration(traj: Trajectory, scene: Scene, what: str) -> Trajectory:
@@ -473,6 +430,9 @@ class _Pipeline:
             self.serial_enc = Hg1700Encoder(self.profile, first_slot=0, carry=True)
         self.can = _load_can_profile(o.imu_can.dbc) if o.imu_can else None
         self.can_residual = np.zeros((2, 3))
+        gm = self.gnss_model
+        pos_sigma = gm.gnss.position if gm is not None and gm.gnss is not None else None
+        self.gst_sigma = (0.0, 0.0, 0.0) if pos_sigma is None else tuple(pos_sigma.sigma_m)  # GST = truth σ
 
     # ---------------------------------------------------------------- whole-scene stages
     def prepare(self, chunks: list[Chunk]) -> None:
@@ -531,34 +491,57 @@ class _Pipeline:
         assert out.rate is not None and out.accel is not None
         return ImuStreams(out.dtheta, out.dv, out.rate, out.accel), dict(out.truth)
 
+    @property
+    def gnss_delay_ns(self) -> int:
+        m = self.gnss_model
+        return 0 if m is None or m.gnss is None else round(m.gnss.delay_s * 1e9)
+
     def ideal_gnss(self, ch: Chunk) -> Any:
-        from sim.ideal_sensors import ideal_gnss
+        """GNSS epochs tagged in [t0, t1) of the chunk, holding the antenna's truth at tag − τ.
+
+        The receiver's delay τ is applied here exactly (the truth is evaluated at tag − τ on
+        the trajectory, not interpolated between epochs); epochs with tag < τ are not output.
+        ``t_ns`` of the result is the tag on the scene clock, ``gps_ns`` the same instant as GPS time.
+        """
+        from sim.ideal_sensors import IdealGnss, ideal_gnss
 
         g = self.scene.sensors.gnss
         assert g is not None
-        t0 = self.traj.t0_ns
-        win = _window(self.traj, self.geo, t0 + ch.t0_ns, t0 + ch.t1_ns)
+        t0, tau = self.traj.t0_ns, self.gnss_delay_ns
+        a, b = max(t0, t0 + ch.t0_ns - tau), t0 + ch.t1_ns - tau
+        if b <= a:
+            return _empty_gnss()
+        win = _window(self.traj, self.geo, a, b)
         out = ideal_gnss(
             win.traj, rate_hz=g.rate_hz,
             lever_arm_b=None if g.lever_arm_b_m is None else np.asarray(g.lever_arm_b_m),
-            utc_start=self.t_utc0_ns + (win.off_ns - t0), leap_seconds=self.scene.scene.leap_seconds,
+            utc_start=self.t_utc0_ns + (win.off_ns - t0) + tau, leap_seconds=self.scene.scene.leap_seconds,
             earth=self.earth, geo=win.geo,
         )
-        rel = out.t_ns - t0
-        keep = (rel >= ch.t0_ns) & ((rel < ch.t1_ns) | (ch.last & (rel <= ch.t1_ns)))
-        return _take_gnss(out, keep)
+        tag = out.t_ns + tau
+        rel = tag - t0
+        keep = (rel >= ch.t0_ns) & ((rel < ch.t1_ns) | (ch.last & (rel <= ch.t1_ns))) & (out.t_ns >= t0)
+        return IdealGnss(t_ns=tag[keep], gps_ns=out.gps_ns[keep], lat=out.lat[keep], lon=out.lon[keep],
+                         h=out.h[keep], vel_enu=out.vel_enu[keep])
 
     def gnss_errors(self, gn: Any) -> tuple[Any, dict[str, np.ndarray]]:
-        if self.gnss_model is None or self.gnss_model.gnss is None:
+        """Noise and outages of the model's [gnss] section (its delay is already in the epochs)."""
+        m = self.gnss_model
+        if m is None or m.gnss is None or len(gn.t_ns) == 0:
             return gn, {}
-        from sim.errors import synthesis
+        from sim.errors.gnss import synthesize_gnss
 
-        synth = getattr(synthesis, "synthesize_gnss", None)
-        if synth is None:  # pragma: no cover - until sim.errors provides it
-            raise HilnavError("GNSS error synthesis (sim.errors.synthesis.synthesize_gnss) is not "
-                              "available yet; remove sensors.gnss.error_model to render ideal GNSS")
         s = self.scene
-        return _apply_gnss_errors(synth, self.gnss_model, gn, stream_int(s.scene.seed, s.sensors.gnss.stream))  # type: ignore[union-attr]
+        no_delay = m.model_copy(update={"gnss": m.gnss.model_copy(update={"delay_s": 0.0})})
+        pos = np.column_stack([gn.lat, gn.lon, gn.h])
+        out = synthesize_gnss(no_delay, gn.t_ns, pos, gn.vel_enu,
+                              seed=stream_int(s.scene.seed, s.sensors.gnss.stream),  # type: ignore[union-attr]
+                              t_ref_ns=self.traj.t0_ns, earth=self.earth)
+        truth = {k: v for k, v in out.truth.items() if np.ndim(v) >= 1}
+        truth["valid"] = out.valid.astype(np.uint8)
+        v = out.valid
+        meas = _take_gnss(_gnss(gn.t_ns, gn.gps_ns, out.pos_lla, out.vel_enu), v)
+        return meas, truth
 
     # ---------------------------------------------------------------- recording
     def metadata(self) -> dict[str, str]:
@@ -645,16 +628,18 @@ class _Pipeline:
             rel = gn.t_ns - self.traj.t0_ns
             sel = (rel >= ch.t0_ns) & ((rel < ch.t1_ns) | (ch.last & (rel <= ch.t1_ns)))
             part = _take_gnss(gn, sel)
+            leap = self.scene.scene.leap_seconds
             if len(part.t_ns):
                 if o.nmea:
                     with self.timer("encode_nmea"):
-                        data, offsets, t_ns = _encode_nmea(part, o.nmea, self.traj.t0_ns)
+                        data, offsets, t_ns = _encode_nmea(part, o.nmea, self.traj.t0_ns, leap,
+                                                           self.gst_sigma)
                     with self.timer("write"):
                         w.write_frames(o.nmea.source, data, offsets, t_ns)
                     self._count(o.nmea.source, len(offsets), len(data))
                 if o.ubx:
                     with self.timer("encode_ubx"):
-                        data, offsets, t_ns = _encode_ubx(part, self.traj.t0_ns)
+                        data, offsets, t_ns = _encode_ubx(part, self.traj.t0_ns, leap, o.ubx.baud)
                     with self.timer("write"):
                         w.write_frames(o.ubx.source, data, offsets, t_ns)
                     self._count(o.ubx.source, len(offsets), len(data))
@@ -748,16 +733,43 @@ def _concat_gnss(parts: list[Any]) -> Any:
                        for k in ("t_ns", "gps_ns", "lat", "lon", "h", "vel_enu")))
 
 
-def _apply_gnss_errors(synth: Callable[..., Any], model: Any, gn: Any, seed: int) -> tuple[Any, dict]:
-    raise HilnavError("GNSS error synthesis adapter not wired yet")  # filled in when sim.errors lands it
+def _gnss(t_ns: np.ndarray, gps_ns: np.ndarray, pos_lla: np.ndarray, vel: np.ndarray) -> Any:
+    from sim.ideal_sensors import IdealGnss
+
+    return IdealGnss(t_ns=t_ns, gps_ns=gps_ns, lat=pos_lla[:, 0], lon=pos_lla[:, 1], h=pos_lla[:, 2],
+                     vel_enu=vel)
 
 
-def _encode_nmea(gn: Any, cfg: Any, t0_ns: int) -> tuple[bytes, np.ndarray, np.ndarray]:
-    raise HilnavError("NMEA encoder adapter not wired yet")
+def _empty_gnss() -> Any:
+    z = np.zeros(0, np.int64)
+    return _gnss(z, z, np.zeros((0, 3)), np.zeros((0, 3)))
 
 
-def _encode_ubx(gn: Any, t0_ns: int) -> tuple[bytes, np.ndarray, np.ndarray]:
-    raise HilnavError("UBX encoder adapter not wired yet")
+def _wire_times(tag_ns: np.ndarray, offsets: np.ndarray, n_bytes: int, per_epoch: int,
+                baud: int) -> np.ndarray:
+    """Send time of each sentence/frame: its epoch tag + the serial time of the bytes before it
+    in the epoch's burst (10 bits per byte), so a burst leaves the receiver back to back."""
+    n = len(tag_ns)
+    first = offsets[::per_epoch]
+    start_in_epoch = offsets - np.repeat(first, per_epoch)
+    return np.repeat(tag_ns, per_epoch) + (start_in_epoch * 10 * 1_000_000_000) // baud if n else offsets
+
+
+def _encode_nmea(gn: Any, cfg: Any, t0_ns: int, leap_s: int,
+                 sigma_enu_m: Any) -> tuple[bytes, np.ndarray, np.ndarray]:
+    from daq.nmea import nmea_sentences
+
+    data, off = nmea_sentences(gn.gps_ns, gn.lat, gn.lon, gn.h, gn.vel_enu, which=tuple(cfg.sentences),
+                               talker=cfg.talker, leap_s=leap_s, sigma_enu_m=sigma_enu_m)
+    t = _wire_times(gn.t_ns - t0_ns, off, len(data), len(cfg.sentences), cfg.baud)
+    return data, off, t
+
+
+def _encode_ubx(gn: Any, t0_ns: int, leap_s: int, baud: int) -> tuple[bytes, np.ndarray, np.ndarray]:
+    from daq.ubx import ubx_nav_pvt
+
+    data, off = ubx_nav_pvt(gn.gps_ns, gn.lat, gn.lon, gn.h, gn.vel_enu, leap_s=leap_s)
+    return data, off, _wire_times(gn.t_ns - t0_ns, off, len(data), 1, baud)
 
 
 # =========================================================================== small helpers

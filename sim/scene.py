@@ -58,17 +58,19 @@ def start_utc_ns(text: str) -> int:
 
 
 class Integration(_Strict):
-    """``[integration]``: internal rate (a multiple of 600 Hz for the IMU's control samples) and scheme."""
+    """``[integration]``: internal rate and scheme of the vehicle model (any rate works for the
+    IMU: the ideal sensors integrate/interpolate the internal samples over 10 ms frames and
+    1/600 s control samples); the step must be a whole number of ns."""
 
-    rate_hz: int = Field(default=600, gt=0, le=20_000)
+    rate_hz: int = Field(default=400, ge=100, le=20_000)
     integrator: Literal["rk4", "rk2", "euler"] = "rk4"
     chunk_s: float = Field(default=60.0, gt=0, le=3600)  #: render chunk length (memory bound)
 
     @field_validator("rate_hz")
     @classmethod
     def _multiple(cls, v: int) -> int:
-        if v % 100:
-            raise ValueError("must be a multiple of 100 Hz (10 ms IMU frames), e.g. 600, 1200, 2400")
+        if 1_000_000_000 % v:
+            raise ValueError("must divide 1 s into whole ns, e.g. 100, 200, 400, 500, 800, 1000, 2000 Hz")
         return v
 
 
@@ -96,49 +98,40 @@ class Initial(_Strict):
     lon_deg: float = Field(ge=-180, le=180)
     h_m: float = Field(default=0.0, ge=-500, le=20_000)
     heading_deg: float = Field(default=0.0, ge=-360, le=360)
-    speed_mps: float = Field(default=0.0, ge=0, le=120)
+    speed_mps: float = Field(default=0.0, ge=0, le=120)  #: car/static: 0; Cessna: > 0 → airborne trim (IAS)
+    agl_m: float = Field(default=0.0, ge=0, le=5000)  #: Cessna airborne start: height above the origin
     pitch_deg: float = Field(default=0.0, ge=-30, le=30)  #: static scene / car road grade
     roll_deg: float = Field(default=0.0, ge=-60, le=60)  #: static scene only
 
 
 # --------------------------------------------------------------------------- pilot (Cessna)
-class PilotPhase(_Strict):
-    """One ``[[pilot]]`` phase of the scripted pilot; ``phase`` picks its meaning.
+def _gains_model() -> Any:
+    from sim.autopilot import AutopilotGains
 
-    takeoff  : full throttle roll, rotate at ``rotate_kias``, climb out at ``kias``
-    climb    : climb at ``kias`` (throttle ``throttle``) to ``altitude_ft`` (MSL)
-    cruise   : autopilot: hold ``altitude_ft``, ``kias`` and ``heading_deg`` for ``duration_s``
-    turn     : bank ``bank_deg`` (sign ignored; shortest way) to ``heading_deg``
-    descend  : descend at ``kias`` with ``throttle`` to ``altitude_ft``
-    land     : final approach at ``kias``, flare at ``flare_ft`` AGL, touch down, brake to a stop
+    return AutopilotGains
+
+
+class Pilot(_Strict):
+    """``[pilot]``: the scripted pilot's schedule, ``[[pilot.phases]]`` tables.
+
+    Each phase has exactly the keys of :class:`sim.pilot.Phase` (name, elevator, throttle,
+    lateral, ias_kt, alt_ft, vs_fpm, pitch_deg, heading_deg, bank_deg, bank_max_deg,
+    elevator_deg, brake, flare_tau_s, until); :func:`sim.pilot.parse_schedule` validates them.
     """
 
-    phase: Literal["takeoff", "climb", "cruise", "turn", "descend", "land"]
-    kias: float | None = Field(default=None, gt=30, le=160)
-    rotate_kias: float | None = Field(default=None, gt=30, le=100)
-    altitude_ft: float | None = Field(default=None, ge=-1000, le=14_000)
-    heading_deg: float | None = Field(default=None, ge=-360, le=360)
-    bank_deg: float | None = Field(default=None, gt=0, le=60)
-    throttle: float | None = Field(default=None, ge=0, le=1)
-    duration_s: float | None = Field(default=None, gt=0)
-    flare_ft: float | None = Field(default=None, gt=0, le=100)
+    phases: Annotated[list[dict[str, Any]], Field(min_length=1)]
+    gains: _gains_model() | None = None  # type: ignore[valid-type]  #: sim.autopilot.AutopilotGains
 
-    _required = {
-        "takeoff": ("rotate_kias", "kias"),
-        "climb": ("kias", "altitude_ft"),
-        "cruise": ("kias", "altitude_ft", "duration_s"),
-        "turn": ("heading_deg", "bank_deg"),
-        "descend": ("kias", "altitude_ft"),
-        "land": ("kias",),
-    }
+    @field_validator("phases")
+    @classmethod
+    def _phases(cls, v: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        from sim.pilot import parse_schedule
 
-    @model_validator(mode="after")
-    def _needs(self) -> PilotPhase:
-        need = self._required[self.phase]  # type: ignore[index]
-        missing = [k for k in need if getattr(self, k) is None]
-        if missing:
-            raise ValueError(f"phase {self.phase!r} needs {', '.join(missing)} (required: {', '.join(need)})")
-        return self
+        try:
+            parse_schedule(v)
+        except HilnavError as exc:
+            raise ValueError(str(exc)) from None
+        return v
 
 
 # --------------------------------------------------------------------------- car route
@@ -183,51 +176,18 @@ class RouteSegment(_Strict):
 
 
 # --------------------------------------------------------------------------- environment
-class NoWind(_Strict):
-    model: Literal["none"]
+def _wind_model() -> Any:
+    from sim.wind import WindModel
 
-
-class GaussMarkovWind(_Strict):
-    """Mean wind plus first-order Gauss–Markov gusts per ENU axis."""
-
-    model: Literal["gauss-markov"]
-    mean_enu_mps: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
-    sigma_mps: float | Vec3 = 1.0
-    tau_s: float | Vec3 = 20.0
-    stream: str = "wind"  #: name of the seed stream
-
-    @field_validator("sigma_mps")
-    @classmethod
-    def _nonneg(cls, v: float | list[float]) -> float | list[float]:
-        if np.any(np.asarray(v) < 0):
-            raise ValueError("must be >= 0 (scalar or 3 values E, N, Up)")
-        return v
-
-    @field_validator("tau_s")
-    @classmethod
-    def _pos(cls, v: float | list[float]) -> float | list[float]:
-        if np.any(np.asarray(v) <= 0):
-            raise ValueError("must be > 0 s (scalar or 3 values E, N, Up)")
-        return v
-
-
-class DrydenWind(_Strict):
-    """Mean wind plus Dryden low-altitude turbulence (MIL-F-8785C)."""
-
-    model: Literal["dryden"]
-    mean_enu_mps: Vec3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
-    wind_20ft_mps: float = Field(default=7.7, ge=0, le=40)  #: sets σ at low altitude
-    intensity: Literal["light", "moderate", "severe"] = "light"
-    stream: str = "wind"
-
-
-Wind = Annotated[NoWind | GaussMarkovWind | DrydenWind, Field(discriminator="model")]
+    return WindModel
 
 
 class Environment(_Strict):
+    """``[environment]``: Earth model; ``[environment.wind]`` (Cessna only): a sim.wind.WindModel."""
+
     earth: Literal["sphere", "wgs84"] = "sphere"
     earth_rate: bool = True  #: False only for debugging (gyros then read no Earth rate)
-    wind: Wind | None = None
+    wind: _wind_model() | None = None  # type: ignore[valid-type]
 
 
 # --------------------------------------------------------------------------- sensors
@@ -287,6 +247,7 @@ class UbxOut(_Strict):
         default_factory=lambda: ["NAV-PVT"]
     )
     source: str = "gnss_ubx"
+    baud: int = Field(default=115_200, gt=0)
 
 
 class TruthOut(_Strict):
@@ -312,7 +273,7 @@ class Scene(_Strict):
     vehicle: Vehicle
     initial: Initial
     integration: Integration = Field(default_factory=Integration)
-    pilot: list[PilotPhase] | None = None
+    pilot: Pilot | None = None
     route: list[RouteSegment] | None = None
     environment: Environment = Field(default_factory=Environment)
     sensors: Sensors = Field(default_factory=Sensors)
@@ -322,9 +283,11 @@ class Scene(_Strict):
     def _consistent(self) -> Scene:
         kind = self.vehicle.kind
         if kind == "cessna" and not self.pilot:
-            raise ValueError("vehicle 'cessna' needs a [[pilot]] schedule")
+            raise ValueError("vehicle 'cessna' needs a [pilot] schedule ([[pilot.phases]] tables)")
         if kind != "cessna" and self.pilot:
-            raise ValueError(f"[[pilot]] is only for vehicle 'cessna', not {kind!r}")
+            raise ValueError(f"[pilot] is only for vehicle 'cessna', not {kind!r}")
+        if kind != "cessna" and self.environment.wind is not None:
+            raise ValueError(f"[environment.wind] is only for vehicle 'cessna', not {kind!r}")
         if kind == "car" and not self.route:
             raise ValueError("vehicle 'car' needs a [[route]]")
         if kind != "car" and self.route:
@@ -338,12 +301,6 @@ class Scene(_Strict):
             raise ValueError("outputs.imu_serial.source and outputs.imu_can.source must differ")
         if o.nmea and o.ubx and o.nmea.source == o.ubx.source:
             raise ValueError("outputs.nmea.source and outputs.ubx.source must differ")
-        if self.integration.rate_hz % 600 and (o.imu_serial or o.imu_can):
-            raise ValueError(
-                "integration.rate_hz must be a multiple of 600 Hz for the IMU's 600 Hz control samples"
-            )
-        if o.truth and self.integration.rate_hz % o.truth.rate_hz:
-            raise ValueError("outputs.truth.rate_hz must divide integration.rate_hz")
         return self
 
     # ---- derived values
@@ -353,7 +310,7 @@ class Scene(_Strict):
 
     @property
     def dt_ns(self) -> int:
-        return round(1e9 / self.integration.rate_hz)  # 600 Hz → 1 666 667 ns (not exact; see render)
+        return 1_000_000_000 // self.integration.rate_hz
 
     def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None) -> Scene:
         """A copy with the command line's ``--seed`` / ``--duration`` applied (re-validated)."""
@@ -466,7 +423,7 @@ def _first_error(exc: ValidationError) -> str:
 
 
 def _is_union_tag(p: object) -> bool:
-    return isinstance(p, str) and p in {"cessna", "car", "static", "none", "gauss-markov", "dryden"}
+    return isinstance(p, str) and p in {"cessna", "car", "static"}
 
 
 def _key_path(loc: list) -> str:
@@ -496,7 +453,7 @@ def _allowed_keys(loc: list) -> list[str]:
 
 
 def _tags(model: Any) -> tuple[str, ...]:
-    for name in ("kind", "model"):
+    for name in ("kind",):
         f = model.model_fields.get(name)
         if f is not None and getattr(f.annotation, "__args__", None):
             return tuple(f.annotation.__args__)

@@ -39,10 +39,14 @@ def test_car_loop_has_long_straights_turns_of_both_signs_and_static_start() -> N
 
 
 def test_cessna_pattern_schedule_flies_a_whole_pattern() -> None:
-    phases = [p.phase for p in load_scene("cessna-pattern").scene.pilot or []]
-    assert phases[0] == "takeoff" and phases[-1] == "land"
-    for need in ("climb", "turn", "cruise", "descend"):
-        assert need in phases
+    pilot = load_scene("cessna-pattern").scene.pilot
+    assert pilot is not None
+    names = [p["name"] for p in pilot.phases]
+    assert names[0] == "take-off roll" and names[-1].startswith("braking")
+    assert "until" not in pilot.phases[-1]  # the last phase lasts to the end of the scene
+    assert sum("autopilot" in n for n in names) >= 2
+    assert {p["elevator"] for p in pilot.phases} >= {"fixed", "pitch", "ias", "altitude", "vs", "flare"}
+    assert len({p.get("heading_deg") for p in pilot.phases}) >= 4  # a pattern of turns
 
 
 def _write(tmp_path: Path, text: str, name: str = "bad.toml") -> Path:
@@ -54,13 +58,13 @@ def _write(tmp_path: Path, text: str, name: str = "bad.toml") -> Path:
 BAD = [
     # (replacement of the static scene text, substrings the message must contain)
     (("[vehicle]", "[vehicel]"), ["unknown key 'vehicel'", "allowed keys:", "vehicle"]),
-    (("rate_hz = 600", "rate_hzz = 600"), ["integration.rate_hzz", "allowed keys: rate_hz"]),
-    (("rate_hz = 600", "rate_hz = 600\nintegrator = 'rk5'"), ["integration.integrator", "'rk4'", "'euler'"]),
+    (("rate_hz = 400", "rate_hzz = 400"), ["integration.rate_hzz", "allowed keys: rate_hz"]),
+    (("rate_hz = 400", "rate_hz = 400\nintegrator = 'rk5'"), ["integration.integrator", "'rk4'", "'euler'"]),
     (('kind = "static"', 'kind = "boat"'), ["vehicle.kind", "'boat'", "'cessna', 'car', 'static'"]),
     (('["GGA", "RMC"]', '["GGA", "XYZ"]'), ["outputs.nmea.sentences[1]", "'VTG'", "XYZ"]),
     (("lat_deg = 55.0", "lat_deg = 95.0"), ["initial.lat_deg", "89.9", "95.0"]),
     (("duration_s = 1800\n", ""), ["missing key 'scene.duration_s'"]),
-    (("rate_hz = 600", "rate_hz = 650"), ["integration.rate_hz", "multiple of 100"]),
+    (("rate_hz = 400", "rate_hz = 600"), ["integration.rate_hz", "whole ns", "500"]),
     (("rate_hz = 1\n", "rate_hz = 3\n"), ["sensors.gnss.rate_hz", "integer-ns period", "16"]),
     (('profile = "hg1700-ag58"', 'profile = "hg9999"'), ["outputs.imu_serial.profile", "'hg1700-ag62'"]),
 ]
@@ -82,23 +86,32 @@ def test_bad_scene_file_one_line_error_through_cli(
 
 
 def test_wind_errors_name_the_wind_keys(tmp_path: Path) -> None:
+    base = (SCENE_DIR / "cessna-pattern.toml").read_text()
     cases = {
-        '[environment.wind]\nmodel = "gauss-markov"\ntau_s = -1\n': "environment.wind.tau_s",
-        '[environment.wind]\nmodel = "dryden"\nsigma = 1\n': "unknown key 'environment.wind.sigma'",
-        '[environment.wind]\nmodel = "gusty"\n': "'none', 'gauss-markov', 'dryden'",
+        ("gm_tau_s = [20.0, 20.0, 10.0]", "gm_tau_s = [20.0, -1.0, 10.0]"): "gm_tau_s",
+        ("turbulence = ", "sigma = 1\nturbulence = "): "unknown key 'environment.wind.sigma'",
+        ('turbulence = "gauss_markov"', 'turbulence = "gusty"'): "'none', 'gauss_markov' or 'dryden'",
+        ("mean_speed_mps = 3.0", "mean_speed_mps = -3.0"): "environment.wind.mean_speed_mps",
     }
-    for extra, needle in cases.items():
+    for (old, new), needle in cases.items():
+        assert old in base
         with pytest.raises(HilnavError) as ei:
-            load_scene(_write(tmp_path, STATIC + "\n[environment]\n" + extra))
-        assert needle in str(ei.value)
+            load_scene(_write(tmp_path, base.replace(old, new, 1)))
+        assert needle in str(ei.value) and "bad.toml" in str(ei.value), str(ei.value)
+    with pytest.raises(HilnavError, match=r"\[environment.wind\] is only for vehicle 'cessna'"):
+        load_scene(_write(tmp_path, STATIC + "\n[environment.wind]\nmean_speed_mps = 3.0\n"))
 
 
 def test_cross_section_rules(tmp_path: Path) -> None:
-    with pytest.raises(HilnavError, match=r"\[\[pilot\]\] is only for vehicle 'cessna'"):
-        load_scene(_write(tmp_path, STATIC + '\n[[pilot]]\nphase = "land"\nkias = 65\n'))
-    with pytest.raises(HilnavError, match=r"pilot\[0\].*needs rotate_kias"):
-        text = STATIC.replace('kind = "static"', 'kind = "cessna"')
-        load_scene(_write(tmp_path, text + '\n[[pilot]]\nphase = "takeoff"\nkias = 74\n'))
+    with pytest.raises(HilnavError, match=r"\[pilot\] is only for vehicle 'cessna'"):
+        load_scene(_write(tmp_path, STATIC + '\n[[pilot.phases]]\nname = "x"\n'))
+    text = STATIC.replace('kind = "static"', 'kind = "cessna"')
+    with pytest.raises(HilnavError, match=r"key 'pilot.phases'.*phase 0 \('up'\).*'up'.*allowed: fixed"):
+        load_scene(_write(tmp_path, text + '\n[[pilot.phases]]\nname = "up"\nelevator = "up"\n'))
+    with pytest.raises(HilnavError, match=r"unknown key\(s\) \['ias'\]"):
+        load_scene(_write(tmp_path, text + '\n[[pilot.phases]]\nias = 3\n'))
+    with pytest.raises(HilnavError, match=r"unknown quantity 'speed'"):
+        load_scene(_write(tmp_path, text + '\n[[pilot.phases]]\nuntil = ["speed >= 3"]\n'))
     with pytest.raises(HilnavError, match=r"outputs.nmea/ubx need a \[sensors.gnss\]"):
         load_scene(_write(tmp_path, STATIC.replace("[sensors.gnss]\nrate_hz = 1\n", "[sensors.x]\n")
                           .replace('[sensors.x]\nerror_model = "hg1700-ag58"\n', "")))
@@ -135,7 +148,7 @@ def test_cli_scenes_lists_builtins(capsys: pytest.CaptureFixture[str]) -> None:
 def test_cli_check_builtin_ok(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["sim", "check", "cessna-pattern"]) == 0
     out = capsys.readouterr().out
-    assert "ok" in out and "cessna" in out and "gauss-markov" in out
+    assert "ok" in out and "cessna" in out and "gauss_markov" in out
 
 
 def test_console_script_bad_scene_exit_2_no_traceback(tmp_path: Path) -> None:
