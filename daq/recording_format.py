@@ -16,6 +16,7 @@ Times inside blocks are int64 nanoseconds on the recording's clock.
 
 from __future__ import annotations
 
+import math
 import struct
 
 import numpy as np
@@ -55,6 +56,10 @@ _MAGIC = b"HNB1"
 _ALLOWED_DTYPES = frozenset(["|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f4", "<f8", "|b1"])
 
 
+_DTYPES = {c: np.dtype(c) for c in _ALLOWED_DTYPES}
+_ZEROS = bytes(8)
+
+
 def _pad8(n: int) -> int:
     return (-n) % 8
 
@@ -62,62 +67,74 @@ def _pad8(n: int) -> int:
 def encode_block(arrays: dict[str, np.ndarray]) -> bytes:
     """Serialise named arrays (allowed dtypes: (u)int8–64, float32/64, bool) into one block."""
     head = [_MAGIC, struct.pack("<I", len(arrays))]
-    bodies: list[bytes] = []
+    bodies: list[bytes | memoryview] = []
     for name, a in arrays.items():
-        a = np.ascontiguousarray(a)
-        dt = a.dtype.newbyteorder("<") if a.dtype.byteorder == ">" else a.dtype
-        code = dt.str
+        if a.dtype.byteorder == ">":
+            a = a.astype(a.dtype.newbyteorder("<"))
+        code = a.dtype.str
         if code not in _ALLOWED_DTYPES:
             raise HilnavError(
                 f"block array {name!r}: dtype {a.dtype} not allowed "
                 f"(allowed: {', '.join(sorted(_ALLOWED_DTYPES))})"
             )
         nb = name.encode("ascii")
-        head.append(
-            struct.pack("<B", len(nb))
-            + nb
-            + struct.pack("<B", len(code))
-            + code.encode()
-            + struct.pack(f"<B{a.ndim}Q", a.ndim, *a.shape)
-        )
-        raw = a.astype(dt, copy=False).tobytes()
-        bodies.append(raw + b"\0" * _pad8(len(raw)))
+        head.append(_descriptor(nb, code, a.shape))
+        raw = a.data if a.flags.c_contiguous else np.ascontiguousarray(a).data
+        bodies.append(raw.cast("B") if raw.ndim != 1 or raw.format != "B" else raw)
+        pad = _pad8(a.nbytes)
+        if pad:
+            bodies.append(_ZEROS[:pad])
     h = b"".join(head)
-    return b"".join([h, b"\0" * _pad8(len(h)), *bodies])
+    return b"".join([h, _ZEROS[: _pad8(len(h))], *bodies])
 
 
-def decode_block(buf: bytes | memoryview, where: str = "block") -> dict[str, np.ndarray]:
+def _descriptor(name: bytes, code: str, shape: tuple[int, ...]) -> bytes:
+    return struct.pack(
+        f"<B{len(name)}sB{len(code)}sB{len(shape)}Q",
+        len(name),
+        name,
+        len(code),
+        code.encode(),
+        len(shape),
+        *shape,
+    )
+
+
+def decode_block(buf: bytes, where: str = "block") -> dict[str, np.ndarray]:
     """Parse a block into read-only arrays that view ``buf`` (no copy); ``where`` names it in errors."""
     try:
-        if bytes(buf[:4]) != _MAGIC:
+        if buf[:4] != _MAGIC:
             raise HilnavError(f"{where}: not a hilnav block (bad magic {bytes(buf[:4])!r})")
         (n,) = struct.unpack_from("<I", buf, 4)
         pos = 8
         descs = []
         for _ in range(n):
-            (ln,) = struct.unpack_from("<B", buf, pos)
-            name = bytes(buf[pos + 1 : pos + 1 + ln]).decode("ascii")
+            ln = buf[pos]
+            name = buf[pos + 1 : pos + 1 + ln].decode("ascii")
             pos += 1 + ln
-            (ld,) = struct.unpack_from("<B", buf, pos)
-            code = bytes(buf[pos + 1 : pos + 1 + ld]).decode("ascii")
+            ld = buf[pos]
+            code = buf[pos + 1 : pos + 1 + ld].decode("ascii")
             pos += 1 + ld
-            if code not in _ALLOWED_DTYPES:
+            dt = _DTYPES.get(code)
+            if dt is None:
                 raise HilnavError(f"{where}: array {name!r} has unsupported dtype {code!r}")
-            (nd,) = struct.unpack_from("<B", buf, pos)
+            nd = buf[pos]
             shape = struct.unpack_from(f"<{nd}Q", buf, pos + 1)
             pos += 1 + 8 * nd
-            descs.append((name, np.dtype(code), shape))
+            descs.append((name, dt, shape))
         pos += _pad8(pos)
         out: dict[str, np.ndarray] = {}
+        size = len(buf)
         for name, dt, shape in descs:
-            count = int(np.prod(shape, dtype=np.int64))
+            count = math.prod(shape)
             nbytes = count * dt.itemsize
-            if pos + nbytes > len(buf):
+            if pos + nbytes > size:
                 raise HilnavError(f"{where}: array {name!r} runs past the end of the block")
-            out[name] = np.frombuffer(buf, dtype=dt, count=count, offset=pos).reshape(shape)
+            a = np.frombuffer(buf, dtype=dt, count=count, offset=pos)
+            out[name] = a.reshape(shape) if len(shape) != 1 else a
             pos += nbytes + _pad8(nbytes)
         return out
-    except (struct.error, UnicodeDecodeError, ValueError) as exc:
+    except (struct.error, UnicodeDecodeError, ValueError, IndexError) as exc:
         if isinstance(exc, HilnavError):
             raise
         raise HilnavError(f"{where}: corrupt block ({exc})") from None

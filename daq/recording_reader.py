@@ -211,9 +211,13 @@ class RecordingReader:
         return int(self.statistics.channel_message_counts.get(ch.id, 0))
 
     def iter_messages(
-        self, topics: Iterable[str], start_ns: int | None = None, end_ns: int | None = None
+        self,
+        topics: Iterable[str],
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+        ordered: bool = True,
     ) -> Iterator[tuple[str, int, bytes]]:
-        """(topic, log_time ns, data) in log-time order for the given topics."""
+        """(topic, log_time ns, data) for the given topics: in log-time order, or in file order."""
         topics = [t for t in topics if t in self.topics]
         if not topics:
             return
@@ -224,7 +228,7 @@ class RecordingReader:
             kw["ending_before"] = max(int(end_ns), 0)
         with open(self.path, "rb") as f, _mcap_errors(self.path):
             r = SeekingReader(f, validate_crcs=True)
-            for _schema, channel, msg in r.iter_messages(topics=topics, log_time_order=True, **kw):
+            for _schema, channel, msg in r.iter_messages(topics=topics, log_time_order=ordered, **kw):
                 yield channel.topic, msg.log_time, msg.data
 
     def _topic(self, name: str, prefix: str, what: str) -> str:
@@ -239,7 +243,7 @@ class RecordingReader:
     def _blocks(self, topic: str) -> list[dict[str, np.ndarray]]:
         return [
             decode_block(d, f"{self.path} {topic} block at t={t} ns")
-            for _, t, d in self.iter_messages([topic])
+            for _, t, d in self.iter_messages([topic], ordered=False)
         ]
 
     # ------------------------------------------------------------------ whole-channel reads

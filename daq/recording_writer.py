@@ -153,7 +153,7 @@ class RecordingWriter:
         *,
         metadata: dict[str, str] | None = None,
         flush_interval_s: float = 1.0,
-        block_s: float = 0.5,
+        block_s: float = 1.0,
         compression: str = "zstd",
         chunk_size: int = 1 << 20,
         max_block_bytes: int = 1 << 20,

@@ -1,0 +1,229 @@
+"""`hilnav log export`: a recording to NumPy .npz, CSV, or (CAN sources) Vector BLF / ASC.
+
+One file per source or channel, in ``out_dir``:
+
+- ``<source>.npz|.csv`` raw wire data: bytes sources as the piece table (``t_ns``, ``offset``,
+  ``length`` and, in npz, the ``data`` bytes; in CSV the piece as hex); CAN sources as
+  ``t_ns, arb_id, dlc, data, flags`` (CSV: flag columns and the payload as hex).
+- ``<source>_imu.npz|.csv`` for imu-serial sources: frames decoded with ``daq.hg1700``
+  (SI columns such as ``rate_x_rps``, ``dv_x_mps``; ``t_ns`` = time of the piece holding the
+  frame's last byte, i.e. when it was completely received / its scheduled time).
+- ``<source>_sentences.csv`` for GNSS sources: each NMEA sentence (text) or UBX frame (hex)
+  with its ``t_ns``.
+- ``truth_<channel>.npz|.csv``: truth arrays; CSV columns expand vectors with the axis in the
+  name (``vel_enu_mps`` → ``vel_e_mps, vel_n_mps, vel_u_mps``; ``omega_bl_b_rps`` →
+  ``omega_bl_b_x_rps``…; quaternions ``q_bl`` → ``q_bl_0…3``).
+- ``<source>.blf|.asc`` with ``--format blf|asc`` via python-can's writers (timestamps s).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from daq.recording_format import CAN_ERROR, CAN_EXTENDED, CAN_REMOTE, CAN_RX
+from daq.recording_reader import RecordingReader
+from nav.exceptions import HilnavError
+
+FORMATS = ("npz", "csv", "blf", "asc")
+_AXES = {"enu": "enu", "ned": "ned", "xyz": "xyz"}
+
+
+def column_names(name: str, trailing: tuple[int, ...]) -> list[str]:
+    """CSV column names for an array ``name`` with trailing shape, axis/index before the unit."""
+    if trailing == ():
+        return [name]
+    k = int(np.prod(trailing))
+    tok = name.split("_")
+    for i, t in enumerate(tok):
+        if t in _AXES and trailing == (3,):
+            return ["_".join([*tok[:i], a, *tok[i + 1 :]]) for a in t]
+    if len(trailing) == 2:
+        labels = [f"{r + 1}{c + 1}" for r in range(trailing[0]) for c in range(trailing[1])]
+    elif trailing == (3,) and not name.startswith("q"):
+        labels = list("xyz")
+    else:
+        labels = [str(j) for j in range(k)]
+    if len(tok) > 1 and not name.startswith("q"):
+        return ["_".join([*tok[:-1], lab, tok[-1]]) for lab in labels]
+    return [f"{name}_{lab}" for lab in labels]
+
+
+def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
+    header: list[str] = []
+    flat: list[np.ndarray] = []
+    for name, a in cols.items():
+        a = np.asarray(a)
+        header += column_names(name, a.shape[1:])
+        flat.append(a.reshape(a.shape[0], math.prod(a.shape[1:])) if a.ndim > 1 else a[:, None])
+    n = flat[0].shape[0] if flat else 0
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        pieces = [x.tolist() for x in flat]
+        for i in range(n):
+            w.writerow([v for p in pieces for v in p[i]])
+
+
+def _piece_time(piece_off: np.ndarray, piece_t: np.ndarray, byte_pos: np.ndarray) -> np.ndarray:
+    """Time of the stored piece that holds each byte position."""
+    return piece_t[np.searchsorted(piece_off, byte_pos, side="right") - 1]
+
+
+def _imu_frames(data: bytes, off: np.ndarray, t: np.ndarray, settings: dict) -> dict[str, np.ndarray] | None:
+    try:
+        from daq.hg1700 import CONTROL_LEN, INERTIAL_LEN, MSG_INERTIAL, decode_buffer
+    except ImportError:  # serial codec not available: raw export only
+        return None
+    frames, _ = decode_buffer(data, settings.get("profile", "hg1700-ag58"))
+    d = frames.to_dict()
+    length = np.where(frames.msg_id == MSG_INERTIAL, INERTIAL_LEN, CONTROL_LEN)
+    tf = _piece_time(off, t, frames.offset + length - 1) if len(frames) else np.zeros(0, np.int64)
+    return {"t_ns": tf, **d}
+
+
+def export(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str = "npz") -> list[Path]:
+    """Export every source and truth channel of a recording; returns the files written."""
+    if fmt not in FORMATS:
+        raise HilnavError(f"export format {fmt!r} unknown (allowed: {', '.join(FORMATS)})")
+    r = RecordingReader(path)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise HilnavError(f"cannot create output folder {out}: {exc.strerror}") from None
+    written: list[Path] = []
+    if fmt in ("blf", "asc"):
+        cans = [n for n, s in r.sources.items() if s.kind == "can"]
+        if not cans:
+            raise HilnavError(
+                f"{r.path}: no CAN source to export as {fmt} "
+                f"(sources: {', '.join(f'{n} [{s.kind}]' for n, s in r.sources.items()) or 'none'})"
+            )
+        for n in cans:
+            written.append(_export_can_log(r.read_can(n), out / f"{n}.{fmt}", fmt))
+        return written
+    for name, src in r.sources.items():
+        if src.kind == "can":
+            c = r.read_can(name)
+            if fmt == "npz":
+                written.append(_savez(out / f"{name}.npz", c))
+            else:
+                fl = c["flags"]
+                cols = {
+                    "t_ns": c["t_ns"],
+                    "arb_id": c["arb_id"],
+                    "dlc": c["dlc"],
+                    "is_extended": (fl & CAN_EXTENDED) > 0,
+                    "is_remote": (fl & CAN_REMOTE) > 0,
+                    "is_error": (fl & CAN_ERROR) > 0,
+                    "is_rx": (fl & CAN_RX) > 0,
+                }
+                p = out / f"{name}.csv"
+                _write_csv_with_hex(
+                    p,
+                    cols,
+                    "data_hex",
+                    [bytes(row[:k]).hex() for row, k in zip(c["data"], c["dlc"].tolist(), strict=True)],
+                )
+                written.append(p)
+            continue
+        data, off, t = r.read_bytes(name)
+        length = np.diff(np.append(off, len(data)))
+        if fmt == "npz":
+            written.append(
+                _savez(
+                    out / f"{name}.npz",
+                    {"t_ns": t, "offset": off, "length": length, "data": np.frombuffer(data, np.uint8)},
+                )
+            )
+        else:
+            p = out / f"{name}.csv"
+            _write_csv_with_hex(
+                p,
+                {"t_ns": t, "offset": off, "length": length},
+                "data_hex",
+                [data[a : a + n].hex() for a, n in zip(off.tolist(), length.tolist(), strict=True)],
+            )
+            written.append(p)
+        if src.kind == "imu-serial":
+            imu = _imu_frames(data, off, t, src.settings)
+            if imu is not None:
+                p = out / f"{name}_imu.{fmt}"
+                if fmt == "npz":
+                    _savez(p, imu)
+                else:
+                    _write_csv(p, {k: v.astype(np.int64) if v.dtype == bool else v for k, v in imu.items()})
+                written.append(p)
+        elif fmt == "csv":
+            written.append(_export_sentences(data, off, t, out / f"{name}_sentences.csv"))
+    for ch in r.truth_channels:
+        tr = r.read_truth(ch)
+        if fmt == "npz":
+            written.append(_savez(out / f"truth_{ch}.npz", tr))
+        else:
+            p = out / f"truth_{ch}.csv"
+            _write_csv(p, tr)
+            written.append(p)
+    return written
+
+
+def _savez(p: Path, arrays: dict[str, np.ndarray]) -> Path:
+    np.savez(p, **arrays)
+    return p
+
+
+def _write_csv_with_hex(p: Path, cols: dict[str, np.ndarray], hex_name: str, hexes: list[str]) -> None:
+    header = [*list(cols), hex_name]
+    vals = [np.asarray(v).astype(np.int64).tolist() for v in cols.values()]
+    with open(p, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        for i, h in enumerate(hexes):
+            w.writerow([v[i] for v in vals] + [h])
+
+
+def _export_sentences(data: bytes, off: np.ndarray, t: np.ndarray, p: Path) -> Path:
+    from daq.gnss_stream import split_gnss
+
+    pieces, _ = split_gnss(data)
+    pos = np.array([q.offset + len(q.data) - 1 for q in pieces], np.int64)
+    tq = _piece_time(off, t, pos) if pieces else np.zeros(0, np.int64)
+    with open(p, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_ns", "offset", "kind", "text_or_hex"])
+        for q, ti in zip(pieces, tq.tolist(), strict=True):
+            txt = q.data.decode("ascii").rstrip("\r\n") if q.kind == "nmea" else q.data.hex()
+            w.writerow([ti, q.offset, q.kind, txt])
+    return p
+
+
+def _export_can_log(c: dict[str, np.ndarray], p: Path, fmt: str) -> Path:
+    import can
+
+    writer = can.BLFWriter(str(p)) if fmt == "blf" else can.ASCWriter(str(p))
+    try:
+        fl = c["flags"].tolist()
+        for ts, i, dlc, d, f in zip(
+            c["t_ns"].tolist(), c["arb_id"].tolist(), c["dlc"].tolist(), c["data"], fl, strict=True
+        ):
+            writer.on_message_received(
+                can.Message(
+                    timestamp=ts / 1e9,
+                    arbitration_id=i,
+                    is_extended_id=bool(f & CAN_EXTENDED),
+                    is_remote_frame=bool(f & CAN_REMOTE),
+                    is_error_frame=bool(f & CAN_ERROR),
+                    is_rx=bool(f & CAN_RX),
+                    dlc=dlc,
+                    data=bytes(d[:dlc]),
+                    channel=0,
+                )
+            )
+    finally:
+        writer.stop()
+    return p
