@@ -55,19 +55,27 @@ def _gm_irregular(eta: np.ndarray, t_s: np.ndarray, sigma: float, tau: float) ->
     return out
 
 
+def as_outages(outages: Sequence[Outage | tuple[float, float]], where: str = "outages") -> list[Outage]:
+    """Outage models from models or (start_s, end_s) pairs; HilnavError names the bad entry."""
+    out = []
+    for i, o in enumerate(outages):
+        if not isinstance(o, Outage):
+            try:
+                o = Outage(start_s=o[0], end_s=o[1])  # type: ignore[index]
+            except Exception:
+                raise HilnavError(
+                    f"GNSS {where}[{i}]: expected (start_s, end_s) with 0 <= start < end, got {o!r}"
+                ) from None
+        out.append(o)
+    return out
+
+
 def outage_mask(
     t_ns: np.ndarray, outages: Sequence[Outage | tuple[float, float]], t_ref_ns: int
 ) -> np.ndarray:
     """True where an epoch lies inside any outage [start, end) (seconds after t_ref_ns)."""
     inside = np.zeros(len(t_ns), dtype=bool)
-    for i, o in enumerate(outages):
-        if not isinstance(o, Outage):
-            try:
-                o = Outage(start_s=o[0], end_s=o[1])
-            except Exception as e:
-                raise HilnavError(
-                    f"GNSS outage {i}: expected (start_s, end_s) with 0 <= start < end: {o!r}"
-                ) from e
+    for o in as_outages(outages):
         a = t_ref_ns + round(o.start_s * 1e9)
         b = t_ref_ns + round(o.end_s * 1e9)
         inside |= (t_ns >= a) & (t_ns < b)
@@ -145,7 +153,7 @@ def synthesize_gnss(
     assert pos is not None and vel is not None
     cfg = model.gnss
     truth: dict[str, np.ndarray] = {}
-    all_outages = [*(cfg.outages if cfg is not None else []), *outages]
+    all_outages = [*(cfg.outages if cfg is not None else []), *as_outages(outages)]
     valid = ~outage_mask(t, all_outages, int(t[0]) if t_ref_ns is None else int(t_ref_ns))
     if cfg is None:
         return GnssSynthesis(t, pos.copy(), vel.copy(), valid, truth)

@@ -1,0 +1,300 @@
+"""Synthesis: one realisation at both IMU rates, ideal pass-through, determinism and named
+streams, the aircraft-extension terms, and GNSS delay/noise/outages.
+
+Statistical checks use Z = 4.5 standard errors (two-sided false alarm ≈ 7e-6 each).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nav.constants import DEG, DEG_PER_H, G0, R_EARTH
+from nav.exceptions import HilnavError
+from sim.errors.gnss import synthesize_gnss
+from sim.errors.model_file import error_model_from_dict, load_error_model
+from sim.errors.streams import stream_key
+from sim.errors.synthesis import synthesize_imu
+
+Z = 4.5
+SUB = 6
+DT_HI = 0.01 / SUB
+
+ALL_GYRO = {
+    "model": "wave",
+    "arw_deg_per_sqrt_h": 0.125,
+    "wave": {"bias_sigma_deg_per_h": 1.0, "step_interval_s": 1.0, "step_sigma_deg_per_h": 0.3},
+    "bias_instability": {"sigma_deg_per_h": 0.05, "tau_cor_s": 60.0},
+    "rate_random_walk": {"rrw_deg_per_h_per_sqrt_h": 0.5},
+    "scale_factor": {"sigma_ppm": 150.0},
+    "non_orthogonality": {"sigma_mrad": 0.1},
+    "misalignment": {"sigma_mrad": 0.2},
+    "g_sensitivity": {"sigma_deg_per_h_per_g": 1.0},
+}
+ALL_ACCEL = {
+    "bias_sigma_mps2": 0.003,
+    "vrw_ft_per_s_per_sqrt_h": 0.065,
+    "bias_instability": {"sigma_mps2": 1e-4, "tau_cor_s": 0.05},  # τ < 20 frames → high-rate path
+    "random_walk": {"rrw_m_per_s2_per_sqrt_s": 1e-5},
+    "scale_factor": {"sigma_ppm": 300.0},
+    "non_orthogonality": {"sigma_mrad": 0.1},
+    "misalignment": {"sigma_mrad": 0.2},
+}
+
+
+def _ideal(n: int, seed: int = 0):
+    """A smooth manoeuvring ideal stream whose increments are exactly the sums of its samples."""
+    t = (np.arange(n * SUB) + 0.5) * DT_HI
+    rate = np.column_stack([0.3 * np.sin(0.7 * t), 0.2 * np.cos(0.3 * t), 0.1 + 0.05 * np.sin(t)])
+    acc = np.column_stack([0.5 * np.sin(0.2 * t), 2.0 * np.cos(0.1 * t), G0 + 0.3 * np.sin(0.5 * t)])
+    dth = rate.reshape(n, SUB, 3).sum(axis=1) * DT_HI
+    dv = acc.reshape(n, SUB, 3).sum(axis=1) * DT_HI
+    return dth, dv, rate, acc
+
+
+def _model(gyro=None, accel=None, gnss=None):
+    d = {}
+    if gyro is not None:
+        d["gyro"] = gyro
+    if accel is not None:
+        d["accel"] = accel
+    if gnss is not None:
+        d["gnss"] = gnss
+    return error_model_from_dict(d)
+
+
+def test_both_rates_carry_the_same_realisation() -> None:
+    dth, dv, rate, acc = _ideal(3000)
+    out = synthesize_imu(_model(ALL_GYRO, ALL_ACCEL), dth, dv, rate, acc, seed=42)
+    # the ideal increments are the sums of the ideal samples, all terms are linear in the
+    # signal: so the corrupted increments are the sums of the corrupted samples
+    for inc, hi in ((out.dtheta, out.rate), (out.dv, out.accel)):
+        summed = hi.reshape(-1, SUB, 3).sum(axis=1) * DT_HI
+        assert np.allclose(inc, summed, rtol=1e-12, atol=1e-16)
+        assert not np.allclose(inc, (dth if inc is out.dtheta else dv), rtol=1e-9, atol=0)
+    # truth: increment error / frame = mean of the additive rate error + the linear terms
+    mat = out.truth["gyro_matrix"]
+    gs = out.truth["gyro_g_sensitivity_radps_per_mps2"]
+    additive = out.truth["gyro_white_radps"] + out.truth["gyro_bias_radps"]
+    assert np.allclose(out.dtheta, dth @ mat.T + dv @ gs.T + additive * 0.01, rtol=1e-12, atol=1e-16)
+    assert np.allclose(out.truth["gyro_dtheta_error_rad"], out.dtheta - dth, rtol=0, atol=1e-18)
+    bias = sum(out.truth[f"gyro_{k}_radps"] for k in ("wave", "bias_instability", "rate_random_walk"))
+    assert np.allclose(out.truth["gyro_bias_radps"], bias, rtol=0, atol=1e-18)
+    assert out.t_ns.dtype == np.int64 and out.t_ns[1] - out.t_ns[0] == 10_000_000
+
+
+def test_increments_only_and_odd_base_rate() -> None:
+    """Without high-rate samples the process is still defined at the base rate; sub = 4 works."""
+    dth, dv, rate, acc = _ideal(600)
+    m = _model({"arw_deg_per_sqrt_h": 0.125, "rate_random_walk": {"rrw_deg_per_h_per_sqrt_h": 1.0}})
+    a = synthesize_imu(m, dth, dv, rate, acc, seed=9)
+    b = synthesize_imu(m, dth, dv, seed=9)
+    assert b.rate is None and b.accel is None
+    assert np.array_equal(a.dtheta, b.dtheta)
+    c = synthesize_imu(m, dth, dv, rate[: 600 * 4], acc[: 600 * 4], sub=4, seed=9)
+    assert c.rate is not None and c.rate.shape == (2400, 3)
+
+
+def test_no_terms_or_zero_parameters_give_the_ideal_stream_bit_identical() -> None:
+    dth, dv, rate, acc = _ideal(500)
+    zero = _model(
+        {
+            "model": "continuous",
+            "arw_deg_per_sqrt_h": 0.0,
+            "continuous": {},
+            "wave": {"bias_sigma_deg_per_h": 0.0, "step_interval_s": 300.0},
+            "bias_instability": {"sigma_deg_per_h": 0.0, "tau_cor_s": 10.0},
+            "rate_random_walk": {"rrw_deg_per_h_per_sqrt_h": 0.0},
+            "scale_factor": {"sigma_ppm": 0.0},
+            "non_orthogonality": {"sigma_mrad": 0.0},
+            "misalignment": {"sigma_mrad": 0.0},
+            "g_sensitivity": {"sigma_deg_per_h_per_g": 0.0},
+            "saturation": {"max_deg_per_s": 1e4},
+        },
+        {"bias_mps2": 0.0, "vrw_m_per_s_per_sqrt_s": 0.0, "saturation": {"max_mps2": 1e4}},
+    )
+    for model in (_model(), zero):
+        out = synthesize_imu(model, dth, dv, rate, acc, seed=1)
+        for got, want in ((out.dtheta, dth), (out.dv, dv), (out.rate, rate), (out.accel, acc)):
+            assert got is not want and np.array_equal(got, want)
+        assert not out.truth
+
+
+def test_determinism_and_seed_dependence() -> None:
+    dth, dv, rate, acc = _ideal(400)
+    m = _model(ALL_GYRO, ALL_ACCEL)
+    a = synthesize_imu(m, dth, dv, rate, acc, seed=5)
+    b = synthesize_imu(m, dth, dv, rate, acc, seed=5)
+    c = synthesize_imu(m, dth, dv, rate, acc, seed=6)
+    assert np.array_equal(a.rate, b.rate) and np.array_equal(a.dv, b.dv)
+    assert a.truth.keys() == b.truth.keys()
+    assert all(np.array_equal(a.truth[k], b.truth[k]) for k in a.truth)
+    assert not np.any(a.truth["gyro_white_radps"] == c.truth["gyro_white_radps"])
+    assert not np.array_equal(a.truth["gyro_matrix"], c.truth["gyro_matrix"])
+
+
+def test_toggling_one_term_leaves_the_others_unchanged() -> None:
+    dth, dv, rate, acc = _ideal(400)
+    base_g = {"model": "wave", "arw_deg_per_sqrt_h": 0.125, "wave": ALL_GYRO["wave"]}
+    a = synthesize_imu(_model(base_g, {"vrw_ft_per_s_per_sqrt_h": 0.065}), dth, dv, rate, acc, seed=3)
+    b = synthesize_imu(_model(ALL_GYRO, ALL_ACCEL), dth, dv, rate, acc, seed=3)
+    for k in ("gyro_white_radps", "gyro_wave_radps", "accel_white_mps2"):
+        assert np.array_equal(a.truth[k], b.truth[k]), k
+    # a different axis σ scales only its own axis
+    g2 = {**base_g, "arw_deg_per_sqrt_h": [0.125, 0.25, 0.125]}
+    c = synthesize_imu(_model(g2), dth, dv, rate, acc, seed=3)
+    w_a, w_c = a.truth["gyro_white_radps"], c.truth["gyro_white_radps"]
+    assert np.array_equal(w_a[:, [0, 2]], w_c[:, [0, 2]])
+    assert np.allclose(w_c[:, 1], 2 * w_a[:, 1], rtol=1e-15, atol=0)
+
+
+def test_stream_keys_are_stable() -> None:
+    # documented in docs/error-model.md: SHA-256 of the name, 4 little-endian uint32 words
+    assert stream_key("gyro/x/white") == stream_key("gyro/x/white")
+    assert stream_key("gyro/x/white") != stream_key("gyro/y/white")
+    import hashlib
+
+    d = hashlib.sha256(b"gyro/x/white").digest()
+    assert stream_key("gyro/x/white")[0] == int.from_bytes(d[:4], "little")
+
+
+def test_linear_map_statistics() -> None:
+    """Scale factor, non-orthogonality, misalignment: random constants with the file's σ."""
+    dth, dv, _, _ = _ideal(2)
+    m = _model(
+        {
+            "scale_factor": {"sigma_ppm": [100.0, 200.0, 300.0]},
+            "non_orthogonality": {"sigma_mrad": 0.1},
+            "misalignment": {"sigma_mrad": 0.5},
+        }
+    )
+    mats = np.array([synthesize_imu(m, dth, dv, seed=s).truth["gyro_matrix"] for s in range(600)])
+    sf = np.diagonal(mats, axis1=1, axis2=2) - 1
+    se = Z * np.sqrt(2 / 599)
+    assert np.all(np.abs(sf.std(axis=0, ddof=1) / np.array([100e-6, 200e-6, 300e-6]) - 1) < se)
+    sym = 0.5 * (mats + mats.transpose(0, 2, 1))
+    skw = 0.5 * (mats - mats.transpose(0, 2, 1))
+    assert abs(sym[:, 0, 1].std(ddof=1) / 0.1e-3 - 1) < se
+    assert abs(skw[:, 0, 1].std(ddof=1) / 0.5e-3 - 1) < se  # −[μ×]_xy = μ_z
+
+
+def test_g_sensitivity_is_proportional_to_specific_force() -> None:
+    dth, dv, rate, acc = _ideal(100)
+    m = _model({"g_sensitivity": {"sigma_deg_per_h_per_g": 2.0}})
+    o1 = synthesize_imu(m, dth, dv, rate, acc, seed=4)
+    o2 = synthesize_imu(m, dth, 2 * dv, rate, 2 * acc, seed=4)
+    assert np.allclose(o2.rate - rate, 2 * (o1.rate - rate), rtol=1e-9, atol=1e-20)
+    gs = o1.truth["gyro_g_sensitivity_radps_per_mps2"]
+    assert np.allclose(o1.rate - rate, acc @ gs.T, rtol=1e-9, atol=1e-20)
+    assert 0.05 * DEG_PER_H / G0 < np.abs(gs).max() < 20 * DEG_PER_H / G0
+
+
+def test_saturation_clips_samples_and_increments_consistently() -> None:
+    dth, dv, rate, acc = _ideal(300)
+    rate[:, 0] = np.linspace(-2, 2, len(rate))  # rad/s through the ±1 rad/s limit
+    dth = rate.reshape(-1, SUB, 3).sum(axis=1) * DT_HI
+    out = synthesize_imu(_model({"saturation": {"max_deg_per_s": 1 / DEG}}), dth, dv, rate, acc)
+    assert np.abs(out.rate[:, 0]).max() == pytest.approx(1.0)
+    assert np.allclose(out.dtheta, out.rate.reshape(-1, SUB, 3).sum(axis=1) * DT_HI, rtol=1e-13, atol=0)
+    assert np.array_equal(out.rate[:, 1:], rate[:, 1:])
+
+
+def test_white_noise_level_at_both_rates() -> None:
+    """σ per 600 Hz sample = ARW/√T_hi and per frame increment = ARW·√frame_dt."""
+    m = load_error_model("hg1700-ag58")
+    n = 60_000
+    dth, dv, rate, acc = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n * SUB, 3)), np.zeros((n * SUB, 3))
+    out = synthesize_imu(m, dth, dv, rate, acc, seed=8)
+    arw = 0.125 * DEG / 60
+    w = out.truth["gyro_white_radps"] * 0.01
+    assert np.all(np.abs(w.std(axis=0) / (arw * np.sqrt(0.01)) - 1) < Z * np.sqrt(1 / (2 * n)))
+    hi = out.rate - (out.rate.reshape(n, SUB, 3).mean(axis=1) - out.truth["gyro_white_radps"]).repeat(SUB, 0)
+    assert np.all(np.abs(hi.std(axis=0) / (arw / np.sqrt(DT_HI)) - 1) < 0.01)
+    # the accelerometer constant bias is a constant
+    b = out.truth["accel_bias_constant_mps2"]
+    assert np.all(b == b[0]) and np.all(np.abs(b[0]) < 5 * 0.003)
+
+
+def test_bad_arrays_raise_hilnav_error() -> None:
+    dth, dv, rate, acc = _ideal(10)
+    m = load_error_model("hg1700-ag58")
+    with pytest.raises(HilnavError, match=r"rate_samples has shape \(59, 3\), expected \(60, 3\)"):
+        synthesize_imu(m, dth, dv, rate[:-1], acc)
+    dv[3, 1] = np.nan
+    with pytest.raises(HilnavError, match="dv has a non-finite value at row 3"):
+        synthesize_imu(m, dth, dv)
+    with pytest.raises(HilnavError, match="seed"):
+        synthesize_imu(m, dth, np.zeros((10, 3)), seed=-1)
+    with pytest.raises(HilnavError, match="sub"):
+        synthesize_imu(m, dth, np.zeros((10, 3)), sub=0)
+
+
+# ------------------------------------------------------------------------------------ GNSS
+def _track(n: int, hz: int = 10):
+    t_ns = np.arange(n, dtype=np.int64) * (1_000_000_000 // hz)
+    ts = t_ns / 1e9
+    vel = np.column_stack([np.full(n, 30.0), 10.0 + 0.5 * ts, np.full(n, 1.0)])  # ENU m/s, a_N = 0.5
+    acc = np.tile([0.0, 0.5, 0.0], (n, 1))
+    lat0, lon0, h0 = 55 * DEG, 37 * DEG, 200.0
+    north = 10.0 * ts + 0.25 * ts**2
+    h = h0 + ts
+    lat = lat0 + north / (R_EARTH + h0)  # small track: sphere radius ± h is below 1e-4 rel
+    lon = lon0 + 30.0 * ts / ((R_EARTH + h0) * np.cos(lat0))
+    return t_ns, np.column_stack([lat, lon, h]), vel, acc
+
+
+def test_gnss_delay_interpolates_the_truth() -> None:
+    t_ns, pos, vel, acc = _track(200)
+    gn = synthesize_gnss(_model(gnss={"delay_s": 0.1}), t_ns, pos, vel, accel_enu=acc, seed=1)
+    assert np.allclose(gn.vel_enu[:, 1], vel[:, 1] - 0.05, rtol=0, atol=1e-9)  # a_N·τ
+    assert np.allclose(gn.vel_enu[:, [0, 2]], vel[:, [0, 2]], rtol=0, atol=1e-12)
+    dn = (gn.pos_lla[:, 0] - pos[:, 0]) * (R_EARTH + 200.0)
+    expect = -(vel[:, 1] * 0.1 - 0.5 * 0.5 * 0.01)  # N(t−τ) − N(t)
+    assert np.allclose(dn[1:], expect[1:], rtol=0, atol=2e-3)
+    assert np.allclose(gn.pos_lla[:, 2], pos[:, 2] - 0.1, atol=1e-9)
+    # from a denser truth (100 Hz) at the 10 Hz epochs: the same answer
+    td, pd, vd, ad = _track(2000, hz=100)
+    gd = synthesize_gnss(_model(gnss={"delay_s": 0.1}), t_ns, pos, vel, dense=(td, pd, vd, ad), seed=1)
+    assert np.allclose(gd.vel_enu, gn.vel_enu, rtol=0, atol=1e-9)
+    assert np.allclose(gd.pos_lla[1:, 2], gn.pos_lla[1:, 2], atol=1e-9)
+
+
+def test_gnss_noise_statistics() -> None:
+    n = 20_000
+    t_ns, pos, vel, _ = _track(n, hz=10)
+    pos[:] = pos[0]
+    vel[:] = 0.0
+    m = _model(
+        gnss={"vel_sigma_mps": [0.05, 0.05, 0.1], "position": {"sigma_m": [1.5, 1.5, 3.0], "tau_cor_s": 1.0}}
+    )
+    gn = synthesize_gnss(m, t_ns, pos, vel, seed=12)
+    w = gn.truth["vel_noise_enu_mps"]
+    assert np.all(np.abs(w.std(axis=0) / np.array([0.05, 0.05, 0.1]) - 1) < Z * np.sqrt(1 / (2 * n)))
+    assert np.allclose(gn.vel_enu, w)
+    p = gn.truth["pos_noise_enu_m"]
+    rho = np.exp(-0.1 / 1.0)
+    # GM with τ = 10 epochs: effective sample size n(1−ρ²)/(1+ρ²) for the variance
+    neff = n * (1 - rho**2) / (1 + rho**2)
+    assert np.all(np.abs(p.var(axis=0) / np.array([1.5, 1.5, 3.0]) ** 2 - 1) < Z * np.sqrt(2 / neff))
+    lag1 = np.array([np.corrcoef(p[1:, i], p[:-1, i])[0, 1] for i in range(3)])
+    assert np.all(np.abs(lag1 - rho) < Z * (1 - rho**2) / np.sqrt(n))
+    assert np.allclose(gn.pos_lla[:, 2] - pos[:, 2], p[:, 2])
+
+
+def test_gnss_outages_flag_and_drop_epochs() -> None:
+    t_ns, pos, vel, _ = _track(100)  # 10 s at 10 Hz
+    m = _model(gnss={"vel_sigma_mps": 0.05, "outages": [{"start_s": 2.0, "end_s": 3.0}]})
+    gn = synthesize_gnss(m, t_ns, pos, vel, seed=1, outages=[(7.05, 8.0)])
+    ts = t_ns / 1e9
+    expect_out = ((ts >= 2.0) & (ts < 3.0)) | ((ts >= 7.05) & (ts < 8.0))
+    assert np.array_equal(~gn.valid, expect_out)
+    kept = gn.kept()
+    assert len(kept.t_ns) == 100 - 10 - 9 and np.all(kept.valid)
+    assert np.array_equal(kept.vel_enu, gn.vel_enu[gn.valid])
+    assert kept.truth["vel_noise_enu_mps"].shape == (len(kept.t_ns), 3)
+    ideal = synthesize_gnss(_model(), t_ns, pos, vel)
+    assert np.array_equal(ideal.pos_lla, pos) and np.array_equal(ideal.vel_enu, vel) and ideal.valid.all()
+    with pytest.raises(HilnavError, match=r"outages\[0\]"):
+        synthesize_gnss(m, t_ns, pos, vel, outages=[(5.0, 4.0)])
+    with pytest.raises(HilnavError, match="strictly increasing"):
+        synthesize_gnss(m, t_ns[::-1].copy(), pos, vel)
