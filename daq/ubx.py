@@ -229,6 +229,8 @@ def ubx_nav_pvt(
         raise HilnavError(f"fix_type: {fix_type!r}; allowed 0 none, 1 DR, 2 2D, 3 3D, 4 GNSS+DR, 5 time only")
     lat = np.degrees(_col(lat_rad, n, "lat_rad"))
     lon = np.degrees(_col(lon_rad, n, "lon_rad"))
+    if np.any(np.abs(lat) > 90) or np.any(np.abs(lon) > 180):
+        raise HilnavError("lat_rad/lon_rad: outside [-π/2, π/2] / [-π, π]")
     h = _col(h_ell_m, n, "h_ell_m")
     hm = h if h_msl_m is None else _col(h_msl_m, n, "h_msl_m")
     p = np.zeros(n, NAV_PVT_DTYPE)

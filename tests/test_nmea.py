@@ -1,0 +1,242 @@
+"""NMEA generation (checked with pynmeagps), GPS↔UTC time, and the interleaved NMEA/UBX splitter."""
+
+from __future__ import annotations
+
+import datetime as dt
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pynmeagps import NMEAReader
+
+from daq.gnss_stream import GnssSplitter, split_gnss
+from daq.gps_time import (
+    GPS_EPOCH_UNIX_S,
+    gps_from_datetime,
+    gps_to_utc_ns,
+    gps_week_tow,
+    utc_fields,
+    utc_to_gps_ns,
+)
+from daq.nmea import SENTENCES, nmea_checksum, nmea_sentences, parse_nmea, split_offsets
+from daq.ubx import ubx_frame, ubx_nav_pvt
+from nav.constants import KNOT
+from nav.exceptions import HilnavError
+
+HYP = settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+EPOCH = dt.datetime(1980, 1, 6, tzinfo=dt.UTC)
+
+
+def _expected_utc(t_gps_ns: int, leap_s: int) -> dt.datetime:
+    """Independent path: datetime arithmetic on integer microseconds, rounded to 10 ms (ties up)."""
+    cs = (t_gps_ns - leap_s * 10**9 + 5_000_000) // 10_000_000
+    return EPOCH + dt.timedelta(microseconds=cs * 10_000)
+
+
+def test_checksum_vectors():
+    assert nmea_checksum(b"GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,") == 0x47
+    assert nmea_checksum(b"GPRMC,123519,A,4807.038,N,01131.000,E,022.4,084.4,230394,003.1,W") == 0x6A
+
+
+def test_gps_time_conversions():
+    assert gps_from_datetime(dt.datetime(1980, 1, 6), leap_s=0) == 0
+    t = gps_from_datetime(dt.datetime(2017, 1, 1, tzinfo=dt.UTC))
+    assert t == (1_483_228_800 - GPS_EPOCH_UNIX_S + 18) * 10**9
+    week, tow = gps_week_tow(t)
+    assert int(week) == 1930 and int(tow) == 18 * 10**9  # GPS week 1930 began 2017-01-01
+    assert int(utc_to_gps_ns(gps_to_utc_ns(t, 17), 17)) == t
+    assert int(gps_to_utc_ns(t, 17)) - int(gps_to_utc_ns(t, 18)) == 10**9
+    with pytest.raises(HilnavError, match="leap_s"):
+        gps_to_utc_ns(t, leap_s=-1)
+
+
+@HYP
+@given(st.integers(0, 7_000_000_000 * 10**9))
+def test_utc_fields_match_datetime(t_ns):
+    f = utc_fields(np.array([t_ns]))
+    d = dt.datetime(1970, 1, 1, tzinfo=dt.UTC) + dt.timedelta(microseconds=t_ns // 1000)
+    got = tuple(int(f[k][0]) for k in ("year", "month", "day", "hour", "minute", "second"))
+    assert got == (d.year, d.month, d.day, d.hour, d.minute, d.second)
+    assert int(f["nanosecond"][0]) == t_ns % 10**9
+
+
+def _random_epochs(n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    t0 = gps_from_datetime(dt.datetime(2026, 12, 14, 23, 59, 50))
+    t = t0 + np.cumsum(rng.integers(1_000_000, 200_000_000, n))
+    lat = np.radians(rng.uniform(-89.9, 89.9, n))
+    lon = np.radians(rng.uniform(-179.9, 179.9, n))
+    h = rng.uniform(-400, 12_000, n)
+    v = rng.normal(0, 40, (n, 3))
+    return t, lat, lon, h, v
+
+
+def test_generated_sentences_parse_to_same_values():
+    n = 150
+    t, lat, lon, h, v = _random_epochs(n, 1)
+    rng = np.random.default_rng(2)
+    sep = rng.uniform(-50, 50, n)
+    hdop = rng.uniform(0.5, 9, n)
+    sig = rng.uniform(0.1, 20, (n, 3))
+    buf, off = nmea_sentences(
+        t,
+        lat,
+        lon,
+        h,
+        v,
+        which=SENTENCES,
+        talker="GN",
+        leap_s=18,
+        quality=2,
+        num_sv=7,
+        hdop=hdop,
+        geoid_sep_m=sep,
+        sigma_enu_m=sig,
+        rms_m=0.8,
+    )
+    pieces = split_offsets(buf, off)
+    assert len(pieces) == 5 * n
+    for k, s in enumerate(pieces):
+        i = k // 5
+        assert len(s) <= 82 and s.startswith(b"$GN") and s.endswith(b"\r\n")
+        assert int(s[-4:-2], 16) == nmea_checksum(s[1:-5])
+        m = NMEAReader.parse(s, validate=1)  # raises on a bad checksum
+        exp = _expected_utc(int(t[i]), 18)
+        if hasattr(m, "time") and m.msgID != "VTG":
+            assert (m.time.hour, m.time.minute, m.time.second, m.time.microsecond) == (
+                exp.hour,
+                exp.minute,
+                exp.second,
+                exp.microsecond,
+            )
+        sog = float(np.hypot(v[i, 0], v[i, 1]))
+        cog = float(np.degrees(np.arctan2(v[i, 0], v[i, 1])) % 360)
+        if m.msgID in ("GGA", "RMC"):
+            assert m.lat == pytest.approx(np.degrees(lat[i]), abs=0.5e-5 / 60 + 1e-12)
+            assert m.lon == pytest.approx(np.degrees(lon[i]), abs=0.5e-5 / 60 + 1e-12)
+        if m.msgID == "GGA":
+            assert m.quality == 2 and m.numSV == 7
+            assert m.alt == pytest.approx(h[i], abs=0.005 + 1e-9)
+            assert m.sep == pytest.approx(sep[i], abs=0.005 + 1e-9)
+            assert m.HDOP == pytest.approx(hdop[i], abs=0.05 + 1e-9)
+        elif m.msgID == "RMC":
+            assert m.status == "A" and m.posMode == "D"
+            assert m.date == exp.date()
+            assert m.spd == pytest.approx(sog / KNOT, abs=0.0005 + 1e-9)
+            assert (m.cog - cog + 180) % 360 - 180 == pytest.approx(0, abs=0.005 + 1e-9)
+        elif m.msgID == "VTG":
+            assert m.sogk == pytest.approx(sog * 3.6, abs=0.0005 + 1e-9)
+            assert m.sogn == pytest.approx(sog / KNOT, abs=0.0005 + 1e-9)
+        elif m.msgID == "GST":
+            assert m.stdLat == pytest.approx(sig[i, 1], abs=0.005 + 1e-9)
+            assert m.stdLong == pytest.approx(sig[i, 0], abs=0.005 + 1e-9)
+            assert m.stdAlt == pytest.approx(sig[i, 2], abs=0.005 + 1e-9)
+            assert m.rangeRms == pytest.approx(0.8)
+            assert m.stdMajor == pytest.approx(max(sig[i, 0], sig[i, 1]), abs=0.005 + 1e-9)
+        elif m.msgID == "ZDA":
+            assert (m.year, m.month, m.day) == (exp.year, exp.month, exp.day)
+            assert s.split(b",")[2:4] == [b"%02d" % exp.day, b"%02d" % exp.month]
+
+
+def test_exact_formatting_and_rounding_edges():
+    t = np.array([gps_from_datetime(dt.datetime(2026, 12, 31, 23, 59, 59, 995000))])
+    lat = np.radians([47.9999999999])
+    lon = np.radians([-11.5])
+    buf, off = nmea_sentences(
+        t, lat, lon, np.array([545.4]), np.array([[0.0, 10.0, 0.0]]), which=("GGA", "RMC", "ZDA")
+    )
+    gga, rmc, zda = split_offsets(buf, off)
+    assert gga.startswith(b"$GPGGA,000000.00,4800.00000,N,01130.00000,W,1,10,0.9,545.40,M,0.00,M,,*")
+    assert rmc.startswith(b"$GPRMC,000000.00,A,4800.00000,N,01130.00000,W,19.438,000.00,010127,,,A*")
+    assert zda.startswith(b"$GPZDA,000000.00,01,01,2027,00,00*")
+    assert parse_nmea(gga).lat == pytest.approx(48.0)
+
+
+def test_nmea_errors():
+    t, lat, lon, h, v = _random_epochs(3, 0)
+    with pytest.raises(HilnavError, match="allowed: GGA, RMC, VTG, GST, ZDA"):
+        nmea_sentences(t, lat, lon, h, v, which=("GSA",))
+    with pytest.raises(HilnavError, match="talker"):
+        nmea_sentences(t, lat, lon, h, v, talker="gp")
+    with pytest.raises(HilnavError, match=r"h_msl_m\[1\]"):
+        nmea_sentences(t, lat, lon, np.array([0.0, np.nan, 0.0]), v)
+    with pytest.raises(HilnavError, match="quality"):
+        nmea_sentences(t, lat, lon, h, v, quality=3)
+    with pytest.raises(HilnavError, match="NMEA sentence"):
+        parse_nmea(b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*48\r\n")
+
+
+# ------------------------------------------------------------------------------ splitter
+
+
+def _mixed_stream(seed: int) -> tuple[list[bytes], list[str]]:
+    t, lat, lon, h, v = _random_epochs(20, seed)
+    nm, no = nmea_sentences(t, lat, lon, h, v, which=("GGA", "RMC", "VTG"))
+    ub, uo = ubx_nav_pvt(t, lat, lon, h, v)
+    nmea, ubx = split_offsets(nm, no), split_offsets(ub, uo)
+    out, kinds = [], []
+    for i in range(20):
+        out += [*nmea[3 * i : 3 * i + 3], ubx[i]]
+        kinds += ["nmea"] * 3 + ["ubx"]
+    return out, kinds
+
+
+def test_splitter_interleaved_with_garbage_and_bad_checksums():
+    msgs, kinds = _mixed_stream(3)
+    garbage = b"\x00\x11junk\r\n\xff"  # no '$', no 0xB5
+    bad_nmea = bytearray(msgs[5])
+    bad_nmea[10] ^= 0x01  # a digit changes → checksum mismatch
+    bad_ubx = bytearray(msgs[7])
+    bad_ubx[40] ^= 0x80
+    pieces = [*msgs[:5], garbage, bytes(bad_nmea), *msgs[6:7], bytes(bad_ubx), *msgs[8:]]
+    stream = b"".join(pieces)
+    got, stats = split_gnss(stream)
+    want = [m for k, m in enumerate(msgs) if k not in (5, 7)]
+    assert [p.data for p in got] == want
+    assert [p.kind for p in got] == [k for i, k in enumerate(kinds) if i not in (5, 7)]
+    assert all(stream[p.offset : p.offset + len(p.data)] == p.data for p in got)
+    assert stats.nmea_bad == 1 and stats.ubx_bad_checksum == 1
+    assert stats.nmea == 59 and stats.ubx == 19 and stats.resyncs == 2
+    assert stats.bytes_skipped == len(garbage) + len(bad_nmea) + len(bad_ubx)
+    assert all(parse_nmea(p.data) for p in got if p.kind == "nmea")
+
+
+@HYP
+@given(
+    st.integers(0, 1000),
+    st.lists(st.integers(0, 6000), max_size=10),
+    st.lists(st.tuples(st.integers(0, 79), st.binary(min_size=1, max_size=40)), max_size=6),
+)
+def test_splitter_chunked_equals_whole_and_recovers_intact(seed, cuts, inserts):
+    msgs, _ = _mixed_stream(seed % 7)
+    ins = dict(inserts)
+    pieces, intact = [], []
+    for k, m in enumerate(msgs):
+        if k in ins:
+            pieces.append(ins[k])
+        pieces.append(m)
+        intact.append(len(pieces) - 1)
+    stream = b"".join(pieces)
+    starts = np.concatenate([[0], np.cumsum([len(p) for p in pieces])]).tolist()
+    whole, stats = split_gnss(stream)
+    offs = {p.offset for p in whole}
+    assert {starts[i] for i in intact} <= offs  # garbage can't steal a message without a checksum match
+    assert stats.bytes_skipped + sum(len(p.data) for p in whole) == len(stream)
+    sp = GnssSplitter()
+    bounds = sorted({min(c, len(stream)) for c in cuts} | {0, len(stream)})
+    got = [p for a, b in itertools.pairwise(bounds) for p in sp.feed(stream[a:b])] + sp.finish()
+    assert got == whole and sp.stats == stats
+
+
+@HYP
+@given(st.binary(max_size=400))
+def test_splitter_random_bytes_never_raise(data):
+    got, stats = split_gnss(data)
+    assert stats.bytes_skipped + sum(len(p.data) for p in got) == len(data)
+    for p in got:
+        if p.kind == "ubx":
+            assert p.data[:2] == b"\xb5\x62" and ubx_frame(p.data[2], p.data[3], p.data[6:-2]) == p.data
+        else:
+            assert int(p.data.rstrip(b"\r\n")[-2:], 16) == nmea_checksum(p.data[1:].split(b"*")[0])
