@@ -12,6 +12,7 @@ Output stage: saturation, quantisation to the output LSB with the residual carri
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.signal import lfilter
 
 from daq.imu_profile import quantize_with_carry  # the codec's helper: one definition of the carry
@@ -85,15 +86,72 @@ def g_sensitivity(eta9: np.ndarray, sigma_rows: np.ndarray) -> np.ndarray:
     return eta9.reshape(3, 3) * sigma_rows[:, None]
 
 
+@njit(cache=True)
+def apply_linear(x: np.ndarray, a: np.ndarray, f: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """y_j = A·x_j (+ G·f_j if f has rows): the linear terms on (n, 3) samples, fused."""
+    n = x.shape[0]
+    out = np.empty((n, 3))
+    has_f = f.shape[0] > 0
+    for j in range(n):
+        for r in range(3):
+            v = a[r, 0] * x[j, 0] + a[r, 1] * x[j, 1] + a[r, 2] * x[j, 2]
+            if has_f:
+                v += g[r, 0] * f[j, 0] + g[r, 1] * f[j, 1] + g[r, 2] * f[j, 2]
+            out[j, r] = v
+    return out
+
+
 def saturate(rate: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
     """Clip samples to ±limit; return (clipped, clipped − unclipped) — the excess removed."""
     clipped = np.clip(rate, -limit, limit)
     return clipped, clipped - rate
 
 
+@njit(cache=True)
+def saturate_into(hi: np.ndarray, limit: float, inc: np.ndarray, sub: int, dt_hi: float) -> int:
+    """Clip (n·sub, 3) samples to ±limit in place and remove the clipped excess (× dt_hi) from
+    the (n, 3) increments of their frames; returns the number of clipped values."""
+    count = 0
+    for k in range(inc.shape[0]):
+        for i in range(sub):
+            j = k * sub + i
+            for c in range(3):
+                v = hi[j, c]
+                if v > limit:
+                    inc[k, c] -= (v - limit) * dt_hi
+                    hi[j, c] = limit
+                    count += 1
+                elif v < -limit:
+                    inc[k, c] += (-limit - v) * dt_hi
+                    hi[j, c] = -limit
+                    count += 1
+    return count
+
+
+@njit(cache=True)
+def _carry(x: np.ndarray, lsb: float, out: np.ndarray) -> None:
+    n, m = x.shape
+    for c in range(m):
+        r = 0.0
+        for i in range(n):
+            v = x[i, c] / lsb + r
+            q = np.rint(v)
+            out[i, c] = q * lsb
+            r = v - q
+
+
 def quantize(x: np.ndarray, lsb: float, carry: bool = True) -> np.ndarray:
-    """x quantised to multiples of lsb (in x's unit, axis 0 = time): with the residual carried
-    (``daq.imu_profile.quantize_with_carry``), or per-sample round-to-nearest."""
-    if carry:
-        return quantize_with_carry(x, lsb)[0] * lsb
-    return np.floor(x / lsb + 0.5) * lsb
+    """x (axis 0 = time) quantised to multiples of lsb, in x's unit.
+
+    carry: the residual (in LSB) is carried to the next sample, c_i = rint(x_i/lsb + r_i), so
+    the running sum never drifts more than ½ LSB from the unquantised one — the same result as
+    the codec's ``daq.imu_profile.quantize_with_carry`` (the test oracle), fused for the bulk
+    path; else per-sample round-to-nearest.
+    """
+    a = np.asarray(x, dtype=np.float64)
+    if not carry:
+        return np.rint(a / lsb) * lsb
+    a2 = np.ascontiguousarray(a.reshape(len(a), -1))
+    out = np.empty_like(a2)
+    _carry(a2, float(lsb), out)
+    return out.reshape(a.shape)

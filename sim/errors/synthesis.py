@@ -28,12 +28,14 @@ from sim.errors import gyro as gyro_models
 from sim.errors.component import Component
 from sim.errors.grid import AXES, Grid
 from sim.errors.imu_terms import (
+    apply_linear,
     g_sensitivity,
     gauss_markov,
     linear_map,
     quantize,
     random_walk,
     saturate,
+    saturate_into,
     white,
 )
 from sim.errors.model_file import Accel, ErrorModel, Gyro, Misalignment, NonOrthogonality, ScaleFactor
@@ -174,15 +176,18 @@ def _apply(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """One sensor triad: linear map, cross term, additive errors, saturation, quantisation."""
     inc_out, hi_out = inc, hi
-    if matrix is not None:
-        truth[f"{kind}_matrix"] = matrix
-        inc_out = inc @ matrix.T
-        hi_out = None if hi is None else hi @ matrix.T
-    if cross is not None:  # g-sensitivity: G·Δv on increments, G·f on samples
-        gm, dv_ideal, f_ideal = cross
-        truth[f"{kind}_g_sensitivity_radps_per_mps2"] = gm
-        inc_out = inc_out + dv_ideal @ gm.T
-        hi_out = None if hi_out is None or f_ideal is None else hi_out + f_ideal @ gm.T
+    if matrix is not None or cross is not None:  # A·u (+ G·Δv on increments, G·f on samples)
+        a = np.eye(3) if matrix is None else matrix
+        if matrix is not None:
+            truth[f"{kind}_matrix"] = matrix
+        none = np.empty((0, 3))
+        gm, dv_ideal, f_ideal = (np.zeros((3, 3)), none, none) if cross is None else cross
+        if cross is not None:
+            truth[f"{kind}_g_sensitivity_radps_per_mps2"] = gm
+            if hi is not None and f_ideal is None:
+                raise HilnavError("synthesize_imu: g-sensitivity needs accel_samples for the rate output")
+        inc_out = apply_linear(inc, a, dv_ideal, gm)
+        hi_out = None if hi is None else apply_linear(hi, a, none if f_ideal is None else f_ideal, gm)
     if any(comps[a] for a in AXES):
         inc_out = inc_out.copy() if inc_out is inc else inc_out
         if hi_out is not None and hi_out is hi:
@@ -199,9 +204,9 @@ def _apply(
             g.add_axis(i, _total(his), _total(grids), hi_out, inc_out)
         truth[f"{kind}_bias_{unit}"] = bias
     if limit is not None and hi_out is not None:
-        hi_out, excess = saturate(hi_out, limit)
-        if np.any(excess):
-            inc_out = inc_out + excess.reshape(g.n_frames, g.sub, 3).sum(axis=1) * g.dt_hi_s
+        inc_out = inc_out.copy() if inc_out is inc else inc_out
+        hi_out = hi.copy() if hi_out is hi else hi_out
+        saturate_into(hi_out, limit, inc_out, g.sub, g.dt_hi_s)
     elif limit is not None:  # increments only: clip the frame-mean rate
         inc_out, _ = saturate(inc_out, limit * g.frame_dt_s)
     if lsb_hi is not None and hi_out is not None:

@@ -1,0 +1,81 @@
+"""Benchmark: error synthesis for 1 h of 600 Hz + 100 Hz IMU streams, six axes, all terms on.
+
+    python -m bench.errors [--quick] [--json]
+
+Model: built-in ``hg1700-ag58-aircraft`` (wave model, ARW/VRW, biases, scale factor,
+non-orthogonality, misalignment, g-sensitivity, saturation, quantisation with carry) plus
+gyro/accel bias instability (Gauss–Markov) and rate/acceleration random walk. Reports the
+median over several runs (target: synthesis_s ≤ 0.3 s for 1 h) and, for scale, the time of
+the irreducible part — the standard-normal draws of the six 600 Hz white-noise streams.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from sim.errors.model_file import error_model_from_dict, error_model_to_dict, load_error_model
+from sim.errors.synthesis import synthesize_imu
+
+
+def all_terms_model():
+    d = error_model_to_dict(load_error_model("hg1700-ag58-aircraft"))
+    d["gyro"]["bias_instability"] = {"sigma_deg_per_h": 0.05, "tau_cor_s": 3600.0}
+    d["gyro"]["rate_random_walk"] = {"rrw_deg_per_h_per_sqrt_h": 0.01}
+    d["accel"]["bias_instability"] = {"sigma_mps2": 1e-4, "tau_cor_s": 1000.0}
+    d["accel"]["random_walk"] = {"rrw_m_per_s2_per_sqrt_s": 1e-6}
+    return error_model_from_dict(d, "bench model")
+
+
+def ideal(duration_s: float, sub: int = 6):
+    n = int(round(duration_s * 100))
+    dt_hi = 0.01 / sub
+    t = (np.arange(n * sub) + 0.5) * dt_hi
+    rate = np.column_stack([0.3 * np.sin(0.7 * t), 0.2 * np.cos(0.3 * t), 0.1 + 0.05 * np.sin(t)])
+    acc = np.column_stack([0.5 * np.sin(0.2 * t), 2.0 * np.cos(0.1 * t), 9.81 + 0.3 * np.sin(0.5 * t)])
+    return rate.reshape(n, sub, 3).sum(1) * dt_hi, acc.reshape(n, sub, 3).sum(1) * dt_hi, rate, acc
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="10 min of data, 3 runs")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    a = ap.parse_args()
+    duration = 600.0 if a.quick else 3600.0
+    runs = 3 if a.quick else 5
+    model = all_terms_model()
+    dth, dv, rate, acc = ideal(duration)
+    synthesize_imu(model, dth[:100], dv[:100], rate[:600], acc[:600], seed=0)  # numba cache warm-up
+    times, draws = [], []
+    for k in range(runs):
+        t0 = time.perf_counter()
+        out = synthesize_imu(model, dth, dv, rate, acc, seed=k)
+        times.append(time.perf_counter() - t0)
+        rng = np.random.default_rng(k)
+        t0 = time.perf_counter()
+        for _ in range(6):
+            rng.standard_normal(len(rate))
+        draws.append(time.perf_counter() - t0)
+    med = float(np.median(times))
+    res = {
+        "duration_s": duration,
+        "runs": runs,
+        "synthesis_s": med,
+        "synthesis_per_hour_s": med * 3600.0 / duration,
+        "synthesis_x_realtime": duration / med,
+        "white_noise_draws_s": float(np.median(draws)),
+        "samples_600hz": int(len(rate)),
+        "truth_channels": len(out.truth),
+    }
+    if a.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k:24s} {v}")
+
+
+if __name__ == "__main__":
+    main()
