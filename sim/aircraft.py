@@ -1,0 +1,328 @@
+"""Aircraft data model: pydantic-validated TOML (geometry, mass, inertia, thrust, aero, surfaces, gear).
+
+Another aircraft is a new TOML file, not new code (``sim/data/aircraft/c172p.toml`` is the
+reference, with a comment per key). Units are SI, named in the keys (``_m2``, ``_kg``,
+``_kgm2``, ``_n_per_m``), except control-surface limits, which are in degrees (``_deg``).
+
+Aerodynamic derivatives are per rad in the usual aero axes (x forward, y right, z down;
+p, q, r roll/pitch/yaw rates); rate terms are normalised by b/(2V) for p and r, by c̄/(2V)
+for q and α̇. sim/flight.py maps them onto the seed's body axes (X right wing, Y forward,
+Z up) with p = ω_YB, q = ω_XB, r = −ω_ZB; moments (L roll right-wing-down +, M pitch
+nose-up +, N yaw nose-right +) become M^B = (M, L, −N). Inertia: J^B = [[I_yy, 0, 0],
+[0, I_xx, I_xz], [0, I_xz, I_zz]]. Surface signs are LaRCsim's: δE > 0 nose-down,
+δA > 0 right-wing-up, δR > 0 nose-left.
+
+:func:`Aircraft.params` packs everything into one float64 vector for the numba kernel;
+the ``P_*`` indices below name its slots.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from nav.constants import DEG
+from nav.exceptions import HilnavError
+
+DATA_DIR = Path(__file__).parent / "data" / "aircraft"
+
+Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Fin = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Geometry(_Model):
+    wing_area_m2: Pos
+    span_m: Pos
+    chord_m: Pos
+
+
+class MassProps(_Model):
+    mass_kg: Pos
+    ixx_roll_kgm2: Pos
+    iyy_pitch_kgm2: Pos
+    izz_yaw_kgm2: Pos
+    ixz_kgm2: Fin = 0.0
+
+
+class Propulsion(_Model):
+    power_max_w: Pos
+    static_thrust_n: Pos
+    efficiency_vs_tas: list[tuple[NonNeg, Annotated[float, Field(gt=0.0, le=1.0)]]]
+
+    @field_validator("efficiency_vs_tas")
+    @classmethod
+    def _table(cls, v: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        if not 2 <= len(v) <= MAX_ETA_POINTS:
+            raise ValueError(f"needs 2..{MAX_ETA_POINTS} [tas_mps, eta] rows, got {len(v)}")
+        tas = [r[0] for r in v]
+        if any(b <= a for a, b in itertools.pairwise(tas)):
+            raise ValueError("TAS column must increase strictly")
+        return v
+
+
+class Lift(_Model):
+    zero: Fin
+    alpha: Pos
+    alpha_dot: Fin = 0.0
+    q: Fin = 0.0
+    de: Fin = 0.0
+    max: Pos = 1.5
+    min: Annotated[float, Field(lt=0.0)] = -1.0
+
+
+class Drag(_Model):
+    zero: Pos
+    k: NonNeg
+    de: NonNeg = 0.0
+    beta: NonNeg = 0.0
+
+
+class Side(_Model):
+    beta: Fin
+    p: Fin = 0.0
+    r: Fin = 0.0
+    dr: Fin = 0.0
+
+
+class Roll(_Model):
+    beta: Fin
+    p: Fin
+    r: Fin = 0.0
+    da: Fin
+    dr: Fin = 0.0
+
+
+class Pitch(_Model):
+    zero: Fin = 0.0
+    alpha: Fin
+    alpha_dot: Fin = 0.0
+    q: Fin
+    de: Fin
+
+
+class Yaw(_Model):
+    beta: Fin
+    p: Fin = 0.0
+    r: Fin
+    da: Fin = 0.0
+    dr: Fin
+
+
+class Aero(_Model):
+    lift: Lift
+    drag: Drag
+    side: Side
+    roll: Roll
+    pitch: Pitch
+    yaw: Yaw
+
+
+class Surfaces(_Model):
+    elevator_min_deg: Annotated[float, Field(lt=0.0, ge=-60.0)]
+    elevator_max_deg: Annotated[float, Field(gt=0.0, le=60.0)]
+    aileron_max_deg: Annotated[float, Field(gt=0.0, le=60.0)]
+    rudder_max_deg: Annotated[float, Field(gt=0.0, le=60.0)]
+    rate_deg_per_s: Pos = 60.0
+    throttle_rate_per_s: Pos = 0.5
+    nosewheel_max_deg: NonNeg = 0.0
+
+
+class Wheel(_Model):
+    name: str
+    position_b_m: tuple[Fin, Fin, Fin]
+    spring_n_per_m: Pos
+    damper_n_s_per_m: NonNeg
+    steerable: bool = False
+    braked: bool = False
+
+
+class Gear(_Model):
+    rolling_friction: NonNeg = 0.02
+    side_friction: NonNeg = 0.8
+    brake_friction: NonNeg = 0.5
+    friction_speed_mps: Pos = 0.1
+    wheels: list[Wheel]
+
+    @field_validator("wheels")
+    @classmethod
+    def _wheels(cls, v: list[Wheel]) -> list[Wheel]:
+        if not 3 <= len(v) <= MAX_WHEELS:
+            raise ValueError(f"needs 3..{MAX_WHEELS} wheels, got {len(v)}")
+        return v
+
+
+class Aircraft(_Model):
+    """One aircraft: all data the 6-DOF kernel needs (see module docstring for axes/signs)."""
+
+    name: str
+    source: str = ""
+    geometry: Geometry
+    mass: MassProps
+    propulsion: Propulsion
+    aero: Aero
+    surfaces: Surfaces
+    gear: Gear
+
+    @model_validator(mode="after")
+    def _inertia(self) -> Aircraft:
+        m = self.mass
+        if m.ixx_roll_kgm2 * m.izz_yaw_kgm2 - m.ixz_kgm2**2 <= 0.0:
+            raise ValueError("mass: inertia tensor is not positive definite (I_xz too large)")
+        return self
+
+    def with_mass(self, mass_kg: float) -> Aircraft:
+        """A copy at another mass (inertia unchanged), e.g. MTOW."""
+        if not (math.isfinite(mass_kg) and mass_kg > 0):
+            raise HilnavError(f"aircraft mass must be > 0 kg, got {mass_kg}")
+        return self.model_copy(update={"mass": self.mass.model_copy(update={"mass_kg": float(mass_kg)})})
+
+    def params(self) -> np.ndarray:
+        """Pack into the float64 parameter vector of the flight kernel (slots P_*)."""
+        p = np.zeros(N_PARAMS)
+        g, m, a, s, gr = self.geometry, self.mass, self.aero, self.surfaces, self.gear
+        p[P_S], p[P_B], p[P_C] = g.wing_area_m2, g.span_m, g.chord_m
+        p[P_MASS] = m.mass_kg
+        # J^B in the seed's axes: X = pitch axis, Y = roll axis, Z = up (yaw)
+        p[P_JX], p[P_JY], p[P_JZ], p[P_JYZ] = m.iyy_pitch_kgm2, m.ixx_roll_kgm2, m.izz_yaw_kgm2, m.ixz_kgm2
+        p[P_PMAX], p[P_TSTATIC] = self.propulsion.power_max_w, self.propulsion.static_thrust_n
+        tab = self.propulsion.efficiency_vs_tas
+        p[P_NETA] = len(tab)
+        for i, (v, eta) in enumerate(tab):
+            p[P_ETA_V + i], p[P_ETA + i] = v, eta
+        vals = [
+            a.lift.zero,
+            a.lift.alpha,
+            a.lift.alpha_dot,
+            a.lift.q,
+            a.lift.de,
+            a.lift.max,
+            a.lift.min,
+            a.drag.zero,
+            a.drag.k,
+            a.drag.de,
+            a.drag.beta,
+            a.side.beta,
+            a.side.p,
+            a.side.r,
+            a.side.dr,
+            a.roll.beta,
+            a.roll.p,
+            a.roll.r,
+            a.roll.da,
+            a.roll.dr,
+            a.pitch.zero,
+            a.pitch.alpha,
+            a.pitch.alpha_dot,
+            a.pitch.q,
+            a.pitch.de,
+            a.yaw.beta,
+            a.yaw.p,
+            a.yaw.r,
+            a.yaw.da,
+            a.yaw.dr,
+        ]
+        p[P_CL0 : P_CL0 + len(vals)] = vals
+        p[P_DE_MIN], p[P_DE_MAX] = s.elevator_min_deg * DEG, s.elevator_max_deg * DEG
+        p[P_DA_MAX], p[P_DR_MAX] = s.aileron_max_deg * DEG, s.rudder_max_deg * DEG
+        p[P_SURF_RATE], p[P_THR_RATE] = s.rate_deg_per_s * DEG, s.throttle_rate_per_s
+        p[P_STEER_MAX] = s.nosewheel_max_deg * DEG
+        p[P_MU_ROLL], p[P_MU_SIDE], p[P_MU_BRAKE], p[P_MU_V0] = (
+            gr.rolling_friction,
+            gr.side_friction,
+            gr.brake_friction,
+            gr.friction_speed_mps,
+        )
+        p[P_NWHEELS] = len(gr.wheels)
+        for i, w in enumerate(gr.wheels):
+            o = P_WHEEL0 + i * WHEEL_STRIDE
+            p[o : o + 3] = w.position_b_m
+            p[o + 3], p[o + 4] = w.spring_n_per_m, w.damper_n_s_per_m
+            p[o + 5], p[o + 6] = float(w.steerable), float(w.braked)
+        return p
+
+
+MAX_ETA_POINTS = 8
+MAX_WHEELS = 4
+WHEEL_STRIDE = 7
+
+# parameter-vector slots (read by sim.flight's numba kernel)
+P_S, P_B, P_C, P_MASS, P_JX, P_JY, P_JZ, P_JYZ = range(8)
+P_PMAX, P_TSTATIC, P_NETA = 8, 9, 10
+P_ETA_V = 11
+P_ETA = P_ETA_V + MAX_ETA_POINTS
+_A0 = P_ETA + MAX_ETA_POINTS
+(
+    P_CL0,
+    P_CLA,
+    P_CLAD,
+    P_CLQ,
+    P_CLDE,
+    P_CLMAX,
+    P_CLMIN,
+    P_CD0,
+    P_CDK,
+    P_CDDE,
+    P_CDB,
+    P_CYB,
+    P_CYP,
+    P_CYR,
+    P_CYDR,
+    P_CRB,
+    P_CRP,
+    P_CRR,
+    P_CRDA,
+    P_CRDR,
+    P_CM0,
+    P_CMA,
+    P_CMAD,
+    P_CMQ,
+    P_CMDE,
+    P_CNB,
+    P_CNP,
+    P_CNR,
+    P_CNDA,
+    P_CNDR,
+) = range(_A0, _A0 + 30)
+P_DE_MIN, P_DE_MAX, P_DA_MAX, P_DR_MAX, P_SURF_RATE, P_THR_RATE, P_STEER_MAX = range(_A0 + 30, _A0 + 37)
+P_MU_ROLL, P_MU_SIDE, P_MU_BRAKE, P_MU_V0, P_NWHEELS = range(_A0 + 37, _A0 + 42)
+P_WHEEL0 = _A0 + 42
+N_PARAMS = P_WHEEL0 + MAX_WHEELS * WHEEL_STRIDE
+
+
+def _loc(err: dict) -> str:
+    return ".".join(str(x) for x in err["loc"])
+
+
+def aircraft_from_dict(data: dict, source: str = "<dict>") -> Aircraft:
+    """Validate a mapping (as read from TOML); HilnavError names the source and the key."""
+    try:
+        return Aircraft.model_validate(data)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        raise HilnavError(f"{source}: key '{_loc(e) or '<root>'}': {e['msg']}") from None
+
+
+def load_aircraft(path: str | Path = "c172p") -> Aircraft:
+    """Load an aircraft TOML; a bare name (``"c172p"``) means sim/data/aircraft/<name>.toml."""
+    p = Path(path)
+    if p.suffix != ".toml" and not p.exists():
+        p = DATA_DIR / f"{p.name}.toml"
+    try:
+        with open(p, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise HilnavError(f"aircraft file not found: {p}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise HilnavError(f"{p}: not valid TOML: {exc}") from None
+    return aircraft_from_dict(data, str(p))

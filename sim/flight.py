@@ -1,0 +1,761 @@
+"""6-DOF rigid-body flight over a flat, non-rotating Earth (method.md §1.3), numba-compiled.
+
+State x (18): r^L (E, N, Up from the runway origin, m), V^L (m/s), C_B^L (9, row-major),
+ω (body rate relative to L in B, rad/s). Equations:
+
+    dr/dt = V,   m dV/dt = C_B^L (F_aero + T + R_gear)^B + m (0, 0, −g),
+    dC/dt = C [ω×] (Poisson),   J dω/dt = M^B − ω × J ω,
+
+with V_TAS = V − W entering α = atan2(−v_Z, v_Y), β = asin(v_X/V) (v = C_L^B V_TAS).
+Aero: the linear-derivative model of sim/aircraft.py (usual p/q/r derivatives, mapped
+p = ω_YB, q = ω_XB, r = −ω_ZB; M^B = (M, L, −N)); lift ⟂ V_TAS in the symmetry plane,
+drag along −V_TAS, side force along e_S (method.md). The α̇ terms are exact: α̇ depends on
+the lift, which depends on α̇; the linear loop is solved in closed form,
+α̇ = α̇₀/(1 + q̄S(c̄/2V)C_L^α̇/(m V_c)), α̇₀ the kinematic α̇ from all other forces (the wind is
+held over a step, so dW/dt does not enter). Thrust along +Y_B through the CG:
+T = δT·lapse(σ)·min(T_static, η(V)·P_max/V), lapse = (σ − 0.12)/0.88. Gear: each wheel a
+vertical spring-damper at its contact point (compression below the runway plane z = 0), with
+rolling/brake friction along the wheel's heading and side friction across it, both saturating
+above ``friction_speed_mps``; the nose wheel steers with the rudder.
+
+Integration: RK4 (default), RK2 (midpoint) or Euler at the internal rate, on an integer-ns
+grid (rate_hz must divide 10⁹ ns). After every step C is re-orthonormalised twice with
+C ← C (3I − CᵀC)/2. Within a step the controls, the wind and the air density are held at the
+values computed at the step's start (zero-order hold).
+
+Output contract (Trajectory at the internal rate, or every ``store_every`` steps): sample k
+holds the state x_k and, for acc_enu_mps2, the state derivative f(x_k, u_k, W_k) — i.e. the
+first RK stage of step k (the analytic dV/dt of the force model, not a finite difference);
+omega_bl_b is the state ω_k. c_bl and vel are the integrals of ω and acc under the same
+integrator (with the stage derivatives in between). ``extra``: alpha_rad, beta_rad, tas_mps,
+ias_mps (CAS), alpha_dot_rps, throttle, elevator_rad, aileron_rad, rudder_rad, brake,
+on_ground (0/1), phase (index into the schedule), wind_enu_mps (N, 3), alt_msl_m.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.optimize import least_squares
+
+from nav.constants import G0, NS_PER_S
+from nav.exceptions import HilnavError
+from nav.frames import euler_to_dcm
+from sim.aircraft import (
+    P_B,
+    P_C,
+    P_CD0,
+    P_CDB,
+    P_CDDE,
+    P_CDK,
+    P_CL0,
+    P_CLA,
+    P_CLAD,
+    P_CLDE,
+    P_CLMAX,
+    P_CLMIN,
+    P_CLQ,
+    P_CM0,
+    P_CMA,
+    P_CMAD,
+    P_CMDE,
+    P_CMQ,
+    P_CNB,
+    P_CNDA,
+    P_CNDR,
+    P_CNP,
+    P_CNR,
+    P_CRB,
+    P_CRDA,
+    P_CRDR,
+    P_CRP,
+    P_CRR,
+    P_CYB,
+    P_CYDR,
+    P_CYP,
+    P_CYR,
+    P_DR_MAX,
+    P_ETA,
+    P_ETA_V,
+    P_JX,
+    P_JY,
+    P_JYZ,
+    P_JZ,
+    P_MASS,
+    P_MU_BRAKE,
+    P_MU_ROLL,
+    P_MU_SIDE,
+    P_MU_V0,
+    P_NETA,
+    P_NWHEELS,
+    P_PMAX,
+    P_S,
+    P_STEER_MAX,
+    P_TSTATIC,
+    P_WHEEL0,
+    WHEEL_STRIDE,
+    Aircraft,
+)
+from sim.atmosphere import RHO0_KGM3, cas_scalar, isa_scalar, tas_from_cas
+from sim.autopilot import (
+    AP_DONE,
+    AP_ENTRY,
+    AP_HDG,
+    AP_K0,
+    AP_PHASE,
+    AP_U,
+    N_AP,
+    AutopilotGains,
+    autopilot_step,
+    euler_and_rates,
+    wrap_pi,
+)
+from sim.pilot import (
+    MAX_CONDITIONS,
+    N_PF,
+    N_Q,
+    Q_AGL,
+    Q_ALT,
+    Q_BANK,
+    Q_GROUND,
+    Q_GS,
+    Q_HDG_ERR,
+    Q_IAS,
+    Q_PITCH,
+    Q_T,
+    Q_TPHASE,
+    Q_VS,
+    compile_schedule,
+)
+from sim.trajectory import Trajectory
+from sim.wind import N_NORMALS, WindModel, WindNoise, wind_init, wind_step
+
+INTEGRATORS = {"euler": 0, "rk2": 1, "rk4": 2}
+N_STATE = 18
+(X_THR, X_DE, X_DA, X_DR, X_BRAKE) = range(5)
+# aux outputs of the derivative
+(A_ALPHA, A_BETA, A_TAS, A_GROUND, A_ALPHADOT) = range(5)
+N_AUX = 5
+EXTRA_NAMES = (
+    "alpha_rad",
+    "beta_rad",
+    "tas_mps",
+    "ias_mps",
+    "alpha_dot_rps",
+    "throttle",
+    "elevator_rad",
+    "aileron_rad",
+    "rudder_rad",
+    "brake",
+    "on_ground",
+    "phase",
+    "alt_msl_m",
+)
+N_EX = len(EXTRA_NAMES)
+V_AERO_MIN = 0.1  #: below this airspeed (m/s) aerodynamic forces are zero
+CHUNK = 1 << 16
+
+
+@njit(cache=True, error_model="numpy")
+def _thrust(p: np.ndarray, thr: float, v: float, rho: float) -> float:
+    if thr <= 0.0:
+        return 0.0
+    n = int(p[P_NETA])
+    if v <= p[P_ETA_V]:
+        eta = p[P_ETA]
+    elif v >= p[P_ETA_V + n - 1]:
+        eta = p[P_ETA + n - 1]
+    else:
+        i = 0
+        while p[P_ETA_V + i + 1] < v:
+            i += 1
+        f = (v - p[P_ETA_V + i]) / (p[P_ETA_V + i + 1] - p[P_ETA_V + i])
+        eta = p[P_ETA + i] + f * (p[P_ETA + i + 1] - p[P_ETA + i])
+    lapse = max((rho / RHO0_KGM3 - 0.12) / 0.88, 0.0)
+    return thr * lapse * min(p[P_TSTATIC], eta * p[P_PMAX] / max(v, 1.0))
+
+
+@njit(cache=True, error_model="numpy")
+def _sat(x: float) -> float:
+    return x / math.sqrt(1.0 + x * x)
+
+
+@njit(cache=True, error_model="numpy", fastmath=True)
+def deriv(
+    x: np.ndarray, u: np.ndarray, w: np.ndarray, rho: float, p: np.ndarray, dx: np.ndarray, aux: np.ndarray
+) -> None:
+    """dx = f(x, u, W) (see module docstring); aux = (α, β, V_TAS, on-ground, α̇)."""
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = x[6], x[7], x[8], x[9], x[10], x[11], x[12], x[13], x[14]
+    wx, wy, wz = x[15], x[16], x[17]
+    vx, vy, vz = x[3] - w[0], x[4] - w[1], x[5] - w[2]
+    bx = c00 * vx + c10 * vy + c20 * vz
+    by = c01 * vx + c11 * vy + c21 * vz
+    bz = c02 * vx + c12 * vy + c22 * vz
+    v2 = bx * bx + by * by + bz * bz
+    v = math.sqrt(v2)
+    m = p[P_MASS]
+    fx, fy, fz = 0.0, _thrust(p, u[X_THR], v, rho), 0.0
+    mx, my, mz = 0.0, 0.0, 0.0
+    alpha, beta, kad, vc, sa, ca, qsc2v = 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0
+    de, da, dr = u[X_DE], u[X_DA], u[X_DR]
+    if v > V_AERO_MIN:
+        vc = math.sqrt(by * by + bz * bz)
+        if vc > 1e-9:
+            sa, ca = -bz / vc, by / vc
+        alpha = math.atan2(-bz, by)
+        sb = bx / v
+        beta = math.asin(min(max(sb, -1.0), 1.0))
+        cb = vc / v
+        qs = 0.5 * rho * v2 * p[P_S]
+        qsc2v = 0.25 * rho * v * p[P_S] * p[P_C]  # q̄S·c̄/(2V)
+        qsb2v = 0.25 * rho * v * p[P_S] * p[P_B]  # q̄S·b/(2V)
+        pr, qr, rr = wy, wx, -wz
+        cl = min(max(p[P_CL0] + p[P_CLA] * alpha + p[P_CLDE] * de, p[P_CLMIN]), p[P_CLMAX])
+        lift = qs * cl + qsc2v * p[P_CLQ] * qr
+        drag = qs * (p[P_CD0] + p[P_CDK] * cl * cl + p[P_CDDE] * abs(de) + p[P_CDB] * abs(beta))
+        side = qs * (p[P_CYB] * beta + p[P_CYDR] * dr) + qsb2v * (p[P_CYP] * pr + p[P_CYR] * rr)
+        l_roll = qs * p[P_B] * (p[P_CRB] * beta + p[P_CRDA] * da + p[P_CRDR] * dr) + qsb2v * p[P_B] * (
+            p[P_CRP] * pr + p[P_CRR] * rr
+        )
+        m_pitch = (
+            qs * p[P_C] * (p[P_CM0] + p[P_CMA] * alpha + p[P_CMDE] * de) + qsc2v * p[P_C] * p[P_CMQ] * qr
+        )
+        n_yaw = qs * p[P_B] * (p[P_CNB] * beta + p[P_CNDA] * da + p[P_CNDR] * dr) + qsb2v * p[P_B] * (
+            p[P_CNP] * pr + p[P_CNR] * rr
+        )
+        fx += -drag * bx / v + side * cb
+        fy += -drag * by / v + lift * sa - side * ca * sb
+        fz += -drag * bz / v + lift * ca + side * sa * sb
+        mx += m_pitch
+        my += l_roll
+        mz -= n_yaw
+        kad = qsc2v * p[P_CLAD]
+    # ---- landing gear ----
+    ground = 0.0
+    nw = int(p[P_NWHEELS])
+    for i in range(nw):
+        o = P_WHEEL0 + i * WHEEL_STRIDE
+        px, py, pz = p[o], p[o + 1], p[o + 2]
+        zw = x[2] + c20 * px + c21 * py + c22 * pz
+        if zw >= 0.0:
+            continue
+        ground = 1.0
+        ox, oy, oz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+        vwx = x[3] + c00 * ox + c01 * oy + c02 * oz
+        vwy = x[4] + c10 * ox + c11 * oy + c12 * oz
+        vwz = x[5] + c20 * ox + c21 * oy + c22 * oz
+        nrm = max(p[o + 3] * (-zw) - p[o + 4] * vwz, 0.0)
+        if p[o + 5] > 0.5:
+            s = u[X_DR] / p[P_DR_MAX] * p[P_STEER_MAX]
+            dbx, dby = -math.sin(s), math.cos(s)
+        else:
+            dbx, dby = 0.0, 1.0
+        dlx = c00 * dbx + c01 * dby
+        dly = c10 * dbx + c11 * dby
+        hn = math.sqrt(dlx * dlx + dly * dly)
+        if hn < 1e-9:
+            dlx, dly = 0.0, 1.0
+        else:
+            dlx, dly = dlx / hn, dly / hn
+        latx, laty = dly, -dlx
+        vr = vwx * dlx + vwy * dly
+        vl = vwx * latx + vwy * laty
+        mu = p[P_MU_ROLL] + (p[P_MU_BRAKE] * u[X_BRAKE] if p[o + 6] > 0.5 else 0.0)
+        fr = -mu * nrm * _sat(vr / p[P_MU_V0])
+        fl = -p[P_MU_SIDE] * nrm * _sat(vl / p[P_MU_V0])
+        gx, gy, gz = fr * dlx + fl * latx, fr * dly + fl * laty, nrm
+        gbx = c00 * gx + c10 * gy + c20 * gz
+        gby = c01 * gx + c11 * gy + c21 * gz
+        gbz = c02 * gx + c12 * gy + c22 * gz
+        fx += gbx
+        fy += gby
+        fz += gbz
+        mx += py * gbz - pz * gby
+        my += pz * gbx - px * gbz
+        mz += px * gby - py * gbx
+    ax = (c00 * fx + c01 * fy + c02 * fz) / m
+    ay = (c10 * fx + c11 * fy + c12 * fz) / m
+    az = (c20 * fx + c21 * fy + c22 * fz) / m - G0
+    alphadot = 0.0
+    if vc > 1e-6:
+        dby = c01 * ax + c11 * ay + c21 * az - (wz * bx - wx * bz)
+        dbz = c02 * ax + c12 * ay + c22 * az - (wx * by - wy * bx)
+        ad0 = (-dbz * by + bz * dby) / (vc * vc)
+        alphadot = ad0 / (1.0 + kad / (m * vc))
+        dl = kad * alphadot / m
+        ax += (c01 * sa + c02 * ca) * dl
+        ay += (c11 * sa + c12 * ca) * dl
+        az += (c21 * sa + c22 * ca) * dl
+        mx += qsc2v * p[P_C] * p[P_CMAD] * alphadot
+    jx, jy, jz, jyz = p[P_JX], p[P_JY], p[P_JZ], p[P_JYZ]
+    hx, hy, hz = jx * wx, jy * wy + jyz * wz, jyz * wy + jz * wz
+    tx = mx - (wy * hz - wz * hy)
+    ty = my - (wz * hx - wx * hz)
+    tz = mz - (wx * hy - wy * hx)
+    det = jy * jz - jyz * jyz
+    dx[0], dx[1], dx[2] = x[3], x[4], x[5]
+    dx[3], dx[4], dx[5] = ax, ay, az
+    dx[6], dx[7], dx[8] = c01 * wz - c02 * wy, -c00 * wz + c02 * wx, c00 * wy - c01 * wx
+    dx[9], dx[10], dx[11] = c11 * wz - c12 * wy, -c10 * wz + c12 * wx, c10 * wy - c11 * wx
+    dx[12], dx[13], dx[14] = c21 * wz - c22 * wy, -c20 * wz + c22 * wx, c20 * wy - c21 * wx
+    dx[15] = tx / jx
+    dx[16] = (jz * ty - jyz * tz) / det
+    dx[17] = (jy * tz - jyz * ty) / det
+    aux[A_ALPHA], aux[A_BETA], aux[A_TAS], aux[A_GROUND], aux[A_ALPHADOT] = alpha, beta, v, ground, alphadot
+
+
+@njit(cache=True, error_model="numpy")
+def orthonormalize_state(x: np.ndarray) -> None:
+    """C ← C (3I − CᵀC)/2, twice, on x[6:15] in place."""
+    for _ in range(2):
+        c = x[6:15]
+        s00 = c[0] * c[0] + c[3] * c[3] + c[6] * c[6]
+        s11 = c[1] * c[1] + c[4] * c[4] + c[7] * c[7]
+        s22 = c[2] * c[2] + c[5] * c[5] + c[8] * c[8]
+        s01 = c[0] * c[1] + c[3] * c[4] + c[6] * c[7]
+        s02 = c[0] * c[2] + c[3] * c[5] + c[6] * c[8]
+        s12 = c[1] * c[2] + c[4] * c[5] + c[7] * c[8]
+        m00, m11, m22 = 1.5 - 0.5 * s00, 1.5 - 0.5 * s11, 1.5 - 0.5 * s22
+        m01, m02, m12 = -0.5 * s01, -0.5 * s02, -0.5 * s12
+        for r in range(3):
+            a0, a1, a2 = c[3 * r], c[3 * r + 1], c[3 * r + 2]
+            c[3 * r] = a0 * m00 + a1 * m01 + a2 * m02
+            c[3 * r + 1] = a0 * m01 + a1 * m11 + a2 * m12
+            c[3 * r + 2] = a0 * m02 + a1 * m12 + a2 * m22
+
+
+@njit(cache=True, error_model="numpy")
+def _step(
+    x: np.ndarray,
+    k1: np.ndarray,
+    u: np.ndarray,
+    w: np.ndarray,
+    rho: float,
+    p: np.ndarray,
+    dt: float,
+    integ: int,
+    xt: np.ndarray,
+    k2: np.ndarray,
+    k3: np.ndarray,
+    k4: np.ndarray,
+    aux: np.ndarray,
+) -> None:
+    """Advance x by dt given k1 = f(x) (integ 0 Euler, 1 RK2 midpoint, 2 RK4), then orthonormalise."""
+    n = N_STATE
+    if integ == 0:
+        for i in range(n):
+            x[i] += dt * k1[i]
+    elif integ == 1:
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * dt * k1[i]
+        deriv(xt, u, w, rho, p, k2, aux)
+        for i in range(n):
+            x[i] += dt * k2[i]
+    else:
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * dt * k1[i]
+        deriv(xt, u, w, rho, p, k2, aux)
+        for i in range(n):
+            xt[i] = x[i] + 0.5 * dt * k2[i]
+        deriv(xt, u, w, rho, p, k3, aux)
+        for i in range(n):
+            xt[i] = x[i] + dt * k3[i]
+        deriv(xt, u, w, rho, p, k4, aux)
+        h6 = dt / 6.0
+        for i in range(n):
+            x[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    orthonormalize_state(x)
+
+
+@njit(cache=True, error_model="numpy")
+def _beta_ground(x: np.ndarray, w: np.ndarray, tas: float, p: np.ndarray) -> tuple[float, float, float]:
+    """Sideslip β (rad), on-ground flag (any wheel below the runway plane) and the height of
+    the lowest wheel above the runway plane (m) at state x."""
+    bx = x[6] * (x[3] - w[0]) + x[9] * (x[4] - w[1]) + x[12] * (x[5] - w[2])
+    beta = math.asin(min(max(bx / tas, -1.0), 1.0)) if tas > V_AERO_MIN else 0.0
+    zmin = 1e300
+    for i in range(int(p[P_NWHEELS])):
+        o = P_WHEEL0 + i * WHEEL_STRIDE
+        zmin = min(zmin, x[2] + x[12] * p[o] + x[13] * p[o + 1] + x[14] * p[o + 2])
+    return beta, 1.0 if zmin < 0.0 else 0.0, zmin
+
+
+@njit(cache=True, error_model="numpy")
+def _run(
+    x: np.ndarray,
+    ap: np.ndarray,
+    wcur: np.ndarray,
+    ws: np.ndarray,
+    k_start: int,
+    n_visits: int,
+    store_every: int,
+    dt: float,
+    integ: int,
+    h0: float,
+    p: np.ndarray,
+    pf: np.ndarray,
+    cq: np.ndarray,
+    cop: np.ndarray,
+    cv: np.ndarray,
+    g: np.ndarray,
+    wp: np.ndarray,
+    use_wind: bool,
+    eta: np.ndarray,
+    o_pos: np.ndarray,
+    o_vel: np.ndarray,
+    o_acc: np.ndarray,
+    o_c: np.ndarray,
+    o_w: np.ndarray,
+    o_ex: np.ndarray,
+    o_wind: np.ndarray,
+    fixed_u: bool,
+    u: np.ndarray,
+) -> int:
+    """Visit samples k_start … k_start+n_visits−1: store each, then step. Returns visits done."""
+    k1, k2, k3, k4 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
+    xt, aux, q = np.empty(N_STATE), np.empty(N_AUX), np.empty(N_Q)
+    n_ph = pf.shape[0]
+    for j in range(n_visits):
+        k = k_start + j
+        h = h0 + x[2]
+        _, pr, rho, a = isa_scalar(h)
+        if use_wind:
+            vx, vy, vz = x[3] - wcur[0], x[4] - wcur[1], x[5] - wcur[2]
+            wind_step(wp, ws, math.sqrt(vx * vx + vy * vy + vz * vz), x[2], dt, eta[j], wcur)
+        vx, vy, vz = x[3] - wcur[0], x[4] - wcur[1], x[5] - wcur[2]
+        tas = math.sqrt(vx * vx + vy * vy + vz * vz)
+        ias = cas_scalar(tas, pr, a)
+        if not fixed_u:
+            beta, ground, gear_agl = _beta_ground(x, wcur, tas, p)
+            ph = int(ap[AP_PHASE])
+            psi, theta, gam, _, _ = euler_and_rates(x)
+            q[Q_TPHASE] = (k - ap[AP_K0]) * dt
+            q[Q_T] = k * dt
+            q[Q_IAS], q[Q_ALT], q[Q_AGL], q[Q_VS] = ias, h, gear_agl, x[5]
+            q[Q_HDG_ERR] = abs(wrap_pi(ap[AP_HDG] - psi))
+            q[Q_GROUND] = ground
+            q[Q_GS] = math.sqrt(x[3] * x[3] + x[4] * x[4])
+            q[Q_PITCH], q[Q_BANK] = theta, gam
+            fired = False
+            for c in range(MAX_CONDITIONS):
+                qi = cq[ph, c]
+                if qi < 0:
+                    continue
+                if (cop[ph, c] == 0 and q[qi] >= cv[ph, c]) or (cop[ph, c] == 1 and q[qi] <= cv[ph, c]):
+                    fired = True
+            if fired:
+                if ph + 1 < n_ph:
+                    ap[AP_PHASE] = ph + 1
+                    ap[AP_K0] = k
+                    ap[AP_ENTRY] = 1.0
+                else:
+                    ap[AP_DONE] = 1.0
+            autopilot_step(x, ias, beta, h, gear_agl, pf[int(ap[AP_PHASE])], g, p, ap, dt, u)
+        deriv(x, u, wcur, rho, p, k1, aux)
+        if k % store_every == 0:
+            i = k // store_every
+            o_pos[i, 0], o_pos[i, 1], o_pos[i, 2] = x[0], x[1], x[2]
+            o_vel[i, 0], o_vel[i, 1], o_vel[i, 2] = x[3], x[4], x[5]
+            o_acc[i, 0], o_acc[i, 1], o_acc[i, 2] = k1[3], k1[4], k1[5]
+            for r in range(3):
+                for cc in range(3):
+                    o_c[i, r, cc] = x[6 + 3 * r + cc]
+            o_w[i, 0], o_w[i, 1], o_w[i, 2] = x[15], x[16], x[17]
+            o_ex[i, 0], o_ex[i, 1], o_ex[i, 2] = aux[A_ALPHA], aux[A_BETA], aux[A_TAS]
+            o_ex[i, 3], o_ex[i, 4] = ias, aux[A_ALPHADOT]
+            for cc in range(5):
+                o_ex[i, 5 + cc] = u[cc]
+            o_ex[i, 10], o_ex[i, 11], o_ex[i, 12] = aux[A_GROUND], ap[AP_PHASE], h
+            o_wind[i, 0], o_wind[i, 1], o_wind[i, 2] = wcur[0], wcur[1], wcur[2]
+        if ap[AP_DONE] > 0.5:
+            return j + 1
+        _step(x, k1, u, wcur, rho, p, dt, integ, xt, k2, k3, k4, aux)
+    return n_visits
+
+
+# --------------------------------------------------------------------------------------------
+# Python API
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Initial state: r^L (m, from the runway origin), V^L (m/s), C_B^L, ω (rad/s), controls.
+
+    controls = (throttle 0…1, δE, δA, δR rad, brake 0…1): the commands the autopilot starts
+    from (bumpless), or the fixed controls of an open-loop run.
+    """
+
+    pos_enu_m: tuple[float, float, float]
+    vel_enu_mps: tuple[float, float, float]
+    c_bl: np.ndarray
+    omega_bl_b: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    controls: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def vector(self) -> np.ndarray:
+        c = np.asarray(self.c_bl, float)
+        if c.shape != (3, 3) or not np.all(np.isfinite(c)):
+            raise HilnavError(f"initial state c_bl must be a finite 3×3 matrix, got shape {c.shape}")
+        if np.max(np.abs(c.T @ c - np.eye(3))) > 1e-6 or np.linalg.det(c) < 0:
+            raise HilnavError("initial state c_bl is not a rotation matrix (orthonormal, det +1)")
+        x = np.concatenate([self.pos_enu_m, self.vel_enu_mps, c.ravel(), self.omega_bl_b]).astype(float)
+        if x.shape != (N_STATE,) or not np.all(np.isfinite(x)):
+            raise HilnavError("initial state: pos/vel/omega must be finite 3-vectors")
+        return x
+
+
+@dataclass(frozen=True)
+class Trim:
+    """A steady wings-level trim: angles rad, speeds m/s, δE rad (LaRCsim sign), throttle 0…1."""
+
+    alpha: float
+    elevator: float
+    throttle: float
+    pitch: float
+    flight_path: float
+    tas: float
+    ias: float
+    alt_msl: float
+    climb_rate: float
+    residual: float
+
+
+def _trim_state(tas: float, gam_fp: float, alpha: float, heading: float, agl: float) -> np.ndarray:
+    c = euler_to_dcm(heading, gam_fp + alpha, 0.0)
+    v = tas * np.array(
+        [math.sin(heading) * math.cos(gam_fp), math.cos(heading) * math.cos(gam_fp), math.sin(gam_fp)]
+    )
+    return np.concatenate([[0.0, 0.0, agl], v, c.ravel(), [0.0, 0.0, 0.0]])
+
+
+def trim(
+    aircraft: Aircraft,
+    ias_mps: float,
+    alt_msl_m: float,
+    *,
+    flight_path_rad: float = 0.0,
+    throttle: float | None = None,
+    heading_rad: float = 0.0,
+) -> Trim:
+    """Steady straight wings-level flight at IAS (CAS) and altitude: solve (α, δE, δT) for a
+    given flight-path angle, or (α, δE, flight path) for a given throttle (e.g. 1.0 → climb)."""
+    if not (10.0 < ias_mps < 150.0):
+        raise HilnavError(f"trim: ias_mps {ias_mps} outside (10, 150) m/s")
+    tas = float(tas_from_cas(ias_mps, alt_msl_m))
+    _, _, rho, _ = isa_scalar(alt_msl_m)
+    p = aircraft.params()
+    w = np.zeros(3)
+    dx, aux = np.empty(N_STATE), np.empty(N_AUX)
+
+    def res(z: np.ndarray) -> np.ndarray:
+        alpha, de, third = z
+        thr, gfp = (third, flight_path_rad) if throttle is None else (throttle, third)
+        x = _trim_state(tas, gfp, alpha, heading_rad, 1e4)
+        u = np.array([thr, de, 0.0, 0.0, 0.0])
+        deriv(x, u, w, rho, p, dx, aux)
+        along = np.array(
+            [math.sin(heading_rad) * math.cos(gfp), math.cos(heading_rad) * math.cos(gfp), math.sin(gfp)]
+        )
+        up_perp = np.array(
+            [-math.sin(heading_rad) * math.sin(gfp), -math.cos(heading_rad) * math.sin(gfp), math.cos(gfp)]
+        )
+        a = dx[3:6]
+        return np.array([a @ along, a @ up_perp, dx[15] * 10.0])
+
+    z0 = np.array([0.05, -0.05, 0.6 if throttle is None else 0.0])
+    sol = least_squares(res, z0, method="lm", xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    alpha, de, third = sol.x
+    thr, gfp = (third, flight_path_rad) if throttle is None else (throttle, third)
+    r = float(np.max(np.abs(sol.fun)))
+    if r > 1e-6 or not (0.0 <= thr <= 1.0) or not (-0.2 < alpha < 0.35):
+        raise HilnavError(
+            f"trim: no steady flight at {ias_mps / 0.514444:.0f} KIAS, {alt_msl_m:.0f} m "
+            f"(throttle {thr:.2f}, α {math.degrees(alpha):.1f}°, residual {r:.1e})"
+        )
+    return Trim(
+        float(alpha),
+        float(de),
+        float(thr),
+        float(alpha + gfp),
+        float(gfp),
+        tas,
+        ias_mps,
+        alt_msl_m,
+        tas * math.sin(gfp),
+        r,
+    )
+
+
+def state_from_trim(t: Trim, agl_m: float, heading_rad: float = 0.0) -> InitialState:
+    """The airborne initial state of a trim at height agl_m above the runway origin."""
+    x = _trim_state(t.tas, t.flight_path, t.alpha, heading_rad, agl_m)
+    return InitialState(
+        (0.0, 0.0, agl_m),
+        tuple(x[3:6]),
+        x[6:15].reshape(3, 3),
+        (0.0, 0.0, 0.0),
+        (t.throttle, t.elevator, 0.0, 0.0, 0.0),
+    )
+
+
+def on_runway(aircraft: Aircraft, heading_rad: float = 0.0, h0_m: float = 0.0) -> InitialState:
+    """At rest on the runway (brakes on): static equilibrium height and pitch on the gear."""
+    p = aircraft.params()
+    _, _, rho, _ = isa_scalar(h0_m)
+    dx, aux = np.empty(N_STATE), np.empty(N_AUX)
+    u = np.array([0.0, 0.0, 0.0, 0.0, 1.0])
+    w = np.zeros(3)
+
+    def res(z: np.ndarray) -> np.ndarray:
+        c = euler_to_dcm(heading_rad, z[1], 0.0)
+        x = np.concatenate([[0.0, 0.0, z[0]], [0.0, 0.0, 0.0], c.ravel(), [0.0, 0.0, 0.0]])
+        deriv(x, u, w, rho, p, dx, aux)
+        return np.array([dx[5], dx[15]])
+
+    zmin = -min(p[P_WHEEL0 + i * WHEEL_STRIDE + 2] for i in range(int(p[P_NWHEELS])))
+    sol = least_squares(
+        res, np.array([zmin - 0.05, 0.0]), bounds=([0.0, -0.3], [zmin + 1.0, 0.3]), xtol=1e-15, ftol=1e-15
+    )
+    if np.max(np.abs(sol.fun)) > 1e-8:
+        raise HilnavError("on_runway: no static equilibrium on the gear (check the [gear] table)")
+    c = euler_to_dcm(heading_rad, sol.x[1], 0.0)
+    return InitialState(
+        (0.0, 0.0, float(sol.x[0])), (0.0, 0.0, 0.0), c, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0, 1.0)
+    )
+
+
+def _dt_ns(rate_hz: float) -> int:
+    if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and 10 <= rate_hz <= 10_000):
+        raise HilnavError(f"rate_hz must be within 10..10000 Hz, got {rate_hz}")
+    dt_ns = round(NS_PER_S / rate_hz)
+    if abs(dt_ns * rate_hz - NS_PER_S) > 1e-6:
+        raise HilnavError(
+            f"rate_hz {rate_hz} does not divide 1 s into whole nanoseconds; use e.g. 100, 200, 400, 500, "
+            "800, 1000, 1250, 2000 Hz"
+        )
+    return int(dt_ns)
+
+
+def simulate_flight(
+    aircraft: Aircraft,
+    initial_state: InitialState,
+    pilot_schedule: list | None,
+    wind: WindModel | None = None,
+    *,
+    rate_hz: float = 400.0,
+    integrator: str = "rk4",
+    duration_s: float = 60.0,
+    seed: int = 0,
+    gains: AutopilotGains | None = None,
+    store_every: int = 1,
+    t0_ns: int = 0,
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> Trajectory:
+    """Fly the aircraft from initial_state under the scripted pilot (or with the initial
+    controls held fixed if pilot_schedule is None) through the wind, for duration_s.
+
+    Returns a Trajectory at rate_hz (every ``store_every``-th step), ending early when the
+    last phase's ``until`` holds. origin = (lat0 rad, lon0 rad, h0 m MSL of the runway).
+    ``seed``: the scene's master seed; the wind uses its named streams wind/u, wind/v, wind/w.
+    """
+    if integrator not in INTEGRATORS:
+        raise HilnavError(f"integrator {integrator!r}; allowed: {', '.join(INTEGRATORS)}")
+    dt_ns = _dt_ns(rate_hz)
+    if not (isinstance(store_every, int) and store_every >= 1):
+        raise HilnavError(f"store_every must be an integer >= 1, got {store_every!r}")
+    if not (math.isfinite(duration_s) and 0 < duration_s <= 100 * 3600):
+        raise HilnavError(f"duration_s must be in (0, 360000] s, got {duration_s}")
+    n_steps = round(duration_s * NS_PER_S) // dt_ns
+    dt_ns_out = dt_ns * store_every
+    n_visits = n_steps + 1
+    n_out = (n_visits - 1) // store_every + 1
+    dt = dt_ns / NS_PER_S
+    p = aircraft.params()
+    x = initial_state.vector()
+    u = np.asarray(initial_state.controls, float).copy()
+    fixed_u = pilot_schedule is None
+    if fixed_u:
+        pf, cv = np.zeros((1, N_PF)), np.zeros((1, MAX_CONDITIONS))
+        cq = np.full((1, MAX_CONDITIONS), -1, dtype=np.int64)
+        cop = np.zeros((1, MAX_CONDITIONS), dtype=np.int64)
+    else:
+        pf, cq, cop, cv = compile_schedule(list(pilot_schedule))
+    g = (gains or AutopilotGains()).array()
+    ap = np.zeros(N_AP)
+    ap[AP_U : AP_U + 5] = u
+    ap[AP_ENTRY] = 1.0
+    ap[AP_HDG] = euler_and_rates(x)[0]
+    use_wind = wind is not None
+    wp = (wind or WindModel()).params()
+    ws, wcur = np.zeros(N_NORMALS), np.zeros(3)
+    noise = WindNoise(seed) if (use_wind and wind.random) else None
+    if use_wind:
+        wind_init(wp, ws, noise.draw(1)[0] if noise else np.zeros(N_NORMALS))
+    o_pos, o_vel, o_acc = np.empty((n_out, 3)), np.empty((n_out, 3)), np.empty((n_out, 3))
+    o_c, o_w, o_ex, o_wind = (
+        np.empty((n_out, 3, 3)),
+        np.empty((n_out, 3)),
+        np.empty((n_out, N_EX)),
+        np.zeros((n_out, 3)),
+    )
+    integ = INTEGRATORS[integrator]
+    h0 = float(origin[2])
+    zeros_eta = np.zeros((min(CHUNK, n_visits) if use_wind else 1, N_NORMALS))
+    k = 0
+    while k < n_visits:
+        n = min(CHUNK, n_visits - k)
+        eta = noise.draw(n) if noise else zeros_eta
+        done = _run(
+            x,
+            ap,
+            wcur,
+            ws,
+            k,
+            n,
+            store_every,
+            dt,
+            integ,
+            h0,
+            p,
+            pf,
+            cq,
+            cop,
+            cv,
+            g,
+            wp,
+            use_wind,
+            eta,
+            o_pos,
+            o_vel,
+            o_acc,
+            o_c,
+            o_w,
+            o_ex,
+            o_wind,
+            fixed_u,
+            u,
+        )
+        if not np.all(np.isfinite(x)):
+            raise HilnavError(f"flight diverged (non-finite state) near t = {(k + done) * dt:.2f} s")
+        k += done
+        if ap[AP_DONE] > 0.5:
+            break
+    n_keep = (k - 1) // store_every + 1
+    ex = {name: o_ex[:n_keep, i].copy() for i, name in enumerate(EXTRA_NAMES)}
+    ex["on_ground"] = ex["on_ground"].astype(np.uint8)
+    ex["phase"] = ex["phase"].astype(np.int16)
+    ex["wind_enu_mps"] = o_wind[:n_keep].copy()
+    return Trajectory(
+        int(t0_ns),
+        dt_ns_out,
+        o_pos[:n_keep].copy(),
+        o_vel[:n_keep].copy(),
+        o_acc[:n_keep].copy(),
+        o_c[:n_keep].copy(),
+        o_w[:n_keep].copy(),
+        tuple(float(o) for o in origin),
+        ex,
+    )
