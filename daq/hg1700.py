@@ -49,6 +49,7 @@ __all__ = [
     "encode_counts",
     "encode_frames",
     "inertial_mask",
+    "n_inertial",
     "quantize_with_carry",
 ]
 
@@ -65,6 +66,11 @@ STATUS2_START_DATA = 0x0200  #: status 2 bit 9: 0x5555 start-up data is being se
 STATUS2_B = 0x8000  #: status 2 bit 15: word is 2B (temperature) rather than 2A
 
 
+def n_inertial(first_slot: int, n: int) -> int:
+    """Number of inertial slots among first_slot … first_slot+n−1."""
+    return (first_slot + n) // SLOTS_PER_CYCLE - first_slot // SLOTS_PER_CYCLE
+
+
 def inertial_mask(first_slot: int, n: int) -> np.ndarray:
     """Boolean (n,): which of slots first_slot … first_slot+n−1 carry an inertial 0x02 message."""
     k = np.arange(first_slot, first_slot + n, dtype=np.int64)
@@ -78,12 +84,16 @@ def _as_counts(x: np.ndarray, lo: int, hi: int, name: str, shape: tuple[int, ...
     a = np.asarray(x)
     if a.shape != shape:
         raise HilnavError(f"{name}: expected shape {shape}, got {a.shape}")
-    if a.size:
+    if a.dtype.kind not in "iu":
+        if a.size and not np.all(np.isfinite(a) & (a == np.rint(a))):
+            raise HilnavError(f"{name}: counts must be integers")
+        a = a.astype(np.int64)
+    if a.size and (a.min() < lo or a.max() > hi):
         bad = (a < lo) | (a > hi)
         if np.any(bad):
             i = int(np.flatnonzero(bad.reshape(len(a), -1).any(axis=1))[0])
             raise HilnavError(f"{name}[{i}]: {a[i].tolist()} counts outside the field range [{lo}, {hi}]")
-    return a.astype(np.int64)
+    return a
 
 
 def _broadcast_u16(x: np.ndarray | int, n: int, name: str) -> np.ndarray:
@@ -115,8 +125,7 @@ def encode_counts(
     """
     rate_counts = np.asarray(rate_counts)
     n = len(rate_counts)
-    mask = inertial_mask(first_slot, n)
-    m = int(mask.sum())
+    m = n_inertial(first_slot, n)
     i16 = (-32768, 32767)
     i32 = (-(2**31), 2**31 - 1)
     rc = _as_counts(rate_counts, *i16, "rate_counts", (n, 3))
@@ -130,53 +139,58 @@ def encode_counts(
     if first_slot < 0:
         raise HilnavError(f"first_slot: must be >= 0, got {first_slot}")
 
-    # full 10 ms cycles covering the slots; pad, pack, then cut the byte range out
-    c0 = first_slot // SLOTS_PER_CYCLE
-    c1 = -(-(first_slot + n) // SLOTS_PER_CYCLE)
-    ncyc = c1 - c0
-    s0 = first_slot - c0 * SLOTS_PER_CYCLE
-    grid_slots = ncyc * SLOTS_PER_CYCLE
-    sl = slice(s0, s0 + n)
+    out = np.empty(n * CONTROL_LEN + m * (INERTIAL_LEN - CONTROL_LEN), dtype=np.uint8)
+    offsets = np.empty(n, dtype=np.int64)
+    _pack(
+        rc.astype(np.int64, copy=False),
+        ac.astype(np.int64, copy=False),
+        dth.astype(np.int64, copy=False),
+        dvc.astype(np.int64, copy=False),
+        s1,
+        s2,
+        first_slot,
+        out,
+        offsets,
+    )
+    return out.tobytes(), offsets
 
-    def grid(a: np.ndarray) -> np.ndarray:
-        g = np.zeros((grid_slots, *a.shape[1:]), dtype=np.int64)
-        g[sl] = a
-        return g.reshape(ncyc, SLOTS_PER_CYCLE, *a.shape[1:])
 
-    g_rate, g_acc, g_s1, g_s2 = grid(rc), grid(ac), grid(s1), grid(s2)
-    g_dth = np.zeros((grid_slots, 3), dtype=np.int64)
-    g_dv = np.zeros((grid_slots, 3), dtype=np.int64)
-    g_dth[sl][mask] = dth
-    g_dv[sl][mask] = dvc
-    g_dth = g_dth.reshape(ncyc, SLOTS_PER_CYCLE, 3)[:, -1]
-    g_dv = g_dv.reshape(ncyc, SLOTS_PER_CYCLE, 3)[:, -1]
+@numba.njit(cache=True)
+def _put16(out, p, w):  # pragma: no cover - compiled
+    out[p] = w & 0xFF
+    out[p + 1] = (w >> 8) & 0xFF
+    return w
 
-    words = np.zeros((ncyc, CYCLE_LEN // 2), dtype=np.uint16)
-    ctrl = words[:, : 5 * 10].reshape(ncyc, 5, 10)
-    iner = words[:, 5 * 10 :]
-    u16 = np.uint16
-    ctrl[:, :, 0] = ADDRESS | (MSG_CONTROL << 8)
-    ctrl[:, :, 1:4] = (g_rate[:, :5] & 0xFFFF).astype(u16)
-    ctrl[:, :, 4:7] = (g_acc[:, :5] & 0xFFFF).astype(u16)
-    ctrl[:, :, 7] = g_s1[:, :5].astype(u16)
-    ctrl[:, :, 8] = g_s2[:, :5].astype(u16)
-    ctrl[:, :, 9] = (ctrl[:, :, :9].sum(axis=-1, dtype=np.uint32) & 0xFFFF).astype(u16)
-    iner[:, 0] = ADDRESS | (MSG_INERTIAL << 8)
-    iner[:, 1:4] = (g_rate[:, 5] & 0xFFFF).astype(u16)
-    iner[:, 4:7] = (g_acc[:, 5] & 0xFFFF).astype(u16)
-    iner[:, 7] = g_s1[:, 5].astype(u16)
-    iner[:, 8] = g_s2[:, 5].astype(u16)
-    d = np.concatenate([g_dth, g_dv], axis=1) & 0xFFFFFFFF  # (ncyc, 6) as u32
-    iner[:, 9:21:2] = (d & 0xFFFF).astype(u16)
-    iner[:, 10:21:2] = (d >> 16).astype(u16)
-    iner[:, 21] = (iner[:, :21].sum(axis=-1, dtype=np.uint32) & 0xFFFF).astype(u16)
 
-    slot_len = np.where(inertial_mask(c0 * SLOTS_PER_CYCLE, grid_slots), INERTIAL_LEN, CONTROL_LEN)
-    slot_off = np.concatenate([[0], np.cumsum(slot_len)[:-1]]).astype(np.int64)
-    b0 = int(slot_off[s0])
-    b1 = int(slot_off[s0 + n - 1] + slot_len[s0 + n - 1])
-    raw = words.astype("<u2", copy=False).view(np.uint8).reshape(-1)[b0:b1]
-    return raw.tobytes(), slot_off[sl] - b0
+@numba.njit(cache=True)
+def _pack(rc, ac, dth, dvc, s1, s2, first_slot, out, offs):  # pragma: no cover - compiled
+    """One pass over the slots writing each message and its 16-bit word-sum checksum."""
+    pos = 0
+    j = 0
+    for i in range(rc.shape[0]):
+        offs[i] = pos
+        iner = (first_slot + i) % 6 == 5
+        w0 = ADDRESS | ((MSG_INERTIAL if iner else MSG_CONTROL) << 8)
+        csum = _put16(out, pos, w0)
+        p = pos + 2
+        for a in range(3):
+            csum += _put16(out, p, rc[i, a] & 0xFFFF)
+            p += 2
+        for a in range(3):
+            csum += _put16(out, p, ac[i, a] & 0xFFFF)
+            p += 2
+        csum += _put16(out, p, s1[i] & 0xFFFF)
+        csum += _put16(out, p + 2, s2[i] & 0xFFFF)
+        p += 4
+        if iner:
+            for a in range(6):
+                v = (dth[j, a] if a < 3 else dvc[j, a - 3]) & 0xFFFFFFFF
+                csum += _put16(out, p, v & 0xFFFF)
+                csum += _put16(out, p + 2, v >> 16)
+                p += 4
+            j += 1
+        _put16(out, p, csum & 0xFFFF)
+        pos = p + 2
 
 
 def _round_counts(x: np.ndarray, lsb: float, name: str) -> np.ndarray:
@@ -241,7 +255,7 @@ class Hg1700Encoder:
         assert isinstance(p, ImuProfile)
         rate = np.asarray(rate_rps, dtype=np.float64)
         n = len(rate)
-        m = int(inertial_mask(self.next_slot, n).sum())
+        m = n_inertial(self.next_slot, n)
         for nm, a, rows in (
             ("rate_rps", rate, n),
             ("accel_mps2", accel_mps2, n),
@@ -270,7 +284,7 @@ class Hg1700Encoder:
 
     def powerup(self, n: int) -> tuple[bytes, np.ndarray]:
         """The next n slots as the power-up pattern (0x5555 / 0x55555555, BIT mode 0, start-data bit)."""
-        m = int(inertial_mask(self.next_slot, n).sum())
+        m = n_inertial(self.next_slot, n)
         s1, s2 = self._status(n, int(self.status1) & ~0x000C, None, None, startup=True)
         w = np.full((n, 3), POWERUP_WORD, dtype=np.int64)
         big = np.full((m, 3), 0x55555555, dtype=np.int64)
