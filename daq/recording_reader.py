@@ -9,6 +9,8 @@ one-line message (for unfinished files: run ``hilnav log recover``).
 from __future__ import annotations
 
 import contextlib
+import heapq
+import itertools
 import json
 import os
 from collections.abc import Iterable, Iterator
@@ -320,12 +322,26 @@ class RecordingReader:
         first = None if start_ns is None else int(start_ns) - max(self.block_max_span_ns, 0)
         if start_ns is not None and self.block_max_span_ns <= 0:
             first = None
+        # blocks that began before start_ns are trimmed, so their first time moves later:
+        # hold them in a heap and merge, keeping the yielded blocks ordered by first time
+        held: list[tuple[int, int, Block]] = []
+        tie = itertools.count()
         for topic, t, d in self.iter_messages(topics, first, end_ns):
+            while held and held[0][0] <= t:
+                yield heapq.heappop(held)[2]
             blk = _trim(
                 decode_block(d, f"{self.path} {topic} block at t={t} ns"), kinds[topic], start_ns, end_ns
             )
-            if blk is not None:
-                yield Block(topics[topic], kinds[topic], blk)
+            if blk is None:
+                continue
+            b = Block(topics[topic], kinds[topic], blk)
+            t0 = int(blk["t_ns"][0])
+            if t0 != t:
+                heapq.heappush(held, (t0, next(tie), b))
+            else:
+                yield b
+        while held:
+            yield heapq.heappop(held)[2]
 
     def events(self) -> list[Event]:
         """Recording events in time order."""

@@ -67,6 +67,10 @@ _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
 _EVENT_LEVELS = {"disk-full": 4, "source-lost": 3, "checksum-error-burst": 3}
 
 
+#: the one call that writes the file (a module attribute so a test can stand in a failing disk)
+_os_write = os.write
+
+
 class _Sink:
     """File-like target of the MCAP writer: keeps whole records in memory until drained."""
 
@@ -669,7 +673,7 @@ class RecordingWriter:
         try:
             done = 0
             while done < len(view):
-                done += os.write(self._fd, view[done:])
+                done += _os_write(self._fd, view[done:])
         except OSError as exc:
             view.release()
             self._fail(exc)

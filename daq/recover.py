@@ -13,7 +13,6 @@ log-time order), metadata and attachments are written into a new, finished MCAP 
 from __future__ import annotations
 
 import datetime as _dt
-import mmap
 import os
 import struct
 import zlib
@@ -203,14 +202,16 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike) -> RecoveryReport:
     if dst.exists() and src.resolve() == dst.resolve():
         raise HilnavError(f"{dst}: output must differ from the input")
     rep = RecoveryReport(input_bytes=src.stat().st_size)
-    with open(src, "rb") as f:
-        if rep.input_bytes == 0:
-            raise HilnavError(f"{src}: empty file, nothing to recover")
-        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            try:
-                rec = _lex(memoryview(mm), rep)
-            except HilnavError as exc:
-                raise HilnavError(f"{src}: {exc}") from None
+    if rep.input_bytes == 0:
+        raise HilnavError(f"{src}: empty file, nothing to recover")
+    try:
+        raw = src.read_bytes()
+    except OSError as exc:
+        raise HilnavError(f"{src}: cannot read ({exc.strerror})") from None
+    try:
+        rec = _lex(memoryview(raw), rep)
+    except HilnavError as exc:
+        raise HilnavError(f"{src}: {exc}") from None
     msgs = [m for m in rec.messages if m.channel_id in rec.channels]
     rep.orphan_messages = len(rec.messages) - len(msgs)
     msgs.sort(key=lambda m: m.log_time)  # stable: per-channel file order kept for equal times
