@@ -1,0 +1,117 @@
+"""Codec throughput: HG1700-style serial encode/decode, CAN profile encode/decode, NMEA/UBX generation.
+
+    python -m bench.daq [--quick] [--json] [--runs N]
+
+Data: one hour of 600 Hz slots (2.16 M serial messages: 1.8 M control + 0.36 M inertial;
+1.44 M CAN inertial frames; 36 000 GNSS epochs at 10 Hz); ``--quick``: six minutes.
+Each figure is the median of ``--runs`` runs (default 5, quick 3) after one warm-up run
+(numba compilation is cached on disk and excluded). Streaming decode feeds 4 KiB chunks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from daq.can_profile import CanProfile
+from daq.gps_time import gps_from_datetime
+from daq.hg1700 import Hg1700Decoder, decode_buffer, encode_frames, n_inertial
+from daq.nmea import SENTENCES, nmea_sentences
+from daq.ubx import ubx_nav_pvt
+
+
+def _median_s(fn: Callable[[], object], runs: int) -> float:
+    fn()
+    ts = []
+    for _ in range(runs):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def run(quick: bool = False, runs: int | None = None) -> dict[str, float | int | str]:
+    runs = runs or (3 if quick else 5)
+    seconds = 360 if quick else 3600
+    n = 600 * seconds
+    m = n_inertial(0, n)
+    rng = np.random.default_rng(2026)
+    rate = rng.normal(0, 0.5, (n, 3))
+    acc = rng.normal(0, 5, (n, 3)) + np.array([0, 0, 9.81])
+    dth = rng.normal(0, 5e-3, (m, 3))
+    dv = rng.normal(0, 5e-2, (m, 3)) + np.array([0, 0, 0.0981])
+
+    t_enc = _median_s(lambda: encode_frames(rate, acc, dth, dv), runs)
+    buf, _ = encode_frames(rate, acc, dth, dv)
+    t_dec = _median_s(lambda: decode_buffer(buf), runs)
+    _, stats = decode_buffer(buf)
+    assert stats.frames == n and stats.checksum_errors == 0
+
+    chunk = 4096
+
+    def stream() -> int:
+        d = Hg1700Decoder()
+        k = 0
+        for i in range(0, len(buf), chunk):
+            k += len(d.feed(buf[i : i + chunk]))
+        return k + len(d.finish())
+
+    t_stream = _median_s(stream, max(1, runs // 2) if not quick else runs)
+
+    prof = CanProfile()
+    t_can_enc = _median_s(lambda: prof.encode_inertial(dth, dv), runs)
+    cf = prof.encode_inertial(dth, dv)
+    t_can_dec = _median_s(lambda: prof.decode_inertial(cf), runs)
+
+    e = 10 * seconds
+    t0 = gps_from_datetime(dt.datetime(2026, 6, 1, 12))
+    tg = t0 + np.arange(e, dtype=np.int64) * 100_000_000
+    lat = np.radians(48.1 + rng.normal(0, 1e-3, e))
+    lon = np.radians(11.5 + rng.normal(0, 1e-3, e))
+    h = 500 + rng.normal(0, 1, e)
+    v = rng.normal(0, 30, (e, 3))
+    t_nmea = _median_s(lambda: nmea_sentences(tg, lat, lon, h, v, which=SENTENCES), runs)
+    t_ubx = _median_s(lambda: ubx_nav_pvt(tg, lat, lon, h, v), runs)
+
+    return {
+        "data_duration_s": seconds,
+        "runs": runs,
+        "serial_frames": n,
+        "serial_bytes": len(buf),
+        "serial_encode_s": round(t_enc, 4),
+        "serial_encode_frames_per_s": round(n / t_enc),
+        "serial_encode_x_realtime": round(seconds / t_enc, 1),
+        "serial_decode_s": round(t_dec, 4),
+        "serial_decode_frames_per_s": round(n / t_dec),
+        "serial_stream_decode_4k_frames_per_s": round(n / t_stream),
+        "serial_stream_decode_4k_MB_per_s": round(len(buf) / t_stream / 1e6, 2),
+        "can_frames": len(cf),
+        "can_encode_frames_per_s": round(len(cf) / t_can_enc),
+        "can_decode_frames_per_s": round(len(cf) / t_can_dec),
+        "nmea_us_per_sentence": round(t_nmea / (5 * e) * 1e6, 2),
+        "ubx_nav_pvt_us_per_frame": round(t_ubx / e * 1e6, 2),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(prog="python -m bench.daq", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="six minutes of data instead of one hour")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--runs", type=int, default=None, help="timed runs per figure (median)")
+    a = ap.parse_args()
+    res = run(a.quick, a.runs)
+    if a.json:
+        print(json.dumps(res))
+    else:
+        for k, val in res.items():
+            print(f"{k:40s} {val}")
+
+
+if __name__ == "__main__":
+    main()
