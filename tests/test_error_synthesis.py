@@ -148,6 +148,17 @@ def test_toggling_one_term_leaves_the_others_unchanged() -> None:
     assert np.allclose(w_c[:, 1], 2 * w_a[:, 1], rtol=1e-15, atol=0)
 
 
+def test_longer_record_extends_the_same_realisation() -> None:
+    d_short, d_long = _ideal(400), _ideal(700)
+    m = _model(ALL_GYRO, ALL_ACCEL)
+    a = synthesize_imu(m, *d_short, seed=21)
+    b = synthesize_imu(m, *d_long, seed=21)
+    for k, v in a.truth.items():
+        w = b.truth[k]
+        assert np.array_equal(v, w[: len(v)] if v.shape[0] == 400 else w), k
+    assert np.array_equal(a.rate, b.rate[: len(a.rate)])
+
+
 def test_stream_keys_are_stable() -> None:
     # documented in docs/error-model.md: SHA-256 of the name, 4 little-endian uint32 words
     assert stream_key("gyro/x/white") == stream_key("gyro/x/white")
