@@ -82,26 +82,27 @@ def _geodetic_kernel(
     code: int, r: float, lat0: float, lon0: float, dt: float, h: np.ndarray, v: np.ndarray, a: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n = h.shape[0]
-    lat = np.empty(n)
-    lon = np.empty(n)
+    dlat = np.empty(n)  # offsets from the origin: accumulated with full relative precision
+    dlon = np.empty(n)
     rates = np.empty((n, 2))
-    lat[0], lon[0] = lat0, lon0
+    dlat[0], dlon[0] = 0.0, 0.0
     p0, l0, pp0, ll0 = _rates(code, r, lat0, h[0], v[0, 0], v[0, 1], v[0, 2], a[0, 0], a[0, 1])
     rates[0, 0], rates[0, 1] = p0, l0
     c = dt * dt / 12.0
     iters = 1 if code == 0 else 3  # φ enters φ̇ only through R_M (WGS-84): fixed point
     for k in range(n - 1):
         k1 = k + 1
-        phi = lat[k] + dt * p0 + 0.5 * dt * dt * pp0  # predictor
+        d = dlat[k] + dt * p0 + 0.5 * dt * dt * pp0  # predictor
+        ve, vn, vu, ae, an = v[k1, 0], v[k1, 1], v[k1, 2], a[k1, 0], a[k1, 1]
         for _ in range(iters):  # Hermite corrector
-            p1, l1, pp1, ll1 = _rates(code, r, phi, h[k1], v[k1, 0], v[k1, 1], v[k1, 2], a[k1, 0], a[k1, 1])
-            phi = lat[k] + 0.5 * dt * (p0 + p1) + c * (pp0 - pp1)
-        p1, l1, pp1, ll1 = _rates(code, r, phi, h[k1], v[k1, 0], v[k1, 1], v[k1, 2], a[k1, 0], a[k1, 1])
-        lat[k1] = phi
-        lon[k1] = lon[k] + 0.5 * dt * (l0 + l1) + c * (ll0 - ll1)
+            p1, l1, pp1, ll1 = _rates(code, r, lat0 + d, h[k1], ve, vn, vu, ae, an)
+            d = dlat[k] + 0.5 * dt * (p0 + p1) + c * (pp0 - pp1)
+        p1, l1, pp1, ll1 = _rates(code, r, lat0 + d, h[k1], ve, vn, vu, ae, an)
+        dlat[k1] = d
+        dlon[k1] = dlon[k] + 0.5 * dt * (l0 + l1) + c * (ll0 - ll1)
         rates[k1, 0], rates[k1, 1] = p1, l1
         p0, l0, pp0, ll0 = p1, l1, pp1, ll1
-    return lat, lon, rates
+    return lat0 + dlat, lon0 + dlon, rates
 
 
 @njit(cache=True)
@@ -267,6 +268,15 @@ def _sample(f: np.ndarray, dt_ns: int, t_ns: np.ndarray) -> np.ndarray:
     return out
 
 
+@njit(cache=True)
+def _from_node(f: np.ndarray, k: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """∫ of the piecewise cubic from sample k[q] to k[q] + s[q] steps (in steps; × dt outside)."""
+    out = np.zeros((k.shape[0], f.shape[1]))
+    for q in range(k.shape[0]):
+        _partial(f, k[q], 0.0, s[q], out[q])
+    return out
+
+
 def integrate_windows(f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray) -> np.ndarray:
     """∫ f dt over consecutive windows [bounds[j], bounds[j+1]] of a signal sampled every dt_ns.
 
@@ -324,7 +334,8 @@ def truth_at(traj: Trajectory, geo: Geodetic, t_ns: np.ndarray) -> TruthAt:
     """Position, velocity, attitude at arbitrary times inside the trajectory (exact at samples).
 
     Between samples: cubic Hermite for position (with V), velocity (with dV/dt), lat/lon (with
-    their rates); C_B^L = C_k exp([θ×]) with θ the integral of the linearly interpolated ω_{B−L}.
+    their rates); C_B^L = C_k exp([θ×]), θ the rotation vector of the partial step: the integral of
+    the piecewise-cubic ω_{B−L} plus the coning term τ³/12 · ω_k × ω̇.
     """
     t = np.asarray(t_ns, dtype=np.int64)
     n, dtn = len(traj), traj.dt_ns
@@ -341,9 +352,11 @@ def truth_at(traj: Trajectory, geo: Geodetic, t_ns: np.ndarray) -> TruthAt:
     s = (off - k * dtn) / dtn
     dt = dtn * 1e-9
     pos = _hermite(traj.pos_enu_m, traj.vel_enu_mps, k, s, dt)
-    w0, w1 = traj.omega_bl_b[k], traj.omega_bl_b[k + 1]
+    w = np.ascontiguousarray(traj.omega_bl_b)
+    w0, w1 = w[k], w[k + 1]
     ss = s[:, None]
-    theta = dt * (ss * w0 + 0.5 * ss * ss * (w1 - w0))
+    theta = dt * _from_node(w, k, s)  # ∫ω_{B−L} over the partial step, same cubic as the sensors
+    theta += dt * dt * ss**3 / 12.0 * np.cross(w0, w1 - w0)  # coning term τ³/12 ω_k × ω̇
     return TruthAt(
         t_ns=t,
         lat=_hermite(geo.lat, geo.lat_rate, k, s, dt),
@@ -352,7 +365,7 @@ def truth_at(traj: Trajectory, geo: Geodetic, t_ns: np.ndarray) -> TruthAt:
         pos_enu_m=pos,
         vel_enu=_hermite(traj.vel_enu_mps, traj.acc_enu_mps2, k, s, dt),
         c_bl=traj.c_bl[k] @ rotvec_to_dcm(theta),
-        omega_bl_b=w0 + ss * (w1 - w0),
+        omega_bl_b=_sample(w, dtn, off),
     )
 
 
