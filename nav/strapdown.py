@@ -7,16 +7,19 @@ Algorithms (``algorithm=``):
 
 - ``"first-order"``: φ = Δθ; Δv rotated with the attitude at the start of the interval, no
   rotation or sculling compensation; frame rate ω_L, gravity and Coriolis at the start of the
-  interval; Euler position update. Velocity error grows ∝ dt under rotation, coning drift ∝ dt².
+  interval; Euler position update. The missing rotation compensation ½Δθ×Δv costs O(dt²) per
+  step; coning drift ∝ dt².
 - ``"two-sample"`` (Savage 1998, Parts 1–2, with the previous interval as the second sample,
   so the update runs at the IMU rate): coning φ = Δθ + (1/12) Δθ_{k−1}×Δθ_k; rotation + sculling
   Δv' = Δv + Δv_rot + (1/12)(Δθ_{k−1}×Δv_k + Δv_{k−1}×Δθ_k), Δv_rot = ½φ×Δv + (1/6)φ×(φ×Δv)
   (Savage's closed form (1−cos φ)/φ², (1 − sin φ/φ)/φ² for the two coefficients); the
-  specific-force increment is
-  taken into L through C_B^L(t_{k−1}) and the half navigation-frame rotation (I − ½[ζ×]),
+  specific-force increment is taken into L through C_B^L(t_{k−1}) and the half
+  navigation-frame rotation (I − ½[ζ×]),
   ζ = ω_L·dt; ω_L, gravity and Coriolis at the interval mid-point, extrapolated from the previous
   step's change; trapezoidal position update at the mid-point latitude/height.
-  Coning drift ∝ dt⁴ (classical coning).
+  Coning drift ∝ dt⁴ (classical coning), sculling rectification error ∝ dt⁴. The first
+  interval of a run has no predecessor and runs without the coning/sculling cross terms
+  (unless ``InsState.memory`` from a previous run is given).
 
 Attitude is propagated as the quaternion q_B^L (normalised each step) or as C_B^L
 (``attitude="dcm"``, re-orthonormalised each step):
