@@ -31,6 +31,10 @@ from nav.exceptions import HilnavError
 
 FORMATS = ("npz", "csv", "blf", "asc")
 _AXES = {"enu": "enu", "ned": "ned", "xyz": "xyz"}
+#: trailing name tokens read as units: vector/matrix indices go before them
+UNIT_TOKENS = frozenset(
+    "m mps mps2 m2 rad rps radps rad2 deg degps s ns us ms hz counts lsb pa k degc g ftps mg dph".split()
+)
 
 
 def column_names(name: str, trailing: tuple[int, ...]) -> list[str]:
@@ -48,7 +52,7 @@ def column_names(name: str, trailing: tuple[int, ...]) -> list[str]:
         labels = list("xyz")
     else:
         labels = [str(j) for j in range(k)]
-    if len(tok) > 1 and not name.startswith("q"):
+    if len(tok) > 1 and tok[-1] in UNIT_TOKENS:
         return ["_".join([*tok[:-1], lab, tok[-1]]) for lab in labels]
     return [f"{name}_{lab}" for lab in labels]
 
