@@ -12,6 +12,7 @@ import pytest
 from scipy.optimize import curve_fit
 
 from nav.constants import DEG, DEG_PER_H, NS_PER_S
+from nav.constants import WGS84_A as WGS84_A_M
 from nav.earth import SPHERE, WGS84, Earth
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error, euler_to_dcm, orthogonality_error
@@ -350,3 +351,60 @@ def test_initial_attitude_conventions_reach_the_solution():
     sol = run_free_ins(ref.dtheta, ref.dv, ref.init, dt_ns=MS_100HZ)
     np.testing.assert_allclose(sol.c_bl[-1] @ [0, 1, 0], [1, 0, 0], atol=1e-12)
     np.testing.assert_allclose(sol.c_bl[0], c, atol=1e-15)
+
+
+# ---- nav.motion: the reference itself is exact --------------------------------------------------
+
+MOTIONS = {
+    "turn": ClimbingTurn(),
+    "cone": coning(3.0 * DEG, 2.0, heading=0.3, pitch=0.1, roll=-0.2),
+    "scull": sculling(accel_dir=(0.6, 0.0, 0.8)),
+    "cone+scull+roll": coning_sculling(roll_rate=2.0),
+}
+
+
+@pytest.mark.parametrize("name", list(MOTIONS))
+def test_motion_rates_are_derivatives(name):
+    """ω_{B−L} is the body rate of C_B^L (Cᵀ dC/dt = [ω×]), dV/dt and dh/dt those of v and h."""
+    m = MOTIONS[name]
+    t = np.linspace(0.1, 7.3, 25)
+    eps = 1e-5
+    (cp, _), (cm, _), (c, w) = m.attitude(t + eps), m.attitude(t - eps), m.attitude(t)
+    wx = np.swapaxes(c, -1, -2) @ ((cp - cm) / (2 * eps))
+    w_fd = np.stack([wx[:, 2, 1], wx[:, 0, 2], wx[:, 1, 0]], -1)
+    np.testing.assert_allclose(w_fd, w, atol=1e-8 * max(1.0, np.abs(w).max()))
+    (vp, _, hp), (vm, _, hm), (v, a, _) = m.kinematics(t + eps), m.kinematics(t - eps), m.kinematics(t)
+    np.testing.assert_allclose((vp - vm) / (2 * eps), a, atol=1e-7)
+    np.testing.assert_allclose((hp - hm) / (2 * eps), v[:, 2], atol=1e-7)
+    assert orthogonality_error(c).max() < 1e-14
+
+
+def test_motion_position_matches_an_ode_solver():
+    """Truth lat/lon by quadrature against scipy's DOP853 (rtol 1e-12) on WGS-84, 10 min turn."""
+    from scipy.integrate import solve_ivp
+
+    m = ClimbingTurn(lat0=50.0 * DEG, lon0=-179.9 * DEG, speed=80.0)
+    ref = reference(m, 60_000, MS_100HZ, earth=WGS84, order=4, truth_every=6000)
+
+    def rhs(t, y):
+        v, _, h = m.kinematics(np.array([t]))
+        return WGS84.position_rates(v[0], y[0], h[0])[:2]
+
+    sol = solve_ivp(rhs, (0.0, 600.0), [m.lat0, m.lon0], method="DOP853", rtol=1e-12, atol=1e-14,
+                    t_eval=ref.t_ns / NS_PER_S)
+    assert np.abs(sol.y[0] - ref.lat).max() * WGS84_A_M < 1e-4
+    dlon = np.angle(np.exp(1j * (sol.y[1] - ref.lon)))
+    assert np.abs(dlon).max() * WGS84_A_M < 1e-4
+
+
+def test_increments_converge_with_quadrature_order():
+    m = MOTIONS["cone+scull+roll"]
+    lo = reference(m, 200, MS_100HZ, order=6)
+    hi = reference(m, 200, MS_100HZ, order=12)
+    np.testing.assert_allclose(lo.dtheta, hi.dtheta, atol=1e-15, rtol=0)
+    np.testing.assert_allclose(lo.dv, hi.dv, atol=1e-14, rtol=0)
+    # and they are the integrals: a stationary level IMU reads Earth rate and gravity exactly
+    st = reference(Stationary(lat0=30 * DEG), 3, MS_100HZ)
+    np.testing.assert_allclose(st.dtheta[0] / 0.01, [0.0, SPHERE.rate_radps * math.cos(30 * DEG),
+                                                     SPHERE.rate_radps * math.sin(30 * DEG)], atol=1e-20)
+    np.testing.assert_allclose(st.dv[0] / 0.01, [0.0, 0.0, SPHERE.g_mps2], atol=1e-14)
