@@ -1,0 +1,237 @@
+"""Rendering scenes into recordings: ideal closure through the free INS, determinism, chunking,
+named-stream independence, what a recording holds, and bad input through the CLI."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from daq.hg1700 import decode_buffer
+from daq.recording import RecordingReader
+from hilnav.cli import main
+from nav.frames import attitude_error, quat_to_dcm
+from nav.strapdown import InsState, run_free_ins
+from sim.render import render_scene
+from sim.scene import Scene, load_scene
+
+
+def variant(name: str, edit: dict[str, Any] | None = None, **scene: Any) -> Scene:
+    """A built-in scene with nested keys replaced (``None`` removes a section)."""
+    data = copy.deepcopy(load_scene(name).scene.model_dump(exclude_none=True))
+
+    def merge(d: dict[str, Any], e: dict[str, Any]) -> None:
+        for k, v in e.items():
+            if v is None:
+                d.pop(k, None)
+            elif isinstance(v, dict) and isinstance(d.get(k), dict):
+                merge(d[k], v)
+            else:
+                d[k] = v
+
+    merge(data, {**(edit or {}), "scene": {**data["scene"], **scene}})
+    return Scene.model_validate(data)
+
+
+def wire(path: Path) -> dict[str, tuple[bytes, np.ndarray]]:
+    """Every wire source's bytes and per-frame times (CAN: the packed frame arrays)."""
+    r = RecordingReader(path)
+    out: dict[str, tuple[bytes, np.ndarray]] = {}
+    for name, info in r.sources.items():
+        if info.kind == "can":
+            c = r.read_can(name)
+            out[name] = (c["data"].tobytes() + c["arb_id"].tobytes(), c["t_ns"])
+        else:
+            data, _, t = r.read_bytes(name)
+            out[name] = (data, t)
+    return out
+
+
+# ------------------------------------------------------------------ ideal closure (method S1)
+@pytest.fixture(scope="module")
+def ideal_pattern(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The full built-in Cessna pattern with ideal sensors (no error model), IMU serial only."""
+    sc = variant(
+        "cessna-pattern",
+        {
+            "sensors": {"imu": {"error_model": None}, "gnss": None},
+            "outputs": {"nmea": None, "ubx": None},
+        },
+    )
+    out = tmp_path_factory.mktemp("closure") / "pattern.mcap"
+    render_scene(sc, out)
+    return out
+
+
+def _closure(rec: RecordingReader, dtheta: np.ndarray, dv: np.ndarray) -> tuple[float, float]:
+    tr = rec.read_truth("trajectory")  # 100 Hz = the IMU frame boundaries
+    c_true = quat_to_dcm(tr["q_bl"])
+    init = InsState(tr["lat_rad"][0], tr["lon_rad"][0], tr["h_m"][0], tr["vel_enu_mps"][0], c_true[0])
+    sol = run_free_ins(dtheta, dv, init, dt_ns=10_000_000)
+    assert len(sol.lat) == len(tr["t_ns"])
+    dvel = np.abs(sol.v_enu - tr["vel_enu_mps"]).max()
+    datt = np.linalg.norm(attitude_error(sol.c_bl, c_true), axis=-1).max()
+    return float(dvel), float(datt)
+
+
+def test_ideal_closure_of_the_cessna_pattern_from_the_decoded_wire_bytes(ideal_pattern: Path) -> None:
+    rec = RecordingReader(ideal_pattern)
+    tr = rec.read_truth("trajectory")
+    assert tr["h_m"].max() - tr["h_m"][0] > 250  # it really flew the pattern …
+    assert np.linalg.norm(tr["vel_enu_mps"][-1]) < 0.05  # … and landed and stopped
+    data, _, t = rec.read_bytes("imu")
+    frames, stats = decode_buffer(data, "hg1700-ag58")
+    assert stats.checksum_errors == 0 and stats.resyncs == 0 and stats.counter_gaps == 0
+    assert len(frames) == len(t) == 600 * 1200
+    ine = frames.is_inertial
+    dvel, datt = _closure(rec, frames.dtheta_rad[ine], frames.dv_mps[ine])
+    assert dvel < 0.01, dvel
+    assert datt < 1e-5, datt
+
+
+def test_ideal_closure_of_the_cessna_pattern_on_unquantised_increments(ideal_pattern: Path) -> None:
+    rec = RecordingReader(ideal_pattern)
+    ideal = rec.read_truth("ideal_imu")
+    dvel, datt = _closure(rec, ideal["dtheta_rad"], ideal["dv_mps"])
+    assert dvel < 0.01, dvel
+    assert datt < 1e-5, datt
+    # the wire's quantised increments (with carry) sum to the ideal ones within one LSB
+    data, _, _ = rec.read_bytes("imu")
+    frames, _ = decode_buffer(data)
+    q = frames.dtheta_rad[frames.is_inertial]
+    assert np.abs(np.cumsum(q - ideal["dtheta_rad"], axis=0)).max() <= 2.0**-33
+
+
+# ------------------------------------------------------------------ determinism and chunking
+SHORT = {"outputs": {"imu_can": {"dbc": "hg1700", "control": True}}}
+
+
+def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path: Path) -> None:
+    sc = variant("cessna-pattern", SHORT, duration_s=30.0)
+    render_scene(sc, tmp_path / "a.mcap")
+    render_scene(sc, tmp_path / "b.mcap")
+    render_scene(sc, tmp_path / "c.mcap", seed=sc.scene.seed + 1)
+    a, b, c = wire(tmp_path / "a.mcap"), wire(tmp_path / "b.mcap"), wire(tmp_path / "c.mcap")
+    assert set(a) == {"imu", "imu_can", "gnss", "gnss_ubx"}
+    for src in a:
+        assert a[src][0] == b[src][0] and np.array_equal(a[src][1], b[src][1]), src
+        assert a[src][0] != c[src][0], src  # IMU noise, GNSS noise and the wind all change
+
+
+def test_bytes_do_not_depend_on_the_chunk_length(tmp_path: Path) -> None:
+    sc = variant("cessna-pattern", SHORT, duration_s=21.0)
+    render_scene(sc, tmp_path / "big.mcap", chunk_s=60.0)
+    render_scene(sc, tmp_path / "small.mcap", chunk_s=1.7)  # → 1.7 s chunks, 13 of them
+    big, small = wire(tmp_path / "big.mcap"), wire(tmp_path / "small.mcap")
+    for src in big:
+        assert big[src][0] == small[src][0] and np.array_equal(big[src][1], small[src][1]), src
+    rb, rs = RecordingReader(tmp_path / "big.mcap"), RecordingReader(tmp_path / "small.mcap")
+    for ch in ("trajectory", "ideal_imu", "imu_errors", "gnss"):
+        tb, ts = rb.read_truth(ch), rs.read_truth(ch)
+        for k in tb:
+            assert np.array_equal(tb[k], ts[k]), (ch, k)
+
+
+def test_toggling_wind_leaves_the_gnss_and_imu_noise_realisations_unchanged(tmp_path: Path) -> None:
+    with_wind = variant("cessna-pattern", duration_s=40.0)
+    calm = variant("cessna-pattern", {"environment": {"wind": None}}, duration_s=40.0)
+    render_scene(with_wind, tmp_path / "wind.mcap")
+    render_scene(calm, tmp_path / "calm.mcap")
+    rw, rc = RecordingReader(tmp_path / "wind.mcap"), RecordingReader(tmp_path / "calm.mcap")
+    gw, gc = rw.read_truth("gnss"), rc.read_truth("gnss")
+    assert not np.array_equal(gw["vel_enu_mps"], gc["vel_enu_mps"])  # the wind did move the aircraft
+    assert np.array_equal(gw["vel_noise_enu_mps"], gc["vel_noise_enu_mps"])
+    assert np.array_equal(gw["pos_noise_enu_m"], gc["pos_noise_enu_m"])
+    ew, ec = rw.read_truth("imu_errors"), rc.read_truth("imu_errors")
+    assert np.array_equal(ew["gyro_bias_radps"], ec["gyro_bias_radps"])
+    assert np.array_equal(ew["accel_bias_mps2"], ec["accel_bias_mps2"])
+
+
+# ------------------------------------------------------------------ what a recording holds
+def test_recording_contents_static_scene(tmp_path: Path) -> None:
+    out = tmp_path / "static.mcap"
+    summary = render_scene("static", out, duration_s=12.0, seed=9)
+    assert summary.frames == {"imu": 600 * 12, "gnss": 2 * 12}  # GGA + RMC at 1 Hz, after the 0.1 s delay
+    rec = RecordingReader(out)
+    meta = rec.metadata["recording"]
+    assert meta["seed"] == "9" and meta["scene"] == "static" and meta["software_version"]
+    assert rec.sources["imu"].kind == "imu-serial" and rec.sources["imu"].settings["profile"] == "hg1700-ag58"
+    assert rec.sources["gnss"].kind == "gnss-nmea"
+    att = rec.attachments()
+    assert att["scene/static.toml"] == load_scene("static").text.encode()
+    assert b'name = "hg1700-ag58"' in att["error-model/hg1700-ag58.toml"]
+    data, _, t = rec.read_bytes("imu")
+    assert np.all(np.diff(t) > 0) and t.dtype == np.int64
+    assert t[5] == 10_000_000 and t[-1] == 12 * 10**9  # inertial message at each frame end
+    # a static IMU: the ideal gyros read exactly Earth rate, the accelerometers g; the wire
+    # carries ideal + the realised errors (quantised with carry: within one LSB of the sums)
+    ideal, err = rec.read_truth("ideal_imu"), rec.read_truth("imu_errors")
+    w = ideal["dtheta_rad"] / 0.01
+    u = 7.292115e-5
+    assert np.allclose(np.hypot(w[:, 0], w[:, 1]), u * np.cos(np.radians(55.0)), rtol=0, atol=1e-12)
+    assert np.allclose(w[:, 2], u * np.sin(np.radians(55.0)), rtol=0, atol=1e-12)
+    assert np.allclose(ideal["dv_mps"] / 0.01, [0.0, 0.0, 9.81], rtol=0, atol=1e-9)
+    frames, _ = decode_buffer(data)
+    ine = frames.is_inertial
+    d_err = np.cumsum(frames.dtheta_rad[ine] - ideal["dtheta_rad"] - err["gyro_dtheta_error_rad"], axis=0)
+    v_err = np.cumsum(frames.dv_mps[ine] - ideal["dv_mps"] - err["accel_dv_error_mps"], axis=0)
+    assert np.abs(d_err).max() <= 0.5 * 2.0**-33 * 1.001
+    assert np.abs(v_err).max() <= 0.5 * 2.0**-27 * 0.3048 * 1.001
+    assert np.abs(err["gyro_bias_radps"]).max() > 0  # the error model was applied
+    # NMEA parses back to the truth position within the noise
+    gn = rec.read_truth("gnss")
+    gdata, goff, gt = rec.read_bytes("gnss")
+    from pynmeagps import NMEAReader
+
+    first = NMEAReader.parse(gdata[goff[0] : goff[1]])
+    assert first.msgID == "GGA"
+    assert abs(first.lat - np.degrees(gn["lat_rad"][0])) < 1e-4  # ≈ 11 m, σ 1.5 m
+    assert gt[0] >= 100_000_000  # not before the 0.1 s receiver delay
+
+
+def test_only_what_the_scene_names_is_computed(tmp_path: Path) -> None:
+    sc = variant("static", {"sensors": {"gnss": None}, "outputs": {"nmea": None, "truth": {"errors": False}}})
+    summary = render_scene(sc, tmp_path / "imu_only.mcap", duration_s=5.0)
+    assert "ideal_gnss" not in summary.stage_s and "gnss_errors" not in summary.stage_s
+    rec = RecordingReader(tmp_path / "imu_only.mcap")
+    assert set(rec.sources) == {"imu"}
+    with pytest.raises(Exception, match="gnss"):
+        rec.read_truth("gnss")
+
+
+def test_car_loop_renders_can_and_serial(tmp_path: Path) -> None:
+    out = tmp_path / "car.mcap"
+    s = render_scene("car-loop", out, duration_s=20.0)
+    assert s.frames["imu"] == 600 * 20 and s.frames["imu_can"] == 4 * 100 * 20
+    can = RecordingReader(out).read_can("imu_can")
+    assert np.all(np.diff(can["t_ns"]) >= 0)
+    assert set(np.unique(can["arb_id"]).tolist()) == {291, 292, 293, 294}
+
+
+# ------------------------------------------------------------------ bad input through the CLI
+def test_render_bad_scene_one_line_exit_2_and_no_output(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.toml"
+    text = Path(load_scene("static").origin).read_text()
+    bad.write_text(text.replace("[outputs.nmea]", "[outputs.nmae]"))
+    out = tmp_path / "x.mcap"
+    assert main(["sim", "render", str(bad), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown key 'outputs.nmae'" in err and "allowed keys: imu_serial" in err
+    assert not out.exists() and not list(tmp_path.glob("*.part"))
+    assert main(["sim", "render", "static", "-o", str(tmp_path / "no" / "x.mcap")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["sim", "render", "static", "-o", str(out), "--duration", "-3"]) == 2
+    assert "scene.duration_s" in capsys.readouterr().err
+
+
+def test_render_cli_writes_the_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "s.mcap"
+    assert main(["sim", "render", "static", "-o", str(out), "--duration", "3", "--seed", "4"]) == 0
+    line = capsys.readouterr().out
+    assert "rendered static (3 s, seed 4)" in line and "imu 1800 frames" in line
+    assert RecordingReader(out).metadata["recording"]["seed"] == "4"
