@@ -8,7 +8,7 @@ Indicated airspeed is taken as **calibrated airspeed (CAS)** from the compressib
 
     q_c = p·((1 + 0.2 M²)^3.5 − 1),   CAS = a₀·sqrt(5·((q_c/p₀ + 1)^(2/7) − 1))
 
-At C172 speeds CAS differs from the incompressible V_TAS·sqrt(ρ/ρ₀) (= EAS) by < 0.1 %.
+At C172 speeds below 3 km CAS exceeds the incompressible V_TAS·sqrt(ρ/ρ₀) (= EAS) by < 0.2 %.
 The numpy functions validate their input and raise HilnavError; the ``*_scalar`` numba
 functions are for the flight kernel and clip h into the valid range instead.
 """

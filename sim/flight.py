@@ -759,3 +759,46 @@ def simulate_flight(
         tuple(float(o) for o in origin),
         ex,
     )
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One oscillatory mode of a linearisation: eigenvalue, natural frequency, damping, period."""
+
+    eigenvalue: complex
+    omega_n_rps: float
+    damping: float
+    period_s: float
+
+
+def longitudinal_modes(aircraft: Aircraft, t: Trim) -> tuple[Mode, Mode]:
+    """(short period, phugoid) of the longitudinal linearisation about a wings-level trim.
+
+    States (V_N, V_Up, ϑ, ω_X) at heading 0 with density frozen; central differences of the
+    same derivative function the integrator uses (α̇ terms included)."""
+    p = aircraft.params()
+    _, _, rho, _ = isa_scalar(t.alt_msl)
+    x0 = state_from_trim(t, 1e4).vector()
+    u = np.array([t.throttle, t.elevator, 0.0, 0.0, 0.0])
+    w, dx, aux = np.zeros(3), np.empty(N_STATE), np.empty(N_AUX)
+
+    def f(z: np.ndarray) -> np.ndarray:
+        x = x0.copy()
+        x[4] += z[0]
+        x[5] += z[1]
+        x[6:15] = euler_to_dcm(0.0, t.pitch + z[2], 0.0).ravel()
+        x[15] = z[3]
+        deriv(x, u, w, rho, p, dx, aux)
+        return np.array([dx[4], dx[5], x[15], dx[15]])
+
+    jac = np.empty((4, 4))
+    for i, h in enumerate((1e-4, 1e-4, 1e-6, 1e-6)):
+        e = np.zeros(4)
+        e[i] = h
+        jac[:, i] = (f(e) - f(-e)) / (2.0 * h)
+    lam = np.linalg.eigvals(jac)
+    osc = sorted([z for z in lam if z.imag > 1e-9], key=lambda z: -abs(z))
+    if len(osc) != 2:
+        raise HilnavError(f"longitudinal_modes: expected two oscillatory modes, eigenvalues {lam}")
+    modes = tuple(Mode(complex(z), abs(z), -z.real / abs(z), 2.0 * math.pi / z.imag) for z in osc)
+    return modes[0], modes[1]

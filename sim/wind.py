@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from numba import njit
@@ -72,6 +72,10 @@ N_WPARAMS = 15
 KIND_NONE, KIND_GM, KIND_DRYDEN = 0, 1, 2
 
 
+_Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+_NonNeg = Annotated[float, Field(ge=0.0, le=20.0, allow_inf_nan=False)]
+
+
 class WindModel(BaseModel):
     """Wind configuration (what a scene's ``[wind]`` table maps onto); SI units in the keys."""
 
@@ -82,17 +86,11 @@ class WindModel(BaseModel):
     shear: bool = False
     roughness_m: float = Field(0.15 * FT, gt=0.0, lt=6.0)
     turbulence: Literal["none", "gauss_markov", "dryden"] = "none"
-    gm_sigma_mps: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    gm_tau_s: tuple[float, float, float] = (20.0, 20.0, 20.0)
+    gm_sigma_mps: tuple[_NonNeg, _NonNeg, _NonNeg] = (1.0, 1.0, 1.0)
+    gm_tau_s: tuple[_Pos, _Pos, _Pos] = (20.0, 20.0, 20.0)
     dryden_intensity: Literal["light", "moderate", "severe"] = "light"
     dryden_w20_mps: float | None = Field(None, ge=0.0, le=60.0)
     dryden_sigma_high_mps: float | None = Field(None, ge=0.0, le=20.0)
-
-    def model_post_init(self, _ctx: object) -> None:
-        if any(s < 0 or not math.isfinite(s) for s in self.gm_sigma_mps):
-            raise HilnavError(f"wind: gm_sigma_mps must be >= 0, got {self.gm_sigma_mps}")
-        if any(t <= 0 or not math.isfinite(t) for t in self.gm_tau_s):
-            raise HilnavError(f"wind: gm_tau_s must be > 0 s, got {self.gm_tau_s}")
 
     @property
     def random(self) -> bool:
