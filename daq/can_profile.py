@@ -481,11 +481,14 @@ class CanProfile:
         out: dict[str, np.ndarray] = {}
         present = {}
         for m in messages:
-            c = cyc[idx[m]]
+            # several frames of one message in a cycle: the last one counts
+            rev = idx[m][::-1]
+            c, first = np.unique(cyc[rev], return_index=True)
+            sel = rev[first]
             ok = np.zeros(ncyc, bool)
             ok[c] = True
             present[m] = ok
-            raw = self.packers[m].decode_raw(frames.data[idx[m]])
+            raw = self.packers[m].decode_raw(frames.data[sel])
             for f in names:
                 if f in self.fields and self.fields[f][0] == m:
                     _, sig, fac = self.fields[f]
@@ -497,7 +500,7 @@ class CanProfile:
         out["complete"] = np.logical_and.reduce([present[m] for m in messages])
         t_close = np.full(ncyc, -1, np.int64)
         if frames.t_ns is not None:
-            ci = idx[closing]
+            ci = idx[closing]  # a closing frame always ends its cycle: one per cycle
             t_close[cyc[ci]] = frames.t_ns[ci]
         out["t_ns"] = t_close
         return out

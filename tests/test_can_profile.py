@@ -259,3 +259,57 @@ def test_errors(tmp_path, prof):
         prof.encode_inertial(np.array([[0.0, 0, 0], [1.0, 0, 0]]), np.zeros((2, 3)))
     with pytest.raises(HilnavError, match="must both be"):
         prof.encode_inertial(np.zeros((2, 3)), np.zeros((3, 3)))
+
+
+@HYP
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from([0x120, 0x121, 0x122, 0x123, 0x124, 0x125, 0x126, 0x7FF]),
+            st.binary(min_size=8, max_size=8),
+        ),
+        max_size=60,
+    )
+)
+def test_decoding_arbitrary_frames_matches_cantools_per_frame(frames):
+    prof = CanProfile()
+    n = len(frames)
+    fr = CanFrames(
+        np.array([f[0] for f in frames], np.uint32),
+        np.full(n, 8, np.uint8),
+        np.frombuffer(b"".join(f[1] for f in frames), np.uint8).reshape(n, 8).copy(),
+        np.zeros(n, bool),
+        np.arange(n, dtype=np.int64),
+    )
+    d = prof.decode_inertial(fr)
+    # reference: walk the frames; 0x123..0x125 fill the open cycle (last one wins), 0x126 closes it
+    cycles, cur = [], {}
+    for i, a in enumerate(fr.arb_id.tolist()):
+        if a in (0x123, 0x124, 0x125, 0x126):
+            cur[a] = i
+            if a == 0x126:
+                cycles.append(cur)
+                cur = {}
+    if cur:
+        cycles.append(cur)
+    assert len(d.get("complete", [])) == len(cycles)
+    for c, cyc in enumerate(cycles):
+        assert d["complete"][c] == (len(cyc) == 4)
+        for axis, mid in enumerate((0x123, 0x124, 0x125)):
+            a = "XYZ"[axis]
+            if mid in cyc:
+                ref = prof.db.decode_message(mid, fr.data[cyc[mid]].tobytes())
+                assert d["dtheta_rad"][c, axis] == ref[f"DELTA_ANGLE_{a}"]
+                assert d["dv_mps"][c, axis] == ref[f"DELTA_VELOCITY_{a}"]
+            else:
+                assert np.isnan(d["dtheta_rad"][c, axis])
+        if 0x126 in cyc:
+            ref = prof.db.decode_message(0x126, fr.data[cyc[0x126]].tobytes()[:5])
+            assert (d["counter"][c], d["status1"][c], d["status2"][c]) == (
+                ref["COUNTER"],
+                ref["STATUS1"],
+                ref["STATUS2"],
+            )
+            assert d["t_ns"][c] == cyc[0x126]
+        else:
+            assert d["t_ns"][c] == -1

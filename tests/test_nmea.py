@@ -240,3 +240,17 @@ def test_splitter_random_bytes_never_raise(data):
             assert p.data[:2] == b"\xb5\x62" and ubx_frame(p.data[2], p.data[3], p.data[6:-2]) == p.data
         else:
             assert int(p.data.rstrip(b"\r\n")[-2:], 16) == nmea_checksum(p.data[1:].split(b"*")[0])
+
+
+@HYP
+@given(
+    st.sampled_from(["GGA", "RMC", "VTG", "GST", "ZDA", "XYZ"]),
+    st.lists(st.text(alphabet="0123456789.-NSEWAMVTK", max_size=9), max_size=16),
+)
+def test_parse_nmea_bad_fields_raise_hilnav_error_only(sid, fields):
+    body = ("GP" + sid + "," + ",".join(fields)).encode()
+    s = b"$" + body + b"*%02X\r\n" % nmea_checksum(body)
+    try:
+        parse_nmea(s)
+    except HilnavError:
+        pass

@@ -115,3 +115,16 @@ def test_ubx_errors():
         decode_nav_pvt(b"\x00" * 91)
     with pytest.raises(HilnavError, match="UBX frame"):
         parse_ubx(bytes.fromhex("b562010700000818"))
+
+
+@HYP
+@given(st.binary(min_size=92, max_size=92 * 4).filter(lambda b: len(b) % 92 == 0))
+def test_decode_nav_pvt_arbitrary_payloads_agree_with_pyubx2(payloads):
+    d = decode_nav_pvt(payloads)
+    for i in range(len(payloads) // 92):
+        m = UBXReader.parse(ubx_frame(0x01, 0x07, payloads[92 * i : 92 * (i + 1)]))
+        assert np.degrees(d["lat_rad"][i]) == pytest.approx(m.lat, abs=1e-12)
+        assert np.degrees(d["lon_rad"][i]) == pytest.approx(m.lon, abs=1e-12)
+        assert d["h_ell_m"][i] == pytest.approx(m.height * 1e-3) and d["num_sv"][i] == m.numSV
+        assert d["vel_enu_mps"][i].tolist() == pytest.approx([m.velE * 1e-3, m.velN * 1e-3, -m.velD * 1e-3])
+        assert d["itow_ms"][i] == m.iTOW
