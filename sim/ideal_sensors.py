@@ -19,6 +19,10 @@ IMU frames: frame j covers (t0 + j·F, t0 + (j+1)·F], F = ``frame_dt_ns`` (10 m
 t0 + round(q·F/control_sub), q = 1 … control_sub·N, so the last one of each frame falls on the
 frame end (the inertial message carries the rates of that instant). Outputs are in the IMU's
 axes: x_IMU = C_B^IMU x_B with the optional mounting rotation ``mount`` = C_B^IMU.
+
+Chunked processing: the stencils become one-sided at a chunk's ends (still 4th order, so chunks
+differ from one long run only at the quadrature-error level, ~1e-13 rad for the car); pass
+``geodetic(..., start=previous chunk's last lat/lon)`` so that position carries over.
 """
 
 from __future__ import annotations
@@ -149,12 +153,27 @@ class Geodetic:
     lon_rate: np.ndarray
 
 
-def geodetic(traj: Trajectory, earth: Earth = SPHERE) -> Geodetic:
-    """Integrate φ̇ = V_N/(R_M+h), λ̇ = V_E/((R_N+h) cos φ) over the trajectory (longitude unwrapped)."""
+def geodetic(
+    traj: Trajectory, earth: Earth = SPHERE, *, start: tuple[float, float] | None = None
+) -> Geodetic:
+    """Integrate φ̇ = V_N/(R_M+h), λ̇ = V_E/((R_N+h) cos φ) over the trajectory (longitude unwrapped).
+
+    ``start`` = (lat, lon) rad of the first sample; give the previous chunk's last values when a
+    long trajectory is processed in chunks. Default: the origin, moved by the first sample's
+    horizontal displacement (exact for the usual pos[0] = 0).
+    """
     lat0, lon0, h0 = traj.origin
     if not (math.isfinite(lat0) and abs(lat0) < math.pi / 2):
         raise HilnavError(f"trajectory origin latitude {lat0!r} rad is outside (−π/2, π/2)")
     h = h0 + traj.pos_enu_m[:, 2]
+    if start is None:
+        rm, rn = earth.radii(lat0)
+        e0, n0 = traj.pos_enu_m[0, 0], traj.pos_enu_m[0, 1]
+        lat0, lon0 = lat0 + n0 / (float(rm) + h[0]), lon0 + e0 / ((float(rn) + h[0]) * math.cos(lat0))
+    else:
+        lat0, lon0 = (float(x) for x in start)
+        if not (math.isfinite(lat0) and abs(lat0) < math.pi / 2 and math.isfinite(lon0)):
+            raise HilnavError(f"geodetic start {start!r} is not a finite (lat, lon) with |lat| < π/2")
     lat, lon, rates = _geodetic_kernel(
         earth.code,
         earth.radius_m,
@@ -476,15 +495,18 @@ def ideal_imu(
     t_ctrl = (2 * q * np.int64(frame_dt_ns) + control_sub) // (2 * control_sub)
     ctrl = _sample(sig, int(traj.dt_ns), t_ctrl)
     truth = truth_at(traj, geo, traj.t0_ns + bounds)
-    mt = m.T
+    def axes(x: np.ndarray) -> np.ndarray:  # body → IMU axes (a plain copy without a mount)
+        x = np.ascontiguousarray(x)
+        return x if mount is None else x @ m.T
+
     return IdealImu(
         frame_dt_ns=int(frame_dt_ns),
         t_frame_ns=traj.t0_ns + bounds[1:],
-        dtheta=inc[:, :3] @ mt,
-        dv=inc[:, 3:] @ mt,
+        dtheta=axes(inc[:, :3]),
+        dv=axes(inc[:, 3:]),
         t_ctrl_ns=traj.t0_ns + t_ctrl,
-        rate=ctrl[:, :3] @ mt,
-        accel=ctrl[:, 3:] @ mt,
+        rate=axes(ctrl[:, :3]),
+        accel=axes(ctrl[:, 3:]),
         t_truth_ns=truth.t_ns,
         lat=truth.lat,
         lon=truth.lon,

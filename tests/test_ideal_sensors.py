@@ -205,6 +205,34 @@ def test_increments_converge_with_internal_rate(oracle):
     assert errs[0] / errs[1] > 12 and errs[1] / errs[2] > 12, errs
 
 
+def _cut(tr: Trajectory, a: int, b: int) -> Trajectory:
+    return Trajectory(tr.t0_ns + a * tr.dt_ns, tr.dt_ns, tr.pos_enu_m[a:b], tr.vel_enu_mps[a:b],
+                      tr.acc_enu_mps2[a:b], tr.c_bl[a:b], tr.omega_bl_b[a:b], tr.origin)
+
+
+def test_chunks_match_one_run(oracle):
+    """Two chunks sharing a boundary sample (on a frame boundary) give the whole run's outputs."""
+    _, d4 = oracle
+    tr = CIRCLE.trajectory(2_500_000, 4.0)
+    whole_geo = geodetic(tr)
+    whole = ideal_imu(tr)
+    cut = 800  # 2.0 s
+    g1 = geodetic(_cut(tr, 0, cut + 1))
+    g2 = geodetic(_cut(tr, cut, len(tr)), start=(g1.lat[-1], g1.lon[-1]))
+    assert np.abs(np.concatenate([g1.lat, g2.lat[1:]]) - whole_geo.lat).max() < 1e-16
+    assert np.abs(np.concatenate([g1.lon, g2.lon[1:]]) - whole_geo.lon).max() < 1e-16
+    i1 = ideal_imu(_cut(tr, 0, cut + 1), geo=g1)
+    i2 = ideal_imu(_cut(tr, cut, len(tr)), geo=g2)
+    assert np.array_equal(np.concatenate([i1.t_frame_ns, i2.t_frame_ns]), whole.t_frame_ns)
+    both = np.concatenate([np.concatenate([i1.dtheta, i2.dtheta]), np.concatenate([i1.dv, i2.dv])], 1)
+    ref = np.concatenate([whole.dtheta, whole.dv], 1)
+    # only the frames at the cut differ, by at most twice the quadrature remainder
+    assert np.all(np.abs(both - ref).max(0) <= 2 * 0.01 * 2.5e-3**4 * d4 / 24)
+    assert np.array_equal(both[:190], ref[:190]) and np.array_equal(both[210:], ref[210:])
+    with pytest.raises(HilnavError, match="start"):
+        geodetic(tr, start=(2.0, 0.0))
+
+
 def test_windows_are_additive():
     tr = CIRCLE.trajectory(1_666_667, 2.1)
     g = geodetic(tr)
