@@ -19,9 +19,14 @@ start-up; the decoder returns such frames but flags them (``ImuFrames.powerup``)
 reports their SI values as NaN; they are also counted in ``DecodeStats.powerup_frames``.
 
 Everything is in the IMU's native axes; the body mapping lives in the profile
-(:mod:`daq.imu_profile`). Encoding and decoding whole buffers is vectorised numpy; the
-only loop (choosing non-overlapping frames among checksum-verified candidates, greedily
-left to right like a byte-wise parser) is numba-compiled and runs over candidates, not bytes.
+(:mod:`daq.imu_profile`). Decoding finds candidate headers and verifies checksums with
+vectorised numpy; the only loop (choosing non-overlapping frames among the candidates,
+greedily left to right like a byte-wise parser) is numba-compiled and runs over
+candidates, not bytes. Encoding quantises with numpy and writes the bytes in one
+numba-compiled pass (a numpy word grid cost ~2x more per hour of frames).
+
+Rates and accelerations are rounded to the nearest LSB; Δθ/Δv are quantised with residual
+carry (:func:`daq.imu_profile.quantize_with_carry`) unless ``carry=False``.
 """
 
 from __future__ import annotations
@@ -119,10 +124,12 @@ def encode_counts(
     """Pack integer LSB counts into the wire stream.
 
     ``rate_counts``, ``accel_counts``: (N, 3) i16 range, one row per slot; ``dtheta_counts``,
-    ``dv_counts``: (M, 3) i32 range, one row per inertial slot (M = inertial_mask(...).sum());
+    ``dv_counts``: (M, 3) i32 range, one row per inertial slot (M = n_inertial(first_slot, N));
     ``status1``, ``status2``: complete status words (scalar or (N,)), written verbatim.
     Returns (bytes, int64 byte offsets of each slot's message), in wire order.
     """
+    if first_slot < 0:
+        raise HilnavError(f"first_slot: must be >= 0, got {first_slot}")
     rate_counts = np.asarray(rate_counts)
     n = len(rate_counts)
     m = n_inertial(first_slot, n)
@@ -136,9 +143,6 @@ def encode_counts(
     s2 = _broadcast_u16(status2, n, "status2")
     if n == 0:
         return b"", np.zeros(0, dtype=np.int64)
-    if first_slot < 0:
-        raise HilnavError(f"first_slot: must be >= 0, got {first_slot}")
-
     out = np.empty(n * CONTROL_LEN + m * (INERTIAL_LEN - CONTROL_LEN), dtype=np.uint8)
     offsets = np.empty(n, dtype=np.int64)
     _pack(
