@@ -487,6 +487,8 @@ def run_free_ins(
         dt = float(dt_s)  # type: ignore[arg-type]
         if not (math.isfinite(dt) and dt > 0):
             raise HilnavError(f"dt_s must be a positive finite number, got {dt_s!r}")
+    if isinstance(t0_ns, bool) or not isinstance(t0_ns, int | np.integer):
+        raise HilnavError(f"t0_ns must be an integer (ns), got {t0_ns!r}")
     if not isinstance(earth, Earth):
         raise HilnavError(f"earth must be a nav.earth.Earth, got {type(earth).__name__}")
     if algorithm not in ALGORITHMS:

@@ -313,6 +313,7 @@ def _init() -> InsState:
         (dict(dt_ns=None, dt_s=float("nan")), "dt_s must be a positive finite"),
         (dict(dt_ns=None), "exactly one of dt_s and dt_ns"),
         (dict(decimate=0), "decimate must be an integer"),
+        (dict(t0_ns=1.5), "t0_ns must be an integer"),
         (dict(earth="wgs84"), "earth must be a nav.earth.Earth"),
         (dict(init=InsState(lat=0.5, lon=0.0, h=0.0, v_enu=np.zeros(3), c_bl=2 * np.eye(3))), "rotation"),
         (dict(init=InsState(lat=math.pi / 2, lon=0.0, h=0.0, v_enu=np.zeros(3), c_bl=np.eye(3))), "latitude"),
