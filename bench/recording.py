@@ -5,7 +5,8 @@
 100 Hz truth, to a finished file), ``render_write_x_realtime``, ``car_read_s`` (2 h car
 test as logged: ~250 serial reads/s + 10 GNSS reads/s, whole-source reads of both),
 ``car_info_s`` (the ``hilnav log info`` statistics of that file), ``logger_write_us``
-(per write_bytes call), file sizes in bytes.
+(per write_bytes call), file sizes in bytes. Times are process CPU time (the machine is
+shared; wall time under contention measures the neighbours), single-threaded code.
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def write_render(path: Path, seconds: int, chunk_s: int = 60, **writer_kw: objec
     nt = chunk_s * 100
     tt = np.arange(nt, dtype=np.int64) * (NS // 100)
     truth = {k: rng.normal(size=(nt, m)) for k, m in (("pos_enu_m", 3), ("vel_enu_mps", 3), ("q_bl", 4))}
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     with RecordingWriter(path, metadata={"bench": "render"}, fsync=False, **writer_kw) as w:
         w.add_source("imu", "imu-serial")
         w.add_source("gps", "gnss-nmea")
@@ -52,7 +53,7 @@ def write_render(path: Path, seconds: int, chunk_s: int = 60, **writer_kw: objec
             w.write_frames("imu", data, off, t + c0 * NS)
             w.write_frames("gps", gdata, goff, gt + c0 * NS)
             w.write_truth("trajectory", tt + c0 * NS, **truth)
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def write_car(path: Path, seconds: int) -> None:
@@ -73,12 +74,12 @@ def write_car(path: Path, seconds: int) -> None:
 
 
 def read_car(path: Path) -> float:
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     r = RecordingReader(path)
     d, off, t = r.read_bytes("imu")
     _g, goff, gt = r.read_bytes("gps")
     assert len(d) > 0 and off.size == t.size and goff.size == gt.size
-    return time.perf_counter() - t0
+    return time.process_time() - t0
 
 
 def logger_call_us(n: int = 20000) -> float:
@@ -86,10 +87,10 @@ def logger_call_us(n: int = 20000) -> float:
         with RecordingWriter(Path(tmp) / "l.mcap", fsync=False) as w:
             w.add_source("imu", "imu-serial")
             piece = bytes(64)
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             for i in range(n):
                 w.write_bytes("imu", piece, i * 4_000_000)
-            dt = time.perf_counter() - t0
+            dt = time.process_time() - t0
     return dt / n * 1e6
 
 
@@ -106,9 +107,9 @@ def main(argv: list[str] | None = None) -> int:
         rd = statistics.median(read_car(cp) for _ in range(runs))
         from daq.log_info import recording_info
 
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         recording_info(cp)
-        info_s = time.perf_counter() - t0
+        info_s = time.process_time() - t0
         res = {
             "render_seconds_s": render_s,
             "render_write_s": round(w, 4),

@@ -16,6 +16,7 @@ Times inside blocks are int64 nanoseconds on the recording's clock.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 
@@ -66,38 +67,45 @@ def _pad8(n: int) -> int:
 
 def encode_block(arrays: dict[str, np.ndarray]) -> bytes:
     """Serialise named arrays (allowed dtypes: (u)int8–64, float32/64, bool) into one block."""
-    head = [_MAGIC, struct.pack("<I", len(arrays))]
+    key = []
     bodies: list[bytes | memoryview] = []
     for name, a in arrays.items():
         if a.dtype.byteorder == ">":
             a = a.astype(a.dtype.newbyteorder("<"))
-        code = a.dtype.str
-        if code not in _ALLOWED_DTYPES:
-            raise HilnavError(
-                f"block array {name!r}: dtype {a.dtype} not allowed "
-                f"(allowed: {', '.join(sorted(_ALLOWED_DTYPES))})"
-            )
-        nb = name.encode("ascii")
-        head.append(_descriptor(nb, code, a.shape))
-        raw = a.data if a.flags.c_contiguous else np.ascontiguousarray(a).data
-        bodies.append(raw.cast("B") if raw.ndim != 1 or raw.format != "B" else raw)
+        key.append((name, a.dtype.str, a.shape))
+        if not a.flags.c_contiguous:
+            a = np.ascontiguousarray(a)
+        bodies.append(a.data.cast("B") if a.ndim != 1 or a.data.format != "B" else a.data)
         pad = _pad8(a.nbytes)
         if pad:
             bodies.append(_ZEROS[:pad])
+    return b"".join([_header(tuple(key)), *bodies])
+
+
+@functools.lru_cache(maxsize=256)
+def _header(key: tuple[tuple[str, str, tuple[int, ...]], ...]) -> bytes:
+    """Magic, count and descriptors, padded to 8 bytes (cached: blocks of a channel repeat it)."""
+    head = [_MAGIC, struct.pack("<I", len(key))]
+    for name, code, shape in key:
+        if code not in _ALLOWED_DTYPES:
+            raise HilnavError(
+                f"block array {name!r}: dtype {code} not allowed "
+                f"(allowed: {', '.join(sorted(_ALLOWED_DTYPES))})"
+            )
+        nb = name.encode("ascii")
+        head.append(
+            struct.pack(
+                f"<B{len(nb)}sB{len(code)}sB{len(shape)}Q",
+                len(nb),
+                nb,
+                len(code),
+                code.encode(),
+                len(shape),
+                *shape,
+            )
+        )
     h = b"".join(head)
-    return b"".join([h, _ZEROS[: _pad8(len(h))], *bodies])
-
-
-def _descriptor(name: bytes, code: str, shape: tuple[int, ...]) -> bytes:
-    return struct.pack(
-        f"<B{len(name)}sB{len(code)}sB{len(shape)}Q",
-        len(name),
-        name,
-        len(code),
-        code.encode(),
-        len(shape),
-        *shape,
-    )
+    return h + _ZEROS[: _pad8(len(h))]
 
 
 def decode_block(buf: bytes, where: str = "block") -> dict[str, np.ndarray]:

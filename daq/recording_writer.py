@@ -147,7 +147,7 @@ class RecordingWriter:
 
     path: output file (created/truncated). metadata: str→str stored as the "recording" record.
     flush_interval_s: automatic flush period (wall clock) checked on every write_*.
-    block_s: maximum time span of one block, s. compression: "zstd", "lz4" or "none".
+    block_s: maximum time span of one block, s. compression: "lz4" (fast), "zstd" (smaller) or "none".
     fsync: fsync the file at each flush (durability against power loss, not only process death).
     """
 
@@ -158,7 +158,7 @@ class RecordingWriter:
         metadata: dict[str, str] | None = None,
         flush_interval_s: float = 1.0,
         block_s: float = 1.0,
-        compression: str = "zstd",
+        compression: str = "lz4",
         chunk_size: int = 1 << 20,
         max_block_bytes: int = 1 << 20,
         fsync: bool = True,
