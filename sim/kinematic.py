@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from nav.constants import DEG
 from nav.exceptions import HilnavError
@@ -251,7 +252,10 @@ class Profile:
 
 
 def evaluate(pieces: Pieces, t_rel_ns: np.ndarray) -> Profile:
-    """Evaluate the profile at times t − t0 in ns (float or int; clamped to the route's span)."""
+    """Evaluate the profile at times t − t0 in ns (float or int; clamped to the route's span).
+
+    Vectorised numpy; `car_trajectory` uses a numba kernel with the same formulas (tests compare).
+    """
     t = np.clip(np.asarray(t_rel_ns, dtype=float), 0.0, float(pieces.duration_ns))
     p = np.clip(np.searchsorted(pieces.start_ns, t, side="right") - 1, 0, len(pieces.start_ns) - 1)
     big_t = pieces.dur_ns[p] * 1e-9
@@ -274,13 +278,78 @@ def evaluate(pieces: Pieces, t_rel_ns: np.ndarray) -> Profile:
     )
 
 
-def _velocity(pr: Profile) -> np.ndarray:
-    ct, st = np.cos(pr.th), np.sin(pr.th)
-    return pr.v[:, None] * np.stack([ct * np.sin(pr.psi), ct * np.cos(pr.psi), st], axis=-1)
+@njit(cache=True)
+def _piece_eval(
+    t: float, p: int, start: np.ndarray, dur: np.ndarray, v_a: np.ndarray, v_b: np.ndarray,
+    r_a: np.ndarray, r_b: np.ndarray, th_a: np.ndarray, th_b: np.ndarray, psi0: np.ndarray,
+) -> tuple[float, float, float, float, float, float]:
+    """(v, v̇, ψ, ψ̇, ϑ, ϑ̇) on piece p at t (ns from the route start); as `evaluate`."""
+    big_t = dur[p] * 1e-9
+    tau = min(max((t - start[p]) / dur[p], 0.0), 1.0)
+    c, s = math.cos(math.pi * tau), math.sin(math.pi * tau)
+    sig = 0.5 * (1.0 - c)
+    dsig = 0.5 * math.pi * s / big_t
+    isig = 0.5 * (tau - s / math.pi) * big_t
+    dv, dr, dth = v_b[p] - v_a[p], r_b[p] - r_a[p], th_b[p] - th_a[p]
+    return (v_a[p] + dv * sig, dv * dsig, psi0[p] + r_a[p] * tau * big_t + dr * isig,
+            r_a[p] + dr * sig, th_a[p] + dth * sig, dth * dsig)
 
 
-_GL_X = np.array([-math.sqrt(0.6), 0.0, math.sqrt(0.6)])
-_GL_W = np.array([5.0, 8.0, 5.0]) / 18.0  # on [0, 1]
+@njit(cache=True)
+def _car_kernel(
+    start: np.ndarray, dur: np.ndarray, v_a: np.ndarray, v_b: np.ndarray, r_a: np.ndarray,
+    r_b: np.ndarray, th_a: np.ndarray, th_b: np.ndarray, psi0: np.ndarray, segs: np.ndarray,
+    dt_ns: int, n: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample the pieces on the grid: pos, vel, acc, C_B^L, ω_{B−L}, (v, ψ, ψ̇, ϑ), segment."""
+    pos = np.zeros((n, 3))
+    vel = np.empty((n, 3))
+    acc = np.empty((n, 3))
+    cbl = np.zeros((n, 3, 3))
+    om = np.empty((n, 3))
+    prof = np.empty((n, 4))
+    seg = np.empty(n, dtype=np.int64)
+    npc = start.shape[0]
+    dt = dt_ns * 1e-9
+    gx = (0.5 * (1.0 - math.sqrt(0.6)), 0.5, 0.5 * (1.0 + math.sqrt(0.6)))
+    gw = (5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0)
+    p = 0
+    for k in range(n):
+        t = float(k * dt_ns)
+        while p < npc - 1 and k * dt_ns >= start[p + 1]:
+            p += 1
+        v, a, psi, r, th, thd = _piece_eval(t, p, start, dur, v_a, v_b, r_a, r_b, th_a, th_b, psi0)
+        ct, st, sp, cp = math.cos(th), math.sin(th), math.sin(psi), math.cos(psi)
+        vel[k, 0], vel[k, 1], vel[k, 2] = v * ct * sp, v * ct * cp, v * st
+        acc[k, 0] = a * ct * sp + v * (-st * thd * sp + ct * cp * r)
+        acc[k, 1] = a * ct * cp + v * (-st * thd * cp - ct * sp * r)
+        acc[k, 2] = a * st + v * ct * thd
+        om[k, 0], om[k, 1], om[k, 2] = thd, -r * st, -r * ct
+        cbl[k, 0, 0], cbl[k, 0, 1], cbl[k, 0, 2] = cp, sp * ct, -sp * st  # R_Up(−ψ) R_X(ϑ)
+        cbl[k, 1, 0], cbl[k, 1, 1], cbl[k, 1, 2] = -sp, cp * ct, -cp * st
+        cbl[k, 2, 1], cbl[k, 2, 2] = st, ct
+        prof[k, 0], prof[k, 1], prof[k, 2], prof[k, 3] = v, psi, r, th
+        seg[k] = segs[p]
+        if k == n - 1:
+            break
+        # position: 3-point Gauss–Legendre of the analytic velocity over the step (6th order)
+        e = 0.0
+        nn = 0.0
+        u = 0.0
+        q = p
+        for j in range(3):
+            tj = t + gx[j] * dt_ns
+            while q < npc - 1 and tj >= start[q + 1]:
+                q += 1
+            vj, _, psij, _, thj, _ = _piece_eval(tj, q, start, dur, v_a, v_b, r_a, r_b, th_a, th_b, psi0)
+            cj = math.cos(thj)
+            e += gw[j] * vj * cj * math.sin(psij)
+            nn += gw[j] * vj * cj * math.cos(psij)
+            u += gw[j] * vj * math.sin(thj)
+        pos[k + 1, 0] = pos[k, 0] + dt * e
+        pos[k + 1, 1] = pos[k, 1] + dt * nn
+        pos[k + 1, 2] = pos[k, 2] + dt * u
+    return pos, vel, acc, cbl, om, prof, seg
 
 
 def car_trajectory(route: CarRoute, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: int = 0) -> Trajectory:
@@ -294,26 +363,10 @@ def car_trajectory(route: CarRoute, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: int = 
     n = pieces.duration_ns // dt_ns + 1
     if n < 2:
         raise HilnavError(f"car route lasts {pieces.duration_ns} ns, shorter than one step of {dt_ns} ns")
-    k = np.arange(n, dtype=np.int64)
-    t_rel = k * np.int64(dt_ns)
-    pr = evaluate(pieces, t_rel)
-    ct, st = np.cos(pr.th), np.sin(pr.th)
-    sp, cp = np.sin(pr.psi), np.cos(pr.psi)
-    vel = _velocity(pr)
-    acc = pr.a[:, None] * np.stack([ct * sp, ct * cp, st], -1) + pr.v[:, None] * np.stack(
-        [-st * pr.thd * sp + ct * cp * pr.r, -st * pr.thd * cp - ct * sp * pr.r, ct * pr.thd], -1
+    pos, vel, acc, c_bl, omega, prof, seg = _car_kernel(
+        pieces.start_ns, pieces.dur_ns, pieces.v_a, pieces.v_b, pieces.r_a, pieces.r_b,
+        pieces.th_a, pieces.th_b, pieces.psi0, pieces.seg, int(dt_ns), int(n),
     )
-    omega = np.stack([pr.thd, -pr.r * st, -pr.r * ct], axis=-1)
-    c_bl = np.zeros((n, 3, 3))  # R_Up(−ψ) R_X(ϑ), written out
-    c_bl[:, 0, 0], c_bl[:, 0, 1], c_bl[:, 0, 2] = cp, sp * ct, -sp * st
-    c_bl[:, 1, 0], c_bl[:, 1, 1], c_bl[:, 1, 2] = -sp, cp * ct, -cp * st
-    c_bl[:, 2, 1], c_bl[:, 2, 2] = st, ct
-    # position: 3-point Gauss–Legendre of the analytic velocity on each step
-    tn = (t_rel[:-1, None] + dt_ns * 0.5 * (1.0 + _GL_X[None, :])).ravel()
-    vg = _velocity(evaluate(pieces, tn)).reshape(n - 1, 3, 3)
-    dpos = dt_ns * 1e-9 * np.einsum("j,kjc->kc", _GL_W, vg)
-    pos = np.zeros((n, 3))
-    np.cumsum(dpos, axis=0, out=pos[1:])
     return Trajectory(
         t0_ns=int(t0_ns),
         dt_ns=int(dt_ns),
@@ -324,11 +377,11 @@ def car_trajectory(route: CarRoute, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: int = 
         omega_bl_b=omega,
         origin=(float(route.lat_rad), float(route.lon_rad), float(route.h_m)),
         extra={
-            "speed_mps": pr.v,
-            "heading_rad": pr.psi,
-            "yaw_rate_radps": pr.r,
-            "grade_rad": pr.th,
-            "segment": pr.seg,
+            "speed_mps": prof[:, 0],
+            "heading_rad": prof[:, 1],
+            "yaw_rate_radps": prof[:, 2],
+            "grade_rad": prof[:, 3],
+            "segment": seg,
         },
     )
 

@@ -57,6 +57,20 @@ def test_grid_and_shapes(short_traj):
     assert float(np.max(orthogonality_error(tr.c_bl))) < 1e-14
 
 
+def test_kernel_matches_vectorised_profile(short_traj):
+    """The numba sampler and the numpy `evaluate` give the same profile and kinematics."""
+    tr = short_traj
+    pr = evaluate(compile_route(SHORT), tr.t_ns - tr.t0_ns)
+    e = tr.extra
+    for key, ref in (("speed_mps", pr.v), ("heading_rad", pr.psi), ("yaw_rate_radps", pr.r),
+                     ("grade_rad", pr.th)):
+        assert np.abs(e[key] - ref).max() < 1e-12, key
+    assert np.array_equal(e["segment"], pr.seg)
+    ct, st = np.cos(pr.th), np.sin(pr.th)
+    assert np.abs(tr.omega_bl_b - np.stack([pr.thd, -pr.r * st, -pr.r * ct], -1)).max() < 1e-14
+    assert np.abs(tr.c_bl - euler_to_dcm(pr.psi, pr.th, 0 * pr.th)).max() < 1e-12
+
+
 def test_acceleration_is_the_derivative_of_velocity(short_traj):
     """Analytic dV/dt against a 4th-order central difference of the analytic velocity."""
     tr = short_traj
