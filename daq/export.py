@@ -126,6 +126,7 @@ def export(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str = "npz"
                     "is_remote": (fl & CAN_REMOTE) > 0,
                     "is_error": (fl & CAN_ERROR) > 0,
                     "is_rx": (fl & CAN_RX) > 0,
+                    "hw_t_ns": c["hw_t_ns"],
                 }
                 p = out / f"{name}.csv"
                 _write_csv_with_hex(

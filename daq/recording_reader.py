@@ -271,7 +271,7 @@ class RecordingReader:
         return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
 
     def read_can(self, source: str) -> dict[str, np.ndarray]:
-        """CAN frames of a source: t_ns int64, arb_id uint32, dlc uint8, data (N, 8) uint8, flags uint8."""
+        """CAN frames: t_ns int64, arb_id uint32, dlc uint8, data (N, 8) uint8, flags uint8, hw_t_ns int64."""
         topic = self._topic(source, RAW_PREFIX, "source")
         if source in self.sources and self.sources[source].kind != "can":
             raise HilnavError(
@@ -282,6 +282,7 @@ class RecordingReader:
             "arb_id": np.zeros(0, np.uint32),
             "dlc": np.zeros(0, np.uint8),
             "flags": np.zeros(0, np.uint8),
+            "hw_t_ns": np.zeros(0, np.int64),
             "data": np.zeros((0, 8), np.uint8),
         }
         return self._concat(self._blocks(topic), empty)

@@ -353,10 +353,12 @@ class RecordingWriter:
         dlc: np.ndarray,
         data: np.ndarray,
         flags: np.ndarray | None = None,
+        hw_t_ns: np.ndarray | None = None,
     ) -> None:
         """Store N CAN frames; data (N, 8) uint8; flags bit0 ext, bit1 remote, bit2 error, bit3 rx.
 
-        flags=None sets only the extended bit, for ids above 0x7FF.
+        flags=None sets only the extended bit, for ids above 0x7FF. hw_t_ns: python-can's own
+        (driver/hardware) time stamp per frame, int ns on that clock's epoch; -1 = none.
         """
         with self._lock:
             where = f"write_can({source!r})"
@@ -394,6 +396,12 @@ class RecordingWriter:
                     f"{where}: arb_id {int(ids[bad][0]):#x} > 0x7FF needs the extended flag "
                     f"(index {int(np.argmax(bad))})"
                 )
+            if hw_t_ns is None:
+                hw = np.full(n, -1, np.int64)
+            else:
+                hw = _int_array(hw_t_ns, "hw_t_ns", where)
+                if hw.size != n:
+                    raise HilnavError(f"{where}: hw_t_ns has {hw.size} values for {n} frames")
             _check_times(t, ch.last_t, where)
             self._append(
                 ch,
@@ -403,6 +411,7 @@ class RecordingWriter:
                     "dlc": dl.astype(np.uint8),
                     "flags": fl,
                     "data": np.ascontiguousarray(d),
+                    "hw_t_ns": hw,
                 },
                 None,
             )

@@ -100,7 +100,9 @@ def _full_recording(path: Path, rng: np.random.Generator, **kw: object) -> dict:
             can["dlc"][1000:],
             can["data"][1000:],
             can["flags"][1000:],
+            hw_t_ns=can["t_ns"][1000:] - 12345,
         )
+        can["hw_t_ns"] = np.concatenate([np.full(1000, -1), can["t_ns"][1000:] - 12345])
         exp["bus"] = can
         k = 700
         tt = np.arange(k, dtype=np.int64) * 10_000_000
