@@ -1,0 +1,165 @@
+"""Benchmark of the simulator: render speed and the integrator speed/accuracy trade.
+
+``python -m bench.sim [--quick] [--json] [--repeats N] [--no-table] [--profile]``.
+
+1. **Render speed**, end to end to the MCAP file: the built-in ``cessna-cross-country`` scene
+   (600 Hz HG1700 serial IMU with the hg1700-ag58 error model, 10 Hz GNSS as five NMEA
+   sentences + UBX NAV-PVT, Dryden turbulence, truth channels), 1 h (``--quick``: 10 min),
+   median of ``--repeats`` runs (default 3) after one warm-up render (numba compilation is
+   cached, not counted). Reports ``render_x_realtime`` (scene seconds per wall second) and
+   the median wall time of each pipeline stage (``stage_<name>_s``).
+2. **Speed/accuracy table**: the Cessna pattern without turbulence (wind noise is drawn per
+   internal step, so runs at different rates would see different gusts), first 300 s
+   (``--quick``: 90 s: take-off roll, climb, turns), for each integrator (RK4, RK2, Euler) at
+   100/200/400/500 Hz (600 Hz is not a whole number of ns per step, which sim.flight needs;
+   500 Hz stands in), against a 2 kHz RK4 reference: maximum position, velocity and
+   attitude error of the trajectory at the 100 Hz frame boundaries, and maximum error of the
+   ideal increments Δθ, Δv per 10 ms frame; with the wall time of the flight and of the ideal
+   IMU stage. ``--json`` prints ONE object with units in the keys.
+3. ``--profile``: cProfile of one render (top functions by cumulative time) on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nav.frames import attitude_error
+from sim.render import render_scene, vehicle_trajectory
+from sim.scene import Scene, load_scene
+
+RATES_HZ = (100, 200, 400, 500)
+INTEGRATORS = ("rk4", "rk2", "euler")
+REF_HZ = 2000
+
+
+def _scene(name: str, edit: dict[str, Any]) -> Scene:
+    data = load_scene(name).scene.model_dump(exclude_none=True)
+
+    def merge(d: dict[str, Any], e: dict[str, Any]) -> None:
+        for k, v in e.items():
+            if v is None:
+                d.pop(k, None)
+            elif isinstance(v, dict) and isinstance(d.get(k), dict):
+                merge(d[k], v)
+            else:
+                d[k] = v
+
+    merge(data, edit)
+    return Scene.model_validate(data)
+
+
+def render_speed(duration_s: float, repeats: int, profile: bool = False) -> dict[str, float]:
+    loaded = load_scene("cessna-cross-country")
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "xc.mcap"
+        render_scene(loaded, path, duration_s=min(duration_s, 30.0))  # warm-up: numba caches, imports
+        walls, stages = [], []
+        for _ in range(repeats):
+            s = render_scene(loaded, path, duration_s=duration_s)
+            walls.append(s.wall_s)
+            stages.append(s.stage_s)
+        size = path.stat().st_size
+        if profile:
+            import cProfile
+            import pstats
+
+            pr = cProfile.Profile()
+            pr.enable()
+            render_scene(loaded, path, duration_s=duration_s)
+            pr.disable()
+            pstats.Stats(pr, stream=sys.stderr).sort_stats("cumulative").print_stats(25)
+    wall = statistics.median(walls)
+    out["render_duration_s"] = duration_s
+    out["render_wall_s"] = wall
+    out["render_x_realtime"] = duration_s / wall
+    out["render_file_mb"] = size / 1e6
+    out["render_frames_per_s"] = s.frames.get("imu", 0) / wall
+    for k in stages[0]:
+        out[f"stage_{k}_s"] = statistics.median(st.get(k, 0.0) for st in stages)
+    return out
+
+
+def _ideal(scene: Scene) -> tuple[Any, Any, float, float]:
+    """(trajectory truth at frame boundaries, ideal IMU, flight wall s, ideal-IMU wall s)."""
+    from nav.earth import SPHERE
+    from sim.ideal_sensors import geodetic, ideal_imu
+
+    t0 = time.perf_counter()
+    traj = vehicle_trajectory(scene)
+    t1 = time.perf_counter()
+    geo = geodetic(traj, SPHERE)
+    imu = ideal_imu(traj, earth=SPHERE, geo=geo)
+    t2 = time.perf_counter()
+    return traj, imu, t1 - t0, t2 - t1
+
+
+def accuracy_table(duration_s: float) -> tuple[dict[str, float], list[str]]:
+    base = {"environment": {"wind": None}, "scene": {"duration_s": duration_s}}
+    ref_sc = _scene("cessna-pattern", {**base, "integration": {"rate_hz": REF_HZ, "integrator": "rk4"}})
+    _, ref, _, _ = _ideal(ref_sc)
+    n_frames = int(duration_s * 100)
+    out: dict[str, float] = {}
+    lines = [f"{'integrator':>10} {'rate':>6} {'pos_m':>10} {'vel_mps':>10} {'att_rad':>10} "
+             f"{'dtheta_rad':>10} {'dv_mps':>10} {'flight_s':>9} {'ideal_s':>8} {'steps/s':>10}"]
+    for integ in INTEGRATORS:
+        for hz in RATES_HZ:
+            sc = _scene("cessna-pattern", {**base, "integration": {"rate_hz": hz, "integrator": integ}})
+            _ideal(sc) if (integ, hz) == (INTEGRATORS[0], RATES_HZ[0]) else None  # warm the JIT once
+            _, imu, t_fl, t_id = _ideal(sc)
+            m = min(n_frames, len(imu.dtheta), len(ref.dtheta))
+            pos = np.abs((imu.lat[: m + 1] - ref.lat[: m + 1]) * 6_371_000.0).max()
+            pos = max(pos, float(np.abs(imu.h[: m + 1] - ref.h[: m + 1]).max()))
+            vel = float(np.abs(imu.vel_enu[: m + 1] - ref.vel_enu[: m + 1]).max())
+            att = float(np.linalg.norm(attitude_error(imu.c_bl[: m + 1], ref.c_bl[: m + 1]), axis=-1).max())
+            dth = float(np.abs(imu.dtheta[:m] - ref.dtheta[:m]).max())
+            dv = float(np.abs(imu.dv[:m] - ref.dv[:m]).max())
+            key = f"{integ}_{hz}hz"
+            steps = duration_s * hz / t_fl
+            out.update({f"{key}_pos_err_m": float(pos), f"{key}_vel_err_mps": vel, f"{key}_att_err_rad": att,
+                        f"{key}_dtheta_err_rad": dth, f"{key}_dv_err_mps": dv, f"{key}_flight_s": t_fl,
+                        f"{key}_ideal_imu_s": t_id, f"{key}_steps_per_s": steps})
+            lines.append(f"{integ:>10} {hz:>6} {pos:10.3e} {vel:10.3e} {att:10.3e} {dth:10.3e} {dv:10.3e} "
+                         f"{t_fl:9.3f} {t_id:8.3f} {steps:10.3e}")
+    return out, lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m bench.sim", description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="10-min render, 90-s accuracy table")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--repeats", type=int, default=3, help="render repeats (median), default 3")
+    p.add_argument("--no-table", action="store_true", help="skip the speed/accuracy table")
+    p.add_argument("--profile", action="store_true", help="cProfile one render (stderr)")
+    a = p.parse_args(argv)
+    res = render_speed(600.0 if a.quick else 3600.0, max(1, a.repeats), a.profile)
+    lines: list[str] = []
+    if not a.no_table:
+        tab, lines = accuracy_table(90.0 if a.quick else 300.0)
+        res.update(tab)
+    if a.json:
+        print(json.dumps(res, sort_keys=True))
+        return 0
+    print(f"render cessna-cross-country {res['render_duration_s']:.0f} s: "
+          f"median {res['render_wall_s']:.2f} s wall = {res['render_x_realtime']:.0f}x real time "
+          f"({res['render_file_mb']:.1f} MB)")
+    stages = sorted(((k, v) for k, v in res.items() if k.startswith("stage_")), key=lambda kv: -kv[1])
+    for k, v in stages:
+        print(f"  {k[6:-2]:>14} {v:7.3f} s")
+    if lines:
+        print(f"\nspeed/accuracy vs {REF_HZ} Hz RK4 (Cessna pattern, no turbulence):")
+        print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
