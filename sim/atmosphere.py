@@ -133,3 +133,15 @@ def cas_scalar(tas_mps: float, p_pa: float, a_mps: float) -> float:
     mach = tas_mps / a_mps
     qc = p_pa * ((1.0 + 0.2 * mach * mach) ** 3.5 - 1.0)
     return A0_MPS * math.sqrt(5.0 * ((qc / P0_PA + 1.0) ** (2.0 / 7.0) - 1.0))
+
+
+@njit(cache=True, error_model="numpy")
+def dln_density_dh_scalar(h_m: float) -> float:
+    """d(ln ρ)/dh, 1/m, at geometric altitude h (clipped to [−5, 20] km)."""
+    h = min(max(h_m, H_MIN_M), H_MAX_M)
+    hg = R_GEOPOT_M * h / (R_GEOPOT_M + h)
+    dhg_dh = (R_GEOPOT_M / (R_GEOPOT_M + h)) ** 2
+    if hg <= H_TROPOPAUSE_M:
+        t = T0_K - LAPSE_K_PER_M * hg
+        return -(_EXP_TROP - 1.0) * LAPSE_K_PER_M / t * dhg_dh
+    return -G_ISA / (R_AIR * T_TROPOPAUSE_K) * dhg_dh

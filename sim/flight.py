@@ -20,8 +20,9 @@ above ``friction_speed_mps``; the nose wheel steers with the rudder.
 
 Integration: RK4 (default), RK2 (midpoint) or Euler at the internal rate, on an integer-ns
 grid (rate_hz must divide 10⁹ ns). After every step C is re-orthonormalised twice with
-C ← C (3I − CᵀC)/2. Within a step the controls, the wind and the air density are held at the
-values computed at the step's start (zero-order hold).
+C ← C (3I − CᵀC)/2. Within a step the controls and the wind are held at the values computed at
+the step's start (zero-order hold); the air density follows the stage altitude to first order
+(ρ_k·(1 + d ln ρ/dh·Δz)).
 
 Output contract (Trajectory at the internal rate, or every ``store_every`` steps): sample k
 holds the state x_k and, for acc_enu_mps2, the state derivative f(x_k, u_k, W_k) — i.e. the
@@ -99,7 +100,7 @@ from sim.aircraft import (
     WHEEL_STRIDE,
     Aircraft,
 )
-from sim.atmosphere import RHO0_KGM3, cas_scalar, isa_scalar, tas_from_cas
+from sim.atmosphere import RHO0_KGM3, cas_scalar, dln_density_dh_scalar, isa_scalar, tas_from_cas
 from sim.autopilot import (
     AP_DONE,
     AP_ENTRY,
@@ -337,13 +338,17 @@ def _step(
     p: np.ndarray,
     dt: float,
     integ: int,
+    krho: float,
     xt: np.ndarray,
     k2: np.ndarray,
     k3: np.ndarray,
     k4: np.ndarray,
     aux: np.ndarray,
 ) -> None:
-    """Advance x by dt given k1 = f(x) (integ 0 Euler, 1 RK2 midpoint, 2 RK4), then orthonormalise."""
+    """Advance x by dt given k1 = f(x) (integ 0 Euler, 1 RK2 midpoint, 2 RK4), then orthonormalise.
+
+    The density at a stage is ρ·(1 + krho·Δz), krho = d ln ρ/dh at the step start (so the
+    step stays high-order in altitude without an ISA power law per stage)."""
     n = N_STATE
     if integ == 0:
         for i in range(n):
@@ -351,19 +356,19 @@ def _step(
     elif integ == 1:
         for i in range(n):
             xt[i] = x[i] + 0.5 * dt * k1[i]
-        deriv(xt, u, w, rho, p, k2, aux)
+        deriv(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k2, aux)
         for i in range(n):
             x[i] += dt * k2[i]
     else:
         for i in range(n):
             xt[i] = x[i] + 0.5 * dt * k1[i]
-        deriv(xt, u, w, rho, p, k2, aux)
+        deriv(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k2, aux)
         for i in range(n):
             xt[i] = x[i] + 0.5 * dt * k2[i]
-        deriv(xt, u, w, rho, p, k3, aux)
+        deriv(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k3, aux)
         for i in range(n):
             xt[i] = x[i] + dt * k3[i]
-        deriv(xt, u, w, rho, p, k4, aux)
+        deriv(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k4, aux)
         h6 = dt / 6.0
         for i in range(n):
             x[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
@@ -472,7 +477,7 @@ def _run(
             o_wind[i, 0], o_wind[i, 1], o_wind[i, 2] = wcur[0], wcur[1], wcur[2]
         if ap[AP_DONE] > 0.5:
             return j + 1
-        _step(x, k1, u, wcur, rho, p, dt, integ, xt, k2, k3, k4, aux)
+        _step(x, k1, u, wcur, rho, p, dt, integ, dln_density_dh_scalar(h), xt, k2, k3, k4, aux)
     return n_visits
 
 
