@@ -446,6 +446,28 @@ def _state_vector(init: InsState, attitude: int, earth: Earth) -> np.ndarray:
     return s
 
 
+def initial_state_vector(
+    init: InsState, *, earth: Earth = SPHERE, attitude: str = "quaternion"
+) -> np.ndarray:
+    """Validated flat state vector (layout in the module) for driving :func:`ins_step` directly,
+    e.g. from an aided INS's own numba loop."""
+    if attitude not in ATTITUDES:
+        raise HilnavError(f"attitude {attitude!r} unknown; allowed: {', '.join(ATTITUDES)}")
+    return _state_vector(init, ATTITUDES[attitude], earth)
+
+
+def state_from_vector(s: np.ndarray, *, attitude: str = "quaternion") -> InsState:
+    """InsState (with memory) from a flat state vector advanced by :func:`ins_step`."""
+    s = np.asarray(s, dtype=np.float64)
+    if s.shape != (STATE_SIZE,):
+        raise HilnavError(f"state vector has shape {s.shape}, expected ({STATE_SIZE},)")
+    if attitude not in ATTITUDES:
+        raise HilnavError(f"attitude {attitude!r} unknown; allowed: {', '.join(ATTITUDES)}")
+    c = quat_to_dcm(s[QUAT:QUAT + 4]) if attitude == "quaternion" else s[DCM:DCM + 9].reshape(3, 3).copy()
+    return InsState(lat=float(s[LAT]), lon=float(s[LON]), h=float(s[HGT]), v_enu=s[VEL:VEL + 3].copy(),
+                    c_bl=c, memory=s[DTH_PREV:].copy())
+
+
 def run_free_ins(
     dtheta: np.ndarray,
     dv: np.ndarray,

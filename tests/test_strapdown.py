@@ -409,3 +409,30 @@ def test_increments_converge_with_quadrature_order():
     np.testing.assert_allclose(st.dtheta[0] / 0.01, [0.0, SPHERE.rate_radps * math.cos(30 * DEG),
                                                      SPHERE.rate_radps * math.sin(30 * DEG)], atol=1e-20)
     np.testing.assert_allclose(st.dv[0] / 0.01, [0.0, 0.0, SPHERE.g_mps2], atol=1e-14)
+
+
+def test_ins_step_is_reusable_from_another_numba_loop(cone_10min):
+    """The per-step kernel drives a user's own njit loop (as the aided INS will) with the same result."""
+    from numba import njit
+
+    from nav.strapdown import ALGORITHMS, ATTITUDES, initial_state_vector, ins_step, state_from_vector
+
+    @njit
+    def loop(s, th, dv, dt, code, radius, g, rate, alg, att):
+        for k in range(th.shape[0]):
+            ins_step(s, th[k, 0], th[k, 1], th[k, 2], dv[k, 0], dv[k, 1], dv[k, 2], dt, code, radius, g, rate,
+                     alg, att)
+
+    ref = cone_10min
+    e = NON_ROTATING
+    for attitude in ("quaternion", "dcm"):
+        s = initial_state_vector(ref.init, earth=e, attitude=attitude)
+        loop(s, ref.dtheta[:5000], ref.dv[:5000], 0.01, e.code, e.radius_m, e.g_mps2, e.rate_radps,
+             ALGORITHMS["two-sample"], ATTITUDES[attitude])
+        mine = state_from_vector(s, attitude=attitude)
+        sol = run_free_ins(ref.dtheta[:5000], ref.dv[:5000], ref.init, dt_ns=MS_100HZ, earth=e,
+                           attitude=attitude, decimate=5000)
+        assert mine.lat == sol.final.lat and mine.h == sol.final.h
+        np.testing.assert_array_equal(mine.v_enu, sol.final.v_enu)
+        np.testing.assert_allclose(mine.c_bl, sol.final.c_bl, atol=1e-15, rtol=0)
+        np.testing.assert_array_equal(mine.memory, sol.final.memory)
