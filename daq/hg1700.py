@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, fields
 
 import numba
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from daq.imu_profile import ImuProfile, get_profile, quantize_with_carry
 from nav.exceptions import HilnavError
@@ -498,8 +499,7 @@ def _checksums_ok(b: np.ndarray, pos: np.ndarray, nwords: int) -> np.ndarray:
             continue
         m = (nb - parity) // 2
         w = b[parity : parity + 2 * m].view("<u2")
-        idx = (pos[sel] >> 1)[:, None] + np.arange(nwords)
-        g = w[idx]
+        g = sliding_window_view(w, nwords)[pos[sel] >> 1]  # (k, nwords) copy, no k×nwords index array
         s = g[:, :-1].sum(axis=1, dtype=np.uint32) & 0xFFFF
         ok[sel] = s == g[:, -1]
     return ok
@@ -522,7 +522,7 @@ def _gather_frames(b: np.ndarray, pos: np.ndarray, ids: np.ndarray, base: int, p
         sel = np.flatnonzero(ids == mid)
         if not len(sel):
             continue
-        raw = b[pos[sel][:, None] + np.arange(ln)]  # (k, ln) uint8
+        raw = sliding_window_view(b, ln)[pos[sel]]  # (k, ln) uint8
         head = np.ascontiguousarray(raw[:, 2:18]).view("<i2")  # (k, 8)
         fr.rate_counts[sel] = head[:, 0:3]
         fr.accel_counts[sel] = head[:, 3:6]
@@ -545,7 +545,9 @@ def _decode(
     n = len(b)
     if n == 0:
         return ImuFrames.empty(prof), DecodeStats(), 0, in_gap
-    hdr = np.flatnonzero((b[:-1] == ADDRESS) & ((b[1:] == MSG_CONTROL) | (b[1:] == MSG_INERTIAL)))
+    hdr = np.flatnonzero(b[:-1] == ADDRESS)
+    nxt = b[hdr + 1]
+    hdr = hdr[(nxt == MSG_CONTROL) | (nxt == MSG_INERTIAL)]
     ids = b[hdr + 1]
     length = np.where(ids == MSG_CONTROL, CONTROL_LEN, INERTIAL_LEN).astype(np.int64)
     if b[-1] == ADDRESS:  # header cut after its first byte
