@@ -70,27 +70,6 @@ class Grid:
         """Frame means of a (N·sub,) high-rate signal."""
         return _frame_sum(x_hi, self.sub) / self.sub
 
-    def add_axis(
-        self,
-        col: int,
-        hi: np.ndarray | None,
-        grid: np.ndarray | None,
-        samples: np.ndarray | None,
-        inc: np.ndarray,
-    ) -> None:
-        """Add one axis' error e_j = hi_j + interp(grid)_j in place: samples[:, col] += e,
-        inc[:, col] += Σ_frame e_j·T_hi (either of hi, grid may be None; samples may be None)."""
-        empty = np.empty(0)
-        _add_axis(
-            empty if hi is None else hi,
-            empty if grid is None else grid,
-            np.empty((0, 3)) if samples is None else samples,
-            inc,
-            col,
-            self.sub,
-            self.dt_hi_s,
-        )
-
 
 @njit(cache=True)
 def _frame_sum(x: np.ndarray, sub: int) -> np.ndarray:
@@ -102,27 +81,3 @@ def _frame_sum(x: np.ndarray, sub: int) -> np.ndarray:
             s += x[k * sub + i]
         out[k] = s
     return out
-
-
-@njit(cache=True)
-def _add_axis(hi, grid, samples, inc, col, sub, dt_hi):  # pragma: no cover - compiled
-    n = inc.shape[0]
-    has_hi = len(hi) > 0
-    has_grid = len(grid) > 0
-    has_samples = samples.shape[0] > 0
-    for k in range(n):
-        s = 0.0
-        if has_grid:
-            a = grid[k]
-            d = grid[k + 1] - a
-        for i in range(sub):
-            j = k * sub + i
-            e = 0.0
-            if has_hi:
-                e = hi[j]
-            if has_grid:
-                e += a + d * ((i + 0.5) / sub)
-            if has_samples:
-                samples[j, col] += e
-            s += e
-        inc[k, col] += s * dt_hi

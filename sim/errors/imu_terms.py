@@ -108,27 +108,6 @@ def saturate(rate: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True)
-def saturate_into(hi: np.ndarray, limit: float, inc: np.ndarray, sub: int, dt_hi: float) -> int:
-    """Clip (n·sub, 3) samples to ±limit in place and remove the clipped excess (× dt_hi) from
-    the (n, 3) increments of their frames; returns the number of clipped values."""
-    count = 0
-    for k in range(inc.shape[0]):
-        for i in range(sub):
-            j = k * sub + i
-            for c in range(3):
-                v = hi[j, c]
-                if v > limit:
-                    inc[k, c] -= (v - limit) * dt_hi
-                    hi[j, c] = limit
-                    count += 1
-                elif v < -limit:
-                    inc[k, c] += (-limit - v) * dt_hi
-                    hi[j, c] = -limit
-                    count += 1
-    return count
-
-
-@njit(cache=True)
 def _carry(x: np.ndarray, lsb: float, out: np.ndarray) -> None:
     n, m = x.shape
     for c in range(m):

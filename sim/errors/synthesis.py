@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from nav.constants import DEG, DEG_PER_H, DEG_PER_SQRT_H, G0
 from nav.exceptions import HilnavError
@@ -35,7 +36,6 @@ from sim.errors.imu_terms import (
     quantize,
     random_walk,
     saturate,
-    saturate_into,
     white,
 )
 from sim.errors.model_file import Accel, ErrorModel, Gyro, Misalignment, NonOrthogonality, ScaleFactor
@@ -159,6 +159,69 @@ def _matrix(
     )
 
 
+@njit(cache=True)
+def _sensor_pass(u, f, a, gm, lin, h0, h1, h2, g0, g1, g2, sub, dt_hi, limit, lsb, carry, inc, out):
+    """One pass over the high-rate samples of a triad (compiled):
+
+    e_j = h_c[j] + interp(g_c)_j;  inc[k] += Σ e_j·dt_hi;  if u has rows:
+    y = A·u_j (+ G·f_j) + e_j → clip to ±limit (excess removed from inc[k]) → rint to lsb with
+    the residual carried (lsb > 0) → out[j]. Empty arrays mean "absent".
+    """
+    n = inc.shape[0]
+    have_u = u.shape[0] > 0
+    have_f = f.shape[0] > 0
+    hh = np.array([h0.shape[0] > 0, h1.shape[0] > 0, h2.shape[0] > 0])
+    hg = np.array([g0.shape[0] > 0, g1.shape[0] > 0, g2.shape[0] > 0])
+    r = np.zeros(3)
+    e = np.zeros(3)
+    ga = np.zeros(3)  # grid value at the frame start
+    gd = np.zeros(3)  # its change over the frame
+    for k in range(n):
+        if hg[0]:
+            ga[0] = g0[k]
+            gd[0] = g0[k + 1] - g0[k]
+        if hg[1]:
+            ga[1] = g1[k]
+            gd[1] = g1[k + 1] - g1[k]
+        if hg[2]:
+            ga[2] = g2[k]
+            gd[2] = g2[k + 1] - g2[k]
+        for i in range(sub):
+            j = k * sub + i
+            w = (i + 0.5) / sub
+            e[0] = h0[j] if hh[0] else 0.0
+            e[1] = h1[j] if hh[1] else 0.0
+            e[2] = h2[j] if hh[2] else 0.0
+            for c in range(3):
+                e[c] += ga[c] + gd[c] * w
+                inc[k, c] += e[c] * dt_hi
+            if not have_u:
+                continue
+            for c in range(3):
+                if lin:
+                    y = a[c, 0] * u[j, 0] + a[c, 1] * u[j, 1] + a[c, 2] * u[j, 2]
+                else:
+                    y = u[j, c]
+                if have_f:
+                    y += gm[c, 0] * f[j, 0] + gm[c, 1] * f[j, 1] + gm[c, 2] * f[j, 2]
+                y += e[c]
+                if y > limit:
+                    inc[k, c] -= (y - limit) * dt_hi
+                    y = limit
+                elif y < -limit:
+                    inc[k, c] += (-limit - y) * dt_hi
+                    y = -limit
+                if lsb > 0.0:
+                    if carry:
+                        v = y / lsb + r[c]
+                        q = np.rint(v)
+                        r[c] = v - q
+                    else:
+                        q = np.rint(y / lsb)
+                    y = q * lsb
+                out[j, c] = y
+
+
 def _apply(
     kind: str,
     unit: str,
@@ -175,58 +238,81 @@ def _apply(
     truth: dict[str, np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """One sensor triad: linear map, cross term, additive errors, saturation, quantisation."""
-    inc_out, hi_out = inc, hi
-    if matrix is not None or cross is not None:  # A·u (+ G·Δv on increments, G·f on samples)
-        a = np.eye(3) if matrix is None else matrix
-        if matrix is not None:
-            truth[f"{kind}_matrix"] = matrix
-        none = np.empty((0, 3))
-        gm, dv_ideal, f_ideal = (np.zeros((3, 3)), none, none) if cross is None else cross
-        if cross is not None:
-            truth[f"{kind}_g_sensitivity_radps_per_mps2"] = gm
-            if hi is not None and f_ideal is None:
-                raise HilnavError("synthesize_imu: g-sensitivity needs accel_samples for the rate output")
-        inc_out = apply_linear(inc, a, dv_ideal, gm)
-        hi_out = None if hi is None else apply_linear(hi, a, none if f_ideal is None else f_ideal, gm)
-    if any(comps[a] for a in AXES):
-        inc_out = inc_out.copy() if inc_out is inc else inc_out
-        if hi_out is not None and hi_out is hi:
-            hi_out = hi.copy()
+    none = np.empty((0, 3))
+    a = np.eye(3) if matrix is None else matrix
+    gm, dv_ideal, f_ideal = (np.zeros((3, 3)), None, None) if cross is None else cross
+    if matrix is not None:
+        truth[f"{kind}_matrix"] = matrix
+    if cross is not None:
+        truth[f"{kind}_g_sensitivity_radps_per_mps2"] = gm
+        if hi is not None and f_ideal is None:
+            raise HilnavError("synthesize_imu: g-sensitivity needs accel_samples for the rate output")
+    additive = any(comps[x] for x in AXES)
+    hi_work = hi is not None and (
+        matrix is not None or cross is not None or additive or limit is not None or lsb_hi is not None
+    )
+    if not (hi_work or additive or matrix is not None or cross is not None or limit is not None or lsb_inc):
+        return inc.copy(), None if hi is None else hi.copy()
+
+    # increments: linear terms (N × 3, small), then the pass adds Σ e·dt and removes clipped excess
+    if matrix is not None or cross is not None:
+        inc_out = apply_linear(inc, a, none if dv_ideal is None else dv_ideal, gm)
+    else:
+        inc_out = inc.copy()
+    empty = np.empty(0)
+    hs, gs = [empty] * 3, [empty] * 3
+    if additive:
         bias = np.zeros((g.n_frames, 3))
-        for i, a in enumerate(AXES):
-            his = [c.hi for c in comps[a] if c.hi is not None]
-            grids = [c.grid for c in comps[a] if c.grid is not None]
-            for c in comps[a]:
+        for i, x in enumerate(AXES):
+            his, grids = [], []
+            for c in comps[x]:
                 m = c.frame_mean(g)
                 truth.setdefault(f"{kind}_{c.name}_{unit}", np.zeros((g.n_frames, 3)))[:, i] = m
                 if c.name != "white":
                     bias[:, i] += m
-            g.add_axis(i, _total(his), _total(grids), hi_out, inc_out)
+                if c.hi is not None:
+                    his.append(c.hi)
+                if c.grid is not None:
+                    grids.append(c.grid)
+            hs[i] = _total(his) if his else empty
+            gs[i] = _total(grids) if grids else empty
         truth[f"{kind}_bias_{unit}"] = bias
-    if limit is not None and hi_out is not None:
-        inc_out = inc_out.copy() if inc_out is inc else inc_out
-        hi_out = hi.copy() if hi_out is hi else hi_out
-        saturate_into(hi_out, limit, inc_out, g.sub, g.dt_hi_s)
-    elif limit is not None:  # increments only: clip the frame-mean rate
+    hi_out = None
+    if hi_work or additive:
+        u = hi if hi_work and hi is not None else none
+        hi_out = np.empty_like(hi) if hi_work and hi is not None else none
+        lim = np.inf if limit is None or hi is None else limit
+        _sensor_pass(
+            u,
+            none if f_ideal is None else f_ideal,
+            a,
+            gm,
+            matrix is not None,
+            *hs,
+            *gs,
+            g.sub,
+            g.dt_hi_s,
+            lim,
+            0.0 if lsb_hi is None else lsb_hi,
+            carry,
+            inc_out,
+            hi_out,
+        )
+        if not hi_work:
+            hi_out = None if hi is None else hi.copy()
+    elif hi is not None:
+        hi_out = hi.copy()
+    if limit is not None and hi is None:  # increments only: clip the frame-mean rate
         inc_out, _ = saturate(inc_out, limit * g.frame_dt_s)
-    if lsb_hi is not None and hi_out is not None:
-        hi_out = quantize(hi_out, lsb_hi, carry)
     if lsb_inc is not None:
         inc_out = quantize(inc_out, lsb_inc, carry)
-    if inc_out is inc:
-        inc_out = inc.copy()
-    if hi_out is hi and hi is not None:
-        hi_out = hi.copy()
     return inc_out, hi_out
 
 
-def _total(parts: list[np.ndarray]) -> np.ndarray | None:
-    if not parts:
-        return None
-    if len(parts) == 1:
-        return parts[0]
-    out = parts[0] + parts[1]
-    for p in parts[2:]:
+def _total(parts: list[np.ndarray]) -> np.ndarray:
+    """Sum of the parts, accumulated in place into the first (the parts are owned, fresh arrays)."""
+    out = parts[0]
+    for p in parts[1:]:
         out += p
     return out
 
