@@ -61,7 +61,8 @@ class Straight:
 class Turn:
     """Turn by ``angle_rad`` (+ right/clockwise, − left) at peak yaw rate ``yaw_rate_radps`` (> 0),
     ramping the yaw rate in and out over ``ramp_s`` s each; keeps the speed (or first blends to
-    ``speed_mps`` if given). Needs a moving vehicle; |angle| ≥ yaw_rate · ramp_s."""
+    ``speed_mps`` if given). Needs a moving vehicle. A turn shorter than yaw_rate · ramp_s gets
+    shorter ramps (|angle|/yaw_rate each) and no hold."""
 
     angle_rad: float
     yaw_rate_radps: float = 0.2
@@ -194,18 +195,14 @@ def compile_route(route: CarRoute) -> Pieces:
             if v <= 0.0:
                 raise HilnavError(f"{where}: a car cannot turn at rest; give speed_mps or drive first")
             r = _positive(s.yaw_rate_radps, "yaw_rate_radps", where)
-            if r > 1.0:
-                raise HilnavError(f"{where}: yaw_rate_radps must be <= 1 rad/s, got {r}")
+            if r > math.pi / 3:
+                raise HilnavError(f"{where}: yaw_rate_radps must be <= π/3 rad/s (60 °/s), got {r}")
             ramp = _positive(s.ramp_s, "ramp_s", where)
             ang = float(s.angle_rad)
             if not math.isfinite(ang) or ang == 0.0:
                 raise HilnavError(f"{where}: angle_rad must be finite and non-zero, got {s.angle_rad!r}")
+            ramp = min(ramp, abs(ang) / r)  # a short turn: ramps only, still peaking at r
             hold = abs(ang) / r - ramp
-            if hold < 0.0:
-                raise HilnavError(
-                    f"{where}: |angle_rad| {abs(ang):.4g} is below yaw_rate·ramp_s = {r * ramp:.4g}; "
-                    "lower ramp_s or yaw_rate_radps"
-                )
             sr = math.copysign(r, ang)
             add(ramp, v, sr, state["th"], i, ramp_r=1)  # yaw rate 0 → ±r
             add(hold, v, sr, state["th"], i, ramp_r=2)  # hold ±r

@@ -146,6 +146,15 @@ def test_turn_heading_speed_and_sign(short_traj):
     assert np.allclose(np.unwrap(psi), e["heading_rad"], atol=1e-12)
 
 
+def test_short_turn_shortens_its_ramps():
+    tr = car_trajectory(_route(Straight(10.0, duration_s=1.0), Turn(-10 * DEG, 0.3, ramp_s=2.0), Stop()),
+                        dt_ns=1_000_000)
+    e = tr.extra
+    assert e["heading_rad"][-1] == pytest.approx(-10 * DEG, abs=1e-9)
+    assert e["yaw_rate_radps"].min() == pytest.approx(-0.3, abs=1e-6)  # peak reached, no hold
+    assert np.sum(e["yaw_rate_radps"] < 0) * 1e-3 == pytest.approx(2 * 10 * DEG / 0.3, abs=2e-3)
+
+
 def test_grade_and_length(short_traj):
     tr = short_traj
     e = tr.extra
@@ -216,7 +225,8 @@ def test_static_scene():
     [
         ((Straight(10.0, duration_s=5.0), Static(5.0)), r"segment 1 \(Static\).*moving"),
         ((Turn(90 * DEG, 0.2),), r"segment 0 \(Turn\).*at rest"),
-        ((Straight(10.0, duration_s=1.0), Turn(0.1 * DEG, 0.2, ramp_s=2.0)), r"segment 1 \(Turn\).*below"),
+        ((Straight(10.0, duration_s=1.0), Turn(1.0, 1.1)), r"segment 1 \(Turn\): yaw_rate_radps.*60"),
+        ((Straight(10.0, duration_s=1.0), Turn(0.0, 0.2)), r"segment 1 \(Turn\): angle_rad"),
         ((Straight(10.0, duration_s=1.0), Turn(1.0, -0.2)), r"segment 1 \(Turn\): yaw_rate_radps"),
         ((Straight(10.0, duration_s=1.0, length_m=5.0),), r"segment 0 \(Straight\).*exactly one"),
         ((Straight(10.0, accel_mps2=0.0, duration_s=1.0),), r"segment 0 \(Straight\): accel_mps2"),
