@@ -7,7 +7,9 @@ in-memory sink; this class alone writes the file descriptor, so it always knows 
 offset that ends on a complete record. ``flush()`` (called by the logger about once a second,
 and automatically by any ``write_*`` once ``flush_interval_s`` of wall time has passed)
 emits every pending block, closes the MCAP chunk, writes it and fsyncs: a writer killed
-afterwards loses nothing older than that flush (``hilnav log recover``). A write error such
+afterwards loses nothing older than that flush (``hilnav log recover``). A background thread
+also flushes every ``flush_interval_s / 2`` while there is unflushed data, so a killed writer
+loses at most the last ``flush_interval_s``. A write error such
 as a full disk (ENOSPC) truncates the file back to its last complete record, appends a
 minimal MCAP tail (DataEnd, Footer, magic) so the file stays readable as it is, and raises
 :class:`HilnavError`.
@@ -149,6 +151,8 @@ class RecordingWriter:
     flush_interval_s: automatic flush period (wall clock) checked on every write_*.
     block_s: maximum time span of one block, s. compression: "lz4" (fast), "zstd" (smaller) or "none".
     fsync: fsync the file at each flush (durability against power loss, not only process death).
+    autoflush: a daemon thread flushes pending data every flush_interval_s / 2, so nothing older
+    than flush_interval_s is only in memory even when writes stop (a quiet source).
     """
 
     def __init__(
@@ -162,6 +166,7 @@ class RecordingWriter:
         chunk_size: int = 1 << 20,
         max_block_bytes: int = 1 << 20,
         fsync: bool = True,
+        autoflush: bool = True,
     ) -> None:
         self.path = Path(path)
         if compression not in _COMPRESSION:
@@ -204,6 +209,14 @@ class RecordingWriter:
         self._schemas: dict[str, int] = {}
         self._drain()
         self._last_flush = time.monotonic()
+        self._dirty = False
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        if autoflush:
+            self._thread = threading.Thread(
+                target=self._autoflush_loop, name=f"flush {self.path.name}", daemon=True
+            )
+            self._thread.start()
 
     # ------------------------------------------------------------------ context manager
     def __enter__(self) -> RecordingWriter:
@@ -567,9 +580,26 @@ class RecordingWriter:
                 self._io(os.fsync, self._fd)
             self._durable_t_ns = self._emitted_t_ns
             self._last_flush = time.monotonic()
+            self._dirty = False
+
+    def _autoflush_loop(self) -> None:
+        """Background flush: data older than flush_interval_s is on disk even if writes stop."""
+        period = self._flush_interval / 2
+        while not self._stop.wait(period):
+            with self._lock:
+                if self._closed or self._broken is not None:
+                    return
+                if self._dirty and time.monotonic() - self._last_flush >= period:
+                    try:
+                        self.flush()
+                    except HilnavError:  # recorded in self._broken; the next write_* raises it
+                        return
 
     def close(self) -> None:
         """Finish the file (summary, indexes, footer) and close it."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
         with self._lock:
             if self._closed:
                 return
@@ -591,6 +621,7 @@ class RecordingWriter:
             raise HilnavError(f"recording {self.path} is already closed")
 
     def _append(self, ch: _Channel, t: np.ndarray, cols: dict[str, np.ndarray], data: bytes | None) -> None:
+        self._dirty = True
         if ch.first_t is None:
             ch.first_t = int(t[0])
         ch.last_t = int(t[-1])
@@ -609,6 +640,7 @@ class RecordingWriter:
         self._maybe_autoflush()
 
     def _maybe_autoflush(self) -> None:
+        self._dirty = True
         if time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
         elif self._sink.buf:

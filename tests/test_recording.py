@@ -316,7 +316,7 @@ def test_writer_rejects_bad_input(tmp_path: Path) -> None:
 
 def test_flush_makes_everything_recoverable_and_autoflush(tmp_path: Path) -> None:
     p = tmp_path / "live.mcap"
-    w = RecordingWriter(p, flush_interval_s=0.2)
+    w = RecordingWriter(p, flush_interval_s=0.2, autoflush=False)  # the write-path check alone
     w.add_source("imu", "imu-serial")
     for i in range(100):
         w.write_bytes("imu", i.to_bytes(4, "little"), i * 1000)
@@ -340,6 +340,21 @@ def test_flush_makes_everything_recoverable_and_autoflush(tmp_path: Path) -> Non
     assert p.stat().st_size > size1
     w.close()
     assert RecordingReader(p).read_bytes("imu")[0].endswith(b"latelater")
+
+
+def test_background_flush_when_writes_stop(tmp_path: Path) -> None:
+    p = tmp_path / "quiet.mcap"
+    w = RecordingWriter(p, flush_interval_s=0.4)
+    w.add_source("gps", "gnss-nmea")
+    for i in range(5):
+        w.write_bytes("gps", b"$GPGGA,%d*00\r\n" % i, i * 100_000_000)
+    time.sleep(0.6)  # no more writes: the flusher thread (every 0.2 s) must have written them
+    snap = tmp_path / "snap.mcap"
+    snap.write_bytes(p.read_bytes())
+    recover(snap, tmp_path / "snap_rec.mcap")
+    d, _, t = RecordingReader(tmp_path / "snap_rec.mcap").read_bytes("gps")
+    assert t.tolist() == [i * 100_000_000 for i in range(5)] and d.count(b"$GPGGA") == 5
+    w.close()
 
 
 def test_flush_from_another_thread_is_safe(tmp_path: Path) -> None:
