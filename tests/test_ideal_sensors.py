@@ -459,16 +459,21 @@ def test_closure_car_loop_one_hour():
     assert dv < 0.01 and da < 1e-5, (dv, da)
 
 
-def test_closure_short_route_tight():
-    """A 5-min route with turns, a hill and a mounted IMU at 400 Hz internal: much tighter."""
+@pytest.mark.parametrize("earth", [SPHERE, WGS84])
+def test_closure_short_route_tight(earth):
+    """A 5-min route with turns, a hill and a mounted IMU at 400 Hz internal: much tighter.
+    On WGS-84 too; and an INS on the other Earth model is visibly off (the test can fail)."""
     tr = _drive(Straight(15.0, duration_s=60.0), Turn(1.5, 0.3),
                 Straight(20.0, duration_s=30.0, grade_rad=0.04), Turn(-2.0, 0.2),
                 Straight(10.0, duration_s=30.0, grade_rad=0.0), Turn(1.0, 0.1),
                 Stop(duration_s=20.0), dt_ns=2_500_000)
     m = rotvec_to_dcm(np.array([0.02, 0.3, -1.2]))
-    dv, da = _closure(ideal_imu(tr, mount=m))
+    imu = ideal_imu(tr, mount=m, earth=earth)
+    dv, da = _closure(imu, earth)
     # measured 5.8e-6 m/s, 6.0e-9 rad (mostly the two-sample INS at 100 Hz); regression bound
     assert dv < 1e-5 and da < 1e-8, (dv, da)
+    other = WGS84 if earth is SPHERE else SPHERE
+    assert _closure(imu, other)[0] > 0.1
 
 
 def test_closure_static_ten_minutes():
