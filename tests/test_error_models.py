@@ -300,3 +300,61 @@ def test_grid_interpolation_integrates_exactly() -> None:
     xg = np.random.default_rng(0).standard_normal(51)
     hi = g.interpolate(xg)
     assert np.allclose(g.frame_mean(hi), g.frame_mean_of_grid(xg), rtol=0, atol=1e-15)
+
+
+# ---------------------------------------------------------------------- continuous model
+def test_continuous_model_moments() -> None:
+    """E[b] = 0, E[b(t)²] = σ_0² + σ_t²·t² + σ²[δω̃] (independent random constant, slope and GM)."""
+    c = {
+        "bias_sigma_deg_per_h": 1.0,
+        "trend_sigma_deg_per_h_per_h": 3.0,
+        "gm_sigma_deg_per_h": 0.5,
+        "tau_cor_s": 100.0,
+    }
+    runs = 500  # × 3 axes
+    b = (
+        np.concatenate(
+            [
+                _gyro_rate({"model": "continuous", "continuous": c}, 360, 10_000_000_000, s)
+                .truth["gyro_continuous_radps"]
+                .T
+                for s in range(runs)
+            ]
+        )
+        / DEG_PER_H
+    )  # (1500, 360) °/h, frames of 10 s over 1 h
+    t_h = (np.arange(360) + 0.5) * 10.0 / 3600.0  # frame-mean time, h
+    idx = [0, 120, 359]
+    m2 = b[:, idx] ** 2
+    expect = 1.0 + 9.0 * t_h[idx] ** 2 + 0.25
+    mean, se = _mean_se(m2)
+    assert np.all(np.abs(mean - expect) < Z * se), mean / expect
+    mean, se = _mean_se(b[:, idx])
+    assert np.all(np.abs(mean) < Z * se)
+
+
+def test_scene_can_select_the_gyro_model() -> None:
+    model = error_model_from_dict(
+        {
+            "gyro": {
+                "model": "wave",
+                "wave": {"bias_sigma_deg_per_h": 1.0, "step_interval_s": 1.0},
+                "continuous": {"bias_sigma_deg_per_h": 1.0},
+            }
+        }
+    )
+    dth, dv, r, a = _zero(200, 6)
+    w = synthesize_imu(model, dth, dv, r, a, seed=1)
+    c = synthesize_imu(model, dth, dv, r, a, seed=1, gyro_model="continuous")
+    n = synthesize_imu(model, dth, dv, r, a, seed=1, gyro_model="none")
+    assert "gyro_wave_radps" in w.truth and "gyro_continuous_radps" not in w.truth
+    assert "gyro_continuous_radps" in c.truth and "gyro_wave_radps" not in c.truth
+    assert np.array_equal(n.rate, r) and not n.truth
+
+
+def test_accel_identified_bias_is_used_as_given() -> None:
+    model = error_model_from_dict({"accel": {"bias_mps2": [0.001, -0.002, 0.0005]}})
+    dth, dv, r, a = _zero(100, 6)
+    out = synthesize_imu(model, dth, dv, r, a, seed=3)
+    assert np.allclose(out.accel, [0.001, -0.002, 0.0005], rtol=1e-12, atol=0)
+    assert np.allclose(out.dv, np.array([0.001, -0.002, 0.0005]) * 0.01, rtol=1e-12, atol=0)

@@ -342,12 +342,14 @@ def synthesize_imu(
     sub: int = 6,
     seed: int = 0,
     t0_ns: int = 0,
+    gyro_model: str | None = None,
 ) -> ImuSynthesis:
     """Corrupt ideal IMU outputs with ``model`` (gyro and accel sections), one realisation per seed.
 
     dtheta, dv: (N, 3) ideal increments per frame (rad, m/s); rate_samples, accel_samples:
     (N·sub, 3) ideal high-rate samples (rad/s, m/s²) or None (the error process is still realised
-    at the high rate). g-sensitivity needs accel_samples for the rate output.
+    at the high rate). g-sensitivity needs accel_samples for the rate output. ``gyro_model``
+    ("wave" | "continuous" | "none") overrides the file's ``gyro.model`` (a scene's choice).
     """
     check_seed(seed)
     dth = _check("dtheta", dtheta, len(np.asarray(dtheta)))
@@ -361,6 +363,12 @@ def synthesize_imu(
     truth: dict[str, np.ndarray] = {}
 
     gy, ac = model.gyro, model.accel
+    if gyro_model is not None and gyro_model != gy.model:  # the scene's choice overrides the file's
+        if gyro_model not in ("wave", "continuous", "none"):
+            raise HilnavError(f"gyro_model must be 'wave', 'continuous' or 'none', got {gyro_model!r}")
+        if gyro_model != "none" and getattr(gy, gyro_model) is None:
+            raise HilnavError(f"gyro_model = {gyro_model!r}, but the error model has no [gyro.{gyro_model}]")
+        gy = gy.model_copy(update={"model": gyro_model})
     gcomp = {a: _gyro_components(gy, seed, a, g) for a in AXES}
     gmat = _matrix("gyro", seed, gy.scale_factor, gy.non_orthogonality, gy.misalignment)
     cross = None
