@@ -25,6 +25,7 @@ Speeds and course come from the ENU velocity: SOG = |v_EN|, COG = atan2(v_E, v_N
 
 from __future__ import annotations
 
+import datetime as _dt
 from collections.abc import Sequence
 from typing import Any
 
@@ -36,6 +37,7 @@ from nav.exceptions import HilnavError
 
 __all__ = [
     "SENTENCES",
+    "decode_nmea",
     "nmea_checksum",
     "nmea_sentences",
     "parse_nmea",
@@ -43,6 +45,7 @@ __all__ = [
 ]
 
 SENTENCES = ("GGA", "RMC", "VTG", "GST", "ZDA")
+_EPOCH_DATE = _dt.date(1970, 1, 1)
 _POS_MODE = {0: "N", 1: "A", 2: "D", 4: "R", 5: "F", 6: "E"}
 
 
@@ -202,8 +205,10 @@ def nmea_sentences(
                     f",,{cols['mode'][i]}"
                 )
             elif w == "VTG":
-                b = (f"{talker}VTG,{cols['cog'][i]},T,,M,{cols['kn'][i]},N,"
-                     f"{cols['kmh'][i]},K,{cols['mode'][i]}")
+                b = (
+                    f"{talker}VTG,{cols['cog'][i]},T,,M,{cols['kn'][i]},N,"
+                    f"{cols['kmh'][i]},K,{cols['mode'][i]}"
+                )
             elif w == "GST":
                 b = f"{talker}GST,{times[i]},{cols['gst'][i]}"
             else:
@@ -244,3 +249,81 @@ def parse_nmea(sentence: bytes) -> Any:
         return NMEAReader.parse(sentence, validate=1)
     except (NMEAParseError, NMEAMessageError, NMEATypeError, ValueError) as e:
         raise HilnavError(f"NMEA sentence {sentence[:20]!r}…: {e}") from None
+
+
+def _num(v: Any) -> float:
+    return float(v) if v not in ("", None) else np.nan
+
+
+def decode_nmea(sentences: Any, leap_s: int = DEFAULT_LEAP_S) -> dict[str, np.ndarray]:
+    """GGA + RMC/ZDA sentences (any talker; others ignored) → per-epoch SI arrays, parsed with pynmeagps.
+
+    An epoch is one UTC time of day carried by a GGA; its date comes from an RMC or ZDA of
+    the same time, else from the latest date seen (epochs before any date are dropped).
+    Keys: ``t_gps_ns`` (int64, via ``leap_s``), ``lat_rad``, ``lon_rad``, ``h_msl_m``,
+    ``h_ell_m`` (MSL + geoid separation), ``vel_enu_mps`` (N, 3) from RMC speed/course (up
+    and missing values NaN), ``quality``, ``num_sv`` (int64), ``hdop``. Sentences with a bad
+    checksum raise HilnavError (split the stream with :mod:`daq.gnss_stream` first).
+    """
+    from daq.gps_time import utc_to_gps_ns
+
+    gga: list[tuple[int, int, Any, Any]] = []  # (sequence, time of day ns, message, latest date so far)
+    rmc: dict[int, tuple[int, Any]] = {}
+    dates: dict[int, tuple[int, Any]] = {}  # time of day → (sequence, date) of the latest RMC/ZDA
+    last_date = None
+    for k, s in enumerate(sentences):
+        m = parse_nmea(s)
+        if m.msgID not in ("GGA", "RMC", "ZDA") or getattr(m, "time", "") in ("", None):
+            continue
+        t = m.time
+        tod = ((t.hour * 60 + t.minute) * 60 + t.second) * 1_000_000_000 + t.microsecond * 1000
+        if m.msgID == "GGA":
+            gga.append((k, tod, m, last_date))
+            continue
+        if m.msgID == "RMC":
+            rmc[tod] = (k, m)
+            d = m.date if m.date not in ("", None) else None
+        else:
+            d = _dt.date(int(m.year), int(m.month), int(m.day)) if m.year not in ("", None) else None
+        if d is not None:
+            dates[tod] = (k, d)
+            last_date = d
+    out: dict[str, list[Any]] = {
+        k: [] for k in ("t", "lat", "lon", "h", "sep", "q", "nsv", "hdop", "ve", "vn")
+    }
+    near = 16  # sentences of one epoch lie within this many of each other
+    for k, tod, m, before in gga:
+        same = dates.get(tod)
+        d = same[1] if same is not None and abs(same[0] - k) <= near else before
+        if d is None:
+            continue
+        days = (d - _EPOCH_DATE).days
+        out["t"].append(days * 86_400 * 1_000_000_000 + tod)
+        out["lat"].append(_num(m.lat))
+        out["lon"].append(_num(m.lon))
+        out["h"].append(_num(m.alt))
+        out["sep"].append(_num(m.sep) if m.sep not in ("", None) else 0.0)
+        out["q"].append(int(m.quality) if m.quality not in ("", None) else 0)
+        out["nsv"].append(int(m.numSV) if m.numSV not in ("", None) else 0)
+        out["hdop"].append(_num(m.HDOP))
+        rr = rmc.get(tod)
+        r = rr[1] if rr is not None and abs(rr[0] - k) <= near else None
+        sog = _num(r.spd) * KNOT if r is not None else np.nan
+        cog = np.radians(_num(r.cog)) if r is not None else np.nan
+        out["ve"].append(sog * np.sin(cog))
+        out["vn"].append(sog * np.cos(cog))
+    n = len(out["t"])
+    h = np.array(out["h"], float)
+    return {
+        "t_gps_ns": utc_to_gps_ns(np.array(out["t"], np.int64), leap_s),
+        "lat_rad": np.radians(np.array(out["lat"], float)),
+        "lon_rad": np.radians(np.array(out["lon"], float)),
+        "h_msl_m": h,
+        "h_ell_m": h + np.array(out["sep"], float),
+        "vel_enu_mps": np.stack(
+            [np.array(out["ve"], float), np.array(out["vn"], float), np.full(n, np.nan)], axis=1
+        ).reshape(n, 3),
+        "quality": np.array(out["q"], np.int64),
+        "num_sv": np.array(out["nsv"], np.int64),
+        "hdop": np.array(out["hdop"], float),
+    }

@@ -20,7 +20,7 @@ from daq.gps_time import (
     utc_fields,
     utc_to_gps_ns,
 )
-from daq.nmea import SENTENCES, nmea_checksum, nmea_sentences, parse_nmea, split_offsets
+from daq.nmea import SENTENCES, decode_nmea, nmea_checksum, nmea_sentences, parse_nmea, split_offsets
 from daq.ubx import ubx_frame, ubx_nav_pvt
 from nav.constants import KNOT
 from nav.exceptions import HilnavError
@@ -254,3 +254,39 @@ def test_parse_nmea_bad_fields_raise_hilnav_error_only(sid, fields):
         parse_nmea(s)
     except HilnavError:
         pass
+
+
+@pytest.mark.parametrize("which", [("GGA", "RMC"), ("RMC", "VTG", "GGA"), ("ZDA", "GGA", "GST")])
+def test_decode_nmea_roundtrip_across_midnight(which):
+    n = 120
+    t, lat, lon, h, v = _random_epochs(n, 4)  # starts 10 s before midnight
+    t = (t[0] // 10_000_000) * 10_000_000 + np.arange(n) * 130_000_000  # 10 ms grid, distinct epochs
+    sep = np.linspace(-30, 30, n)
+    buf, off = nmea_sentences(
+        t, lat, lon, h, v, which=which, talker="GN", quality=4, num_sv=11, geoid_sep_m=sep, leap_s=17
+    )
+    d = decode_nmea(split_offsets(buf, off), leap_s=17)
+    assert np.array_equal(d["t_gps_ns"], t)
+    assert np.abs(np.degrees(d["lat_rad"] - lat)).max() <= 0.5e-5 / 60 + 1e-12
+    assert np.abs(d["h_msl_m"] - h).max() <= 0.005 + 1e-9
+    assert np.abs(d["h_ell_m"] - (h + sep)).max() <= 0.01 + 1e-9
+    assert (d["quality"] == 4).all() and (d["num_sv"] == 11).all()
+    if "RMC" in which:
+        sog = np.hypot(v[:, 0], v[:, 1])
+        # speed to 0.0005 kn, course to 0.005°: the velocity error is bounded by both
+        tol = 0.0005 * KNOT + sog * np.radians(0.005) + 1e-9
+        assert (np.abs(d["vel_enu_mps"][:, :2] - v[:, :2]).max(axis=1) <= tol).all()
+    else:
+        assert np.isnan(d["vel_enu_mps"]).all()
+    assert np.isnan(d["vel_enu_mps"][:, 2]).all()
+
+
+def test_decode_nmea_drops_undated_epochs_and_rejects_bad_checksum():
+    t, lat, lon, h, v = _random_epochs(3, 5)
+    gga = split_offsets(*nmea_sentences(t, lat, lon, h, v, which=("GGA",)))
+    zda = split_offsets(*nmea_sentences(t[1:2], lat[1:2], lon[1:2], h[1:2], v[1:2], which=("ZDA",)))
+    d = decode_nmea([gga[0], gga[1], zda[0], gga[2]])
+    assert len(d["t_gps_ns"]) == 2  # epoch 0 had no date yet; epoch 1 is dated by its ZDA
+    bad = gga[0][:-4] + b"00\r\n"
+    with pytest.raises(HilnavError, match="NMEA sentence"):
+        decode_nmea([bad])
