@@ -26,7 +26,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
-from daq.recording_format import META_RECOVERY
+from daq.recording_format import BLOCK_ENCODING, META_RECOVERY, META_SOURCE_PREFIX, RAW_PREFIX
 from nav.exceptions import HilnavError
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -194,6 +194,31 @@ def _lex(buf: memoryview, rep: RecoveryReport) -> _Rec:
     return rec
 
 
+def _restore_source_channels(rec: _Rec) -> None:
+    """Rebuild raw-source channels lost with a corrupt chunk from their ``hilnav.source.*`` metadata."""
+    for md in rec.metadata:
+        if not md.name.startswith(META_SOURCE_PREFIX):
+            continue
+        try:
+            cid = int(md.metadata.get("channel_id", ""))
+        except ValueError:
+            continue
+        if cid in rec.channels:
+            continue
+        rec.channels[cid] = Channel(
+            id=cid,
+            topic=md.metadata.get("topic", RAW_PREFIX + md.name[len(META_SOURCE_PREFIX) :]),
+            message_encoding=BLOCK_ENCODING,
+            schema_id=0,
+            metadata={
+                "hilnav.block": md.metadata.get("block", "bytes"),
+                "hilnav.source": md.name[len(META_SOURCE_PREFIX) :],
+                "hilnav.kind": md.metadata.get("kind", ""),
+                "hilnav.settings": md.metadata.get("settings_json", "{}"),
+            },
+        )
+
+
 def recover(src: str | os.PathLike, dst: str | os.PathLike) -> RecoveryReport:
     """Write every intact record of ``src`` into a finished MCAP file ``dst``; return the report."""
     src, dst = Path(src), Path(dst)
@@ -212,6 +237,7 @@ def recover(src: str | os.PathLike, dst: str | os.PathLike) -> RecoveryReport:
         rec = _lex(memoryview(raw), rep)
     except HilnavError as exc:
         raise HilnavError(f"{src}: {exc}") from None
+    _restore_source_channels(rec)
     msgs = [m for m in rec.messages if m.channel_id in rec.channels]
     rep.orphan_messages = len(rec.messages) - len(msgs)
     msgs.sort(key=lambda m: m.log_time)  # stable: per-channel file order kept for equal times

@@ -535,6 +535,25 @@ def test_malformed_files_raise_one_line_errors(tmp_path: Path, full: tuple[Path,
     RecordingReader(tmp_path / "flip_rec.mcap")
 
 
+def test_recover_skips_a_corrupt_first_chunk_and_restores_its_channel(tmp_path: Path) -> None:
+    p = tmp_path / "c.mcap"
+    with RecordingWriter(p, compression="none") as w:
+        w.add_source("imu", "imu-serial", settings={"profile": "hg1700-ag58"})
+        for i in range(6):
+            w.write_bytes("imu", b"piece%d;" % i, i * NS)
+            w.flush()  # one chunk per piece; the channel record is in the first
+    buf = bytearray(p.read_bytes())
+    first = buf.index(b"piece0;")
+    buf[first] ^= 0x20  # payload byte of the first chunk: its CRC no longer matches
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(buf))
+    rep = recover(bad, tmp_path / "fixed.mcap")
+    assert rep.bad_chunks == 1 and rep.orphan_messages == 0 and rep.messages == 5
+    r = RecordingReader(tmp_path / "fixed.mcap")
+    assert r.read_bytes("imu")[0] == b"".join(b"piece%d;" % i for i in range(1, 6))
+    assert r.sources["imu"].settings == {"profile": "hg1700-ag58"}
+
+
 def _record_boundaries(buf: bytes) -> list[int]:
     pos, out = 8, [0, 8]
     while pos + 9 <= len(buf):
