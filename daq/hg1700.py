@@ -430,6 +430,10 @@ class ImuFrames:
         """Delta velocity over the 10 ms frame, m/s (N, 3); NaN on control and power-up frames."""
         return self._si(self.dv_counts, self.profile.dv_lsb_mps, self.is_inertial & ~self.powerup)
 
+    def to_body(self, native: np.ndarray) -> np.ndarray:
+        """Native-axis vectors (..., 3), e.g. ``self.rate_rps``, → body frame by the profile's axis map."""
+        return self.profile.axes.to_body(native)
+
     def to_dict(self) -> dict[str, np.ndarray]:
         """Raw fields plus SI arrays, names carrying units."""
         d = {f: getattr(self, f) for f in _RAW_FIELDS}

@@ -134,6 +134,11 @@ def test_axis_map_and_config():
     assert prof.axes == am and prof.dv_lsb_mps == PROFILES["hg1700-ag62"].dv_lsb_mps
     with pytest.raises(HilnavError, match=r"imu.toml:\[imu\].axes\[1\]"):
         profile_from_config({"profile": "hg1700-ag58", "axes": ["+x", "+q", "+z"]}, where="imu.toml:[imu]")
+    rate = np.array([[0.1, 0.2, 0.3]] * 6)
+    fr, _ = decode_buffer(
+        encode_frames(am.to_native(rate), rate, np.zeros((1, 3)), np.zeros((1, 3)))[0], prof
+    )
+    assert np.abs(fr.to_body(fr.rate_rps) - rate).max() <= 0.5 * prof.rate_lsb_rad_s
     with pytest.raises(HilnavError, match="exactly once"):
         AxisMap.from_spec(["+x", "-x", "+z"])
     with pytest.raises(HilnavError, match="unknown key"):
