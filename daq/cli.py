@@ -1,4 +1,4 @@
-"""Command-line of the daq package: ``hilnav log info|export|recover`` and ``hilnav daq …``.
+"""Command-line of the daq package: ``hilnav log info|export|recover|view`` and ``hilnav daq …``.
 
 Each group has a tuple of registrar functions ``f(subparsers)``; a new command is one more
 entry (the logger's ``hilnav daq record`` goes into ``DAQ_COMMANDS``). Handlers import their
@@ -37,13 +37,21 @@ def _register_recover(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_recover)
 
 
+def _register_view(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("view", help="copy a recording adding Foxglove channels (GNSS fixes, truth pose, IMU)")
+    p.add_argument("file", help="recording (.mcap)")
+    p.add_argument("-o", "--out", default=None, help="output (default: FILE with .view.mcap)")
+    p.add_argument("--rate", type=float, default=10.0, help="viewing rate, Hz (default 10)")
+    p.set_defaults(func=_view)
+
+
 def _register_record(sub: argparse._SubParsersAction) -> None:
     from daq.record_cli import register_record
 
     register_record(sub)
 
 
-LOG_COMMANDS = (_register_info, _register_export, _register_recover)
+LOG_COMMANDS = (_register_info, _register_export, _register_recover, _register_view)
 DAQ_COMMANDS: tuple = (_register_record,)
 
 
@@ -116,6 +124,16 @@ def _recover(args: argparse.Namespace) -> int:
             f"hilnav: warning: no '{META_HILNAV}' metadata survived; {out} is a plain MCAP file",
             file=sys.stderr,
         )
+    return 0
+
+
+def _view(args: argparse.Namespace) -> int:
+    from daq.view import add_viewing_channels
+
+    src = Path(args.file)
+    out = Path(args.out) if args.out else src.with_name(src.stem + ".view.mcap")
+    added = add_viewing_channels(src, out, args.rate)
+    print(f"wrote {out} with viewing channels: {', '.join('/decoded/' + a for a in added) or 'none'}")
     return 0
 
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 from mcap.reader import SeekingReader
-from mcap.records import Channel
+from mcap.records import Channel, Schema
 from mcap.stream_reader import StreamReader
 
 from daq.recording_format import (
@@ -148,14 +148,16 @@ class RecordingReader:
                 meta.setdefault(m.name, {}).update(m.metadata)
             if summary is not None:
                 self._channels: dict[int, Channel] = dict(summary.channels)
+                self.schemas: dict[int, Schema] = dict(summary.schemas)
                 self.statistics = summary.statistics
             else:  # summary-less file (e.g. closed after a disk-full error): scan once
                 f.seek(0)
-                self._channels = {
-                    rec.id: rec
-                    for rec in StreamReader(f, validate_crcs=True).records
-                    if isinstance(rec, Channel)
-                }
+                self._channels, self.schemas = {}, {}
+                for rec in StreamReader(f, validate_crcs=True).records:
+                    if isinstance(rec, Channel):
+                        self._channels[rec.id] = rec
+                    elif isinstance(rec, Schema):
+                        self.schemas[rec.id] = rec
                 self.statistics = None
             self.attachment_info: dict[str, tuple[str, int]] = {}
             if summary is not None:
@@ -292,6 +294,17 @@ class RecordingReader:
         return self._concat(
             self._blocks(self._topic(channel, TRUTH_PREFIX, "truth channel")), {"t_ns": np.zeros(0, np.int64)}
         )
+
+    def decoded_schema(self, name: str) -> tuple[str, dict]:
+        """Schema name and JSON schema of a viewing channel /decoded/<name>."""
+        ch = self.topics[self._topic(name, DECODED_PREFIX, "decoded channel")]
+        sc = self.schemas.get(ch.schema_id)
+        if sc is None:
+            return "", {}
+        try:
+            return sc.name, json.loads(sc.data)
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise HilnavError(f"{self.path}: schema {sc.name!r} of /decoded/{name} is not JSON") from None
 
     def read_decoded(self, name: str) -> tuple[np.ndarray, list[dict]]:
         """Times (ns) and JSON messages of a viewing channel /decoded/<name>."""

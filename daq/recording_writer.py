@@ -279,6 +279,13 @@ class RecordingWriter:
             self._mcap.add_metadata(name, _str_dict(values, f"metadata {name!r}"))
             self._drain()
 
+    def _add_metadata_record(self, name: str, values: dict[str, str]) -> None:
+        """Any metadata record, reserved names included (copying tools: view, recover)."""
+        with self._lock:
+            self._check_open()
+            self._mcap.add_metadata(str(name), _str_dict(values, f"metadata {name!r}"))
+            self._drain()
+
     def attach(self, name: str, data: bytes, media_type: str) -> None:
         """Store a file (scene, error model) as an MCAP attachment."""
         with self._lock:

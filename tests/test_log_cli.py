@@ -300,6 +300,52 @@ def test_bad_files_give_one_line_errors(
         assert "Traceback" not in err and out == ""
 
 
+def test_view_adds_foxglove_channels(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from pynmeagps import NMEAReader
+
+    from daq.ubx import ubx_nav_pvt
+    from daq.view import parse_gga
+
+    p = tmp_path / "sim.mcap"
+    n = 50
+    t = np.arange(n, dtype=np.int64) * 100_000_000
+    lat, lon = np.radians(55.75 + 1e-5 * np.arange(n)), np.radians(-37.6 + 1e-5 * np.arange(n))
+    gdata, goff = nmea_sentences(T0 + t, lat, lon, np.full(n, 150.0), np.zeros((n, 3)), which=("GGA", "RMC"),
+                                 geoid_sep_m=14.0)
+    udata, uoff = ubx_nav_pvt(T0 + t, lat, lon, np.full(n, 170.0), np.zeros((n, 3)))
+    q = np.tile([0.9238795, 0.0, 0.0, 0.3826834], (n, 1))
+    imu, ioff, _ = _imu_bytes(600, np.random.default_rng(1))
+    with RecordingWriter(p) as w:
+        w.add_source("gps", "gnss-nmea")
+        w.add_source("ubx", "gnss-ubx")
+        w.add_source("imu", "imu-serial")
+        w.write_frames("gps", gdata, goff, np.repeat(t, 2))
+        w.write_frames("ubx", udata, uoff, t)
+        w.write_frames("imu", imu, ioff, (np.arange(600, dtype=np.int64) * NS) // 600)
+        w.write_truth("trajectory", t, lat_rad=lat, lon_rad=lon, h_m=np.full(n, 170.0),
+                      pos_enu_m=np.ones((n, 3)), q_bl=q, vel_enu_mps=np.zeros((n, 3)))
+        w.write_event("gps", 5, "source-lost", "x")
+        w.set_metadata("render", {"seed": "7"})
+    rc, out, _ = _run(capsys, "log", "view", str(p), "--rate", "5")
+    assert rc == 0 and "/decoded/gps_fix" in out and "/decoded/truth_pose" in out
+    r = RecordingReader(tmp_path / "sim.view.mcap")
+    assert r.decoded_channels == ["gps_fix", "imu_imu", "truth_fix", "truth_pose", "truth_vel", "ubx_fix"]
+    tf, fixes = r.read_decoded("gps_fix")
+    assert tf.tolist() == t[::2].tolist()  # 10 Hz decimated to 5 Hz
+    ref = NMEAReader.parse(gdata[: goff[1]])  # the library parses the same sentence
+    assert abs(fixes[0]["latitude"] - ref.lat) < 1e-9 and abs(fixes[0]["longitude"] - ref.lon) < 1e-9
+    assert abs(fixes[0]["altitude"] - 164.0) < 1e-6 and parse_gga(gdata[goff[1]:goff[2]]) is None  # RMC
+    _, uf = r.read_decoded("ubx_fix")
+    assert abs(uf[0]["latitude"] - 55.75) < 1e-7 and uf[0]["position_covariance_type"] == 2
+    _, poses = r.read_decoded("truth_pose")
+    assert poses[0]["pose"]["orientation"] == {"x": 0.0, "y": 0.0, "z": 0.3826834, "w": 0.9238795}
+    assert r.decoded_schema("truth_pose")[0] == "foxglove.PoseInFrame"
+    # the copy keeps everything else
+    assert r.read_bytes("gps")[0] == gdata and r.read_bytes("ubx")[0] == udata
+    assert r.metadata["render"] == {"seed": "7"} and len(r.events()) == 1
+    assert np.array_equal(r.read_truth("trajectory")["q_bl"], q)
+
+
 def test_console_script_subprocess(rec: tuple[Path, dict]) -> None:
     exe = Path(sys.executable).parent / "hilnav"
     r = subprocess.run(
