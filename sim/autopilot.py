@@ -10,7 +10,8 @@ Seed laws, in LaRCsim surface signs (δE > 0 nose-down, δA > 0 right-wing-up, �
 With ϑ⁰ fixed and vs feedback off, the pitch and altitude laws compose to the seed's
 δE = K_E¹ϑ + K_E²ϑ̇ + K_E³(h − h^ORD) with K_E³ = K_E¹·K_vs·K_h. Added for a scripted flight:
 vertical-speed hold, speed-on-pitch (climb at full throttle), flare (vs_cmd ∝ AGL), heading
-hold via γ_ref = K_ψ (ψ_ref − ψ) (bank-limited), a sideslip rudder δR = −K_β β (coordination),
+hold via γ_ref = K_ψ (ψ_ref − ψ) (bank-limited), a coordinating rudder δR = δR⁰ − K_β β whose
+integral term δR⁰ drives the lateral specific force f_X (the "ball") to zero,
 and on the ground rudder/nose-wheel steering δR = K_g (ψ − ψ_ref) + K_gd r. dϑ/dt and dγ/dt
 are the exact Euler-angle rates from the body rates. Integrators use the step dt; every phase
 change is bumpless (integrators re-initialised so the commands are continuous); surfaces and
@@ -59,15 +60,15 @@ from sim.pilot import (
 GAIN_NAMES = (
     "k_theta", "k_q", "k_theta_i", "k_h", "vs_max_mps", "k_vs", "k_vs_i", "k_spd", "k_spd_i",
     "k_t", "k_t_i", "k_a1", "k_a2", "k_psi", "k_beta", "k_g", "k_gd", "theta_min_rad", "theta_max_rad",
-    "k_flare",
+    "k_flare", "k_ay_i",
 )
 (G_KTH, G_KQ, G_KTHI, G_KH, G_VSMAX, G_KVS, G_KVSI, G_KSPD, G_KSPDI, G_KT, G_KTI, G_KA1, G_KA2, G_KPSI,
- G_KBETA, G_KG, G_KGD, G_THMIN, G_THMAX, G_KFLARE) = range(len(GAIN_NAMES))
+ G_KBETA, G_KG, G_KGD, G_THMIN, G_THMAX, G_KFLARE, G_KAYI) = range(len(GAIN_NAMES))
 
 # autopilot/pilot state vector slots
 (AP_PHASE, AP_K0, AP_DE_I, AP_TH_I, AP_THR_I, AP_U, _u1, _u2, _u3, _u4, AP_ENTRY, AP_DONE,
- AP_HDG) = range(13)
-N_AP = 13
+ AP_HDG, AP_DR_I, AP_FX) = range(15)
+N_AP = 15
 (U_THR, U_DE, U_DA, U_DR, U_BRAKE) = range(5)
 # fmt: on
 
@@ -97,6 +98,7 @@ class AutopilotGains(BaseModel):
     theta_min_rad: float = Field(-0.26, lt=0.0)
     theta_max_rad: float = Field(0.35, gt=0.0)
     k_flare: float = Field(0.08, ge=0.0)  # ϑ_cmd rad per m/s vs error in the flare
+    k_ay_i: float = Field(0.05, ge=0.0)  # δR rate per m/s² lateral specific force (ball), rad/(m/s²·s)
 
     def array(self) -> np.ndarray:
         return np.array([getattr(self, n) for n in GAIN_NAMES], dtype=float)
@@ -219,8 +221,13 @@ def autopilot_step(
     da = g[G_KA1] * (gam - gam_ref) + g[G_KA2] * gamdot
     if lmode == LM_GROUND:
         dr = g[G_KG] * wrap_pi(psi - hdg_ref) + g[G_KGD] * r_yaw
+        ap[AP_DR_I] = dr + g[G_KBETA] * beta  # tracks, for a bumpless lift-off
     else:
-        dr = -g[G_KBETA] * beta
+        if entry:
+            ap[AP_DR_I] = ap[AP_U + U_DR] + g[G_KBETA] * beta
+        dr = ap[AP_DR_I] - g[G_KBETA] * beta
+        # slow integral that centres the ball: steady lateral specific force f_X → 0
+        ap[AP_DR_I] = _clip(ap[AP_DR_I] + g[G_KAYI] * ap[AP_FX] * dt, -p[P_DR_MAX], p[P_DR_MAX])
     # ---- limits and rates ----
     ds = p[P_SURF_RATE] * dt
     u[U_THR] = _rate(_clip(thr, 0.0, 1.0), ap[AP_U + U_THR], p[P_THR_RATE] * dt)

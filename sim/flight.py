@@ -104,6 +104,7 @@ from sim.atmosphere import RHO0_KGM3, cas_scalar, dln_density_dh_scalar, isa_sca
 from sim.autopilot import (
     AP_DONE,
     AP_ENTRY,
+    AP_FX,
     AP_HDG,
     AP_K0,
     AP_PHASE,
@@ -460,6 +461,8 @@ def _run(
                     ap[AP_DONE] = 1.0
             autopilot_step(x, ias, beta, h, gear_agl, pf[int(ap[AP_PHASE])], g, p, ap, dt, u)
         deriv(x, u, wcur, rho, p, k1, aux)
+        # lateral specific force f_X^B (m/s²) for the autopilot's turn coordinator (next step)
+        ap[AP_FX] = x[6] * k1[3] + x[9] * k1[4] + x[12] * (k1[5] + G0)
         if k % store_every == 0:
             i = k // store_every
             o_pos[i, 0], o_pos[i, 1], o_pos[i, 2] = x[0], x[1], x[2]
