@@ -6,8 +6,9 @@
    (600 Hz HG1700 serial IMU with the hg1700-ag58 error model, 10 Hz GNSS as five NMEA
    sentences + UBX NAV-PVT, Dryden turbulence, truth channels), 1 h (``--quick``: 10 min),
    median of ``--repeats`` runs (default 3) after one warm-up render (numba compilation is
-   cached, not counted). Reports ``render_x_realtime`` (scene seconds per wall second) and
-   the median wall time of each pipeline stage (``stage_<name>_s``).
+   cached, not counted). Reports ``render_x_realtime`` (scene seconds per wall second), the
+   same per CPU second (``render_x_realtime_cpu``: the machine is shared, so the load average
+   is reported too) and the median wall time of each pipeline stage (``stage_<name>_s``).
 2. **Speed/accuracy table**: the Cessna pattern without turbulence (wind noise is drawn per
    internal step, so runs at different rates would see different gusts), first 300 s
    (``--quick``: 90 s: take-off roll, climb, turns), for each integrator (RK4, RK2, Euler) at
@@ -63,10 +64,11 @@ def render_speed(duration_s: float, repeats: int, profile: bool = False) -> dict
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "xc.mcap"
         render_scene(loaded, path, duration_s=min(duration_s, 30.0))  # warm-up: numba caches, imports
-        walls, stages = [], []
+        walls, cpus, stages = [], [], []
         for _ in range(repeats):
             s = render_scene(loaded, path, duration_s=duration_s)
             walls.append(s.wall_s)
+            cpus.append(s.cpu_s)
             stages.append(s.stage_s)
         size = path.stat().st_size
         if profile:
@@ -82,6 +84,9 @@ def render_speed(duration_s: float, repeats: int, profile: bool = False) -> dict
     out["render_duration_s"] = duration_s
     out["render_wall_s"] = wall
     out["render_x_realtime"] = duration_s / wall
+    out["render_cpu_s"] = statistics.median(cpus)
+    out["render_x_realtime_cpu"] = duration_s / out["render_cpu_s"]
+    out["load_average_1min"] = __import__("os").getloadavg()[0]
     out["render_file_mb"] = size / 1e6
     out["render_frames_per_s"] = s.frames.get("imu", 0) / wall
     for k in stages[0]:
@@ -151,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"render cessna-cross-country {res['render_duration_s']:.0f} s: "
           f"median {res['render_wall_s']:.2f} s wall = {res['render_x_realtime']:.0f}x real time "
-          f"({res['render_file_mb']:.1f} MB)")
+          f"({res['render_file_mb']:.1f} MB); CPU {res['render_cpu_s']:.2f} s = "
+          f"{res['render_x_realtime_cpu']:.0f}x; load average {res['load_average_1min']:.1f}")
     stages = sorted(((k, v) for k, v in res.items() if k.startswith("stage_")), key=lambda kv: -kv[1])
     for k, v in stages:
         print(f"  {k[6:-2]:>14} {v:7.3f} s")

@@ -36,6 +36,9 @@ FRAME_DT_NS = 10_000_000
 CONTROL_SUB = 6
 #: internal steps beyond the scene's end and around each chunk (the cubic stencils reach ±2)
 MARGIN_STEPS = 4
+#: time span of one recording block, s: 2 s blocks keep the MCAP message count (≈ 5 µs each)
+#: low — a 600 Hz stream is 0.5 messages/s — while a replay still streams in small pieces
+BLOCK_S = 2.0
 
 
 @dataclass
@@ -47,6 +50,7 @@ class RenderSummary:
     seed: int
     duration_s: float
     wall_s: float = 0.0
+    cpu_s: float = 0.0  #: process CPU time (less sensitive to other load on a shared machine)
     frames: dict[str, int] = field(default_factory=dict)  #: per source: frames / sentences written
     bytes: dict[str, int] = field(default_factory=dict)
     stage_s: dict[str, float] = field(default_factory=dict)  #: wall time per pipeline stage
@@ -318,7 +322,7 @@ def render_scene(
     if not out.parent.is_dir():
         raise HilnavError(f"output folder {str(out.parent)!r} does not exist")
     summary = RenderSummary(str(out), scene.scene.name or "scene", scene.scene.seed, scene.scene.duration_s)
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     timer = _Timer(summary.stage_s)
 
     with timer("trajectory"):
@@ -331,7 +335,7 @@ def render_scene(
     pipe.prepare(chunks)
     tmp = out.with_name(out.name + ".part")
     try:
-        with RecordingWriter(tmp, metadata=pipe.metadata(), flush_interval_s=30.0) as w:
+        with RecordingWriter(tmp, metadata=pipe.metadata(), flush_interval_s=30.0, block_s=BLOCK_S) as w:
             pipe.open(w, loaded)
             bar = _Progress(len(chunks), enabled=progress)
             for ch in chunks:
@@ -346,6 +350,7 @@ def render_scene(
     summary.frames = dict(pipe.frames)
     summary.bytes = dict(pipe.nbytes)
     summary.wall_s = time.perf_counter() - t_start
+    summary.cpu_s = time.process_time() - c_start
     return summary
 
 
