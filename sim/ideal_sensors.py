@@ -37,7 +37,7 @@ from numba import njit
 from nav.constants import WGS84_A, WGS84_E2, WGS84_GAMMA_E, WGS84_K
 from nav.earth import SPHERE, Earth, gyro_rate_b, specific_force_l
 from nav.exceptions import HilnavError
-from nav.frames import orthogonality_error, rotvec_to_dcm
+from nav.frames import orthogonality_error
 from sim.trajectory import Trajectory
 
 #: GPS epoch 1980-01-06T00:00:00 UTC in ns since the Unix epoch
@@ -287,15 +287,6 @@ def _sample(f: np.ndarray, dt_ns: int, t_ns: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
-def _from_node(f: np.ndarray, k: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """∫ of the piecewise cubic from sample k[q] to k[q] + s[q] steps (in steps; × dt outside)."""
-    out = np.zeros((k.shape[0], f.shape[1]))
-    for q in range(k.shape[0]):
-        _partial(f, k[q], 0.0, s[q], out[q])
-    return out
-
-
 def integrate_windows(f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray) -> np.ndarray:
     """∫ f dt over consecutive windows [bounds[j], bounds[j+1]] of a signal sampled every dt_ns.
 
@@ -337,18 +328,6 @@ class TruthAt:
     omega_bl_b: np.ndarray
 
 
-def _hermite(y: np.ndarray, yd: np.ndarray, k: np.ndarray, s: np.ndarray, dt: float) -> np.ndarray:
-    if y.ndim == 2:
-        s = s[:, None]
-    s2, s3 = s * s, s * s * s
-    return (
-        (2 * s3 - 3 * s2 + 1) * y[k]
-        + (s3 - 2 * s2 + s) * dt * yd[k]
-        + (-2 * s3 + 3 * s2) * y[k + 1]
-        + (s3 - s2) * dt * yd[k + 1]
-    )
-
-
 def truth_at(traj: Trajectory, geo: Geodetic, t_ns: np.ndarray) -> TruthAt:
     """Position, velocity, attitude at arbitrary times inside the trajectory (exact at samples).
 
@@ -367,25 +346,74 @@ def truth_at(traj: Trajectory, geo: Geodetic, t_ns: np.ndarray) -> TruthAt:
             t_ns=t, lat=geo.lat[k], lon=geo.lon[k], h=geo.h[k], pos_enu_m=traj.pos_enu_m[k],
             vel_enu=traj.vel_enu_mps[k], c_bl=traj.c_bl[k], omega_bl_b=traj.omega_bl_b[k],
         )
-    k = np.minimum(off // dtn, n - 2)
-    s = (off - k * dtn) / dtn
-    dt = dtn * 1e-9
-    pos = _hermite(traj.pos_enu_m, traj.vel_enu_mps, k, s, dt)
-    w = np.ascontiguousarray(traj.omega_bl_b)
-    w0, w1 = w[k], w[k + 1]
-    ss = s[:, None]
-    theta = dt * _from_node(w, k, s)  # ∫ω_{B−L} over the partial step, same cubic as the sensors
-    theta += dt * dt * ss**3 / 12.0 * np.cross(w0, w1 - w0)  # coning term τ³/12 ω_k × ω̇
-    return TruthAt(
-        t_ns=t,
-        lat=_hermite(geo.lat, geo.lat_rate, k, s, dt),
-        lon=_hermite(geo.lon, geo.lon_rate, k, s, dt),
-        h=traj.origin[2] + pos[:, 2],
-        pos_enu_m=pos,
-        vel_enu=_hermite(traj.vel_enu_mps, traj.acc_enu_mps2, k, s, dt),
-        c_bl=traj.c_bl[k] @ rotvec_to_dcm(theta),
-        omega_bl_b=_sample(w, dtn, off),
+    pos, vel, ll, c, w = _truth_kernel(
+        np.ascontiguousarray(traj.pos_enu_m), np.ascontiguousarray(traj.vel_enu_mps),
+        np.ascontiguousarray(traj.acc_enu_mps2), np.ascontiguousarray(traj.c_bl),
+        np.ascontiguousarray(traj.omega_bl_b), np.stack([geo.lat, geo.lon], 1),
+        np.stack([geo.lat_rate, geo.lon_rate], 1), int(dtn), off,
     )
+    return TruthAt(
+        t_ns=t, lat=ll[:, 0], lon=ll[:, 1], h=traj.origin[2] + pos[:, 2], pos_enu_m=pos, vel_enu=vel,
+        c_bl=c, omega_bl_b=w,
+    )
+
+
+@njit(cache=True)
+def _herm(y: np.ndarray, yd: np.ndarray, k: int, s: float, dt: float, out: np.ndarray) -> None:
+    s2 = s * s
+    s3 = s2 * s
+    h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * dt, -2 * s3 + 3 * s2, (s3 - s2) * dt
+    for c in range(y.shape[1]):
+        out[c] = h00 * y[k, c] + h10 * yd[k, c] + h01 * y[k + 1, c] + h11 * yd[k + 1, c]
+
+
+@njit(cache=True)
+def _truth_kernel(
+    pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, cbl: np.ndarray, w: np.ndarray,
+    ll: np.ndarray, llr: np.ndarray, dt_ns: int, off: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cubic Hermite pos/vel/lat-lon and C_k·exp([θ×]) at ns offsets ``off`` (see `truth_at`)."""
+    m = off.shape[0]
+    n = pos.shape[0]
+    po, vo, lo, wo = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 2)), np.empty((m, 3))
+    co = np.empty((m, 3, 3))
+    dt = dt_ns * 1e-9
+    th = np.zeros(3)
+    for q in range(m):
+        k = min(off[q] // dt_ns, n - 2)
+        s = (off[q] - k * dt_ns) / dt_ns
+        _herm(pos, vel, k, s, dt, po[q])
+        _herm(vel, acc, k, s, dt, vo[q])
+        _herm(ll, llr, k, s, dt, lo[q])
+        j0 = _stencil(k, n)
+        b0, b1, b2, b3 = _basis(k - j0 + s)
+        for c in range(3):
+            wo[q, c] = b0 * w[j0, c] + b1 * w[j0 + 1, c] + b2 * w[j0 + 2, c] + b3 * w[j0 + 3, c]
+        # rotation vector of the partial step: ∫ω (the sensors' cubic) + coning τ³/12 ω_k × ω̇
+        th[:] = 0.0
+        _partial(w, k, 0.0, s, th)
+        g = dt * dt * s * s * s / 12.0  # τ³/12 · ω_k × (ω_k+1 − ω_k)/dt
+        d0, d1, d2 = w[k + 1, 0] - w[k, 0], w[k + 1, 1] - w[k, 1], w[k + 1, 2] - w[k, 2]
+        x = dt * th[0] + g * (w[k, 1] * d2 - w[k, 2] * d1)
+        y = dt * th[1] + g * (w[k, 2] * d0 - w[k, 0] * d2)
+        z = dt * th[2] + g * (w[k, 0] * d1 - w[k, 1] * d0)
+        a2 = x * x + y * y + z * z
+        if a2 < 1e-16:
+            s1, s2 = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0
+        else:
+            a = math.sqrt(a2)
+            s1, s2 = math.sin(a) / a, (1.0 - math.cos(a)) / a2
+        # R = I + s1 K + s2 K², K = [θ×]
+        r00, r11, r22 = 1.0 - s2 * (y * y + z * z), 1.0 - s2 * (x * x + z * z), 1.0 - s2 * (x * x + y * y)
+        r01, r10 = -s1 * z + s2 * x * y, s1 * z + s2 * x * y
+        r02, r20 = s1 * y + s2 * x * z, -s1 * y + s2 * x * z
+        r12, r21 = -s1 * x + s2 * y * z, s1 * x + s2 * y * z
+        for i in range(3):
+            ci0, ci1, ci2 = cbl[k, i, 0], cbl[k, i, 1], cbl[k, i, 2]
+            co[q, i, 0] = ci0 * r00 + ci1 * r10 + ci2 * r20
+            co[q, i, 1] = ci0 * r01 + ci1 * r11 + ci2 * r21
+            co[q, i, 2] = ci0 * r02 + ci1 * r12 + ci2 * r22
+    return po, vo, lo, co, wo
 
 
 # --------------------------------------------------------------------------- IMU
