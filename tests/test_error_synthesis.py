@@ -133,6 +133,16 @@ def test_determinism_and_seed_dependence() -> None:
     assert not np.array_equal(a.truth["gyro_matrix"], c.truth["gyro_matrix"])
 
 
+def test_parallel_triads_give_the_same_result() -> None:
+    d = _ideal(34_000)  # 204 000 high-rate samples: above PARALLEL_MIN_SAMPLES
+    m = _model(ALL_GYRO, ALL_ACCEL)
+    a = synthesize_imu(m, *d, seed=13, threads=1)
+    b = synthesize_imu(m, *d, seed=13, threads=2)
+    for x, y in ((a.dtheta, b.dtheta), (a.dv, b.dv), (a.rate, b.rate), (a.accel, b.accel)):
+        assert np.array_equal(x, y)
+    assert a.truth.keys() == b.truth.keys() and all(np.array_equal(a.truth[k], b.truth[k]) for k in a.truth)
+
+
 def test_toggling_one_term_leaves_the_others_unchanged() -> None:
     dth, dv, rate, acc = _ideal(400)
     base_g = {"model": "wave", "arw_deg_per_sqrt_h": 0.125, "wave": ALL_GYRO["wave"]}

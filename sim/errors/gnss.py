@@ -44,7 +44,7 @@ class GnssSynthesis:
         return GnssSynthesis(self.t_ns[v], self.pos_lla[v], self.vel_enu[v], v[v], truth)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _gm_irregular(eta: np.ndarray, t_s: np.ndarray, sigma: float, tau: float) -> np.ndarray:
     out = np.empty_like(eta)
     out[0] = sigma * eta[0]

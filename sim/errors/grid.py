@@ -71,7 +71,7 @@ class Grid:
         return _frame_sum(x_hi, self.sub) / self.sub
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _frame_sum(x: np.ndarray, sub: int) -> np.ndarray:
     n = len(x) // sub
     out = np.empty(n)

@@ -86,7 +86,7 @@ def g_sensitivity(eta9: np.ndarray, sigma_rows: np.ndarray) -> np.ndarray:
     return eta9.reshape(3, 3) * sigma_rows[:, None]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def apply_linear(x: np.ndarray, a: np.ndarray, f: np.ndarray, g: np.ndarray) -> np.ndarray:
     """y_j = A·x_j (+ G·f_j if f has rows): the linear terms on (n, 3) samples, fused."""
     n = x.shape[0]
@@ -107,7 +107,7 @@ def saturate(rate: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
     return clipped, clipped - rate
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _carry(x: np.ndarray, lsb: float, out: np.ndarray) -> None:
     n, m = x.shape
     for c in range(m):

@@ -17,6 +17,7 @@ to the input. Randomness: named streams of ``seed`` (:mod:`sim.errors.streams`),
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,6 +41,9 @@ from sim.errors.imu_terms import (
 )
 from sim.errors.model_file import Accel, ErrorModel, Gyro, Misalignment, NonOrthogonality, ScaleFactor
 from sim.errors.streams import check_seed, normals
+
+#: records with at least this many high-rate samples synthesise the two triads in parallel
+PARALLEL_MIN_SAMPLES = 200_000
 
 
 @dataclass
@@ -159,7 +163,7 @@ def _matrix(
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sensor_pass(u, f, a, gm, lin, h0, h1, h2, g0, g1, g2, sub, dt_hi, limit, lsb, carry, inc, out):
     """One pass over the high-rate samples of a triad (compiled):
 
@@ -343,6 +347,7 @@ def synthesize_imu(
     seed: int = 0,
     t0_ns: int = 0,
     gyro_model: str | None = None,
+    threads: int = 2,
 ) -> ImuSynthesis:
     """Corrupt ideal IMU outputs with ``model`` (gyro and accel sections), one realisation per seed.
 
@@ -350,6 +355,7 @@ def synthesize_imu(
     (N·sub, 3) ideal high-rate samples (rad/s, m/s²) or None (the error process is still realised
     at the high rate). g-sensitivity needs accel_samples for the rate output. ``gyro_model``
     ("wave" | "continuous" | "none") overrides the file's ``gyro.model`` (a scene's choice).
+    ``threads`` = 2 synthesises gyros and accelerometers in parallel on long records (same result).
     """
     check_seed(seed)
     dth = _check("dtheta", dtheta, len(np.asarray(dtheta)))
@@ -369,46 +375,67 @@ def synthesize_imu(
         if gyro_model != "none" and getattr(gy, gyro_model) is None:
             raise HilnavError(f"gyro_model = {gyro_model!r}, but the error model has no [gyro.{gyro_model}]")
         gy = gy.model_copy(update={"model": gyro_model})
-    gcomp = {a: _gyro_components(gy, seed, a, g) for a in AXES}
-    gmat = _matrix("gyro", seed, gy.scale_factor, gy.non_orthogonality, gy.misalignment)
-    cross = None
-    if gy.g_sensitivity is not None and _any(gy.g_sensitivity.sigma_deg_per_h_per_g):
-        sig = np.array(gy.g_sensitivity.sigma_deg_per_h_per_g) * DEG_PER_H / G0  # rad/s per m/s²
-        cross = (g_sensitivity(normals(seed, "gyro/g_sensitivity", 9), sig), dvv, acc)
-    gq = gy.quantization
-    out_dth, out_rate = _apply(
-        "gyro",
-        "radps",
-        gcomp,
-        dth,
-        rate,
-        g,
-        gmat,
-        cross,
-        None if gy.saturation is None else gy.saturation.max_deg_per_s * DEG,
-        None if gq is None else gq.dtheta_lsb_rad,
-        None if gq is None else gq.rate_lsb_rad_per_s,
-        True if gq is None else gq.carry,
-        truth,
-    )
-    acomp = {a: _accel_components(ac, seed, a, g) for a in AXES}
-    amat = _matrix("accel", seed, ac.scale_factor, ac.non_orthogonality, ac.misalignment)
-    aq = ac.quantization
-    out_dv, out_acc = _apply(
-        "accel",
-        "mps2",
-        acomp,
-        dvv,
-        acc,
-        g,
-        amat,
-        None,
-        None if ac.saturation is None else ac.saturation.max_mps2,
-        None if aq is None else aq.dv_lsb_si(),
-        None if aq is None else aq.accel_lsb_mps2,
-        True if aq is None else aq.carry,
-        truth,
-    )
+
+    def gyro_side() -> tuple[np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
+        tr: dict[str, np.ndarray] = {}
+        gcomp = {a: _gyro_components(gy, seed, a, g) for a in AXES}
+        gmat = _matrix("gyro", seed, gy.scale_factor, gy.non_orthogonality, gy.misalignment)
+        cross = None
+        if gy.g_sensitivity is not None and _any(gy.g_sensitivity.sigma_deg_per_h_per_g):
+            sig = np.array(gy.g_sensitivity.sigma_deg_per_h_per_g) * DEG_PER_H / G0  # rad/s per m/s²
+            cross = (g_sensitivity(normals(seed, "gyro/g_sensitivity", 9), sig), dvv, acc)
+        gq = gy.quantization
+        inc, hi = _apply(
+            "gyro",
+            "radps",
+            gcomp,
+            dth,
+            rate,
+            g,
+            gmat,
+            cross,
+            None if gy.saturation is None else gy.saturation.max_deg_per_s * DEG,
+            None if gq is None else gq.dtheta_lsb_rad,
+            None if gq is None else gq.rate_lsb_rad_per_s,
+            True if gq is None else gq.carry,
+            tr,
+        )
+        return inc, hi, tr
+
+    def accel_side() -> tuple[np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
+        tr: dict[str, np.ndarray] = {}
+        acomp = {a: _accel_components(ac, seed, a, g) for a in AXES}
+        amat = _matrix("accel", seed, ac.scale_factor, ac.non_orthogonality, ac.misalignment)
+        aq = ac.quantization
+        inc, hi = _apply(
+            "accel",
+            "mps2",
+            acomp,
+            dvv,
+            acc,
+            g,
+            amat,
+            None,
+            None if ac.saturation is None else ac.saturation.max_mps2,
+            None if aq is None else aq.dv_lsb_si(),
+            None if aq is None else aq.accel_lsb_mps2,
+            True if aq is None else aq.carry,
+            tr,
+        )
+        return inc, hi, tr
+
+    # the two triads are independent (own streams): run them in parallel on long records (the
+    # numpy draws and the compiled passes release the GIL); the result does not depend on it
+    if threads > 1 and g.n_hi >= PARALLEL_MIN_SAMPLES:
+        with ThreadPoolExecutor(max_workers=2) as ex:
+            fa = ex.submit(accel_side)
+            out_dth, out_rate, tg = gyro_side()
+            out_dv, out_acc, ta = fa.result()
+    else:
+        out_dth, out_rate, tg = gyro_side()
+        out_dv, out_acc, ta = accel_side()
+    truth.update(tg)
+    truth.update(ta)
     if any(k.startswith("gyro_") for k in truth) or not np.array_equal(out_dth, dth):
         truth["gyro_dtheta_error_rad"] = out_dth - dth
     if any(k.startswith("accel_") for k in truth) or not np.array_equal(out_dv, dvv):
