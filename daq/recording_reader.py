@@ -44,7 +44,7 @@ class SourceInfo:
 
     kind: str
     settings: dict
-    topic: str
+    topic: str = ""
 
 
 @dataclass(frozen=True)
