@@ -6,7 +6,8 @@ Steps, all at the trajectory's internal rate (samples t_k = t0 + k·dt):
    λ̇ = V_E/((R_N+h) cos φ), by the Hermite-corrected trapezoid rule (4th order, uses the
    analytic dV/dt); h = h0 + Up displacement.
 2. Gyro ω_B = ω_{B−L} + C_L^B ω_L (Earth + transport rate) and specific force
-   f_B = C_L^B (dV/dt + (2Ω_ie + ω_EL) × V + g·up) (`nav.earth.gyro_rate_b`, `specific_force_l`).
+   f_B = C_L^B (dV/dt + (2Ω_ie + ω_EL) × V + g·up), in a numba kernel; `body_signals_reference`
+   computes the same with `nav.earth.gyro_rate_b` / `specific_force_l` (the tests' oracle).
 3. Continuous-time signals between samples: on step [t_k, t_k+1] the cubic through the four
    nearest samples (k−1 … k+2; one-sided at the ends). Its integral gives the exact-to-4th-order
    increments Δθ = ∫ω_B dt, Δv = ∫f_B dt over any window (interior full-step weights
@@ -21,7 +22,8 @@ frame end (the inertial message carries the rates of that instant). Outputs are 
 axes: x_IMU = C_B^IMU x_B with the optional mounting rotation ``mount`` = C_B^IMU.
 
 Chunked processing: the stencils become one-sided at a chunk's ends (still 4th order, so chunks
-differ from one long run only at the quadrature-error level, ~1e-13 rad for the car); pass
+differ from one long run only at the quadrature-error level, in the frames next to the cut; a
+margin of ≥ 2 samples beyond the windows makes them identical); pass
 ``geodetic(..., start=previous chunk's last lat/lon)`` so that position carries over.
 """
 
