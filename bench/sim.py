@@ -87,6 +87,7 @@ def render_speed(duration_s: float, repeats: int, profile: bool = False) -> dict
     out["render_cpu_s"] = statistics.median(cpus)
     out["render_x_realtime_cpu"] = duration_s / out["render_cpu_s"]
     out["load_average_1min"] = __import__("os").getloadavg()[0]
+    out["peak_rss_mb"] = __import__("resource").getrusage(__import__("resource").RUSAGE_SELF).ru_maxrss / 1024
     out["render_file_mb"] = size / 1e6
     out["render_frames_per_s"] = s.frames.get("imu", 0) / wall
     for k in stages[0]:
@@ -157,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"render cessna-cross-country {res['render_duration_s']:.0f} s: "
           f"median {res['render_wall_s']:.2f} s wall = {res['render_x_realtime']:.0f}x real time "
           f"({res['render_file_mb']:.1f} MB); CPU {res['render_cpu_s']:.2f} s = "
-          f"{res['render_x_realtime_cpu']:.0f}x; load average {res['load_average_1min']:.1f}")
+          f"{res['render_x_realtime_cpu']:.0f}x; load average {res['load_average_1min']:.1f}; "
+          f"peak RSS {res['peak_rss_mb']:.0f} MB")
     stages = sorted(((k, v) for k, v in res.items() if k.startswith("stage_")), key=lambda kv: -kv[1])
     for k, v in stages:
         print(f"  {k[6:-2]:>14} {v:7.3f} s")

@@ -325,6 +325,12 @@ def render_scene(
     t_start, c_start = time.perf_counter(), time.process_time()
     timer = _Timer(summary.stage_s)
 
+
+    def say(msg: str) -> None:
+        if progress:
+            print(f"render: {msg}", file=sys.stderr, flush=True)
+
+    say(f"{scene.vehicle.kind} trajectory, {scene.scene.duration_s:g} s at {scene.integration.rate_hz} Hz …")
     with timer("trajectory"):
         traj = vehicle_trajectory(scene)
     earth = _earth(scene)
@@ -332,6 +338,7 @@ def render_scene(
         geo = geodetic(traj, earth)
     chunks = plan_chunks(scene, chunk_s)
     pipe = _Pipeline(scene, traj, geo, earth, timer)
+    say("ideal sensors and errors …")
     pipe.prepare(chunks)
     tmp = out.with_name(out.name + ".part")
     try:
