@@ -572,6 +572,7 @@ class _Pipeline:
             "vehicle": s.vehicle.kind,
             "integration": f"{s.integration.rate_hz} Hz {s.integration.integrator}",
             "earth": s.environment.earth + ("" if s.environment.earth_rate else " (no Earth rate)"),
+            "imu_profile": s.outputs.imu_serial.profile if s.outputs.imu_serial else "-",
             "imu_error_model": (s.sensors.imu.error_model or "ideal") if s.sensors.imu else "none",
             "gnss_error_model": (s.sensors.gnss.error_model or "ideal") if s.sensors.gnss else "none",
             "time_base": "t_ns = ns since the scene start (start_utc_ns on the UTC clock)",
