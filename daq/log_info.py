@@ -4,7 +4,8 @@ Serial IMU sources are decoded with ``daq.hg1700.decode_buffer`` (checksum error
 counter gaps); GNSS sources are split with ``daq.gnss_stream.split_gnss`` (sentences and
 frames by type, bad checksums); CAN sources are counted per identifier and flag. A *gap* is
 an interval between consecutive stored pieces (reads, frames) longer than
-``max(10 × median interval, 50 ms)``.
+``max(2 × 99th percentile of the intervals, 50 ms)`` — robust to bursty sources such as
+GNSS (several sentences per epoch) and to rare outages, which are what it finds.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from daq.recording_reader import RecordingReader
 from nav.exceptions import HilnavError
 
 GAP_MIN_S = 0.05
-GAP_MEDIAN_FACTOR = 10
+GAP_P99_FACTOR = 2
 
 
 def _span(t: np.ndarray) -> dict[str, Any]:
@@ -42,9 +43,7 @@ def _gaps(t: np.ndarray) -> dict[str, Any]:
     if t.size < 3:
         return {"gaps": 0, "largest_gap_s": 0.0, "gap_threshold_s": None}
     d = np.diff(t)
-    pos = d[d > 0]
-    med = float(np.median(pos)) if pos.size else 0.0
-    thr = max(GAP_MEDIAN_FACTOR * med, GAP_MIN_S * 1e9)
+    thr = max(GAP_P99_FACTOR * float(np.percentile(d, 99)), GAP_MIN_S * 1e9)
     big = d > thr
     return {
         "gaps": int(big.sum()),

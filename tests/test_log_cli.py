@@ -131,6 +131,7 @@ def test_info_json_counts_and_codec_statistics(rec: tuple[Path, dict], capsys: p
     assert abs(imu["duration_s"] - (2.3 - 1 / 600)) < 0.01
     gps = info["sources"]["gps"]
     assert gps["decoded"]["by_type"] == {"GGA": 20, "RMC": 20, "VTG": 20} and gps["decoded"]["nmea_bad"] == 0
+    assert gps["gaps"] == 0  # 3 sentences per 10 Hz epoch: bursts are not gaps
     bus = info["sources"]["bus"]
     assert bus["frames"] == 50 and bus["by_id"] == {"0x174": 40, "0x18ff1234": 10}
     assert bus["extended"] == 10 and bus["remote"] == 1 and abs(bus["frames_per_s"] - 50 / 0.49) < 1e-6
@@ -141,6 +142,26 @@ def test_info_json_counts_and_codec_statistics(rec: tuple[Path, dict], capsys: p
     ]
     assert info["attachments"] == {"scene.toml": {"media_type": "application/toml", "bytes": 6}}
     assert info["metadata"]["recording"] == {"note": "cli test"} and not info["recovered"]
+
+
+def test_info_finds_a_missing_gnss_epoch(tmp_path: Path) -> None:
+    from daq.log_info import recording_info
+
+    n = 200
+    data, off = nmea_sentences(T0 + np.arange(n) * 100_000_000, np.full(n, 0.97), np.full(n, 0.65),
+                               np.full(n, 150.0), np.zeros((n, 3)), which=("GGA", "RMC", "VTG", "GST", "ZDA"))
+    epoch = np.arange(len(off)) // 5
+    t = T0 + epoch * 100_000_000 + (np.arange(len(off)) % 5) * 6_000_000  # a 24 ms burst per epoch
+    keep = epoch != 120  # the receiver skipped one epoch
+    pieces = [data[a:b] for a, b in zip(off, [*off[1:], len(data)], strict=True)]
+    kept = [p for p, k in zip(pieces, keep, strict=True) if k]
+    koff = np.concatenate([[0], np.cumsum([len(p) for p in kept])[:-1]]).astype(np.int64)
+    with RecordingWriter(tmp_path / "g.mcap") as w:
+        w.add_source("gps", "gnss-nmea")
+        w.write_frames("gps", b"".join(kept), koff, t[keep])
+    g = recording_info(tmp_path / "g.mcap")["sources"]["gps"]
+    assert g["gaps"] == 1 and g["first_gap_at_ns"] == T0 + 121 * 100_000_000
+    assert g["decoded"]["by_type"]["GGA"] == n - 1
 
 
 def test_info_text(rec: tuple[Path, dict], capsys: pytest.CaptureFixture) -> None:
