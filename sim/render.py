@@ -10,9 +10,12 @@ Pipeline (docs/scenes.md, "What render writes"):
                ─▶ daq.recording.RecordingWriter blocks (+ truth channels)
 
 Chunks end on 10 ms frame boundaries that are also GNSS epochs, so every frame and epoch is
-computed by exactly one chunk; the state that crosses a boundary (lat/lon, quantiser
-residuals, the serial counter) is carried, so the bytes do not depend on ``chunk_s``.
-Only what the scene names is computed (no GNSS section → no GNSS; no error model → ideal).
+computed by exactly one chunk, from the trajectory samples around it (stencil margin); the
+encoders carry their slot counters and quantisation residuals, so the bytes do not depend on
+``chunk_s``. The trajectory, its geodetic position and the IMU/GNSS error realisations are
+computed for the whole scene first (those parts have no resumable API yet); ideal sensors,
+encoding, truth and writing go chunk by chunk. Only what the scene names is computed (no
+GNSS section → no GNSS; no error model → ideal).
 """
 
 from __future__ import annotations

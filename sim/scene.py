@@ -292,6 +292,19 @@ class Scene(_Strict):
             raise ValueError("vehicle 'car' needs a [[route]]")
         if kind != "car" and self.route:
             raise ValueError(f"[[route]] is only for vehicle 'car', not {kind!r}")
+        try:  # the parts' own checks, so `hilnav sim check` catches what render would reject
+            if kind == "car":
+                from sim.kinematic import compile_route
+                from sim.render import car_route_of
+
+                compile_route(car_route_of(self))
+            if isinstance(self.vehicle, CessnaVehicle):
+                from sim.aircraft import load_aircraft
+
+                load_aircraft(self.vehicle.aircraft)
+        except HilnavError as exc:
+            where = "route" if kind == "car" else "vehicle.aircraft"
+            raise ValueError(f"key {where!r}: {exc}") from None
         o = self.outputs
         if (o.imu_serial or o.imu_can) and self.sensors.imu is None:
             raise ValueError("outputs.imu_serial/imu_can need a [sensors.imu] section")

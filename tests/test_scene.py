@@ -123,6 +123,17 @@ def test_cross_section_rules(tmp_path: Path) -> None:
         load_scene("cessna-patern")
 
 
+def test_parts_own_checks_run_at_load(tmp_path: Path) -> None:
+    car = (SCENE_DIR / "car-loop.toml").read_text()
+    stop = '{ segment = "stop", duration_s = 20 },'
+    moving_static = car.replace(stop, stop.replace("stop", "static"), 1)
+    with pytest.raises(HilnavError, match=r"bad.toml.*key 'route': car route segment 8 \(Static\).*moving"):
+        load_scene(_write(tmp_path, moving_static))
+    plane = (SCENE_DIR / "cessna-pattern.toml").read_text().replace('aircraft = "c172p"', 'aircraft = "c999"')
+    with pytest.raises(HilnavError, match=r"bad.toml.*key 'vehicle.aircraft'.*c999"):
+        load_scene(_write(tmp_path, plane))
+
+
 def test_overrides_are_validated() -> None:
     sc = load_scene("static").scene
     assert sc.with_overrides(seed=7, duration_s=2.5).scene.seed == 7
