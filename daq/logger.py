@@ -334,14 +334,15 @@ class Logger:
         for src in self.sources:
             counters = self._counters.get(src.name)
             q = src.monitor
+            items = []
             while q:
-                item = q.popleft()
-                if counters is None or isinstance(src, CanSource):
-                    continue
-                try:
-                    counters.feed(item)
-                except Exception:  # a decoder bug must never touch the recording
-                    counters.available = False
+                items.append(q.popleft())
+            if counters is None or isinstance(src, CanSource) or not items or not counters.available:
+                continue
+            try:
+                counters.feed(b"".join(items))  # one vectorised decode per tick, not one per read
+            except Exception:  # a decoder bug must never touch the recording
+                counters.available = False
 
     def _tick(self) -> None:
         with self._lock:

@@ -24,8 +24,11 @@ elsewhere (the reader only queues a copy of the bytes), so it can never slow the
 from __future__ import annotations
 
 import collections
+import os
 import re
+import select
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -294,6 +297,7 @@ class SourceStats:
     reads: int = 0
     frames: int = 0
     error_frames: int = 0
+    malformed: int = 0
     losses: int = 0
     reopens: int = 0
     state: str = "closed"
@@ -401,6 +405,49 @@ class Source:
             pass
 
 
+def bulk_reader(ser: Any, timeout_s: float) -> Callable[[], bytes]:
+    """A ``read() -> bytes`` returning whatever the port has (b"" after ``timeout_s`` of silence).
+
+    For a POSIX device (pyserial's ``serialposix.Serial``, non-blocking fd) it is one ``poll`` and
+    one ``os.read`` per wake-up — pyserial's ``read(1)`` + ``in_waiting`` + ``read(n)`` costs five
+    system calls and Python loops, which dominated the logger's CPU at ~1000 reads/s. Other
+    pyserial URL handlers (``loop://``, ``socket://``, ``spy://``…) use pyserial's own calls.
+    A vanished device raises OSError (EIO) or SerialException, like pyserial.
+    """
+    import serial
+
+    fd = getattr(ser, "fd", None)
+    if type(ser).__module__ == "serial.serialposix" and isinstance(fd, int):
+        poller = select.poll()
+        poller.register(fd, select.POLLIN | select.POLLERR | select.POLLHUP)
+        timeout_ms = max(1, int(timeout_s * 1000))
+
+        def read_fd() -> bytes:
+            if not poller.poll(timeout_ms):
+                return b""
+            try:
+                data = os.read(fd, 65536)
+            except (BlockingIOError, InterruptedError):
+                return b""
+            if not data:
+                raise serial.SerialException(
+                    "device reports readiness to read but returned no data (device disconnected?)"
+                )
+            return data
+
+        return read_fd
+
+    def read_url() -> bytes:
+        data = ser.read(1)  # blocks up to the port timeout for the first byte
+        if data:
+            waiting = ser.in_waiting
+            if waiting:
+                data += ser.read(waiting)
+        return data
+
+    return read_url
+
+
 class SerialSource(Source):
     """A serial port (device path or pyserial URL); every OS read is stored as it arrived."""
 
@@ -433,17 +480,13 @@ class SerialSource(Source):
     def pump(self, stop: threading.Event, sink: Sink) -> None:
         import serial
 
-        ser = self._ser
+        read = bulk_reader(self._ser, self.read_timeout_s)
         stats = self.stats
         monitor = self.monitor
         clock = self.clock
         while not stop.is_set():
             try:
-                data = ser.read(1)  # blocks up to read_timeout_s for the first byte
-                if data:
-                    waiting = ser.in_waiting
-                    if waiting:
-                        data += ser.read(waiting)
+                data = read()
             except (serial.SerialException, OSError) as exc:
                 raise SourceLost(f"read failed on {self.spec.port}: {_one_line(exc)}") from None
             if not data:
@@ -476,10 +519,7 @@ class CanSource(Source):
         kwargs = dict(self.spec.bus_kwargs)
         if self.spec.bitrate is not None:
             kwargs["bitrate"] = self.spec.bitrate
-        if self.spec.interface == "slcan":
-            self._bus = _bulk_slcan_class()(channel=self.spec.channel, **kwargs)
-        else:
-            self._bus = can.Bus(interface=self.spec.interface, channel=self.spec.channel, **kwargs)
+        self._bus = can.Bus(interface=self.spec.interface, channel=self.spec.channel, **kwargs)
 
     def close(self) -> None:
         bus, self._bus = self._bus, None
@@ -555,62 +595,93 @@ class CanSource(Source):
             emit()  # frames received before a stop or a loss are never dropped
 
 
-def _bulk_slcan_class() -> type:
-    """python-can's ``slcanBus`` reading the port in bulk (its own ``_read`` makes one read(1) per byte).
+class SlcanSource(CanSource):
+    """CAN through an slcan (LAWICEL) adapter: python-can opens, configures and closes it; the
+    receive path reads the port in bulk and parses whole reads with :func:`daq.slcan.parse_slcan`
+    (python-can's per-line Message path costs ~36 µs per frame, too much for a loaded bus).
 
-    Measured on the 2-core VM: the stock reader falls ~0.5 s behind at 2000 frames/s over a pty,
-    i.e. it cannot follow a loaded 1 Mbit/s bus. Only ``_read`` (bytes → one line) changes; line
-    parsing, commands and everything else stay python-can's.
+    Per-frame host time = the receive time of the read that completed the frame's line; the
+    adapter's own ms time stamp (``Z1`` mode) is not a wall time and is dropped (hw_t_ns = 0).
     """
-    global _BULK_SLCAN
-    if _BULK_SLCAN is not None:
-        return _BULK_SLCAN
-    import serial
-    from can.exceptions import error_check
-    from can.interfaces.slcan import slcanBus
 
-    class BulkSlcanBus(slcanBus):
-        _pos = 0
+    read_timeout_s = 0.02
 
-        def _read(self, timeout: float | None) -> str | None:
-            deadline = serial.Timeout(timeout)
-            buf = self._buffer
-            port = self.serialPortOrig
-            while True:
-                pos = self._pos
-                i = buf.find(b"\r", pos)
-                j = buf.find(b"\a", pos, i if i >= 0 else len(buf))
-                end = j if j >= 0 else i
-                if end >= 0:
-                    line = buf[pos : end + 1].decode(errors="replace")
-                    self._pos = end + 1
-                    if self._pos > 4096:
-                        del buf[: self._pos]
-                        self._pos = 0
-                    return line
-                with error_check("Could not read from serial device"):
-                    n = port.in_waiting
-                    chunk = port.read(n if n else 1)
+    def pump(self, stop: threading.Event, sink: Sink) -> None:
+        import serial
+
+        from daq.slcan import parse_slcan
+
+        port = self._bus.serialPortOrig
+        port.timeout = self.read_timeout_s
+        read = bulk_reader(port, self.read_timeout_s)
+        stats = self.stats
+        clock = self.clock
+        rest = b""
+        reads: list[bytes] = []
+        read_t: list[int] = []
+        pending = 0
+
+        def emit() -> None:
+            # parse everything read since the last batch at once (numpy overhead per call, not per read)
+            nonlocal rest, pending
+            if not reads:
+                return
+            sizes = np.fromiter((len(r) for r in reads), dtype=np.int64, count=len(reads))
+            read_end = len(rest) + np.cumsum(sizes)
+            t_read = np.asarray(read_t, dtype=np.int64)
+            buf = rest + b"".join(reads)
+            reads.clear()
+            read_t.clear()
+            pending = 0
+            fr, used, bad = parse_slcan(buf)
+            rest = buf[used:]
+            if len(rest) > 4096:  # no line end for 4 KiB: not an slcan stream
+                stats.malformed += 1
+                rest = b""
+            stats.malformed += bad
+            n = fr["arb_id"].size
+            if not n:
+                return
+            t_ns = t_read[np.searchsorted(read_end, fr["end"], side="right")]
+            flags = (
+                np.where(fr["extended"], FLAG_EXTENDED, 0) | np.where(fr["remote"], FLAG_REMOTE, 0) | FLAG_RX
+            ).astype(np.uint8)
+            stats.frames += n
+            sink.on_can(
+                self.name,
+                {
+                    "t_ns": t_ns,
+                    "hw_t_ns": np.zeros(n, dtype=np.int64),
+                    "arb_id": fr["arb_id"],
+                    "dlc": fr["dlc"],
+                    "data": fr["data"],
+                    "flags": flags,
+                },
+            )
+
+        try:
+            while not stop.is_set():
+                try:
+                    chunk = read()
+                except (serial.SerialException, OSError) as exc:
+                    raise SourceLost(f"CAN receive failed on {self._where()}: {_one_line(exc)}") from None
+                now = clock.now_ns()
                 if chunk:
-                    buf += chunk
-                elif deadline.expired():
-                    return None
-
-        def flush(self) -> None:
-            self._pos = 0
-            super().flush()
-
-    _BULK_SLCAN = BulkSlcanBus
-    return BulkSlcanBus
-
-
-_BULK_SLCAN: type | None = None
+                    stats.bytes += len(chunk)
+                    stats.reads += 1
+                    reads.append(chunk)
+                    read_t.append(now)
+                    pending += len(chunk)
+                if read_t and (now - read_t[0] >= CAN_BATCH_NS or pending >= 65536):
+                    emit()
+        finally:
+            emit()
 
 
 def make_source(spec: SerialSpec | CanSpec, clock: HostClock, **kw: Any) -> Source:
     """The source object for a parsed spec."""
     if isinstance(spec, CanSpec):
-        return CanSource(spec, clock, **kw)
+        return SlcanSource(spec, clock, **kw) if spec.interface == "slcan" else CanSource(spec, clock, **kw)
     return SerialSource(spec, clock, **kw)
 
 

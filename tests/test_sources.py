@@ -338,3 +338,97 @@ def test_can_source_open_errors_are_one_line(tmp_path):
     src = CanSource(parse_can_spec(f"c=slcan:{tmp_path}/none@500000:sleep_after_open=0"), HostClock.start())
     with pytest.raises(HilnavError, match="cannot open --can"):
         src.open_checked()
+
+
+# ----------------------------------------------------------------------------- slcan parser
+
+
+def _slcan_oracle():
+    """python-can's own slcan line parser (its ``_recv_internal`` on queued lines), over loop://."""
+    from can.interfaces.slcan import slcanBus
+
+    bus = slcanBus(channel="loop://", sleep_after_open=0)
+    while bus._read(0.0) is not None:  # drop the echoed open command
+        pass
+
+    def parse(line: str):
+        bus._queue.put(line)
+        msg, _ = bus._recv_internal(0.0)
+        return msg
+
+    return bus, parse
+
+
+def _random_slcan_stream(rng: np.random.Generator, n: int) -> tuple[bytes, list[str]]:
+    lines: list[str] = []
+    for _ in range(n):
+        r = rng.random()
+        dlc = int(rng.integers(0, 9))
+        data = rng.integers(0, 256, dlc, dtype=np.uint8).tobytes().hex()
+        data = data.upper() if rng.random() < 0.7 else data  # adapters differ in hex case
+        ts = f"{int(rng.integers(0, 60000)):04X}" if rng.random() < 0.2 else ""
+        if r < 0.45:
+            lines.append(f"t{int(rng.integers(0, 0x800)):03X}{dlc}{data}{ts}\r")
+        elif r < 0.7:
+            lines.append(f"T{int(rng.integers(0, 1 << 29)):08X}{dlc}{data}{ts}\r")
+        elif r < 0.78:
+            lines.append(f"r{int(rng.integers(0, 0x800)):03X}{dlc}{ts}\r")
+        elif r < 0.84:
+            lines.append(f"R{int(rng.integers(0, 1 << 29)):08X}{dlc}{ts}\r")
+        else:  # command replies and errors the adapter interleaves: no frame
+            lines.append(str(rng.choice(["\r", "z\r", "Z\r", "V1013\r", "\a", "F00\r"])))
+    return "".join(lines).encode(), lines
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_parse_slcan_agrees_with_python_can_and_ignores_split_points(seed):
+    from daq.slcan import parse_slcan
+
+    rng = np.random.default_rng(seed)
+    stream, lines = _random_slcan_stream(rng, 600)
+    bus, oracle = _slcan_oracle()
+    try:
+        expect = [m for m in (oracle(ln) for ln in lines if ln[0] in "tTrR") if m is not None]
+    finally:
+        bus.shutdown()
+    # feed in random pieces, carrying the unparsed tail like the source does
+    cuts = np.sort(rng.integers(0, len(stream), 40))
+    rest = b""
+    got: list[dict[str, np.ndarray]] = []
+    for piece in np.split(np.frombuffer(stream, np.uint8), cuts):
+        buf = rest + piece.tobytes()
+        fr, used, bad = parse_slcan(buf)
+        assert bad == 0
+        assert np.all(fr["end"] < used) and np.all(np.frombuffer(buf, np.uint8)[fr["end"]] == 13)
+        rest = buf[used:]
+        got.append(fr)
+    assert rest == b""
+    g = {k: np.concatenate([x[k] for x in got]) for k in got[0]}
+    assert g["arb_id"].size == len(expect) > 300
+    assert g["arb_id"].tolist() == [m.arbitration_id for m in expect]
+    assert g["extended"].tolist() == [m.is_extended_id for m in expect]
+    assert g["remote"].tolist() == [m.is_remote_frame for m in expect]
+    assert g["dlc"].tolist() == [m.dlc for m in expect]
+    for i, m in enumerate(expect):
+        assert bytes(g["data"][i, : len(m.data)]) == bytes(m.data) and not g["data"][i, len(m.data) :].any()
+    with_ts = [int(ln[-5:-1], 16) for ln in lines if ln[0] in "tTrR" and len(ln) > 0 and _has_ts(ln)]
+    assert sorted(g["adapter_ms"][g["adapter_ms"] >= 0].tolist()) == sorted(with_ts)
+
+
+def _has_ts(line: str) -> bool:
+    idlen = 8 if line[0] in "TR" else 3
+    dlc = int(line[1 + idlen])
+    body = 2 + idlen + (0 if line[0] in "rR" else 2 * dlc)
+    return len(line) - 1 == body + 4
+
+
+def test_parse_slcan_counts_malformed_lines():
+    from daq.slcan import parse_slcan
+
+    buf = b"t12381122334455667788\rt12G2AABB\rt1239\rt1232AA\rT1234567\rt1232AABB\rxyz"
+    fr, used, bad = parse_slcan(buf)
+    # good: the first (dlc 8) and the last complete one; bad: hex G, dlc 9, short data, short ext id
+    assert bad == 4
+    assert fr["arb_id"].tolist() == [0x123, 0x123] and fr["dlc"].tolist() == [8, 2]
+    assert bytes(fr["data"][1, :2]) == b"\xaa\xbb"
+    assert buf[used:] == b"xyz"
