@@ -307,6 +307,16 @@ def test_bad_files_give_one_line_errors(
     junk.write_bytes(rng.integers(0, 256, 3000, dtype=np.uint8).tobytes())
     trunc = tmp_path / "trunc.mcap"
     trunc.write_bytes(rec[0].read_bytes()[:-100])
+    magic = tmp_path / "magic.mcap"
+    magic.write_bytes(b"\x89MCAP1\r\n" + rec[0].read_bytes()[8:])
+    other = tmp_path / "other.mcap"
+    from mcap.writer import Writer as McapWriter
+
+    with open(other, "wb") as f:
+        mw = McapWriter(f)
+        mw.start("", "someone else")
+        mw.add_message(mw.register_channel("/x", "json", 0), 1, b"{}", 1)
+        mw.finish()
     for argv, pat in [
         (["log", "info", str(junk)], "not an MCAP file"),
         (["log", "export", str(junk), "-o", str(tmp_path / "e")], "not an MCAP file"),
@@ -314,6 +324,10 @@ def test_bad_files_give_one_line_errors(
         (["log", "info", str(trunc)], "not finished"),
         (["log", "export", str(trunc)], "hilnav log recover"),
         (["log", "info", str(tmp_path / "none.mcap")], "no such file"),
+        (["log", "info", str(magic)], "not an MCAP file"),
+        (["log", "info", str(other)], "not a hilnav recording"),
+        (["log", "export", str(other), "-o", str(tmp_path / "e2")], "not a hilnav recording"),
+        (["log", "view", str(trunc)], "hilnav log recover"),
     ]:
         rc, out, err = _run(capsys, *argv)
         assert rc == 2, argv
