@@ -5,7 +5,8 @@
 100 Hz truth, to a finished file), ``render_write_x_realtime``, ``car_read_s`` (2 h car
 test as logged: ~250 serial reads/s + 10 GNSS reads/s, whole-source reads of both),
 ``car_info_s`` (the ``hilnav log info`` statistics of that file), ``logger_write_us``
-(per write_bytes call), file sizes in bytes. Times are process CPU time (the machine is
+(per write_bytes call), ``car_recover_s`` (``hilnav log recover`` of that file cut at 90 %),
+file sizes in bytes. Times are process CPU time (the machine is
 shared; wall time under contention measures the neighbours), single-threaded code.
 """
 
@@ -110,6 +111,13 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.process_time()
         recording_info(cp)
         info_s = time.process_time() - t0
+        cut = Path(tmp) / "killed.mcap"
+        cut.write_bytes(cp.read_bytes()[: cp.stat().st_size * 9 // 10])
+        from daq.recover import recover
+
+        t0 = time.process_time()
+        recover(cut, Path(tmp) / "recovered.mcap")
+        recover_s = time.process_time() - t0
         res = {
             "render_seconds_s": render_s,
             "render_write_s": round(w, 4),
@@ -119,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             "car_read_s": round(rd, 4),
             "car_info_s": round(info_s, 4),
             "car_file_bytes": cp.stat().st_size,
+            "car_recover_s": round(recover_s, 4),
             "logger_write_us": round(statistics.median(logger_call_us() for _ in range(runs)), 3),
         }
     if a.json:
