@@ -5,8 +5,10 @@
 Model: built-in ``hg1700-ag58-aircraft`` (wave model, ARW/VRW, biases, scale factor,
 non-orthogonality, misalignment, g-sensitivity, saturation, quantisation with carry) plus
 gyro/accel bias instability (Gauss–Markov) and rate/acceleration random walk. Reports the
-median over several runs (target: synthesis_s ≤ 0.3 s for 1 h) and, for scale, the time of
-the irreducible part — the standard-normal draws of the six 600 Hz white-noise streams.
+median over several runs (target: synthesis_s ≤ 0.3 s for 1 h) of wall and CPU time, with the
+gyro/accel triads in one thread (the default) and in two (``threads=2``), and, for scale, the CPU time of the
+irreducible part — the standard-normal draws of the six 600 Hz white-noise streams. On a shared
+machine the CPU times are the steadier figures.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ def all_terms_model():
 
 
 def ideal(duration_s: float, sub: int = 6):
-    n = int(round(duration_s * 100))
+    n = round(duration_s * 100)
     dt_hi = 0.01 / sub
     t = (np.arange(n * sub) + 0.5) * dt_hi
     rate = np.column_stack([0.3 * np.sin(0.7 * t), 0.2 * np.cos(0.3 * t), 0.1 + 0.05 * np.sin(t)])
@@ -49,25 +51,30 @@ def main() -> None:
     model = all_terms_model()
     dth, dv, rate, acc = ideal(duration)
     synthesize_imu(model, dth[:100], dv[:100], rate[:600], acc[:600], seed=0)  # numba cache warm-up
-    times, draws = [], []
+    wall, cpu, wall2, cpu2, draws = [], [], [], [], []
     for k in range(runs):
-        t0 = time.perf_counter()
-        out = synthesize_imu(model, dth, dv, rate, acc, seed=k)
-        times.append(time.perf_counter() - t0)
+        for th, w, c in ((1, wall, cpu), (2, wall2, cpu2)):
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = synthesize_imu(model, dth, dv, rate, acc, seed=k, threads=th)
+            w.append(time.perf_counter() - t0)
+            c.append(time.process_time() - c0)
         rng = np.random.default_rng(k)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(6):
             rng.standard_normal(len(rate))
-        draws.append(time.perf_counter() - t0)
-    med = float(np.median(times))
+        draws.append(time.process_time() - t0)
+    med = float(np.median(wall))
     res = {
         "duration_s": duration,
         "runs": runs,
         "synthesis_s": med,
+        "synthesis_cpu_s": float(np.median(cpu)),
+        "synthesis_2threads_s": float(np.median(wall2)),
+        "synthesis_2threads_cpu_s": float(np.median(cpu2)),
         "synthesis_per_hour_s": med * 3600.0 / duration,
         "synthesis_x_realtime": duration / med,
-        "white_noise_draws_s": float(np.median(draws)),
-        "samples_600hz": int(len(rate)),
+        "white_noise_draws_cpu_s": float(np.median(draws)),
+        "samples_600hz": len(rate),
         "truth_channels": len(out.truth),
     }
     if a.json:

@@ -169,7 +169,7 @@ def _sensor_pass(u, f, a, gm, lin, h0, h1, h2, g0, g1, g2, sub, dt_hi, limit, ls
 
     e_j = h_c[j] + interp(g_c)_j;  inc[k] += Σ e_j·dt_hi;  if u has rows:
     y = A·u_j (+ G·f_j) + e_j → clip to ±limit (excess removed from inc[k]) → rint to lsb with
-    the residual carried (lsb > 0) → out[j]. Empty arrays mean "absent".
+    the residual carried (lsb > 0; rint(y·(1/lsb) + r)) → out[j]. Empty arrays mean "absent".
     """
     n = inc.shape[0]
     have_u = u.shape[0] > 0
@@ -177,6 +177,7 @@ def _sensor_pass(u, f, a, gm, lin, h0, h1, h2, g0, g1, g2, sub, dt_hi, limit, ls
     hh = np.array([h0.shape[0] > 0, h1.shape[0] > 0, h2.shape[0] > 0])
     hg = np.array([g0.shape[0] > 0, g1.shape[0] > 0, g2.shape[0] > 0])
     r = np.zeros(3)
+    inv = 1.0 / lsb if lsb > 0.0 else 0.0
     e = np.zeros(3)
     ga = np.zeros(3)  # grid value at the frame start
     gd = np.zeros(3)  # its change over the frame
@@ -217,11 +218,11 @@ def _sensor_pass(u, f, a, gm, lin, h0, h1, h2, g0, g1, g2, sub, dt_hi, limit, ls
                     y = -limit
                 if lsb > 0.0:
                     if carry:
-                        v = y / lsb + r[c]
+                        v = y * inv + r[c]
                         q = np.rint(v)
                         r[c] = v - q
                     else:
-                        q = np.rint(y / lsb)
+                        q = np.rint(y * inv)
                     y = q * lsb
                 out[j, c] = y
 
@@ -271,7 +272,10 @@ def _apply(
             his, grids = [], []
             for c in comps[x]:
                 m = c.frame_mean(g)
-                truth.setdefault(f"{kind}_{c.name}_{unit}", np.zeros((g.n_frames, 3)))[:, i] = m
+                key = f"{kind}_{c.name}_{unit}"
+                if key not in truth:
+                    truth[key] = np.zeros((g.n_frames, 3))
+                truth[key][:, i] = m
                 if c.name != "white":
                     bias[:, i] += m
                 if c.hi is not None:
@@ -347,7 +351,7 @@ def synthesize_imu(
     seed: int = 0,
     t0_ns: int = 0,
     gyro_model: str | None = None,
-    threads: int = 2,
+    threads: int = 1,
 ) -> ImuSynthesis:
     """Corrupt ideal IMU outputs with ``model`` (gyro and accel sections), one realisation per seed.
 
@@ -355,7 +359,8 @@ def synthesize_imu(
     (N·sub, 3) ideal high-rate samples (rad/s, m/s²) or None (the error process is still realised
     at the high rate). g-sensitivity needs accel_samples for the rate output. ``gyro_model``
     ("wave" | "continuous" | "none") overrides the file's ``gyro.model`` (a scene's choice).
-    ``threads`` = 2 synthesises gyros and accelerometers in parallel on long records (same result).
+    ``threads`` = 2 synthesises gyros and accelerometers in parallel on long records (same result;
+    worth it only on an otherwise idle machine).
     """
     check_seed(seed)
     dth = _check("dtheta", dtheta, len(np.asarray(dtheta)))
