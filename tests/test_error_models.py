@@ -263,6 +263,10 @@ def test_quantisation_term_in_synthesis() -> None:
     )
     drift = np.cumsum(out.dtheta - noq.dtheta, axis=0)
     assert np.abs(drift).max() <= 0.5 * lsb_th * (1 + 1e-6)
+    # the fused synthesis pass agrees with the codec's helper (the oracle) applied afterwards
+    for got, raw, lsb in ((out.rate, noq.rate, lsb_r), (out.dtheta, noq.dtheta, lsb_th)):
+        counts, _ = quantize_with_carry(raw, lsb)
+        assert np.array_equal(np.rint(got / lsb), counts)
 
 
 # ------------------------------------------------------------------------------- extremes
