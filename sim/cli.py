@@ -62,7 +62,7 @@ def _check(args: argparse.Namespace) -> int:
         f"wind {sc.environment.wind.turbulence if sc.environment.wind else 'none'}",
         f"imu errors {sc.sensors.imu.error_model if sc.sensors.imu else '-'}",
         f"gnss {f'{sc.sensors.gnss.rate_hz:g} Hz' if sc.sensors.gnss else '-'}",
-        "outputs " + (",".join(k for k, v in o.model_dump().items() if v is not None) or "none"),
+        "outputs " + (",".join(k for k, v in o.model_dump().items() if isinstance(v, dict)) or "none"),
     ]
     print(f"{loaded.origin}: ok ({'; '.join(parts)})")
     return 0

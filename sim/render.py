@@ -345,7 +345,8 @@ def render_scene(
     pipe.prepare(chunks)
     tmp = out.with_name(out.name + ".part")
     try:
-        with RecordingWriter(tmp, metadata=pipe.metadata(), flush_interval_s=30.0, block_s=BLOCK_S) as w:
+        with RecordingWriter(tmp, metadata=pipe.metadata(), flush_interval_s=30.0, block_s=BLOCK_S,
+                             compression=scene.outputs.compression) as w:
             pipe.open(w, loaded)
             bar = _Progress(len(chunks), enabled=progress)
             for ch in chunks:
