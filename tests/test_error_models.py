@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from nav.constants import DEG_PER_H, DEG_PER_SQRT_H
+from nav.exceptions import HilnavError
 from sim.errors.grid import Grid
 from sim.errors.imu_terms import gauss_markov, quantize, quantize_with_carry, random_walk
 from sim.errors.model_file import error_model_from_dict
@@ -297,6 +298,18 @@ def test_extreme_parameters_stay_finite() -> None:
     assert all(np.all(np.isfinite(v)) for v in (out.dtheta, out.rate, *out.truth.values()))
     b = out.truth["gyro_wave_radps"][:, 0]
     assert np.count_nonzero(np.diff(b)) == len(b) - 1  # a new level every frame
+
+
+def test_wave_step_interval_below_the_sample_interval_is_refused() -> None:
+    gyro = {
+        "model": "wave",
+        "wave": {"bias_sigma_deg_per_h": 1.0, "step_interval_s": 1e-4, "step_sigma_deg_per_h": 0.3},
+    }
+    with pytest.raises(HilnavError, match=r"gyro\.wave\.step_interval_s = 0\.0001 is shorter"):
+        _gyro_rate(gyro, 100, 10_000_000, seed=1, sub=6)
+    gyro["wave"]["step_interval_s"] = 0.01 / 6  # exactly one step per 600 Hz sample is fine
+    out = _gyro_rate(gyro, 100, 10_000_000, seed=1, sub=6)
+    assert np.count_nonzero(np.diff(out.rate[:, 0])) == 599
 
 
 def test_grid_interpolation_integrates_exactly() -> None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from nav.constants import DEG_PER_H
+from nav.exceptions import HilnavError
 from sim.errors.component import Component
 from sim.errors.grid import AXES, Grid
 from sim.errors.imu_terms import gauss_markov
@@ -33,6 +34,11 @@ def wave(cfg: GyroWave, seed: int, axis: str, g: Grid) -> Component:
     i = AXES.index(axis)
     b0 = cfg.bias_sigma_deg_per_h[i] * DEG_PER_H * normals(seed, f"gyro/{axis}/wave/initial", 1)[0]
     dt_ns, phase_ns = wave_steps_ns(cfg, seed, axis)
+    if dt_ns * g.sub < g.frame_dt_ns:  # more steps than samples: a random walk, not a wave model
+        raise HilnavError(
+            f"gyro.wave.step_interval_s = {cfg.step_interval_s} is shorter than the high-rate sample "
+            f"interval {g.dt_hi_s:.6g} s; use step_interval_s >= {g.dt_hi_s:.6g} or [gyro.rate_random_walk]"
+        )
     f2, s2 = 2 * g.frame_dt_ns, 2 * g.sub
     # sample j (midpoint (2j+1)·F/(2s)) has seen step k iff (2j+1)·F ≥ 2s·(φ + (k−1)Δt)
     last_mid = (2 * g.n_hi - 1) * g.frame_dt_ns
