@@ -106,6 +106,9 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=None, help="timed runs per figure (median)")
     a = ap.parse_args()
     res = run(a.quick, a.runs)
+    from bench.daq_ingest import ingest_bench  # end-to-end logger ingest: pty serial + slcan CAN
+
+    res.update(ingest_bench(a.quick))
     if a.json:
         print(json.dumps(res))
     else:

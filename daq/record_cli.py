@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 from nav.exceptions import HilnavError
 
+DESCRIPTION = "Record serial (IMU), CAN and GNSS sources into one MCAP recording, on one host clock."
 SOURCE_HELP = (
     "sources: --serial NAME=PORT[@BAUD[:profile=P,format=8N1,rtscts=0]]  "
     "--gnss NAME=PORT[@BAUD[:proto=nmea|ubx|mixed]]  "
@@ -60,7 +61,7 @@ def register_record(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "record",
         help="record serial/CAN/GNSS sources into an MCAP recording",
-        description=__doc__.splitlines()[0],
+        description=DESCRIPTION,
         epilog=SOURCE_HELP,
     )
     add_record_arguments(p)
@@ -88,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         status=status_stream(args.quiet),
         overwrite=args.overwrite,
-        argv=getattr(args, "argv", None),
+        argv=getattr(args, "argv", None) or ["hilnav", *sys.argv[1:]],
     )
     logger.open_sources()  # every port opens (or fails with one line) before the file exists
     if not args.quiet:
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Stand-alone entry (``python -m daq.record_cli ...``), same behaviour as ``hilnav daq record``."""
     p = argparse.ArgumentParser(
-        prog="hilnav daq record", description=__doc__.splitlines()[0], epilog=SOURCE_HELP
+        prog="hilnav daq record", description=DESCRIPTION, epilog=SOURCE_HELP
     )
     add_record_arguments(p)
     args = p.parse_args(argv)

@@ -410,8 +410,9 @@ def bulk_reader(ser: Any, timeout_s: float) -> Callable[[], bytes]:
 
     For a POSIX device (pyserial's ``serialposix.Serial``, non-blocking fd) it is one ``poll`` and
     one ``os.read`` per wake-up — pyserial's ``read(1)`` + ``in_waiting`` + ``read(n)`` costs five
-    system calls and Python loops, which dominated the logger's CPU at ~1000 reads/s. Other
-    pyserial URL handlers (``loop://``, ``socket://``, ``spy://``…) use pyserial's own calls.
+    system calls and Python loops, which dominated the logger's CPU at ~1000 reads/s. ``socket://``
+    polls its socket the same way; other pyserial URL handlers (``loop://``, ``spy://``,
+    ``rfc2217://``…) use pyserial's own calls.
     A vanished device raises OSError (EIO) or SerialException, like pyserial.
     """
     import serial
@@ -436,6 +437,26 @@ def bulk_reader(ser: Any, timeout_s: float) -> Callable[[], bytes]:
             return data
 
         return read_fd
+
+    sock = getattr(ser, "_socket", None)
+    if type(ser).__module__ == "serial.urlhandler.protocol_socket" and sock is not None:
+        # socket://: pyserial's in_waiting only says 0 or 1, so read(1) + read(in_waiting) gets 2 bytes
+        sock_poller = select.poll()
+        sock_poller.register(sock.fileno(), select.POLLIN | select.POLLERR | select.POLLHUP)
+        sock_timeout_ms = max(1, int(timeout_s * 1000))
+
+        def read_socket() -> bytes:
+            if not sock_poller.poll(sock_timeout_ms):
+                return b""
+            try:
+                data = sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                return b""
+            if not data:
+                raise serial.SerialException("socket connection closed by the remote end")
+            return data
+
+        return read_socket
 
     def read_url() -> bytes:
         data = ser.read(1)  # blocks up to the port timeout for the first byte

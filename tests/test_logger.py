@@ -476,3 +476,60 @@ def test_disk_full_is_a_clear_error_and_the_file_stays_readable(tmp_path):
 def test_logger_rejects_missing_folder(tmp_path):
     with pytest.raises(HilnavError, match="does not exist"):
         Logger(tmp_path / "no" / "x.mcap", [parse_serial_spec("a=loop://")])
+
+
+def test_hilnav_console_script_records_a_pyserial_url_for_a_duration(tmp_path):
+    """`hilnav daq record` (the installed script) with a socket:// pyserial URL source and --duration."""
+    import shutil
+    import socket
+
+    exe = shutil.which("hilnav", path=str(Path(sys.executable).parent))
+    assert exe is not None
+    imu, _ = hg1700_traffic(1200)
+    srv = socket.create_server(("127.0.0.1", 0))
+    port = srv.getsockname()[1]
+
+    def serve() -> None:
+        conn, _ = srv.accept()
+        with conn:
+            time.sleep(0.5)  # pyserial's open discards what is already waiting (reset_input_buffer)
+            for i in range(0, len(imu), 1440):
+                conn.sendall(imu[i : i + 1440])
+                time.sleep(0.01)
+            time.sleep(5)
+
+    th = threading.Thread(target=serve, daemon=True)
+    th.start()
+    out = tmp_path / "url.mcap"
+    res = subprocess.run(
+        [
+            exe,
+            "daq",
+            "record",
+            "-o",
+            str(out),
+            "--duration",
+            "2",
+            "--note",
+            "url",
+            "--serial",
+            f"imu=socket://127.0.0.1:{port}@1000000",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    srv.close()
+    assert res.returncode == 0, res.stderr
+    assert "stopped (duration)" in res.stderr and "frames=1200 checksum_errors=0" in res.stderr
+    r = RecordingReader(out)
+    assert r.read_bytes("imu")[0] == imu
+    assert r.sources["imu"].settings["port"] == f"socket://127.0.0.1:{port}"
+    assert "daq record" in r.metadata["recording"]["command"]
+    bad = subprocess.run(
+        [exe, "daq", "record", "-o", str(tmp_path / "b.mcap"), "--serial", "imu=loop://@fast"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert bad.returncode == 2 and bad.stderr.startswith("hilnav: error: ") and bad.stderr.count("\n") == 1
