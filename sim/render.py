@@ -465,6 +465,8 @@ class _Pipeline:
             self.ideal = ideal
             with self.timer("imu_errors"):
                 self.meas, self.imu_truth = self.imu_errors(ideal)
+            if self.meas is not ideal:  # only the ideal increments are written as truth: free the rest
+                self.ideal = ImuStreams(ideal.dtheta, ideal.dv, ideal.rate[:0], ideal.accel[:0])
         if s.sensors.gnss is not None:
             with self.timer("ideal_gnss"):
                 self.gnss_ideal = _concat_gnss([self.ideal_gnss(ch) for ch in chunks])

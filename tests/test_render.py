@@ -221,7 +221,7 @@ def test_render_bad_scene_one_line_exit_2_and_no_output(
     out = tmp_path / "x.mcap"
     assert main(["sim", "render", str(bad), "-o", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "unknown key 'outputs.nmae'" in err and "allowed keys: imu_serial" in err
+    assert err.count("\n") == 1 and "unknown key 'outputs.nmae'" in err and "allowed keys: compression, imu_serial" in err
     assert not out.exists() and not list(tmp_path.glob("*.part"))
     assert main(["sim", "render", "static", "-o", str(tmp_path / "no" / "x.mcap")]) == 2
     assert "does not exist" in capsys.readouterr().err
@@ -232,6 +232,7 @@ def test_render_bad_scene_one_line_exit_2_and_no_output(
 def test_render_cli_writes_the_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "s.mcap"
     assert main(["sim", "render", "static", "-o", str(out), "--duration", "3", "--seed", "4"]) == 0
-    line = capsys.readouterr().out
-    assert "rendered static (3 s, seed 4)" in line and "imu 1800 frames" in line
+    cap = capsys.readouterr()
+    assert "rendered static (3 s, seed 4)" in cap.out and "imu 1800 frames" in cap.out
+    assert cap.err == ""  # no progress bar when stderr is not a terminal
     assert RecordingReader(out).metadata["recording"]["seed"] == "4"
