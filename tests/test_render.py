@@ -221,7 +221,8 @@ def test_render_bad_scene_one_line_exit_2_and_no_output(
     out = tmp_path / "x.mcap"
     assert main(["sim", "render", str(bad), "-o", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "unknown key 'outputs.nmae'" in err and "allowed keys: compression, imu_serial" in err
+    assert err.count("\n") == 1 and "unknown key 'outputs.nmae'" in err
+    assert "allowed keys: compression, imu_serial" in err
     assert not out.exists() and not list(tmp_path.glob("*.part"))
     assert main(["sim", "render", "static", "-o", str(tmp_path / "no" / "x.mcap")]) == 2
     assert "does not exist" in capsys.readouterr().err
