@@ -309,7 +309,7 @@ def deriv(
     aux[A_ALPHA], aux[A_BETA], aux[A_TAS], aux[A_GROUND], aux[A_ALPHADOT] = alpha, beta, v, ground, alphadot
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=True)
 def orthonormalize_state(x: np.ndarray) -> None:
     """C ← C (3I − CᵀC)/2, twice, on x[6:15] in place."""
     for _ in range(2):
@@ -329,7 +329,7 @@ def orthonormalize_state(x: np.ndarray) -> None:
             c[3 * r + 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath=True)
 def _step(
     x: np.ndarray,
     k1: np.ndarray,
@@ -419,8 +419,11 @@ def _run(
     o_wind: np.ndarray,
     fixed_u: bool,
     u: np.ndarray,
+    ctrl_every: int,
 ) -> int:
-    """Visit samples k_start … k_start+n_visits−1: store each, then step. Returns visits done."""
+    """Visit samples k_start … k_start+n_visits−1: store each, then step. Returns visits done.
+
+    The pilot and autopilot run every ``ctrl_every`` steps (controls held in between)."""
     k1, k2, k3, k4 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
     xt, aux, q = np.empty(N_STATE), np.empty(N_AUX), np.empty(N_Q)
     n_ph = pf.shape[0]
@@ -433,8 +436,10 @@ def _run(
             wind_step(wp, ws, math.sqrt(vx * vx + vy * vy + vz * vz), x[2], dt, eta[j], wcur)
         vx, vy, vz = x[3] - wcur[0], x[4] - wcur[1], x[5] - wcur[2]
         tas = math.sqrt(vx * vx + vy * vy + vz * vz)
-        ias = cas_scalar(tas, pr, a)
-        if not fixed_u:
+        store = k % store_every == 0
+        ctrl = (not fixed_u) and k % ctrl_every == 0
+        ias = cas_scalar(tas, pr, a) if (store or ctrl) else 0.0
+        if ctrl:
             beta, ground, gear_agl = _beta_ground(x, wcur, tas, p)
             ph = int(ap[AP_PHASE])
             psi, theta, gam, _, _ = euler_and_rates(x)
@@ -459,11 +464,11 @@ def _run(
                     ap[AP_ENTRY] = 1.0
                 else:
                     ap[AP_DONE] = 1.0
-            autopilot_step(x, ias, beta, h, gear_agl, pf[int(ap[AP_PHASE])], g, p, ap, dt, u)
+            autopilot_step(x, ias, beta, h, gear_agl, pf[int(ap[AP_PHASE])], g, p, ap, dt * ctrl_every, u)
         deriv(x, u, wcur, rho, p, k1, aux)
         # lateral specific force f_X^B (m/s²) for the autopilot's turn coordinator (next step)
         ap[AP_FX] = x[6] * k1[3] + x[9] * k1[4] + x[12] * (k1[5] + G0)
-        if k % store_every == 0:
+        if store:
             i = k // store_every
             o_pos[i, 0], o_pos[i, 1], o_pos[i, 2] = x[0], x[1], x[2]
             o_vel[i, 0], o_vel[i, 1], o_vel[i, 2] = x[3], x[4], x[5]
@@ -659,6 +664,7 @@ def simulate_flight(
     seed: int = 0,
     gains: AutopilotGains | None = None,
     store_every: int = 1,
+    control_rate_hz: float = 100.0,
     t0_ns: int = 0,
     origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> Trajectory:
@@ -668,6 +674,9 @@ def simulate_flight(
     Returns a Trajectory at rate_hz (every ``store_every``-th step), ending early when the
     last phase's ``until`` holds. origin = (lat0 rad, lon0 rad, h0 m MSL of the runway).
     ``seed``: the scene's master seed; the wind uses its named streams wind/u, wind/v, wind/w.
+    The pilot and autopilot run at ``control_rate_hz`` (a digital autopilot: controls held
+    between updates; every step if rate_hz is lower), so the flown path does not depend on the
+    internal rate beyond the integration error.
     """
     if integrator not in INTEGRATORS:
         raise HilnavError(f"integrator {integrator!r}; allowed: {', '.join(INTEGRATORS)}")
@@ -677,6 +686,11 @@ def simulate_flight(
     if not (math.isfinite(duration_s) and 0 < duration_s <= 100 * 3600):
         raise HilnavError(f"duration_s must be in (0, 360000] s, got {duration_s}")
     n_steps = round(duration_s * NS_PER_S) // dt_ns
+    if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
+        raise HilnavError(f"control_rate_hz must be > 0, got {control_rate_hz}")
+    ctrl_every = max(1, round(rate_hz / control_rate_hz))
+    if rate_hz > control_rate_hz and abs(ctrl_every * control_rate_hz - rate_hz) > 1e-9:
+        raise HilnavError(f"rate_hz {rate_hz} must be a whole multiple of control_rate_hz {control_rate_hz}")
     dt_ns_out = dt_ns * store_every
     n_visits = n_steps + 1
     n_out = (n_visits - 1) // store_every + 1
@@ -745,6 +759,7 @@ def simulate_flight(
             o_wind,
             fixed_u,
             u,
+            ctrl_every,
         )
         if not np.all(np.isfinite(x)):
             raise HilnavError(f"flight diverged (non-finite state) near t = {(k + done) * dt:.2f} s")
