@@ -237,3 +237,20 @@ def test_render_cli_writes_the_recording(tmp_path: Path, capsys: pytest.CaptureF
     assert "rendered static (3 s, seed 4)" in cap.out and "imu 1800 frames" in cap.out
     assert cap.err == ""  # no progress bar when stderr is not a terminal
     assert RecordingReader(out).metadata["recording"]["seed"] == "4"
+
+
+def test_imu_mounting_rotates_the_ideal_outputs(tmp_path: Path) -> None:
+    """IMU yawed 90° in the body (mount heading 90°): its axes see the body's rates rotated."""
+    ideal = {"error_model": None}
+    plain = variant("static", {"sensors": {"imu": ideal, "gnss": None}, "outputs": {"nmea": None}})
+    yawed = {**ideal, "mount_deg": [90.0, 0.0, 0.0]}
+    mounted = variant("static", {"sensors": {"imu": yawed, "gnss": None}, "outputs": {"nmea": None}})
+    render_scene(plain, tmp_path / "p.mcap", duration_s=1.0)
+    render_scene(mounted, tmp_path / "m.mcap", duration_s=1.0)
+    a = RecordingReader(tmp_path / "p.mcap").read_truth("ideal_imu")["dtheta_rad"]
+    b = RecordingReader(tmp_path / "m.mcap").read_truth("ideal_imu")["dtheta_rad"]
+    assert abs(a[0, 1]) > 1e-7 and abs(a[0, 0]) < 1e-15  # heading 0: Earth rate on body Y (north)
+    # the IMU's forward axis points to the body's right wing: body Y shows up on the IMU's −X
+    assert np.allclose(b[:, 0], -a[:, 1], rtol=0, atol=1e-15)
+    assert np.allclose(b[:, 1], a[:, 0], rtol=0, atol=1e-15)
+    assert np.allclose(b[:, 2], a[:, 2], rtol=0, atol=1e-15)
