@@ -60,7 +60,7 @@ def _check(args: argparse.Namespace) -> int:
         f"{sc.scene.duration_s:g} s",
         f"{sc.integration.rate_hz} Hz {sc.integration.integrator}",
         f"wind {sc.environment.wind.turbulence if sc.environment.wind else 'none'}",
-        f"imu errors {sc.sensors.imu.error_model if sc.sensors.imu else '-'}",
+        f"imu {(sc.sensors.imu.error_model or 'ideal') if sc.sensors.imu else '-'}",
         f"gnss {f'{sc.sensors.gnss.rate_hz:g} Hz' if sc.sensors.gnss else '-'}",
         "outputs " + (",".join(k for k, v in o.model_dump().items() if isinstance(v, dict)) or "none"),
     ]
