@@ -13,6 +13,7 @@ readable up to the last flush).
 from __future__ import annotations
 
 import inspect
+import os
 import signal
 import sys
 import threading
@@ -390,7 +391,10 @@ class Logger:
             c = self._counters[src.name]
             state = "" if src.stats.state == "ok" else f" {src.stats.state.upper()}"
             if isinstance(src, CanSource):
-                parts.append(f"{src.name}{state} {r.fps:.0f} fr/s err {src.stats.error_frames}")
+                bad = f" bad {src.stats.malformed}" if src.stats.malformed else ""
+                parts.append(
+                    f"{src.name}{state} {r.fps:.0f} fr/s {_si(r.bps)}B/s err {src.stats.error_frames}{bad}"
+                )
             else:
                 fr = f"{r.fps:.0f} fr/s " if c.available else ""
                 gap = f" gap {c.gaps}" if src.kind == "imu-serial" else ""
@@ -403,6 +407,12 @@ class Logger:
     def _draw_status(self) -> None:
         assert self.status is not None
         line = self.status_line()
+        try:  # one line: never wrap on a narrow terminal
+            width = os.get_terminal_size(self.status.fileno()).columns - 1
+            if width > 10 and len(line) > width:
+                line = line[: width - 1] + "…"
+        except (OSError, ValueError, AttributeError):
+            pass
         pad = max(0, self._status_width - len(line))
         self._status_width = len(line)
         self.status.write("\r" + line + " " * pad)
@@ -427,6 +437,7 @@ class Logger:
         if isinstance(src, CanSource):
             out["frames"] = src.stats.frames
             out["error_frames"] = src.stats.error_frames
+            out["malformed"] = src.stats.malformed
         elif c is not None and c.available:
             out.update(frames=c.frames, checksum_errors=c.checksum_errors, gaps=c.gaps, resyncs=c.resyncs)
         return out

@@ -291,7 +291,10 @@ class SourceLost(Exception):
 
 @dataclass
 class SourceStats:
-    """Counters a reader thread updates (plain ints: single writer, readers tolerate staleness)."""
+    """Counters a reader thread updates (plain ints: single writer, readers tolerate staleness).
+
+    bytes: serial bytes read, or CAN payload bytes; reads: OS reads (serial, slcan) or messages.
+    """
 
     bytes: int = 0
     reads: int = 0
@@ -608,6 +611,8 @@ class CanSource(Source):
                     fl_l.append(flags)
                     data += payload + pad[len(payload) :]
                     stats.frames += 1
+                    stats.bytes += len(payload)  # CAN payload bytes
+                    stats.reads += 1
                     if msg.is_error_frame:
                         stats.error_frames += 1
                 if t_l and (now - t_first >= CAN_BATCH_NS or len(t_l) >= CAN_BATCH_MAX):
@@ -668,6 +673,7 @@ class SlcanSource(CanSource):
                 np.where(fr["extended"], FLAG_EXTENDED, 0) | np.where(fr["remote"], FLAG_REMOTE, 0) | FLAG_RX
             ).astype(np.uint8)
             stats.frames += n
+            stats.bytes += int(fr["dlc"][~fr["remote"]].sum())  # CAN payload bytes
             sink.on_can(
                 self.name,
                 {
@@ -688,7 +694,6 @@ class SlcanSource(CanSource):
                     raise SourceLost(f"CAN receive failed on {self._where()}: {_one_line(exc)}") from None
                 now = clock.now_ns()
                 if chunk:
-                    stats.bytes += len(chunk)
                     stats.reads += 1
                     reads.append(chunk)
                     read_t.append(now)

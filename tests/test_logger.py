@@ -182,6 +182,7 @@ def test_three_sources_across_processes_sigint_finishes_file(tmp_path):
         "frames=6000 checksum_errors=0 gaps=0 resyncs=0" in summary["imu"]
     )  # the status decoders saw it all
     assert "frames=80 checksum_errors=0" in summary["gps"] and "frames=2000" in summary["imu_can"]
+    assert "bytes=16000" in summary["imu_can"]  # CAN payload bytes: 2000 frames × 8
 
     r = RecordingReader(out)  # a finished file: opens without recovery
     assert set(r.sources) == {"imu", "imu_can", "gps"}
