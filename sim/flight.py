@@ -477,11 +477,11 @@ def _run(
                 for cc in range(3):
                     o_c[i, r, cc] = x[6 + 3 * r + cc]
             o_w[i, 0], o_w[i, 1], o_w[i, 2] = x[15], x[16], x[17]
-            o_ex[i, 0], o_ex[i, 1], o_ex[i, 2] = aux[A_ALPHA], aux[A_BETA], aux[A_TAS]
-            o_ex[i, 3], o_ex[i, 4] = ias, aux[A_ALPHADOT]
+            o_ex[0, i], o_ex[1, i], o_ex[2, i] = aux[A_ALPHA], aux[A_BETA], aux[A_TAS]
+            o_ex[3, i], o_ex[4, i] = ias, aux[A_ALPHADOT]
             for cc in range(5):
-                o_ex[i, 5 + cc] = u[cc]
-            o_ex[i, 10], o_ex[i, 11], o_ex[i, 12] = aux[A_GROUND], ap[AP_PHASE], h
+                o_ex[5 + cc, i] = u[cc]
+            o_ex[10, i], o_ex[11, i], o_ex[12, i] = aux[A_GROUND], ap[AP_PHASE], h
             o_wind[i, 0], o_wind[i, 1], o_wind[i, 2] = wcur[0], wcur[1], wcur[2]
         if ap[AP_DONE] > 0.5:
             return j + 1
@@ -674,8 +674,9 @@ def simulate_flight(
     Returns a Trajectory at rate_hz (every ``store_every``-th step), ending early when the
     last phase's ``until`` holds. origin = (lat0 rad, lon0 rad, h0 m MSL of the runway).
     ``seed``: the scene's master seed; the wind uses its named streams wind/u, wind/v, wind/w.
-    The pilot and autopilot run at ``control_rate_hz`` (a digital autopilot: controls held
-    between updates; every step if rate_hz is lower), so the flown path does not depend on the
+    The pilot and autopilot run every round(rate_hz/control_rate_hz) steps, i.e. at
+    ``control_rate_hz`` when it divides rate_hz (a digital autopilot: controls held between
+    updates; every step if rate_hz is lower), so the flown path does not depend on the
     internal rate beyond the integration error.
     """
     if integrator not in INTEGRATORS:
@@ -689,8 +690,6 @@ def simulate_flight(
     if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
         raise HilnavError(f"control_rate_hz must be > 0, got {control_rate_hz}")
     ctrl_every = max(1, round(rate_hz / control_rate_hz))
-    if rate_hz > control_rate_hz and abs(ctrl_every * control_rate_hz - rate_hz) > 1e-9:
-        raise HilnavError(f"rate_hz {rate_hz} must be a whole multiple of control_rate_hz {control_rate_hz}")
     dt_ns_out = dt_ns * store_every
     n_visits = n_steps + 1
     n_out = (n_visits - 1) // store_every + 1
@@ -720,7 +719,7 @@ def simulate_flight(
     o_c, o_w, o_ex, o_wind = (
         np.empty((n_out, 3, 3)),
         np.empty((n_out, 3)),
-        np.empty((n_out, N_EX)),
+        np.empty((N_EX, n_out)),
         np.zeros((n_out, 3)),
     )
     integ = INTEGRATORS[integrator]
@@ -767,18 +766,22 @@ def simulate_flight(
         if ap[AP_DONE] > 0.5:
             break
     n_keep = (k - 1) // store_every + 1
-    ex = {name: o_ex[:n_keep, i].copy() for i, name in enumerate(EXTRA_NAMES)}
+
+    def cut(a: np.ndarray) -> np.ndarray:  # copy only when the flight ended early
+        return a[:n_keep].copy() if n_keep < n_out else a
+
+    ex = {name: cut(o_ex[i]) for i, name in enumerate(EXTRA_NAMES)}
     ex["on_ground"] = ex["on_ground"].astype(np.uint8)
     ex["phase"] = ex["phase"].astype(np.int16)
-    ex["wind_enu_mps"] = o_wind[:n_keep].copy()
+    ex["wind_enu_mps"] = cut(o_wind)
     return Trajectory(
         int(t0_ns),
         dt_ns_out,
-        o_pos[:n_keep].copy(),
-        o_vel[:n_keep].copy(),
-        o_acc[:n_keep].copy(),
-        o_c[:n_keep].copy(),
-        o_w[:n_keep].copy(),
+        cut(o_pos),
+        cut(o_vel),
+        cut(o_acc),
+        cut(o_c),
+        cut(o_w),
         tuple(float(o) for o in origin),
         ex,
     )
