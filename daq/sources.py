@@ -526,7 +526,7 @@ class CanSource(Source):
     """A python-can bus; frames batched (≤ CAN_BATCH_NS, ≤ CAN_BATCH_MAX) with per-frame host times.
 
     Batches carry ``t_ns`` (host receive time, UTC ns), ``hw_t_ns`` (python-can's message time
-    stamp, ns on the interface's own base — the kernel's for socketcan; 0 if none), ``arb_id``,
+    stamp, ns on the interface's own base — the kernel's for socketcan; −1 if none), ``arb_id``,
     ``dlc``, ``data`` (N, 8) uint8 and ``flags``.
     """
 
@@ -572,7 +572,7 @@ class CanSource(Source):
             hw = np.asarray(hw_l, dtype=np.float64)
             batch = {
                 "t_ns": np.asarray(t_l, dtype=np.int64),
-                "hw_t_ns": np.round(hw * 1e9).astype(np.int64),
+                "hw_t_ns": np.where(hw > 0, np.round(hw * 1e9), -1).astype(np.int64),
                 "arb_id": np.asarray(id_l, dtype=np.uint32),
                 "dlc": np.asarray(dlc_l, dtype=np.uint8),
                 "data": np.frombuffer(bytes(data), dtype=np.uint8).reshape(n, 8).copy(),
@@ -627,7 +627,7 @@ class SlcanSource(CanSource):
     (python-can's per-line Message path costs ~36 µs per frame, too much for a loaded bus).
 
     Per-frame host time = the receive time of the read that completed the frame's line; the
-    adapter's own ms time stamp (``Z1`` mode) is not a wall time and is dropped (hw_t_ns = 0).
+    adapter's own ms time stamp (``Z1`` mode) is not a wall time and is dropped (hw_t_ns = −1).
     """
 
     read_timeout_s = 0.02
@@ -678,7 +678,7 @@ class SlcanSource(CanSource):
                 self.name,
                 {
                     "t_ns": t_ns,
-                    "hw_t_ns": np.zeros(n, dtype=np.int64),
+                    "hw_t_ns": np.full(n, -1, dtype=np.int64),
                     "arb_id": fr["arb_id"],
                     "dlc": fr["dlc"],
                     "data": fr["data"],

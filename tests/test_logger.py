@@ -219,6 +219,9 @@ def test_three_sources_across_processes_sigint_finishes_file(tmp_path):
     csent = np.load(tmp_path / "can_sent.npz")["sent_mono_ns"]
     clat = mono_of(r, c["t_ns"]) - csent
     assert clat.min() >= -int(hc["uncertainty_ns"]) - 1 and np.median(clat) < 0.2 * NS
+    assert np.all(
+        c["hw_t_ns"] == -1
+    )  # slcan has no time stamp of its own (the adapter's ms counter is not one)
     assert not [e for e in r.events() if e.kind == "source-lost"]
 
 
@@ -534,3 +537,41 @@ def test_hilnav_console_script_records_a_pyserial_url_for_a_duration(tmp_path):
         timeout=60,
     )
     assert bad.returncode == 2 and bad.stderr.startswith("hilnav: error: ") and bad.stderr.count("\n") == 1
+
+
+def test_virtual_can_through_the_logger_keeps_python_cans_time_stamp(tmp_path):
+    """In-process python-can virtual bus: frames, host times and python-can's own time stamps in the file."""
+    import can
+
+    from daq.sources import parse_can_spec
+
+    chan = f"lg{time.monotonic_ns()}"
+    lg = Logger(tmp_path / "v.mcap", [parse_can_spec(f"v=virtual:{chan}")], duration_s=1.5)
+    tx = can.Bus(interface="virtual", channel=chan, preserve_timestamps=True)
+    stamps = 1_750_000_000.0 + np.arange(500) * 0.001
+
+    def send(_lg: Logger) -> None:
+        if _lg.on_tick is None:
+            return
+        _lg.on_tick = None
+        for i in range(500):
+            tx.send(
+                can.Message(
+                    arbitration_id=0x7A0 + i % 4,
+                    data=i.to_bytes(2, "big"),
+                    is_extended_id=False,
+                    timestamp=float(stamps[i]),
+                )
+            )
+
+    lg.on_tick = send
+    try:
+        lg.run()
+    finally:
+        tx.shutdown()
+    c = RecordingReader(tmp_path / "v.mcap").read_can("v")
+    assert c["arb_id"].tolist() == [0x7A0 + i % 4 for i in range(500)]
+    assert np.array_equal(c["dlc"], np.full(500, 2))
+    assert np.array_equal(c["data"][:, 0].astype(int) * 256 + c["data"][:, 1], np.arange(500))
+    assert np.max(np.abs(c["hw_t_ns"] - np.round(stamps * 1e9).astype(np.int64))) < 1000
+    assert np.all(np.diff(c["t_ns"]) >= 0) and np.all(c["flags"] & 8)
