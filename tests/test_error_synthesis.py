@@ -319,3 +319,36 @@ def test_gnss_outages_flag_and_drop_epochs() -> None:
         synthesize_gnss(m, t_ns, pos, vel, outages=[(5.0, 4.0)])
     with pytest.raises(HilnavError, match="strictly increasing"):
         synthesize_gnss(m, t_ns[::-1].copy(), pos, vel)
+
+
+# ------------------------------------------------------------------ end to end through render
+@pytest.mark.parametrize("profile", ["hg1700-ag58", "hg1700-ag58-aircraft"])
+def test_recorded_error_truth_matches_the_wire(tmp_path, profile: str) -> None:
+    """Render a static scene, decode the HG1700 bytes: decoded Δθ − ideal Δθ equals the recorded
+    gyro_dtheta_error_rad — exactly when the model quantises to the wire LSB itself, else within
+    the codec's quantisation (≤ 1 LSB per frame, ≤ ½ LSB accumulated: carry)."""
+    from daq.hg1700 import decode_buffer
+    from daq.recording_reader import RecordingReader
+    from sim.render import render_scene
+    from sim.scene import SCENE_DIR
+
+    text = (SCENE_DIR / "static.toml").read_text()
+    assert 'error_model = "hg1700-ag58"' in text
+    scene = tmp_path / "static.toml"
+    scene.write_text(text.replace('error_model = "hg1700-ag58"', f'error_model = "{profile}"'))
+    out = tmp_path / "rec.mcap"
+    render_scene(scene, out, duration_s=5.0)
+    r = RecordingReader(out)
+    data, _, _ = r.read_bytes("imu")
+    frames, _ = decode_buffer(data, "hg1700-ag58")
+    dth = frames.dtheta_rad[frames.is_inertial & ~frames.powerup]
+    ideal, err = r.read_truth("ideal_imu"), r.read_truth("imu_errors")
+    assert len(dth) == len(ideal["dtheta_rad"]) == 500
+    d = (dth - ideal["dtheta_rad"]) - err["gyro_dtheta_error_rad"]
+    lsb = 2.0**-33
+    if profile.endswith("aircraft"):
+        assert np.abs(d).max() <= 1e-6 * lsb
+    else:
+        assert np.abs(d).max() <= lsb * (1 + 1e-6)
+        assert np.abs(np.cumsum(d, axis=0)).max() <= 0.5 * lsb * (1 + 1e-6)
+    assert np.abs(err["gyro_white_radps"]).max() > 0  # the errors are really there
