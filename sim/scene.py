@@ -258,7 +258,7 @@ class TruthOut(_Strict):
 
 
 class Outputs(_Strict):
-    compression: Literal["lz4", "zstd", "none"] = "lz4"  #: MCAP chunk compression of the recording
+    compression: Literal["lz4", "zstd", "none"] = "none"  #: MCAP chunk compression (none: fastest render)
     imu_serial: ImuSerialOut | None = None
     imu_can: ImuCanOut | None = None
     nmea: NmeaOut | None = None
