@@ -151,6 +151,7 @@ class Logger:
         self.sources: list[Source] = []
         self.clock: HostClock | None = None
         self._counters: dict[str, _StreamCounters] = {}
+        self._bus_errors: dict[str, tuple[int, int]] = {}
         self._rates: dict[str, _Rates] = {}
         self._status_width = 0
         self.on_tick: Callable[[Logger], None] | None = None
@@ -269,7 +270,7 @@ class Logger:
                 if src.thread is not None:
                     src.thread.join(timeout=5.0)
             self._restore_signals(old_handlers)
-            self._drain_monitors()
+            self._check_counters()
             self._end_status()
             self._finish()
         return LoggerResult(
@@ -345,15 +346,8 @@ class Logger:
             except Exception:  # a decoder bug must never touch the recording
                 counters.available = False
 
-    def _tick(self) -> None:
-        with self._lock:
-            if self._writer is not None and self._fatal is None:
-                try:
-                    self._writer.flush()
-                except BaseException as exc:
-                    self._fatal = exc
-                    self.stop_reason = "write-error"
-                    self.stop_event.set()
+    def _check_counters(self) -> None:
+        """Decode what the readers queued; record decode and bus errors found since the last check."""
         before = {n: (c.checksum_errors, c.resyncs, c.gaps) for n, c in self._counters.items()}
         self._drain_monitors()
         assert self.clock is not None
@@ -366,6 +360,29 @@ class Logger:
                     "decode-errors",
                     f"{name}: +{d[0]} checksum errors, +{d[1]} resyncs, +{d[2]} counter gaps",
                 )
+        for src in self.sources:  # CAN error frames / malformed adapter lines since the last tick
+            seen = self._bus_errors.get(src.name, (0, 0))
+            now_seen = (src.stats.error_frames, src.stats.malformed)
+            if now_seen != seen:
+                self._bus_errors[src.name] = now_seen
+                self.on_event(
+                    src.name,
+                    self.clock.now_ns(),
+                    "bus-errors",
+                    f"{src.name}: +{now_seen[0] - seen[0]} CAN error frames, "
+                    f"+{now_seen[1] - seen[1]} malformed adapter lines",
+                )
+
+    def _tick(self) -> None:
+        with self._lock:
+            if self._writer is not None and self._fatal is None:
+                try:
+                    self._writer.flush()
+                except BaseException as exc:
+                    self._fatal = exc
+                    self.stop_reason = "write-error"
+                    self.stop_event.set()
+        self._check_counters()
         self._update_rates()
         if self.status is not None:
             self._draw_status()

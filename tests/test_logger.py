@@ -563,15 +563,21 @@ def test_virtual_can_through_the_logger_keeps_python_cans_time_stamp(tmp_path):
                     timestamp=float(stamps[i]),
                 )
             )
+        for _ in range(3):  # a disturbed bus: error frames are stored, flagged and reported
+            tx.send(can.Message(arbitration_id=0x4, is_error_frame=True, data=b"\x00\x04", timestamp=1.0))
 
     lg.on_tick = send
     try:
         lg.run()
     finally:
         tx.shutdown()
-    c = RecordingReader(tmp_path / "v.mcap").read_can("v")
-    assert c["arb_id"].tolist() == [0x7A0 + i % 4 for i in range(500)]
-    assert np.array_equal(c["dlc"], np.full(500, 2))
-    assert np.array_equal(c["data"][:, 0].astype(int) * 256 + c["data"][:, 1], np.arange(500))
-    assert np.max(np.abs(c["hw_t_ns"] - np.round(stamps * 1e9).astype(np.int64))) < 1000
+    r = RecordingReader(tmp_path / "v.mcap")
+    c = r.read_can("v")
+    assert c["arb_id"][:500].tolist() == [0x7A0 + i % 4 for i in range(500)]
+    assert np.array_equal(c["dlc"][:500], np.full(500, 2))
+    assert np.array_equal(c["data"][:500, 0].astype(int) * 256 + c["data"][:500, 1], np.arange(500))
+    assert np.max(np.abs(c["hw_t_ns"][:500] - np.round(stamps * 1e9).astype(np.int64))) < 1000
+    assert c["arb_id"].size == 503 and np.all(c["flags"][500:] & 4) and not np.any(c["flags"][:500] & 4)
+    ev = [e for e in r.events() if e.kind == "bus-errors"]
+    assert len(ev) == 1 and "+3 CAN error frames" in ev[0].text
     assert np.all(np.diff(c["t_ns"]) >= 0) and np.all(c["flags"] & 8)

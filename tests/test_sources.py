@@ -432,3 +432,39 @@ def test_parse_slcan_counts_malformed_lines():
     assert fr["arb_id"].tolist() == [0x123, 0x123] and fr["dlc"].tolist() == [8, 2]
     assert bytes(fr["data"][1, :2]) == b"\xaa\xbb"
     assert buf[used:] == b"xyz"
+
+
+def test_slcan_source_adapter_unplugged_and_replugged(tmp_path):
+    """slcan adapter on a pty (commands written by python-can, lines parsed in bulk) vanishes and returns."""
+    from daq.sources import SlcanSource, make_source
+    from daq.testpeers import can_traffic, slcan_lines
+
+    link = PtyLink(tmp_path / "ttyCAN")
+    src = make_source(
+        parse_can_spec(f"c=slcan:{link.link}@500000:sleep_after_open=0"),
+        HostClock.start(),
+        backoff_s=(0.02, 0.1),
+    )
+    assert isinstance(src, SlcanSource)
+    src.open_checked()
+    sink = Collect()
+    stop, th = run_source(src, sink)
+    cf = can_traffic(400, extended_every=3)
+    lines = slcan_lines(cf["arb_id"], cf["dlc"], cf["data"], cf["flags"])
+    try:
+        link.write_all(b"".join(lines[:200]))
+        assert wait_until(lambda: src.stats.frames >= 200)
+        link.reopen(gap_s=0.1)
+        assert wait_until(lambda: "source-reopened" in sink.kinds())
+        time.sleep(0.05)
+        link.write_all(b"\r\r" + b"".join(lines[200:]))  # replies to the re-open commands, then frames
+        assert wait_until(lambda: src.stats.frames >= 400)
+    finally:
+        stop.set()
+        th.join(5)
+        link.close()
+    assert sink.kinds()[:2] == ["source-lost", "source-reopened"]
+    b = {k: np.concatenate([x[k] for x in sink.batches]) for k in sink.batches[0]}
+    assert np.array_equal(b["arb_id"], cf["arb_id"]) and np.array_equal(b["data"], cf["data"])
+    assert np.array_equal(b["flags"] & FLAG_EXTENDED, cf["flags"]) and np.all(b["hw_t_ns"] == -1)
+    assert np.all(np.diff(b["t_ns"]) >= 0) and src.stats.malformed == 0
