@@ -707,6 +707,11 @@ class _Pipeline:
                 w.write_truth("trajectory", t_rel, lat_rad=tr.lat, lon_rad=tr.lon, h_m=tr.h,
                               pos_enu_m=tr.pos_enu_m, vel_enu_mps=tr.vel_enu, q_bl=dcm_to_quat(tr.c_bl),
                               omega_bl_b_radps=tr.omega_bl_b)
+                if self.traj.extra:  # the vehicle model's own truth (α, β, IAS, controls, phase …)
+                    dt = self.traj.dt_ns
+                    k = np.minimum((t_rel + dt // 2) // dt, len(self.traj) - 1)
+                    extra = {n: np.asarray(a)[k] for n, a in self.traj.extra.items()}
+                    w.write_truth("vehicle", t_rel, **extra)
         f0, f1 = ch.f0, ch.f1
         t_frame = (np.arange(f0, f1, dtype=np.int64) + 1) * FRAME_DT_NS
         if cfg.ideal_imu and self.ideal is not None:
