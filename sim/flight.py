@@ -206,11 +206,12 @@ def deriv(
     if v > V_AERO_MIN:
         vc = math.sqrt(by * by + bz * bz)
         if vc > 1e-9:
-            sa, ca = -bz / vc, by / vc
+            ivc = 1.0 / vc
+            sa, ca = -bz * ivc, by * ivc
         alpha = math.atan2(-bz, by)
-        sb = bx / v
-        beta = math.asin(min(max(sb, -1.0), 1.0))
-        cb = vc / v
+        beta = math.atan2(bx, vc)  # = asin(v_X/V)
+        iv = 1.0 / v
+        sb, cb = bx * iv, vc * iv
         qs = 0.5 * rho * v2 * p[P_S]
         qsc2v = 0.25 * rho * v * p[P_S] * p[P_C]  # q̄S·c̄/(2V)
         qsb2v = 0.25 * rho * v * p[P_S] * p[P_B]  # q̄S·b/(2V)
@@ -228,9 +229,10 @@ def deriv(
         n_yaw = qs * p[P_B] * (p[P_CNB] * beta + p[P_CNDA] * da + p[P_CNDR] * dr) + qsb2v * p[P_B] * (
             p[P_CNP] * pr + p[P_CNR] * rr
         )
-        fx += -drag * bx / v + side * cb
-        fy += -drag * by / v + lift * sa - side * ca * sb
-        fz += -drag * bz / v + lift * ca + side * sa * sb
+        dv = drag * iv
+        fx += -dv * bx + side * cb
+        fy += -dv * by + lift * sa - side * ca * sb
+        fz += -dv * bz + lift * ca + side * sa * sb
         mx += m_pitch
         my += l_roll
         mz -= n_yaw
@@ -278,9 +280,10 @@ def deriv(
         mx += py * gbz - pz * gby
         my += pz * gbx - px * gbz
         mz += px * gby - py * gbx
-    ax = (c00 * fx + c01 * fy + c02 * fz) / m
-    ay = (c10 * fx + c11 * fy + c12 * fz) / m
-    az = (c20 * fx + c21 * fy + c22 * fz) / m - G0
+    im = 1.0 / m
+    ax = (c00 * fx + c01 * fy + c02 * fz) * im
+    ay = (c10 * fx + c11 * fy + c12 * fz) * im
+    az = (c20 * fx + c21 * fy + c22 * fz) * im - G0
     alphadot = 0.0
     if vc > 1e-6:
         dby = c01 * ax + c11 * ay + c21 * az - (wz * bx - wx * bz)
@@ -303,9 +306,10 @@ def deriv(
     dx[6], dx[7], dx[8] = c01 * wz - c02 * wy, -c00 * wz + c02 * wx, c00 * wy - c01 * wx
     dx[9], dx[10], dx[11] = c11 * wz - c12 * wy, -c10 * wz + c12 * wx, c10 * wy - c11 * wx
     dx[12], dx[13], dx[14] = c21 * wz - c22 * wy, -c20 * wz + c22 * wx, c20 * wy - c21 * wx
+    idet = 1.0 / det
     dx[15] = tx / jx
-    dx[16] = (jz * ty - jyz * tz) / det
-    dx[17] = (jy * tz - jyz * ty) / det
+    dx[16] = (jz * ty - jyz * tz) * idet
+    dx[17] = (jy * tz - jyz * ty) * idet
     aux[A_ALPHA], aux[A_BETA], aux[A_TAS], aux[A_GROUND], aux[A_ALPHADOT] = alpha, beta, v, ground, alphadot
 
 
