@@ -183,3 +183,15 @@ def test_schedule_parsing_and_errors() -> None:
         compile_schedule([cruise(name="a"), cruise(name="b", lateral="spiral")])
     with pytest.raises(HilnavError, match=r"autopilot\.k_q"):
         gains_from_dict({"k_q": -1.0})
+
+
+def test_flown_path_independent_of_internal_rate(ac, cruise_state) -> None:
+    """The autopilot runs at 100 Hz whatever the internal rate: 200 vs 800 Hz differ only by
+    the (tiny) integration error."""
+    sched = [cruise(heading_deg=60.0, alt_ft=3100)]
+    a = simulate_flight(ac, cruise_state, sched, duration_s=30.0, rate_hz=200)
+    b = simulate_flight(ac, cruise_state, sched, duration_s=30.0, rate_hz=800)
+    np.testing.assert_array_equal(a.t_ns, b.t_ns[::4])
+    assert np.max(np.abs(a.pos_enu_m - b.pos_enu_m[::4])) < 1e-3
+    assert np.max(np.abs(a.extra["elevator_rad"] - b.extra["elevator_rad"][::4])) < 1e-5  # 0.0006°
+    assert np.ptp(a.pos_enu_m[:, 2]) > 20.0  # it climbed and turned meanwhile
