@@ -219,6 +219,9 @@ class Logger:
             self._writer.set_metadata("host_clock", self.clock.metadata())
             for src in self.sources:
                 self._writer.add_source(src.name, src.kind, settings=src.settings())
+            for src in self.sources:
+                for text in src.warnings():
+                    self._writer.write_event(src.name, self.clock.now_ns(), "setup-warning", text)
             self._writer.flush()
         except OSError as exc:
             raise HilnavError(f"{self.path}: cannot create the recording: {exc.strerror or exc}") from None

@@ -92,6 +92,9 @@ def run(args: argparse.Namespace) -> int:
         argv=getattr(args, "argv", None) or ["hilnav", *sys.argv[1:]],
     )
     logger.open_sources()  # every port opens (or fails with one line) before the file exists
+    for src in logger.sources:
+        for text in src.warnings():
+            print(f"hilnav: warning: {text}", file=sys.stderr)
     if not args.quiet:
         print(f"hilnav: recording {len(specs)} source(s) to {args.output} (Ctrl-C to stop)", file=sys.stderr)
     result = logger.run()
@@ -108,9 +111,7 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Stand-alone entry (``python -m daq.record_cli ...``), same behaviour as ``hilnav daq record``."""
-    p = argparse.ArgumentParser(
-        prog="hilnav daq record", description=DESCRIPTION, epilog=SOURCE_HELP
-    )
+    p = argparse.ArgumentParser(prog="hilnav daq record", description=DESCRIPTION, epilog=SOURCE_HELP)
     add_record_arguments(p)
     args = p.parse_args(argv)
     args.argv = ["hilnav", "daq", "record", *(sys.argv[1:] if argv is None else argv)]

@@ -74,6 +74,23 @@ def imu_profile_names() -> list[str]:
     return ["hg1700-ag58", "hg1700-ag62", "hg4930"]
 
 
+def usb_serial_latency_ms(port: str, sysfs: str = "/sys/bus/usb-serial/devices") -> int | None:
+    """The latency timer (ms) of a USB-serial adapter (FTDI: default 16 ms), or None if it has none.
+
+    The adapter holds received bytes up to this long before sending them to the host, so host
+    time stamps come in batches that late (hil.md §2). 1 ms is the usual setting (udev rule
+    ``ATTR{latency_timer}="1"``).
+    """
+    if "://" in port:
+        return None
+    name = os.path.basename(os.path.realpath(port))
+    try:
+        with open(os.path.join(sysfs, name, "latency_timer")) as f:
+            return int(f.read().strip())
+    except (OSError, ValueError):
+        return None
+
+
 # --------------------------------------------------------------------------- specs
 
 
@@ -343,6 +360,10 @@ class Source:
     def settings(self) -> dict[str, Any]:
         return self.spec.settings()
 
+    def warnings(self) -> list[str]:
+        """Set-up problems worth telling the user (after opening), one line each."""
+        return []
+
     def open_checked(self) -> None:
         """First open, before anything is recorded: any failure is a one-line HilnavError."""
         try:
@@ -476,15 +497,32 @@ class SerialSource(Source):
     """A serial port (device path or pyserial URL); every OS read is stored as it arrived."""
 
     read_timeout_s = 0.1
+    sysfs = "/sys/bus/usb-serial/devices"
 
     def __init__(self, spec: SerialSpec, clock: HostClock, **kw: Any):
         super().__init__(spec, clock, **kw)
         self.spec: SerialSpec = spec
         self._ser: Any = None
+        self.latency_timer_ms: int | None = None
+
+    def settings(self) -> dict[str, Any]:
+        s = self.spec.settings()
+        if self.latency_timer_ms is not None:
+            s["latency_timer_ms"] = self.latency_timer_ms
+        return s
+
+    def warnings(self) -> list[str]:
+        if self.latency_timer_ms is not None and self.latency_timer_ms > 1:
+            return [
+                f"{self.name}: {self.spec.port} has a USB latency timer of {self.latency_timer_ms} ms: bytes "
+                f'reach the host in batches up to that late; set 1 ms (udev ATTR{{latency_timer}}="1")'
+            ]
+        return []
 
     def open(self) -> None:
         import serial
 
+        self.latency_timer_ms = usb_serial_latency_ms(self.spec.port, self.sysfs)
         bytesize, parity, stopbits = SERIAL_FORMATS[self.spec.line_format]
         self._ser = serial.serial_for_url(
             self.spec.port,

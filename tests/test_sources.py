@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -468,3 +469,29 @@ def test_slcan_source_adapter_unplugged_and_replugged(tmp_path):
     assert np.array_equal(b["arb_id"], cf["arb_id"]) and np.array_equal(b["data"], cf["data"])
     assert np.array_equal(b["flags"] & FLAG_EXTENDED, cf["flags"]) and np.all(b["hw_t_ns"] == -1)
     assert np.all(np.diff(b["t_ns"]) >= 0) and src.stats.malformed == 0
+
+
+def test_usb_latency_timer_is_read_recorded_and_warned(tmp_path, monkeypatch):
+    """A USB-serial adapter's latency timer (sysfs) lands in the source settings and a setup warning."""
+    from daq.logger import Logger
+    from daq.recording import RecordingReader
+    from daq.sources import usb_serial_latency_ms
+
+    link = PtyLink(tmp_path / "ttyUSB7")
+    dev = os.path.basename(os.path.realpath(link.link))
+    sysfs = tmp_path / "sysfs"
+    (sysfs / dev).mkdir(parents=True)
+    (sysfs / dev / "latency_timer").write_text("16\n")
+    try:
+        assert usb_serial_latency_ms(str(link.link), str(sysfs)) == 16
+        assert usb_serial_latency_ms("socket://127.0.0.1:9", str(sysfs)) is None
+        assert usb_serial_latency_ms(str(tmp_path / "none"), str(sysfs)) is None
+        monkeypatch.setattr(SerialSource, "sysfs", str(sysfs))
+        lg = Logger(tmp_path / "u.mcap", [parse_serial_spec(f"imu={link.link}@921600")], duration_s=0.3)
+        lg.run()
+    finally:
+        link.close()
+    r = RecordingReader(tmp_path / "u.mcap")
+    assert r.sources["imu"].settings["latency_timer_ms"] == 16
+    ev = [e for e in r.events() if e.kind == "setup-warning"]
+    assert len(ev) == 1 and "latency timer of 16 ms" in ev[0].text
