@@ -42,6 +42,8 @@ MARGIN_STEPS = 4
 #: time span of one recording block, s: 2 s blocks keep the MCAP message count (≈ 5 µs each)
 #: low — a 600 Hz stream is 0.5 messages/s — while a replay still streams in small pieces
 BLOCK_S = 2.0
+#: period of the 'vehicle' truth channel (for viewing: α, IAS, controls …), ns — 10 Hz
+VEHICLE_TRUTH_NS = 100_000_000
 
 
 @dataclass
@@ -707,11 +709,13 @@ class _Pipeline:
                 w.write_truth("trajectory", t_rel, lat_rad=tr.lat, lon_rad=tr.lon, h_m=tr.h,
                               pos_enu_m=tr.pos_enu_m, vel_enu_mps=tr.vel_enu, q_bl=dcm_to_quat(tr.c_bl),
                               omega_bl_b_radps=tr.omega_bl_b)
-                if self.traj.extra:  # the vehicle model's own truth (α, β, IAS, controls, phase …)
+                if self.traj.extra:  # the vehicle model's own values (α, β, IAS, controls, phase …)
+                    tv = t_rel[t_rel % VEHICLE_TRUTH_NS == 0]
                     dt = self.traj.dt_ns
-                    k = np.minimum((t_rel + dt // 2) // dt, len(self.traj) - 1)
+                    k = np.minimum((tv + dt // 2) // dt, len(self.traj) - 1)
                     extra = {n: np.asarray(a)[k] for n, a in self.traj.extra.items()}
-                    w.write_truth("vehicle", t_rel, **extra)
+                    if len(tv):
+                        w.write_truth("vehicle", tv, **extra)
         f0, f1 = ch.f0, ch.f1
         t_frame = (np.arange(f0, f1, dtype=np.int64) + 1) * FRAME_DT_NS
         if cfg.ideal_imu and self.ideal is not None:

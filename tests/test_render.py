@@ -83,6 +83,7 @@ def test_ideal_closure_of_the_cessna_pattern_from_the_decoded_wire_bytes(ideal_p
     assert tr["h_m"].max() - tr["h_m"][0] > 250  # it really flew the pattern …
     assert np.linalg.norm(tr["vel_enu_mps"][-1]) < 0.05  # … and landed and stopped
     veh = rec.read_truth("vehicle")
+    assert np.array_equal(veh["t_ns"], tr["t_ns"][::10])  # 10 Hz
     assert veh["on_ground"][0] == 1 and veh["on_ground"].min() == 0 and veh["on_ground"][-1] == 1
     assert 55 * 0.514 < veh["ias_mps"].max() < 130 * 0.514
     data, _, t = rec.read_bytes("imu")
