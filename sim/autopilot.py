@@ -122,7 +122,7 @@ def wrap_pi(a: float) -> float:
 @njit(cache=True, error_model="numpy")
 def euler_and_rates(x: np.ndarray) -> tuple[float, float, float, float, float]:
     """(ψ, ϑ, γ, dϑ/dt, dγ/dt) from the state's C_B^L (x[6:15], row-major) and ω (x[15:18])."""
-    c00, c01, c11, c20, c21, c22 = x[6], x[7], x[10], x[12], x[13], x[14]
+    c01, c11, c20, c21, c22 = x[7], x[10], x[12], x[13], x[14]
     wx, wy, wz = x[15], x[16], x[17]
     psi = math.atan2(c01, c11)
     theta = math.asin(min(max(c21, -1.0), 1.0))
@@ -133,7 +133,6 @@ def euler_and_rates(x: np.ndarray) -> tuple[float, float, float, float, float]:
     dc22 = c20 * wy - c21 * wx
     thetadot = dc21 / cth
     gamdot = (-dc20 * c22 + c20 * dc22) / max(c20 * c20 + c22 * c22, 1e-12)
-    _ = c00
     return psi, theta, gam, thetadot, gamdot
 
 

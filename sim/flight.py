@@ -31,6 +31,12 @@ omega_bl_b is the state ω_k. c_bl and vel are the integrals of ω and acc under
 integrator (with the stage derivatives in between). ``extra``: alpha_rad, beta_rad, tas_mps,
 ias_mps (CAS), alpha_dot_rps, throttle, elevator_rad, aileron_rad, rudder_rad, brake,
 on_ground (0/1), phase (index into the schedule), wind_enu_mps (N, 3), alt_msl_m.
+The pilot and autopilot run at ``control_rate_hz`` (100 Hz): controls are held between updates.
+
+Numba cache caveat: ``_run`` compiles in the njit functions and ``P_*``/``PF_*``/``Q_*``
+constants of sim.aircraft, sim.autopilot, sim.pilot, sim.wind and sim.atmosphere, but numba's
+on-disk cache is invalidated only when THIS file changes. After editing kernel code or slot
+constants in those modules, delete ``sim/__pycache__/flight.*.nbi|nbc`` (or touch this file).
 """
 
 from __future__ import annotations
