@@ -266,3 +266,23 @@ def test_initial_state_validation(ac) -> None:
     c = euler_to_dcm(0.0, 0.0, 0.0)
     assert InitialState((0, 0, 1), (0, 0, 0), c).vector().shape == (18,)
     assert G0 == 9.81
+
+
+def test_mean_wind_enters_through_the_airspeed(ac) -> None:
+    """V_TAS = V − W: a trim flown inside a uniformly moving air mass is the same trim."""
+    from sim.wind import WindModel
+
+    t = trim(ac, 90 * KNOT, 3000 * FT)
+    x0 = state_from_trim(t, 900.0)
+    wind = WindModel(mean_speed_mps=12.0, mean_from_deg=60.0)  # from the right front (heading 0)
+    w = np.array([-12.0 * np.sin(np.radians(60.0)), -12.0 * np.cos(np.radians(60.0)), 0.0])
+    s = InitialState(x0.pos_enu_m, tuple(np.add(x0.vel_enu_mps, w)), x0.c_bl, x0.omega_bl_b, x0.controls)
+    tr = simulate_flight(ac, s, None, wind, duration_s=30.0, rate_hz=100,
+                         origin=(0.0, 0.0, 3000 * FT - 900.0))  # fmt: skip
+    np.testing.assert_allclose(tr.extra["wind_enu_mps"], np.tile(w, (len(tr), 1)), atol=1e-12)
+    assert np.max(np.abs(tr.extra["alpha_rad"] - t.alpha)) < 1e-7
+    assert np.max(np.abs(tr.extra["beta_rad"])) < 1e-7
+    assert np.max(np.abs(tr.extra["tas_mps"] - t.tas)) < 1e-6
+    # the ground track drifts with the air mass; the attitude does not change
+    np.testing.assert_allclose(tr.pos_enu_m[-1, :2], (np.array([0.0, t.tas]) + w[:2]) * 30.0, atol=1e-3)
+    assert np.max(np.abs(tr.omega_bl_b)) < 1e-9
