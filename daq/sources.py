@@ -10,8 +10,9 @@ PORT is a device path (``/dev/ttyUSB0``) or any pyserial URL (``loop://``, ``spy
 ``socket://host:port``, ``rfc2217://...``); BAUD in bit/s. The text after the *last* ``@`` is the
 baud (or CAN bit rate) and the options, so ports may contain ``:``. Serial keys: ``profile``
 (IMU scale-factor profile, imu only), ``format`` (``8N1``, ``8E1``, ``8O1``, ``8N2``, ``7E1``…),
-``rtscts`` (0/1), ``proto`` (gnss only: ``nmea``, ``ubx``, ``mixed``). CAN keys: ``profile``
-(CAN profile / DBC name, stored as metadata) and any python-can bus keyword
+``rtscts`` (0/1), ``read_interval_ms`` (shortest time between reads, default 1; 0 = read at every
+wake-up), ``proto`` (gnss only: ``nmea``, ``ubx``, ``mixed``). CAN keys: ``profile`` (CAN profile /
+DBC name, stored as metadata), ``read_interval_ms`` (slcan) and any python-can bus keyword
 (``sleep_after_open=0``, ``tty_baudrate=115200``, ``receive_own_messages=false`` …).
 
 Each source runs in its own reader thread (:meth:`Source.run`): it stamps every read with the
@@ -28,6 +29,7 @@ import os
 import re
 import select
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -54,6 +56,11 @@ REFUSED_CAN_INTERFACES = {"udp_multicast": "it sends on the LAN interface; use s
 #: CAN frames per stored batch at most, and the longest a batch waits (ns)
 CAN_BATCH_MAX = 2000
 CAN_BATCH_NS = 100_000_000
+#: shortest time between two reads of a serial port or slcan adapter (ms). A pty (or a native
+#: UART) wakes the reader for every few bytes — ~4000 wake-ups/s at 1 Mbaud, the logger's main
+#: CPU cost; reading at most every 1 ms bounds that at the time-stamp resolution of a USB
+#: adapter with a 1 ms latency timer. Receive times are then up to this much late.
+DEFAULT_READ_INTERVAL_MS = 1.0
 #: CAN flags (recording format): bit0 extended id, bit1 remote, bit2 error frame, bit3 rx-from-bus
 FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR, FLAG_RX = 1, 2, 4, 8
 
@@ -106,6 +113,7 @@ class SerialSpec:
     rtscts: bool = False
     profile: str | None = None
     text: str = ""
+    read_interval_ms: float = DEFAULT_READ_INTERVAL_MS
 
     def settings(self) -> dict[str, Any]:
         s: dict[str, Any] = {
@@ -113,6 +121,7 @@ class SerialSpec:
             "baud_bps": self.baud,
             "format": self.line_format,
             "rtscts": self.rtscts,
+            "read_interval_ms": self.read_interval_ms,
             "spec": self.text,
         }
         if self.profile:
@@ -132,9 +141,12 @@ class CanSpec:
     bus_kwargs: dict[str, Any] = field(default_factory=dict)
     text: str = ""
     kind: str = "can"
+    read_interval_ms: float = DEFAULT_READ_INTERVAL_MS  #: slcan only (bulk reads)
 
     def settings(self) -> dict[str, Any]:
         s: dict[str, Any] = {"interface": self.interface, "channel": self.channel, "spec": self.text}
+        if self.interface == "slcan":
+            s["read_interval_ms"] = self.read_interval_ms
         if self.bitrate is not None:
             s["bitrate_bps"] = self.bitrate
         if self.profile:
@@ -198,7 +210,7 @@ def parse_serial_spec(text: str, *, gnss: bool = False) -> SerialSpec:
         raise HilnavError(f"{option} {text!r}: empty port")
     baud = _parse_rate(rate, text, option, "baud rate", DEFAULT_BAUD["gnss" if gnss else "imu-serial"])
     assert baud is not None
-    allowed = {"format", "rtscts", "proto"} if gnss else {"format", "rtscts", "profile"}
+    allowed = {"format", "rtscts", "read_interval_ms"} | ({"proto"} if gnss else {"profile"})
     for key in opts:
         if key not in allowed:
             raise HilnavError(
@@ -233,7 +245,23 @@ def parse_serial_spec(text: str, *, gnss: bool = False) -> SerialSpec:
         rtscts=rtscts_text in {"1", "true"},
         profile=profile,
         text=text,
+        read_interval_ms=_read_interval(opts, text, option),
     )
+
+
+def _read_interval(opts: dict[str, str], text: str, option: str) -> float:
+    value = opts.pop("read_interval_ms", None)
+    if value is None:
+        return DEFAULT_READ_INTERVAL_MS
+    try:
+        ms = float(value)
+    except ValueError:
+        ms = -1.0
+    if not 0.0 <= ms <= 100.0:
+        raise HilnavError(
+            f"{option} {text!r}: read_interval_ms must be a number of ms in 0..100, not {value!r}"
+        )
+    return ms
 
 
 def _typed(value: str) -> Any:
@@ -272,6 +300,7 @@ def parse_can_spec(text: str) -> CanSpec:
         raise HilnavError(f"{option} {text!r}: empty channel")
     bitrate = _parse_rate(rate, text, option, "bit rate", None) if rate else None
     profile = opts.pop("profile", None)
+    read_interval_ms = _read_interval(opts, text, option)
     kwargs = {k: _typed(v) for k, v in opts.items()}
     for bad in ("interface", "channel", "bitrate"):
         if bad in kwargs:
@@ -286,6 +315,7 @@ def parse_can_spec(text: str) -> CanSpec:
         profile=profile,
         bus_kwargs=kwargs,
         text=text,
+        read_interval_ms=read_interval_ms,
     )
 
 
@@ -543,6 +573,7 @@ class SerialSource(Source):
         import serial
 
         read = bulk_reader(self._ser, self.read_timeout_s)
+        interval_ns = int(self.spec.read_interval_ms * 1e6)
         stats = self.stats
         monitor = self.monitor
         clock = self.clock
@@ -558,6 +589,7 @@ class SerialSource(Source):
             stats.reads += 1
             sink.on_bytes(self.name, data, t_ns)
             monitor.append(data)
+            _pace(clock, t_ns, interval_ns)
 
 
 class CanSource(Source):
@@ -678,6 +710,7 @@ class SlcanSource(CanSource):
         port = self._bus.serialPortOrig
         port.timeout = self.read_timeout_s
         read = bulk_reader(port, self.read_timeout_s)
+        interval_ns = int(self.spec.read_interval_ms * 1e6)
         stats = self.stats
         clock = self.clock
         rest = b""
@@ -738,8 +771,18 @@ class SlcanSource(CanSource):
                     pending += len(chunk)
                 if read_t and (now - read_t[0] >= CAN_BATCH_NS or pending >= 65536):
                     emit()
+                if chunk:
+                    _pace(clock, now, interval_ns)
         finally:
             emit()
+
+
+def _pace(clock: HostClock, t_read_ns: int, interval_ns: int) -> None:
+    """Sleep until ``interval_ns`` after the read at ``t_read_ns`` (bytes keep arriving meanwhile)."""
+    if interval_ns > 0:
+        wait = t_read_ns + interval_ns - clock.now_ns()
+        if wait > 0:
+            time.sleep(wait / 1e9)
 
 
 def make_source(spec: SerialSpec | CanSpec, clock: HostClock, **kw: Any) -> Source:

@@ -87,6 +87,12 @@ def test_serial_spec_device_baud_profile():
         True,
     )
     assert s.settings()["baud_bps"] == 921600
+    assert s.read_interval_ms == 1.0 and s.settings()["read_interval_ms"] == 1.0
+    assert parse_serial_spec("imu=/dev/ttyUSB0@921600:read_interval_ms=0").read_interval_ms == 0.0
+    assert parse_can_spec("c=slcan:/dev/ttyACM0@500000:read_interval_ms=2.5").read_interval_ms == 2.5
+    assert (
+        "read_interval_ms" not in parse_can_spec("c=slcan:/dev/ttyACM0@500000:read_interval_ms=2").bus_kwargs
+    )
 
 
 def test_serial_spec_urls_with_colons_and_defaults():
@@ -110,7 +116,7 @@ def test_serial_spec_urls_with_colons_and_defaults():
         (
             "imu=/dev/ttyUSB0@921600:parity=E",
             False,
-            "unknown option 'parity'; allowed: format, profile, rtscts",
+            "unknown option 'parity'; allowed: format, profile, read_interval_ms, rtscts",
         ),
         ("imu=/dev/ttyUSB0@921600:format=9Z1", False, "unknown format '9Z1'"),
         ("imu=/dev/ttyUSB0@921600:rtscts=yes", False, "rtscts must be 0 or 1"),
@@ -119,6 +125,12 @@ def test_serial_spec_urls_with_colons_and_defaults():
         ("9imu=/dev/ttyUSB0", False, "source name '9imu'"),
         ("gps=/dev/ttyACM0@115200:proto=rtcm", True, "unknown proto 'rtcm'; allowed: nmea, ubx, mixed"),
         ("gps=/dev/ttyACM0@115200:profile=hg1700-ag58", True, "unknown option 'profile'"),
+        (
+            "imu=/dev/ttyUSB0@921600:read_interval_ms=-1",
+            False,
+            "read_interval_ms must be a number of ms in 0..100",
+        ),
+        ("imu=/dev/ttyUSB0@921600:read_interval_ms=soon", False, "not 'soon'"),
     ],
 )
 def test_serial_spec_errors_are_one_line(text, gnss, needle):
@@ -495,3 +507,31 @@ def test_usb_latency_timer_is_read_recorded_and_warned(tmp_path, monkeypatch):
     assert r.sources["imu"].settings["latency_timer_ms"] == 16
     ev = [e for e in r.events() if e.kind == "setup-warning"]
     assert len(ev) == 1 and "latency timer of 16 ms" in ev[0].text
+
+
+@pytest.mark.parametrize("interval_ms", [0.0, 5.0])
+def test_read_interval_bounds_wakeups_and_keeps_every_byte(tmp_path, interval_ms):
+    """read_interval_ms: reads at most every N ms (fewer wake-ups), bytes intact, times ≥ N ms apart."""
+    link = PtyLink(tmp_path / "ttyIMU")
+    spec = parse_serial_spec(f"imu={link.link}@1000000:read_interval_ms={interval_ms}")
+    src = SerialSource(spec, HostClock.start())
+    src.open_checked()
+    sink = Collect()
+    stop, th = run_source(src, sink)
+    data, off = hg1700_traffic(1200)
+    try:
+        for k in range(0, 1200, 6):  # one 10 ms cycle (6 frames) per write, every 2 ms: 5× real time
+            link.write_all(data[int(off[k]) : int(off[k + 6]) if k + 6 < 1200 else len(data)])
+            time.sleep(0.002)
+        assert wait_until(lambda: len(sink.data()) >= len(data))
+    finally:
+        stop.set()
+        th.join(5)
+        link.close()
+    assert sink.data() == data
+    t = np.array([x[1] for x in sink.reads])
+    if interval_ms:
+        assert np.diff(t).min() >= interval_ms * 1e6 * 0.999
+        assert len(sink.reads) <= 200 * 2 / interval_ms + 5  # ~0.4 s of writes / 5 ms
+    else:
+        assert len(sink.reads) > 120  # most of the 200 writes seen as separate reads
