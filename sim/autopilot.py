@@ -67,8 +67,8 @@ GAIN_NAMES = (
 
 # autopilot/pilot state vector slots
 (AP_PHASE, AP_K0, AP_DE_I, AP_TH_I, AP_THR_I, AP_U, _u1, _u2, _u3, _u4, AP_ENTRY, AP_DONE,
- AP_HDG, AP_DR_I, AP_FX) = range(15)
-N_AP = 15
+ AP_HDG, AP_DR_I, AP_FX, AP_CRASH) = range(16)
+N_AP = 16
 (U_THR, U_DE, U_DA, U_DR, U_BRAKE) = range(5)
 # fmt: on
 

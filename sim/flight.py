@@ -108,6 +108,7 @@ from sim.aircraft import (
 )
 from sim.atmosphere import RHO0_KGM3, cas_scalar, dln_density_dh_scalar, isa_scalar, tas_from_cas
 from sim.autopilot import (
+    AP_CRASH,
     AP_DONE,
     AP_ENTRY,
     AP_FX,
@@ -165,6 +166,7 @@ EXTRA_NAMES = (
 N_EX = len(EXTRA_NAMES)
 V_AERO_MIN = 0.1  #: below this airspeed (m/s) aerodynamic forces are zero
 CHUNK = 1 << 16
+CRASH_FRACTION = 0.25  #: CG below this fraction of its gear height = the airframe hit the ground
 
 
 @njit(cache=True, error_model="numpy")
@@ -430,6 +432,7 @@ def _run(
     fixed_u: bool,
     u: np.ndarray,
     ctrl_every: int,
+    crash_h: float,
 ) -> int:
     """Visit samples k_start … k_start+n_visits−1: store each, then step. Returns visits done.
 
@@ -493,7 +496,9 @@ def _run(
                 o_ex[5 + cc, i] = u[cc]
             o_ex[10, i], o_ex[11, i], o_ex[12, i] = aux[A_GROUND], ap[AP_PHASE], h
             o_wind[i, 0], o_wind[i, 1], o_wind[i, 2] = wcur[0], wcur[1], wcur[2]
-        if ap[AP_DONE] > 0.5:
+        if x[2] < crash_h:
+            ap[AP_CRASH] = 1.0
+        if ap[AP_DONE] > 0.5 or ap[AP_CRASH] > 0.5:
             return j + 1
         _step(x, k1, u, wcur, rho, p, dt, integ, dln_density_dh_scalar(h), xt, k2, k3, k4, aux)
     return n_visits
@@ -650,6 +655,11 @@ def on_runway(aircraft: Aircraft, heading_rad: float = 0.0, h0_m: float = 0.0) -
     )
 
 
+def _phase_name(schedule: list, i: int) -> str:
+    item = schedule[i]
+    return str(item.get("name", "phase") if isinstance(item, dict) else getattr(item, "name", "phase"))
+
+
 def _dt_ns(rate_hz: float) -> int:
     if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and 10 <= rate_hz <= 10_000):
         raise HilnavError(f"rate_hz must be within 10..10000 Hz, got {rate_hz}")
@@ -734,6 +744,7 @@ def simulate_flight(
     )
     integ = INTEGRATORS[integrator]
     h0 = float(origin[2])
+    crash_h = CRASH_FRACTION * -min(p[P_WHEEL0 + i * WHEEL_STRIDE + 2] for i in range(int(p[P_NWHEELS])))
     zeros_eta = np.zeros((min(CHUNK, n_visits) if use_wind else 1, N_NORMALS))
     k = 0
     while k < n_visits:
@@ -769,10 +780,15 @@ def simulate_flight(
             fixed_u,
             u,
             ctrl_every,
+            crash_h,
         )
         if not np.all(np.isfinite(x)):
             raise HilnavError(f"flight diverged (non-finite state) near t = {(k + done) * dt:.2f} s")
         k += done
+        if ap[AP_CRASH] > 0.5:
+            ph = int(ap[AP_PHASE])
+            name = "" if fixed_u else f" in pilot phase {ph} ({_phase_name(pilot_schedule, ph)!r})"
+            raise HilnavError(f"flight: the aircraft hit the ground at t = {(k - 1) * dt:.2f} s{name}")
         if ap[AP_DONE] > 0.5:
             break
     n_keep = (k - 1) // store_every + 1

@@ -286,3 +286,10 @@ def test_mean_wind_enters_through_the_airspeed(ac) -> None:
     # the ground track drifts with the air mass; the attitude does not change
     np.testing.assert_allclose(tr.pos_enu_m[-1, :2], (np.array([0.0, t.tas]) + w[:2]) * 30.0, atol=1e-3)
     assert np.max(np.abs(tr.omega_bl_b)) < 1e-9
+
+
+def test_flying_into_the_ground_is_an_error_not_a_trajectory(ac) -> None:
+    t = trim(ac, 90 * KNOT, 200 * FT)
+    sched = [dict(name="dive", elevator="fixed", elevator_deg=15.0, throttle=1.0, lateral="wings_level")]
+    with pytest.raises(HilnavError, match=r"hit the ground at t = .* in pilot phase 0 \('dive'\)"):
+        simulate_flight(ac, state_from_trim(t, 200 * FT), sched, duration_s=60.0, rate_hz=100)
