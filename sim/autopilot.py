@@ -13,7 +13,8 @@ vertical-speed hold, speed-on-pitch (climb at full throttle), flare (vs_cmd ∝ 
 hold via γ_ref = K_ψ (ψ_ref − ψ) (bank-limited), a coordinating rudder δR = δR⁰ − K_β β whose
 integral term δR⁰ drives the lateral specific force f_X (the "ball") to zero,
 and on the ground rudder/nose-wheel steering δR = K_g (ψ − ψ_ref) + K_gd r. dϑ/dt and dγ/dt
-are the exact Euler-angle rates from the body rates. Integrators use the step dt; every phase
+are the exact Euler-angle rates from the body rates. The laws run at the control rate
+(sim.flight: 100 Hz, controls held in between); integrators use that control step; every phase
 change is bumpless (integrators re-initialised so the commands are continuous); surfaces and
 throttle are then clipped to their limits and rate-limited (aircraft ``[surfaces]``).
 Gains are per rad (angles), per m/s (speeds) and per m (heights); tuned in simulation on the
