@@ -1,6 +1,6 @@
 """Logger ingest benchmark: HG1700-style serial at a 1 Mbaud byte rate plus CAN at full 1 Mbit/s load.
 
-    python -m bench.daq_ingest [--quick] [--json] [--runs N] [--can virtual|slcan]
+    python -m bench.daq_ingest [--quick] [--json] [--runs N] [--can virtual|slcan] [--read-interval-ms MS]
 
 Each run: a writer *process* feeds HG1700-style frames through a pseudo-terminal at 100 kB/s
 (1 Mbaud 8N1 equivalent; 5×20 B + 1×44 B slots, ≈ 4170 frames/s), and CAN frames arrive at
@@ -17,7 +17,9 @@ time, measured with ``time.thread_time``, is subtracted).
 
 Reported (medians over runs): ``lost_frames`` (serial frames not recovered intact + CAN frames
 missing; must be 0), ``ingest_cpu_share_pct`` (this process's user+system CPU time over wall
-time while recording, % of one core; target ≤ 30), achieved rates, receive latency.
+time while recording, % of one core; target ≤ 30), achieved rates, receive latency. The
+sources read at most every ``read_interval_ms`` (default 1 ms; ``--read-interval-ms 0`` shows
+the cost of waking for every write of the feeder).
 """
 
 from __future__ import annotations
@@ -76,7 +78,9 @@ def _virtual_sender(
     bus.shutdown()
 
 
-def ingest_run(duration_s: float, can_mode: str = "slcan", workdir: str | None = None) -> dict[str, float]:
+def ingest_run(
+    duration_s: float, can_mode: str = "slcan", workdir: str | None = None, read_interval_ms: float = 1.0
+) -> dict[str, float]:
     """One end-to-end ingest run; returns its measurements."""
     from daq.hg1700 import decode_buffer
     from daq.logger import Logger
@@ -115,7 +119,7 @@ def ingest_run(duration_s: float, can_mode: str = "slcan", workdir: str | None =
             ]
         )
     ]
-    specs = [parse_serial_spec(f"imu={tmp / 'ttyIMU'}@1000000")]
+    specs = [parse_serial_spec(f"imu={tmp / 'ttyIMU'}@1000000:read_interval_ms={read_interval_ms}")]
     v_go, v_stop, v_out = threading.Event(), threading.Event(), {}
     v_thread = None
     if can_mode == "slcan":
@@ -138,7 +142,11 @@ def ingest_run(duration_s: float, can_mode: str = "slcan", workdir: str | None =
                 ]
             )
         )
-        specs.append(parse_can_spec(f"can=slcan:{tmp / 'ttyCAN'}@1000000:sleep_after_open=0"))
+        specs.append(
+            parse_can_spec(
+                f"can=slcan:{tmp / 'ttyCAN'}@1000000:sleep_after_open=0,read_interval_ms={read_interval_ms}"
+            )
+        )
     else:
         chan = f"ingest{os.getpid()}_{time.monotonic_ns()}"
         specs.append(parse_can_spec(f"can=virtual:{chan}"))
@@ -223,15 +231,18 @@ def _common_prefix(a: bytes, b: bytes) -> int:
     return int(np.argmax(x)) if x.any() else n
 
 
-def ingest_bench(quick: bool = False, runs: int = 3, can_mode: str = "slcan") -> dict[str, float | str]:
+def ingest_bench(
+    quick: bool = False, runs: int = 3, can_mode: str = "slcan", read_interval_ms: float = 1.0
+) -> dict[str, float | str]:
     """Medians over ``runs`` ingest runs (10 s each, 3 s with ``quick``); keys carry units."""
     duration = 3.0 if quick else 10.0
-    rows = [ingest_run(duration, can_mode) for _ in range(max(1, runs))]
+    rows = [ingest_run(duration, can_mode, read_interval_ms=read_interval_ms) for _ in range(max(1, runs))]
     med: dict[str, float | str] = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     med["lost_frames"] = float(max(r["lost_frames"] for r in rows))  # the worst run, not the median
     med["ingest_cpu_share_pct_max"] = float(max(r["ingest_cpu_share_pct"] for r in rows))
     med["ingest_runs"] = float(len(rows))
     med["ingest_run_s"] = duration
+    med["ingest_read_interval_ms"] = read_interval_ms
     how = "slcan emulator process on a pty" if can_mode == "slcan" else "in-process"
     med["can_transport"] = f"{can_mode} ({how})"
     return med
@@ -243,8 +254,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--runs", type=int, default=3)
     p.add_argument("--can", choices=("slcan", "virtual"), default="slcan")
+    p.add_argument(
+        "--read-interval-ms", type=float, default=1.0, help="sources' read_interval_ms (0: every wake-up)"
+    )
     a = p.parse_args(argv)
-    res = ingest_bench(a.quick, a.runs, a.can)
+    res = ingest_bench(a.quick, a.runs, a.can, a.read_interval_ms)
     if a.json:
         print(json.dumps(res))
     else:
