@@ -17,9 +17,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run every step that exists so far, in pipeline order; print what each showed."""
-    steps = [step_strapdown]
-    for step in steps:
-        step(args.out)
+    from pathlib import Path
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print("hilnav demo: strapdown core → render a Cessna 172P pattern with HG1700 errors → "
+          "inspect the recording → navigate on its decoded wire bytes "
+          "(identify and replay are not built yet)")
+    for step in (step_strapdown, step_render, step_inspect, step_navigate):
+        step(str(out))
     return 0
 
 
@@ -62,3 +68,67 @@ def step_strapdown(out: str) -> None:
         results.append(f"{name}: amplitude {amp:.2f} m/s, period {2 * math.pi / w / 60:.1f} min")
     print("strapdown S3 Schuler: " + "; ".join(results) + " (expected 30.9 m/s and 2.42 m/s, 84.4 min)")
     print(f"strapdown: done in {time.perf_counter() - t_start:.1f} s")
+
+
+DEMO_SCENE = "cessna-pattern"
+
+
+def _recording(out: str) -> str:
+    from pathlib import Path
+
+    return str(Path(out) / f"{DEMO_SCENE}.mcap")
+
+
+def step_render(out: str) -> None:
+    """Render the built-in 20-min Cessna pattern with the hg1700-ag58 error model."""
+    from sim.render import render_scene
+
+    summary = render_scene(DEMO_SCENE, _recording(out))
+    print("render: " + summary.one_line())
+
+
+def step_inspect(out: str) -> None:
+    """What `hilnav log info` sees in the recording: per-source counts and decoder counters."""
+    from daq.log_info import recording_info
+
+    info = recording_info(_recording(out))
+    for name, src in info["sources"].items():
+        dec = src.get("decoded", {})
+        errs = {k: dec[k] for k in ("checksum_errors", "resyncs", "counter_gaps") if k in dec}
+        count = src.get("pieces", src.get("frames"))
+        print(f"inspect: source {name} [{src['kind']}]: {count} pieces over "
+              f"{src['duration_s']:.1f} s, gaps {src['gaps']}, {errs or dec.get('by_type', '')}")
+
+
+def step_navigate(out: str) -> None:
+    """Free INS on the recording's decoded IMU bytes vs. its truth: the HG1700 errors' effect."""
+    import numpy as np
+
+    from daq.hg1700 import decode_buffer
+    from daq.imu_profile import get_profile
+    from daq.recording import RecordingReader
+    from nav.frames import attitude_error, quat_to_dcm
+    from nav.strapdown import InsState, run_free_ins
+
+    rec = RecordingReader(_recording(out))
+    profile = get_profile(rec.sources["imu"].settings["profile"])
+    data, _, _ = rec.read_bytes("imu")
+    frames, _ = decode_buffer(data, profile)
+    inertial = frames.is_inertial
+    dtheta = frames.to_body(frames.dtheta_rad[inertial])
+    dv = frames.to_body(frames.dv_mps[inertial])
+    truth = rec.read_truth("trajectory")  # 100 Hz: row k is the end of IMU frame k (row 0: start)
+    ideal = rec.read_truth("ideal_imu")
+    init = InsState(float(truth["lat_rad"][0]), float(truth["lon_rad"][0]), float(truth["h_m"][0]),
+                    truth["vel_enu_mps"][0].copy(), quat_to_dcm(truth["q_bl"][0]))
+    c_true = quat_to_dcm(truth["q_bl"])
+    print("navigate: free INS (two-sample) from the true initial state, errors vs. truth:")
+    for label, (th, vel) in (("ideal increments", (ideal["dtheta_rad"], ideal["dv_mps"])),
+                             ("decoded wire bytes (HG1700 errors)", (dtheta, dv))):
+        sol = run_free_ins(th, vel, init, dt_ns=10_000_000)
+        n = len(sol.v_enu)
+        dv_err = np.linalg.norm(sol.v_enu - truth["vel_enu_mps"][:n], axis=1)
+        att = np.linalg.norm(attitude_error(sol.c_bl, c_true[:n]), axis=1)
+        marks = [k for k in (6_000, 30_000, 60_000, n - 1) if k < n]
+        cells = ", ".join(f"{k / 100 / 60:.0f} min {dv_err[k]:.3g} m/s" for k in marks)
+        print(f"  {label}: |δv| {cells}; max attitude error {att.max():.2e} rad")
