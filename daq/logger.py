@@ -2,16 +2,18 @@
 
 :class:`Logger` opens every source first (any failure is a one-line HilnavError before a file
 exists), then creates the recording, records the clock mapping and source settings as metadata,
-and runs one reader thread per source. The main thread is the monitor: about once a second it
-flushes the recording (so a killed logger loses at most ~1 s), drains the copies the readers
-queued and decodes them with the streaming decoders (status counters only — off the recording
-path), and redraws the one-line status on stderr. SIGINT/SIGTERM, ``duration_s`` or a fatal
-recording error (disk full) stop it; the file is then finished (or, after a write error, left
-readable up to the last flush).
+and runs one reader thread per source. Readers queue their reads, CAN batches and events; one
+writer thread applies them to the recording every 10 ms, so no reader ever waits for the disk.
+The main thread is the monitor: about once a second it queues a flush (so a killed logger loses
+at most ~1 s), drains the copies the readers queued and decodes them with the streaming
+decoders (status counters only — off the recording path), and redraws the one-line status.
+SIGINT/SIGTERM, ``duration_s`` or a fatal recording error (disk full) stop it; the file is
+then finished (or, after a write error, left readable up to the last flush).
 """
 
 from __future__ import annotations
 
+import collections
 import inspect
 import os
 import signal
@@ -30,6 +32,8 @@ from daq.sources import CanSource, CanSpec, SerialSpec, Source, make_source
 from nav.exceptions import HilnavError
 
 STATUS_PERIOD_S = 1.0
+#: the writer thread applies queued reads/batches/events this often (s)
+WRITE_PERIOD_S = 0.01
 
 
 # --------------------------------------------------------------------------- status decoders
@@ -145,6 +149,9 @@ class Logger:
         self.stop_event = threading.Event()
         self.stop_reason = ""
         self._lock = threading.Lock()
+        self._ops: collections.deque[Callable[[Any], None]] = collections.deque()
+        self._writer_stop = threading.Event()
+        self._writer_thread: threading.Thread | None = None
         self._writer: Any = None
         self._can_hw_time = False
         self._fatal: BaseException | None = None
@@ -174,15 +181,33 @@ class Logger:
         self._write(lambda w: w.write_event(source, t_ns, kind, text))
 
     def _write(self, op: Callable[[Any], None]) -> None:
+        """Queue a recording operation for the writer thread (readers never wait for the disk)."""
+        if self._fatal is None:
+            self._ops.append(op)
+
+    def _apply_pending(self) -> None:
+        ops = self._ops
         with self._lock:
-            if self._fatal is not None or self._writer is None:
-                return
-            try:
-                op(self._writer)
-            except BaseException as exc:  # disk full, I/O error: stop everything, keep what is flushed
-                self._fatal = exc
-                self.stop_reason = "write-error"
-                self.stop_event.set()
+            while ops:
+                op = ops.popleft()
+                if self._fatal is not None or self._writer is None:
+                    continue
+                try:
+                    op(self._writer)
+                except BaseException as exc:  # disk full, I/O error: stop everything, keep what is flushed
+                    self._fatal = exc
+                    self.stop_reason = "write-error"
+                    self.stop_event.set()
+
+    def _writer_loop(self) -> None:
+        """The one thread that touches the recording: applies queued operations every WRITE_PERIOD_S.
+
+        A flush (fsync) can take tens of ms on a slow disk; a UART's kernel buffer (4 KiB) holds
+        only ~40 ms at 1 Mbaud, so the reader threads must never be the ones waiting for it.
+        """
+        while not self._writer_stop.wait(WRITE_PERIOD_S):
+            self._apply_pending()
+        self._apply_pending()
 
     # ----------------------------------------------------------------- run
 
@@ -244,6 +269,8 @@ class Logger:
             raise
         old_handlers = self._install_signals()
         t_start = time.monotonic()
+        self._writer_thread = threading.Thread(target=self._writer_loop, name="daq-writer", daemon=True)
+        self._writer_thread.start()
         try:
             for src in self.sources:
                 src.thread = threading.Thread(
@@ -274,6 +301,8 @@ class Logger:
                     src.thread.join(timeout=5.0)
             self._restore_signals(old_handlers)
             self._check_counters()
+            self._writer_stop.set()
+            self._writer_thread.join(timeout=60.0)
             self._end_status()
             self._finish()
         return LoggerResult(
@@ -377,14 +406,7 @@ class Logger:
                 )
 
     def _tick(self) -> None:
-        with self._lock:
-            if self._writer is not None and self._fatal is None:
-                try:
-                    self._writer.flush()
-                except BaseException as exc:
-                    self._fatal = exc
-                    self.stop_reason = "write-error"
-                    self.stop_event.set()
+        self._write(lambda w: w.flush())  # ~1 Hz, so a killed logger loses at most about a second
         self._check_counters()
         self._update_rates()
         if self.status is not None:

@@ -581,3 +581,34 @@ def test_virtual_can_through_the_logger_keeps_python_cans_time_stamp(tmp_path):
     ev = [e for e in r.events() if e.kind == "bus-errors"]
     assert len(ev) == 1 and "+3 CAN error frames" in ev[0].text
     assert np.all(np.diff(c["t_ns"]) >= 0) and np.all(c["flags"] & 8)
+
+
+def test_readers_keep_reading_while_the_writer_is_stalled(tmp_path):
+    """A slow disk (here: the writer thread held for 0.6 s) must not stop the port readers —
+    a UART's 4 KiB kernel buffer would overflow in ~40 ms at 1 Mbaud."""
+    imu, _ = hg1700_traffic(6000)
+    link = PtyLink(tmp_path / "ttyIMU")
+    lg = Logger(tmp_path / "stall.mcap", [parse_serial_spec(f"imu={link.link}@1000000")], duration_s=2.6)
+    seen: dict[str, int] = {}
+    stop = threading.Event()
+
+    def stall(_lg: Logger) -> None:
+        if "before" in seen:
+            return
+        src = _lg.sources[0]
+        th = threading.Thread(target=_feeder, args=(link, imu, stop, 1440, 0.005), daemon=True)
+        with _lg._lock:  # the writer thread cannot apply anything now
+            seen["before"] = src.stats.bytes
+            th.start()
+            time.sleep(0.6)
+            seen["during"] = src.stats.bytes
+        th.join(10)
+
+    lg.on_tick = stall
+    try:
+        lg.run()
+    finally:
+        stop.set()
+        link.close()
+    assert seen["during"] - seen["before"] > 50_000  # read on while the writer waited
+    assert RecordingReader(tmp_path / "stall.mcap").read_bytes("imu")[0] == imu
