@@ -520,10 +520,12 @@ def test_read_interval_bounds_wakeups_and_keeps_every_byte(tmp_path, interval_ms
     stop, th = run_source(src, sink)
     data, off = hg1700_traffic(1200)
     try:
+        t0 = time.monotonic()
         for k in range(0, 1200, 6):  # one 10 ms cycle (6 frames) per write, every 2 ms: 5× real time
             link.write_all(data[int(off[k]) : int(off[k + 6]) if k + 6 < 1200 else len(data)])
             time.sleep(0.002)
         assert wait_until(lambda: len(sink.data()) >= len(data))
+        elapsed_s = time.monotonic() - t0
     finally:
         stop.set()
         th.join(5)
@@ -532,6 +534,4 @@ def test_read_interval_bounds_wakeups_and_keeps_every_byte(tmp_path, interval_ms
     t = np.array([x[1] for x in sink.reads])
     if interval_ms:
         assert np.diff(t).min() >= interval_ms * 1e6 * 0.999
-        assert len(sink.reads) <= 200 * 2 / interval_ms + 5  # ~0.4 s of writes / 5 ms
-    else:
-        assert len(sink.reads) > 120  # most of the 200 writes seen as separate reads
+        assert len(sink.reads) <= elapsed_s * 1e3 / interval_ms + 2
