@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import datetime as _dt
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -74,6 +75,210 @@ def _per_epoch(x: Any, n: int, name: str, dtype: Any = np.float64) -> np.ndarray
     return a
 
 
+def _check_fits(x: np.ndarray, decimals: int, name: str) -> None:
+    """Fixed-point values must round to an int64 count of 10^-decimals (else no exact digits exist)."""
+    bad = ~(np.abs(x) * 10**decimals < 2.0**63)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        lim = 2.0**63 / 10**decimals
+        raise HilnavError(f"{name}[{i}]: {float(x[i])!r} outside the NMEA field's range (|x| < {lim:.3g})")
+
+
+@dataclass(frozen=True)
+class _Epochs:
+    """Validated inputs of one batch; lat/lon in degrees, fields no requested sentence uses are None."""
+
+    which: tuple[str, ...]
+    talker: str
+    leap_s: int
+    t: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    nsv: np.ndarray
+    sep: np.ndarray | None
+    hdop: np.ndarray | None
+    sig: np.ndarray | None
+    rms: np.ndarray | None
+
+
+def _epochs(
+    t_gps_ns: np.ndarray,
+    lat_rad: np.ndarray,
+    lon_rad: np.ndarray,
+    h_msl_m: np.ndarray,
+    vel_enu_mps: np.ndarray,
+    *,
+    which: Sequence[str] = ("GGA", "RMC"),
+    talker: str = "GP",
+    leap_s: int = DEFAULT_LEAP_S,
+    quality: np.ndarray | int = 1,
+    num_sv: np.ndarray | int = 10,
+    hdop: np.ndarray | float = 0.9,
+    geoid_sep_m: np.ndarray | float = 0.0,
+    sigma_enu_m: Sequence[float] | np.ndarray = (1.5, 1.5, 3.0),
+    rms_m: np.ndarray | float = 1.0,
+) -> _Epochs | None:
+    """Check the arguments of :func:`nmea_sentences` → validated arrays, or None for no epochs."""
+    t = np.asarray(t_gps_ns, np.int64)
+    n = len(t)
+    which = tuple(which)
+    bad = [w for w in which if w not in SENTENCES]
+    if not which:
+        raise HilnavError(f"which: name at least one sentence of {', '.join(SENTENCES)}")
+    if bad:
+        raise HilnavError(f"which: unknown sentence(s) {bad}; allowed: {', '.join(SENTENCES)}")
+    if len(talker) != 2 or not talker.isalpha() or not talker.isupper() or not talker.isascii():
+        raise HilnavError(f"talker: {talker!r} must be two upper-case letters (GP, GN, GL, GA, BD …)")
+    lat = np.degrees(_per_epoch(lat_rad, n, "lat_rad"))
+    lon = np.degrees(_per_epoch(lon_rad, n, "lon_rad"))
+    if np.any(np.abs(lat) > 90) or np.any(np.abs(lon) > 180):
+        raise HilnavError("lat_rad/lon_rad: outside [-π/2, π/2] / [-π, π]")
+    h = _per_epoch(h_msl_m, n, "h_msl_m")
+    v = np.asarray(vel_enu_mps, np.float64)
+    if v.shape != (n, 3):
+        raise HilnavError(f"vel_enu_mps: expected shape ({n}, 3), got {v.shape}")
+    if n == 0:
+        return None
+    q = _per_epoch(quality, n, "quality", np.int64)
+    if not set(np.unique(q).tolist()) <= set(_POS_MODE):
+        raise HilnavError(f"quality: allowed values {sorted(_POS_MODE)}")
+    nsv = _per_epoch(num_sv, n, "num_sv", np.int64)
+    if np.any((nsv < 0) | (nsv > 99)):
+        raise HilnavError("num_sv: must be in [0, 99]")
+    gps_to_utc_ns(t[:1], leap_s)  # checks leap_s
+    need = set(which)
+    if need & {"RMC", "VTG"}:
+        fin = np.isfinite(v[:, :2]).all(axis=1)
+        if not fin.all():
+            raise HilnavError(f"vel_enu_mps[{int(np.flatnonzero(~fin)[0])}]: non-finite east/north velocity")
+        sog = np.hypot(v[:, 0], v[:, 1])
+        _check_fits(sog * 3.6, 3, "vel_enu_mps (ground speed, km/h)")
+        _check_fits(sog / KNOT, 3, "vel_enu_mps (ground speed, kn)")
+    sep = hdp = sig = rms = None
+    if "GGA" in need:
+        _check_fits(h, 2, "h_msl_m")
+        sep = _per_epoch(geoid_sep_m, n, "geoid_sep_m")
+        _check_fits(sep, 2, "geoid_sep_m")
+        hdp = _per_epoch(hdop, n, "hdop")
+        _check_fits(hdp, 1, "hdop")
+    if "GST" in need:
+        sig = np.broadcast_to(np.asarray(sigma_enu_m, np.float64), (n, 3))
+        if not np.all(np.isfinite(sig)) or np.any(sig < 0):
+            raise HilnavError("sigma_enu_m: must be finite and >= 0")
+        _check_fits(sig.max(axis=1), 2, "sigma_enu_m")
+        rms = _per_epoch(rms_m, n, "rms_m")
+        _check_fits(rms, 2, "rms_m")
+    return _Epochs(which, talker, int(leap_s), t, lat, lon, h, v, q, nsv, sep, hdp, sig, rms)
+
+
+def _utc_centiseconds(e: _Epochs) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """UTC rounded to centiseconds on integers (ties up) → (cs since 1970, civil fields of it)."""
+    cs = (gps_to_utc_ns(e.t, e.leap_s) + 5_000_000) // 10_000_000
+    return cs, utc_fields(cs * 10_000_000)
+
+
+_MODE_ASCII = np.zeros(max(_POS_MODE) + 1, np.int64)
+_MODE_ASCII[list(_POS_MODE)] = [ord(c) for c in _POS_MODE.values()]
+
+
+def nmea_sentences(
+    t_gps_ns: np.ndarray,
+    lat_rad: np.ndarray,
+    lon_rad: np.ndarray,
+    h_msl_m: np.ndarray,
+    vel_enu_mps: np.ndarray,
+    *,
+    which: Sequence[str] = ("GGA", "RMC"),
+    talker: str = "GP",
+    leap_s: int = DEFAULT_LEAP_S,
+    quality: np.ndarray | int = 1,
+    num_sv: np.ndarray | int = 10,
+    hdop: np.ndarray | float = 0.9,
+    geoid_sep_m: np.ndarray | float = 0.0,
+    sigma_enu_m: Sequence[float] | np.ndarray = (1.5, 1.5, 3.0),
+    rms_m: np.ndarray | float = 1.0,
+) -> tuple[bytes, np.ndarray]:
+    """One batch of sentences, epoch by epoch in ``which`` order → (bytes, int64 sentence offsets).
+
+    ``t_gps_ns`` (N,) GPS-epoch ns; ``lat_rad``, ``lon_rad`` (N,) rad; ``h_msl_m`` (N,) m
+    above MSL; ``vel_enu_mps`` (N, 3). ``quality``, ``num_sv``, ``hdop``, ``geoid_sep_m``,
+    ``rms_m`` scalar or (N,); ``sigma_enu_m`` (3,) or (N, 3) 1-σ position errors for GST.
+    Every quantity is rounded once here in numpy to an integer count of its last digit; the
+    numba kernel of :mod:`daq.nmea_format` writes the ASCII (≈ 0.3 µs per sentence).
+    """
+    e = _epochs(
+        t_gps_ns, lat_rad, lon_rad, h_msl_m, vel_enu_mps, which=which, talker=talker, leap_s=leap_s,
+        quality=quality, num_sv=num_sv, hdop=hdop, geoid_sep_m=geoid_sep_m, sigma_enu_m=sigma_enu_m,
+        rms_m=rms_m,
+    )  # fmt: skip
+    if e is None:
+        return b"", np.zeros(0, np.int64)
+    from daq import nmea_format as nf
+
+    n = len(e.t)
+    need = set(e.which)
+    iv = np.zeros((n, nf.NI), np.int64)
+    fq = np.zeros((n, nf.NF), np.int64)
+    fneg = np.zeros((n, nf.NF), np.bool_)
+
+    def fixed(col: int, x: np.ndarray) -> None:
+        r = np.round(np.abs(x) * 10 ** nf.DECIMALS[col]).astype(np.int64)
+        fq[:, col] = r
+        fneg[:, col] = (x < 0) & (r > 0)
+
+    cs, f = _utc_centiseconds(e)
+    iv[:, nf.I_HH], iv[:, nf.I_MM], iv[:, nf.I_SS] = f["hour"], f["minute"], f["second"]
+    iv[:, nf.I_CC] = cs % 100
+    if need & {"RMC", "ZDA"}:
+        iv[:, nf.I_DAY], iv[:, nf.I_MON], iv[:, nf.I_YEAR] = f["day"], f["month"], f["year"]
+        iv[:, nf.I_YY] = f["year"] % 100
+    if need & {"GGA", "RMC"}:
+        for deg, (c_d, c_m, c_f, c_h), hemis in (
+            (e.lat, (nf.I_LATD, nf.I_LATM, nf.I_LATF, nf.I_NS), b"NS"),
+            (e.lon, (nf.I_LOND, nf.I_LONM, nf.I_LONF, nf.I_EW), b"EW"),
+        ):
+            d, rem = np.divmod(np.round(np.abs(deg) * 6_000_000.0).astype(np.int64), 6_000_000)
+            iv[:, c_d] = d
+            iv[:, c_m], iv[:, c_f] = np.divmod(rem, 100_000)
+            iv[:, c_h] = np.where(deg < 0, hemis[1], hemis[0])
+    if need & {"RMC", "VTG"}:
+        sog = np.hypot(e.v[:, 0], e.v[:, 1])
+        cog = np.degrees(np.arctan2(e.v[:, 0], e.v[:, 1])) % 360.0
+        iv[:, nf.I_COG] = np.round(cog * 100).astype(np.int64) % 36000
+        fixed(nf.F_KN, sog / KNOT)
+        fixed(nf.F_KMH, sog * 3.6)
+        iv[:, nf.I_MODE] = _MODE_ASCII[e.q]
+        iv[:, nf.I_STATUS] = np.where(e.q != 0, ord("A"), ord("V"))
+    if "GGA" in need:
+        assert e.hdop is not None and e.sep is not None
+        iv[:, nf.I_Q], iv[:, nf.I_NSV] = e.q, e.nsv
+        fixed(nf.F_HDOP, e.hdop)
+        fixed(nf.F_ALT, e.h)
+        fixed(nf.F_SEP, e.sep)
+    if "GST" in need:
+        assert e.sig is not None and e.rms is not None
+        se, sn, su = e.sig[:, 0], e.sig[:, 1], e.sig[:, 2]
+        fixed(nf.F_RMS, e.rms)
+        fixed(nf.F_MAJ, np.maximum(se, sn))
+        fixed(nf.F_MIN, np.minimum(se, sn))
+        fixed(nf.F_ORI, np.where(sn >= se, 0.0, 90.0))
+        fixed(nf.F_SLAT, sn)
+        fixed(nf.F_SLON, se)
+        fixed(nf.F_SALT, su)
+    codes = np.array([nf.CODES[w] for w in e.which], np.int64)
+    out = np.empty(n * sum(nf.max_sentence_len(c) for c in codes.tolist()), np.uint8)
+    offsets = np.empty(n * len(codes), np.int64)
+    talker = np.frombuffer(e.talker.encode("ascii"), np.uint8)
+    end = nf.write_sentences(codes, talker, iv, fq, fneg, out, offsets)
+    return out[:end].tobytes(), offsets
+
+
+# ------------------------------------------------------------------ reference formatter (test oracle)
+
+
 def _fixed(x: np.ndarray, decimals: int) -> list[str]:
     """Fixed-point strings of x with ``decimals`` decimals (nearest; exact ties to even)."""
     s = 10**decimals
@@ -99,63 +304,24 @@ def _latlon(deg: np.ndarray, width: int, hemis: str) -> tuple[list[str], list[st
     return txt, h
 
 
-def nmea_sentences(
-    t_gps_ns: np.ndarray,
-    lat_rad: np.ndarray,
-    lon_rad: np.ndarray,
-    h_msl_m: np.ndarray,
-    vel_enu_mps: np.ndarray,
-    *,
-    which: Sequence[str] = ("GGA", "RMC"),
-    talker: str = "GP",
-    leap_s: int = DEFAULT_LEAP_S,
-    quality: np.ndarray | int = 1,
-    num_sv: np.ndarray | int = 10,
-    hdop: np.ndarray | float = 0.9,
-    geoid_sep_m: np.ndarray | float = 0.0,
-    sigma_enu_m: Sequence[float] | np.ndarray = (1.5, 1.5, 3.0),
-    rms_m: np.ndarray | float = 1.0,
-) -> tuple[bytes, np.ndarray]:
-    """One batch of sentences, epoch by epoch in ``which`` order → (bytes, int64 sentence offsets).
+def _nmea_sentences_reference(*args: Any, **kwargs: Any) -> tuple[bytes, np.ndarray]:
+    """:func:`nmea_sentences` by per-sentence Python string formatting (6–19 µs a sentence).
 
-    ``t_gps_ns`` (N,) GPS-epoch ns; ``lat_rad``, ``lon_rad`` (N,) rad; ``h_msl_m`` (N,) m
-    above MSL; ``vel_enu_mps`` (N, 3). ``quality``, ``num_sv``, ``hdop``, ``geoid_sep_m``,
-    ``rms_m`` scalar or (N,); ``sigma_enu_m`` (3,) or (N, 3) 1-σ position errors for GST.
+    The original implementation, kept as the byte-exact test oracle of the numba kernel;
+    same arguments and validation.
     """
-    t = np.asarray(t_gps_ns, np.int64)
-    n = len(t)
-    bad = [w for w in which if w not in SENTENCES]
-    if bad:
-        raise HilnavError(f"which: unknown sentence(s) {bad}; allowed: {', '.join(SENTENCES)}")
-    if len(talker) != 2 or not talker.isalpha() or not talker.isupper():
-        raise HilnavError(f"talker: {talker!r} must be two upper-case letters (GP, GN, GL, GA, BD …)")
-    lat = np.degrees(_per_epoch(lat_rad, n, "lat_rad"))
-    lon = np.degrees(_per_epoch(lon_rad, n, "lon_rad"))
-    if np.any(np.abs(lat) > 90) or np.any(np.abs(lon) > 180):
-        raise HilnavError("lat_rad/lon_rad: outside [-π/2, π/2] / [-π, π]")
-    h = _per_epoch(h_msl_m, n, "h_msl_m")
-    v = np.asarray(vel_enu_mps, np.float64)
-    if v.shape != (n, 3):
-        raise HilnavError(f"vel_enu_mps: expected shape ({n}, 3), got {v.shape}")
-    if n == 0:
+    e = _epochs(*args, **kwargs)
+    if e is None:
         return b"", np.zeros(0, np.int64)
-    q = _per_epoch(quality, n, "quality", np.int64)
-    if not set(np.unique(q).tolist()) <= set(_POS_MODE):
-        raise HilnavError(f"quality: allowed values {sorted(_POS_MODE)}")
-    nsv = _per_epoch(num_sv, n, "num_sv", np.int64)
-    if np.any((nsv < 0) | (nsv > 99)):
-        raise HilnavError("num_sv: must be in [0, 99]")
-
-    # UTC, rounded to centiseconds on integers (ties up)
-    cs = (gps_to_utc_ns(t, leap_s) + 5_000_000) // 10_000_000
-    f = utc_fields(cs * 10_000_000)
+    n, which, talker, q, nsv, v = len(e.t), e.which, e.talker, e.q, e.nsv, e.v
+    cs, f = _utc_centiseconds(e)
     hh, mm, ss, cc = f["hour"].tolist(), f["minute"].tolist(), f["second"].tolist(), (cs % 100).tolist()
     times = [f"{a:02d}{b:02d}{c:02d}.{d:02d}" for a, b, c, d in zip(hh, mm, ss, cc, strict=True)]
     need = set(which)
     cols: dict[str, list[str]] = {}
     if need & {"GGA", "RMC"}:
-        cols["lat"], cols["ns"] = _latlon(lat, 2, "NS")
-        cols["lon"], cols["ew"] = _latlon(lon, 3, "EW")
+        cols["lat"], cols["ns"] = _latlon(e.lat, 2, "NS")
+        cols["lon"], cols["ew"] = _latlon(e.lon, 3, "EW")
     if need & {"RMC", "VTG"}:
         sog = np.hypot(v[:, 0], v[:, 1])
         cog = np.degrees(np.arctan2(v[:, 0], v[:, 1])) % 360.0
@@ -165,22 +331,21 @@ def nmea_sentences(
         cols["kmh"] = _fixed(sog * 3.6, 3)
         cols["mode"] = [_POS_MODE[x] for x in q.tolist()]
     if "GGA" in need:
-        cols["alt"] = _fixed(h, 2)
-        cols["sep"] = _fixed(_per_epoch(geoid_sep_m, n, "geoid_sep_m"), 2)
-        cols["hdop"] = _fixed(_per_epoch(hdop, n, "hdop"), 1)
+        assert e.sep is not None and e.hdop is not None
+        cols["alt"] = _fixed(e.h, 2)
+        cols["sep"] = _fixed(e.sep, 2)
+        cols["hdop"] = _fixed(e.hdop, 1)
     if need & {"RMC", "ZDA"}:
         yy, mo, dd = f["year"].tolist(), f["month"].tolist(), f["day"].tolist()
         cols["ddmmyy"] = [f"{d:02d}{m:02d}{y % 100:02d}" for y, m, d in zip(yy, mo, dd, strict=True)]
         cols["zda"] = [f"{d:02d},{m:02d},{y:04d}" for y, m, d in zip(yy, mo, dd, strict=True)]
     if "GST" in need:
-        sig = np.broadcast_to(np.asarray(sigma_enu_m, np.float64), (n, 3))
-        if not np.all(np.isfinite(sig)) or np.any(sig < 0):
-            raise HilnavError("sigma_enu_m: must be finite and >= 0")
-        se, sn, su = sig[:, 0], sig[:, 1], sig[:, 2]
+        assert e.sig is not None and e.rms is not None
+        se, sn, su = e.sig[:, 0], e.sig[:, 1], e.sig[:, 2]
         cols["gst"] = [
             f"{a},{b},{c},{o},{la},{lo},{al}"
             for a, b, c, o, la, lo, al in zip(
-                _fixed(_per_epoch(rms_m, n, "rms_m"), 2),
+                _fixed(e.rms, 2),
                 _fixed(np.maximum(se, sn), 2),
                 _fixed(np.minimum(se, sn), 2),
                 _fixed(np.where(sn >= se, 0.0, 90.0), 1),

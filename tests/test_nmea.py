@@ -20,7 +20,15 @@ from daq.gps_time import (
     utc_fields,
     utc_to_gps_ns,
 )
-from daq.nmea import SENTENCES, decode_nmea, nmea_checksum, nmea_sentences, parse_nmea, split_offsets
+from daq.nmea import (
+    SENTENCES,
+    _nmea_sentences_reference,
+    decode_nmea,
+    nmea_checksum,
+    nmea_sentences,
+    parse_nmea,
+    split_offsets,
+)
 from daq.ubx import ubx_frame, ubx_nav_pvt
 from nav.constants import KNOT
 from nav.exceptions import HilnavError
@@ -290,3 +298,118 @@ def test_decode_nmea_drops_undated_epochs_and_rejects_bad_checksum():
     bad = gga[0][:-4] + b"00\r\n"
     with pytest.raises(HilnavError, match="NMEA sentence"):
         decode_nmea([bad])
+
+
+# ------------------------------------------------------------------ fast kernel vs the reference formatter
+
+_TIES_MIN = [59.999995, 59.9999949999, 59.99999500001, 0.000005, 0.0000049999, 30.000005, 12.345675]
+_COG_DEG = [0.0, -0.0, 0.005, 0.004999, 90.0, 180.0, 270.0, 359.99, 359.995, 359.994999, 359.995001, 359.9999]
+
+
+@st.composite
+def _degrees(draw, lim: float) -> float:
+    kind = draw(st.sampled_from(["any", "tie", "edge"]))
+    if kind == "any":
+        return draw(st.floats(-lim, lim, allow_nan=False))
+    if kind == "edge":
+        return draw(st.sampled_from([lim, -lim, 0.0, -0.0, 1e-12, -1e-12, lim - 1e-9, -lim + 1e-9]))
+    d = draw(st.integers(0, int(lim) - 1))
+    return draw(st.sampled_from([1.0, -1.0])) * (d + draw(st.sampled_from(_TIES_MIN)) / 60.0)
+
+
+_value = st.one_of(
+    st.floats(-1e4, 1e4, allow_nan=False),
+    st.floats(-9e15, 9e15, allow_nan=False),  # huge, still an exact int64 count of 1e-3
+    st.integers(-10**6, 10**6).map(lambda k: (k + 0.5) / 1000),  # x.xxx5 ties
+    st.integers(-10**6, 10**6).map(lambda k: (k + 0.5) / 100),
+    st.sampled_from([0.0, -0.0, -0.004, -0.005, 0.005, 0.05, -0.05, 0.0005]),
+)
+
+
+@st.composite
+def _batch(draw):
+    n = draw(st.integers(1, 6))
+    t0 = draw(
+        st.one_of(
+            st.integers(-(2**62), 2**62),
+            st.just(gps_from_datetime(dt.datetime(2026, 12, 31, 23, 59, 59, 990000))),
+            st.just(gps_from_datetime(dt.datetime(1999, 12, 31, 23, 59, 59))),
+        )
+    )
+    t = t0 + np.cumsum(draw(st.lists(st.integers(0, 10**10), min_size=n, max_size=n)))
+    lat = np.radians([draw(_degrees(90.0)) for _ in range(n)])
+    lon = np.radians([draw(_degrees(180.0)) for _ in range(n)])
+    spd = np.array(draw(st.lists(st.floats(0, 300), min_size=n, max_size=n)))
+    cog = np.radians([draw(st.one_of(st.floats(-720, 720), st.sampled_from(_COG_DEG))) for _ in range(n)])
+    up = draw(st.lists(st.floats(-50, 50), min_size=n, max_size=n))
+    v = np.stack([spd * np.sin(cog), spd * np.cos(cog), up], axis=1)
+    v[np.array(spd) == 0, :2] = draw(st.sampled_from([0.0, -0.0]))
+    arr = lambda s: np.array(draw(st.lists(s, min_size=n, max_size=n)))  # noqa: E731
+    kw = dict(
+        which=tuple(draw(st.lists(st.sampled_from(SENTENCES), min_size=1, max_size=7))),
+        talker=draw(st.sampled_from(["GP", "GN", "GL", "GA", "BD", "QZ"])),
+        leap_s=draw(st.integers(0, 100)),
+        quality=arr(st.sampled_from([0, 1, 2, 4, 5, 6])),
+        num_sv=arr(st.integers(0, 99)),
+        hdop=arr(_value),
+        geoid_sep_m=arr(_value),
+        sigma_enu_m=np.abs(np.array(draw(st.lists(_value, min_size=3 * n, max_size=3 * n))).reshape(n, 3)),
+        rms_m=arr(_value),
+    )
+    return (t, lat, lon, arr(_value), v), kw
+
+
+@settings(max_examples=200, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(_batch())
+def test_fast_sentences_byte_identical_to_reference(batch):
+    args, kw = batch
+    buf, off = nmea_sentences(*args, **kw)
+    ref, ref_off = _nmea_sentences_reference(*args, **kw)
+    assert buf == ref
+    assert off.dtype == np.int64 and np.array_equal(off, ref_off)
+    assert len(off) == len(args[0]) * len(kw["which"])
+
+
+def test_fast_sentences_byte_identical_on_a_long_flight():
+    """Bulk path as rendering uses it: 2000 epochs at 10 Hz across midnight, every sentence type."""
+    t, lat, lon, h, v = _random_epochs(2000, 7)
+    t = t[0] + np.arange(2000) * 100_000_000
+    for which, talker in ((SENTENCES, "GN"), (("RMC", "GGA"), "GP"), (("ZDA",), "GA")):
+        kw = dict(which=which, talker=talker, leap_s=18, quality=4, num_sv=12, sigma_enu_m=(0.02, 0.03, 0.05))
+        buf, off = nmea_sentences(t, lat, lon, h, v, **kw)
+        ref, ref_off = _nmea_sentences_reference(t, lat, lon, h, v, **kw)
+        assert buf == ref and np.array_equal(off, ref_off)
+    assert b",14,12,2026,00,00*" in buf and b",15,12,2026,00,00*" in buf  # the flight crossed midnight
+
+
+def test_unused_fields_are_not_checked_and_out_of_range_values_raise():
+    t, lat, lon, h, v = _random_epochs(4, 8)
+    v[:, 2] = np.nan  # decoded recordings carry no vertical velocity; no sentence uses it
+    kw = dict(which=("RMC", "ZDA"), hdop=np.nan, rms_m=np.inf)
+    assert nmea_sentences(t, lat, lon, h, v, **kw)[0] == _nmea_sentences_reference(t, lat, lon, h, v, **kw)[0]
+    huge = h.copy()
+    huge[2] = 1e17  # 1e19 cm does not fit an int64 count: the old formatter printed garbage digits
+    with pytest.raises(HilnavError, match=r"h_msl_m\[2\].*range"):
+        nmea_sentences(t, lat, lon, huge, v, which=("GGA",))
+    nmea_sentences(t, lat, lon, huge, v, which=("RMC",))  # altitude only goes into GGA
+    bad_v = v.copy()
+    bad_v[1, 0] = np.nan
+    with pytest.raises(HilnavError, match=r"vel_enu_mps\[1\]: non-finite"):
+        nmea_sentences(t, lat, lon, h, bad_v, which=("VTG",))
+    bad_v[1, 0] = 1e300
+    with pytest.raises(HilnavError, match=r"vel_enu_mps.*\[1\]"):
+        nmea_sentences(t, lat, lon, h, bad_v, which=("RMC",))
+    with pytest.raises(HilnavError, match=r"sigma_enu_m\[0\]"):
+        nmea_sentences(t, lat, lon, h, v, which=("GST",), sigma_enu_m=(1e17, 1.0, 1.0))
+    with pytest.raises(HilnavError, match="which: name at least one"):
+        nmea_sentences(t, lat, lon, h, v, which=())
+    with pytest.raises(HilnavError, match="talker"):
+        nmea_sentences(t, lat, lon, h, v, talker="ΓΔ")
+    with pytest.raises(HilnavError, match="leap_s"):
+        nmea_sentences(t, lat, lon, h, v, leap_s=-1)
+    with pytest.raises(HilnavError, match="num_sv"):
+        nmea_sentences(t, lat, lon, h, v, num_sv=100)
+    with pytest.raises(HilnavError, match=r"lat_rad/lon_rad"):
+        nmea_sentences(t, lat, lon + 4.0, h, v)
+    buf, off = nmea_sentences(t[:0], lat[:0], lon[:0], h[:0], v[:0])
+    assert buf == b"" and off.dtype == np.int64 and off.shape == (0,)
