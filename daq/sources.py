@@ -593,7 +593,7 @@ class SerialSource(Source):
 
 
 class CanSource(Source):
-    """A python-can bus; frames batched (≤ CAN_BATCH_NS, ≤ CAN_BATCH_MAX) with per-frame host times.
+    """A python-can bus; frames batched (span < CAN_BATCH_NS, ≤ CAN_BATCH_MAX) with per-frame host times.
 
     Batches carry ``t_ns`` (host receive time, UTC ns), ``hw_t_ns`` (python-can's message time
     stamp, ns on the interface's own base — the kernel's for socketcan; −1 if none), ``arb_id``,
@@ -664,6 +664,8 @@ class CanSource(Source):
                 except Exception as exc:  # e.g. serial.SerialException from slcan
                     raise SourceLost(f"CAN receive failed on {self._where()}: {_one_line(exc)}") from None
                 now = clock.now_ns()
+                if t_l and now - t_first >= CAN_BATCH_NS:  # close the batch first: spans stay < 100 ms
+                    emit()
                 if msg is not None:
                     if not t_l:
                         t_first = now
@@ -685,7 +687,7 @@ class CanSource(Source):
                     stats.reads += 1
                     if msg.is_error_frame:
                         stats.error_frames += 1
-                if t_l and (now - t_first >= CAN_BATCH_NS or len(t_l) >= CAN_BATCH_MAX):
+                if len(t_l) >= CAN_BATCH_MAX:
                     emit()
         finally:
             emit()  # frames received before a stop or a loss are never dropped
@@ -764,13 +766,15 @@ class SlcanSource(CanSource):
                 except (serial.SerialException, OSError) as exc:
                     raise SourceLost(f"CAN receive failed on {self._where()}: {_one_line(exc)}") from None
                 now = clock.now_ns()
+                if read_t and now - read_t[0] >= CAN_BATCH_NS:  # before adding: batch spans stay < 100 ms
+                    emit()
                 if chunk:
                     stats.reads += 1
                     reads.append(chunk)
                     read_t.append(now)
                     pending += len(chunk)
-                if read_t and (now - read_t[0] >= CAN_BATCH_NS or pending >= 65536):
-                    emit()
+                    if pending >= 65536:
+                        emit()
                 if chunk:
                     _pace(clock, now, interval_ns)
         finally:

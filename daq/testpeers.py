@@ -115,6 +115,26 @@ def nmea_traffic(
     return nmea_sentences(t, lat, lon, np.full(n_epochs, 150.0), vel, which=("GGA", "RMC"))
 
 
+def gnss_mixed_traffic(n_epochs: int, rate_hz: int = 10, t0_gps_ns: int = 1_400_000_000 * NS) -> bytes:
+    """A u-blox-like mixed stream: per epoch GGA + RMC (``daq.nmea``) then UBX NAV-PVT (``daq.ubx``)."""
+    from daq.ubx import ubx_nav_pvt
+
+    nm, nm_off = nmea_traffic(n_epochs, rate_hz, t0_gps_ns)
+    k = np.arange(n_epochs, dtype=np.int64)
+    t = t0_gps_ns + k * (NS // rate_hz)
+    vel = np.tile([8.0, 12.0, 0.0], (n_epochs, 1))
+    ub, ub_off = ubx_nav_pvt(
+        t, np.radians(55.75) + k * 1e-8, np.radians(37.62) + k * 2e-8, np.full(n_epochs, 165.0), vel
+    )
+    nm_end = np.append(nm_off[2::2], len(nm))  # two sentences per epoch
+    ub_end = np.append(ub_off[1:], len(ub))
+    out = bytearray()
+    for i in range(n_epochs):
+        out += nm[nm_off[2 * i] : nm_end[i]]
+        out += ub[ub_off[i] : ub_end[i]]
+    return bytes(out)
+
+
 def can_traffic(
     n_frames: int,
     seed: int = 2,

@@ -23,12 +23,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from daq.gnss_stream import split_gnss
 from daq.hg1700 import decode_buffer
 from daq.logger import Logger, status_stream
 from daq.record_cli import main as record_main
 from daq.recording import RecordingReader
 from daq.sources import parse_serial_spec
-from daq.testpeers import PtyLink, can_traffic, hg1700_traffic, nmea_traffic, save_frames, start_peer
+from daq.testpeers import PtyLink, can_traffic, gnss_mixed_traffic, hg1700_traffic, save_frames, start_peer
 from nav.exceptions import HilnavError
 
 NS = 1_000_000_000
@@ -88,7 +89,9 @@ def test_three_sources_across_processes_sigint_finishes_file(tmp_path):
     """IMU bytes over a pty, CAN over slcan-on-pty, GNSS NMEA over a pty: one logger, one clock, Ctrl-C."""
     imu, imu_off = hg1700_traffic(6000)  # 10 s of slots, sent at 100 kB/s ≈ 1.4 s
     save_frames(tmp_path / "imu.npz", imu, imu_off)
-    gps, gps_off = nmea_traffic(40)
+    gps = gnss_mixed_traffic(40)  # GGA + RMC + UBX NAV-PVT per 10 Hz epoch, as a u-blox receiver sends
+    gps_off = np.array([piece.offset for piece in split_gnss(gps)[0]], dtype=np.int64)
+    assert gps_off.size == 120
     save_frames(tmp_path / "gps.npz", gps, gps_off)
     cf = can_traffic(2000, extended_every=5)
     np.savez(tmp_path / "can.npz", **cf)
@@ -154,14 +157,14 @@ def test_three_sources_across_processes_sigint_finishes_file(tmp_path):
             "--can",
             f"imu_can=slcan:{tmp_path / 'ttyCAN'}@1000000:sleep_after_open=0",
             "--gnss",
-            f"gps={tmp_path / 'ttyGPS'}@115200:proto=nmea",
+            f"gps={tmp_path / 'ttyGPS'}@115200:proto=mixed",
         ]
     )
     try:
         wait_for(out, lg)
         go.touch()
         assert w_imu.stdout.readline().startswith("sent 6000")  # the peers stay until told to go
-        assert w_gps.stdout.readline().startswith("sent 80")
+        assert w_gps.stdout.readline().startswith("sent 120")
         assert w_can.stdout.readline().startswith("sent 2000")  # all CAN frames are on the wire
         time.sleep(1.0)
         lg.send_signal(signal.SIGINT)
@@ -181,14 +184,14 @@ def test_three_sources_across_processes_sigint_finishes_file(tmp_path):
     assert (
         "frames=6000 checksum_errors=0 gaps=0 resyncs=0" in summary["imu"]
     )  # the status decoders saw it all
-    assert "frames=80 checksum_errors=0" in summary["gps"] and "frames=2000" in summary["imu_can"]
+    assert "frames=120 checksum_errors=0" in summary["gps"] and "frames=2000" in summary["imu_can"]
     assert "bytes=16000" in summary["imu_can"]  # CAN payload bytes: 2000 frames × 8
 
     r = RecordingReader(out)  # a finished file: opens without recovery
     assert set(r.sources) == {"imu", "imu_can", "gps"}
     assert r.sources["imu"].kind == "imu-serial" and r.sources["imu"].settings["baud_bps"] == 1_000_000
     assert r.sources["imu"].settings["profile"] == "hg1700-ag58"
-    assert r.sources["gps"].kind == "gnss-nmea" and r.sources["imu_can"].kind == "can"
+    assert r.sources["gps"].kind == "gnss-mixed" and r.sources["imu_can"].kind == "can"
     assert r.metadata["recording"]["note"] == "test drive 1"
     hc = r.metadata["host_clock"]
     assert abs(int(hc["t0_utc_ns"]) - time.time_ns()) < 600 * NS

@@ -295,8 +295,8 @@ def test_can_source_virtual_bus_frames_batches_and_flags():
         tx.shutdown()
     b = {k: np.concatenate([x[k] for x in sink.batches]) for k in sink.batches[0]}
     assert b["t_ns"].size == n and len(sink.batches) >= 2
-    for x in sink.batches:  # batching: at most 100 ms of host time and 2000 frames per batch
-        assert x["t_ns"][-1] - x["t_ns"][0] <= 150_000_000 and x["t_ns"].size <= 2000
+    for x in sink.batches:  # batching: less than 100 ms of host time and at most 2000 frames per batch
+        assert x["t_ns"][-1] - x["t_ns"][0] < 100_000_000 and x["t_ns"].size <= 2000
     assert np.all(np.diff(b["t_ns"]) >= 0)
     assert np.array_equal(b["arb_id"], [m.arbitration_id for m in sent])
     assert np.array_equal(b["dlc"], [m.dlc for m in sent])
