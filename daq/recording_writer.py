@@ -34,10 +34,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.writer import LIBRARY_IDENTIFIER, CompressionType
-from mcap.writer import Writer as _McapWriter
+from mcap.writer import LIBRARY_IDENTIFIER
 
 from daq import foxglove
+from daq.mcap_writer import COMPRESSIONS, McapWriter
 from daq.recording_format import (
     BLOCK_ENCODING,
     CAN_EXTENDED,
@@ -65,7 +65,6 @@ _ARRAY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 #: DataEnd (crc 0) + Footer (no summary) + magic: the smallest valid end of an MCAP file
 _MINIMAL_TAIL = struct.pack("<BQI", 0x0F, 4, 0) + struct.pack("<BQQQI", 0x02, 20, 0, 0, 0) + _MCAP_MAGIC
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 _EVENT_LEVELS = {"disk-full": 4, "source-lost": 3, "checksum-error-burst": 3}
 
 
@@ -74,14 +73,14 @@ _os_write = os.write
 
 
 class _Sink:
-    """File-like target of the MCAP writer: keeps whole records in memory until drained."""
+    """Target of the MCAP writer: keeps whole records (by reference) until drained."""
 
     def __init__(self) -> None:
-        self.buf = bytearray()
+        self.parts: list[bytes | bytearray | memoryview] = []
         self.pos = 0
 
-    def write(self, data: bytes | memoryview) -> int:
-        self.buf += data
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        self.parts.append(data)
         self.pos += len(data)
         return len(data)
 
@@ -169,8 +168,8 @@ class RecordingWriter:
         autoflush: bool = True,
     ) -> None:
         self.path = Path(path)
-        if compression not in _COMPRESSION:
-            raise HilnavError(f"compression {compression!r} unknown (allowed: {', '.join(_COMPRESSION)})")
+        if compression not in COMPRESSIONS:
+            raise HilnavError(f"compression {compression!r} unknown (allowed: {', '.join(COMPRESSIONS)})")
         if not flush_interval_s > 0 or not block_s > 0:
             raise HilnavError("flush_interval_s and block_s must be > 0")
         meta = _str_dict(metadata, f"{self.path}: metadata") if metadata else None
@@ -189,7 +188,7 @@ class RecordingWriter:
         self._durable_t_ns = -1
         self._emitted_t_ns = -1
         self._sink = _Sink()
-        self._mcap = _McapWriter(self._sink, chunk_size=chunk_size, compression=_COMPRESSION[compression])
+        self._mcap = McapWriter(self._sink, chunk_size=chunk_size, compression=compression)
         self._mcap.start(profile=PROFILE, library=f"hilnav {_VERSION}; {LIBRARY_IDENTIFIER}")
         self._mcap.add_metadata(
             META_HILNAV,
@@ -650,7 +649,7 @@ class RecordingWriter:
         self._dirty = True
         if time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
-        elif self._sink.buf:
+        elif self._sink.parts:
             self._drain()
 
     def _emit(self, ch: _Channel, force: bool) -> None:
@@ -703,7 +702,7 @@ class RecordingWriter:
         self._mcap.add_message(ch.channel_id, t0, encode_block(arrays), t0, ch.seq & 0xFFFFFFFF)
         ch.seq += 1
         self._emitted_t_ns = max(self._emitted_t_ns, int(tb[-1]))
-        if self._sink.buf:
+        if self._sink.parts:
             self._drain()
 
     def _io(self, fn: Any, *args: Any) -> Any:
@@ -713,10 +712,12 @@ class RecordingWriter:
             self._fail(exc)
 
     def _drain(self) -> None:
-        """Write the sink's complete records to the file; on error salvage and raise."""
-        buf = self._sink.buf
-        if not buf:
+        """Write the sink's complete records to the file (one write call); on error salvage and raise."""
+        parts = self._sink.parts
+        if not parts:
             return
+        buf = parts[0] if len(parts) == 1 else b"".join(parts)
+        self._sink.parts = []
         view = memoryview(buf)
         try:
             done = 0
@@ -727,11 +728,10 @@ class RecordingWriter:
             self._fail(exc)
         view.release()
         self._written += len(buf)
-        self._sink.buf = bytearray()
 
     def _fail(self, exc: OSError) -> None:
         """Cut the file back to its last complete record, end it validly, mark broken, raise."""
-        self._sink.buf = bytearray()
+        self._sink.parts = []
         tail_ok = False
         try:
             os.ftruncate(self._fd, self._written)

@@ -39,9 +39,11 @@ FRAME_DT_NS = 10_000_000
 CONTROL_SUB = 6
 #: internal steps beyond the scene's end and around each chunk (the cubic stencils reach ±2)
 MARGIN_STEPS = 4
-#: time span of one recording block, s: 2 s blocks keep the MCAP message count (≈ 5 µs each)
-#: low — a 600 Hz stream is 0.5 messages/s — while a replay still streams in small pieces
-BLOCK_S = 2.0
+#: time span of one recording block, s: each block costs ~40 µs to encode and index whatever its
+#: size, so 10 s blocks (a 600 Hz serial stream: ~240 kB, under the writer's 1 MiB block limit)
+#: halve the write cost of 2 s blocks (measured 1.1 → 0.57 s CPU per hour of the cross-country
+#: scene), while a replay still reads small pieces
+BLOCK_S = 10.0
 #: period of the 'vehicle' truth channel (for viewing: α, IAS, controls …), ns — 10 Hz
 VEHICLE_TRUTH_NS = 100_000_000
 
@@ -59,6 +61,7 @@ class RenderSummary:
     frames: dict[str, int] = field(default_factory=dict)  #: per source: frames / sentences written
     bytes: dict[str, int] = field(default_factory=dict)
     stage_s: dict[str, float] = field(default_factory=dict)  #: wall time per pipeline stage
+    stage_cpu_s: dict[str, float] = field(default_factory=dict)  #: main-thread CPU time per stage
 
     @property
     def x_realtime(self) -> float:
@@ -328,7 +331,7 @@ def render_scene(
         raise HilnavError(f"output folder {str(out.parent)!r} does not exist")
     summary = RenderSummary(str(out), scene.scene.name or "scene", scene.scene.seed, scene.scene.duration_s)
     t_start, c_start = time.perf_counter(), time.process_time()
-    timer = _Timer(summary.stage_s)
+    timer = _Timer(summary.stage_s, summary.stage_cpu_s)
 
 
     def say(msg: str) -> None:
@@ -368,23 +371,24 @@ def render_scene(
 
 
 class _Timer:
-    """Accumulates wall time per named stage (for the benchmark's profile)."""
+    """Accumulates wall and main-thread CPU time per named stage (for the benchmark's profile)."""
 
-    def __init__(self, acc: dict[str, float]) -> None:
-        self.acc = acc
-        self._stack: list[tuple[str, float]] = []
+    def __init__(self, acc: dict[str, float], cpu: dict[str, float]) -> None:
+        self.acc, self.cpu = acc, cpu
+        self._stack: list[tuple[str, float, float]] = []
+        self._name = ""
 
     def __call__(self, name: str) -> _Timer:
-        self._stack.append((name, 0.0))
+        self._name = name
         return self
 
     def __enter__(self) -> None:
-        name, _ = self._stack.pop()
-        self._stack.append((name, time.perf_counter()))
+        self._stack.append((self._name, time.perf_counter(), time.thread_time()))
 
     def __exit__(self, *exc: object) -> None:
-        name, t = self._stack.pop()
+        name, t, c = self._stack.pop()
         self.acc[name] = self.acc.get(name, 0.0) + time.perf_counter() - t
+        self.cpu[name] = self.cpu.get(name, 0.0) + time.thread_time() - c
 
 
 class _Progress:
