@@ -1,8 +1,10 @@
 """NMEA 0183 sentences: byte-exact batch generation (GGA, RMC, VTG, GST, ZDA) and parsing via pynmeagps.
 
-Generation uses plain string formatting of integers computed with numpy (pynmeagps'
-builder truncates time, can print 60.00000 minutes and leaks float reprs; protocols.md
-§2.1). Formatting, identical for every sentence of a batch:
+Generation rounds every quantity once in numpy to an integer count of its last printed
+digit and a numba kernel (:mod:`daq.nmea_format`) writes the ASCII, byte-identical to the
+per-sentence string formatter kept as ``_nmea_sentences_reference`` (pynmeagps' builder
+truncates time, can print 60.00000 minutes and leaks float reprs; protocols.md §2.1).
+Formatting, identical for every sentence of a batch:
 
 - ``$`` + talker (default ``GP``) + ID + ``,``-separated fields + ``*`` + checksum + CRLF; the
   checksum is the XOR of every byte between ``$`` and ``*``, two upper-case hex digits.
@@ -33,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from daq.gps_time import DEFAULT_LEAP_S, gps_to_utc_ns, utc_fields
-from nav.constants import KNOT
+from nav.constants import KNOT, NS_PER_S
 from nav.exceptions import HilnavError
 
 __all__ = [
@@ -48,6 +50,9 @@ __all__ = [
 SENTENCES = ("GGA", "RMC", "VTG", "GST", "ZDA")
 _EPOCH_DATE = _dt.date(1970, 1, 1)
 _POS_MODE = {0: "N", 1: "A", 2: "D", 4: "R", 5: "F", 6: "E"}
+_MODE_ASCII = np.zeros(max(_POS_MODE) + 1, np.int64)  # quality → ASCII posMode, 0 where invalid
+_MODE_ASCII[list(_POS_MODE)] = [ord(c) for c in _POS_MODE.values()]
+_T_LIMIT_NS = 2**62  # |t_gps_ns| bound (±146 years): every int64 step of the time arithmetic stays exact
 
 
 def nmea_checksum(body: bytes) -> int:
@@ -75,13 +80,13 @@ def _per_epoch(x: Any, n: int, name: str, dtype: Any = np.float64) -> np.ndarray
     return a
 
 
-def _check_fits(x: np.ndarray, decimals: int, name: str) -> None:
+def _check_fits(x: np.ndarray, decimals: int, name: str, what: str = "") -> None:
     """Fixed-point values must round to an int64 count of 10^-decimals (else no exact digits exist)."""
     bad = ~(np.abs(x) * 10**decimals < 2.0**63)
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
         lim = 2.0**63 / 10**decimals
-        raise HilnavError(f"{name}[{i}]: {float(x[i])!r} outside the NMEA field's range (|x| < {lim:.3g})")
+        raise HilnavError(f"{name}[{i}]: {what}{float(x[i])!r} outside the NMEA field range |x| < {lim:.3g}")
 
 
 @dataclass(frozen=True)
@@ -98,6 +103,7 @@ class _Epochs:
     v: np.ndarray
     q: np.ndarray
     nsv: np.ndarray
+    sog: np.ndarray | None  # m/s, when RMC or VTG is requested
     sep: np.ndarray | None
     hdop: np.ndarray | None
     sig: np.ndarray | None
@@ -143,20 +149,25 @@ def _epochs(
     if n == 0:
         return None
     q = _per_epoch(quality, n, "quality", np.int64)
-    if not set(np.unique(q).tolist()) <= set(_POS_MODE):
+    if not np.all((q >= 0) & (q < len(_MODE_ASCII))) or not np.all(_MODE_ASCII[q]):
         raise HilnavError(f"quality: allowed values {sorted(_POS_MODE)}")
     nsv = _per_epoch(num_sv, n, "num_sv", np.int64)
     if np.any((nsv < 0) | (nsv > 99)):
         raise HilnavError("num_sv: must be in [0, 99]")
     gps_to_utc_ns(t[:1], leap_s)  # checks leap_s
+    t_bad = (t > _T_LIMIT_NS) | (t < -_T_LIMIT_NS)
+    if np.any(t_bad):
+        i = int(np.flatnonzero(t_bad)[0])
+        raise HilnavError(f"t_gps_ns[{i}]: {int(t[i])} outside ±2**62 ns (UTC 1833-11-16 to 2126-02-24)")
     need = set(which)
+    sog = None
     if need & {"RMC", "VTG"}:
-        fin = np.isfinite(v[:, :2]).all(axis=1)
+        fin = np.isfinite(v[:, 0]) & np.isfinite(v[:, 1])
         if not fin.all():
             raise HilnavError(f"vel_enu_mps[{int(np.flatnonzero(~fin)[0])}]: non-finite east/north velocity")
         sog = np.hypot(v[:, 0], v[:, 1])
-        _check_fits(sog * 3.6, 3, "vel_enu_mps (ground speed, km/h)")
-        _check_fits(sog / KNOT, 3, "vel_enu_mps (ground speed, kn)")
+        _check_fits(sog * 3.6, 3, "vel_enu_mps", "ground speed in km/h ")
+        _check_fits(sog / KNOT, 3, "vel_enu_mps", "ground speed in kn ")
     sep = hdp = sig = rms = None
     if "GGA" in need:
         _check_fits(h, 2, "h_msl_m")
@@ -168,20 +179,16 @@ def _epochs(
         sig = np.broadcast_to(np.asarray(sigma_enu_m, np.float64), (n, 3))
         if not np.all(np.isfinite(sig)) or np.any(sig < 0):
             raise HilnavError("sigma_enu_m: must be finite and >= 0")
-        _check_fits(sig.max(axis=1), 2, "sigma_enu_m")
+        _check_fits(np.maximum(np.maximum(sig[:, 0], sig[:, 1]), sig[:, 2]), 2, "sigma_enu_m")
         rms = _per_epoch(rms_m, n, "rms_m")
         _check_fits(rms, 2, "rms_m")
-    return _Epochs(which, talker, int(leap_s), t, lat, lon, h, v, q, nsv, sep, hdp, sig, rms)
+    return _Epochs(which, talker, int(leap_s), t, lat, lon, h, v, q, nsv, sog, sep, hdp, sig, rms)
 
 
 def _utc_centiseconds(e: _Epochs) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """UTC rounded to centiseconds on integers (ties up) → (cs since 1970, civil fields of it)."""
     cs = (gps_to_utc_ns(e.t, e.leap_s) + 5_000_000) // 10_000_000
     return cs, utc_fields(cs * 10_000_000)
-
-
-_MODE_ASCII = np.zeros(max(_POS_MODE) + 1, np.int64)
-_MODE_ASCII[list(_POS_MODE)] = [ord(c) for c in _POS_MODE.values()]
 
 
 def nmea_sentences(
@@ -206,8 +213,8 @@ def nmea_sentences(
     ``t_gps_ns`` (N,) GPS-epoch ns; ``lat_rad``, ``lon_rad`` (N,) rad; ``h_msl_m`` (N,) m
     above MSL; ``vel_enu_mps`` (N, 3). ``quality``, ``num_sv``, ``hdop``, ``geoid_sep_m``,
     ``rms_m`` scalar or (N,); ``sigma_enu_m`` (3,) or (N, 3) 1-σ position errors for GST.
-    Every quantity is rounded once here in numpy to an integer count of its last digit; the
-    numba kernel of :mod:`daq.nmea_format` writes the ASCII (≈ 0.3 µs per sentence).
+    Values whose fixed-point count would not fit an int64 (e.g. |h| ≥ 9.2e16 m) and
+    non-finite east/north velocity (when RMC/VTG are asked for) raise HilnavError.
     """
     e = _epochs(
         t_gps_ns, lat_rad, lon_rad, h_msl_m, vel_enu_mps, which=which, talker=talker, leap_s=leap_s,
@@ -216,45 +223,42 @@ def nmea_sentences(
     )  # fmt: skip
     if e is None:
         return b"", np.zeros(0, np.int64)
-    from daq import nmea_format as nf
+    from daq import nmea_format as nf  # numba: only generators pay its import, not parsers
 
     n = len(e.t)
     need = set(e.which)
-    iv = np.zeros((n, nf.NI), np.int64)
-    fq = np.zeros((n, nf.NF), np.int64)
-    fneg = np.zeros((n, nf.NF), np.bool_)
+    iv = np.zeros((nf.NI, n), np.int64)  # one row per field: contiguous numpy writes
+    fq = np.zeros((nf.NF, n), np.int64)
 
     def fixed(col: int, x: np.ndarray) -> None:
         r = np.round(np.abs(x) * 10 ** nf.DECIMALS[col]).astype(np.int64)
-        fq[:, col] = r
-        fneg[:, col] = (x < 0) & (r > 0)
+        fq[col] = np.where(x < 0, -r, r)  # -0 stays 0: a minus only when a digit is non-zero
 
-    cs, f = _utc_centiseconds(e)
-    iv[:, nf.I_HH], iv[:, nf.I_MM], iv[:, nf.I_SS] = f["hour"], f["minute"], f["second"]
-    iv[:, nf.I_CC] = cs % 100
-    if need & {"RMC", "ZDA"}:
-        iv[:, nf.I_DAY], iv[:, nf.I_MON], iv[:, nf.I_YEAR] = f["day"], f["month"], f["year"]
-        iv[:, nf.I_YY] = f["year"] % 100
+    cs = (gps_to_utc_ns(e.t, e.leap_s) + 5_000_000) // 10_000_000  # UTC, 10 ms, ties up
+    days = cs // 8_640_000
+    iv[nf.I_TOD] = cs - days * 8_640_000
+    if need & {"RMC", "ZDA"}:  # civil date once per run of equal days
+        first = np.flatnonzero(np.concatenate([[True], days[1:] != days[:-1]]))
+        f = utc_fields(days[first] * (86_400 * NS_PER_S))
+        run = np.diff(np.append(first, n))
+        iv[nf.I_DAY], iv[nf.I_MON] = np.repeat(f["day"], run), np.repeat(f["month"], run)
+        iv[nf.I_YEAR] = np.repeat(f["year"], run)
+        iv[nf.I_YY] = np.repeat(f["year"] % 100, run)
     if need & {"GGA", "RMC"}:
-        for deg, (c_d, c_m, c_f, c_h), hemis in (
-            (e.lat, (nf.I_LATD, nf.I_LATM, nf.I_LATF, nf.I_NS), b"NS"),
-            (e.lon, (nf.I_LOND, nf.I_LONM, nf.I_LONF, nf.I_EW), b"EW"),
-        ):
-            d, rem = np.divmod(np.round(np.abs(deg) * 6_000_000.0).astype(np.int64), 6_000_000)
-            iv[:, c_d] = d
-            iv[:, c_m], iv[:, c_f] = np.divmod(rem, 100_000)
-            iv[:, c_h] = np.where(deg < 0, hemis[1], hemis[0])
-    if need & {"RMC", "VTG"}:
-        sog = np.hypot(e.v[:, 0], e.v[:, 1])
+        iv[nf.I_LAT] = np.round(np.abs(e.lat) * 6_000_000.0).astype(np.int64)  # 1e-5 arc-minutes
+        iv[nf.I_LON] = np.round(np.abs(e.lon) * 6_000_000.0).astype(np.int64)
+        iv[nf.I_NS] = np.where(e.lat < 0, ord("S"), ord("N"))
+        iv[nf.I_EW] = np.where(e.lon < 0, ord("W"), ord("E"))
+    if e.sog is not None:
         cog = np.degrees(np.arctan2(e.v[:, 0], e.v[:, 1])) % 360.0
-        iv[:, nf.I_COG] = np.round(cog * 100).astype(np.int64) % 36000
-        fixed(nf.F_KN, sog / KNOT)
-        fixed(nf.F_KMH, sog * 3.6)
-        iv[:, nf.I_MODE] = _MODE_ASCII[e.q]
-        iv[:, nf.I_STATUS] = np.where(e.q != 0, ord("A"), ord("V"))
+        iv[nf.I_COG] = np.round(cog * 100).astype(np.int64) % 36000
+        fixed(nf.F_KN, e.sog / KNOT)
+        fixed(nf.F_KMH, e.sog * 3.6)
+        iv[nf.I_MODE] = _MODE_ASCII[e.q]
+        iv[nf.I_STATUS] = np.where(e.q != 0, ord("A"), ord("V"))
     if "GGA" in need:
         assert e.hdop is not None and e.sep is not None
-        iv[:, nf.I_Q], iv[:, nf.I_NSV] = e.q, e.nsv
+        iv[nf.I_Q], iv[nf.I_NSV] = e.q, e.nsv
         fixed(nf.F_HDOP, e.hdop)
         fixed(nf.F_ALT, e.h)
         fixed(nf.F_SEP, e.sep)
@@ -272,7 +276,7 @@ def nmea_sentences(
     out = np.empty(n * sum(nf.max_sentence_len(c) for c in codes.tolist()), np.uint8)
     offsets = np.empty(n * len(codes), np.int64)
     talker = np.frombuffer(e.talker.encode("ascii"), np.uint8)
-    end = nf.write_sentences(codes, talker, iv, fq, fneg, out, offsets)
+    end = nf.write_sentences(codes, talker, iv, fq, out, offsets)
     return out[:end].tobytes(), offsets
 
 

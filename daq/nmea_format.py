@@ -1,9 +1,11 @@
 """Numba kernel writing NMEA 0183 sentences as ASCII into one preallocated uint8 buffer.
 
 The kernel does no rounding and no floating point: :mod:`daq.nmea` rounds every quantity
-once in numpy (the documented rules) into the integer table ``iv`` (N, ``NI``) and the
-fixed-point tables ``fq``/``fneg`` (N, ``NF``: magnitude in units of 10^-decimals, ≥ 0, and
-the sign flag); here they become digits, separators, the XOR checksum and CRLF.
+once in numpy (the documented rules) into the integer table ``iv`` (``NI``, N: time of day
+in centiseconds, latitude/longitude in 1e-5 arc-minutes, course in 0.01°, date fields,
+ASCII codes) and the signed fixed-point table ``fq`` (``NF``, N, in units of 10^-decimals;
+negative only when the value prints with a minus); here they become digits, separators,
+the XOR checksum and CRLF.
 Integer fields follow Python's ``f"{v:0{w}d}"`` exactly (sign counts toward the width), so
 the output is byte-identical to the reference string formatter in :mod:`daq.nmea`.
 
@@ -23,11 +25,11 @@ GGA, RMC, VTG, GST, ZDA = range(5)
 CODES = {"GGA": GGA, "RMC": RMC, "VTG": VTG, "GST": GST, "ZDA": ZDA}
 
 #: columns of the integer table ``iv`` (characters are stored as their ASCII codes)
-(I_HH, I_MM, I_SS, I_CC, I_DAY, I_MON, I_YEAR, I_YY, I_LATD, I_LATM, I_LATF, I_NS, I_LOND, I_LONM,
- I_LONF, I_EW, I_Q, I_NSV, I_COG, I_MODE, I_STATUS) = range(21)
-NI = 21
+(I_TOD, I_DAY, I_MON, I_YEAR, I_YY, I_LAT, I_NS, I_LON, I_EW, I_Q, I_NSV, I_COG, I_MODE,
+ I_STATUS) = range(14)
+NI = 14
 
-#: columns of the fixed-point tables ``fq``/``fneg``, with their decimals
+#: columns of the fixed-point table ``fq``, with their decimals
 (F_HDOP, F_ALT, F_SEP, F_KN, F_KMH, F_RMS, F_MAJ, F_MIN, F_ORI, F_SLAT, F_SLON, F_SALT) = range(12)
 NF = 12
 DECIMALS = (1, 2, 2, 3, 3, 2, 2, 2, 1, 2, 2, 2)
@@ -94,11 +96,12 @@ def _int(out, p, v, width):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _fixed(out, p, q, neg, decimals):  # pragma: no cover - compiled
-    """Sign, integer part and ``decimals`` decimals of the fixed-point magnitude q ≥ 0."""
-    if neg:
+def _fixed(out, p, q, decimals):  # pragma: no cover - compiled
+    """Sign, integer part and ``decimals`` decimals of the fixed-point count q > -2**63."""
+    if q < 0:
         out[p] = 45
         p += 1
+        q = -q
     if decimals == 1:
         s = 10
     elif decimals == 2:
@@ -125,29 +128,34 @@ def _lit(out, p, s):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, inline="always")
-def _time(out, p, r):  # pragma: no cover - compiled
-    """``hhmmss.ss`` of integer-table row r."""
-    p = _d2(out, p, r[I_HH])
-    p = _d2(out, p, r[I_MM])
-    p = _d2(out, p, r[I_SS])
+def _time(out, p, tod):  # pragma: no cover - compiled
+    """``hhmmss.ss`` of 0 ≤ tod < 8 640 000 centiseconds of the day."""
+    sec = tod // 100
+    p = _d2(out, p, sec // 3600)
+    p = _d2(out, p, (sec // 60) % 60)
+    p = _d2(out, p, sec % 60)
     out[p] = 46
-    return _d2(out, p + 1, r[I_CC])
+    return _d2(out, p + 1, tod % 100)
+
+
+@numba.njit(cache=True, inline="always")
+def _angle(out, p, q, width):  # pragma: no cover - compiled
+    """``d…dmm.mmmmm`` (``width`` degree digits) of q ≥ 0 counts of 1e-5 arc-minutes."""
+    m = q % 6_000_000
+    p = _digits(out, p, q // 6_000_000, width)
+    p = _d2(out, p, m // 100_000)
+    out[p] = 46
+    return _digits(out, p + 1, m % 100_000, 5)
 
 
 @numba.njit(cache=True, inline="always")
 def _position(out, p, r):  # pragma: no cover - compiled
     """``ddmm.mmmmm,N,dddmm.mmmmm,E`` of integer-table row r."""
-    p = _d2(out, p, r[I_LATD])
-    p = _d2(out, p, r[I_LATM])
-    out[p] = 46
-    p = _digits(out, p + 1, r[I_LATF], 5)
+    p = _angle(out, p, r[I_LAT], 2)
     out[p] = 44
     out[p + 1] = r[I_NS]
     out[p + 2] = 44
-    p = _d3(out, p + 3, r[I_LOND])
-    p = _d2(out, p, r[I_LONM])
-    out[p] = 46
-    p = _digits(out, p + 1, r[I_LONF], 5)
+    p = _angle(out, p + 3, r[I_LON], 3)
     out[p] = 44
     out[p + 1] = r[I_EW]
     return p + 2
@@ -161,23 +169,50 @@ def _cog(out, p, c):  # pragma: no cover - compiled
     return _d2(out, p + 1, c % 100)
 
 
+@numba.njit(cache=True, inline="always")
+def _xor(out, out64, a, b):  # pragma: no cover - compiled
+    """XOR of out[a:b], eight bytes at a time through the uint64 view ``out64`` of ``out``."""
+    ck = 0
+    while a < b and a & 7:
+        ck ^= out[a]
+        a += 1
+    w = np.uint64(0)
+    for j in range(a >> 3, b >> 3):
+        w ^= out64[j]
+    a = max(a, b & ~7)
+    while a < b:
+        ck ^= out[a]
+        a += 1
+    w ^= w >> np.uint64(32)
+    w ^= w >> np.uint64(16)
+    w ^= w >> np.uint64(8)
+    return ck ^ np.int64(w & np.uint64(255))
+
+
 @numba.njit(cache=True)
-def write_sentences(codes, talker, iv, fq, fneg, out, offsets):  # pragma: no cover - compiled
+def write_sentences(codes, talker, iv, fq, out, offsets):  # pragma: no cover - compiled
     """Write epoch by epoch the sentences ``codes`` → number of bytes written.
 
-    ``talker`` (2,) uint8; ``iv`` (N, NI) int64; ``fq`` (N, NF) int64 ≥ 0; ``fneg`` (N, NF)
-    bool; ``out`` uint8 of at least N·Σ max_sentence_len; ``offsets`` (N·len(codes),) int64
-    receives each sentence's start.
+    ``talker`` (2,) uint8; ``iv`` (NI, N) int64; ``fq`` (NF, N) int64; ``out`` uint8 of at
+    least N·Σ max_sentence_len; ``offsets`` (N·len(codes),) int64 receives each sentence's start.
     """
+    has_pos = False
+    for c in codes:
+        has_pos |= c == GGA or c == RMC
+    out64 = out[: len(out) // 8 * 8].view(np.uint64)
     hexd = _HEX
     names = _NAMES
-    n = iv.shape[0]
+    n = iv.shape[1]
+    tb = np.empty(9, np.uint8)  # this epoch's hhmmss.ss and position, written once, copied per sentence
+    pb = np.empty(26, np.uint8)
     p = 0
     k = 0
     for i in range(n):
-        r = iv[i]
-        f = fq[i]
-        g = fneg[i]
+        r = iv[:, i]
+        f = fq[:, i]
+        _time(tb, 0, r[I_TOD])
+        if has_pos:
+            _position(pb, 0, r)
         for c in codes:
             start = p
             offsets[k] = start
@@ -187,30 +222,30 @@ def write_sentences(codes, talker, iv, fq, fneg, out, offsets):  # pragma: no co
             out[p + 2] = talker[1]
             p = _lit(out, p + 3, names[4 * c : 4 * c + 4])
             if c == GGA:
-                p = _time(out, p, r)
+                p = _lit(out, p, tb)
                 p = _comma(out, p)
-                p = _position(out, p, r)
+                p = _lit(out, p, pb)
                 p = _comma(out, p)
                 p = _int(out, p, r[I_Q], 1)
                 p = _comma(out, p)
                 p = _int(out, p, r[I_NSV], 2)
                 p = _comma(out, p)
-                p = _fixed(out, p, f[F_HDOP], g[F_HDOP], 1)
+                p = _fixed(out, p, f[F_HDOP], 1)
                 p = _comma(out, p)
-                p = _fixed(out, p, f[F_ALT], g[F_ALT], 2)
+                p = _fixed(out, p, f[F_ALT], 2)
                 out[p] = 44
                 out[p + 1] = 77  # 'M'
                 out[p + 2] = 44
-                p = _fixed(out, p + 3, f[F_SEP], g[F_SEP], 2)
+                p = _fixed(out, p + 3, f[F_SEP], 2)
                 p = _lit(out, p, _GGA_TAIL)
             elif c == RMC:
-                p = _time(out, p, r)
+                p = _lit(out, p, tb)
                 out[p] = 44
                 out[p + 1] = r[I_STATUS]
                 out[p + 2] = 44
-                p = _position(out, p + 3, r)
+                p = _lit(out, p + 3, pb)
                 p = _comma(out, p)
-                p = _fixed(out, p, f[F_KN], g[F_KN], 3)
+                p = _fixed(out, p, f[F_KN], 3)
                 p = _comma(out, p)
                 p = _cog(out, p, r[I_COG])
                 p = _comma(out, p)
@@ -225,23 +260,23 @@ def write_sentences(codes, talker, iv, fq, fneg, out, offsets):  # pragma: no co
             elif c == VTG:
                 p = _cog(out, p, r[I_COG])
                 p = _lit(out, p, _VTG_T)
-                p = _fixed(out, p, f[F_KN], g[F_KN], 3)
+                p = _fixed(out, p, f[F_KN], 3)
                 out[p] = 44
                 out[p + 1] = 78  # 'N'
                 out[p + 2] = 44
-                p = _fixed(out, p + 3, f[F_KMH], g[F_KMH], 3)
+                p = _fixed(out, p + 3, f[F_KMH], 3)
                 out[p] = 44
                 out[p + 1] = 75  # 'K'
                 out[p + 2] = 44
                 out[p + 3] = r[I_MODE]
                 p += 4
             elif c == GST:
-                p = _time(out, p, r)
+                p = _lit(out, p, tb)
                 for j in range(F_RMS, F_SALT + 1):
                     p = _comma(out, p)
-                    p = _fixed(out, p, f[j], g[j], 1 if j == F_ORI else 2)
+                    p = _fixed(out, p, f[j], 1 if j == F_ORI else 2)
             else:
-                p = _time(out, p, r)
+                p = _lit(out, p, tb)
                 p = _comma(out, p)
                 p = _int(out, p, r[I_DAY], 2)
                 p = _comma(out, p)
@@ -249,9 +284,7 @@ def write_sentences(codes, talker, iv, fq, fneg, out, offsets):  # pragma: no co
                 p = _comma(out, p)
                 p = _int(out, p, r[I_YEAR], 4)
                 p = _lit(out, p, _ZDA_TAIL)
-            ck = 0
-            for j in range(start + 1, p):
-                ck ^= out[j]
+            ck = _xor(out, out64, start + 1, p)
             out[p] = 42  # '*'
             out[p + 1] = hexd[ck >> 4]
             out[p + 2] = hexd[ck & 15]

@@ -331,7 +331,7 @@ def _batch(draw):
     n = draw(st.integers(1, 6))
     t0 = draw(
         st.one_of(
-            st.integers(-(2**62), 2**62),
+            st.integers(-(2**62), 2**62 - 10**11),  # the whole allowed range (±2**62 ns)
             st.just(gps_from_datetime(dt.datetime(2026, 12, 31, 23, 59, 59, 990000))),
             st.just(gps_from_datetime(dt.datetime(1999, 12, 31, 23, 59, 59))),
         )
@@ -407,9 +407,37 @@ def test_unused_fields_are_not_checked_and_out_of_range_values_raise():
         nmea_sentences(t, lat, lon, h, v, talker="ΓΔ")
     with pytest.raises(HilnavError, match="leap_s"):
         nmea_sentences(t, lat, lon, h, v, leap_s=-1)
+    for t_bad in (2**62 + 1, -(2**63)):
+        with pytest.raises(HilnavError, match=r"t_gps_ns\[3\]: .* outside"):
+            nmea_sentences(np.array([*t[:3], t_bad]), lat, lon, h, v)
     with pytest.raises(HilnavError, match="num_sv"):
         nmea_sentences(t, lat, lon, h, v, num_sv=100)
     with pytest.raises(HilnavError, match=r"lat_rad/lon_rad"):
         nmea_sentences(t, lat, lon + 4.0, h, v)
     buf, off = nmea_sentences(t[:0], lat[:0], lon[:0], h[:0], v[:0])
     assert buf == b"" and off.dtype == np.int64 and off.shape == (0,)
+
+
+def test_fast_sentences_exact_bytes_at_field_edges():
+    """Independent of the reference: literal expected fields where rounding carries or signs vanish."""
+    t = np.array([gps_from_datetime(dt.datetime(2099, 12, 31, 23, 59, 59, 994999), leap_s=0) + 1000] * 3)
+    lat = np.radians([-(12 + 59.999995 / 60), -1e-12, 90.0])
+    lon = np.radians([-180.0, 179.9999999999, -0.0])
+    cog = np.radians([359.995, 359.994999, 0.0])
+    v = np.stack([10 * KNOT * np.sin(cog), 10 * KNOT * np.cos(cog), np.zeros(3)], axis=1)
+    buf, off = nmea_sentences(
+        t, lat, lon, np.array([-0.004, -0.005001, 1e16]), v, which=("GGA", "RMC", "VTG", "GST", "ZDA"),
+        talker="GN", leap_s=0, quality=np.array([0, 5, 6]), num_sv=np.array([0, 7, 99]),
+        hdop=np.array([0.05, 0.15, 99.94]), geoid_sep_m=-0.0, sigma_enu_m=(2.0, 1.0, 0.125), rms_m=-0.005,
+    )  # fmt: skip
+    s = [p[: p.index(b"*")] for p in split_offsets(buf, off)]
+    # 23:59:59.995 rounds (ties up) into the next day, month, year and century; 0.05 → 0.0 (tie to even)
+    assert s[0] == b"$GNGGA,000000.00,1300.00000,S,18000.00000,W,0,00,0.0,0.00,M,0.00,M,,"
+    assert s[1] == b"$GNRMC,000000.00,V,1300.00000,S,18000.00000,W,10.000,000.00,010100,,,N"
+    assert s[2] == b"$GNVTG,000.00,T,,M,10.000,N,18.520,K,N"  # 359.995° → 360.00 → 000.00
+    assert s[3] == b"$GNGST,000000.00,0.00,2.00,1.00,90.0,1.00,2.00,0.12"  # 0.125 → 0.12: ties to even
+    assert s[4] == b"$GNZDA,000000.00,01,01,2100,00,00"
+    assert s[5] == b"$GNGGA,000000.00,0000.00000,S,18000.00000,E,5,07,0.2,-0.01,M,0.00,M,,"
+    assert s[7] == b"$GNVTG,359.99,T,,M,10.000,N,18.520,K,F"
+    assert s[10] == b"$GNGGA,000000.00,9000.00000,N,00000.00000,E,6,99,99.9,10000000000000000.00,M,0.00,M,,"
+    assert all(int(p[-4:-2], 16) == nmea_checksum(p[1:-5]) for p in split_offsets(buf, off))
