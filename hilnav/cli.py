@@ -45,6 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     except HilnavError as exc:
         print(f"hilnav: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a file or device the user named: still one line, never a traceback
+        where = f" {exc.filename!r}" if exc.filename else ""
+        print(f"hilnav: error:{where} {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("hilnav: interrupted", file=sys.stderr)
         return 130

@@ -19,8 +19,13 @@ def run(args: argparse.Namespace) -> int:
     """Run every step that exists so far, in pipeline order; print what each showed."""
     from pathlib import Path
 
+    from nav.exceptions import HilnavError
+
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise HilnavError(f"--out {args.out!r}: cannot create the output folder ({exc.strerror})") from None
     print("hilnav demo: strapdown core → render a Cessna 172P pattern with HG1700 errors → "
           "inspect the recording → navigate on its decoded wire bytes "
           "(identify and replay are not built yet)")

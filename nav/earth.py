@@ -6,10 +6,12 @@ Somigliana normal gravity as an option. Angles in rad, heights in m, velocities 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 from nav.constants import (
     G0,
@@ -17,10 +19,41 @@ from nav.constants import (
     R_EARTH,
     WGS84_A,
     WGS84_E2,
+    WGS84_F,
     WGS84_GAMMA_E,
     WGS84_K,
+    WGS84_M,
 )
 from nav.exceptions import HilnavError
+
+#: NIMA TR8350.2 eq. (4-3): γ_h = γ(φ)[1 − (2/a)(1 + f + m − 2f sin²φ) h + (3/a²) h²]
+_FREE_AIR_1 = 2.0 / WGS84_A
+_FREE_AIR_2 = 3.0 / (WGS84_A * WGS84_A)
+
+
+@njit(cache=True, inline="always")
+def radii_scalar(code: int, radius: float, lat: float) -> tuple[float, float]:
+    """(R_M, R_N) in m for one latitude; code 0 = sphere of ``radius``, 1 = WGS-84.
+
+    The scalar (numba) twin of :meth:`Earth.radii`, for compiled loops.
+    """
+    if code == 0:
+        return radius, radius
+    s = math.sin(lat)
+    w2 = 1.0 - WGS84_E2 * s * s
+    w = math.sqrt(w2)
+    return WGS84_A * (1.0 - WGS84_E2) / (w2 * w), WGS84_A / w
+
+
+@njit(cache=True, inline="always")
+def gravity_scalar(code: int, g: float, lat: float, h: float) -> float:
+    """Plumb-bob gravity magnitude in m/s²; code 0 = constant ``g``, 1 = WGS-84 normal gravity
+    with the second-order height term. The scalar (numba) twin of :meth:`Earth.gravity`."""
+    if code == 0:
+        return g
+    s2 = math.sin(lat) ** 2
+    g0 = WGS84_GAMMA_E * (1.0 + WGS84_K * s2) / math.sqrt(1.0 - WGS84_E2 * s2)
+    return g0 * (1.0 - _FREE_AIR_1 * (1.0 + WGS84_F + WGS84_M - 2.0 * WGS84_F * s2) * h + _FREE_AIR_2 * h * h)
 
 
 @dataclass(frozen=True)
@@ -60,14 +93,18 @@ class Earth:
         return rm, rn
 
     def gravity(self, lat: np.ndarray | float, h: np.ndarray | float) -> np.ndarray:
-        """Magnitude of gravity (plumb-bob, pointing down) in m/s²."""
+        """Magnitude of gravity (plumb-bob, pointing down) in m/s²; WGS-84: Somigliana normal
+        gravity with the second-order free-air reduction (valid in the atmosphere, |h| ≲ 20 km)."""
         lat = np.asarray(lat, dtype=float)
         h = np.asarray(h, dtype=float)
         if self.kind == "sphere":
             return np.full(np.broadcast(lat, h).shape, self.g_mps2)
         s2 = np.sin(lat) ** 2
         g0 = WGS84_GAMMA_E * (1.0 + WGS84_K * s2) / np.sqrt(1.0 - WGS84_E2 * s2)
-        return g0 * (1.0 - 2.0 * h / WGS84_A)  # first-order free-air reduction
+        # second-order free-air reduction, NIMA TR8350.2 eq. (4-3) (as gravity_scalar)
+        return g0 * (
+            1.0 - _FREE_AIR_1 * (1.0 + WGS84_F + WGS84_M - 2.0 * WGS84_F * s2) * h + _FREE_AIR_2 * h * h
+        )
 
     def omega_ie_l(self, lat: np.ndarray | float) -> np.ndarray:
         """Earth rate in ENU, rad/s: (0, U cos φ, U sin φ); shape (..., 3)."""

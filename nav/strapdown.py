@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from nav.constants import NS_PER_S, WGS84_A, WGS84_E2, WGS84_GAMMA_E, WGS84_K
-from nav.earth import SPHERE, Earth
+from nav.constants import NS_PER_S
+from nav.earth import SPHERE, Earth, gravity_scalar, radii_scalar
 from nav.exceptions import HilnavError
 from nav.frames import dcm_to_quat, orthogonality_error, quat_to_dcm
 
@@ -63,26 +63,10 @@ ALGORITHMS = {"first-order": 0, "two-sample": 1}
 ATTITUDES = {"quaternion": 0, "dcm": 1}
 
 _HALF_PI = 0.5 * math.pi
-
-
-@njit(cache=True, inline="always")
-def _radii(code: int, radius: float, lat: float) -> tuple[float, float]:
-    """(R_M, R_N) in m."""
-    if code == 0:
-        return radius, radius
-    s = math.sin(lat)
-    w2 = 1.0 - WGS84_E2 * s * s
-    w = math.sqrt(w2)
-    return WGS84_A * (1.0 - WGS84_E2) / (w2 * w), WGS84_A / w
-
-
-@njit(cache=True, inline="always")
-def _gravity(code: int, g: float, lat: float, h: float) -> float:
-    """Plumb-bob gravity magnitude, m/s² (same formulas as nav.earth.Earth.gravity)."""
-    if code == 0:
-        return g
-    s2 = math.sin(lat) ** 2
-    return WGS84_GAMMA_E * (1.0 + WGS84_K * s2) / math.sqrt(1.0 - WGS84_E2 * s2) * (1.0 - 2.0 * h / WGS84_A)
+#: a free solution beyond these has diverged (e.g. the free vertical channel, unstable with
+#: height-dependent WGS-84 gravity: e-folding time √(a/2g) ≈ 570 s); the run stops with an error
+MAX_ABS_HEIGHT_M = 1.0e6
+MAX_SPEED_MPS = 2.0e4
 
 
 @njit(cache=True, inline="always")
@@ -142,7 +126,7 @@ def ins_step(
         vu_m = vu + 0.5 * s[DVEL_PREV + 2]
     else:
         lat_m, h_m, ve_m, vn_m, vu_m = lat, h, ve, vn, vu
-    rm, rn = _radii(code, radius, lat_m)
+    rm, rn = radii_scalar(code, radius, lat_m)
     slat, clat = math.sin(lat_m), math.cos(lat_m)
     wie_n, wie_u = rate * clat, rate * slat
     wel_e = -vn_m / (rm + h_m)
@@ -192,7 +176,7 @@ def ins_step(
                       lu - 0.5 * (ze * ln - zn * le))
     # -- gravity and Coriolis: g_L − (2Ω_ie + ω_EL) × v ---------------------------------------
     cx, cy, cz = wel_e, 2.0 * wie_n + wel_n, 2.0 * wie_u + wel_u
-    gm = _gravity(code, g, lat_m, h_m)
+    gm = gravity_scalar(code, g, lat_m, h_m)
     ae = -(cy * vu_m - cz * vn_m)
     an = -(cz * ve_m - cx * vu_m)
     au = -(cx * vn_m - cy * ve_m) - gm
@@ -202,10 +186,10 @@ def ins_step(
     if two:
         vae, van, vau = 0.5 * (ve + ve1), 0.5 * (vn + vn1), 0.5 * (vu + vu1)
         hm2 = h + 0.5 * vau * dt
-        rm2, _ = _radii(code, radius, lat_m)
+        rm2, _ = radii_scalar(code, radius, lat_m)
         dlat = van * dt / (rm2 + hm2)
         latm2 = lat + 0.5 * dlat
-        rm2, rn2 = _radii(code, radius, latm2)
+        rm2, rn2 = radii_scalar(code, radius, latm2)
         dlat = van * dt / (rm2 + hm2)
         latm2 = lat + 0.5 * dlat
         dlon = vae * dt / ((rn2 + hm2) * math.cos(latm2))
@@ -333,7 +317,8 @@ def _run(
     pos: np.ndarray, vel: np.ndarray, dcm: np.ndarray,
 ) -> int:
     """Run all increments; write every ``decimate``-th state. Returns −1, or the first index at
-    which the state left the domain (|lat| ≥ 90° or not finite)."""
+    which the state left the domain (|lat| ≥ 90°, |h| > MAX_ABS_HEIGHT_M, speed > MAX_SPEED_MPS,
+    or not finite)."""
     _write(s, attitude, 0, pos, vel, dcm)
     row = 1
     count = 0
@@ -341,7 +326,9 @@ def _run(
         ins_step(s, dtheta[k, 0], dtheta[k, 1], dtheta[k, 2], dv[k, 0], dv[k, 1], dv[k, 2],
                  dt, code, radius, g, rate, algorithm, attitude)
         lat = s[LAT]
-        if not (abs(lat) < _HALF_PI and math.isfinite(s[VEL] + s[VEL + 1] + s[VEL + 2] + s[HGT])):
+        speed2 = s[VEL] * s[VEL] + s[VEL + 1] * s[VEL + 1] + s[VEL + 2] * s[VEL + 2]
+        if not (abs(lat) < _HALF_PI and abs(s[HGT]) <= MAX_ABS_HEIGHT_M
+                and speed2 <= MAX_SPEED_MPS * MAX_SPEED_MPS):  # NaN fails every comparison
             return k
         count += 1
         if count == decimate:
@@ -528,8 +515,17 @@ def run_free_ins(
     bad = _run(s, th, dvb, dt, earth.code, earth.radius_m, earth.g_mps2, earth.rate_radps,
                alg, att, dec, pos, vel, dcm)
     if bad >= 0:
-        raise HilnavError(f"INS state left the domain at sample {bad} (latitude reached ±90° or the "
-                          "solution diverged); the ENU mechanisation cannot continue")
+        lat, h, speed = float(s[LAT]), float(s[HGT]), float(np.linalg.norm(s[VEL:VEL + 3]))
+        if math.isfinite(lat) and abs(lat) >= _HALF_PI:
+            why = (f"latitude reached ±90° ({math.degrees(lat):.6f}°): "
+                   "the ENU mechanisation cannot cross a pole")
+        else:
+            why = (f"the solution diverged (height {h:.4g} m, speed {speed:.4g} m/s; limits ±"
+                   f"{MAX_ABS_HEIGHT_M:g} m, {MAX_SPEED_MPS:g} m/s)")
+            if earth.kind == "wgs84":
+                why += ("; the free vertical channel is unstable with WGS-84 gravity (e-folding ≈ 570 s): "
+                        "aid the height or use the spherical Earth with constant g")
+        raise HilnavError(f"INS state left the domain at sample {bad}: {why}")
     index = np.arange(m, dtype=np.int64) * dec
     t_ns = None if dt_ns is None else np.int64(t0_ns) + index * np.int64(dt_ns)
     final = InsState(lat=float(s[LAT]), lon=float(s[LON]), h=float(s[HGT]), v_enu=s[VEL:VEL + 3].copy(),

@@ -49,3 +49,12 @@ def test_console_script_runs_as_module() -> None:
         [sys.executable, "-m", "hilnav", "--version"], capture_output=True, text=True, check=True
     )
     assert out.stdout.startswith("hilnav ")
+
+
+def test_demo_out_that_cannot_be_a_folder_is_one_line(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert cli.main(["demo", "--out", str(blocker / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hilnav: error: --out ") and "cannot create the output folder" in err
+    assert err.count("\n") == 1

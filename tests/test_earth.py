@@ -27,8 +27,16 @@ def test_wgs84_radii_known_values():
 def test_wgs84_normal_gravity_known_values():
     g = WGS84.gravity(np.array([0.0, 45 * DEG, math.pi / 2]), 0.0)
     np.testing.assert_allclose(g, [9.7803253359, 9.8061977695, 9.8321849378], atol=1e-9)
-    # free-air gradient ≈ −3.08e-6 s⁻² at the equator
-    assert (WGS84.gravity(0.0, 1000.0) - g[0]) / 1000.0 == pytest.approx(-3.067e-6, rel=1e-3)
+    # free-air gradient at the equator, NIMA TR8350.2: −(2γ_e/a)(1 + f + m) = −3.0877e-6 s⁻²
+    # (+3γ_e h/a² = +0.0007e-6 at h = 1 km); the old first-order −2γ/a = −3.067e-6 would fail
+    assert (WGS84.gravity(0.0, 1000.0) - g[0]) / 1000.0 == pytest.approx(-3.0870e-6, rel=2e-4)
+    # the numba twin used by compiled loops agrees with the vectorised form
+    from nav.earth import gravity_scalar, radii_scalar
+
+    for lat, h in ((0.0, 0.0), (0.7, 3000.0), (-1.2, -400.0), (1.5, 12_000.0)):
+        assert gravity_scalar(1, 0.0, lat, h) == pytest.approx(float(WGS84.gravity(lat, h)), rel=1e-15)
+        rm, rn = WGS84.radii(lat)
+        assert radii_scalar(1, 0.0, lat) == pytest.approx((float(rm), float(rn)), rel=1e-15)
 
 
 def test_sphere_defaults():

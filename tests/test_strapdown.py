@@ -132,10 +132,10 @@ def test_s3_schuler_gyro_bias():
     t, sol = _static_run(np.array([eps, 0.0, 0.0]), np.zeros(3))
     vn = sol.v_enu[:, 1]
     (amp, omega), _ = curve_fit(lambda t, a, w: -a * (1.0 - np.cos(w * t)), t, vn, p0=(30.0, 1.2e-3))
-    assert amp == pytest.approx(30.9, rel=0.01)
-    assert amp == pytest.approx(SPHERE.radius_m * eps, rel=0.01)
-    assert 2.0 * math.pi / omega / 60.0 == pytest.approx(84.4, rel=0.01)
-    assert vn.min() == pytest.approx(-61.8, rel=0.01)
+    assert amp == pytest.approx(30.9, abs=0.05)  # the published value, ±½ in its last digit
+    assert amp == pytest.approx(SPHERE.radius_m * eps, rel=2e-3)
+    assert 2.0 * math.pi / omega / 60.0 == pytest.approx(84.4, abs=0.05)
+    assert vn.min() == pytest.approx(-61.8, abs=0.05)
     assert np.abs(sol.v_enu[:, 0]).max() < 0.01 * amp  # the bias about East only moves V_N
 
 
@@ -144,10 +144,10 @@ def test_s3_schuler_accelerometer_bias():
     t, sol = _static_run(np.zeros(3), np.array([0.0, 0.003, 0.0]))
     vn = sol.v_enu[:, 1]
     (amp, omega), _ = curve_fit(lambda t, a, w: a * np.sin(w * t), t, vn, p0=(2.0, 1.2e-3))
-    assert amp == pytest.approx(2.42, rel=0.01)
-    assert amp == pytest.approx(0.003 / OMEGA_S, rel=0.01)
-    assert 2.0 * math.pi / omega == pytest.approx(SCHULER_PERIOD_S, rel=0.01)
-    assert 2.0 * math.pi / omega / 60.0 == pytest.approx(84.4, rel=0.01)
+    assert amp == pytest.approx(2.42, abs=0.005)
+    assert amp == pytest.approx(0.003 / OMEGA_S, rel=2e-3)
+    assert 2.0 * math.pi / omega == pytest.approx(SCHULER_PERIOD_S, rel=2e-3)
+    assert 2.0 * math.pi / omega / 60.0 == pytest.approx(84.4, abs=0.05)
 
 
 # ---- coning and sculling: drift of each algorithm against its analytic order ------------------------
@@ -277,6 +277,26 @@ def test_stationary_vehicle_stays_put(algorithm, earth):
     assert np.abs(sol.h - 150.0).max() < 1e-3
     assert np.abs(sol.lat - ref.lat[0]).max() * earth.radius_m < 1e-3
     assert np.linalg.norm(attitude_error(sol.c_bl, ref.c_bl[:1]), axis=-1).max() < 1e-9
+
+
+def test_ten_hours_at_rest_rotating_sphere_and_wgs84_vertical_divergence():
+    """10 h at rest, 10 Hz, rotating Earth. Sphere (constant g): the solution stays put. WGS-84:
+    gravity falls with height, so the free vertical channel is unstable (e-folding √(a/2g) ≈ 570 s);
+    after 10 h round-off has grown by e^63 and the run must stop with an error that says why,
+    instead of handing back a 1e19 m height as it did before the range check."""
+    n = 360_000
+    for earth in (SPHERE, WGS84):
+        still = Stationary(lat0=55.0 * DEG, h0=150.0, heading=30 * DEG)
+        ref = reference(still, 1, MS_100HZ * 10, earth=earth)
+        th, dv = np.tile(ref.dtheta, (n, 1)), np.tile(ref.dv, (n, 1))
+        if earth is SPHERE:
+            sol = run_free_ins(th, dv, ref.init, dt_ns=MS_100HZ * 10, earth=earth, decimate=36_000)
+            assert np.abs(sol.v_enu).max() < 1e-6
+            assert np.abs(sol.h - 150.0).max() < 1e-2
+            assert np.linalg.norm(attitude_error(sol.c_bl, ref.c_bl[:1]), axis=-1).max() < 1e-9
+        else:
+            with pytest.raises(HilnavError, match="vertical channel is unstable"):
+                run_free_ins(th, dv, ref.init, dt_ns=MS_100HZ * 10, earth=earth)
 
 
 # ---- API: outputs and bad input --------------------------------------------------------------------
