@@ -235,6 +235,9 @@ class Logger:
             meta["note"] = self.note
         if self.argv is not None:
             meta["command"] = " ".join(self.argv)
+        for src in self.sources:  # decoders first (imports, numba): readers start as soon as the file exists
+            self._counters[src.name] = _StreamCounters(src.kind, getattr(src.spec, "profile", None))
+            self._rates[src.name] = _Rates(t=time.monotonic())
         if self.path.exists():
             self.path.unlink()
         try:
@@ -250,9 +253,6 @@ class Logger:
             self._writer.flush()
         except OSError as exc:
             raise HilnavError(f"{self.path}: cannot create the recording: {exc.strerror or exc}") from None
-        for src in self.sources:
-            self._counters[src.name] = _StreamCounters(src.kind, getattr(src.spec, "profile", None))
-            self._rates[src.name] = _Rates(t=time.monotonic())
 
     def run(self) -> LoggerResult:
         """Open (unless :meth:`open_sources` ran), record until stopped, finish the file.

@@ -277,6 +277,7 @@ def slcan_peer(args: argparse.Namespace) -> int:
                     commands.append(cmd)
                     reply = b"\r"
                     if cmd.startswith("O") or cmd.startswith("L"):
+                        _wait_go(args.go_file)
                         if not opened:
                             opened = True
                             t_open = time.monotonic_ns() + int(args.start_delay_s * NS) - int(k * period_ns)
@@ -367,6 +368,7 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--group", type=int, default=1)
     s.add_argument("--sent", required=True)
     s.add_argument("--start-delay-s", type=float, default=0.05)
+    s.add_argument("--go-file", help="after the open command, also wait for this file before sending")
     s.add_argument("--linger-s", type=float, default=1.0)
     s.set_defaults(func=slcan_peer)
     args = p.parse_args(argv)

@@ -142,6 +142,8 @@ def test_three_sources_across_processes_sigint_finishes_file(tmp_path):
             "2000",
             "--sent",
             str(tmp_path / "can_sent.npz"),
+            "--go-file",
+            str(go),
             "--linger-s",
             "60",
         ]
