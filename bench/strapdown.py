@@ -6,8 +6,8 @@
 velocity error (m/s) at the end, and the cost as IMU steps per second of ``run_free_ins``
 (single thread, input validation included, median of ≥ 3 runs; ``--quick``: 3, else 5).
 ``--json`` prints one object: ``<alg>_<att>_<rate>hz_{steps_per_s,att_err_rad,vel_err_mps}``
-plus the headline ``two_sample_steps_per_s`` (best two-sample variant at 400 Hz) and
-``first_order_steps_per_s``.
+plus the headlines ``two_sample_steps_per_s`` and ``first_order_steps_per_s`` (the default
+quaternion form at 100 Hz, the seed's IMU rate) and ``two_sample_100hz_x_realtime``.
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ def run(seconds: int, repeats: int) -> dict[str, float]:
             out[f"{key}_att_err_rad"] = float(np.linalg.norm(attitude_error(sol.c_bl[-1], ref.c_bl[-1])))
             out[f"{key}_vel_err_mps"] = float(np.linalg.norm(sol.v_enu[-1] - ref.v_enu[-1]))
     for alg in ("two_sample", "first_order"):
-        best = max(out[f"{alg}_{att}_400hz_steps_per_s"] for att in ("quaternion", "dcm"))
-        out[f"{alg}_steps_per_s"] = best
+        out[f"{alg}_steps_per_s"] = out[f"{alg}_quaternion_100hz_steps_per_s"]
+    out["two_sample_100hz_x_realtime"] = out["two_sample_steps_per_s"] / 100.0
     out["duration_s"] = float(seconds)
     return out
 
@@ -76,8 +76,9 @@ def main(argv: list[str] | None = None) -> int:
             k = f"{alg.replace('-', '_')}_{att}_{hz}hz"
             vals = (res[k + "_steps_per_s"], res[k + "_att_err_rad"], res[k + "_vel_err_mps"])
             print(f"{alg:12} {att:10} {hz:>4}Hz " + " ".join(f"{v:12.3e}" for v in vals))
-    print(f"headline two-sample: {res['two_sample_steps_per_s']:.3e} steps/s "
-          f"(first-order {res['first_order_steps_per_s']:.3e})")
+    print(f"headline (quaternion, 100 Hz): two-sample {res['two_sample_steps_per_s']:.3e} steps/s = "
+          f"{res['two_sample_100hz_x_realtime']:.0f}x real time (target 2e6 steps/s); "
+          f"first-order {res['first_order_steps_per_s']:.3e}")
     return 0
 
 

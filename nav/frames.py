@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from nav.exceptions import HilnavError
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     """[v×], shape (..., 3, 3), so that skew(a) @ b = a × b."""
@@ -188,7 +190,7 @@ def orthonormalize(c: np.ndarray) -> np.ndarray:
     r = u @ vt
     det = np.linalg.det(r)
     if np.any(det < 0):
-        raise ValueError("orthonormalize: matrix is a reflection, not a rotation")
+        raise HilnavError("orthonormalize: matrix is a reflection (det < 0), not a rotation")
     return r
 
 
