@@ -436,14 +436,16 @@ class Source:
                 )
             try:
                 self.pump(stop, sink)
-            except SourceLost as exc:
+            except Exception as exc:  # SourceLost, or anything unforeseen in a driver: never a dead thread
+                text = str(exc) if isinstance(exc, SourceLost) else f"{type(exc).__name__}: {_one_line(exc)}"
                 self.stats.losses += 1
                 self.stats.state = "lost"
-                self.stats.last_error = str(exc)
-                sink.on_event(self.name, self.clock.now_ns(), "source-lost", f"{self.name}: {exc}")
+                self.stats.last_error = text
+                sink.on_event(self.name, self.clock.now_ns(), "source-lost", f"{self.name}: {text}")
                 self._close_quietly()
                 is_open = False
                 stop.wait(delay)
+                delay = min(2 * delay, self.backoff_s[1])
         if is_open:
             self._close_quietly()
         self.stats.state = "closed"
