@@ -36,8 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from nav.constants import WGS84_A, WGS84_E2, WGS84_GAMMA_E, WGS84_K
-from nav.earth import SPHERE, Earth, gyro_rate_b, specific_force_l
+from nav.constants import WGS84_A, WGS84_E2
+from nav.earth import SPHERE, Earth, gravity_scalar, gyro_rate_b, specific_force_l
 from nav.exceptions import HilnavError
 from nav.frames import orthogonality_error
 from sim.trajectory import Trajectory
@@ -85,14 +85,16 @@ def _rates(
 
 @njit(cache=True)
 def _geodetic_kernel(
-    code: int, r: float, lat0: float, lon0: float, dt: float, h: np.ndarray, v: np.ndarray, a: np.ndarray
+    code: int, r: float, lat0: float, lon0: float, dlat0: float, dlon0: float, dt: float, h: np.ndarray,
+    v: np.ndarray, a: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Offsets (dlat, dlon) from (lat0, lon0), starting at (dlat0, dlon0), and the rates (n, 2)."""
     n = h.shape[0]
     dlat = np.empty(n)  # offsets from the origin: accumulated with full relative precision
     dlon = np.empty(n)
     rates = np.empty((n, 2))
-    dlat[0], dlon[0] = 0.0, 0.0
-    p0, l0, pp0, ll0 = _rates(code, r, lat0, h[0], v[0, 0], v[0, 1], v[0, 2], a[0, 0], a[0, 1])
+    dlat[0], dlon[0] = dlat0, dlon0
+    p0, l0, pp0, ll0 = _rates(code, r, lat0 + dlat0, h[0], v[0, 0], v[0, 1], v[0, 2], a[0, 0], a[0, 1])
     rates[0, 0], rates[0, 1] = p0, l0
     c = dt * dt / 12.0
     iters = 1 if code == 0 else 3  # φ enters φ̇ only through R_M (WGS-84): fixed point
@@ -108,7 +110,7 @@ def _geodetic_kernel(
         dlon[k1] = dlon[k] + 0.5 * dt * (l0 + l1) + c * (ll0 - ll1)
         rates[k1, 0], rates[k1, 1] = p1, l1
         p0, l0, pp0, ll0 = p1, l1, pp1, ll1
-    return lat0 + dlat, lon0 + dlon, rates
+    return dlat, dlon, rates
 
 
 @njit(cache=True)
@@ -127,12 +129,7 @@ def _body_kernel(
         en = ve / (rn + h[k])
         eu = en * sl / cl
         ie_n, ie_u = u * cl, u * sl
-        if code == 0:
-            gk = g
-        else:
-            s2 = sl * sl
-            gk = WGS84_GAMMA_E * (1.0 + WGS84_K * s2) / math.sqrt(1.0 - WGS84_E2 * s2)
-            gk *= 1.0 - 2.0 * h[k] / WGS84_A  # as nav.earth.Earth.gravity
+        gk = gravity_scalar(code, g, lat[k], h[k])  # as nav.earth.Earth.gravity
         wl0, wl1, wl2 = ee, ie_n + en, ie_u + eu
         x0, x1, x2 = ee, 2.0 * ie_n + en, 2.0 * ie_u + eu
         fe = a[k, 0] + x1 * vu - x2 * vn
@@ -144,31 +141,57 @@ def _body_kernel(
     return out
 
 
+@dataclass(frozen=True)
+class GeodeticCarry:
+    """Where `geodetic` stands at a sample: base (lat0, lon0) rad and the offsets from it, rad.
+
+    Resuming from it (``geodetic(rest, resume=carry)``, ``rest`` starting at that sample)
+    continues the integration bit-identically to one long run.
+    """
+
+    lat0: float
+    lon0: float
+    dlat: float
+    dlon: float
+
+
 @dataclass
 class Geodetic:
-    """Position on the Earth model at the internal samples: lat, lon (rad), h (m), rates (rad/s)."""
+    """Position on the Earth model at the internal samples: lat, lon (rad), h (m), rates (rad/s).
+
+    ``carry``: the integration state at the last sample (None for slices built by hand).
+    """
 
     lat: np.ndarray
     lon: np.ndarray
     h: np.ndarray
     lat_rate: np.ndarray
     lon_rate: np.ndarray
+    carry: GeodeticCarry | None = None
 
 
 def geodetic(
-    traj: Trajectory, earth: Earth = SPHERE, *, start: tuple[float, float] | None = None
+    traj: Trajectory,
+    earth: Earth = SPHERE,
+    *,
+    start: tuple[float, float] | None = None,
+    resume: GeodeticCarry | None = None,
 ) -> Geodetic:
     """Integrate φ̇ = V_N/(R_M+h), λ̇ = V_E/((R_N+h) cos φ) over the trajectory (longitude unwrapped).
 
     ``start`` = (lat, lon) rad of the first sample; give the previous chunk's last values when a
     long trajectory is processed in chunks. Default: the origin, moved by the first sample's
-    horizontal displacement (exact for the usual pos[0] = 0).
+    horizontal displacement (exact for the usual pos[0] = 0). ``resume`` = the previous piece's
+    ``carry`` with ``traj`` starting at that piece's LAST sample: bit-identical to one long run.
     """
     lat0, lon0, h0 = traj.origin
     if not (math.isfinite(lat0) and abs(lat0) < math.pi / 2):
         raise HilnavError(f"trajectory origin latitude {lat0!r} rad is outside (−π/2, π/2)")
     h = h0 + traj.pos_enu_m[:, 2]
-    if start is None:
+    dlat0 = dlon0 = 0.0
+    if resume is not None:
+        lat0, lon0, dlat0, dlon0 = resume.lat0, resume.lon0, resume.dlat, resume.dlon
+    elif start is None:
         rm, rn = earth.radii(lat0)
         e0, n0 = traj.pos_enu_m[0, 0], traj.pos_enu_m[0, 1]
         lat0, lon0 = lat0 + n0 / (float(rm) + h[0]), lon0 + e0 / ((float(rn) + h[0]) * math.cos(lat0))
@@ -176,19 +199,23 @@ def geodetic(
         lat0, lon0 = (float(x) for x in start)
         if not (math.isfinite(lat0) and abs(lat0) < math.pi / 2 and math.isfinite(lon0)):
             raise HilnavError(f"geodetic start {start!r} is not a finite (lat, lon) with |lat| < π/2")
-    lat, lon, rates = _geodetic_kernel(
+    dlat, dlon, rates = _geodetic_kernel(
         earth.code,
         earth.radius_m,
         float(lat0),
         float(lon0),
+        float(dlat0),
+        float(dlon0),
         traj.dt_ns * 1e-9,
         np.ascontiguousarray(h),
         np.ascontiguousarray(traj.vel_enu_mps),
         np.ascontiguousarray(traj.acc_enu_mps2),
     )
+    lat, lon = lat0 + dlat, lon0 + dlon
     if np.any(np.abs(lat) >= math.pi / 2):
         raise HilnavError("trajectory passes over a pole (|latitude| reaches 90°)")
-    return Geodetic(lat=lat, lon=lon, h=h, lat_rate=rates[:, 0], lon_rate=rates[:, 1])
+    carry = GeodeticCarry(float(lat0), float(lon0), float(dlat[-1]), float(dlon[-1]))
+    return Geodetic(lat=lat, lon=lon, h=h, lat_rate=rates[:, 0], lon_rate=rates[:, 1], carry=carry)
 
 
 # --------------------------------------------------------------------------- piecewise-cubic signals

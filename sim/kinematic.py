@@ -296,10 +296,12 @@ def _piece_eval(
 def _car_kernel(
     start: np.ndarray, dur: np.ndarray, v_a: np.ndarray, v_b: np.ndarray, r_a: np.ndarray,
     r_b: np.ndarray, th_a: np.ndarray, th_b: np.ndarray, psi0: np.ndarray, segs: np.ndarray,
-    dt_ns: int, n: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Sample the pieces on the grid: pos, vel, acc, C_B^L, ω_{B−L}, (v, ψ, ψ̇, ϑ), segment."""
-    pos = np.zeros((n, 3))
+    dt_ns: int, k0: int, n: int, pos0: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample the pieces on grid points k0 … k0+n−1 (position pos0 at k0): pos, vel, acc, C_B^L,
+    ω_{B−L}, (v, ψ, ψ̇, ϑ), segment, and the position at k0+n (the next span's pos0)."""
+    pos = np.zeros((n + 1, 3))
+    pos[0, 0], pos[0, 1], pos[0, 2] = pos0[0], pos0[1], pos0[2]
     vel = np.empty((n, 3))
     acc = np.empty((n, 3))
     cbl = np.zeros((n, 3, 3))
@@ -311,24 +313,23 @@ def _car_kernel(
     gx = (0.5 * (1.0 - math.sqrt(0.6)), 0.5, 0.5 * (1.0 + math.sqrt(0.6)))
     gw = (5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0)
     p = 0
-    for k in range(n):
+    for i in range(n):
+        k = k0 + i
         t = float(k * dt_ns)
         while p < npc - 1 and k * dt_ns >= start[p + 1]:
             p += 1
         v, a, psi, r, th, thd = _piece_eval(t, p, start, dur, v_a, v_b, r_a, r_b, th_a, th_b, psi0)
         ct, st, sp, cp = math.cos(th), math.sin(th), math.sin(psi), math.cos(psi)
-        vel[k, 0], vel[k, 1], vel[k, 2] = v * ct * sp, v * ct * cp, v * st
-        acc[k, 0] = a * ct * sp + v * (-st * thd * sp + ct * cp * r)
-        acc[k, 1] = a * ct * cp + v * (-st * thd * cp - ct * sp * r)
-        acc[k, 2] = a * st + v * ct * thd
-        om[k, 0], om[k, 1], om[k, 2] = thd, -r * st, -r * ct
-        cbl[k, 0, 0], cbl[k, 0, 1], cbl[k, 0, 2] = cp, sp * ct, -sp * st  # R_Up(−ψ) R_X(ϑ)
-        cbl[k, 1, 0], cbl[k, 1, 1], cbl[k, 1, 2] = -sp, cp * ct, -cp * st
-        cbl[k, 2, 1], cbl[k, 2, 2] = st, ct
-        prof[k, 0], prof[k, 1], prof[k, 2], prof[k, 3] = v, psi, r, th
-        seg[k] = segs[p]
-        if k == n - 1:
-            break
+        vel[i, 0], vel[i, 1], vel[i, 2] = v * ct * sp, v * ct * cp, v * st
+        acc[i, 0] = a * ct * sp + v * (-st * thd * sp + ct * cp * r)
+        acc[i, 1] = a * ct * cp + v * (-st * thd * cp - ct * sp * r)
+        acc[i, 2] = a * st + v * ct * thd
+        om[i, 0], om[i, 1], om[i, 2] = thd, -r * st, -r * ct
+        cbl[i, 0, 0], cbl[i, 0, 1], cbl[i, 0, 2] = cp, sp * ct, -sp * st  # R_Up(−ψ) R_X(ϑ)
+        cbl[i, 1, 0], cbl[i, 1, 1], cbl[i, 1, 2] = -sp, cp * ct, -cp * st
+        cbl[i, 2, 1], cbl[i, 2, 2] = st, ct
+        prof[i, 0], prof[i, 1], prof[i, 2], prof[i, 3] = v, psi, r, th
+        seg[i] = segs[p]
         # position: 3-point Gauss–Legendre of the analytic velocity over the step (6th order)
         e = 0.0
         nn = 0.0
@@ -343,44 +344,91 @@ def _car_kernel(
             e += gw[j] * vj * cj * math.sin(psij)
             nn += gw[j] * vj * cj * math.cos(psij)
             u += gw[j] * vj * math.sin(thj)
-        pos[k + 1, 0] = pos[k, 0] + dt * e
-        pos[k + 1, 1] = pos[k, 1] + dt * nn
-        pos[k + 1, 2] = pos[k, 2] + dt * u
-    return pos, vel, acc, cbl, om, prof, seg
+        pos[i + 1, 0] = pos[i, 0] + dt * e
+        pos[i + 1, 1] = pos[i, 1] + dt * nn
+        pos[i + 1, 2] = pos[i, 2] + dt * u
+    return pos[:n], vel, acc, cbl, om, prof, seg, pos[n]
 
 
-def car_trajectory(route: CarRoute, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: int = 0) -> Trajectory:
-    """Sample the route on t_k = t0 + k·dt_ns (k = 0 … ⌊duration/dt⌋) as a `Trajectory`.
+def car_trajectory(
+    route: CarRoute, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: int = 0, k0: int = 0, k1: int | None = None,
+    pos0_m: np.ndarray | None = None,
+) -> Trajectory:
+    """Sample the route on t_k = t0 + k·dt_ns, k = k0 … k1−1 (default all: k1 = ⌊duration/dt⌋ + 1).
 
-    ``extra`` holds speed_mps, heading_rad, yaw_rate_radps, grade_rad and segment (index).
+    A span k0 > 0 needs the position at k0: ``pos0_m`` (ENU m, e.g. :class:`CarRun`'s carry),
+    else it is integrated from the start (O(k0), nothing stored). Spans are bit-identical to
+    the same samples of one whole run. ``extra`` holds speed_mps, heading_rad, yaw_rate_radps,
+    grade_rad and segment (index).
     """
-    if not isinstance(dt_ns, int | np.integer) or dt_ns <= 0:
-        raise HilnavError(f"car trajectory: dt_ns must be a positive integer, got {dt_ns!r}")
-    pieces = compile_route(route)
-    n = pieces.duration_ns // dt_ns + 1
-    if n < 2:
-        raise HilnavError(f"car route lasts {pieces.duration_ns} ns, shorter than one step of {dt_ns} ns")
-    pos, vel, acc, c_bl, omega, prof, seg = _car_kernel(
-        pieces.start_ns, pieces.dur_ns, pieces.v_a, pieces.v_b, pieces.r_a, pieces.r_b,
-        pieces.th_a, pieces.th_b, pieces.psi0, pieces.seg, int(dt_ns), int(n),
-    )
-    return Trajectory(
-        t0_ns=int(t0_ns),
-        dt_ns=int(dt_ns),
-        pos_enu_m=pos,
-        vel_enu_mps=vel,
-        acc_enu_mps2=acc,
-        c_bl=c_bl,
-        omega_bl_b=omega,
-        origin=(float(route.lat_rad), float(route.lon_rad), float(route.h_m)),
-        extra={
-            "speed_mps": prof[:, 0],
-            "heading_rad": prof[:, 1],
-            "yaw_rate_radps": prof[:, 2],
-            "grade_rad": prof[:, 3],
-            "segment": seg,
-        },
-    )
+    run = CarRun(route, dt_ns=dt_ns, t0_ns=t0_ns)
+    k1 = run.n_samples if k1 is None else int(k1)
+    k0 = int(k0)
+    if not 0 <= k0 <= k1 <= run.n_samples:
+        raise HilnavError(f"car trajectory: need 0 <= k0 <= k1 <= {run.n_samples} samples, got {k0}, {k1}")
+    if k0 > 0:
+        if pos0_m is None:
+            run._skip(k0)
+        else:
+            run.seek(k0, pos0_m)
+    return run.advance(k1 - k0)
+
+
+class CarRun:
+    """A route sampled in consecutive spans: :meth:`advance` returns the next n samples.
+
+    The position (the only integrated state) is carried from span to span, so concatenated
+    spans are bit-identical to one whole run. ``n_samples`` = ⌊duration/dt⌋ + 1 grid points;
+    ``samples_done`` counts those handed out; ``pos_m`` is the position at the next sample.
+    """
+
+    def __init__(self, route: CarRoute, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: int = 0) -> None:
+        if not isinstance(dt_ns, int | np.integer) or dt_ns <= 0:
+            raise HilnavError(f"car trajectory: dt_ns must be a positive integer, got {dt_ns!r}")
+        self.route, self.dt_ns, self.t0_ns = route, int(dt_ns), int(t0_ns)
+        self.pieces = pieces = compile_route(route)
+        self.n_samples = pieces.duration_ns // dt_ns + 1
+        if self.n_samples < 2:
+            raise HilnavError(f"car route lasts {pieces.duration_ns} ns, shorter than one step of {dt_ns} ns")
+        self.samples_done = 0
+        self.pos_m = np.zeros(3)
+
+    def seek(self, k: int, pos_m: np.ndarray) -> None:
+        """Continue at sample k with the position pos_m there (ENU m, from an earlier run)."""
+        self.samples_done, self.pos_m = int(k), np.array(pos_m, dtype=float).reshape(3)
+
+    def _skip(self, k: int) -> None:
+        while self.samples_done < k:  # integrate without keeping the samples
+            self.advance(min(k - self.samples_done, 1 << 16))
+
+    def advance(self, n: int) -> Trajectory:
+        """The next n samples (fewer at the end of the route)."""
+        k0 = self.samples_done
+        n = max(0, min(int(n), self.n_samples - k0))
+        pc = self.pieces
+        pos, vel, acc, c_bl, omega, prof, seg, nxt = _car_kernel(
+            pc.start_ns, pc.dur_ns, pc.v_a, pc.v_b, pc.r_a, pc.r_b, pc.th_a, pc.th_b, pc.psi0, pc.seg,
+            self.dt_ns, k0, n, self.pos_m,
+        )
+        self.samples_done, self.pos_m = k0 + n, nxt
+        r = self.route
+        return Trajectory(
+            t0_ns=self.t0_ns + k0 * self.dt_ns,
+            dt_ns=self.dt_ns,
+            pos_enu_m=pos,
+            vel_enu_mps=vel,
+            acc_enu_mps2=acc,
+            c_bl=c_bl,
+            omega_bl_b=omega,
+            origin=(float(r.lat_rad), float(r.lon_rad), float(r.h_m)),
+            extra={
+                "speed_mps": prof[:, 0],
+                "heading_rad": prof[:, 1],
+                "yaw_rate_radps": prof[:, 2],
+                "grade_rad": prof[:, 3],
+                "segment": seg,
+            },
+        )
 
 
 def static_trajectory(scene: StaticScene, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: int = 0) -> Trajectory:

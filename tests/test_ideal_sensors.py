@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import datetime as dtm
+import itertools
 import math
 
 import numpy as np
@@ -15,6 +16,7 @@ from nav.earth import SPHERE, WGS84, specific_force_l
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error, euler_to_dcm, rotvec_to_dcm
 from sim.ideal_sensors import (
+    Geodetic,
     body_signals,
     body_signals_reference,
     geodetic,
@@ -488,3 +490,23 @@ def test_static_route_segment_keeps_position():
     tr = _drive(Static(30.0), dt_ns=10_000_000)
     g = ideal_gnss(tr, rate_hz=1)
     assert np.all(g.lat == 45 * DEG) and np.all(g.vel_enu == 0)
+
+
+@pytest.mark.parametrize("earth", [SPHERE, WGS84], ids=["sphere", "wgs84"])
+def test_geodetic_resumed_in_pieces_is_bit_identical(earth):
+    """Each piece starts at the previous piece's last sample, with its carry (chunked render)."""
+    from sim.render import _slice
+
+    traj = car_trajectory(car_loop(), dt_ns=10_000_000)  # ~1 h at 100 Hz
+    whole = geodetic(traj, earth)
+    cuts = [0, 1, 777, 20_000, 20_001, 150_000, len(traj) - 1]
+    parts: list[Geodetic] = []
+    carry = None
+    for a, b in itertools.pairwise(cuts):
+        g = geodetic(_slice(traj, a, b + 1), earth, resume=carry)
+        cols = (g.lat, g.lon, g.h, g.lat_rate, g.lon_rate)
+        parts.append(g if not parts else Geodetic(*(x[1:] for x in cols)))
+        carry = g.carry
+    for k in ("lat", "lon", "h", "lat_rate", "lon_rate"):
+        assert np.array_equal(np.concatenate([getattr(p, k) for p in parts]), getattr(whole, k)), k
+    assert carry == whole.carry

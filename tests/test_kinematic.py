@@ -12,6 +12,7 @@ from nav.exceptions import HilnavError
 from nav.frames import dcm_to_euler, euler_to_dcm, orthogonality_error, rotvec_to_dcm
 from sim.kinematic import (
     CarRoute,
+    CarRun,
     Static,
     StaticScene,
     Stop,
@@ -247,3 +248,48 @@ def test_bad_dt():
         car_trajectory(SHORT, dt_ns=0)
     with pytest.raises(HilnavError, match="dt_ns"):
         car_trajectory(SHORT, dt_ns=2.5e6)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- spans (chunked render)
+def _same(a, b) -> None:
+    assert a.t0_ns == b.t0_ns and a.dt_ns == b.dt_ns and len(a) == len(b)
+    for k in ("pos_enu_m", "vel_enu_mps", "acc_enu_mps2", "c_bl", "omega_bl_b"):
+        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+    assert a.extra.keys() == b.extra.keys()
+    for k in a.extra:
+        assert np.array_equal(a.extra[k], b.extra[k]), k
+
+
+def _cat(parts):
+    from sim.trajectory import Trajectory
+
+    f = parts[0]
+    cols = ("pos_enu_m", "vel_enu_mps", "acc_enu_mps2", "c_bl", "omega_bl_b")
+    extra = {k: np.concatenate([p.extra[k] for p in parts]) for k in f.extra}
+    return Trajectory(f.t0_ns, f.dt_ns, *(np.concatenate([getattr(p, k) for p in parts]) for k in cols),
+                      origin=f.origin, extra=extra)
+
+
+def test_spans_with_carried_position_are_bit_identical_to_one_run(short_traj):
+    run = CarRun(SHORT, dt_ns=2_000_000, t0_ns=0)
+    assert run.n_samples == len(short_traj)
+    rng = np.random.default_rng(3)
+    parts = []
+    while run.samples_done < run.n_samples:
+        parts.append(run.advance(int(rng.integers(1, 4000))))
+    assert len(parts) > 3
+    assert len(run.advance(10)) == 0  # past the end: empty
+    _same(_cat(parts), short_traj)
+    # one span [k0, k1) from a carried position, and the same span integrated from the start
+    k0, k1 = 7_001, 9_500
+    pos0 = short_traj.pos_enu_m[k0]
+    a = car_trajectory(SHORT, dt_ns=2_000_000, k0=k0, k1=k1, pos0_m=pos0)
+    b = car_trajectory(SHORT, dt_ns=2_000_000, k0=k0, k1=k1)
+    whole = short_traj
+    from sim.render import _slice
+
+    _same(a, _slice(whole, k0, k1))
+    _same(b, _slice(whole, k0, k1))
+    assert a.t0_ns == k0 * 2_000_000
+    with pytest.raises(HilnavError, match="k0 <= k1"):
+        car_trajectory(SHORT, dt_ns=2_000_000, k0=10, k1=5)
