@@ -22,7 +22,9 @@ SOURCE_HELP = (
     "--gnss NAME=PORT[@BAUD[:proto=nmea|ubx|mixed]]  "
     "--can NAME=INTERFACE:CHANNEL[@BITRATE[:KEY=VALUE,...]] "
     "(python-can bus keywords, e.g. sleep_after_open=0). "
-    "PORT is a device or any pyserial URL (loop://, spy://..., socket://host:port)."
+    "PORT is a device or any pyserial URL (loop://, spy://..., socket://host:port). "
+    "Serial, GNSS and slcan sources also take read_interval_ms=MS (shortest time between reads, "
+    "default 1). Details: docs/logger.md."
 )
 
 
