@@ -107,7 +107,9 @@ def test_s8_wave_allan_variance_formula() -> None:
 def test_wave_random_phase_moves_the_grid() -> None:
     w = {**WAVE, "random_phase": True}
     firsts = []
-    for seed in range(40):
+    # 200 runs: a given one of the 10 positions is missed with probability 0.9^200 ≈ 7e-10
+    # (with 40 runs it was 0.9^40 ≈ 1.5 %, so ≈ 14 % that some position is missed)
+    for seed in range(200):
         b = _gyro_rate({"model": "wave", "wave": w}, 60, 1_000_000_000, seed).truth["gyro_wave_radps"][:, 0]
         steps = np.flatnonzero(np.diff(b)) + 1
         assert np.all(np.diff(steps) == 10)  # still every Δt

@@ -298,7 +298,9 @@ def test_gnss_noise_statistics() -> None:
     neff = n * (1 - rho**2) / (1 + rho**2)
     assert np.all(np.abs(p.var(axis=0) / np.array([1.5, 1.5, 3.0]) ** 2 - 1) < Z * np.sqrt(2 / neff))
     lag1 = np.array([np.corrcoef(p[1:, i], p[:-1, i])[0, 1] for i in range(3)])
-    assert np.all(np.abs(lag1 - rho) < Z * (1 - rho**2) / np.sqrt(n))
+    # standard error of the lag-1 autocorrelation of an AR(1): √((1 − ρ²)/n) (Bartlett; checked
+    # by Monte Carlo: 0.00305 for n = 2·10⁴, ρ = e^{−0.1}); the former (1 − ρ²)/√n was 2.4× too small
+    assert np.all(np.abs(lag1 - rho) < Z * np.sqrt((1 - rho**2) / n))
     assert np.allclose(gn.pos_lla[:, 2] - pos[:, 2], p[:, 2])
 
 

@@ -6,21 +6,16 @@ The white part w and the optional extension terms are in :mod:`sim.errors.imu_te
 
 from __future__ import annotations
 
-import numpy as np
-
-from sim.errors.component import Component
-from sim.errors.grid import AXES, Grid
+from sim.errors.grid import AXES
 from sim.errors.model_file import Accel
-from sim.errors.streams import normals
+from sim.errors.streams import Stream
 
 
-def constant_bias(cfg: Accel, seed: int, axis: str, g: Grid) -> Component | None:
+def constant_bias(cfg: Accel, seed: int, axis: str) -> float | None:
     """The per-run constant bias, m/s² (None if the file names neither value nor σ)."""
     i = AXES.index(axis)
     if cfg.bias_mps2 is not None:
-        b = cfg.bias_mps2[i]
-    elif cfg.bias_sigma_mps2 is not None:
-        b = cfg.bias_sigma_mps2[i] * normals(seed, f"accel/{axis}/bias", 1)[0]
-    else:
-        return None
-    return Component("bias_constant", grid=np.full(g.n_frames + 1, b))
+        return cfg.bias_mps2[i]
+    if cfg.bias_sigma_mps2 is not None:
+        return cfg.bias_sigma_mps2[i] * Stream(seed, f"accel/{axis}/bias").normals(1)[0]
+    return None

@@ -6,6 +6,11 @@
 Outages are time intervals [start, end) from the start of the run (scene events): epochs inside
 are flagged ``valid = False`` (``GnssSynthesis.kept()`` drops them). Position noise in metres
 is mapped onto latitude/longitude with the Earth model's radii of curvature.
+
+:class:`GnssErrorStream` applies the model to consecutive chunks of epochs with the state
+carried (noise streams, the Gauss–Markov value and epoch time, the tail of the truth that the
+delay interpolates from), so the output does not depend on where the chunks are cut;
+:func:`synthesize_gnss` is one chunk.
 """
 
 from __future__ import annotations
@@ -15,12 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
-from scipy.interpolate import CubicHermiteSpline
 
 from nav.earth import SPHERE, Earth
 from nav.exceptions import HilnavError
 from sim.errors.model_file import ErrorModel, Outage
-from sim.errors.streams import check_seed, normals
+from sim.errors.streams import Stream, check_seed
 
 GNSS_AXES = ("e", "n", "u")
 
@@ -45,14 +49,20 @@ class GnssSynthesis:
 
 
 @njit(cache=True, nogil=True)
-def _gm_irregular(eta: np.ndarray, t_s: np.ndarray, sigma: float, tau: float) -> np.ndarray:
-    out = np.empty_like(eta)
-    out[0] = sigma * eta[0]
-    for k in range(1, len(eta)):
-        dt = t_s[k] - t_s[k - 1]
-        a = np.exp(-dt / tau)
-        out[k] = a * out[k - 1] + sigma * np.sqrt(-np.expm1(-2.0 * dt / tau)) * eta[k]
-    return out
+def _gm_irregular(
+    eta: np.ndarray, dt_s: np.ndarray, sigma: float, tau: float, x_prev: float, started: bool, out: np.ndarray
+) -> float:
+    """Gauss–Markov on irregular epochs: x_0 = σ·η_0 (if not started), x_k = a_k·x_{k−1} +
+    σ·√(1 − a_k²)·η_k with a_k = e^{−dt_k/τ} (dt_k s, from the previous epoch); returns the last x."""
+    x = x_prev
+    for k in range(len(eta)):
+        if k == 0 and not started:
+            x = sigma * eta[0]
+        else:
+            dt = dt_s[k]
+            x = np.exp(-dt / tau) * x + sigma * np.sqrt(-np.expm1(-2.0 * dt / tau)) * eta[k]
+        out[k] = x
+    return x
 
 
 def as_outages(outages: Sequence[Outage | tuple[float, float]], where: str = "outages") -> list[Outage]:
@@ -82,36 +92,238 @@ def outage_mask(
     return inside
 
 
-def _delayed(
-    t_ns: np.ndarray, q_ns: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray | None, earth: Earth
-) -> tuple[np.ndarray, np.ndarray]:
-    """pos, vel at the query times q by cubic Hermite interpolation on the epochs (derivatives:
-    position rates from vel; acc for vel if given, else linear interpolation holding the ends)."""
-    ts = (t_ns - t_ns[0]) / 1e9
-    qs = (q_ns - t_ns[0]) / 1e9
-    if len(ts) < 2:
-        return pos.copy(), vel.copy()
-    lon = np.unwrap(pos[:, 1])
-    p = np.column_stack([pos[:, 0], lon, pos[:, 2]])
-    rates = earth.position_rates(vel, pos[:, 0], pos[:, 2])
-    p_q = CubicHermiteSpline(ts, p, rates, axis=0, extrapolate=True)(qs)
-    p_q[:, 1] = (p_q[:, 1] + np.pi) % (2 * np.pi) - np.pi
-    if acc is not None:
-        v_q = CubicHermiteSpline(ts, vel, acc, axis=0, extrapolate=True)(qs)
+def _wrap(x: np.ndarray) -> np.ndarray:
+    return (x + np.pi) % (2 * np.pi) - np.pi
+
+
+def _hermite(
+    t_ns: np.ndarray, p: np.ndarray, dp: np.ndarray, q_ns: np.ndarray, lon: int | None
+) -> np.ndarray:
+    """Cubic Hermite interpolation of p (m, k) with derivatives dp (per second) at the query times.
+
+    Each query uses only the two samples around it (local times from integer ns, so the value
+    does not depend on which other samples are present); before the first sample a first-order
+    extrapolation p_0 + dp_0·(q − t_0). Column ``lon`` is a longitude: unwrapped per interval,
+    the result wrapped to [−π, π). Queries after the last sample are the caller's error.
+    """
+    m = len(t_ns)
+    i = np.searchsorted(t_ns, q_ns, side="right") - 1
+    before = i < 0
+    out = np.empty((len(q_ns), p.shape[1]))
+    if m >= 2:
+        i = np.clip(i, 0, m - 2)
+        h = ((t_ns[i + 1] - t_ns[i]) / 1e9)[:, None]
+        u = ((q_ns - t_ns[i]) / 1e9)[:, None] / h
+        p0, p1 = p[i], p[i + 1].copy()
+        if lon is not None:
+            p1[:, lon] = p0[:, lon] + _wrap(p1[:, lon] - p0[:, lon])
+        v = 1.0 - u
+        out[:] = (
+            (1 + 2 * u) * v * v * p0
+            + u * v * v * h * dp[i]
+            + u * u * (3 - 2 * u) * p1
+            - u * u * v * h * dp[i + 1]
+        )
     else:
-        v_q = np.column_stack([np.interp(qs, ts, vel[:, i]) for i in range(3)])
-    return p_q, v_q
+        out[:] = p[0]  # every query is at the one sample (checked by the caller) or before it
+    if before.any():
+        s = ((q_ns[before] - t_ns[0]) / 1e9)[:, None]
+        out[before] = p[0] + s * dp[0]
+    if lon is not None:
+        out[:, lon] = _wrap(out[:, lon])
+    return out
 
 
-def _arr(name: str, a: np.ndarray | None, n: int) -> np.ndarray | None:
+def _linear(t_ns: np.ndarray, p: np.ndarray, q_ns: np.ndarray) -> np.ndarray:
+    """Linear interpolation between the two samples around each query, holding the first value before."""
+    m = len(t_ns)
+    i = np.searchsorted(t_ns, q_ns, side="right") - 1
+    before = i < 0
+    if m < 2:
+        return np.repeat(p[:1], len(q_ns), axis=0)
+    i = np.clip(i, 0, m - 2)
+    u = (((q_ns - t_ns[i]) / 1e9) / ((t_ns[i + 1] - t_ns[i]) / 1e9))[:, None]
+    out = p[i] + (p[i + 1] - p[i]) * u
+    out[before] = p[0]
+    return out
+
+
+def _arr(where: str, name: str, a: np.ndarray | None, n: int) -> np.ndarray | None:
     if a is None:
         return None
     a = np.asarray(a, dtype=np.float64)
     if a.shape != (n, 3):
-        raise HilnavError(f"synthesize_gnss: {name} has shape {a.shape}, expected ({n}, 3)")
+        raise HilnavError(f"{where}: {name} has shape {a.shape}, expected ({n}, 3)")
     if not np.all(np.isfinite(a)):
-        raise HilnavError(f"synthesize_gnss: {name} has a non-finite value")
+        raise HilnavError(
+            f"{where}: {name} has a non-finite value at row {int(np.argwhere(~np.isfinite(a))[0, 0])}"
+        )
     return a
+
+
+def _times(where: str, name: str, t: np.ndarray, allow_empty: bool) -> np.ndarray:
+    t = np.asarray(t)
+    if t.ndim != 1 or (len(t) == 0 and not allow_empty) or not np.issubdtype(t.dtype, np.integer):
+        raise HilnavError(
+            f"{where}: {name} must be a {'' if allow_empty else 'non-empty '}1-D array of integer ns"
+        )
+    t = t.astype(np.int64)
+    if np.any(np.diff(t) <= 0):
+        raise HilnavError(
+            f"{where}: {name} not strictly increasing at index {int(np.argmax(np.diff(t) <= 0))}"
+        )
+    return t
+
+
+class GnssErrorStream:
+    """The model's [gnss] section applied to consecutive chunks of ideal epochs (absent → ideal).
+
+    ``apply(t_ns, pos_lla, vel_enu, accel_enu=None, dense=None)`` per chunk, epochs strictly
+    increasing across chunks. The delayed truth at t − τ comes from ``dense`` = (t_ns, pos_lla,
+    vel_enu, accel_enu or None), a truth denser than the epochs (e.g. 100 Hz), if given, else from
+    the epochs themselves; the stream keeps the tail it still needs, so a chunk's ``dense`` need
+    only continue the previous one's (repeated samples are fine, gaps are not) and must reach
+    the chunk's last epoch − τ. Every chunk must give ``dense``, or none. ``outages`` (scene
+    events) add to the file's; times are seconds after ``t_ref_ns`` (default: the first epoch).
+    """
+
+    def __init__(
+        self,
+        model: ErrorModel,
+        *,
+        seed: int = 0,
+        outages: Sequence[Outage | tuple[float, float]] = (),
+        t_ref_ns: int | None = None,
+        earth: Earth = SPHERE,
+        where: str = "GnssErrorStream.apply",
+    ) -> None:
+        check_seed(seed)
+        self.cfg = cfg = model.gnss
+        self.earth, self.where = earth, where
+        self.outages = [*(cfg.outages if cfg is not None else []), *as_outages(outages)]
+        self.t_ref_ns = None if t_ref_ns is None else int(t_ref_ns)
+        self.last_t: int | None = None
+        self.delay_ns = 0 if cfg is None or cfg.delay_s <= 0 else round(cfg.delay_s * 1e9)
+        self.vel = []
+        if cfg is not None and cfg.vel_sigma_mps is not None and any(cfg.vel_sigma_mps):
+            self.vel = [
+                (s, Stream(seed, f"gnss/{a}/velocity"))
+                for a, s in zip(GNSS_AXES, cfg.vel_sigma_mps, strict=True)
+            ]
+        self.pos = []
+        if cfg is not None and cfg.position is not None and any(cfg.position.sigma_m):
+            self.pos = [
+                (s, Stream(seed, f"gnss/{a}/position"))
+                for a, s in zip(GNSS_AXES, cfg.position.sigma_m, strict=True)
+            ]
+        self.pos_x = np.zeros(3)
+        self.hist: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
+        self.dense_mode: bool | None = None
+
+    def _source(
+        self, t: np.ndarray, pos: np.ndarray, vel: np.ndarray, acc: np.ndarray | None, dense: tuple | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """The truth the delay interpolates from: the kept tail, then this chunk's samples."""
+        w = self.where
+        if self.dense_mode is not None and self.dense_mode != (dense is not None):
+            raise HilnavError(f"{w}: give dense truth with every chunk or with none")
+        self.dense_mode = dense is not None
+        if dense is not None:
+            td = _times(w, "dense t_ns", dense[0], allow_empty=True)
+            m = len(td)
+            dp, dv = _arr(w, "dense pos_lla", dense[1], m), _arr(w, "dense vel_enu", dense[2], m)
+            assert dp is not None and dv is not None
+            t, pos, vel, acc = td, dp, dv, _arr(w, "dense accel_enu", dense[3], m)
+        h = self.hist
+        if h is not None:
+            if (h[3] is None) != (acc is None):
+                raise HilnavError(f"{w}: give accel_enu with every chunk or with none")
+            k = len(h[0]) if len(t) == 0 else int(np.searchsorted(h[0], t[0]))  # drop repeated samples
+            t = np.concatenate([h[0][:k], t])
+            pos, vel = np.concatenate([h[1][:k], pos]), np.concatenate([h[2][:k], vel])
+            acc = None if acc is None or h[3] is None else np.concatenate([h[3][:k], acc])
+        return t, pos, vel, acc
+
+    def apply(
+        self,
+        t_ns: np.ndarray,
+        pos_lla: np.ndarray,
+        vel_enu: np.ndarray,
+        *,
+        accel_enu: np.ndarray | None = None,
+        dense: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None,
+    ) -> GnssSynthesis:
+        """Corrupt the next chunk of epochs: t_ns (M,) int ns; pos_lla (M, 3) rad, rad, m;
+        vel_enu (M, 3) m/s; accel_enu (M, 3) m/s² (improves the delayed velocity)."""
+        w = self.where
+        t = _times(w, "t_ns", t_ns, allow_empty=True)
+        n = len(t)
+        if n and self.last_t is not None and t[0] <= self.last_t:
+            raise HilnavError(
+                f"{w}: t_ns not strictly increasing at index 0 (after the previous chunk's last epoch)"
+            )
+        pos = _arr(w, "pos_lla", pos_lla, n)
+        vel = _arr(w, "vel_enu", vel_enu, n)
+        acc = _arr(w, "accel_enu", accel_enu, n)
+        assert pos is not None and vel is not None
+        if n and self.t_ref_ns is None:
+            self.t_ref_ns = int(t[0])
+        valid = ~outage_mask(t, self.outages, 0 if self.t_ref_ns is None else self.t_ref_ns)
+        cfg = self.cfg
+        truth: dict[str, np.ndarray] = {}
+        if cfg is None:
+            if n:
+                self.last_t = int(t[-1])
+            return GnssSynthesis(t, pos.copy(), vel.copy(), valid, truth)
+
+        out_pos, out_vel = pos, vel
+        if self.delay_ns > 0:
+            ts, ps, vs, as_ = self._source(t, pos, vel, acc, dense)
+            q = t - self.delay_ns
+            if n and (len(ts) == 0 or q[-1] > ts[-1]):
+                end = "no samples" if len(ts) == 0 else f"ends at {int(ts[-1])} ns"
+                raise HilnavError(
+                    f"{w}: the delayed truth is needed up to {int(q[-1])} ns, but the truth {end}"
+                )
+            if n:
+                rates = self.earth.position_rates(vs, ps[:, 0], ps[:, 2])
+                out_pos = _hermite(ts, ps, rates, q, lon=1)
+                out_vel = _linear(ts, vs, q) if as_ is None else _hermite(ts, vs, as_, q, lon=None)
+                keep = max(0, int(np.searchsorted(ts, q[-1], side="right")) - 1)
+            else:
+                keep = 0
+            self.hist = (ts[keep:], ps[keep:], vs[keep:], None if as_ is None else as_[keep:])
+            truth["delay_s"] = np.array(cfg.delay_s)
+        if self.vel:
+            wn = np.column_stack([s * st.normals(n) for s, st in self.vel]) if n else np.zeros((0, 3))
+            out_vel = out_vel + wn
+            truth["vel_noise_enu_mps"] = wn
+        if self.pos:
+            assert cfg.position is not None
+            p = np.empty((n, 3))
+            if n:
+                started = self.last_t is not None
+                dt = np.diff(t, prepend=t[0] if self.last_t is None else self.last_t) / 1e9
+                tau = cfg.position.tau_cor_s
+                for i, (s, st) in enumerate(self.pos):
+                    x = float(self.pos_x[i])
+                    self.pos_x[i] = _gm_irregular(st.normals(n), dt, s, tau, x, started, p[:, i])
+            rm, rn = self.earth.radii(out_pos[:, 0])
+            h = out_pos[:, 2]
+            dlla = np.column_stack(
+                [p[:, 1] / (rm + h), p[:, 0] / ((rn + h) * np.cos(out_pos[:, 0])), p[:, 2]]
+            )
+            out_pos = out_pos + dlla
+            truth["pos_noise_enu_m"] = p
+        if n:
+            self.last_t = int(t[-1])
+        return GnssSynthesis(
+            t,
+            out_pos.copy() if out_pos is pos else out_pos,
+            out_vel.copy() if out_vel is vel else out_vel,
+            valid,
+            truth,
+        )
 
 
 def synthesize_gnss(
@@ -127,84 +339,19 @@ def synthesize_gnss(
     t_ref_ns: int | None = None,
     earth: Earth = SPHERE,
 ) -> GnssSynthesis:
-    """Corrupt ideal GNSS epochs with the model's [gnss] section (absent → ideal).
+    """Corrupt ideal GNSS epochs with the model's [gnss] section (absent → ideal); one chunk of
+    :class:`GnssErrorStream`.
 
     t_ns (M,) int epoch times, strictly increasing; pos_lla (M, 3) latitude rad, longitude rad,
     height m; vel_enu (M, 3) m/s; accel_enu (M, 3) m/s² improves the delayed velocity (Hermite).
-    The delayed truth is cubic-Hermite interpolated from ``dense`` = (t_ns, pos_lla, vel_enu,
-    accel_enu or None), a truth denser than the epochs (e.g. 100 Hz), if given, else from the
-    epochs themselves; before the first sample the first interval's cubic extrapolates (for
-    τ ≪ the sample spacing this is a first-order extrapolation). ``outages`` (scene events)
-    add to the file's; times are seconds after ``t_ref_ns`` (default t_ns[0]).
+    The delayed truth is cubic-Hermite interpolated between the two samples around t − τ of
+    ``dense`` = (t_ns, pos_lla, vel_enu, accel_enu or None), a truth denser than the epochs
+    (e.g. 100 Hz; it must reach t_ns[-1] − τ), if given, else of the epochs themselves; before the
+    first sample it extrapolates to first order from that sample (position rates; velocity with
+    accel_enu, else held). ``outages`` (scene events) add to the file's; times are seconds after
+    ``t_ref_ns`` (default t_ns[0]).
     """
-    check_seed(seed)
-    t = np.asarray(t_ns)
-    if t.ndim != 1 or len(t) == 0 or not np.issubdtype(t.dtype, np.integer):
-        raise HilnavError("synthesize_gnss: t_ns must be a non-empty 1-D array of integer ns")
-    t = t.astype(np.int64)
-    if np.any(np.diff(t) <= 0):
-        raise HilnavError(
-            f"synthesize_gnss: t_ns not strictly increasing at index {int(np.argmax(np.diff(t) <= 0))}"
-        )
-    n = len(t)
-    pos = _arr("pos_lla", pos_lla, n)
-    vel = _arr("vel_enu", vel_enu, n)
-    acc = _arr("accel_enu", accel_enu, n)
-    assert pos is not None and vel is not None
-    cfg = model.gnss
-    truth: dict[str, np.ndarray] = {}
-    all_outages = [*(cfg.outages if cfg is not None else []), *as_outages(outages)]
-    valid = ~outage_mask(t, all_outages, int(t[0]) if t_ref_ns is None else int(t_ref_ns))
-    if cfg is None:
-        return GnssSynthesis(t, pos.copy(), vel.copy(), valid, truth)
-
-    out_pos, out_vel = pos, vel
-    if cfg.delay_s > 0:
-        q = t - round(cfg.delay_s * 1e9)
-        if dense is None:
-            out_pos, out_vel = _delayed(t, q, pos, vel, acc, earth)
-        else:
-            td = np.asarray(dense[0])
-            if (
-                td.ndim != 1
-                or len(td) < 2
-                or not np.issubdtype(td.dtype, np.integer)
-                or np.any(np.diff(td) <= 0)
-            ):
-                raise HilnavError("synthesize_gnss: dense t_ns must be >= 2 strictly increasing integer ns")
-            m = len(td)
-            dp, dv = _arr("dense pos_lla", dense[1], m), _arr("dense vel_enu", dense[2], m)
-            assert dp is not None and dv is not None
-            out_pos, out_vel = _delayed(
-                td.astype(np.int64), q, dp, dv, _arr("dense accel_enu", dense[3], m), earth
-            )
-        truth["delay_s"] = np.array(cfg.delay_s)
-    if cfg.vel_sigma_mps is not None and any(cfg.vel_sigma_mps):
-        w = np.column_stack(
-            [
-                s * normals(seed, f"gnss/{a}/velocity", n)
-                for a, s in zip(GNSS_AXES, cfg.vel_sigma_mps, strict=True)
-            ]
-        )
-        out_vel = out_vel + w
-        truth["vel_noise_enu_mps"] = w
-    if cfg.position is not None and any(cfg.position.sigma_m):
-        ts = (t - t[0]) / 1e9
-        p = np.column_stack(
-            [
-                _gm_irregular(normals(seed, f"gnss/{a}/position", n), ts, s, cfg.position.tau_cor_s)
-                for a, s in zip(GNSS_AXES, cfg.position.sigma_m, strict=True)
-            ]
-        )
-        rm, rn = earth.radii(out_pos[:, 0])
-        h = out_pos[:, 2]
-        dlla = np.column_stack([p[:, 1] / (rm + h), p[:, 0] / ((rn + h) * np.cos(out_pos[:, 0])), p[:, 2]])
-        out_pos = out_pos + dlla
-        truth["pos_noise_enu_m"] = p
-    return GnssSynthesis(
-        t,
-        out_pos.copy() if out_pos is pos else out_pos,
-        out_vel.copy() if out_vel is vel else out_vel,
-        valid,
-        truth,
-    )
+    where = "synthesize_gnss"
+    _times(where, "t_ns", t_ns, allow_empty=False)
+    s = GnssErrorStream(model, seed=seed, outages=outages, t_ref_ns=t_ref_ns, earth=earth, where=where)
+    return s.apply(t_ns, pos_lla, vel_enu, accel_enu=accel_enu, dense=dense)

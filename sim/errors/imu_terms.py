@@ -19,6 +19,8 @@ from daq.imu_profile import quantize_with_carry  # the codec's helper: one defin
 from nav.frames import skew
 
 __all__ = [
+    "ar1_coefficients",
+    "ar1_continue",
     "g_sensitivity",
     "gauss_markov",
     "linear_map",
@@ -45,6 +47,24 @@ def gauss_markov(eta: np.ndarray, sigma: float, tau_s: float, dt_s: float) -> np
     if len(eta) > 1:
         out[1:] = lfilter([b], [1.0, -a], eta[1:], zi=[a * out[0]])[0]
     return out
+
+
+def ar1_coefficients(sigma: float, tau_s: float, dt_s: float) -> tuple[float, float]:
+    """(a, b) of the exact AR(1) x_{n+1} = a·x_n + b·η_{n+1} of a Gauss–Markov (σ, τ) sampled every dt."""
+    return float(np.exp(-dt_s / tau_s)), sigma * float(np.sqrt(-np.expm1(-2.0 * dt_s / tau_s)))
+
+
+@njit(cache=True, nogil=True)
+def ar1_continue(eta: np.ndarray, a: float, b: float, x_prev: float, out: np.ndarray) -> float:
+    """out[i] = x_i, x_i = a·x_{i−1} + b·η_i from x_{−1} = x_prev; returns the last x (the state).
+
+    Gauss–Markov: (a, b) from :func:`ar1_coefficients`; random walk: a = 1, b = K·√T.
+    """
+    x = x_prev
+    for i in range(eta.shape[0]):
+        x = a * x + b * eta[i]
+        out[i] = x
+    return x
 
 
 def random_walk(eta: np.ndarray, root_psd: float, dt_s: float) -> np.ndarray:
@@ -108,29 +128,32 @@ def saturate(rate: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True)
-def _carry(x: np.ndarray, lsb: float, out: np.ndarray) -> None:
+def _carry(x: np.ndarray, lsb: float, out: np.ndarray, resid: np.ndarray) -> None:
     n, m = x.shape
-    for c in range(m):
-        r = 0.0
-        for i in range(n):
-            v = x[i, c] / lsb + r
+    r = resid.copy()
+    for i in range(n):  # columns innermost: their independent carry chains overlap
+        for c in range(m):
+            v = x[i, c] / lsb + r[c]
             q = np.rint(v)
             out[i, c] = q * lsb
-            r = v - q
+            r[c] = v - q
+    resid[:] = r
 
 
-def quantize(x: np.ndarray, lsb: float, carry: bool = True) -> np.ndarray:
+def quantize(x: np.ndarray, lsb: float, carry: bool = True, resid: np.ndarray | None = None) -> np.ndarray:
     """x (axis 0 = time) quantised to multiples of lsb, in x's unit.
 
     carry: the residual (in LSB) is carried to the next sample, c_i = rint(x_i/lsb + r_i), so
     the running sum never drifts more than ½ LSB from the unquantised one — the same result as
     the codec's ``daq.imu_profile.quantize_with_carry`` (the test oracle), fused for the bulk
-    path; else per-sample round-to-nearest.
+    path; else per-sample round-to-nearest. ``resid`` (one float per column, in LSB) is the
+    residual carried in from a previous block and is updated in place (default: start at 0).
     """
     a = np.asarray(x, dtype=np.float64)
     if not carry:
         return np.rint(a / lsb) * lsb
     a2 = np.ascontiguousarray(a.reshape(len(a), -1))
     out = np.empty_like(a2)
-    _carry(a2, float(lsb), out)
+    r = np.zeros(a2.shape[1]) if resid is None else resid
+    _carry(a2, float(lsb), out, r)
     return out.reshape(a.shape)
