@@ -249,6 +249,8 @@ class Aircraft(_Model):
             p[o : o + 3] = w.position_b_m
             p[o + 3], p[o + 4] = w.spring_n_per_m, w.damper_n_s_per_m
             p[o + 5], p[o + 6] = float(w.steerable), float(w.braked)
+        reach = max(math.sqrt(sum(c * c for c in w.position_b_m)) for w in gr.wheels)
+        p[P_GEAR_REACH] = reach * (1.0 + 1e-9) + 1e-6
         return p
 
 
@@ -297,7 +299,10 @@ _A0 = P_ETA + MAX_ETA_POINTS
 P_DE_MIN, P_DE_MAX, P_DA_MAX, P_DR_MAX, P_SURF_RATE, P_THR_RATE, P_STEER_MAX = range(_A0 + 30, _A0 + 37)
 P_MU_ROLL, P_MU_SIDE, P_MU_BRAKE, P_MU_V0, P_NWHEELS = range(_A0 + 37, _A0 + 42)
 P_WHEEL0 = _A0 + 42
-N_PARAMS = P_WHEEL0 + MAX_WHEELS * WHEEL_STRIDE
+#: max distance of a wheel contact point from the CG (m), slightly enlarged: with the CG higher
+#: than this above the runway plane no wheel can touch, so the kernel skips the gear
+P_GEAR_REACH = P_WHEEL0 + MAX_WHEELS * WHEEL_STRIDE
+N_PARAMS = P_GEAR_REACH + 1
 
 
 def _loc(err: dict) -> str:

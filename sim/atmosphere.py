@@ -145,3 +145,22 @@ def dln_density_dh_scalar(h_m: float) -> float:
         t = T0_K - LAPSE_K_PER_M * hg
         return -(_EXP_TROP - 1.0) * LAPSE_K_PER_M / t * dhg_dh
     return -G_ISA / (R_AIR * T_TROPOPAUSE_K) * dhg_dh
+
+
+@njit(cache=True, error_model="numpy")
+def dln_density_dh2_scalar(h_m: float) -> float:
+    """d²(ln ρ)/dh², 1/m², at geometric altitude h; 0 outside [−5, 20] km (where ρ is held).
+
+    With :func:`dln_density_dh_scalar` this gives ρ(h + Δ) = ρ(h)·(1 + a₁Δ + (a₁² + a₂)Δ²/2)
+    + O(Δ³) (a₁ = d ln ρ/dh, a₂ = d² ln ρ/dh²) within a layer."""
+    if h_m < H_MIN_M or h_m > H_MAX_M:
+        return 0.0
+    r = R_GEOPOT_M / (R_GEOPOT_M + h_m)
+    hg = R_GEOPOT_M * h_m / (R_GEOPOT_M + h_m)
+    g1 = r * r  # dH/dh
+    g2 = -2.0 * r * r * r / R_GEOPOT_M  # d²H/dh²
+    if hg <= H_TROPOPAUSE_M:
+        t = T0_K - LAPSE_K_PER_M * hg
+        c = (_EXP_TROP - 1.0) * LAPSE_K_PER_M / t  # d ln ρ/dH = −c
+        return -c * (LAPSE_K_PER_M / t) * g1 * g1 - c * g2
+    return -G_ISA / (R_AIR * T_TROPOPAUSE_K) * g2

@@ -19,10 +19,20 @@ rolling/brake friction along the wheel's heading and side friction across it, bo
 above ``friction_speed_mps``; the nose wheel steers with the rudder.
 
 Integration: RK4 (default), RK2 (midpoint) or Euler at the internal rate, on an integer-ns
-grid (rate_hz must divide 10⁹ ns). After every step C is re-orthonormalised twice with
-C ← C (3I − CᵀC)/2. Within a step the controls and the wind are held at the values computed at
-the step's start (zero-order hold); the air density follows the stage altitude to first order
-(ρ_k·(1 + d ln ρ/dh·Δz)).
+grid (rate_hz must divide 10⁹ ns). After every step C is re-orthonormalised once with
+C ← C (3I − CᵀC)/2 (applied every step the drift it removes is ~1e-16, so one pass leaves
+‖CᵀC − I‖ at rounding level). Within a step the controls and the wind are held at the values
+computed at the step's start (zero-order hold). Air density: the ISA is evaluated exactly at
+every control step (k ≡ 0 mod ctrl_every; z_c, ρ_c, a₁ = d ln ρ/dh, a₂ = d² ln ρ/dh² there);
+at the other steps ρ = ρ_c·(1 + a₁Δ + (a₁² + a₂)Δ²/2), Δ = z − z_c (relative error
+≈ (a₁³ + 3a₁a₂)Δ³/6 ≈ 3e-13·(Δ/1 m)³: < 1e-16 for the 5 cm a 5 m/s climb covers in a 10 ms
+control step), and the RK stages follow the stage altitude to first order, ρ·(1 + a·δz) with
+a = a₁ + a₂Δ. ``FlightRun(..., exact_density=True)`` evaluates the ISA every step instead
+(tests bound the difference).
+
+Resumable: :class:`FlightRun` carries every state between calls (rigid body, autopilot,
+pilot, wind filters and random streams, the ISA expansion point), so a flight rendered in
+pieces is bit-identical to one :func:`simulate_flight` call.
 
 Output contract (Trajectory at the internal rate, or every ``store_every`` steps): sample k
 holds the state x_k and, for acc_enu_mps2, the state derivative f(x_k, u_k, W_k) — i.e. the
@@ -87,6 +97,7 @@ from sim.aircraft import (
     P_DR_MAX,
     P_ETA,
     P_ETA_V,
+    P_GEAR_REACH,
     P_JX,
     P_JY,
     P_JYZ,
@@ -106,7 +117,14 @@ from sim.aircraft import (
     WHEEL_STRIDE,
     Aircraft,
 )
-from sim.atmosphere import RHO0_KGM3, cas_scalar, dln_density_dh_scalar, isa_scalar, tas_from_cas
+from sim.atmosphere import (
+    RHO0_KGM3,
+    cas_scalar,
+    dln_density_dh2_scalar,
+    dln_density_dh_scalar,
+    isa_scalar,
+    tas_from_cas,
+)
 from sim.autopilot import (
     AP_CRASH,
     AP_DONE,
@@ -148,6 +166,9 @@ N_STATE = 18
 # aux outputs of the derivative
 (A_ALPHA, A_BETA, A_TAS, A_GROUND, A_ALPHADOT) = range(5)
 N_AUX = 5
+# run state carried between steps besides x, ap, u and the wind: the last exact ISA evaluation
+(R_RHO, R_A1, R_A2, R_Z) = range(4)
+N_RS = 4
 EXTRA_NAMES = (
     "alpha_rad",
     "beta_rad",
@@ -247,7 +268,7 @@ def deriv(
         kad = qsc2v * p[P_CLAD]
     # ---- landing gear ----
     ground = 0.0
-    nw = int(p[P_NWHEELS])
+    nw = int(p[P_NWHEELS]) if x[2] < p[P_GEAR_REACH] else 0  # CG higher than any wheel reaches
     for i in range(nw):
         o = P_WHEEL0 + i * WHEEL_STRIDE
         px, py, pz = p[o], p[o + 1], p[o + 2]
@@ -296,9 +317,9 @@ def deriv(
     if vc > 1e-6:
         dby = c01 * ax + c11 * ay + c21 * az - (wz * bx - wx * bz)
         dbz = c02 * ax + c12 * ay + c22 * az - (wx * by - wy * bx)
-        ad0 = (-dbz * by + bz * dby) / (vc * vc)
-        alphadot = ad0 / (1.0 + kad / (m * vc))
-        dl = kad * alphadot / m
+        # α̇ = α̇₀/(1 + kad/(m V_c)), α̇₀ = (−v̇_Z v_Y + v_Z v̇_Y)/V_c², in one division
+        alphadot = (-dbz * by + bz * dby) / (vc * vc + kad * vc * im)
+        dl = kad * alphadot * im
         ax += (c01 * sa + c02 * ca) * dl
         ay += (c11 * sa + c12 * ca) * dl
         az += (c21 * sa + c22 * ca) * dl
@@ -323,8 +344,8 @@ def deriv(
 
 @njit(cache=True, error_model="numpy", fastmath=True)
 def orthonormalize_state(x: np.ndarray) -> None:
-    """C ← C (3I − CᵀC)/2, twice, on x[6:15] in place."""
-    for _ in range(2):
+    """C ← C (3I − CᵀC)/2 on x[6:15] in place (once: applied every step, the residual is ~1 ulp)."""
+    for _ in range(1):
         c = x[6:15]
         s00 = c[0] * c[0] + c[3] * c[3] + c[6] * c[6]
         s11 = c[1] * c[1] + c[4] * c[4] + c[7] * c[7]
@@ -407,8 +428,10 @@ def _run(
     ap: np.ndarray,
     wcur: np.ndarray,
     ws: np.ndarray,
+    rs: np.ndarray,
     k_start: int,
     n_visits: int,
+    i_base: int,
     store_every: int,
     dt: float,
     integ: int,
@@ -433,26 +456,46 @@ def _run(
     u: np.ndarray,
     ctrl_every: int,
     crash_h: float,
+    exact_rho: bool,
 ) -> int:
-    """Visit samples k_start … k_start+n_visits−1: store each, then step. Returns visits done.
+    """Visit steps k_start … k_start+n_visits−1: store each k ≡ 0 (mod store_every) at output
+    row k//store_every − i_base, then step. Returns visits done (fewer when the flight ends).
 
-    The pilot and autopilot run every ``ctrl_every`` steps (controls held in between)."""
+    Every ``ctrl_every`` steps (k ≡ 0): the ISA is evaluated exactly (rs = ρ, d ln ρ/dh,
+    d² ln ρ/dh², z there) and the pilot and autopilot run (controls held in between).
+    In between, ρ follows z to second order in ln ρ (see module docstring) — or, with
+    ``exact_rho``, the ISA is evaluated at every step (the reference for tests)."""
     k1, k2, k3, k4 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
     xt, aux, q = np.empty(N_STATE), np.empty(N_AUX), np.empty(N_Q)
     n_ph = pf.shape[0]
+    kc = k_start % ctrl_every
+    ks = k_start % store_every
     for j in range(n_visits):
         k = k_start + j
         h = h0 + x[2]
-        _, pr, rho, a = isa_scalar(h)
+        ctrl = kc == 0
+        store = ks == 0
+        pr, a = 0.0, 1.0
+        if ctrl or exact_rho:
+            _, pr, rho, a = isa_scalar(h)
+            rs[R_RHO], rs[R_Z] = rho, x[2]
+            rs[R_A1], rs[R_A2] = dln_density_dh_scalar(h), dln_density_dh2_scalar(h)
+            krho = rs[R_A1]
+        else:
+            dz = x[2] - rs[R_Z]
+            a1 = rs[R_A1]
+            rho = rs[R_RHO] * (1.0 + dz * (a1 + 0.5 * (a1 * a1 + rs[R_A2]) * dz))
+            krho = a1 + rs[R_A2] * dz
+            if store:
+                _, pr, _, a = isa_scalar(h)
         if use_wind:
             vx, vy, vz = x[3] - wcur[0], x[4] - wcur[1], x[5] - wcur[2]
             wind_step(wp, ws, math.sqrt(vx * vx + vy * vy + vz * vz), x[2], dt, eta[j], wcur)
         vx, vy, vz = x[3] - wcur[0], x[4] - wcur[1], x[5] - wcur[2]
         tas = math.sqrt(vx * vx + vy * vy + vz * vz)
-        store = k % store_every == 0
-        ctrl = (not fixed_u) and k % ctrl_every == 0
-        ias = cas_scalar(tas, pr, a) if (store or ctrl) else 0.0
-        if ctrl:
+        ctrl_ap = ctrl and not fixed_u
+        ias = cas_scalar(tas, pr, a) if (store or ctrl_ap) else 0.0
+        if ctrl_ap:
             beta, ground, gear_agl = _beta_ground(x, wcur, tas, p)
             ph = int(ap[AP_PHASE])
             psi, theta, gam, _, _ = euler_and_rates(x)
@@ -482,7 +525,7 @@ def _run(
         # lateral specific force f_X^B (m/s²) for the autopilot's turn coordinator (next step)
         ap[AP_FX] = x[6] * k1[3] + x[9] * k1[4] + x[12] * (k1[5] + G0)
         if store:
-            i = k // store_every
+            i = k // store_every - i_base
             o_pos[i, 0], o_pos[i, 1], o_pos[i, 2] = x[0], x[1], x[2]
             o_vel[i, 0], o_vel[i, 1], o_vel[i, 2] = x[3], x[4], x[5]
             o_acc[i, 0], o_acc[i, 1], o_acc[i, 2] = k1[3], k1[4], k1[5]
@@ -500,7 +543,13 @@ def _run(
             ap[AP_CRASH] = 1.0
         if ap[AP_DONE] > 0.5 or ap[AP_CRASH] > 0.5:
             return j + 1
-        _step(x, k1, u, wcur, rho, p, dt, integ, dln_density_dh_scalar(h), xt, k2, k3, k4, aux)
+        _step(x, k1, u, wcur, rho, p, dt, integ, krho, xt, k2, k3, k4, aux)
+        kc += 1
+        if kc == ctrl_every:
+            kc = 0
+        ks += 1
+        if ks == store_every:
+            ks = 0
     return n_visits
 
 
@@ -672,6 +721,151 @@ def _dt_ns(rate_hz: float) -> int:
     return int(dt_ns)
 
 
+class FlightRun:
+    """A flight in progress, flown in pieces: :meth:`advance` returns the next samples.
+
+    Same arguments as :func:`simulate_flight` (without ``duration_s``). The object carries the
+    whole state between calls — rigid body, autopilot integrators and rate-limiter memory,
+    pilot phase and its timer, the wind filter states and their random streams, the last exact
+    ISA evaluation — so concatenating the pieces is bit-identical to one long run, whatever
+    the piece sizes. Memory is bounded by the largest piece.
+
+    ``samples_done`` counts samples handed out; ``finished`` turns True when the last phase's
+    ``until`` held (the last piece may then be short, later ones are empty). Flying into the
+    ground or a diverging state raises HilnavError (and every later call raises it again).
+    Store-index bookkeeping: piece m visits the steps up to that of its last sample; the
+    store_every − 1 steps after it are flown at the start of the next piece.
+    ``exact_density=True`` evaluates the ISA at every step instead of its second-order
+    expansion between control steps (slower; the reference the tests bound the expansion by).
+    """
+
+    def __init__(
+        self,
+        aircraft: Aircraft,
+        initial_state: InitialState,
+        pilot_schedule: list | None,
+        wind: WindModel | None = None,
+        *,
+        rate_hz: float = 400.0,
+        integrator: str = "rk4",
+        seed: int = 0,
+        gains: AutopilotGains | None = None,
+        store_every: int = 1,
+        control_rate_hz: float = 100.0,
+        t0_ns: int = 0,
+        origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        exact_density: bool = False,
+    ) -> None:
+        if integrator not in INTEGRATORS:
+            raise HilnavError(f"integrator {integrator!r}; allowed: {', '.join(INTEGRATORS)}")
+        self.dt_ns = _dt_ns(rate_hz)
+        if not (isinstance(store_every, int) and store_every >= 1):
+            raise HilnavError(f"store_every must be an integer >= 1, got {store_every!r}")
+        if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
+            raise HilnavError(f"control_rate_hz must be > 0, got {control_rate_hz}")
+        self._ctrl_every = max(1, round(rate_hz / control_rate_hz))
+        self.store_every = store_every
+        self.t0_ns = int(t0_ns)
+        self.origin = tuple(float(o) for o in origin)
+        self._dt = self.dt_ns / NS_PER_S
+        self._integ = INTEGRATORS[integrator]
+        self._schedule = None if pilot_schedule is None else list(pilot_schedule)
+        self._p = p = aircraft.params()
+        self._x = initial_state.vector()
+        self._u = np.asarray(initial_state.controls, float).copy()
+        self._fixed_u = pilot_schedule is None
+        if self._fixed_u:
+            self._pf, self._cv = np.zeros((1, N_PF)), np.zeros((1, MAX_CONDITIONS))
+            self._cq = np.full((1, MAX_CONDITIONS), -1, dtype=np.int64)
+            self._cop = np.zeros((1, MAX_CONDITIONS), dtype=np.int64)
+        else:
+            self._pf, self._cq, self._cop, self._cv = compile_schedule(self._schedule)
+        self._g = (gains or AutopilotGains()).array()
+        self._ap = np.zeros(N_AP)
+        self._ap[AP_U : AP_U + 5] = self._u
+        self._ap[AP_ENTRY] = 1.0
+        self._ap[AP_HDG] = euler_and_rates(self._x)[0]
+        self._use_wind = wind is not None
+        self._wp = (wind or WindModel()).params()
+        self._ws, self._wcur = np.zeros(N_NORMALS), np.zeros(3)
+        self._noise = WindNoise(seed) if (wind is not None and wind.random) else None
+        if self._use_wind:
+            wind_init(self._wp, self._ws, self._noise.draw(1)[0] if self._noise else np.zeros(N_NORMALS))
+        self._rs = np.zeros(N_RS)
+        self._exact_rho = bool(exact_density)
+        self._h0 = float(origin[2])
+        self._crash_h = CRASH_FRACTION * -min(
+            p[P_WHEEL0 + i * WHEEL_STRIDE + 2] for i in range(int(p[P_NWHEELS]))
+        )
+        self._k = 0  # next step to visit
+        self.samples_done = 0
+        self.finished = False
+        self._error: str | None = None
+
+    @property
+    def t_next_ns(self) -> int:
+        """Time stamp of the next sample :meth:`advance` returns, ns."""
+        return self.t0_ns + self.samples_done * self.dt_ns * self.store_every
+
+    @property
+    def phase(self) -> int:
+        """Index of the pilot phase being flown."""
+        return int(self._ap[AP_PHASE])
+
+    def advance(self, n: int) -> Trajectory:
+        """Fly on and return the next n samples (fewer if the flight ends, 0 once finished)."""
+        if self._error:
+            raise HilnavError(self._error)
+        if not (isinstance(n, int | np.integer) and n >= 0):
+            raise HilnavError(f"advance: n must be an integer >= 0, got {n!r}")
+        n = 0 if self.finished else int(n)
+        se, i_base = self.store_every, self.samples_done
+        o_pos, o_vel, o_acc = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+        o_c, o_w, o_ex, o_wind = np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((N_EX, n)), np.zeros((n, 3))
+        # visit up to (and including) the step of the last sample; the se−1 steps after it
+        # belong to the next piece
+        k_end = (i_base + n - 1) * se + 1 if n else self._k
+        zeros_eta = np.zeros((1, N_NORMALS))
+        n_keep = n
+        while self._k < k_end:
+            m = min(CHUNK, k_end - self._k)
+            eta = self._noise.draw(m) if self._noise else zeros_eta
+            # fmt: off
+            done = _run(self._x, self._ap, self._wcur, self._ws, self._rs, self._k, m, i_base, se, self._dt,
+                        self._integ, self._h0, self._p, self._pf, self._cq, self._cop, self._cv, self._g,
+                        self._wp, self._use_wind, eta, o_pos, o_vel, o_acc, o_c, o_w, o_ex, o_wind,
+                        self._fixed_u, self._u, self._ctrl_every, self._crash_h, self._exact_rho)
+            # fmt: on
+            if not np.all(np.isfinite(self._x)):
+                t_s = (self._k + done) * self._dt
+                self._error = f"flight diverged (non-finite state) near t = {t_s:.2f} s"
+                raise HilnavError(self._error)
+            self._k += done
+            if self._ap[AP_CRASH] > 0.5:
+                ph = self.phase
+                name = "" if self._fixed_u else f" in pilot phase {ph} ({_phase_name(self._schedule, ph)!r})"
+                t_s = (self._k - 1) * self._dt
+                self._error = f"flight: the aircraft hit the ground at t = {t_s:.2f} s{name}"
+                raise HilnavError(self._error)
+            if self._ap[AP_DONE] > 0.5:
+                self.finished = True
+                n_keep = (self._k - 1) // se - i_base + 1
+                break
+
+        def cut(a: np.ndarray) -> np.ndarray:  # copy only when the flight ended early
+            return a[:n_keep].copy() if n_keep < n else a
+
+        ex = {name: cut(o_ex[i]) for i, name in enumerate(EXTRA_NAMES)}
+        ex["on_ground"] = ex["on_ground"].astype(np.uint8)
+        ex["phase"] = ex["phase"].astype(np.int16)
+        ex["wind_enu_mps"] = cut(o_wind)
+        t0 = self.t_next_ns
+        self.samples_done += n_keep
+        return Trajectory(
+            t0, self.dt_ns * se, cut(o_pos), cut(o_vel), cut(o_acc), cut(o_c), cut(o_w), self.origin, ex
+        )
+
+
 def simulate_flight(
     aircraft: Aircraft,
     initial_state: InitialState,
@@ -697,120 +891,16 @@ def simulate_flight(
     The pilot and autopilot run every round(rate_hz/control_rate_hz) steps, i.e. at
     ``control_rate_hz`` when it divides rate_hz (a digital autopilot: controls held between
     updates; every step if rate_hz is lower), so the flown path does not depend on the
-    internal rate beyond the integration error.
+    internal rate beyond the integration error. One :class:`FlightRun` advanced once.
     """
-    if integrator not in INTEGRATORS:
-        raise HilnavError(f"integrator {integrator!r}; allowed: {', '.join(INTEGRATORS)}")
-    dt_ns = _dt_ns(rate_hz)
-    if not (isinstance(store_every, int) and store_every >= 1):
-        raise HilnavError(f"store_every must be an integer >= 1, got {store_every!r}")
+    run = FlightRun(
+        aircraft, initial_state, pilot_schedule, wind, rate_hz=rate_hz, integrator=integrator, seed=seed,
+        gains=gains, store_every=store_every, control_rate_hz=control_rate_hz, t0_ns=t0_ns, origin=origin,
+    )  # fmt: skip
     if not (math.isfinite(duration_s) and 0 < duration_s <= 100 * 3600):
         raise HilnavError(f"duration_s must be in (0, 360000] s, got {duration_s}")
-    n_steps = round(duration_s * NS_PER_S) // dt_ns
-    if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
-        raise HilnavError(f"control_rate_hz must be > 0, got {control_rate_hz}")
-    ctrl_every = max(1, round(rate_hz / control_rate_hz))
-    dt_ns_out = dt_ns * store_every
-    n_visits = n_steps + 1
-    n_out = (n_visits - 1) // store_every + 1
-    dt = dt_ns / NS_PER_S
-    p = aircraft.params()
-    x = initial_state.vector()
-    u = np.asarray(initial_state.controls, float).copy()
-    fixed_u = pilot_schedule is None
-    if fixed_u:
-        pf, cv = np.zeros((1, N_PF)), np.zeros((1, MAX_CONDITIONS))
-        cq = np.full((1, MAX_CONDITIONS), -1, dtype=np.int64)
-        cop = np.zeros((1, MAX_CONDITIONS), dtype=np.int64)
-    else:
-        pf, cq, cop, cv = compile_schedule(list(pilot_schedule))
-    g = (gains or AutopilotGains()).array()
-    ap = np.zeros(N_AP)
-    ap[AP_U : AP_U + 5] = u
-    ap[AP_ENTRY] = 1.0
-    ap[AP_HDG] = euler_and_rates(x)[0]
-    use_wind = wind is not None
-    wp = (wind or WindModel()).params()
-    ws, wcur = np.zeros(N_NORMALS), np.zeros(3)
-    noise = WindNoise(seed) if (use_wind and wind.random) else None
-    if use_wind:
-        wind_init(wp, ws, noise.draw(1)[0] if noise else np.zeros(N_NORMALS))
-    o_pos, o_vel, o_acc = np.empty((n_out, 3)), np.empty((n_out, 3)), np.empty((n_out, 3))
-    o_c, o_w, o_ex, o_wind = (
-        np.empty((n_out, 3, 3)),
-        np.empty((n_out, 3)),
-        np.empty((N_EX, n_out)),
-        np.zeros((n_out, 3)),
-    )
-    integ = INTEGRATORS[integrator]
-    h0 = float(origin[2])
-    crash_h = CRASH_FRACTION * -min(p[P_WHEEL0 + i * WHEEL_STRIDE + 2] for i in range(int(p[P_NWHEELS])))
-    zeros_eta = np.zeros((min(CHUNK, n_visits) if use_wind else 1, N_NORMALS))
-    k = 0
-    while k < n_visits:
-        n = min(CHUNK, n_visits - k)
-        eta = noise.draw(n) if noise else zeros_eta
-        done = _run(
-            x,
-            ap,
-            wcur,
-            ws,
-            k,
-            n,
-            store_every,
-            dt,
-            integ,
-            h0,
-            p,
-            pf,
-            cq,
-            cop,
-            cv,
-            g,
-            wp,
-            use_wind,
-            eta,
-            o_pos,
-            o_vel,
-            o_acc,
-            o_c,
-            o_w,
-            o_ex,
-            o_wind,
-            fixed_u,
-            u,
-            ctrl_every,
-            crash_h,
-        )
-        if not np.all(np.isfinite(x)):
-            raise HilnavError(f"flight diverged (non-finite state) near t = {(k + done) * dt:.2f} s")
-        k += done
-        if ap[AP_CRASH] > 0.5:
-            ph = int(ap[AP_PHASE])
-            name = "" if fixed_u else f" in pilot phase {ph} ({_phase_name(pilot_schedule, ph)!r})"
-            raise HilnavError(f"flight: the aircraft hit the ground at t = {(k - 1) * dt:.2f} s{name}")
-        if ap[AP_DONE] > 0.5:
-            break
-    n_keep = (k - 1) // store_every + 1
-
-    def cut(a: np.ndarray) -> np.ndarray:  # copy only when the flight ended early
-        return a[:n_keep].copy() if n_keep < n_out else a
-
-    ex = {name: cut(o_ex[i]) for i, name in enumerate(EXTRA_NAMES)}
-    ex["on_ground"] = ex["on_ground"].astype(np.uint8)
-    ex["phase"] = ex["phase"].astype(np.int16)
-    ex["wind_enu_mps"] = cut(o_wind)
-    return Trajectory(
-        int(t0_ns),
-        dt_ns_out,
-        cut(o_pos),
-        cut(o_vel),
-        cut(o_acc),
-        cut(o_c),
-        cut(o_w),
-        tuple(float(o) for o in origin),
-        ex,
-    )
+    n_steps = round(duration_s * NS_PER_S) // run.dt_ns
+    return run.advance(n_steps // store_every + 1)
 
 
 @dataclass(frozen=True)

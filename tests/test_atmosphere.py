@@ -82,3 +82,17 @@ def test_bad_input_raises() -> None:
         cas_from_tas(-1.0, 0.0)
     with pytest.raises(HilnavError, match="supersonic"):
         cas_from_tas(400.0, 0.0)
+
+
+def test_second_order_density_expansion() -> None:
+    """ρ(h + Δ) ≈ ρ(h)(1 + a₁Δ + (a₁² + a₂)Δ²/2), as sim.flight uses between control steps."""
+    from sim.atmosphere import dln_density_dh2_scalar, dln_density_dh_scalar
+
+    for h in (-300.0, 0.0, 914.4, 3000.0, 10_000.0, 15_000.0):
+        rho, a1, a2 = isa_scalar(h)[2], dln_density_dh_scalar(h), dln_density_dh2_scalar(h)
+        for d in (-1.0, -0.05, 0.05, 1.0):
+            approx = rho * (1.0 + d * (a1 + 0.5 * (a1 * a1 + a2) * d))
+            assert abs(approx / isa_scalar(h + d)[2] - 1.0) < 1e-12
+        # the second-order term matters: first order alone is off by ≈ (a₁² + a₂)/2 at 1 m
+        assert abs(rho * (1.0 + a1) / isa_scalar(h + 1.0)[2] - 1.0) > 1e-9
+    assert dln_density_dh2_scalar(25_000.0) == 0.0

@@ -114,6 +114,9 @@ def test_stability_at_the_extremes(ac, cruise_state, case) -> None:
         assert np.max(np.abs(hourly_ias / KNOT - 100)) < 2.0
         assert np.std(tr.extra["ias_mps"]) / KNOT < 5.0
         assert np.std(tr.extra["wind_enu_mps"][:, 2]) == pytest.approx(5 * FT, rel=0.15)
+        # one orthonormalisation pass per step keeps C orthonormal over 1.8 M steps
+        e = np.einsum("nji,njk->nik", tr.c_bl, tr.c_bl) - np.eye(3)
+        assert np.max(np.abs(e)) < 1e-12
     elif case == "2khz":
         tr = simulate_flight(ac, cruise_state, [cruise(heading_deg=60.0)], duration_s=20.0, rate_hz=2000)
         assert len(tr) == 40_001

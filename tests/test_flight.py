@@ -13,6 +13,7 @@ from nav.exceptions import HilnavError
 from nav.frames import dcm_to_euler, dcm_to_rotvec, euler_to_dcm
 from sim.aircraft import aircraft_from_dict, load_aircraft
 from sim.flight import (
+    FlightRun,
     InitialState,
     longitudinal_modes,
     on_runway,
@@ -293,3 +294,89 @@ def test_flying_into_the_ground_is_an_error_not_a_trajectory(ac) -> None:
     sched = [dict(name="dive", elevator="fixed", elevator_deg=15.0, throttle=1.0, lateral="wings_level")]
     with pytest.raises(HilnavError, match=r"hit the ground at t = .* in pilot phase 0 \('dive'\)"):
         simulate_flight(ac, state_from_trim(t, 200 * FT), sched, duration_s=60.0, rate_hz=100)
+
+
+# ---------------------------------------------------------------- resumable runs
+
+
+def _arrays(tr) -> dict[str, np.ndarray]:
+    d = dict(t_ns=tr.t_ns, pos=tr.pos_enu_m, vel=tr.vel_enu_mps, acc=tr.acc_enu_mps2, c=tr.c_bl,
+             w=tr.omega_bl_b)  # fmt: skip
+    d.update({f"extra.{k}": v for k, v in tr.extra.items()})
+    return d
+
+
+def _concat(pieces) -> dict[str, np.ndarray]:
+    parts = [_arrays(p) for p in pieces]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+@pytest.mark.parametrize("store_every", [1, 3])
+def test_chunked_flight_run_is_bit_identical_to_one_call(ac, store_every) -> None:
+    """FlightRun.advance in random pieces = simulate_flight, bit for bit: rigid body, autopilot
+    integrators, rate limiters, pilot phases and timers, turbulence filters and their streams,
+    and the density expansion point all carry over; the flight ends inside a piece."""
+    from sim.wind import WindModel
+
+    t = trim(ac, 90 * KNOT, 2000 * FT)
+    x0 = state_from_trim(t, 600.0)
+    sched = [
+        dict(name="a", elevator="altitude", alt_ft=2050, throttle="ias", ias_kt=95, lateral="heading",
+             heading_deg=40.0, until=["t_phase_s >= 4.013"]),
+        dict(name="b", elevator="vs", vs_fpm=-300, throttle="ias", ias_kt=85, lateral="bank", bank_deg=-15,
+             until=["t_phase_s >= 3.5"]),
+        dict(name="c", elevator="pitch", pitch_deg=3.0, throttle=0.8, lateral="wings_level",
+             until=["t_s >= 11.2"]),
+    ]  # fmt: skip
+    wind = WindModel(turbulence="dryden", dryden_intensity="moderate", mean_speed_mps=6.0, mean_from_deg=250)
+    kw = dict(rate_hz=400, seed=11, store_every=store_every, t0_ns=123_000_000_000,
+              origin=(0.8, 0.1, 2000 * FT - 600.0))  # fmt: skip
+    one = simulate_flight(ac, x0, sched, wind, duration_s=20.0, **kw)
+    assert len(one) < 20 * 400 // store_every  # ended by the last phase's 'until'
+    assert set(np.unique(one.extra["phase"])) == {0, 1, 2}
+    rng = np.random.default_rng(7)
+    run = FlightRun(ac, x0, sched, wind, **kw)
+    pieces = []
+    while not run.finished:
+        assert run.t_next_ns == kw["t0_ns"] + run.samples_done * one.dt_ns
+        pieces.append(run.advance(int(rng.integers(0, 700 // store_every))))
+        assert len(pieces) < 200
+    assert len(run.advance(50)) == 0 and run.samples_done == len(one)
+    assert len(pieces) > 5 and sum(len(p) for p in pieces) == len(one)
+    got, want = _concat(pieces), _arrays(one)
+    assert got.keys() == want.keys()
+    for k in want:
+        np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+        assert got[k].dtype == want[k].dtype, k
+    assert all(p.dt_ns == one.dt_ns and p.origin == one.origin for p in pieces)
+
+
+def test_flight_run_errors_persist(ac) -> None:
+    t = trim(ac, 90 * KNOT, 200 * FT)
+    sched = [dict(name="dive", elevator="fixed", elevator_deg=15.0, throttle=1.0, lateral="wings_level")]
+    run = FlightRun(ac, state_from_trim(t, 200 * FT), sched, rate_hz=100)
+    assert len(run.advance(100)) == 100 and run.phase == 0
+    with pytest.raises(HilnavError, match=r"hit the ground at t = .* \('dive'\)"):
+        run.advance(10_000)
+    with pytest.raises(HilnavError, match="hit the ground"):
+        run.advance(1)
+    with pytest.raises(HilnavError, match="n must be an integer >= 0"):
+        FlightRun(ac, state_from_trim(t, 200 * FT), sched, rate_hz=100).advance(-1)
+    with pytest.raises(HilnavError, match="store_every"):
+        FlightRun(ac, state_from_trim(t, 200 * FT), sched, store_every=0)
+
+
+def test_density_expansion_between_control_steps_matches_exact_isa(ac) -> None:
+    """ρ is evaluated exactly at the 100 Hz control steps and expanded to second order in
+    between: a 10 s full-power climb at 400 Hz flies the same path as with the exact ISA at
+    every step, to rounding level (far below the integration error)."""
+    t = trim(ac, 74 * KNOT, 1000 * FT, throttle=1.0)
+    sched = [dict(name="climb", elevator="vs", vs_fpm=1500, throttle=1.0, lateral="heading",
+                  heading_deg=30.0)]  # fmt: skip
+    a = FlightRun(ac, state_from_trim(t, 300.0), sched, rate_hz=400).advance(4001)
+    b = FlightRun(ac, state_from_trim(t, 300.0), sched, rate_hz=400, exact_density=True).advance(4001)
+    assert np.max(a.vel_enu_mps[:, 2]) > 5.0  # it climbs fast: > 5 cm between exact evaluations
+    assert np.max(np.abs(a.pos_enu_m - b.pos_enu_m)) < 1e-9
+    assert np.max(np.abs(a.vel_enu_mps - b.vel_enu_mps)) < 1e-10
+    assert np.max(np.abs(a.acc_enu_mps2 - b.acc_enu_mps2)) < 1e-9
+    assert not np.array_equal(a.pos_enu_m, b.pos_enu_m)  # the two really are different schemes
