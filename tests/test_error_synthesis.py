@@ -6,15 +6,20 @@ Statistical checks use Z = 4.5 standard errors (two-sided false alarm ≈ 7e-6 e
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from nav.constants import DEG, DEG_PER_H, G0, R_EARTH
 from nav.exceptions import HilnavError
-from sim.errors.gnss import synthesize_gnss
+from sim.errors.gnss import GnssErrorStream, synthesize_gnss
 from sim.errors.model_file import error_model_from_dict, load_error_model
-from sim.errors.streams import stream_key
-from sim.errors.synthesis import synthesize_imu
+from sim.errors.streams import Stream, stream, stream_key
+from sim.errors.synthesis import ImuErrorStream, synthesize_imu
+from sim.errors.ziggurat import _R as ZIGGURAT_R
 
 Z = 4.5
 SUB = 6
@@ -354,3 +359,154 @@ def test_recorded_error_truth_matches_the_wire(tmp_path, profile: str) -> None:
         assert np.abs(d).max() <= lsb * (1 + 1e-6)
         assert np.abs(np.cumsum(d, axis=0)).max() <= 0.5 * lsb * (1 + 1e-6)
     assert np.abs(err["gyro_white_radps"]).max() > 0  # the errors are really there
+
+
+# ------------------------------------------------------------------ the random streams
+def test_stream_normals_are_numpy_sfc64_bit_for_bit() -> None:
+    """The compiled draws equal numpy's Generator(SFC64).standard_normal / .random (the oracle),
+    including the rare ziggurat branches (wedges and the tail beyond r), in any split."""
+    ref = stream(77, "gyro/x/white")
+    s = Stream(77, "gyro/x/white")
+    want = ref.standard_normal(1_000_000)
+    got = np.concatenate([s.normals(k) for k in (1, 999, 300_000, 699_000)])
+    assert np.array_equal(got, want)
+    assert np.count_nonzero(np.abs(want) > ZIGGURAT_R) > 50  # the tail branch was exercised
+    assert np.array_equal(s.state, ref.bit_generator.state["state"]["state"])  # same place in the stream
+    assert s.uniform() == ref.random()
+    assert np.array_equal(s.normals(10), ref.standard_normal(10))
+    assert not np.array_equal(Stream(78, "gyro/x/white").normals(10), want[:10])
+
+
+# ------------------------------------------------------------------ chunked = whole
+CHUNK_GYRO = {
+    **ALL_GYRO,
+    "wave": {**ALL_GYRO["wave"], "random_phase": True, "step_interval_s": 0.37},
+    "saturation": {"max_deg_per_s": 15.0},  # the ideal rate (0.3 rad/s) clips
+    "quantization": {"dtheta_lsb_rad": 2.0**-33, "rate_lsb_rad_per_s": 2.0**-20 * 600},
+}
+CHUNK_ACCEL = {**ALL_ACCEL, "quantization": {"dv_lsb_ft_per_s": 2.0**-27, "accel_lsb_mps2": 0.0111621}}
+CONT_GYRO = {
+    "model": "continuous",
+    "continuous": {
+        "bias_sigma_deg_per_h": 1.0,
+        "trend_sigma_deg_per_h_per_h": 3.0,
+        "gm_sigma_deg_per_h": 0.5,
+        "tau_cor_s": 0.02,  # < 20 frames: at the high rate
+    },
+    "bias_instability": {"sigma_deg_per_h": 0.3, "tau_cor_s": 5.0},  # on the frame grid
+    "arw_deg_per_sqrt_h": 0.1,
+}
+N_CHUNK = 240
+_splits = st.lists(st.integers(1, N_CHUNK - 1), max_size=6).map(lambda v: sorted(set(v)))
+
+
+def _chunked(stream_obj: ImuErrorStream, d, cuts: list[int], with_hi: bool):
+    bounds = [0, *cuts, N_CHUNK]
+    outs = []
+    for a, b in itertools.pairwise(bounds):
+        hi = (d[2][a * SUB : b * SUB], d[3][a * SUB : b * SUB]) if with_hi else (None, None)
+        outs.append(stream_obj.apply(d[0][a:b], d[1][a:b], *hi, first_frame=a))
+    return outs
+
+
+def _assert_concatenation_equals(outs, whole) -> None:
+    for name in ("dtheta", "dv", "rate", "accel", "t_ns"):
+        parts = [getattr(o, name) for o in outs]
+        w = getattr(whole, name)
+        if w is None:
+            assert all(p is None for p in parts)
+        else:
+            assert np.array_equal(np.concatenate(parts), w), name
+    assert all(o.truth.keys() == whole.truth.keys() for o in outs)
+    for k, w in whole.truth.items():
+        if k.endswith("matrix") or k.endswith("per_mps2"):  # random constants: in every chunk
+            assert all(np.array_equal(o.truth[k], w) for o in outs), k
+        else:
+            assert np.array_equal(np.concatenate([o.truth[k] for o in outs]), w), k
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cuts=_splits, variant=st.sampled_from(["wave", "continuous", "increments"]))
+def test_chunked_imu_stream_is_bit_identical_to_one_call(cuts: list[int], variant: str) -> None:
+    d = _ideal(N_CHUNK)
+    gyro = CONT_GYRO if variant == "continuous" else CHUNK_GYRO
+    model = _model(gyro, CHUNK_ACCEL)
+    with_hi = variant != "increments"
+    whole = ImuErrorStream(model, seed=31, t0_ns=5_000).apply(*(d if with_hi else d[:2]))
+    outs = _chunked(ImuErrorStream(model, seed=31, t0_ns=5_000), d, cuts, with_hi)
+    _assert_concatenation_equals(outs, whole)
+    one = synthesize_imu(model, *(d if with_hi else d[:2]), seed=31, t0_ns=5_000)  # the thin wrapper
+    _assert_concatenation_equals([one], whole)
+
+
+def test_chunked_stream_really_carries_state() -> None:
+    """The carried state matters: a fresh stream per chunk gives a different realisation, and a
+    chunk out of order is refused; saturation clipped and quantisation happened in the test model."""
+    d = _ideal(N_CHUNK)
+    model = _model(CHUNK_GYRO, CHUNK_ACCEL)
+    whole = ImuErrorStream(model, seed=31).apply(*d)
+    lim, lsb = 15.0 * DEG, 2.0**-20 * 600
+    assert np.abs(np.abs(whole.rate[:, 0]).max() - lim) <= lsb  # clipped, then quantised with carry
+    assert np.count_nonzero(np.abs(whole.rate[:, 0]) >= lim - lsb) > 100
+    fresh = ImuErrorStream(model, seed=31).apply(d[0][120:], d[1][120:], d[2][720:], d[3][720:])
+    assert not np.array_equal(fresh.rate, whole.rate[720:])
+    s = ImuErrorStream(model, seed=31)
+    s.apply(d[0][:100], d[1][:100], d[2][:600], d[3][:600])
+    with pytest.raises(HilnavError, match="expected first_frame = 100, got 120"):
+        s.apply(d[0][120:], d[1][120:], d[2][720:], d[3][720:], first_frame=120)
+
+
+def _dense_track(n_epochs: int):
+    t_ns, pos, vel, acc = _track(n_epochs)
+    dense = _track(10 * n_epochs, hz=100)
+    return t_ns, pos, vel, acc, dense
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cuts=st.lists(st.integers(1, 149), max_size=5).map(lambda v: sorted(set(v))), use_dense=st.booleans())
+def test_chunked_gnss_stream_is_bit_identical_to_one_call(cuts: list[int], use_dense: bool) -> None:
+    """Delay (Hermite from the epochs or a 100 Hz truth), velocity noise, Gauss–Markov position
+    noise and outages: chunk by chunk = one call; each chunk's dense truth only continues the last."""
+    t_ns, pos, vel, acc, (td, pd, vd, ad) = _dense_track(150)
+    model = _model(
+        gnss={
+            "delay_s": 0.25,
+            "vel_sigma_mps": [0.05, 0.05, 0.1],
+            "position": {"sigma_m": [1.5, 1.5, 3.0], "tau_cor_s": 2.0},
+            "outages": [{"start_s": 3.0, "end_s": 4.5}],
+        }
+    )
+    kw = {"seed": 4, "outages": [(10.0, 11.0)], "t_ref_ns": 0}
+    whole_dense = (td, pd, vd, ad) if use_dense else None
+    whole = GnssErrorStream(model, **kw).apply(t_ns, pos, vel, accel_enu=acc, dense=whole_dense)
+    s = GnssErrorStream(model, **kw)
+    bounds = [0, *cuts, 150]
+    outs, d0 = [], 0
+    for a, b in itertools.pairwise(bounds):
+        dense = None
+        if use_dense:  # the 100 Hz samples up to this chunk's last epoch, each given once
+            d1 = int(np.searchsorted(td, t_ns[b - 1], side="right"))
+            dense, d0 = (td[d0:d1], pd[d0:d1], vd[d0:d1], ad[d0:d1]), d1
+        outs.append(s.apply(t_ns[a:b], pos[a:b], vel[a:b], accel_enu=acc[a:b], dense=dense))
+    for name in ("t_ns", "pos_lla", "vel_enu", "valid"):
+        assert np.array_equal(np.concatenate([getattr(o, name) for o in outs]), getattr(whole, name)), name
+    for k in ("vel_noise_enu_mps", "pos_noise_enu_m"):
+        assert np.array_equal(np.concatenate([o.truth[k] for o in outs]), whole.truth[k]), k
+    assert (~whole.valid).sum() == 15 + 10
+    # the delay is really applied: N velocity lags by a_N·τ
+    v_n = whole.vel_enu[:, 1] - whole.truth["vel_noise_enu_mps"][:, 1]
+    assert np.allclose(v_n, vel[:, 1] - 0.125, rtol=0, atol=1e-9)
+
+
+def test_gnss_stream_refuses_truth_that_ends_too_early_and_reordered_epochs() -> None:
+    t_ns, pos, vel, _, (td, pd, vd, ad) = _dense_track(50)
+    model = _model(gnss={"delay_s": 0.1, "vel_sigma_mps": 0.05})
+    s = GnssErrorStream(model, seed=1)
+    with pytest.raises(HilnavError, match="delayed truth is needed up to"):
+        s.apply(t_ns, pos, vel, dense=(td[:300], pd[:300], vd[:300], ad[:300]))
+    s = GnssErrorStream(model, seed=1)
+    s.apply(t_ns[:20], pos[:20], vel[:20])
+    with pytest.raises(HilnavError, match="strictly increasing"):
+        s.apply(t_ns[10:], pos[10:], vel[10:])
+    with pytest.raises(HilnavError, match="dense truth with every chunk or with none"):
+        s.apply(t_ns[20:], pos[20:], vel[20:], dense=(td, pd, vd, ad))
