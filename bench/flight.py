@@ -6,7 +6,12 @@ A cruise on autopilot (altitude, IAS and heading hold, controls at 100 Hz) at 30
 100 KIAS. Reports medians over several runs of the CPU time (the steadier figure on a shared
 machine) and the wall time: RK4/RK2/Euler steps per second at 500 Hz with every step stored
 (the Trajectory contract) and with storage every 100th step (kernel only), the x-real-time
-factor of a 1 h flight at 500 Hz RK4, and the same with light Dryden turbulence.
+factor of a 1 h flight at 500 Hz RK4, and the same with light Dryden turbulence; the CPU
+seconds of a 1 h flight (every step stored) at 400 Hz and 200 Hz, and at 400 Hz flown as a
+FlightRun in 10 s pieces (as a chunked render does).
+
+Numba cache caveat (see sim/flight.py): after editing kernel code in sim.aircraft/autopilot/
+pilot/wind/atmosphere, delete sim/__pycache__/flight.*.nbi|nbc before timing.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import time
 
 from nav.constants import FT, KNOT
 from sim.aircraft import load_aircraft
-from sim.flight import simulate_flight, state_from_trim, trim
+from sim.flight import FlightRun, simulate_flight, state_from_trim, trim
 from sim.wind import WindModel
 
 RATE_HZ = 500
@@ -64,6 +69,17 @@ def main() -> None:
     wind = WindModel(turbulence="dryden", dryden_intensity="light", mean_speed_mps=5.0)
     cpu, wall = _time(lambda: simulate_flight(ac, x0, sched, wind, duration_s=span, rate_hz=RATE_HZ), runs)
     out["flight_turbulence_x_realtime"] = round(span / cpu)
+    for rate in (400, 200):
+        cpu, _ = _time(lambda rate=rate: simulate_flight(ac, x0, sched, duration_s=span, rate_hz=rate), runs)
+        out[f"flight_1h_{rate}hz_cpu_s"] = round(cpu * 3600 / span, 3)
+
+    def chunked() -> None:
+        run = FlightRun(ac, x0, sched, rate_hz=400)
+        for _ in range(round(span / 10)):
+            run.advance(4000)
+
+    cpu, _ = _time(chunked, runs)
+    out["flightrun_10s_pieces_1h_400hz_cpu_s"] = round(cpu * 3600 / span, 3)
     if a.json:
         print(json.dumps(out))
     else:
