@@ -3,7 +3,9 @@
     python -m bench.daq [--quick] [--json] [--runs N]
 
 Data: one hour of 600 Hz slots (2.16 M serial messages: 1.8 M control + 0.36 M inertial;
-1.44 M CAN inertial frames; 36 000 GNSS epochs at 10 Hz); ``--quick``: six minutes.
+1.44 M CAN inertial frames; 36 000 GNSS epochs at 10 Hz); ``--quick``: six minutes. NMEA: the numba path, plus
+the 1 h render case (always the full hour; wall and CPU) and the old per-sentence
+formatter (the test oracle) on six minutes.
 Each figure is the median of ``--runs`` runs (default 5, quick 3) after one warm-up run
 (numba compilation is cached on disk and excluded). Streaming decode feeds 4 KiB chunks.
 """
@@ -22,17 +24,17 @@ import numpy as np
 from daq.can_profile import CanProfile
 from daq.gps_time import gps_from_datetime
 from daq.hg1700 import Hg1700Decoder, decode_buffer, encode_frames, n_inertial
-from daq.nmea import SENTENCES, nmea_sentences
+from daq.nmea import SENTENCES, _nmea_sentences_reference, nmea_sentences
 from daq.ubx import ubx_nav_pvt
 
 
-def _median_s(fn: Callable[[], object], runs: int) -> float:
+def _median_s(fn: Callable[[], object], runs: int, clock: Callable[[], float] = time.perf_counter) -> float:
     fn()
     ts = []
     for _ in range(runs):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        ts.append(time.perf_counter() - t)
+        ts.append(clock() - t)
     return statistics.median(ts)
 
 
@@ -77,6 +79,19 @@ def run(quick: bool = False, runs: int | None = None) -> dict[str, float | int |
     h = 500 + rng.normal(0, 1, e)
     v = rng.normal(0, 30, (e, 3))
     t_nmea = _median_s(lambda: nmea_sentences(tg, lat, lon, h, v, which=SENTENCES), runs)
+    # the render target: one hour at 10 Hz, all five sentences (also with --quick: it is short)
+    eh = 36_000
+    th = t0 + np.arange(eh, dtype=np.int64) * 100_000_000
+    lat_h, lon_h = np.resize(lat, eh), np.resize(lon, eh)
+    h_h, v_h = np.resize(h, eh), np.resize(v, (eh, 3))
+    t_nmea_1h = _median_s(lambda: nmea_sentences(th, lat_h, lon_h, h_h, v_h, which=SENTENCES), runs)
+    c_nmea_1h = _median_s(
+        lambda: nmea_sentences(th, lat_h, lon_h, h_h, v_h, which=SENTENCES), runs, time.process_time
+    )
+    er = 3600  # the old per-sentence formatter on six minutes (~0.25 s a run)
+    t_nmea_ref = _median_s(
+        lambda: _nmea_sentences_reference(tg[:er], lat[:er], lon[:er], h[:er], v[:er], which=SENTENCES), 3
+    )
     t_ubx = _median_s(lambda: ubx_nav_pvt(tg, lat, lon, h, v), runs)
 
     return {
@@ -94,7 +109,11 @@ def run(quick: bool = False, runs: int | None = None) -> dict[str, float | int |
         "can_frames": len(cf),
         "can_encode_frames_per_s": round(len(cf) / t_can_enc),
         "can_decode_frames_per_s": round(len(cf) / t_can_dec),
-        "nmea_us_per_sentence": round(t_nmea / (5 * e) * 1e6, 2),
+        "nmea_us_per_sentence": round(t_nmea / (5 * e) * 1e6, 3),
+        "nmea_fast_1h_10hz_5_sentences_s": round(t_nmea_1h, 4),
+        "nmea_fast_1h_10hz_5_sentences_cpu_s": round(c_nmea_1h, 4),
+        "nmea_reference_us_per_sentence": round(t_nmea_ref / (5 * er) * 1e6, 2),
+        "nmea_fast_speedup_x": round(t_nmea_ref / (5 * er) / (t_nmea / (5 * e)), 1),
         "ubx_nav_pvt_us_per_frame": round(t_ubx / e * 1e6, 2),
     }
 

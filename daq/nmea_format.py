@@ -51,29 +51,37 @@ def max_sentence_len(code: int) -> int:
     return 96 + 24 * _N_VARIABLE[code]
 
 
+_U10 = np.uint64(10)
+_U100 = np.uint64(100)
+_U48 = np.uint64(48)
+
+
 @numba.njit(cache=True, inline="always")
 def _d2(out, p, v):  # pragma: no cover - compiled
     """Two digits of 0 ≤ v < 100."""
-    out[p] = 48 + v // 10
-    out[p + 1] = 48 + v % 10
+    u = np.uint64(v)
+    out[p] = _U48 + u // _U10
+    out[p + 1] = _U48 + u % _U10
     return p + 2
 
 
 @numba.njit(cache=True, inline="always")
 def _d3(out, p, v):  # pragma: no cover - compiled
     """Three digits of 0 ≤ v < 1000."""
-    out[p] = 48 + v // 100
-    out[p + 1] = 48 + (v // 10) % 10
-    out[p + 2] = 48 + v % 10
+    u = np.uint64(v)
+    out[p] = _U48 + u // _U100
+    out[p + 1] = _U48 + (u // _U10) % _U10
+    out[p + 2] = _U48 + u % _U10
     return p + 3
 
 
 @numba.njit(cache=True, inline="always")
 def _digits(out, p, v, width):  # pragma: no cover - compiled
     """Exactly ``width`` digits of 0 ≤ v < 10**width."""
+    u = np.uint64(v)
     for k in range(width - 1, -1, -1):
-        out[p + k] = 48 + v % 10
-        v //= 10
+        out[p + k] = _U48 + u % _U10
+        u //= _U10
     return p + width
 
 
@@ -86,10 +94,10 @@ def _int(out, p, v, width):  # pragma: no cover - compiled
         v = -v
         width -= 1
     nd = 1
-    x = v // 10
+    x = np.uint64(v) // _U10
     while x > 0:
         nd += 1
-        x //= 10
+        x //= _U10
     if nd < width:
         nd = width
     return _digits(out, p, v, nd)
@@ -102,15 +110,16 @@ def _fixed(out, p, q, decimals):  # pragma: no cover - compiled
         out[p] = 45
         p += 1
         q = -q
+    u = np.uint64(q)
     if decimals == 1:
-        s = 10
+        s = _U10
     elif decimals == 2:
-        s = 100
+        s = _U100
     else:
-        s = 1000
-    p = _int(out, p, q // s, 1)
+        s = np.uint64(1000)
+    p = _int(out, p, np.int64(u // s), 1)
     out[p] = 46  # '.'
-    return _digits(out, p + 1, q % s, decimals)
+    return _digits(out, p + 1, u % s, decimals)
 
 
 @numba.njit(cache=True, inline="always")
@@ -130,22 +139,24 @@ def _lit(out, p, s):  # pragma: no cover - compiled
 @numba.njit(cache=True, inline="always")
 def _time(out, p, tod):  # pragma: no cover - compiled
     """``hhmmss.ss`` of 0 ≤ tod < 8 640 000 centiseconds of the day."""
-    sec = tod // 100
-    p = _d2(out, p, sec // 3600)
-    p = _d2(out, p, (sec // 60) % 60)
-    p = _d2(out, p, sec % 60)
+    u = np.uint64(tod)
+    sec = u // _U100
+    p = _d2(out, p, sec // np.uint64(3600))
+    p = _d2(out, p, (sec // np.uint64(60)) % np.uint64(60))
+    p = _d2(out, p, sec % np.uint64(60))
     out[p] = 46
-    return _d2(out, p + 1, tod % 100)
+    return _d2(out, p + 1, u % _U100)
 
 
 @numba.njit(cache=True, inline="always")
 def _angle(out, p, q, width):  # pragma: no cover - compiled
     """``d…dmm.mmmmm`` (``width`` degree digits) of q ≥ 0 counts of 1e-5 arc-minutes."""
-    m = q % 6_000_000
-    p = _digits(out, p, q // 6_000_000, width)
-    p = _d2(out, p, m // 100_000)
+    u = np.uint64(q)
+    m = u % np.uint64(6_000_000)
+    p = _digits(out, p, u // np.uint64(6_000_000), width)
+    p = _d2(out, p, m // np.uint64(100_000))
     out[p] = 46
-    return _digits(out, p + 1, m % 100_000, 5)
+    return _digits(out, p + 1, m % np.uint64(100_000), 5)
 
 
 @numba.njit(cache=True, inline="always")
@@ -164,9 +175,10 @@ def _position(out, p, r):  # pragma: no cover - compiled
 @numba.njit(cache=True, inline="always")
 def _cog(out, p, c):  # pragma: no cover - compiled
     """``ddd.dd`` of 0 ≤ c < 36000 hundredths of a degree."""
-    p = _d3(out, p, c // 100)
+    u = np.uint64(c)
+    p = _d3(out, p, u // _U100)
     out[p] = 46
-    return _d2(out, p + 1, c % 100)
+    return _d2(out, p + 1, u % _U100)
 
 
 @numba.njit(cache=True, inline="always")

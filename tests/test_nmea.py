@@ -441,3 +441,28 @@ def test_fast_sentences_exact_bytes_at_field_edges():
     assert s[7] == b"$GNVTG,359.99,T,,M,10.000,N,18.520,K,F"
     assert s[10] == b"$GNGGA,000000.00,9000.00000,N,00000.00000,E,6,99,99.9,10000000000000000.00,M,0.00,M,,"
     assert all(int(p[-4:-2], 16) == nmea_checksum(p[1:-5]) for p in split_offsets(buf, off))
+
+
+def test_widest_fields_fit_the_preallocated_bound():
+    """Largest magnitudes the range checks let through: output equals the reference and stays in bound."""
+    from daq.nmea_format import CODES, max_sentence_len
+
+    n = 2
+    t = np.array([-(2**62), 2**62])
+    big2 = np.array([-9.2e16, 9.2e16])  # |x|·100 just below 2**63
+    v = np.array([[2.5e15, 0.0, 0.0], [0.0, -2.5e15, 0.0]])  # ground speed in km/h·1000 just below 2**63
+    kw = dict(
+        talker="GN", leap_s=100, quality=6, num_sv=99, hdop=np.array([-9.2e17, 9.2e17]), geoid_sep_m=big2,
+        sigma_enu_m=np.abs(np.stack([big2, big2, big2], axis=1)), rms_m=big2,
+    )  # fmt: skip
+    args = (t, np.radians([-90.0, 90.0]), np.radians([-180.0, 180.0]), big2, v)
+    out = {}
+    for w in SENTENCES:
+        buf, off = nmea_sentences(*args, which=(w,), **kw)
+        assert buf == _nmea_sentences_reference(*args, which=(w,), **kw)[0]
+        lens = np.diff(np.append(off, len(buf)))
+        assert len(lens) == n and lens.max() <= max_sentence_len(CODES[w])
+        out[w] = buf
+    assert b",-92000000000000000.00,M,-92000000000000000.00,M,," in out["GGA"]  # altitude, separation
+    assert b",-920000000000000000.0," in out["GGA"]  # HDOP
+    assert b",9000.00000,N,18000.00000,E," in out["GGA"] and b",9000.00000,S,18000.00000,W," in out["GGA"]
