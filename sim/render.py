@@ -1,21 +1,22 @@
 """Render a scene into a recording: wire bytes with scheduled int-ns times, truth, attachments.
 
-Pipeline (docs/scenes.md, "What render writes"):
+Pipeline (docs/scenes.md, "What render writes"), every stage chunk by chunk (``integration.chunk_s``,
+default 60 s), so memory is bounded by the chunk, not by the scene's length:
 
-    scene ─▶ vehicle trajectory (sim.flight | sim.kinematic)          internal rate, flat Earth
-          ─▶ per time chunk (``integration.chunk_s``, default 60 s):
-               ideal IMU (Δθ/Δv per 10 ms, 600 Hz samples) and GNSS (sim.ideal_sensors)
-               ─▶ errors (sim.errors, named seed streams)          only if an error model is named
-               ─▶ wire encoders (daq.hg1700, daq.can_profile, daq.nmea, daq.ubx)
-               ─▶ daq.recording.RecordingWriter blocks (+ truth channels)
+    per chunk:  vehicle samples (sim.flight.FlightRun | sim.kinematic.CarRun | at rest)
+                  ─▶ geodetic position (sim.ideal_sensors.geodetic, resumed from its carry)
+                  ─▶ ideal IMU (Δθ/Δv per 10 ms, 600 Hz samples) and GNSS (sim.ideal_sensors)
+                  ─▶ errors (sim.errors.ImuErrorStream / GnssErrorStream)   only if a model is named
+                  ─▶ wire encoders (daq.hg1700, daq.can_profile, daq.nmea, daq.ubx)
+                  ─▶ daq.recording.RecordingWriter blocks (+ truth channels)
 
-Chunks end on 10 ms frame boundaries that are also GNSS epochs, so every frame and epoch is
-computed by exactly one chunk, from the trajectory samples around it (stencil margin); the
-encoders carry their slot counters and quantisation residuals, so the bytes do not depend on
-``chunk_s``. The trajectory, its geodetic position and the IMU/GNSS error realisations are
-computed for the whole scene first (those parts have no resumable API yet); ideal sensors,
-encoding, truth and writing go chunk by chunk. Only what the scene names is computed (no
-GNSS section → no GNSS; no error model → ideal).
+A :class:`TrajectoryBuffer` holds the trajectory samples the current chunk's windows need
+(stencil margin, GNSS delay) and drops the rest. Chunks end on 10 ms frame boundaries that are
+also GNSS epochs, so every frame and epoch is computed by exactly one chunk, from the samples
+around it; the flight, route, geodetic integration, error streams and encoders carry their
+state (slot counters, quantisation residuals, random streams), so the bytes do not depend on
+``chunk_s`` (tested). Only what the scene names is computed (no GNSS section → no GNSS; no
+error model → ideal).
 """
 
 from __future__ import annotations
@@ -77,19 +78,130 @@ class RenderSummary:
 
 # =========================================================================== vehicle → Trajectory
 def vehicle_trajectory(scene: Scene) -> Trajectory:
-    """The vehicle's trajectory at the internal rate over the whole scene (flat Earth)."""
-    kind = scene.vehicle.kind
-    if kind == "static":
+    """The vehicle's trajectory at the internal rate over the whole scene (flat Earth), in one
+    piece: the same samples the render takes in chunks."""
+    src = vehicle_source(scene)
+    return src.take(src.n_total)
+
+
+def n_samples(scene: Scene) -> int:
+    """Internal samples a render needs: the scene plus the stencil margin."""
+    return -(-_span_ns(scene) // scene.dt_ns) + 1
+
+
+class VehicleSource:
+    """The vehicle trajectory handed out in consecutive pieces (bounded memory).
+
+    ``take(n)`` returns the next n of the ``n_total`` samples; a run that ends before the scene
+    (a car route, a flight whose last phase ended) holds its last state — allowed only at rest.
+    Concatenated pieces are bit-identical to one whole piece, however they are cut.
+    """
+
+    def __init__(self, run: Any, n_total: int, dt_ns: int, origin: tuple[float, float, float], what: str,
+                 scene: Scene) -> None:
+        self.run, self.n_total, self.dt_ns, self.origin, self.what = run, n_total, dt_ns, origin, what
+        self.scene = scene
+        self.done = 0
+        self.last: Trajectory | None = None  # the last sample handed out (held after the run ends)
+        self.ended = False
+
+    def take(self, n: int) -> Trajectory:
+        n = max(0, min(int(n), self.n_total - self.done))
+        got = self.run.advance(n) if not self.ended and n else None
+        m = 0 if got is None else len(got)
+        if m < n:
+            self.ended = True
+            last = got if m else self.last
+            if last is None:
+                raise HilnavError(f"{self.what} produced no samples")
+            end = _slice(last, len(last) - 1, len(last))
+            if np.linalg.norm(end.vel_enu_mps[-1]) > 1e-9:
+                raise HilnavError(
+                    f"{self.what} lasts {end.t0_ns / 1e9:.1f} s, shorter than scene.duration_s "
+                    f"{self.scene.scene.duration_s:g} s, and does not end at rest; add a 'stop' segment or "
+                    "shorten the scene"
+                )
+            held = _hold(end, n - m)
+            got = held if not m else _concat([got, held])  # type: ignore[list-item]
+        assert got is not None
+        self.done += n
+        if n:
+            self.last = _slice(got, n - 1, n)
+        return got
+
+
+def _hold(end: Trajectory, n: int) -> Trajectory:
+    """n samples after ``end`` (one sample) at rest: position, attitude and extras held."""
+    def rep(a: np.ndarray) -> np.ndarray:
+        return np.repeat(a[-1:], n, axis=0)
+
+    zero = np.zeros((n, 3))
+    return Trajectory(
+        t0_ns=end.t0_ns + end.dt_ns, dt_ns=end.dt_ns, pos_enu_m=rep(end.pos_enu_m), vel_enu_mps=zero,
+        acc_enu_mps2=zero.copy(), c_bl=rep(end.c_bl), omega_bl_b=zero.copy(), origin=end.origin,
+        extra={k: rep(v) for k, v in end.extra.items()},
+    )
+
+
+def _concat(parts: list[Trajectory]) -> Trajectory:
+    parts = [p for p in parts if len(p)] or parts[:1]
+    if len(parts) == 1:
+        return parts[0]
+    f = parts[0]
+
+    def cat(k: str) -> np.ndarray:
+        return np.concatenate([getattr(p, k) for p in parts])
+
+    return Trajectory(
+        t0_ns=f.t0_ns, dt_ns=f.dt_ns, pos_enu_m=cat("pos_enu_m"), vel_enu_mps=cat("vel_enu_mps"),
+        acc_enu_mps2=cat("acc_enu_mps2"), c_bl=cat("c_bl"), omega_bl_b=cat("omega_bl_b"), origin=f.origin,
+        extra={k: np.concatenate([p.extra[k] for p in parts]) for k in f.extra},
+    )
+
+
+class _StaticRun:
+    """A vehicle at rest: every sample the same (sim.kinematic.static_trajectory's values)."""
+
+    def __init__(self, scene: Scene) -> None:
         from sim.kinematic import static_trajectory
 
         st = static_of(scene)
-        return static_trajectory(replace(st, duration_s=_span_ns(scene) / 1e9), dt_ns=scene.dt_ns)
-    if kind == "car":
-        from sim.kinematic import car_trajectory
+        one = static_trajectory(replace(st, duration_s=scene.dt_ns / 1e9), dt_ns=scene.dt_ns)
+        self.first = _slice(one, 0, 1)
+        self.done = 0
 
-        traj = car_trajectory(car_route_of(scene), dt_ns=scene.dt_ns)
-        return _fit_duration(traj, scene, "car route")
-    return flight_trajectory(scene)
+    def advance(self, n: int) -> Trajectory:
+        t = _hold(self.first, n)
+        t.t0_ns = self.first.t0_ns + self.done * self.first.dt_ns
+        self.done += n
+        return t
+
+
+class _Whole:
+    """A run computed in one piece (no resumable API), handed out in slices."""
+
+    def __init__(self, traj: Trajectory) -> None:
+        self.traj, self.done = traj, 0
+
+    def advance(self, n: int) -> Trajectory:
+        k0, self.done = self.done, min(self.done + n, len(self.traj))
+        return _slice(self.traj, k0, self.done)
+
+
+def vehicle_source(scene: Scene) -> VehicleSource:
+    """The scene's vehicle (static, car route or Cessna flight) as a :class:`VehicleSource`."""
+    kind, n = scene.vehicle.kind, n_samples(scene)
+    i = scene.initial
+    origin = (i.lat_deg * DEG, i.lon_deg * DEG, i.h_m)
+    if kind == "static":
+        return VehicleSource(_StaticRun(scene), n, scene.dt_ns, origin, "static scene", scene)
+    if kind == "car":
+        from sim.kinematic import CarRun
+
+        return VehicleSource(CarRun(car_route_of(scene), dt_ns=scene.dt_ns), n, scene.dt_ns, origin,
+                             "car route", scene)
+    return VehicleSource(_flight_run(scene), n, scene.dt_ns, origin,
+                         "the flight (its last phase's 'until' held)", scene)
 
 
 def _span_ns(scene: Scene) -> int:
@@ -151,8 +263,8 @@ def car_route_of(scene: Scene) -> Any:
     )
 
 
-def flight_trajectory(scene: Scene) -> Trajectory:
-    """The Cessna's 6-DOF flight under the scripted pilot (sim.flight), origin at the runway."""
+def _flight_run(scene: Scene) -> Any:
+    """The Cessna's 6-DOF flight under the scripted pilot (sim.flight.FlightRun), origin at the runway."""
     from sim import flight
     from sim.aircraft import load_aircraft
 
@@ -165,43 +277,10 @@ def flight_trajectory(scene: Scene) -> Trajectory:
         init = flight.state_from_trim(tr, i.agl_m, heading_rad=hdg)
     else:
         init = flight.on_runway(ac, heading_rad=hdg, h0_m=i.h_m)
-    traj = flight.simulate_flight(
+    return flight.FlightRun(
         ac, init, list(p.phases), scene.environment.wind,
         rate_hz=scene.integration.rate_hz, integrator=scene.integration.integrator,
-        duration_s=_span_ns(scene) / 1e9, seed=scene.scene.seed, gains=p.gains,
-        origin=(i.lat_deg * DEG, i.lon_deg * DEG, i.h_m),
-    )
-    return _fit_duration(traj, scene, "the flight (its last phase's 'until' held)")
-
-
-def _fit_duration(traj: Trajectory, scene: Scene, what: str) -> Trajectory:
-    """Cut a trajectory to the scene's duration, or hold its last state if it ends early."""
-    n = -(-_span_ns(scene) // traj.dt_ns) + 1
-    if len(traj) >= n:
-        return _slice(traj, 0, n)
-    # the route ends before the scene: stand still at the end (vehicle must be at rest)
-    if np.linalg.norm(traj.vel_enu_mps[-1]) > 1e-9:
-        raise HilnavError(
-            f"{what} lasts {traj.t_ns[-1] / 1e9:.1f} s, shorter than scene.duration_s "
-            f"{scene.scene.duration_s:g} s, and does not end at rest; add a 'stop' segment or shorten "
-            "the scene"
-        )
-    pad = n - len(traj)
-
-    def hold(a: np.ndarray) -> np.ndarray:
-        return np.concatenate([a, np.repeat(a[-1:], pad, axis=0)])
-
-    zero = np.zeros((pad, 3))
-    return Trajectory(
-        t0_ns=traj.t0_ns,
-        dt_ns=traj.dt_ns,
-        pos_enu_m=hold(traj.pos_enu_m),
-        vel_enu_mps=np.concatenate([traj.vel_enu_mps, zero]),
-        acc_enu_mps2=np.concatenate([traj.acc_enu_mps2, zero]),
-        c_bl=hold(traj.c_bl),
-        omega_bl_b=np.concatenate([traj.omega_bl_b, zero]),
-        origin=traj.origin,
-        extra={k: hold(v) for k, v in traj.extra.items()},
+        seed=scene.scene.seed, gains=p.gains, origin=(i.lat_deg * DEG, i.lon_deg * DEG, i.h_m),
     )
 
 
@@ -280,18 +359,81 @@ class _Window:
     off_ns: int  # time of the slice's first sample (trajectory clock)
 
 
-def _window(traj: Trajectory, geo: Any, t_a: int, t_b: int) -> _Window:
-    from sim.ideal_sensors import Geodetic
+class TrajectoryBuffer:
+    """The samples [lo, hi) of the vehicle trajectory, with their geodetic position, that the
+    chunks still need: filled from a :class:`VehicleSource`, trimmed behind the chunks.
 
-    dt = traj.dt_ns
-    k0 = max(0, (t_a - traj.t0_ns) // dt - MARGIN_STEPS // 2)
-    k1 = min(len(traj) - 1, -(-(t_b - traj.t0_ns) // dt) + MARGIN_STEPS // 2)
-    if k1 - k0 < 3:
-        k0 = max(0, k1 - 3)
-    sub = _slice(traj, k0, k1 + 1)
-    g = Geodetic(geo.lat[k0 : k1 + 1], geo.lon[k0 : k1 + 1], geo.h[k0 : k1 + 1],
-                 geo.lat_rate[k0 : k1 + 1], geo.lon_rate[k0 : k1 + 1])
-    return _Window(sub, g, sub.t0_ns)
+    ``window(t_a, t_b)`` returns exactly the slice a whole-scene trajectory would give (same
+    indices, clamped to the scene's ``n_total`` samples), so chunked results do not depend on
+    where the pieces were cut. The geodetic integration resumes from its carry (bit-identical).
+    """
+
+    def __init__(self, src: VehicleSource, earth: Any) -> None:
+        self.src, self.earth = src, earth
+        self.n, self.dt = src.n_total, src.dt_ns
+        self.lo = 0
+        self.traj: Trajectory | None = None
+        self.geo: Any = None
+
+    @property
+    def hi(self) -> int:
+        return self.lo + (0 if self.traj is None else len(self.traj))
+
+    @property
+    def t0_ns(self) -> int:
+        return 0  # the vehicle sources start at t = 0 (the scene clock)
+
+    def indices(self, t_a: int, t_b: int) -> tuple[int, int]:
+        """Sample range [k0, k1] of the window around [t_a, t_b] (ns on the trajectory clock)."""
+        dt = self.dt
+        k0 = max(0, t_a // dt - MARGIN_STEPS // 2)
+        k1 = min(self.n - 1, -(-t_b // dt) + MARGIN_STEPS // 2)
+        if k1 - k0 < 3:
+            k0 = max(0, k1 - 3)
+        return k0, k1
+
+    def need(self, t_a: int, t_b: int, timer: _Timer) -> None:
+        """Make the window around [t_a, t_b] available; drop samples before it."""
+        from sim.ideal_sensors import Geodetic, geodetic
+
+        k0, k1 = self.indices(t_a, t_b)
+        if k1 >= self.hi:
+            with timer("trajectory"):
+                new = self.src.take(k1 + 1 - self.hi)
+            with timer("geodetic"):
+                if self.traj is None:
+                    g = geodetic(new, self.earth)
+                else:  # resume at the last kept sample
+                    prev = _slice(self.traj, len(self.traj) - 1, len(self.traj))
+                    g = geodetic(_concat([prev, new]), self.earth, resume=self.geo.carry)
+                    g = Geodetic(g.lat[1:], g.lon[1:], g.h[1:], g.lat_rate[1:], g.lon_rate[1:], g.carry)
+            if self.traj is None:
+                self.traj, self.geo = new, g
+            else:
+                cut = max(0, min(k0, self.hi) - self.lo)
+                kept = _slice(self.traj, cut, len(self.traj))
+                self.traj = _concat([kept, new])
+                self.geo = Geodetic(*(np.concatenate([x[cut:], y]) for x, y in (
+                    (self.geo.lat, g.lat), (self.geo.lon, g.lon), (self.geo.h, g.h),
+                    (self.geo.lat_rate, g.lat_rate), (self.geo.lon_rate, g.lon_rate))), g.carry)
+                self.lo += cut
+        assert self.lo <= k0 and k1 < self.hi, (self.lo, k0, k1, self.hi)
+
+    def window(self, t_a: int, t_b: int) -> _Window:
+        from sim.ideal_sensors import Geodetic
+
+        k0, k1 = self.indices(t_a, t_b)
+        i0, i1 = k0 - self.lo, k1 + 1 - self.lo
+        assert self.traj is not None and i0 >= 0 and i1 <= len(self.traj)
+        sub = _slice(self.traj, i0, i1)
+        g = self.geo
+        geo = Geodetic(g.lat[i0:i1], g.lon[i0:i1], g.h[i0:i1], g.lat_rate[i0:i1], g.lon_rate[i0:i1])
+        return _Window(sub, geo, sub.t0_ns)
+
+    def extra_at(self, k: np.ndarray) -> dict[str, np.ndarray]:
+        """The vehicle model's extra arrays at absolute sample indices k (inside the buffer)."""
+        assert self.traj is not None
+        return {n: np.asarray(a)[k - self.lo] for n, a in self.traj.extra.items()}
 
 
 def control_times_ns(f0: int, f1: int) -> np.ndarray:
@@ -313,9 +455,11 @@ def render_scene(
     chunk_s: float | None = None,
     progress: bool = False,
 ) -> RenderSummary:
-    """Render a scene (loaded, validated, or a name/path) into the MCAP recording ``out``."""
+    """Render a scene (loaded, validated, or a name/path) into the MCAP recording ``out``.
+
+    Every stage runs chunk by chunk (memory bounded by ``chunk_s``, not by the scene's length).
+    """
     from daq.recording import RecordingWriter
-    from sim.ideal_sensors import geodetic
 
     loaded = scene_or_name if isinstance(scene_or_name, LoadedScene) else None
     if isinstance(scene_or_name, str | Path):
@@ -338,20 +482,15 @@ def render_scene(
         if progress:
             print(f"render: {msg}", file=sys.stderr, flush=True)
 
-    say(f"{scene.vehicle.kind} trajectory, {scene.scene.duration_s:g} s at {scene.integration.rate_hz} Hz …")
-    with timer("trajectory"):
-        traj = vehicle_trajectory(scene)
     earth = _earth(scene)
-    with timer("geodetic"):
-        geo = geodetic(traj, earth)
     chunks = plan_chunks(scene, chunk_s)
-    pipe = _Pipeline(scene, traj, geo, earth, timer)
-    say("ideal sensors and errors …")
-    pipe.prepare(chunks)
+    say(f"{scene.vehicle.kind} scene, {scene.scene.duration_s:g} s at {scene.integration.rate_hz} Hz, "
+        f"{len(chunks)} chunks …")
+    pipe = _Pipeline(scene, TrajectoryBuffer(vehicle_source(scene), earth), earth, timer)
     tmp = out.with_name(out.name + ".part")
     try:
         with RecordingWriter(tmp, metadata=pipe.metadata(), flush_interval_s=30.0, block_s=BLOCK_S,
-                             compression=scene.outputs.compression) as w:
+                             compression=scene.outputs.compression, fsync=False) as w:
             pipe.open(w, loaded)
             bar = _Progress(len(chunks), enabled=progress)
             for ch in chunks:
@@ -415,7 +554,7 @@ class _Progress:
 
 @dataclass
 class ImuStreams:
-    """Whole-scene IMU outputs in the IMU's native axes (what the wire carries, before quantisation)."""
+    """One chunk's IMU outputs in the IMU's native axes (what the wire carries, before quantisation)."""
 
     dtheta: np.ndarray  # (N, 3) rad per 10 ms frame
     dv: np.ndarray  # (N, 3) m/s
@@ -423,11 +562,15 @@ class ImuStreams:
     accel: np.ndarray  # (6N, 3) m/s²
 
 
-class _Pipeline:
-    """The render's stages and the state carried between chunks."""
+#: random constants of the IMU error realisation (stored once, as metadata), not per-frame signals
+_IMU_CONSTANTS = ("gyro_matrix", "accel_matrix", "gyro_g_sensitivity_radps_per_mps2")
 
-    def __init__(self, scene: Scene, traj: Trajectory, geo: Any, earth: Any, timer: _Timer) -> None:
-        self.scene, self.traj, self.geo, self.earth, self.timer = scene, traj, geo, earth, timer
+
+class _Pipeline:
+    """The render's stages, run chunk by chunk, and the state carried between chunks."""
+
+    def __init__(self, scene: Scene, buf: TrajectoryBuffer, earth: Any, timer: _Timer) -> None:
+        self.scene, self.buf, self.earth, self.timer = scene, buf, earth, timer
         self.frames: dict[str, int] = {}
         self.nbytes: dict[str, int] = {}
         self.t_utc0_ns = start_utc_ns(scene.scene.start_utc)
@@ -435,12 +578,23 @@ class _Pipeline:
         s = scene.sensors
         self.imu_model = _load_model(s.imu.error_model) if s.imu else None
         self.gnss_model = _load_model(s.gnss.error_model) if s.gnss else None
-        self.ideal: ImuStreams | None = None
-        self.meas: ImuStreams | None = None
-        self.imu_truth: dict[str, np.ndarray] = {}
-        self.gnss_ideal: Any = None
-        self.gnss_meas: Any = None
-        self.gnss_truth: dict[str, np.ndarray] = {}
+        self.imu_stream: Any = None
+        if self.imu_model is not None:
+            from sim.errors.synthesis import ImuErrorStream
+
+            self.imu_stream = ImuErrorStream(
+                self.imu_model, seed=stream_int(scene.scene.seed, s.imu.stream),  # type: ignore[union-attr]
+                frame_dt_ns=FRAME_DT_NS, sub=CONTROL_SUB, t0_ns=0,
+            )
+        self.gnss_stream: Any = None
+        gm = self.gnss_model
+        if gm is not None and gm.gnss is not None and s.gnss is not None:
+            from sim.errors.gnss import GnssErrorStream
+
+            no_delay = gm.model_copy(update={"gnss": gm.gnss.model_copy(update={"delay_s": 0.0})})
+            self.gnss_stream = GnssErrorStream(no_delay, seed=stream_int(scene.scene.seed, s.gnss.stream),
+                                               t_ref_ns=0, earth=earth)
+        self.constants_written = False
         o = scene.outputs
         from daq.imu_profile import get_profile
 
@@ -452,34 +606,13 @@ class _Pipeline:
             self.serial_enc = Hg1700Encoder(self.profile, first_slot=0, carry=True)
         self.can = _load_can_profile(o.imu_can.dbc) if o.imu_can else None
         self.can_residual = np.zeros((2, 3))
-        gm = self.gnss_model
         pos_sigma = gm.gnss.position if gm is not None and gm.gnss is not None else None
         self.gst_sigma = (0.0, 0.0, 0.0) if pos_sigma is None else tuple(pos_sigma.sigma_m)  # GST = truth σ
+        c = np.eye(3) if self.mount is None else self.mount
+        self.c_native_t = (self.profile.axes.matrix() @ c).T  # body → IMU mount → native axes
 
-    # ---------------------------------------------------------------- whole-scene stages
-    def prepare(self, chunks: list[Chunk]) -> None:
-        """Ideal IMU chunk by chunk, then the error realisation and GNSS over the whole scene."""
-        s = self.scene
-        n = chunks[-1].f1
-        if s.sensors.imu is not None:
-            ideal = ImuStreams(np.empty((n, 3)), np.empty((n, 3)), np.empty((6 * n, 3)), np.empty((6 * n, 3)))
-            with self.timer("ideal_imu"):
-                for ch in chunks:
-                    dth, dv, rate, acc = self.ideal_imu(ch)
-                    ideal.dtheta[ch.f0 : ch.f1], ideal.dv[ch.f0 : ch.f1] = dth, dv
-                    ideal.rate[6 * ch.f0 : 6 * ch.f1], ideal.accel[6 * ch.f0 : 6 * ch.f1] = rate, acc
-            self.ideal = ideal
-            with self.timer("imu_errors"):
-                self.meas, self.imu_truth = self.imu_errors(ideal)
-            if self.meas is not ideal:  # only the ideal increments are written as truth: free the rest
-                self.ideal = ImuStreams(ideal.dtheta, ideal.dv, ideal.rate[:0], ideal.accel[:0])
-        if s.sensors.gnss is not None:
-            with self.timer("ideal_gnss"):
-                self.gnss_ideal = _concat_gnss([self.ideal_gnss(ch) for ch in chunks])
-            with self.timer("gnss_errors"):
-                self.gnss_meas, self.gnss_truth = self.gnss_errors(self.gnss_ideal)
-
-    def ideal_imu(self, ch: Chunk) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    # ---------------------------------------------------------------- per-chunk stages
+    def ideal_imu(self, ch: Chunk) -> ImuStreams:
         """Ideal Δθ, Δv over frames [f0, f1) and the control samples, native IMU axes.
 
         Uses only the samples around the chunk (stencil margin), so the values do not depend
@@ -487,31 +620,20 @@ class _Pipeline:
         """
         from sim.ideal_sensors import body_signals, integrate_windows, sample_signal
 
-        t0 = self.traj.t0_ns
-        win = _window(self.traj, self.geo, t0 + ch.t0_ns, t0 + ch.t1_ns)
+        win = self.buf.window(ch.t0_ns, ch.t1_ns)
         w_b, f_b = body_signals(win.traj, win.geo, self.earth)
         sig = np.concatenate([w_b, f_b], axis=1)
-        rel = t0 - win.off_ns
+        rel = -win.off_ns
         bounds = rel + np.arange(ch.f0, ch.f1 + 1, dtype=np.int64) * FRAME_DT_NS
         inc = integrate_windows(sig, win.traj.dt_ns, bounds)
         ctrl = sample_signal(sig, win.traj.dt_ns, rel + control_times_ns(ch.f0, ch.f1))
-        c = np.eye(3) if self.mount is None else self.mount
-        c = self.profile.axes.matrix() @ c  # body → IMU mount → native axes
-        ct = c.T
-        return inc[:, :3] @ ct, inc[:, 3:] @ ct, ctrl[:, :3] @ ct, ctrl[:, 3:] @ ct
+        ct = self.c_native_t
+        return ImuStreams(inc[:, :3] @ ct, inc[:, 3:] @ ct, ctrl[:, :3] @ ct, ctrl[:, 3:] @ ct)
 
-    def imu_errors(self, ideal: ImuStreams) -> tuple[ImuStreams, dict[str, np.ndarray]]:
-        if self.imu_model is None:
+    def imu_errors(self, ideal: ImuStreams, ch: Chunk) -> tuple[ImuStreams, dict[str, np.ndarray]]:
+        if self.imu_stream is None:
             return ideal, {}
-        from sim.errors.synthesis import synthesize_imu
-
-        s = self.scene
-        out = synthesize_imu(
-            self.imu_model, ideal.dtheta, ideal.dv, ideal.rate, ideal.accel,
-            frame_dt_ns=FRAME_DT_NS, sub=CONTROL_SUB,
-            seed=stream_int(s.scene.seed, s.sensors.imu.stream),  # type: ignore[union-attr]
-            t0_ns=0,
-        )
+        out = self.imu_stream.apply(ideal.dtheta, ideal.dv, ideal.rate, ideal.accel, first_frame=ch.f0)
         assert out.rate is not None and out.accel is not None
         return ImuStreams(out.dtheta, out.dv, out.rate, out.accel), dict(out.truth)
 
@@ -531,11 +653,11 @@ class _Pipeline:
 
         g = self.scene.sensors.gnss
         assert g is not None
-        t0, tau = self.traj.t0_ns, self.gnss_delay_ns
+        t0, tau = self.buf.t0_ns, self.gnss_delay_ns
         a, b = max(t0, t0 + ch.t0_ns - tau), t0 + ch.t1_ns - tau
         if b <= a:
             return _empty_gnss()
-        win = _window(self.traj, self.geo, a, b)
+        win = self.buf.window(a, b)
         out = ideal_gnss(
             win.traj, rate_hz=g.rate_hz,
             lever_arm_b=None if g.lever_arm_b_m is None else np.asarray(g.lever_arm_b_m),
@@ -550,21 +672,13 @@ class _Pipeline:
 
     def gnss_errors(self, gn: Any) -> tuple[Any, dict[str, np.ndarray]]:
         """Noise and outages of the model's [gnss] section (its delay is already in the epochs)."""
-        m = self.gnss_model
-        if m is None or m.gnss is None or len(gn.t_ns) == 0:
+        if self.gnss_stream is None or len(gn.t_ns) == 0:
             return gn, {}
-        from sim.errors.gnss import synthesize_gnss
-
-        s = self.scene
-        no_delay = m.model_copy(update={"gnss": m.gnss.model_copy(update={"delay_s": 0.0})})
         pos = np.column_stack([gn.lat, gn.lon, gn.h])
-        out = synthesize_gnss(no_delay, gn.t_ns, pos, gn.vel_enu,
-                              seed=stream_int(s.scene.seed, s.sensors.gnss.stream),  # type: ignore[union-attr]
-                              t_ref_ns=self.traj.t0_ns, earth=self.earth)
+        out = self.gnss_stream.apply(gn.t_ns, pos, gn.vel_enu)
         truth = {k: v for k, v in out.truth.items() if np.ndim(v) >= 1}
         truth["valid"] = out.valid.astype(np.uint8)
-        v = out.valid
-        meas = _take_gnss(_gnss(gn.t_ns, gn.gps_ns, out.pos_lla, out.vel_enu), v)
+        meas = _take_gnss(_gnss(gn.t_ns, gn.gps_ns, out.pos_lla, out.vel_enu), out.valid)
         return meas, truth
 
     # ---------------------------------------------------------------- recording
@@ -624,123 +738,128 @@ class _Pipeline:
                 path = _error_model_path(sensor.error_model)
                 w.attach(f"error-model/{path.name}", path.read_bytes(), "application/toml")
         w.set_metadata("scene", {"name": s.scene.name, "json": s.model_dump_json()})
-        consts = {k: v for k, v in self.imu_truth.items() if np.ndim(v) == 2 and v.shape == (3, 3)}
-        if consts:
-            w.set_metadata("imu_error_constants", {k: repr(v.tolist()) for k, v in consts.items()})
 
     def write_chunk(self, w: Any, ch: Chunk) -> None:
-        o = self.scene.outputs
-        if self.meas is not None:
-            m = self.meas
+        """All stages of one chunk: trajectory → ideal IMU → errors → wire; GNSS likewise; truth."""
+        o, s = self.scene.outputs, self.scene.sensors
+        tau = self.gnss_delay_ns if s.gnss is not None else 0
+        self.buf.need(max(0, ch.t0_ns - tau), ch.t1_ns, self.timer)
+        ideal = meas = None
+        imu_truth: dict[str, np.ndarray] = {}
+        if s.imu is not None:
+            with self.timer("ideal_imu"):
+                ideal = self.ideal_imu(ch)
+            with self.timer("imu_errors"):
+                meas, imu_truth = self.imu_errors(ideal, ch)
+            if not self.constants_written:
+                consts = {k: v for k, v in imu_truth.items() if k in _IMU_CONSTANTS and np.shape(v) == (3, 3)}
+                if consts:
+                    w.set_metadata("imu_error_constants", {k: repr(v.tolist()) for k, v in consts.items()})
+                self.constants_written = True
             f0, f1 = ch.f0, ch.f1
             t_ctrl = control_times_ns(f0, f1)
             t_frame = (np.arange(f0, f1, dtype=np.int64) + 1) * FRAME_DT_NS
             if o.imu_serial:
                 with self.timer("encode_serial"):
                     data, offsets = self.serial_enc.encode(  # type: ignore[union-attr]
-                        m.rate[6 * f0 : 6 * f1], m.accel[6 * f0 : 6 * f1], m.dtheta[f0:f1], m.dv[f0:f1])
+                        meas.rate, meas.accel, meas.dtheta, meas.dv)
                 with self.timer("write"):
                     w.write_frames(o.imu_serial.source, data, offsets, t_ctrl)
                 self._count(o.imu_serial.source, len(offsets), len(data))
             if o.imu_can:
                 with self.timer("encode_can"):
-                    t_ns, arb, dlc, payload, flags = self.encode_can(ch, t_frame, t_ctrl)
+                    t_ns, arb, dlc, payload, flags = self.encode_can(ch, meas, t_frame, t_ctrl)
                 with self.timer("write"):
                     w.write_can(o.imu_can.source, t_ns, arb, dlc, payload, flags)
                 self._count(o.imu_can.source, len(t_ns), int(dlc.sum()))
-        if self.gnss_meas is not None and (o.nmea or o.ubx):
-            gn = self.gnss_meas
-            rel = gn.t_ns - self.traj.t0_ns
-            sel = (rel >= ch.t0_ns) & ((rel < ch.t1_ns) | (ch.last & (rel <= ch.t1_ns)))
-            part = _take_gnss(gn, sel)
+        gnss_ideal = None
+        gnss_truth: dict[str, np.ndarray] = {}
+        if s.gnss is not None:
+            with self.timer("ideal_gnss"):
+                gnss_ideal = self.ideal_gnss(ch)
+            with self.timer("gnss_errors"):
+                part, gnss_truth = self.gnss_errors(gnss_ideal)
             leap = self.scene.scene.leap_seconds
-            if len(part.t_ns):
+            if len(part.t_ns) and (o.nmea or o.ubx):
                 if o.nmea:
                     with self.timer("encode_nmea"):
-                        data, offsets, t_ns = _encode_nmea(part, o.nmea, self.traj.t0_ns, leap,
-                                                           self.gst_sigma)
+                        data, offsets, t_ns = _encode_nmea(part, o.nmea, self.buf.t0_ns, leap, self.gst_sigma)
                     with self.timer("write"):
                         w.write_frames(o.nmea.source, data, offsets, t_ns)
                     self._count(o.nmea.source, len(offsets), len(data))
                 if o.ubx:
                     with self.timer("encode_ubx"):
-                        data, offsets, t_ns = _encode_ubx(part, self.traj.t0_ns, leap, o.ubx.baud)
+                        data, offsets, t_ns = _encode_ubx(part, self.buf.t0_ns, leap, o.ubx.baud)
                     with self.timer("write"):
                         w.write_frames(o.ubx.source, data, offsets, t_ns)
                     self._count(o.ubx.source, len(offsets), len(data))
         if o.truth:
             with self.timer("truth"):
-                self.write_truth(w, ch)
+                self.write_truth(w, ch, ideal, imu_truth, gnss_ideal, gnss_truth)
 
-    def encode_can(self, ch: Chunk, t_frame: np.ndarray, t_ctrl: np.ndarray) -> tuple[np.ndarray, ...]:
+    def encode_can(self, ch: Chunk, m: ImuStreams, t_frame: np.ndarray,
+                   t_ctrl: np.ndarray) -> tuple[np.ndarray, ...]:
         """Inertial cycles at each frame end (+ control frames), spaced by one frame time on the bus."""
-        assert self.meas is not None and self.can is not None
+        assert self.can is not None
         cfg = self.scene.outputs.imu_can
         assert cfg is not None
-        m, f0, f1 = self.meas, ch.f0, ch.f1
+        f0 = ch.f0
         k = len(self.can.inertial_messages)
         gap = -(-135 * 1_000_000_000 // cfg.bitrate)  # ≤ 135 bits per 8-byte frame with stuffing
         t = (t_frame[:, None] + np.arange(k, dtype=np.int64) * gap).reshape(-1)
-        fr = self.can.encode_inertial(m.dtheta[f0:f1], m.dv[f0:f1], first_cycle=f0,
-                                      residual=self.can_residual, t_ns=t)
+        fr = self.can.encode_inertial(m.dtheta, m.dv, first_cycle=f0, residual=self.can_residual, t_ns=t)
         if cfg.control:
             from daq.can_profile import CanFrames
 
             kc = len(self.can.control_messages)
             tc = (t_ctrl[:, None] + (np.arange(kc, dtype=np.int64) + k) * gap).reshape(-1)
-            cf = self.can.encode_control(m.rate[6 * f0 : 6 * f1], m.accel[6 * f0 : 6 * f1],
-                                         first_slot=6 * f0, t_ns=tc)
+            cf = self.can.encode_control(m.rate, m.accel, first_slot=6 * f0, t_ns=tc)
             both = CanFrames.concat([fr, cf])
             fr = both.take(np.argsort(both.t_ns, kind="stable"))
         flags = np.where(fr.is_extended, 1, 0).astype(np.uint8)
         return fr.t_ns, fr.arb_id, fr.dlc, fr.data, flags  # type: ignore[return-value]
 
-    def write_truth(self, w: Any, ch: Chunk) -> None:
+    def write_truth(self, w: Any, ch: Chunk, ideal: ImuStreams | None, imu_truth: dict[str, np.ndarray],
+                    gnss_ideal: Any, gnss_truth: dict[str, np.ndarray]) -> None:
         from nav.frames import dcm_to_quat
         from sim.ideal_sensors import truth_at
 
         cfg = self.scene.outputs.truth
         assert cfg is not None
-        t0 = self.traj.t0_ns
+        t0 = self.buf.t0_ns
         if cfg.trajectory:
             period = 1_000_000_000 // cfg.rate_hz
             j0 = -(-ch.t0_ns // period)
             j1 = (ch.t1_ns - (0 if ch.last else 1)) // period
             t_rel = np.arange(j0, j1 + 1, dtype=np.int64) * period
             if len(t_rel):
-                win = _window(self.traj, self.geo, t0 + int(t_rel[0]), t0 + int(t_rel[-1]))
+                win = self.buf.window(t0 + int(t_rel[0]), t0 + int(t_rel[-1]))
                 tr = truth_at(win.traj, win.geo, t0 + t_rel)
                 w.write_truth("trajectory", t_rel, lat_rad=tr.lat, lon_rad=tr.lon, h_m=tr.h,
                               pos_enu_m=tr.pos_enu_m, vel_enu_mps=tr.vel_enu, q_bl=dcm_to_quat(tr.c_bl),
                               omega_bl_b_radps=tr.omega_bl_b)
-                if self.traj.extra:  # the vehicle model's own values (α, β, IAS, controls, phase …)
+                if win.traj.extra:  # the vehicle model's own values (α, β, IAS, controls, phase …)
                     tv = t_rel[t_rel % VEHICLE_TRUTH_NS == 0]
-                    dt = self.traj.dt_ns
-                    k = np.minimum((tv + dt // 2) // dt, len(self.traj) - 1)
-                    extra = {n: np.asarray(a)[k] for n, a in self.traj.extra.items()}
+                    dt = self.buf.dt
+                    k = np.minimum((tv + dt // 2) // dt, self.buf.n - 1)
                     if len(tv):
-                        w.write_truth("vehicle", tv, **extra)
-        f0, f1 = ch.f0, ch.f1
-        t_frame = (np.arange(f0, f1, dtype=np.int64) + 1) * FRAME_DT_NS
-        if cfg.ideal_imu and self.ideal is not None:
-            ideal = self.ideal
-            w.write_truth("ideal_imu", t_frame, dtheta_rad=ideal.dtheta[f0:f1], dv_mps=ideal.dv[f0:f1])
-        if cfg.errors and self.imu_truth and self.ideal is not None:
-            n = len(self.ideal.dtheta)
-            per_frame = {k: v[f0:f1] for k, v in self.imu_truth.items() if np.ndim(v) >= 1 and len(v) == n}
+                        w.write_truth("vehicle", tv, **self.buf.extra_at(k))
+        t_frame = (np.arange(ch.f0, ch.f1, dtype=np.int64) + 1) * FRAME_DT_NS
+        if cfg.ideal_imu and ideal is not None:
+            w.write_truth("ideal_imu", t_frame, dtheta_rad=ideal.dtheta, dv_mps=ideal.dv)
+        if cfg.errors and imu_truth and ideal is not None:
+            n = len(ideal.dtheta)
+            per_frame = {k: v for k, v in imu_truth.items()
+                         if k not in _IMU_CONSTANTS and np.ndim(v) >= 1 and len(v) == n}
             if per_frame:
                 w.write_truth("imu_errors", t_frame, **per_frame)
-        if self.gnss_ideal is not None and (cfg.errors or cfg.trajectory):
-            gi = self.gnss_ideal
-            rel = gi.t_ns - t0
-            sel = (rel >= ch.t0_ns) & ((rel < ch.t1_ns) | (ch.last & (rel <= ch.t1_ns)))
-            if sel.any():
-                arrays = {"gps_ns": gi.gps_ns[sel], "lat_rad": gi.lat[sel], "lon_rad": gi.lon[sel],
-                          "h_m": gi.h[sel], "vel_enu_mps": gi.vel_enu[sel]}
-                if cfg.errors:
-                    idx = np.flatnonzero(sel)
-                    arrays.update({k: v[idx] for k, v in self.gnss_truth.items() if len(v) == len(gi.t_ns)})
-                w.write_truth("gnss", rel[sel], **arrays)
+        if gnss_ideal is not None and len(gnss_ideal.t_ns) and (cfg.errors or cfg.trajectory):
+            gi = gnss_ideal
+            arrays = {"gps_ns": gi.gps_ns, "lat_rad": gi.lat, "lon_rad": gi.lon, "h_m": gi.h,
+                      "vel_enu_mps": gi.vel_enu}
+            if cfg.errors:
+                arrays.update({k: v for k, v in gnss_truth.items() if len(v) == len(gi.t_ns)})
+            w.write_truth("gnss", gi.t_ns - t0, **arrays)
 
     def close(self, w: Any) -> None:
         w.set_metadata("render", {k: str(v) for k, v in self.frames.items()})
@@ -756,13 +875,6 @@ def _take_gnss(g: Any, sel: np.ndarray) -> Any:
 
     return IdealGnss(t_ns=g.t_ns[sel], gps_ns=g.gps_ns[sel], lat=g.lat[sel], lon=g.lon[sel], h=g.h[sel],
                      vel_enu=g.vel_enu[sel])
-
-
-def _concat_gnss(parts: list[Any]) -> Any:
-    from sim.ideal_sensors import IdealGnss
-
-    return IdealGnss(*(np.concatenate([getattr(p, k) for p in parts])
-                       for k in ("t_ns", "gps_ns", "lat", "lon", "h", "vel_enu")))
 
 
 def _gnss(t_ns: np.ndarray, gps_ns: np.ndarray, pos_lla: np.ndarray, vel: np.ndarray) -> Any:

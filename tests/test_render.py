@@ -13,9 +13,11 @@ import pytest
 from daq.hg1700 import decode_buffer
 from daq.recording import RecordingReader
 from hilnav.cli import main
+from nav.exceptions import HilnavError
 from nav.frames import attitude_error, quat_to_dcm
 from nav.strapdown import InsState, run_free_ins
-from sim.render import render_scene
+from sim.render import MARGIN_STEPS as MARGIN
+from sim.render import render_scene, vehicle_source, vehicle_trajectory
 from sim.scene import Scene, load_scene
 
 
@@ -258,3 +260,75 @@ def test_imu_mounting_rotates_the_ideal_outputs(tmp_path: Path) -> None:
     assert np.allclose(b[:, 0], -a[:, 1], rtol=0, atol=1e-15)
     assert np.allclose(b[:, 1], a[:, 0], rtol=0, atol=1e-15)
     assert np.allclose(b[:, 2], a[:, 2], rtol=0, atol=1e-15)
+
+
+# ------------------------------------------------------------------ chunked stages (bounded memory)
+SHORT_ROUTE = [
+    {"segment": "static", "duration_s": 2.0},
+    {"segment": "straight", "speed_mps": 10.0, "duration_s": 3.0},
+    {"segment": "turn", "angle_deg": 45.0, "yaw_rate_dps": 15.0, "speed_mps": 10.0},
+    {"segment": "stop", "duration_s": 1.0},
+]
+
+
+def test_a_route_shorter_than_the_scene_is_held_at_rest_whatever_the_chunks(tmp_path: Path) -> None:
+    sc = variant("car-loop", {"route": SHORT_ROUTE}, duration_s=40.0)
+    render_scene(sc, tmp_path / "big.mcap", chunk_s=60.0)
+    render_scene(sc, tmp_path / "small.mcap", chunk_s=0.3)  # the route ends inside a chunk
+    big, small = wire(tmp_path / "big.mcap"), wire(tmp_path / "small.mcap")
+    assert set(big) == {"imu", "imu_can", "gnss"}
+    for src in big:
+        assert big[src][0] == small[src][0] and np.array_equal(big[src][1], small[src][1]), src
+    rb, rs = RecordingReader(tmp_path / "big.mcap"), RecordingReader(tmp_path / "small.mcap")
+    for ch in ("trajectory", "vehicle", "ideal_imu", "imu_errors", "gnss"):
+        tb, ts = rb.read_truth(ch), rs.read_truth(ch)
+        for k in tb:
+            assert np.array_equal(tb[k], ts[k]), (ch, k)
+    tr = rb.read_truth("trajectory")
+    rest = tr["t_ns"] >= 32 * 10**9  # the route (31.94 s) is over: standing still at its end
+    assert rest.sum() == 801 and np.all(tr["vel_enu_mps"][rest] == 0.0)
+    assert np.all(tr["pos_enu_m"][rest] == tr["pos_enu_m"][rest][0])
+    assert np.linalg.norm(tr["pos_enu_m"][rest][0]) > 25.0  # it did drive first
+
+
+def test_a_route_that_ends_moving_cannot_be_held(tmp_path: Path) -> None:
+    moving = [{"segment": "static", "duration_s": 1.0},
+              {"segment": "straight", "speed_mps": 5.0, "duration_s": 2.0}]
+    sc = variant("car-loop", {"route": moving}, duration_s=10.0)
+    with pytest.raises(HilnavError, match=r"car route lasts 8\.2 s, shorter than scene\.duration_s 10 s, "
+                                          "and does not end at rest"):
+        render_scene(sc, tmp_path / "x.mcap", chunk_s=1.0)
+    assert not list(tmp_path.iterdir())  # neither the recording nor its .part
+
+
+def test_vehicle_pieces_equal_the_whole_flight() -> None:
+    """The flight, flown in pieces of any size by the render's buffer, is the one long flight."""
+    sc = variant("cessna-pattern", duration_s=20.0)
+    whole = vehicle_trajectory(sc)
+    src = vehicle_source(sc)
+    sizes = [1, 7, 400, 3333, 2, 10**6]
+    parts = [src.take(n) for n in sizes]
+    assert sum(len(p) for p in parts) == len(whole) == src.n_total
+    for k in ("pos_enu_m", "vel_enu_mps", "acc_enu_mps2", "c_bl", "omega_bl_b"):
+        assert np.array_equal(np.concatenate([getattr(p, k) for p in parts]), getattr(whole, k)), k
+    for k in whole.extra:
+        assert np.array_equal(np.concatenate([p.extra[k] for p in parts]), whole.extra[k]), k
+    assert [p.t0_ns for p in parts[:3]] == [0, sc.dt_ns, 8 * sc.dt_ns]
+
+
+def test_the_trajectory_buffer_keeps_only_the_current_chunk() -> None:
+    from sim.render import TrajectoryBuffer, _earth, _Timer
+
+    sc = variant("car-loop", duration_s=600.0)
+    buf = TrajectoryBuffer(vehicle_source(sc), _earth(sc))
+    timer = _Timer({}, {})
+    chunk = 10 * 10**9
+    sizes = []
+    for t in range(0, 600 * 10**9, chunk):
+        buf.need(max(0, t - 100_000_000), t + chunk, timer)
+        win = buf.window(t, t + chunk)
+        assert win.off_ns <= t and win.off_ns + (len(win.traj) - 1) * win.traj.dt_ns >= t + chunk
+        sizes.append(buf.hi - buf.lo)
+    per_chunk = chunk // sc.dt_ns
+    assert max(sizes) <= per_chunk + 100_000_000 // sc.dt_ns + 3 * MARGIN
+    assert buf.hi == 600 * 10**9 // sc.dt_ns + MARGIN // 2 + 1  # the whole scene went through it
