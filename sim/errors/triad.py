@@ -63,14 +63,14 @@ class HiProcess:
 class GridProcess:
     """A process on the frame boundaries of one axis, generated incrementally.
 
-    ``values(k0, n)`` returns the values at boundaries k0 … k0+n for the chunk of frames
-    [k0, k0+n); boundary k0 is the previous chunk's last one (returned again, not redrawn).
+    ``values(k0, out)`` writes the values at boundaries k0 … k0+n into out (n+1,) for the chunk
+    of frames [k0, k0+n); boundary k0 is the previous chunk's last one (repeated, not redrawn).
     """
 
     term: str
     axis: int
 
-    def values(self, k0: int, n: int) -> np.ndarray:
+    def values(self, k0: int, out: np.ndarray) -> None:
         raise NotImplementedError
 
 
@@ -84,15 +84,13 @@ class GridAR1(GridProcess):
         self.next_k = 0  # first boundary not yet generated
         self.last = 0.0
 
-    def values(self, k0: int, n: int) -> np.ndarray:
-        out = np.empty(n + 1)
+    def values(self, k0: int, out: np.ndarray) -> None:
         if self.next_k == 0:
             out[0] = self.x0_sigma * self.stream.normals(1)[0] if self.x0_sigma > 0 else 0.0
         else:
             out[0] = self.last
         self.last = ar1_draw(self.stream.state, self.a, self.b, out)
-        self.next_k = k0 + n + 1
-        return out
+        self.next_k = k0 + len(out)
 
 
 class GridLinear(GridProcess):
@@ -101,10 +99,11 @@ class GridLinear(GridProcess):
     def __init__(self, term: str, axis: int, c0: float, c1: float, frame_dt_s: float) -> None:
         self.term, self.axis, self.c0, self.c1, self.frame_dt_s = term, axis, c0, c1, frame_dt_s
 
-    def values(self, k0: int, n: int) -> np.ndarray:
+    def values(self, k0: int, out: np.ndarray) -> None:
         if self.c1 == 0.0:
-            return np.full(n + 1, self.c0)
-        return self.c0 + self.c1 * (np.arange(k0, k0 + n + 1) * self.frame_dt_s)
+            out[:] = self.c0
+        else:
+            out[:] = self.c0 + self.c1 * (np.arange(k0, k0 + len(out)) * self.frame_dt_s)
 
 
 class WaveLevels:
@@ -160,23 +159,30 @@ def _triad_pass(
     n, sub, jg0, dt_hi,
     p_axis, p_slot, p_white, p_a, p_b, p_sigma, p_x, p_started, p_rng,
     w_on, w_j, w_lv, w_off, w_level, w_slot,
-    g_on, g,
+    g_axis, g_slot, gv,
     u, f, a, gm, lin, limit, lsb, carry, r,
-    inc, out, tr,
+    inc, out, tr, bias_slot, bias,
 ):  # fmt: skip
     """The compiled pass over one chunk of n frames (see the module docstring).
 
     p_*: high-rate processes (axis, truth slot, white?, a, b, σ, AR state x and started flag
     (in/out), SFC64 states (P, 4) (in/out)); w_*: wave steps per axis (flat global first-sample
-    indices and levels, offsets (4,), level at the chunk start (3,)); g (3, n+1): summed grid
-    processes per axis; u (n·sub, 3) ideal samples or empty, f: specific force for G or empty,
-    A, G, lin (use A), limit, lsb (0: none), carry, r (3,) quantisation residuals (in/out);
-    inc (n, 3) in/out (linear part in, + Σ e·T_hi − clipped excess out); out (n·sub, 3);
-    tr (S, n, 3) += frame means of each high-rate term and the wave.
+    indices and levels, offsets (4,), level at the chunk start (3,)); g_*: grid processes (axis,
+    truth slot, values (G, n+1) on the chunk's boundaries); u (n·sub, 3) ideal samples or empty,
+    f: specific force for G or empty, A, G, lin (use A), limit, lsb (0: none), carry, r (3,)
+    quantisation residuals (in/out); inc (n, 3) in/out (linear part in, + Σ e·T_hi − clipped
+    excess out); out (n·sub, 3); tr (S, n, 3) += frame means of each term; bias (n, 3) = the sum
+    of the slots flagged in bias_slot (S,).
     """
     have_u = u.shape[0] > 0
     have_f = f.shape[0] > 0
     n_p = p_axis.shape[0]
+    n_s = tr.shape[0]
+    n_g = g_axis.shape[0]
+    g_has = np.zeros(3, dtype=np.bool_)
+    for q in range(n_g):
+        g_has[g_axis[q]] = True
+    gs = np.zeros((3, BLOCK_FRAMES + 1))  # the summed grid processes per axis over the block
     bs = BLOCK_FRAMES * sub
     e = np.zeros((3, bs))
     buf = np.empty(bs)
@@ -234,27 +240,47 @@ def _triad_pass(
             lv = level[c]
             ptr = wptr[c]
             end = w_off[c + 1]
+            nxt = w_j[ptr] if ptr < end else np.iinfo(np.int64).max  # next step's first sample
             for kk in range(kb):
                 acc = 0.0
                 for ii in range(sub):
                     i = kk * sub + ii
                     jg = jg0 + j0 + i
-                    while ptr < end and w_j[ptr] <= jg:
+                    while jg >= nxt:
                         lv = w_lv[ptr]
                         ptr += 1
+                        nxt = w_j[ptr] if ptr < end else np.iinfo(np.int64).max
                     e[c, i] += lv
                     acc += lv
                 tr[w_slot, k0 + kk, c] += acc / sub
             level[c] = lv
             wptr[c] = ptr
-        for c in range(3):
-            if not g_on[c]:
-                continue
-            for kk in range(kb):
-                ga = g[c, k0 + kk]
-                gd = g[c, k0 + kk + 1] - ga
-                for ii in range(sub):
-                    e[c, kk * sub + ii] += ga + gd * wts[ii]
+        if n_g:
+            for c in range(3):
+                for kk in range(kb + 1):
+                    gs[c, kk] = 0.0
+            for q in range(n_g):
+                c = g_axis[q]
+                s = g_slot[q]
+                for kk in range(kb + 1):
+                    gs[c, kk] += gv[q, k0 + kk]
+                for kk in range(kb):
+                    tr[s, k0 + kk, c] += 0.5 * (gv[q, k0 + kk] + gv[q, k0 + kk + 1])
+            for c in range(3):
+                if not g_has[c]:
+                    continue
+                for kk in range(kb):
+                    ga = gs[c, kk]
+                    gd = gs[c, kk + 1] - ga
+                    for ii in range(sub):
+                        e[c, kk * sub + ii] += ga + gd * wts[ii]
+        for kk in range(kb):
+            for c in range(3):
+                b = 0.0
+                for s in range(n_s):
+                    if bias_slot[s]:
+                        b += tr[s, k0 + kk, c]
+                bias[k0 + kk, c] = b
         for kk in range(kb):
             k = k0 + kk
             s0, s1, s2 = inc[k, 0], inc[k, 1], inc[k, 2]
@@ -367,9 +393,9 @@ class TriadErrors:
         for w in waves:
             self.w_on[w.axis] = 1
         self.w_slot = slot.get("wave", 0)
-        self.g_on = np.zeros(3, dtype=np.uint8)
-        for gp in grid:
-            self.g_on[gp.axis] = 1
+        self.g_axis = np.array([gp.axis for gp in grid], dtype=np.int64)
+        self.g_slot = np.array([slot[gp.term] for gp in grid], dtype=np.int64)
+        self.bias_slot = np.array([t != "white" for t in self.terms], dtype=np.uint8)
         self.r_hi = np.zeros(3)  # quantisation residuals (LSB), carried across chunks
         self.r_inc = np.zeros(3)
 
@@ -418,12 +444,9 @@ class TriadErrors:
             inc_out = inc.copy()
         hi_out = None
         if work_hi or self.additive:
-            g = np.zeros((3, n + 1))
-            grid_vals = []
-            for gp in self.grid:
-                v = gp.values(k0, n)
-                g[gp.axis] += v
-                grid_vals.append(v)
+            gv = np.empty((len(self.grid), n + 1))
+            for q, gp in enumerate(self.grid):
+                gp.values(k0, gv[q])
             jg0 = k0 * self.sub
             js, lvs, off, lev0 = [], [], np.zeros(4, dtype=np.int64), np.zeros(3)
             for w in sorted(self.waves, key=lambda w: w.axis):
@@ -435,6 +458,7 @@ class TriadErrors:
             w_j = np.concatenate(js) if js else np.empty(0, dtype=np.int64)
             w_lv = np.concatenate(lvs) if lvs else np.empty(0)
             tr = np.zeros((len(self.terms), n, 3))
+            bias = np.empty((n, 3))
             u = hi if work_hi and hi is not None else _NONE3
             out = np.empty_like(hi) if work_hi and hi is not None else _NONE3
             lim = np.inf if self.limit is None or hi is None else self.limit
@@ -443,19 +467,14 @@ class TriadErrors:
                 self.p_axis, self.p_slot, self.p_white, self.p_a, self.p_b, self.p_sigma,
                 self.p_x, self.p_started, self.p_rng,
                 self.w_on, w_j, w_lv, off, lev0, self.w_slot,
-                self.g_on, g,
+                self.g_axis, self.g_slot, gv,
                 u, _NONE3 if f is None or self.gsens is None else f, a, gm, self.matrix is not None,
                 lim, 0.0 if self.lsb_hi is None else self.lsb_hi, self.carry, self.r_hi,
-                inc_out, out, tr,
+                inc_out, out, tr, self.bias_slot, bias,
             )  # fmt: skip
             if self.additive:
-                for gp, v in zip(self.grid, grid_vals, strict=True):
-                    tr[self.terms.index(gp.term), :, gp.axis] += 0.5 * (v[:-1] + v[1:])
-                bias = np.zeros((n, 3))
                 for i, t in enumerate(self.terms):
                     truth[f"{self.kind}_{t}_{self.unit}"] = tr[i]
-                    if t != "white":
-                        bias += tr[i]
                 truth[f"{self.kind}_bias_{self.unit}"] = bias
             hi_out = out if work_hi else (None if hi is None else hi.copy())
         elif hi is not None:
