@@ -8,7 +8,11 @@
    median of ``--repeats`` runs (default 3) after one warm-up render (numba compilation is
    cached, not counted). Reports ``render_x_realtime`` (scene seconds per wall second), the
    same per CPU second (``render_x_realtime_cpu``: the machine is shared, so the load average
-   is reported too) and the median wall time of each pipeline stage (``stage_<name>_s``).
+   is reported too), the median wall and main-thread CPU time of each pipeline stage
+   (``stage_<name>_s``, ``stage_<name>_cpu_s``), and the peak RSS of a 1 h and a 3 h render, each
+   in a fresh process (``peak_rss_1h_mb``, ``peak_rss_3h_mb``; ``--quick``: ``peak_rss_10min_mb``,
+   ``peak_rss_30min_mb``): the
+   render is chunked, so they should be about equal.
 2. **Speed/accuracy table**: the Cessna pattern without turbulence (wind noise is drawn per
    internal step, so runs at different rates would see different gusts), first 300 s
    (``--quick``: 90 s: take-off roll, climb, turns), for each integrator (RK4, RK2, Euler) at
@@ -64,12 +68,13 @@ def render_speed(duration_s: float, repeats: int, profile: bool = False) -> dict
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "xc.mcap"
         render_scene(loaded, path, duration_s=min(duration_s, 30.0))  # warm-up: numba caches, imports
-        walls, cpus, stages = [], [], []
+        walls, cpus, stages, cpu_stages = [], [], [], []
         for _ in range(repeats):
             s = render_scene(loaded, path, duration_s=duration_s)
             walls.append(s.wall_s)
             cpus.append(s.cpu_s)
             stages.append(s.stage_s)
+            cpu_stages.append(s.stage_cpu_s)
         size = path.stat().st_size
         if profile:
             import cProfile
@@ -87,12 +92,31 @@ def render_speed(duration_s: float, repeats: int, profile: bool = False) -> dict
     out["render_cpu_s"] = statistics.median(cpus)
     out["render_x_realtime_cpu"] = duration_s / out["render_cpu_s"]
     out["load_average_1min"] = __import__("os").getloadavg()[0]
-    out["peak_rss_mb"] = __import__("resource").getrusage(__import__("resource").RUSAGE_SELF).ru_maxrss / 1024
     out["render_file_mb"] = size / 1e6
     out["render_frames_per_s"] = s.frames.get("imu", 0) / wall
     for k in stages[0]:
         out[f"stage_{k}_s"] = statistics.median(st.get(k, 0.0) for st in stages)
+    for k in cpu_stages[0]:
+        out[f"stage_{k}_cpu_s"] = statistics.median(st.get(k, 0.0) for st in cpu_stages)
     return out
+
+
+_RSS_SCRIPT = """
+import resource, sys, tempfile, pathlib
+from sim.render import render_scene
+with tempfile.TemporaryDirectory() as tmp:
+    render_scene("cessna-cross-country", pathlib.Path(tmp) / "x.mcap", duration_s=float(sys.argv[1]))
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
+def peak_rss_mb(duration_s: float) -> float:
+    """Peak resident memory (MB) of a fresh process that renders the cross-country scene."""
+    import subprocess
+
+    r = subprocess.run([sys.executable, "-c", _RSS_SCRIPT, str(duration_s)], capture_output=True, text=True,
+                       check=True)
+    return float(r.stdout.split()[-1])
 
 
 def _ideal(scene: Scene) -> tuple[Any, Any, float, float]:
@@ -148,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--profile", action="store_true", help="cProfile one render (stderr)")
     a = p.parse_args(argv)
     res = render_speed(600.0 if a.quick else 3600.0, max(1, a.repeats), a.profile)
+    rss = (("10min", 600.0), ("30min", 1800.0)) if a.quick else (("1h", 3600.0), ("3h", 10800.0))
+    for name, d in rss:
+        res[f"peak_rss_{name}_mb"] = peak_rss_mb(d)
     lines: list[str] = []
     if not a.no_table:
         tab, lines = accuracy_table(90.0 if a.quick else 300.0)
@@ -159,10 +186,12 @@ def main(argv: list[str] | None = None) -> int:
           f"median {res['render_wall_s']:.2f} s wall = {res['render_x_realtime']:.0f}x real time "
           f"({res['render_file_mb']:.1f} MB); CPU {res['render_cpu_s']:.2f} s = "
           f"{res['render_x_realtime_cpu']:.0f}x; load average {res['load_average_1min']:.1f}; "
-          f"peak RSS {res['peak_rss_mb']:.0f} MB")
-    stages = sorted(((k, v) for k, v in res.items() if k.startswith("stage_")), key=lambda kv: -kv[1])
+          "peak RSS " + ", ".join(f"{res[f'peak_rss_{n}_mb']:.0f} MB ({n})" for n, _ in rss))
+    stages = sorted(((k[6:-2], v) for k, v in res.items()
+                     if k.startswith("stage_") and not k.endswith("_cpu_s")), key=lambda kv: -kv[1])
+    print(f"  {'stage':>14} {'wall_s':>7} {'cpu_s':>7}")
     for k, v in stages:
-        print(f"  {k[6:-2]:>14} {v:7.3f} s")
+        print(f"  {k:>14} {v:7.3f} {res.get(f'stage_{k}_cpu_s', float('nan')):7.3f}")
     if lines:
         print(f"\nspeed/accuracy vs {REF_HZ} Hz RK4 (Cessna pattern, no turbulence):")
         print("\n".join(lines))
