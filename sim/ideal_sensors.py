@@ -85,32 +85,40 @@ def _rates(
 
 @njit(cache=True)
 def _geodetic_kernel(
-    code: int, r: float, lat0: float, lon0: float, dlat0: float, dlon0: float, dt: float, h: np.ndarray,
+    code: int, r: float, lat0: float, lon0: float, prev: np.ndarray, dt: float, h: np.ndarray,
     v: np.ndarray, a: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Offsets (dlat, dlon) from (lat0, lon0), starting at (dlat0, dlon0), and the rates (n, 2)."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Offsets (dlat, dlon) from (lat0, lon0) and the rates (n, 2) at the samples, and the state
+    (dlat, dlon, φ̇, λ̇, φ̈, λ̈) at the last one. ``prev``: that state at the sample before the
+    first (continue from it), or empty (the first sample is the start, offsets 0)."""
     n = h.shape[0]
     dlat = np.empty(n)  # offsets from the origin: accumulated with full relative precision
     dlon = np.empty(n)
     rates = np.empty((n, 2))
-    dlat[0], dlon[0] = dlat0, dlon0
-    p0, l0, pp0, ll0 = _rates(code, r, lat0 + dlat0, h[0], v[0, 0], v[0, 1], v[0, 2], a[0, 0], a[0, 1])
-    rates[0, 0], rates[0, 1] = p0, l0
+    if prev.shape[0] == 6:
+        d0, e0, p0, l0, pp0, ll0 = prev[0], prev[1], prev[2], prev[3], prev[4], prev[5]
+        first = 0
+    else:
+        d0, e0 = 0.0, 0.0
+        p0, l0, pp0, ll0 = _rates(code, r, lat0, h[0], v[0, 0], v[0, 1], v[0, 2], a[0, 0], a[0, 1])
+        dlat[0], dlon[0] = d0, e0
+        rates[0, 0], rates[0, 1] = p0, l0
+        first = 1
     c = dt * dt / 12.0
     iters = 1 if code == 0 else 3  # φ enters φ̇ only through R_M (WGS-84): fixed point
-    for k in range(n - 1):
-        k1 = k + 1
-        d = dlat[k] + dt * p0 + 0.5 * dt * dt * pp0  # predictor
+    for k1 in range(first, n):
+        d = d0 + dt * p0 + 0.5 * dt * dt * pp0  # predictor
         ve, vn, vu, ae, an = v[k1, 0], v[k1, 1], v[k1, 2], a[k1, 0], a[k1, 1]
         for _ in range(iters):  # Hermite corrector
             p1, l1, pp1, ll1 = _rates(code, r, lat0 + d, h[k1], ve, vn, vu, ae, an)
-            d = dlat[k] + 0.5 * dt * (p0 + p1) + c * (pp0 - pp1)
+            d = d0 + 0.5 * dt * (p0 + p1) + c * (pp0 - pp1)
         p1, l1, pp1, ll1 = _rates(code, r, lat0 + d, h[k1], ve, vn, vu, ae, an)
-        dlat[k1] = d
-        dlon[k1] = dlon[k] + 0.5 * dt * (l0 + l1) + c * (ll0 - ll1)
+        e = e0 + 0.5 * dt * (l0 + l1) + c * (ll0 - ll1)
+        dlat[k1], dlon[k1] = d, e
         rates[k1, 0], rates[k1, 1] = p1, l1
-        p0, l0, pp0, ll0 = p1, l1, pp1, ll1
-    return dlat, dlon, rates
+        d0, e0, p0, l0, pp0, ll0 = d, e, p1, l1, pp1, ll1
+    state = np.array([d0, e0, p0, l0, pp0, ll0])
+    return dlat, dlon, rates, state
 
 
 @njit(cache=True)
@@ -143,16 +151,15 @@ def _body_kernel(
 
 @dataclass(frozen=True)
 class GeodeticCarry:
-    """Where `geodetic` stands at a sample: base (lat0, lon0) rad and the offsets from it, rad.
+    """Where `geodetic` stands at its last sample: base (lat0, lon0) rad, and ``state`` = the
+    offsets from it (rad) and their first and second rates there (rad/s, rad/s²).
 
-    Resuming from it (``geodetic(rest, resume=carry)``, ``rest`` starting at that sample)
-    continues the integration bit-identically to one long run.
+    ``geodetic(next_samples, resume=carry)`` continues bit-identically to one long run.
     """
 
     lat0: float
     lon0: float
-    dlat: float
-    dlon: float
+    state: tuple[float, float, float, float, float, float]
 
 
 @dataclass
@@ -182,15 +189,15 @@ def geodetic(
     ``start`` = (lat, lon) rad of the first sample; give the previous chunk's last values when a
     long trajectory is processed in chunks. Default: the origin, moved by the first sample's
     horizontal displacement (exact for the usual pos[0] = 0). ``resume`` = the previous piece's
-    ``carry`` with ``traj`` starting at that piece's LAST sample: bit-identical to one long run.
+    ``carry``, ``traj`` = the samples right after that piece's: bit-identical to one long run.
     """
     lat0, lon0, h0 = traj.origin
     if not (math.isfinite(lat0) and abs(lat0) < math.pi / 2):
         raise HilnavError(f"trajectory origin latitude {lat0!r} rad is outside (−π/2, π/2)")
     h = h0 + traj.pos_enu_m[:, 2]
-    dlat0 = dlon0 = 0.0
+    prev = np.zeros(0)
     if resume is not None:
-        lat0, lon0, dlat0, dlon0 = resume.lat0, resume.lon0, resume.dlat, resume.dlon
+        lat0, lon0, prev = resume.lat0, resume.lon0, np.array(resume.state, dtype=float)
     elif start is None:
         rm, rn = earth.radii(lat0)
         e0, n0 = traj.pos_enu_m[0, 0], traj.pos_enu_m[0, 1]
@@ -199,13 +206,12 @@ def geodetic(
         lat0, lon0 = (float(x) for x in start)
         if not (math.isfinite(lat0) and abs(lat0) < math.pi / 2 and math.isfinite(lon0)):
             raise HilnavError(f"geodetic start {start!r} is not a finite (lat, lon) with |lat| < π/2")
-    dlat, dlon, rates = _geodetic_kernel(
+    dlat, dlon, rates, state = _geodetic_kernel(
         earth.code,
         earth.radius_m,
         float(lat0),
         float(lon0),
-        float(dlat0),
-        float(dlon0),
+        prev,
         traj.dt_ns * 1e-9,
         np.ascontiguousarray(h),
         np.ascontiguousarray(traj.vel_enu_mps),
@@ -214,7 +220,7 @@ def geodetic(
     lat, lon = lat0 + dlat, lon0 + dlon
     if np.any(np.abs(lat) >= math.pi / 2):
         raise HilnavError("trajectory passes over a pole (|latitude| reaches 90°)")
-    carry = GeodeticCarry(float(lat0), float(lon0), float(dlat[-1]), float(dlon[-1]))
+    carry = GeodeticCarry(float(lat0), float(lon0), tuple(float(x) for x in state))  # type: ignore[arg-type]
     return Geodetic(lat=lat, lon=lon, h=h, lat_rate=rates[:, 0], lon_rate=rates[:, 1], carry=carry)
 
 

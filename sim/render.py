@@ -401,12 +401,7 @@ class TrajectoryBuffer:
             with timer("trajectory"):
                 new = self.src.take(k1 + 1 - self.hi)
             with timer("geodetic"):
-                if self.traj is None:
-                    g = geodetic(new, self.earth)
-                else:  # resume at the last kept sample
-                    prev = _slice(self.traj, len(self.traj) - 1, len(self.traj))
-                    g = geodetic(_concat([prev, new]), self.earth, resume=self.geo.carry)
-                    g = Geodetic(g.lat[1:], g.lon[1:], g.h[1:], g.lat_rate[1:], g.lon_rate[1:], g.carry)
+                g = geodetic(new, self.earth, resume=None if self.geo is None else self.geo.carry)
             if self.traj is None:
                 self.traj, self.geo = new, g
             else:

@@ -494,18 +494,17 @@ def test_static_route_segment_keeps_position():
 
 @pytest.mark.parametrize("earth", [SPHERE, WGS84], ids=["sphere", "wgs84"])
 def test_geodetic_resumed_in_pieces_is_bit_identical(earth):
-    """Each piece starts at the previous piece's last sample, with its carry (chunked render)."""
+    """Each piece continues from the previous piece's carry (chunked render)."""
     from sim.render import _slice
 
     traj = car_trajectory(car_loop(), dt_ns=10_000_000)  # ~1 h at 100 Hz
     whole = geodetic(traj, earth)
-    cuts = [0, 1, 777, 20_000, 20_001, 150_000, len(traj) - 1]
+    cuts = [0, 1, 2, 777, 20_000, 20_001, 150_000, len(traj)]
     parts: list[Geodetic] = []
     carry = None
     for a, b in itertools.pairwise(cuts):
-        g = geodetic(_slice(traj, a, b + 1), earth, resume=carry)
-        cols = (g.lat, g.lon, g.h, g.lat_rate, g.lon_rate)
-        parts.append(g if not parts else Geodetic(*(x[1:] for x in cols)))
+        g = geodetic(_slice(traj, a, b), earth, resume=carry)
+        parts.append(g)
         carry = g.carry
     for k in ("lat", "lon", "h", "lat_rate", "lon_rate"):
         assert np.array_equal(np.concatenate([getattr(p, k) for p in parts]), getattr(whole, k)), k
