@@ -5,10 +5,12 @@
 Model: built-in ``hg1700-ag58-aircraft`` (wave model, ARW/VRW, biases, scale factor,
 non-orthogonality, misalignment, g-sensitivity, saturation, quantisation with carry) plus
 gyro/accel bias instability (Gauss–Markov) and rate/acceleration random walk. Reports the
-median over several runs (target: synthesis_s ≤ 0.3 s for 1 h) of wall and CPU time, with the
-gyro/accel triads in one thread (the default) and in two (``threads=2``), and, for scale, the CPU time of the
-irreducible part — the standard-normal draws of the six 600 Hz white-noise streams. On a shared
-machine the CPU times are the steadier figures.
+median over several runs (target: synthesis_s ≤ 0.3 s for 1 h) of wall and CPU time: one call
+with the gyro/accel triads in one thread (the default) and in two (``threads=2``), and the same
+hour through ``ImuErrorStream`` in 60 s chunks (as ``sim/render.py`` renders). For scale, the CPU
+time of the six 600 Hz white-noise streams' standard-normal draws with the compiled stream
+generator (``white_noise_draws_cpu_s``, the floor) and with numpy's ``standard_normal``. On a
+shared machine the CPU times are the steadier figures.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ import time
 import numpy as np
 
 from sim.errors.model_file import error_model_from_dict, error_model_to_dict, load_error_model
-from sim.errors.synthesis import synthesize_imu
+from sim.errors.streams import Stream
+from sim.errors.synthesis import ImuErrorStream, synthesize_imu
 
 
 def all_terms_model():
@@ -51,18 +54,31 @@ def main() -> None:
     model = all_terms_model()
     dth, dv, rate, acc = ideal(duration)
     synthesize_imu(model, dth[:100], dv[:100], rate[:600], acc[:600], seed=0)  # numba cache warm-up
-    wall, cpu, wall2, cpu2, draws = [], [], [], [], []
+    wall, cpu, wall2, cpu2, wallc, cpuc, draws, np_draws = [], [], [], [], [], [], [], []
+    chunk = 6000  # frames: 60 s
     for k in range(runs):
         for th, w, c in ((1, wall, cpu), (2, wall2, cpu2)):
             t0, c0 = time.perf_counter(), time.process_time()
             out = synthesize_imu(model, dth, dv, rate, acc, seed=k, threads=th)
             w.append(time.perf_counter() - t0)
             c.append(time.process_time() - c0)
+        t0, c0 = time.perf_counter(), time.process_time()
+        s = ImuErrorStream(model, seed=k)
+        for f0 in range(0, len(dth), chunk):
+            f1 = min(f0 + chunk, len(dth))
+            s.apply(dth[f0:f1], dv[f0:f1], rate[6 * f0 : 6 * f1], acc[6 * f0 : 6 * f1], first_frame=f0)
+        wallc.append(time.perf_counter() - t0)
+        cpuc.append(time.process_time() - c0)
+        buf = np.empty(len(rate))
+        t0 = time.process_time()
+        for i in range(6):
+            Stream(k, f"bench/{i}").normals(len(rate), out=buf)
+        draws.append(time.process_time() - t0)
         rng = np.random.default_rng(k)
         t0 = time.process_time()
         for _ in range(6):
-            rng.standard_normal(len(rate))
-        draws.append(time.process_time() - t0)
+            rng.standard_normal(len(rate), out=buf)
+        np_draws.append(time.process_time() - t0)
     med = float(np.median(wall))
     res = {
         "duration_s": duration,
@@ -71,9 +87,12 @@ def main() -> None:
         "synthesis_cpu_s": float(np.median(cpu)),
         "synthesis_2threads_s": float(np.median(wall2)),
         "synthesis_2threads_cpu_s": float(np.median(cpu2)),
+        "synthesis_60s_chunks_s": float(np.median(wallc)),
+        "synthesis_60s_chunks_cpu_s": float(np.median(cpuc)),
         "synthesis_per_hour_s": med * 3600.0 / duration,
         "synthesis_x_realtime": duration / med,
         "white_noise_draws_cpu_s": float(np.median(draws)),
+        "numpy_white_noise_draws_cpu_s": float(np.median(np_draws)),
         "samples_600hz": len(rate),
         "truth_channels": len(out.truth),
     }

@@ -17,6 +17,10 @@ normals into a small buffer, runs its recursion and adds it to the block's error
 accumulating each term's frame sums for the truth; then it interpolates the grid terms, applies
 y = A·u (+ G·f) + e, saturation and quantisation with carry, and adds Σ e·T_hi to each frame's
 increment (less any clipped excess). Numbers are SI (rad/s or m/s²; increments rad or m/s).
+
+Numba cache caveat: the pass compiles in :func:`sim.errors.ziggurat.fill`, but numba's on-disk
+cache is invalidated only when THIS file changes; after editing ziggurat.py, delete
+``sim/errors/__pycache__/triad.*.nbi|nbc`` (or touch this file).
 """
 
 from __future__ import annotations
