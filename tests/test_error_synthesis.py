@@ -510,3 +510,27 @@ def test_gnss_stream_refuses_truth_that_ends_too_early_and_reordered_epochs() ->
         s.apply(t_ns[10:], pos[10:], vel[10:])
     with pytest.raises(HilnavError, match="dense truth with every chunk or with none"):
         s.apply(t_ns[20:], pos[20:], vel[20:], dense=(td, pd, vd, ad))
+
+
+@pytest.mark.parametrize("use_dense", [False, True])
+def test_gnss_stream_accepts_empty_chunks_and_repeated_dense_samples(use_dense: bool) -> None:
+    t_ns, pos, vel, acc, (td, pd, vd, ad) = _dense_track(60)
+    pos_noise = {"sigma_m": 1.0, "tau_cor_s": 3.0}
+    model = _model(gnss={"delay_s": 0.15, "vel_sigma_mps": 0.05, "position": pos_noise})
+    whole = GnssErrorStream(model, seed=2).apply(
+        t_ns, pos, vel, accel_enu=acc, dense=(td, pd, vd, ad) if use_dense else None
+    )
+    s = GnssErrorStream(model, seed=2)
+    e3 = np.empty((0, 3))
+    outs = []
+    for a, b in ((0, 25), (25, 25), (25, 60)):
+        dense = None
+        if use_dense:  # overlapping: each chunk repeats the previous chunk's last 5 samples
+            d1 = int(np.searchsorted(td, t_ns[b - 1], side="right")) if b > a else 0
+            d0 = max(0, int(np.searchsorted(td, t_ns[a - 1], side="right")) - 5) if a else 0
+            dense = (td[d0:d1], pd[d0:d1], vd[d0:d1], ad[d0:d1]) if b > a else (td[:0], e3, e3, e3)
+        a_chunk = acc[a:b] if b > a else None  # an empty chunk may leave out accel_enu
+        outs.append(s.apply(t_ns[a:b], pos[a:b], vel[a:b], accel_enu=a_chunk, dense=dense))
+    assert len(outs[1].t_ns) == 0 and outs[1].truth["pos_noise_enu_m"].shape == (0, 3)
+    for name in ("t_ns", "pos_lla", "vel_enu", "valid"):
+        assert np.array_equal(np.concatenate([getattr(o, name) for o in outs]), getattr(whole, name)), name

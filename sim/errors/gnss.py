@@ -163,7 +163,9 @@ def _arr(where: str, name: str, a: np.ndarray | None, n: int) -> np.ndarray | No
 
 def _times(where: str, name: str, t: np.ndarray, allow_empty: bool) -> np.ndarray:
     t = np.asarray(t)
-    if t.ndim != 1 or (len(t) == 0 and not allow_empty) or not np.issubdtype(t.dtype, np.integer):
+    if allow_empty and t.ndim == 1 and len(t) == 0:
+        return t.astype(np.int64)
+    if t.ndim != 1 or len(t) == 0 or not np.issubdtype(t.dtype, np.integer):
         raise HilnavError(
             f"{where}: {name} must be a {'' if allow_empty else 'non-empty '}1-D array of integer ns"
         )
@@ -235,13 +237,16 @@ class GnssErrorStream:
             assert dp is not None and dv is not None
             t, pos, vel, acc = td, dp, dv, _arr(w, "dense accel_enu", dense[3], m)
         h = self.hist
-        if h is not None:
-            if (h[3] is None) != (acc is None):
-                raise HilnavError(f"{w}: give accel_enu with every chunk or with none")
-            k = len(h[0]) if len(t) == 0 else int(np.searchsorted(h[0], t[0]))  # drop repeated samples
-            t = np.concatenate([h[0][:k], t])
-            pos, vel = np.concatenate([h[1][:k], pos]), np.concatenate([h[2][:k], vel])
-            acc = None if acc is None or h[3] is None else np.concatenate([h[3][:k], acc])
+        if h is None or len(h[0]) == 0:
+            return t, pos, vel, acc
+        if len(t) == 0:
+            return h
+        if (h[3] is None) != (acc is None):
+            raise HilnavError(f"{w}: give accel_enu with every chunk or with none")
+        k = int(np.searchsorted(h[0], t[0]))  # the kept samples before this chunk's (repeats dropped)
+        t = np.concatenate([h[0][:k], t])
+        pos, vel = np.concatenate([h[1][:k], pos]), np.concatenate([h[2][:k], vel])
+        acc = None if acc is None or h[3] is None else np.concatenate([h[3][:k], acc])
         return t, pos, vel, acc
 
     def apply(
