@@ -52,6 +52,13 @@ _EPOCH_DATE = _dt.date(1970, 1, 1)
 _POS_MODE = {0: "N", 1: "A", 2: "D", 4: "R", 5: "F", 6: "E"}
 _MODE_ASCII = np.zeros(max(_POS_MODE) + 1, np.int64)  # quality → ASCII posMode, 0 where invalid
 _MODE_ASCII[list(_POS_MODE)] = [ord(c) for c in _POS_MODE.values()]
+#: argument and meaning of each fixed-point field, in daq.nmea_format's F_* order (for error messages)
+_FIXED_SOURCE = (
+    ("hdop", "HDOP"), ("h_msl_m", "altitude"), ("geoid_sep_m", "geoid separation"),
+    ("vel_enu_mps", "ground speed in kn"), ("vel_enu_mps", "ground speed in km/h"), ("rms_m", "range RMS"),
+    ("sigma_enu_m", "σ semi-major"), ("sigma_enu_m", "σ semi-minor"), ("sigma_enu_m", "orientation"),
+    ("sigma_enu_m", "σ north"), ("sigma_enu_m", "σ east"), ("sigma_enu_m", "σ up"),
+)  # fmt: skip
 _T_LIMIT_NS = 2**62  # |t_gps_ns| bound (±146 years): every int64 step of the time arithmetic stays exact
 
 
@@ -78,15 +85,6 @@ def _per_epoch(x: Any, n: int, name: str, dtype: Any = np.float64) -> np.ndarray
     if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
         raise HilnavError(f"{name}[{int(np.flatnonzero(~np.isfinite(a))[0])}]: non-finite value")
     return a
-
-
-def _check_fits(x: np.ndarray, decimals: int, name: str, what: str = "") -> None:
-    """Fixed-point values must round to an int64 count of 10^-decimals (else no exact digits exist)."""
-    bad = ~(np.abs(x) * 10**decimals < 2.0**63)
-    if np.any(bad):
-        i = int(np.flatnonzero(bad)[0])
-        lim = 2.0**63 / 10**decimals
-        raise HilnavError(f"{name}[{i}]: {what}{float(x[i])!r} outside the NMEA field range |x| < {lim:.3g}")
 
 
 @dataclass(frozen=True)
@@ -166,22 +164,15 @@ def _epochs(
         if not fin.all():
             raise HilnavError(f"vel_enu_mps[{int(np.flatnonzero(~fin)[0])}]: non-finite east/north velocity")
         sog = np.hypot(v[:, 0], v[:, 1])
-        _check_fits(sog * 3.6, 3, "vel_enu_mps", "ground speed in km/h ")
-        _check_fits(sog / KNOT, 3, "vel_enu_mps", "ground speed in kn ")
     sep = hdp = sig = rms = None
     if "GGA" in need:
-        _check_fits(h, 2, "h_msl_m")
         sep = _per_epoch(geoid_sep_m, n, "geoid_sep_m")
-        _check_fits(sep, 2, "geoid_sep_m")
         hdp = _per_epoch(hdop, n, "hdop")
-        _check_fits(hdp, 1, "hdop")
     if "GST" in need:
         sig = np.broadcast_to(np.asarray(sigma_enu_m, np.float64), (n, 3))
         if not np.all(np.isfinite(sig)) or np.any(sig < 0):
             raise HilnavError("sigma_enu_m: must be finite and >= 0")
-        _check_fits(np.maximum(np.maximum(sig[:, 0], sig[:, 1]), sig[:, 2]), 2, "sigma_enu_m")
         rms = _per_epoch(rms_m, n, "rms_m")
-        _check_fits(rms, 2, "rms_m")
     return _Epochs(which, talker, int(leap_s), t, lat, lon, h, v, q, nsv, sog, sep, hdp, sig, rms)
 
 
@@ -228,11 +219,7 @@ def nmea_sentences(
     n = len(e.t)
     need = set(e.which)
     iv = np.zeros((nf.NI, n), np.int64)  # one row per field: contiguous numpy writes
-    fq = np.zeros((nf.NF, n), np.int64)
-
-    def fixed(col: int, x: np.ndarray) -> None:
-        r = np.round(np.abs(x) * 10 ** nf.DECIMALS[col]).astype(np.int64)
-        fq[col] = np.where(x < 0, -r, r)  # -0 stays 0: a minus only when a digit is non-zero
+    fx = np.zeros((nf.NF, n))  # fixed-point values, rounded together below
 
     cs = (gps_to_utc_ns(e.t, e.leap_s) + 5_000_000) // 10_000_000  # UTC, 10 ms, ties up
     days = cs // 8_640_000
@@ -252,26 +239,29 @@ def nmea_sentences(
     if e.sog is not None:
         cog = np.degrees(np.arctan2(e.v[:, 0], e.v[:, 1])) % 360.0
         iv[nf.I_COG] = np.round(cog * 100).astype(np.int64) % 36000
-        fixed(nf.F_KN, e.sog / KNOT)
-        fixed(nf.F_KMH, e.sog * 3.6)
+        fx[nf.F_KN], fx[nf.F_KMH] = e.sog / KNOT, e.sog * 3.6
         iv[nf.I_MODE] = _MODE_ASCII[e.q]
         iv[nf.I_STATUS] = np.where(e.q != 0, ord("A"), ord("V"))
     if "GGA" in need:
         assert e.hdop is not None and e.sep is not None
         iv[nf.I_Q], iv[nf.I_NSV] = e.q, e.nsv
-        fixed(nf.F_HDOP, e.hdop)
-        fixed(nf.F_ALT, e.h)
-        fixed(nf.F_SEP, e.sep)
+        fx[nf.F_HDOP], fx[nf.F_ALT], fx[nf.F_SEP] = e.hdop, e.h, e.sep
     if "GST" in need:
         assert e.sig is not None and e.rms is not None
         se, sn, su = e.sig[:, 0], e.sig[:, 1], e.sig[:, 2]
-        fixed(nf.F_RMS, e.rms)
-        fixed(nf.F_MAJ, np.maximum(se, sn))
-        fixed(nf.F_MIN, np.minimum(se, sn))
-        fixed(nf.F_ORI, np.where(sn >= se, 0.0, 90.0))
-        fixed(nf.F_SLAT, sn)
-        fixed(nf.F_SLON, se)
-        fixed(nf.F_SALT, su)
+        fx[nf.F_RMS], fx[nf.F_MAJ], fx[nf.F_MIN] = e.rms, np.maximum(se, sn), np.minimum(se, sn)
+        fx[nf.F_ORI], fx[nf.F_SLAT], fx[nf.F_SLON], fx[nf.F_SALT] = np.where(sn >= se, 0.0, 90.0), sn, se, su
+    scale = np.array([10**d for d in nf.DECIMALS], np.float64)
+    scaled = np.abs(fx)
+    scaled *= scale[:, None]
+    if not np.all(scaled < 2.0**63):  # no int64 count of the last digit: no exact digits exist
+        j, i = (int(x[0]) for x in np.nonzero(~(scaled < 2.0**63)))
+        name, what = _FIXED_SOURCE[j]
+        lim = 2.0**63 / scale[j]
+        val = float(fx[j, i])
+        raise HilnavError(f"{name}[{i}]: {what} {val!r} outside the NMEA field range |x| < {lim:.3g}")
+    fq = np.round(scaled, out=scaled).astype(np.int64)
+    np.negative(fq, out=fq, where=fx < 0)  # -0 stays 0: a minus only when a digit is non-zero
     codes = np.array([nf.CODES[w] for w in e.which], np.int64)
     out = np.empty(n * sum(nf.max_sentence_len(c) for c in codes.tolist()), np.uint8)
     offsets = np.empty(n * len(codes), np.int64)
