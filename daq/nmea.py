@@ -302,7 +302,8 @@ def _nmea_sentences_reference(*args: Any, **kwargs: Any) -> tuple[bytes, np.ndar
     """:func:`nmea_sentences` by per-sentence Python string formatting (6–19 µs a sentence).
 
     The original implementation, kept as the byte-exact test oracle of the numba kernel;
-    same arguments and validation.
+    same arguments and validation except the int64 range check of fixed-point values (here
+    such values print wrapped digits, as they always did).
     """
     e = _epochs(*args, **kwargs)
     if e is None:
