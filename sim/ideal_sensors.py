@@ -451,6 +451,49 @@ def _truth_kernel(
     return po, vo, lo, co, wo
 
 
+@njit(cache=True)
+def _quat_kernel(c: np.ndarray) -> np.ndarray:
+    """q_B^L (n, 4) from C_B^L (n, 3, 3): nav.frames.dcm_to_quat's Shepperd branches, operation
+    for operation (same bits), compiled (the vectorised version cost ~0.07 s per hour of truth)."""
+    n = c.shape[0]
+    q = np.empty((n, 4))
+    for k in range(n):
+        a00, a01, a02 = c[k, 0, 0], c[k, 0, 1], c[k, 0, 2]
+        a10, a11, a12 = c[k, 1, 0], c[k, 1, 1], c[k, 1, 2]
+        a20, a21, a22 = c[k, 2, 0], c[k, 2, 1], c[k, 2, 2]
+        tr = a00 + a11 + a22
+        best, choice = tr, 0
+        if a00 > best:
+            best, choice = a00, 1
+        if a11 > best:
+            best, choice = a11, 2
+        if a22 > best:
+            choice = 3
+        if choice == 0:
+            s = 2.0 * math.sqrt(1.0 + tr)
+            w, x, y, z = 0.25 * s, (a21 - a12) / s, (a02 - a20) / s, (a10 - a01) / s
+        elif choice == 1:
+            s = 2.0 * math.sqrt(1.0 + a00 - a11 - a22)
+            w, x, y, z = (a21 - a12) / s, 0.25 * s, (a01 + a10) / s, (a02 + a20) / s
+        elif choice == 2:
+            s = 2.0 * math.sqrt(1.0 - a00 + a11 - a22)
+            w, x, y, z = (a02 - a20) / s, (a01 + a10) / s, 0.25 * s, (a12 + a21) / s
+        else:
+            s = 2.0 * math.sqrt(1.0 - a00 - a11 + a22)
+            w, x, y, z = (a10 - a01) / s, (a02 + a20) / s, (a12 + a21) / s, 0.25 * s
+        nrm = math.sqrt(w * w + x * x + y * y + z * z)
+        w, x, y, z = w / nrm, x / nrm, y / nrm, z / nrm
+        if w < 0.0:
+            w, x, y, z = -w, -x, -y, -z
+        q[k, 0], q[k, 1], q[k, 2], q[k, 3] = w, x, y, z
+    return q
+
+
+def dcm_to_quat_fast(c_bl: np.ndarray) -> np.ndarray:
+    """q_B^L (scalar first, ≥ 0) of C_B^L (n, 3, 3); the same bits as nav.frames.dcm_to_quat."""
+    return _quat_kernel(np.ascontiguousarray(c_bl, dtype=float).reshape(-1, 3, 3))
+
+
 # --------------------------------------------------------------------------- IMU
 @dataclass
 class IdealImu:

@@ -613,7 +613,8 @@ class _Pipeline:
         pos_sigma = gm.gnss.position if gm is not None and gm.gnss is not None else None
         self.gst_sigma = (0.0, 0.0, 0.0) if pos_sigma is None else tuple(pos_sigma.sigma_m)  # GST = truth σ
         c = np.eye(3) if self.mount is None else self.mount
-        self.c_native_t = (self.profile.axes.matrix() @ c).T  # body → IMU mount → native axes
+        ct = (self.profile.axes.matrix() @ c).T  # body → IMU mount → native axes
+        self.c_native_t: np.ndarray | None = None if np.array_equal(ct, np.eye(3)) else ct
 
     # ---------------------------------------------------------------- per-chunk stages
     def ideal_imu(self, ch: Chunk) -> ImuStreams:
@@ -622,16 +623,18 @@ class _Pipeline:
         Uses only the samples around the chunk (stencil margin), so the values do not depend
         on where the chunks are cut.
         """
-        from sim.ideal_sensors import body_signals, integrate_windows, sample_signal
+        from sim.ideal_sensors import _body_signals, integrate_windows, sample_signal
 
         win = self.buf.window(ch.t0_ns, ch.t1_ns)
-        w_b, f_b = body_signals(win.traj, win.geo, self.earth)
-        sig = np.concatenate([w_b, f_b], axis=1)
+        sig = _body_signals(win.traj, win.geo, self.earth)  # (n, 6): ω_B rad/s, f_B m/s²
         rel = -win.off_ns
         bounds = rel + np.arange(ch.f0, ch.f1 + 1, dtype=np.int64) * FRAME_DT_NS
         inc = integrate_windows(sig, win.traj.dt_ns, bounds)
         ctrl = sample_signal(sig, win.traj.dt_ns, rel + control_times_ns(ch.f0, ch.f1))
         ct = self.c_native_t
+        if ct is None:  # native axes = body axes (no mount, identity axis map): no rotation
+            c = np.ascontiguousarray
+            return ImuStreams(c(inc[:, :3]), c(inc[:, 3:]), c(ctrl[:, :3]), c(ctrl[:, 3:]))
         return ImuStreams(inc[:, :3] @ ct, inc[:, 3:] @ ct, ctrl[:, :3] @ ct, ctrl[:, 3:] @ ct)
 
     def imu_errors(self, ideal: ImuStreams, ch: Chunk) -> tuple[ImuStreams, dict[str, np.ndarray]]:
@@ -825,8 +828,7 @@ class _Pipeline:
 
     def write_truth(self, w: Any, ch: Chunk, ideal: ImuStreams | None, imu_truth: dict[str, np.ndarray],
                     gnss_ideal: Any, gnss_truth: dict[str, np.ndarray]) -> None:
-        from nav.frames import dcm_to_quat
-        from sim.ideal_sensors import truth_at
+        from sim.ideal_sensors import dcm_to_quat_fast, truth_at
 
         cfg = self.scene.outputs.truth
         assert cfg is not None
@@ -840,7 +842,8 @@ class _Pipeline:
                 win = self.buf.window(t0 + int(t_rel[0]), t0 + int(t_rel[-1]))
                 tr = truth_at(win.traj, win.geo, t0 + t_rel)
                 w.write_truth("trajectory", t_rel, lat_rad=tr.lat, lon_rad=tr.lon, h_m=tr.h,
-                              pos_enu_m=tr.pos_enu_m, vel_enu_mps=tr.vel_enu, q_bl=dcm_to_quat(tr.c_bl),
+                              pos_enu_m=tr.pos_enu_m, vel_enu_mps=tr.vel_enu,
+                              q_bl=dcm_to_quat_fast(tr.c_bl),
                               omega_bl_b_radps=tr.omega_bl_b)
                 if win.traj.extra:  # the vehicle model's own values (α, β, IAS, controls, phase …)
                     tv = t_rel[t_rel % VEHICLE_TRUTH_NS == 0]

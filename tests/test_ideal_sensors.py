@@ -14,11 +14,12 @@ from scipy.integrate import solve_ivp
 from nav.constants import DEG, G0, OMEGA_EARTH, R_EARTH
 from nav.earth import SPHERE, WGS84, specific_force_l
 from nav.exceptions import HilnavError
-from nav.frames import attitude_error, euler_to_dcm, rotvec_to_dcm
+from nav.frames import attitude_error, dcm_to_quat, euler_to_dcm, rotvec_to_dcm
 from sim.ideal_sensors import (
     Geodetic,
     body_signals,
     body_signals_reference,
+    dcm_to_quat_fast,
     geodetic,
     ideal_gnss,
     ideal_imu,
@@ -509,3 +510,13 @@ def test_geodetic_resumed_in_pieces_is_bit_identical(earth):
     for k in ("lat", "lon", "h", "lat_rate", "lon_rate"):
         assert np.array_equal(np.concatenate([getattr(p, k) for p in parts]), getattr(whole, k)), k
     assert carry == whole.carry
+
+
+def test_compiled_dcm_to_quat_gives_the_same_bits_as_nav_frames():
+    rng = np.random.default_rng(1)
+    phi = rng.normal(size=(20_000, 3)) * rng.choice([1e-9, 0.1, 1.0, 3.0], size=(20_000, 1))
+    phi[:500] *= 3.1415 / np.linalg.norm(phi[:500], axis=1, keepdims=True)  # near π: the other branches
+    c = rotvec_to_dcm(phi)
+    a, b = dcm_to_quat(c), dcm_to_quat_fast(c)
+    assert np.array_equal(a.view(np.uint64), b.view(np.uint64))
+    assert np.all(b[:, 0] >= 0)
