@@ -84,6 +84,17 @@ def _rates(
 
 
 @njit(cache=True)
+def _lat_rates(
+    code: int, r: float, lat: float, h: float, vn: float, vu: float, an: float
+) -> tuple[float, float]:
+    """(φ̇, φ̈) alone, by the same operations as `_rates` (the corrector needs only these)."""
+    rm, _, drm, _ = _radii(code, r, lat)
+    mh = rm + h
+    dphi = vn / mh
+    return dphi, an / mh - vn * (vu + drm * dphi) / (mh * mh)
+
+
+@njit(cache=True)
 def _geodetic_kernel(
     code: int, r: float, lat0: float, lon0: float, prev: np.ndarray, dt: float, h: np.ndarray,
     v: np.ndarray, a: np.ndarray,
@@ -110,7 +121,7 @@ def _geodetic_kernel(
         d = d0 + dt * p0 + 0.5 * dt * dt * pp0  # predictor
         ve, vn, vu, ae, an = v[k1, 0], v[k1, 1], v[k1, 2], a[k1, 0], a[k1, 1]
         for _ in range(iters):  # Hermite corrector
-            p1, l1, pp1, ll1 = _rates(code, r, lat0 + d, h[k1], ve, vn, vu, ae, an)
+            p1, pp1 = _lat_rates(code, r, lat0 + d, h[k1], vn, vu, an)
             d = d0 + 0.5 * dt * (p0 + p1) + c * (pp0 - pp1)
         p1, l1, pp1, ll1 = _rates(code, r, lat0 + d, h[k1], ve, vn, vu, ae, an)
         e = e0 + 0.5 * dt * (l0 + l1) + c * (ll0 - ll1)
