@@ -52,6 +52,12 @@ CAN_EXTENDED = 1
 CAN_REMOTE = 2
 CAN_ERROR = 4
 CAN_RX = 8
+#: CAN FD frame (``dlc`` then holds the payload length in bytes, one of CAN_FD_LENGTHS), bit-rate
+#: switch, error-state indicator. A block whose frames carry more than 8 bytes has ``data`` (n, 64).
+CAN_FD = 16
+CAN_BRS = 32
+CAN_ESI = 64
+CAN_FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 
 _MAGIC = b"HNB1"
 _ALLOWED_DTYPES = frozenset(["|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f4", "<f8", "|b1"])

@@ -41,6 +41,8 @@ from daq.mcap_writer import COMPRESSIONS, McapWriter
 from daq.recording_format import (
     BLOCK_ENCODING,
     CAN_EXTENDED,
+    CAN_FD,
+    CAN_FD_LENGTHS,
     DECODED_PREFIX,
     EVENTS_TOPIC,
     FORMAT_VERSION,
@@ -65,7 +67,16 @@ _ARRAY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
 #: DataEnd (crc 0) + Footer (no summary) + magic: the smallest valid end of an MCAP file
 _MINIMAL_TAIL = struct.pack("<BQI", 0x0F, 4, 0) + struct.pack("<BQQQI", 0x02, 20, 0, 0, 0) + _MCAP_MAGIC
-_EVENT_LEVELS = {"disk-full": 4, "source-lost": 3, "checksum-error-burst": 3}
+_EVENT_LEVELS = {
+    "disk-full": 4,
+    "write-error": 4,
+    "source-lost": 3,
+    "checksum-error-burst": 3,
+    "decode-errors": 3,
+    "bus-errors": 3,
+    "frames-dropped": 3,
+    "write-refused": 3,
+}
 
 
 #: the one call that writes the file (a module attribute so a test can stand in a failing disk)
@@ -376,6 +387,9 @@ class RecordingWriter:
     ) -> None:
         """Store N CAN frames; data (N, 8) uint8; flags bit0 ext, bit1 remote, bit2 error, bit3 rx.
 
+        CAN FD: flags bit4 (CAN_FD; bit5 BRS, bit6 ESI), dlc = payload length in bytes (one of
+        CAN_FD_LENGTHS), data (N, 64); blocks holding no frame over 8 bytes stay (n, 8).
+
         flags=None sets only the extended bit, for ids above 0x7FF. hw_t_ns: python-can's own
         (driver/hardware) time stamp per frame, int ns on that clock's epoch; -1 = none.
         """
@@ -391,17 +405,16 @@ class RecordingWriter:
                 raise HilnavError(
                     f"{where}: t_ns, arb_id, dlc must have the same length ({n}, {ids.size}, {dl.size})"
                 )
-            if d.shape != (n, 8) or d.dtype != np.uint8:
-                raise HilnavError(f"{where}: data must be uint8 of shape ({n}, 8), got {d.dtype} {d.shape}")
+            if d.ndim != 2 or d.shape[0] != n or d.shape[1] not in (8, 64) or d.dtype != np.uint8:
+                raise HilnavError(
+                    f"{where}: data must be uint8 of shape ({n}, 8), or ({n}, 64) for CAN FD, "
+                    f"got {d.dtype} {d.shape}"
+                )
             if n == 0:
                 return
             if ids.min() < 0 or ids.max() >= 1 << 29:
                 i = int(np.argmax((ids < 0) | (ids >= 1 << 29)))
                 raise HilnavError(f"{where}: arb_id must be in [0, 2**29) (index {i})")
-            if dl.min() < 0 or dl.max() > 8:
-                raise HilnavError(
-                    f"{where}: dlc must be in 0..8 (index {int(np.argmax((dl < 0) | (dl > 8)))})"
-                )
             if flags is None:
                 fl = np.where(ids > 0x7FF, CAN_EXTENDED, 0).astype(np.uint8)
             else:
@@ -409,6 +422,20 @@ class RecordingWriter:
                 if f.size != n or f.min() < 0 or f.max() > 255:
                     raise HilnavError(f"{where}: flags must be N values in 0..255")
                 fl = f.astype(np.uint8)
+            fd = (fl & CAN_FD) != 0
+            bad_dl = np.where(fd, ~np.isin(dl, CAN_FD_LENGTHS), (dl < 0) | (dl > 8))
+            if bad_dl.any():
+                raise HilnavError(
+                    f"{where}: dlc must be in 0..8, or a CAN FD length {CAN_FD_LENGTHS} with the FD flag "
+                    f"(index {int(np.argmax(bad_dl))})"
+                )
+            if d.shape[1] == 64 and dl.max() <= 8:
+                d = d[:, :8]
+            pend = ch.cols.get("data", [])
+            if d.shape[1] == 64 and pend and pend[0].shape[1] == 8:  # one width per block: widen
+                ch.cols["data"] = [np.pad(x, ((0, 0), (0, 56))) for x in pend]
+            elif d.shape[1] == 8 and pend and pend[0].shape[1] == 64:
+                d = np.pad(d, ((0, 0), (0, 56)))
             bad = (ids > 0x7FF) & ((fl & CAN_EXTENDED) == 0)
             if bad.any():
                 raise HilnavError(
@@ -524,7 +551,13 @@ class RecordingWriter:
             _check_times(t, 0, f"write_decoded({name!r})")
             cid = self._json_channel(DECODED_PREFIX + name, sname, sdict)
             for ti, m in zip(t.tolist(), messages, strict=True):
-                self._mcap.add_message(cid, ti, json.dumps(m, separators=(",", ":")).encode(), ti)
+                try:  # strict JSON: Foxglove (JSON.parse) rejects NaN/Infinity
+                    js = json.dumps(m, separators=(",", ":"), allow_nan=False)
+                except ValueError:
+                    raise HilnavError(
+                        f"write_decoded({name!r}): message at t={ti} ns holds NaN or infinity (not JSON)"
+                    ) from None
+                self._mcap.add_message(cid, ti, js.encode(), ti)
             self._drain()
             self._maybe_autoflush()
 
@@ -569,7 +602,7 @@ class RecordingWriter:
             cid = self._json_channel(EVENTS_TOPIC, "foxglove.Log", foxglove.SCHEMAS["foxglove.Log"])
             msg = foxglove.log_message(t, _EVENT_LEVELS.get(kind, 2), f"{kind}: {text}", str(source))
             msg.update(source=str(source), kind=str(kind), text=str(text))
-            self._mcap.add_message(cid, t, json.dumps(msg).encode(), t)
+            self._mcap.add_message(cid, t, json.dumps(msg, allow_nan=False).encode(), t)
             self._drain()
             self._maybe_autoflush()
 
