@@ -149,7 +149,8 @@ class Logger:
         self.stop_event = threading.Event()
         self.stop_reason = ""
         self._lock = threading.Lock()
-        self._ops: collections.deque[Callable[[Any], None]] = collections.deque()
+        self._ops: collections.deque[tuple[str, Callable[[Any], None]]] = collections.deque()
+        self.refused_writes = 0
         self._writer_stop = threading.Event()
         self._writer_thread: threading.Thread | None = None
         self._writer: Any = None
@@ -166,7 +167,7 @@ class Logger:
     # ----------------------------------------------------------------- sink (reader threads)
 
     def on_bytes(self, source: str, data: bytes, t_ns: int) -> None:
-        self._write(lambda w: w.write_bytes(source, data, t_ns))
+        self._write(source, lambda w: w.write_bytes(source, data, t_ns))
 
     def on_can(self, source: str, batch: dict[str, np.ndarray]) -> None:
         def put(w: Any) -> None:
@@ -175,29 +176,47 @@ class Logger:
                 source, batch["t_ns"], batch["arb_id"], batch["dlc"], batch["data"], batch["flags"], **extra
             )
 
-        self._write(put)
+        self._write(source, put)
 
     def on_event(self, source: str, t_ns: int, kind: str, text: str) -> None:
-        self._write(lambda w: w.write_event(source, t_ns, kind, text))
+        self._write(source, lambda w: w.write_event(source, t_ns, kind, text))
 
-    def _write(self, op: Callable[[Any], None]) -> None:
+    def _write(self, source: str, op: Callable[[Any], None]) -> None:
         """Queue a recording operation for the writer thread (readers never wait for the disk)."""
         if self._fatal is None:
-            self._ops.append(op)
+            self._ops.append((source, op))
 
     def _apply_pending(self) -> None:
+        """Apply the queued operations in order.
+
+        Only a failing disk (OSError, or the writer marked stopped by one) ends the recording; an
+        operation the writer refuses (bad input it names in a HilnavError, or any other error) is
+        recorded as a ``write-refused`` event and the rest of the queue is written.
+        """
         ops = self._ops
         with self._lock:
             while ops:
-                op = ops.popleft()
-                if self._fatal is not None or self._writer is None:
+                source, op = ops.popleft()
+                w = self._writer
+                if self._fatal is not None or w is None:
                     continue
                 try:
-                    op(self._writer)
-                except BaseException as exc:  # disk full, I/O error: stop everything, keep what is flushed
-                    self._fatal = exc
-                    self.stop_reason = "write-error"
-                    self.stop_event.set()
+                    op(w)
+                except BaseException as exc:
+                    broken = getattr(w, "_broken", None)  # the writer stops itself on a disk error
+                    if isinstance(exc, OSError | KeyboardInterrupt | SystemExit) or broken:
+                        self._fatal = exc  # disk full, I/O error: stop everything, keep what is flushed
+                        self.stop_reason = "write-error"
+                        self.stop_event.set()
+                        continue
+                    self.refused_writes += 1
+                    text = f"{source}: the writer refused a write: {' '.join(str(exc).split())[:300]}"
+                    try:
+                        w.write_event(source, self.clock.now_ns() if self.clock else 0, "write-refused", text)
+                    except BaseException as exc2:  # only a broken disk gets here
+                        self._fatal = exc2
+                        self.stop_reason = "write-error"
+                        self.stop_event.set()
 
     def _writer_loop(self) -> None:
         """The one thread that touches the recording: applies queued operations every WRITE_PERIOD_S.
@@ -338,10 +357,14 @@ class Logger:
         msg = (
             fatal.strerror if isinstance(fatal, OSError) and fatal.strerror else " ".join(str(fatal).split())
         )
-        raise HilnavError(
-            f"{self.path}: recording stopped by a write error ({msg}); the file is readable up to the "
-            f"last flush — run `hilnav log recover {self.path}`"
-        )
+        from daq.recording_reader import check_mcap_file
+
+        try:  # the writer ends the file validly after a disk error; point at recover only if it could not
+            check_mcap_file(self.path)
+            hint = "the file was closed and is readable up to the last flush"
+        except HilnavError:
+            hint = f"the file is unfinished — run `hilnav log recover {self.path}`"
+        raise HilnavError(f"{self.path}: recording stopped by a write error ({msg}); {hint}")
 
     # ----------------------------------------------------------------- signals
 
@@ -406,7 +429,7 @@ class Logger:
                 )
 
     def _tick(self) -> None:
-        self._write(lambda w: w.flush())  # ~1 Hz, so a killed logger loses at most about a second
+        self._write("", lambda w: w.flush())  # ~1 Hz, so a killed logger loses at most about a second
         self._check_counters()
         self._update_rates()
         if self.status is not None:
@@ -433,7 +456,8 @@ class Logger:
             c = self._counters[src.name]
             state = "" if src.stats.state == "ok" else f" {src.stats.state.upper()}"
             if isinstance(src, CanSource):
-                bad = f" bad {src.stats.malformed}" if src.stats.malformed else ""
+                nbad = src.stats.malformed + src.stats.dropped
+                bad = f" bad {nbad}" if nbad else ""
                 parts.append(
                     f"{src.name}{state} {r.fps:.0f} fr/s {_si(r.bps)}B/s err {src.stats.error_frames}{bad}"
                 )
@@ -480,6 +504,7 @@ class Logger:
             out["frames"] = src.stats.frames
             out["error_frames"] = src.stats.error_frames
             out["malformed"] = src.stats.malformed
+            out["dropped"] = src.stats.dropped
         elif c is not None and c.available:
             out.update(frames=c.frames, checksum_errors=c.checksum_errors, gaps=c.gaps, resyncs=c.resyncs)
         return out

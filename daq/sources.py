@@ -37,6 +37,16 @@ from typing import Any, Protocol
 import numpy as np
 
 from daq.clock import HostClock
+from daq.recording_format import (
+    CAN_BRS,
+    CAN_ERROR,
+    CAN_ESI,
+    CAN_EXTENDED,
+    CAN_FD,
+    CAN_FD_LENGTHS,
+    CAN_REMOTE,
+    CAN_RX,
+)
 from nav.exceptions import HilnavError
 
 #: serial line formats: name -> (bytesize, parity, stopbits)
@@ -62,7 +72,10 @@ CAN_BATCH_NS = 100_000_000
 #: adapter with a 1 ms latency timer. Receive times are then up to this much late.
 DEFAULT_READ_INTERVAL_MS = 1.0
 #: CAN flags (recording format): bit0 extended id, bit1 remote, bit2 error frame, bit3 rx-from-bus
-FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR, FLAG_RX = 1, 2, 4, 8
+# the CAN block flag bits, one definition (daq.recording_format), re-exported under these names
+FLAG_EXTENDED, FLAG_REMOTE, FLAG_ERROR, FLAG_RX = CAN_EXTENDED, CAN_REMOTE, CAN_ERROR, CAN_RX
+FLAG_FD, FLAG_BRS, FLAG_ESI = CAN_FD, CAN_BRS, CAN_ESI
+_FD_LENGTHS = frozenset(CAN_FD_LENGTHS)
 
 _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.-]*$")
 _TAIL_RE = re.compile(r"^(?P<rate>[^:]*)(?::(?P<opts>.*))?$")
@@ -340,7 +353,9 @@ class SourceLost(Exception):
 class SourceStats:
     """Counters a reader thread updates (plain ints: single writer, readers tolerate staleness).
 
-    bytes: serial bytes read, or CAN payload bytes; reads: OS reads (serial, slcan) or messages.
+    bytes: serial bytes read, or CAN payload bytes; reads: OS reads (serial, slcan) or messages;
+    dropped: CAN messages python-can handed over that no CAN frame can be (id or length out of
+    range), each reported in a ``frames-dropped`` event.
     """
 
     bytes: int = 0
@@ -348,6 +363,7 @@ class SourceStats:
     frames: int = 0
     error_frames: int = 0
     malformed: int = 0
+    dropped: int = 0
     losses: int = 0
     reopens: int = 0
     state: str = "closed"
@@ -599,7 +615,10 @@ class CanSource(Source):
 
     Batches carry ``t_ns`` (host receive time, UTC ns), ``hw_t_ns`` (python-can's message time
     stamp, ns on the interface's own base — the kernel's for socketcan; −1 if none), ``arb_id``,
-    ``dlc``, ``data`` (N, 8) uint8 and ``flags``.
+    ``dlc`` (CAN FD: payload bytes), ``data`` (N, 8) uint8 — (N, 64) when the batch holds an FD
+    frame over 8 bytes, stored whole — and ``flags`` (daq.recording_format CAN_* bits). A message
+    that is no valid frame (see :func:`can_message_problem`) is dropped, counted and reported in a
+    ``frames-dropped`` event, never handed to the writer (which would refuse the whole batch).
     """
 
     recv_timeout_s = 0.02
@@ -633,30 +652,40 @@ class CanSource(Source):
         id_l: list[int] = []
         dlc_l: list[int] = []
         fl_l: list[int] = []
-        data = bytearray()
+        pay_l: list[bytes] = []
+        refused: list[str] = []
         t_first = 0
 
         def emit() -> None:
-            nonlocal data
             n = len(t_l)
+            if refused:
+                sink.on_event(
+                    self.name,
+                    clock.now_ns(),
+                    "frames-dropped",
+                    f"{self.name}: {len(refused)} CAN messages are no valid frame and were dropped: "
+                    + "; ".join(refused[:5])
+                    + (" …" if len(refused) > 5 else ""),
+                )
+                refused.clear()
             if not n:
                 return
+            width = 64 if any(len(p) > 8 for p in pay_l) else 8
+            data = np.frombuffer(b"".join(p.ljust(width, b"\0") for p in pay_l), dtype=np.uint8)
             hw = np.asarray(hw_l, dtype=np.float64)
             batch = {
                 "t_ns": np.asarray(t_l, dtype=np.int64),
                 "hw_t_ns": np.where(hw > 0, np.round(hw * 1e9), -1).astype(np.int64),
                 "arb_id": np.asarray(id_l, dtype=np.uint32),
                 "dlc": np.asarray(dlc_l, dtype=np.uint8),
-                "data": np.frombuffer(bytes(data), dtype=np.uint8).reshape(n, 8).copy(),
+                "data": data.reshape(n, width).copy(),
                 "flags": np.asarray(fl_l, dtype=np.uint8),
             }
-            for lst in (t_l, hw_l, id_l, dlc_l, fl_l):
+            for lst in (t_l, hw_l, id_l, dlc_l, fl_l, pay_l):
                 lst.clear()
-            data = bytearray()
             sink.on_can(self.name, batch)
             self.monitor.append(batch)
 
-        pad = bytes(8)
         try:
             while not stop.is_set():
                 try:
@@ -666,24 +695,32 @@ class CanSource(Source):
                 except Exception as exc:  # e.g. serial.SerialException from slcan
                     raise SourceLost(f"CAN receive failed on {self._where()}: {_one_line(exc)}") from None
                 now = clock.now_ns()
-                if t_l and now - t_first >= CAN_BATCH_NS:  # close the batch first: spans stay < 100 ms
+                if (t_l or refused) and now - t_first >= CAN_BATCH_NS:  # close the batch: spans < 100 ms
                     emit()
                 if msg is not None:
-                    if not t_l:
+                    if not t_l and not refused:
                         t_first = now
+                    why = can_message_problem(msg)
+                    if why:
+                        stats.dropped += 1
+                        refused.append(why)
+                        continue
                     flags = (
                         (FLAG_EXTENDED if msg.is_extended_id else 0)
                         | (FLAG_REMOTE if msg.is_remote_frame else 0)
                         | (FLAG_ERROR if msg.is_error_frame else 0)
                         | (FLAG_RX if msg.is_rx else 0)
+                        | (FLAG_FD if msg.is_fd else 0)
+                        | (FLAG_BRS if msg.is_fd and msg.bitrate_switch else 0)
+                        | (FLAG_ESI if msg.is_fd and msg.error_state_indicator else 0)
                     )
-                    payload = bytes(msg.data[:8])
+                    payload = b"" if msg.is_remote_frame else bytes(msg.data)
                     t_l.append(now)
                     hw_l.append(msg.timestamp or 0.0)
                     id_l.append(msg.arbitration_id)
-                    dlc_l.append(min(msg.dlc, 8))
+                    dlc_l.append(len(payload) if msg.is_fd else msg.dlc)
                     fl_l.append(flags)
-                    data += payload + pad[len(payload) :]
+                    pay_l.append(payload)
                     stats.frames += 1
                     stats.bytes += len(payload)  # CAN payload bytes
                     stats.reads += 1
@@ -693,6 +730,26 @@ class CanSource(Source):
                     emit()
         finally:
             emit()  # frames received before a stop or a loss are never dropped
+
+
+def can_message_problem(msg: Any) -> str:
+    """Why a python-can Message cannot be stored as a CAN frame ("" if it can): id/length ranges.
+
+    python-can hands over what a driver (or a peer on a virtual bus) made, unchecked: a standard
+    id above 0x7FF, an id ≥ 2²⁹, a classic frame over 8 bytes or an FD length that is no FD length.
+    """
+    aid = msg.arbitration_id
+    ext = msg.is_extended_id
+    n = len(msg.data) if msg.data is not None else 0
+    what = f"arb_id {aid:#x} {'extended' if ext else 'standard'}"
+    if aid < 0 or aid >= (1 << 29 if ext else 0x800):
+        return f"{what}: id out of range (standard ≤ 0x7FF, extended < 2**29)"
+    if msg.is_fd:
+        if msg.is_remote_frame or n not in _FD_LENGTHS:
+            return f"{what}: CAN FD payload of {n} bytes (allowed {sorted(_FD_LENGTHS)}, no remote)"
+    elif msg.dlc < 0 or msg.dlc > 8 or (not msg.is_remote_frame and n > 8):
+        return f"{what}: classic frame with dlc {msg.dlc} / {n} data bytes (allowed 0..8)"
+    return ""
 
 
 class SlcanSource(CanSource):
@@ -745,7 +802,11 @@ class SlcanSource(CanSource):
                 return
             t_ns = t_read[np.searchsorted(read_end, fr["end"], side="right")]
             flags = (
-                np.where(fr["extended"], FLAG_EXTENDED, 0) | np.where(fr["remote"], FLAG_REMOTE, 0) | FLAG_RX
+                np.where(fr["extended"], FLAG_EXTENDED, 0)
+                | np.where(fr["remote"], FLAG_REMOTE, 0)
+                | np.where(fr["fd"], FLAG_FD, 0)
+                | np.where(fr["brs"], FLAG_BRS, 0)
+                | FLAG_RX
             ).astype(np.uint8)
             stats.frames += n
             stats.bytes += int(fr["dlc"][~fr["remote"]].sum())  # CAN payload bytes

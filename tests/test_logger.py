@@ -467,7 +467,8 @@ def test_disk_full_is_a_clear_error_and_the_file_stays_readable(tmp_path):
         stop.set()
         assert lg.returncode == 2, err
         assert err.startswith("hilnav: error: ") and "disk full" in err and err.count("\n") == 1
-        assert "hilnav log recover" in err
+        # the writer ended the file validly: no pointer to `log recover` for a file that needs none
+        assert "hilnav log recover" not in err and "readable up to the last flush" in err
         r = RecordingReader(out)  # readable as it is, up to the last flush
         data = r.read_bytes("imu")[0]
         assert 50_000 < len(data) < len(imu) and data == imu[: len(data)]
@@ -617,3 +618,101 @@ def test_readers_keep_reading_while_the_writer_is_stalled(tmp_path):
         link.close()
     assert seen["during"] - seen["before"] > 50_000  # read on while the writer waited
     assert RecordingReader(tmp_path / "stall.mcap").read_bytes("imu")[0] == imu
+
+
+def _virtual_logger(tmp_path: Path, send_frames, duration_s: float = 1.5):
+    import can
+
+    from daq.sources import parse_can_spec
+
+    chan = f"lg{time.monotonic_ns()}"
+    lg = Logger(tmp_path / "v.mcap", [parse_can_spec(f"v=virtual:{chan}")], duration_s=duration_s)
+    tx = can.Bus(interface="virtual", channel=chan)
+
+    def tick(_lg: Logger) -> None:
+        if _lg.on_tick is None:
+            return
+        _lg.on_tick = None
+        send_frames(_lg, tx)
+
+    lg.on_tick = tick
+    try:
+        res = lg.run()
+    finally:
+        tx.shutdown()
+    return res, RecordingReader(tmp_path / "v.mcap")
+
+
+def test_frames_no_can_frame_can_be_are_dropped_and_reported_and_the_rest_kept(tmp_path):
+    """Review issue 3 #1/#2: a standard id 0x800 (python-can passes it unchecked) used to stop the logger
+    and lose what followed; CAN FD payloads were cut to 8 bytes. Now: dropped + event, FD stored whole."""
+    import can
+
+    fd64 = bytes(range(64))
+    fd12 = bytes(range(100, 112))
+    bad = {50: (0x800, False), 60: (1 << 29, True)}
+
+    def send(_lg: Logger, tx) -> None:
+        for i in range(100):
+            if i in bad:
+                aid, ext = bad[i]
+                tx.send(can.Message(arbitration_id=aid, is_extended_id=ext, data=b"\x01"))
+            elif i == 70:
+                tx.send(can.Message(arbitration_id=0x123, is_extended_id=False, is_fd=True, data=fd64))
+            elif i == 71:
+                tx.send(
+                    can.Message(
+                        arbitration_id=0x18DA00F1, is_fd=True, bitrate_switch=True, data=fd12,
+                        is_extended_id=True,
+                    )
+                )
+            else:
+                tx.send(can.Message(arbitration_id=0x100 + i, is_extended_id=False, data=bytes([i])))
+
+    res, r = _virtual_logger(tmp_path, send)
+    assert res.stop_reason == "duration" and res.sources["v"]["dropped"] == 2
+    c = r.read_can("v")
+    keep = [i for i in range(100) if i not in bad]
+    assert c["arb_id"].size == 98 and c["data"].shape == (98, 64)
+    plain = [k for k, i in enumerate(keep) if i not in (70, 71)]
+    assert c["arb_id"][plain].tolist() == [0x100 + i for i in keep if i not in (70, 71)]
+    assert c["data"][plain, 0].tolist() == [i for i in keep if i not in (70, 71)]
+    assert not c["data"][plain, 1:].any() and np.all(c["dlc"][plain] == 1)
+    k70, k71 = keep.index(70), keep.index(71)
+    assert bytes(c["data"][k70]) == fd64 and c["dlc"][k70] == 64 and c["flags"][k70] & 16
+    assert bytes(c["data"][k71, :12]) == fd12 and not c["data"][k71, 12:].any() and c["dlc"][k71] == 12
+    assert c["flags"][k71] & (16 | 32 | 1) == 16 | 32 | 1 and not np.any(c["flags"][plain] & 16)
+    ev = [e for e in r.events() if e.kind == "frames-dropped"]
+    text = " ".join(e.text for e in ev)
+    assert sum(int(e.text.split(": ")[1].split()[0]) for e in ev) == 2
+    assert "0x800 standard" in text and "0x20000000 extended" in text
+
+
+def test_a_write_the_writer_refuses_is_an_event_and_the_queue_goes_on(tmp_path):
+    """Only a failing disk stops the logger: anything else the writer refuses becomes `write-refused`."""
+    import can
+
+    def send(lg: Logger, tx) -> None:
+        for i in range(10):
+            tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=bytes([i])))
+        time.sleep(0.15)
+        lg.on_can(  # a batch the writer refuses (bad dlc), queued between good frames
+            "v",
+            {
+                "t_ns": np.array([lg.clock.now_ns()]),
+                "hw_t_ns": np.array([-1]),
+                "arb_id": np.array([1], np.uint32),
+                "dlc": np.array([9], np.uint8),
+                "data": np.zeros((1, 8), np.uint8),
+                "flags": np.array([8], np.uint8),
+            },
+        )
+        for i in range(10, 20):
+            tx.send(can.Message(arbitration_id=0x10, is_extended_id=False, data=bytes([i])))
+
+    res, r = _virtual_logger(tmp_path, send)
+    assert res.stop_reason == "duration"
+    c = r.read_can("v")
+    assert c["data"][:, 0].tolist() == list(range(20))
+    ev = [e for e in r.events() if e.kind == "write-refused"]
+    assert len(ev) == 1 and "dlc must be in 0..8" in ev[0].text
