@@ -9,6 +9,8 @@ import time
 import can
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from daq.clock import HostClock
 from daq.hg1700 import decode_buffer
@@ -535,3 +537,124 @@ def test_read_interval_bounds_wakeups_and_keeps_every_byte(tmp_path, interval_ms
     if interval_ms:
         assert np.diff(t).min() >= interval_ms * 1e6 * 0.999
         assert len(sink.reads) <= elapsed_s * 1e3 / interval_ms + 2
+
+
+def test_parse_slcan_out_of_range_ids_are_malformed():
+    """Review issue 3 #1: t800… and TFFFFFFFF… were accepted and later refused by the writer."""
+    from daq.slcan import parse_slcan
+
+    fr, used, bad = parse_slcan(b"t8001AA\rTFFFFFFFF0\rt7FF0\rT1FFFFFFF0\rT200000000\r")
+    assert bad == 3 and used == 47
+    assert fr["arb_id"].tolist() == [0x7FF, 0x1FFFFFFF] and fr["extended"].tolist() == [False, True]
+
+
+def _fd_line(rng: np.random.Generator) -> str:
+    code = int(rng.integers(0, 16))
+    n = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64][code]
+    data = rng.integers(0, 256, n, dtype=np.uint8).tobytes().hex().upper()
+    letter = str(rng.choice(list("dDbB")))
+    aid = f"{int(rng.integers(0, 1 << 29)):08X}" if letter in "DB" else f"{int(rng.integers(0, 0x800)):03X}"
+    return f"{letter}{aid}{code:X}{data}\r"
+
+
+def test_parse_slcan_fd_lines_are_kept_whole_like_python_can():
+    """Review issue 3 #2: d/D/b/B lines were dropped without a count; python-can parses them."""
+    from daq.slcan import parse_slcan
+
+    rng = np.random.default_rng(5)
+    lines = [_fd_line(rng) for _ in range(200)] + ["t1232AABB\r"]
+    bus, oracle = _slcan_oracle()
+    try:
+        expect = [oracle(ln) for ln in lines]
+    finally:
+        bus.shutdown()
+    fr, _, bad = parse_slcan("".join(lines).encode())
+    assert bad == 0 and fr["data"].shape == (201, 64)
+    assert fr["arb_id"].tolist() == [m.arbitration_id for m in expect]
+    assert fr["fd"].tolist() == [m.is_fd for m in expect] and fr["brs"].tolist() == [
+        m.bitrate_switch for m in expect
+    ]
+    assert fr["dlc"].tolist() == [len(m.data) for m in expect]
+    for i, m in enumerate(expect):
+        assert bytes(fr["data"][i, : len(m.data)]) == bytes(m.data) and not fr["data"][i, len(m.data) :].any()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n_mut=st.integers(0, 12),
+    junk=st.binary(max_size=40),
+    cuts=st.lists(st.integers(0, 10_000), max_size=12),
+)
+def test_parse_slcan_fuzz_mutations_chunking_oracle_and_writer(seed, n_mut, junk, cuts):
+    """Mutated streams: chunking never changes the result; every accepted line is what python-can
+    parses from it; every accepted frame is one the recording writer stores (nothing refused later)."""
+    import tempfile
+
+    from daq.recording import RecordingWriter
+    from daq.recording_format import CAN_FD
+    from daq.slcan import parse_slcan
+
+    rng = np.random.default_rng(seed)
+    stream, _ = _random_slcan_stream(rng, 40)
+    stream += "".join(_fd_line(rng) for _ in range(5)).encode()
+    a = bytearray(stream + junk)
+    for _ in range(n_mut):  # flip, delete or insert bytes
+        i = int(rng.integers(0, len(a) + 1))
+        op = rng.integers(0, 3)
+        if op == 0 and i < len(a):
+            a[i] = int(rng.integers(0, 256))
+        elif op == 1 and i < len(a):
+            del a[i]
+        else:
+            a.insert(i, int(rng.choice([13, 7, ord("t"), ord("T"), ord("d"), ord("0"), ord("F")])))
+    buf = bytes(a)
+    whole, used, bad = parse_slcan(buf)
+    # chunking invariance (the source carries the unparsed tail)
+    rest, parts, nbad = b"", [], 0
+    for piece in np.split(np.frombuffer(buf, np.uint8), sorted(c % (len(buf) + 1) for c in cuts)):
+        b2 = rest + piece.tobytes()
+        fr, u2, bd = parse_slcan(b2)
+        rest = b2[u2:]
+        parts.append(fr)
+        nbad += bd
+    assert nbad == bad and rest == buf[used:]
+    for k in whole:
+        if k == "end":
+            continue
+        got = np.concatenate([p[k][:, :8] if k == "data" else p[k] for p in parts])
+        ref = whole[k][:, :8] if k == "data" else whole[k]
+        assert np.array_equal(got, ref), k
+    # the oracle: python-can parses each accepted line to the same frame
+    ends = whole["end"]
+    starts = np.r_[
+        0, np.flatnonzero((np.frombuffer(buf, np.uint8) == 13) | (np.frombuffer(buf, np.uint8) == 7)) + 1
+    ]
+    bus, oracle = _slcan_oracle()
+    try:
+        for i, e in enumerate(ends.tolist()):
+            s0 = int(starts[np.searchsorted(starts, e, side="right") - 1])
+            line = buf[s0:e].decode("ascii")
+            if len(line) > 1 + (8 if line[0] in "TRDB" else 3) + 1 + 2 * int(whole["dlc"][i]) * (
+                line[0] not in "rR"
+            ):
+                line = line[:-4]  # python-can does not read an adapter time stamp
+            m = oracle(line)
+            assert m is not None and m.arbitration_id == int(whole["arb_id"][i])
+            assert m.is_extended_id == bool(whole["extended"][i]) and m.is_fd == bool(whole["fd"][i])
+            if not m.is_remote_frame:
+                assert bytes(whole["data"][i, : len(m.data)]) == bytes(m.data)
+    finally:
+        bus.shutdown()
+    n = whole["arb_id"].size
+    if n:
+        flags = (
+            np.where(whole["extended"], 1, 0)
+            | np.where(whole["remote"], 2, 0)
+            | np.where(whole["fd"], CAN_FD, 0)
+        )
+        with tempfile.TemporaryDirectory() as d, RecordingWriter(f"{d}/f.mcap", fsync=False) as w:
+            w.add_source("c", "can")
+            w.write_can(
+                "c", np.arange(n), whole["arb_id"], whole["dlc"], whole["data"], flags.astype(np.uint8)
+            )
