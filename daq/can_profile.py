@@ -23,6 +23,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 
 from daq.imu_profile import quantize_with_carry
@@ -460,31 +461,28 @@ class CanProfile:
 
     # ------------------------------------------------------------------ decoding
     def _message_index(self, frames: CanFrames, msg: str) -> np.ndarray:
+        """Frames of ``msg``: its id and id type, and a DLC holding the whole message (else missing)."""
         p = self.packers[msg]
-        return np.flatnonzero((frames.arb_id == p.frame_id) & (frames.is_extended == p.is_extended))
+        return np.flatnonzero(
+            (frames.arb_id == p.frame_id) & (frames.is_extended == p.is_extended) & (frames.dlc >= p.length)
+        )
 
     def _decode_group(
-        self, frames: CanFrames, messages: list[str], names: Sequence[str]
+        self, frames: CanFrames, messages: list[str], names: Sequence[str], counter: str
     ) -> dict[str, np.ndarray]:
         if not messages:
             return {}
         closing = messages[-1]
         idx = {m: self._message_index(frames, m) for m in messages}
-        is_close = np.zeros(len(frames), np.int64)
-        is_close[idx[closing]] = 1
-        relevant = np.zeros(len(frames), bool)
-        for v in idx.values():
-            relevant[v] = True
-        cyc = np.cumsum(is_close) - is_close
-        last = np.flatnonzero(relevant)
-        ncyc = 0 if not len(last) else int(cyc[last[-1]]) + 1
+        code = np.full(len(frames), -1, np.int64)
+        for j, m in enumerate(messages):
+            code[idx[m]] = j
+        cyc_all, ncyc = _segment_cycles(code, np.ascontiguousarray(frames.data), len(messages))
         out: dict[str, np.ndarray] = {}
         present = {}
         for m in messages:
-            # several frames of one message in a cycle: the last one counts
-            rev = idx[m][::-1]
-            c, first = np.unique(cyc[rev], return_index=True)
-            sel = rev[first]
+            sel = idx[m][cyc_all[idx[m]] >= 0]  # duplicates dropped
+            c = cyc_all[sel]  # one frame of each message per cycle, by construction
             ok = np.zeros(ncyc, bool)
             ok[c] = True
             present[m] = ok
@@ -498,18 +496,37 @@ class CanProfile:
                     col[c] = raw[sig] if is_int_field else (raw[sig] * s.scale + s.offset) * fac
                     out[f] = col
         out["complete"] = np.logical_and.reduce([present[m] for m in messages])
+        gaps = np.zeros(ncyc, np.int64)
+        if counter in self.fields and counter in out:
+            msg, sig, _ = self.fields[counter]
+            has = np.flatnonzero(present[msg])
+            if has.size > 1:
+                period = self.packers[msg].raw_range(sig)[1] + 1
+                gaps[has[1:]] = (np.diff(out[counter][has]) - 1) % period
+        out["counter_gap"] = gaps
         t_close = np.full(ncyc, -1, np.int64)
         if frames.t_ns is not None:
-            ci = idx[closing]  # a closing frame always ends its cycle: one per cycle
-            t_close[cyc[ci]] = frames.t_ns[ci]
+            ci = idx[closing][cyc_all[idx[closing]] >= 0]  # a closing frame ends its cycle: one per cycle
+            t_close[cyc_all[ci]] = frames.t_ns[ci]
         out["t_ns"] = t_close
         return out
 
     def decode_inertial(self, frames: CanFrames) -> dict[str, np.ndarray]:
         """CanFrames (any mix of IDs) → per-cycle arrays: ``dtheta_rad`` (K, 3), ``dv_mps`` (K, 3),
         ``counter``, ``status1``, ``status2`` (int64), ``complete`` (bool: all frames of the cycle
-        present; missing values NaN/0), ``t_ns`` (time of the closing frame, −1 if none)."""
-        d = self._decode_group(frames, self.inertial_messages, INERTIAL_FIELDS)
+        present; missing values NaN/0), ``counter_gap`` (int64: cycles the counter skipped since
+        the previous cycle with a counter), ``t_ns`` (time of the closing frame, −1 if none).
+
+        Frames of a cycle are sent in :attr:`inertial_messages` order, which is also the built-in
+        DBC's id order, so CAN arbitration keeps it on the bus. A cycle ends with its closing
+        frame, or when a message does not come after the open cycle's last one (the closing frame
+        was lost: the earlier cycle is incomplete, never merged with the next); a frame repeating
+        the previous one byte for byte is a duplicate and ignored. Frames out of send order split
+        their cycle (both parts incomplete). A frame whose DLC is below its message's length counts
+        as missing. Limit: when cycle k loses its closing frame and cycle k+1 loses every message
+        from the first one cycle k kept on, the two cannot be told apart from the frames (only the
+        closing message carries the counter); ``counter_gap`` > 0 on that cycle flags it."""
+        d = self._decode_group(frames, self.inertial_messages, INERTIAL_FIELDS, "counter")
         if not d:
             return d
         k = len(d["complete"])
@@ -519,12 +536,47 @@ class CanProfile:
 
     def decode_control(self, frames: CanFrames) -> dict[str, np.ndarray]:
         """CanFrames → per-slot ``rate_rps`` (K, 3), ``accel_mps2`` (K, 3), counters, ``complete``,
-        ``t_ns``.
+        ``counter_gap`` (from ``rate_counter``), ``t_ns``; slots split like inertial cycles.
         """
-        d = self._decode_group(frames, self.control_messages, CONTROL_FIELDS)
+        d = self._decode_group(frames, self.control_messages, CONTROL_FIELDS, "rate_counter")
         if not d:
             return d
         k = len(d["complete"])
         d["rate_rps"] = np.stack([d.pop(f"rate_{a}", np.full(k, np.nan)) for a in "xyz"], axis=1)
         d["accel_mps2"] = np.stack([d.pop(f"accel_{a}", np.full(k, np.nan)) for a in "xyz"], axis=1)
         return d
+
+
+@numba.njit(cache=True)
+def _segment_cycles(code: np.ndarray, data: np.ndarray, n_msg: int) -> tuple[np.ndarray, int]:
+    """Cycle index per frame (−1: not a message of the group, or a duplicate) and the cycle count.
+
+    ``code`` is the frame's message index in the group, in send order (−1 none; ``n_msg − 1``
+    closes a cycle). A message that does not come after the open cycle's last one starts a new
+    cycle, unless it repeats that last frame byte for byte (a duplicated frame: ignored).
+    """
+    n = code.size
+    cyc = np.full(n, -1, np.int64)
+    c = 0
+    last = -1  # message index of the open cycle's last frame (−1: no open cycle)
+    j = -1  # that frame
+    for i in range(n):
+        m = code[i]
+        if m < 0:
+            continue
+        if last >= 0 and m <= last:
+            if m == last:
+                same = True
+                for b in range(data.shape[1]):
+                    if data[i, b] != data[j, b]:
+                        same = False
+                        break
+                if same:
+                    continue
+            c += 1
+        cyc[i] = c
+        last, j = m, i
+        if m == n_msg - 1:
+            c += 1
+            last = -1
+    return cyc, c + (1 if last >= 0 else 0)

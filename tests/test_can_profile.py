@@ -267,29 +267,44 @@ def test_errors(tmp_path, prof):
         st.tuples(
             st.sampled_from([0x120, 0x121, 0x122, 0x123, 0x124, 0x125, 0x126, 0x7FF]),
             st.binary(min_size=8, max_size=8),
+            st.integers(0, 8),
+            st.booleans(),
         ),
         max_size=60,
     )
 )
 def test_decoding_arbitrary_frames_matches_cantools_per_frame(frames):
+    """Random ids, DLCs and id types: a frame counts only with the message's id type and a DLC holding
+    the message; a message repeating in the open cycle starts a new one (review issue 3 #3: the
+    last one used to win, merging two cycles into one that looked complete)."""
     prof = CanProfile()
     n = len(frames)
+    dlc = np.array([f[2] if f[3] else 8 for f in frames], np.uint8)  # half the frames keep DLC 8
+    ext = np.array([f[3] and f[2] % 2 == 1 for f in frames], bool)
     fr = CanFrames(
         np.array([f[0] for f in frames], np.uint32),
-        np.full(n, 8, np.uint8),
+        dlc,
         np.frombuffer(b"".join(f[1] for f in frames), np.uint8).reshape(n, 8).copy(),
-        np.zeros(n, bool),
+        ext,
         np.arange(n, dtype=np.int64),
     )
     d = prof.decode_inertial(fr)
-    # reference: walk the frames; 0x123..0x125 fill the open cycle (last one wins), 0x126 closes it
-    cycles, cur = [], {}
+    length = {prof.packers[m].frame_id: prof.packers[m].length for m in prof.inertial_messages}
+    # reference: walk the frames; 0x123..0x125 fill the open cycle in order, a frame not after the
+    # open cycle's last one starts a new cycle (a byte-identical repeat of the last is a duplicate)
+    cycles, cur, last = [], {}, None
     for i, a in enumerate(fr.arb_id.tolist()):
-        if a in (0x123, 0x124, 0x125, 0x126):
-            cur[a] = i
-            if a == 0x126:
+        if a in (0x123, 0x124, 0x125, 0x126) and not ext[i] and dlc[i] >= length[a]:
+            if last is not None and a <= last:
+                if a == last and fr.data[cur[a]].tobytes() == fr.data[i].tobytes():
+                    continue
                 cycles.append(cur)
                 cur = {}
+            cur[a] = i
+            last = a
+            if a == 0x126:
+                cycles.append(cur)
+                cur, last = {}, None
     if cur:
         cycles.append(cur)
     assert len(d.get("complete", [])) == len(cycles)
@@ -313,3 +328,88 @@ def test_decoding_arbitrary_frames_matches_cantools_per_frame(frames):
             assert d["t_ns"][c] == cyc[0x126]
         else:
             assert d["t_ns"][c] == -1
+
+
+def _cycles(prof: CanProfile, m: int, seed: int):
+    rng = np.random.default_rng(seed)
+    dth = rng.normal(0, 1e-4, (m, 3))
+    dv = rng.normal(0, 1e-3, (m, 3))
+    fr = prof.encode_inertial(dth, dv, carry=False)
+    return fr, prof.decode_inertial(fr)
+
+
+def test_lost_status_frame_never_merges_two_cycles_and_short_dlc_is_missing():
+    """Review issue 3 #3 repro: status of cycle 0 dropped → was 2 cycles, both complete."""
+    prof = CanProfile()
+    fr, clean = _cycles(prof, 3, 1)
+    keep = np.ones(len(fr), bool)
+    keep[3] = False  # HG_STATUS of cycle 0
+    d = prof.decode_inertial(fr.take(np.flatnonzero(keep)))
+    assert d["complete"].tolist() == [False, True, True]
+    assert d["counter"][1:].tolist() == [1, 2]
+    assert np.array_equal(d["dtheta_rad"], clean["dtheta_rad"]) and np.array_equal(
+        d["dv_mps"], clean["dv_mps"]
+    )
+    short = fr.take(np.arange(len(fr)))
+    short.dlc[4] = 2  # HG_DELTA_X of cycle 1 with DLC 2: missing, not Δv = 0
+    d2 = prof.decode_inertial(short)
+    assert d2["complete"].tolist() == [True, False, True] and np.isnan(d2["dtheta_rad"][1, 0])
+    # a whole cycle lost: the counter gap says so
+    d3 = prof.decode_inertial(fr.take(np.r_[0:4, 8:12]))
+    assert d3["counter"].tolist() == [0, 2] and d3["counter_gap"].tolist() == [0, 1]
+
+
+@HYP
+@given(st.integers(0, 2**32 - 1), st.floats(0, 0.3), st.floats(0, 0.3), st.floats(0, 0.3))
+def test_drops_duplicates_reorders_recover_every_intact_cycle(seed, p_drop, p_dup, p_reorder):
+    """Random drops, adjacent duplicates and in-cycle reorders of a valid stream: every intact cycle in
+    send order is recovered exactly; a complete cycle with no counter gap is exactly the true cycle of
+    its counter (a reordered cycle is split, incomplete — never merged)."""
+    prof = CanProfile()
+    m = 21
+    fr, clean = _cycles(prof, m, seed)
+    rng = np.random.default_rng(seed)
+    order, intact = [0, 1, 2, 3], [True]  # cycle 0 clean: the counter before any damage is known
+    for k in range(1, m):
+        idx = [4 * k + j for j in range(4)]
+        moved = rng.random() < p_reorder
+        if moved:
+            idx[:3] = rng.permutation(idx[:3]).tolist()
+        kept = [i for i in idx if rng.random() >= p_drop]
+        intact.append(len(kept) == 4 and kept == sorted(kept))
+        for i in kept:
+            order.append(i)
+            if rng.random() < p_dup:
+                order.append(i)
+    d = prof.decode_inertial(fr.take(np.array(order, np.int64)))
+    comp = np.flatnonzero(d["complete"])
+    got = {int(d["counter"][c]): c for c in comp}
+    assert len(got) == len(comp)  # no counter twice
+    for k in np.flatnonzero(intact):
+        c = got[int(k)]
+        assert np.array_equal(d["dtheta_rad"][c], clean["dtheta_rad"][k])
+        assert np.array_equal(d["dv_mps"][c], clean["dv_mps"][k])
+    for c in comp:
+        if d["counter_gap"][c] == 0:
+            k = int(d["counter"][c])
+            assert np.array_equal(d["dtheta_rad"][c], clean["dtheta_rad"][k])
+            assert np.array_equal(d["dv_mps"][c], clean["dv_mps"][k])
+
+
+@HYP
+@given(st.integers(0, 2**32 - 1), st.floats(0, 0.4))
+def test_decode_control_with_drops_matches_the_clean_slots(seed, p_drop):
+    prof = CanProfile()
+    rng = np.random.default_rng(seed)
+    n = 30
+    fr = prof.encode_control(rng.normal(0, 0.1, (n, 3)), rng.normal(0, 2, (n, 3)))
+    clean = prof.decode_control(fr)
+    per = len(fr) // n
+    keep = np.flatnonzero(rng.random(len(fr)) >= p_drop)
+    d = prof.decode_control(fr.take(keep))
+    intact = [k for k in range(n) if all(per * k + j in set(keep.tolist()) for j in range(per))]
+    comp = {int(d["rate_counter"][c]): c for c in np.flatnonzero(d["complete"])}
+    for k in intact:
+        c = comp[k]
+        assert np.array_equal(d["rate_rps"][c], clean["rate_rps"][k])
+        assert np.array_equal(d["accel_mps2"][c], clean["accel_mps2"][k])
