@@ -31,7 +31,7 @@ def all_terms_model():
     d["gyro"]["bias_instability"] = {"sigma_deg_per_h": 0.05, "tau_cor_s": 3600.0}
     d["gyro"]["rate_random_walk"] = {"rrw_deg_per_h_per_sqrt_h": 0.01}
     d["accel"]["bias_instability"] = {"sigma_mps2": 1e-4, "tau_cor_s": 1000.0}
-    d["accel"]["random_walk"] = {"rrw_m_per_s2_per_sqrt_s": 1e-6}
+    d["accel"]["random_walk"] = {"rw_m_per_s2_per_sqrt_s": 1e-6}
     return error_model_from_dict(d, "bench model")
 
 

@@ -40,7 +40,7 @@ FULL = {
         "bias_mps2": [0.001, -0.002, 0.0005],
         "vrw_m_per_s_per_sqrt_s": 3.3e-4,
         "bias_instability": {"sigma_mps2": 1e-4, "tau_cor_s": 1000.0},
-        "random_walk": {"rrw_m_per_s2_per_sqrt_s": 1e-6},
+        "random_walk": {"rw_m_per_s2_per_sqrt_s": 1e-6},
         "scale_factor": {"sigma_ppm": 300.0},
         "non_orthogonality": {"sigma_mrad": 0.1},
         "misalignment": {"sigma_mrad": 0.2},

@@ -40,7 +40,7 @@ ALL_ACCEL = {
     "bias_sigma_mps2": 0.003,
     "vrw_ft_per_s_per_sqrt_h": 0.065,
     "bias_instability": {"sigma_mps2": 1e-4, "tau_cor_s": 0.05},  # τ < 20 frames → high-rate path
-    "random_walk": {"rrw_m_per_s2_per_sqrt_s": 1e-5},
+    "random_walk": {"rw_m_per_s2_per_sqrt_s": 1e-5},
     "scale_factor": {"sigma_ppm": 300.0},
     "non_orthogonality": {"sigma_mrad": 0.1},
     "misalignment": {"sigma_mrad": 0.2},
@@ -72,10 +72,16 @@ def test_both_rates_carry_the_same_realisation() -> None:
     dth, dv, rate, acc = _ideal(3000)
     out = synthesize_imu(_model(ALL_GYRO, ALL_ACCEL), dth, dv, rate, acc, seed=42)
     # the ideal increments are the sums of the ideal samples, all terms are linear in the
-    # signal: so the corrupted increments are the sums of the corrupted samples
-    for inc, hi in ((out.dtheta, out.rate), (out.dv, out.accel)):
+    # signal: so the corrupted increments are the sums of the corrupted samples — except that a
+    # fast Gauss–Markov (the accel bias instability, τ < 20 frames) adds its exact integral to
+    # the increment where its samples are midpoint values: that difference, and only it, remains
+    fast = synthesize_imu(_model(None, {"bias_instability": ALL_ACCEL["bias_instability"]}), dth, dv,
+                          rate, acc, seed=42)  # fmt: skip
+    fast_gap = fast.dv - fast.accel.reshape(-1, SUB, 3).sum(axis=1) * DT_HI
+    assert np.abs(fast_gap).max() > 1e-9  # the exact integral is not the midpoint rule
+    for inc, hi, gap in ((out.dtheta, out.rate, 0.0), (out.dv, out.accel, fast_gap)):
         summed = hi.reshape(-1, SUB, 3).sum(axis=1) * DT_HI
-        assert np.allclose(inc, summed, rtol=1e-12, atol=1e-16)
+        assert np.allclose(inc - gap, summed, rtol=1e-12, atol=1e-16)
         assert not np.allclose(inc, (dth if inc is out.dtheta else dv), rtol=1e-9, atol=0)
     # truth: increment error / frame = mean of the additive rate error + the linear terms
     mat = out.truth["gyro_matrix"]

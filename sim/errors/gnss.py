@@ -19,10 +19,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
 
 from nav.earth import SPHERE, Earth
 from nav.exceptions import HilnavError
+from sim.errors.imu_terms import ar1_irregular
 from sim.errors.model_file import ErrorModel, Outage
 from sim.errors.streams import Stream, check_seed
 
@@ -46,23 +46,6 @@ class GnssSynthesis:
         v = self.valid
         truth = {k: (a[v] if a.ndim and len(a) == len(v) else a) for k, a in self.truth.items()}
         return GnssSynthesis(self.t_ns[v], self.pos_lla[v], self.vel_enu[v], v[v], truth)
-
-
-@njit(cache=True, nogil=True)
-def _gm_irregular(
-    eta: np.ndarray, dt_s: np.ndarray, sigma: float, tau: float, x_prev: float, started: bool, out: np.ndarray
-) -> float:
-    """Gauss–Markov on irregular epochs: x_0 = σ·η_0 (if not started), x_k = a_k·x_{k−1} +
-    σ·√(1 − a_k²)·η_k with a_k = e^{−dt_k/τ} (dt_k s, from the previous epoch); returns the last x."""
-    x = x_prev
-    for k in range(len(eta)):
-        if k == 0 and not started:
-            x = sigma * eta[0]
-        else:
-            dt = dt_s[k]
-            x = np.exp(-dt / tau) * x + sigma * np.sqrt(-np.expm1(-2.0 * dt / tau)) * eta[k]
-        out[k] = x
-    return x
 
 
 def as_outages(outages: Sequence[Outage | tuple[float, float]], where: str = "outages") -> list[Outage]:
@@ -312,7 +295,7 @@ class GnssErrorStream:
                 tau = cfg.position.tau_cor_s
                 for i, (s, st) in enumerate(self.pos):
                     x = float(self.pos_x[i])
-                    self.pos_x[i] = _gm_irregular(st.normals(n), dt, s, tau, x, started, p[:, i])
+                    self.pos_x[i] = ar1_irregular(st.normals(n), dt, s, tau, x, started, p[:, i])
             rm, rn = self.earth.radii(out_pos[:, 0])
             h = out_pos[:, 2]
             dlla = np.column_stack(

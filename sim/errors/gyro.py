@@ -13,10 +13,9 @@ from __future__ import annotations
 from nav.constants import DEG_PER_H
 from nav.exceptions import HilnavError
 from sim.errors.grid import AXES, Grid
-from sim.errors.imu_terms import ar1_coefficients
 from sim.errors.model_file import GyroContinuous, GyroWave
 from sim.errors.streams import Stream
-from sim.errors.triad import GridAR1, GridLinear, GridProcess, HiProcess, WaveLevels
+from sim.errors.triad import GridLinear, GridProcess, HiProcess, WaveLevels, gauss_markov_process
 
 
 def wave_steps_ns(cfg: GyroWave, seed: int, axis: str) -> tuple[int, int]:
@@ -28,15 +27,16 @@ def wave_steps_ns(cfg: GyroWave, seed: int, axis: str) -> tuple[int, int]:
     return dt_ns, min(dt_ns, 1 + int(u * dt_ns))
 
 
-def wave(cfg: GyroWave, seed: int, axis: str, g: Grid) -> WaveLevels:
+def wave(cfg: GyroWave, seed: int, axis: str, g: Grid, source: str = "error model") -> WaveLevels:
     """Piecewise-constant wave-model bias (rad/s) of one axis, held at the high-rate midpoints."""
     i = AXES.index(axis)
     b0 = cfg.bias_sigma_deg_per_h[i] * DEG_PER_H * Stream(seed, f"gyro/{axis}/wave/initial").normals(1)[0]
     dt_ns, phase_ns = wave_steps_ns(cfg, seed, axis)
     if dt_ns * g.sub < g.frame_dt_ns:  # more steps than samples: a random walk, not a wave model
         raise HilnavError(
-            f"gyro.wave.step_interval_s = {cfg.step_interval_s} is shorter than the high-rate sample "
-            f"interval {g.dt_hi_s:.6g} s; use step_interval_s >= {g.dt_hi_s:.6g} or [gyro.rate_random_walk]"
+            f"{source}: gyro.wave.step_interval_s = {cfg.step_interval_s} is shorter than the high-rate "
+            f"sample interval {g.dt_hi_s:.6g} s; use step_interval_s >= {g.dt_hi_s:.6g} "
+            "or [gyro.rate_random_walk]"
         )
     return WaveLevels(
         i, b0, dt_ns, phase_ns,
@@ -48,8 +48,8 @@ def wave(cfg: GyroWave, seed: int, axis: str, g: Grid) -> WaveLevels:
 def continuous(
     cfg: GyroContinuous, seed: int, axis: str, g: Grid
 ) -> tuple[list[GridProcess], list[HiProcess]]:
-    """Continuous-model bias (rad/s): constant + trend on the frame grid, δω̃ on the grid (τ ≥ 20
-    frames) or at the high rate."""
+    """Continuous-model bias (rad/s): constant + trend on the frame grid, δω̃ on the grid (τ ≥
+    FAST_TAU_FRAMES frames) or at the high rate with its exact integral."""
     i = AXES.index(axis)
     eta = Stream(seed, f"gyro/{axis}/continuous/constants").normals(2)
     w0 = cfg.bias_sigma_deg_per_h[i] * DEG_PER_H * eta[0]
@@ -58,11 +58,7 @@ def continuous(
     hi: list[HiProcess] = []
     sigma = cfg.gm_sigma_deg_per_h[i] * DEG_PER_H
     if sigma > 0:
-        st = Stream(seed, f"gyro/{axis}/continuous/gm")
-        if g.slow_on_grid(cfg.tau_cor_s):
-            a, b = ar1_coefficients(sigma, cfg.tau_cor_s, g.frame_dt_s)
-            grid.append(GridAR1("continuous", i, st, a, b, sigma))
-        else:
-            a, b = ar1_coefficients(sigma, cfg.tau_cor_s, g.dt_hi_s)
-            hi.append(HiProcess("continuous", i, st, False, a, b, sigma))
+        p = gauss_markov_process("continuous", i, Stream(seed, f"gyro/{axis}/continuous/gm"), sigma,
+                                 cfg.tau_cor_s, g)  # fmt: skip
+        (hi if isinstance(p, HiProcess) else grid).append(p)  # type: ignore[arg-type]
     return grid, hi

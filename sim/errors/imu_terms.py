@@ -3,9 +3,10 @@
 Random processes (per axis, driven by standard normals η of a named stream):
   white noise with root PSD N:      w_n = N/√T · η_n
   first-order Gauss–Markov (σ, τ):  x_0 = σ η_0, x_{n+1} = e^{−T/τ} x_n + σ √(1 − e^{−2T/τ}) η_{n+1}
+                                    (and jointly with its integral: :func:`ou_pair_coefficients`)
   random walk with root PSD K:      x_0 = 0,     x_{n+1} = x_n + K √T η_{n+1}
 Random constants (from the datasheet, aircraft extension): scale factor, non-orthogonality,
-misalignment (one 3×3 map acting on the ideal body-axis signal), g-sensitivity.
+misalignment (one 3×3 map acting on the ideal signal in the sensor's native axes), g-sensitivity.
 Output stage: saturation, quantisation to the output LSB with the residual carried over.
 """
 
@@ -21,9 +22,11 @@ from nav.frames import skew
 __all__ = [
     "ar1_coefficients",
     "ar1_continue",
+    "ar1_irregular",
     "g_sensitivity",
     "gauss_markov",
     "linear_map",
+    "ou_pair_coefficients",
     "quantize",
     "quantize_with_carry",
     "random_walk",
@@ -40,8 +43,7 @@ def white(eta: np.ndarray, root_psd: float, dt_s: float) -> np.ndarray:
 
 def gauss_markov(eta: np.ndarray, sigma: float, tau_s: float, dt_s: float) -> np.ndarray:
     """Stationary first-order Gauss–Markov sequence, exact AR(1) discretisation (finite for any τ, T)."""
-    a = float(np.exp(-dt_s / tau_s))
-    b = sigma * float(np.sqrt(-np.expm1(-2.0 * dt_s / tau_s)))
+    a, b = ar1_coefficients(sigma, tau_s, dt_s)
     out = np.empty_like(eta)
     out[0] = sigma * eta[0]
     if len(eta) > 1:
@@ -52,6 +54,71 @@ def gauss_markov(eta: np.ndarray, sigma: float, tau_s: float, dt_s: float) -> np
 def ar1_coefficients(sigma: float, tau_s: float, dt_s: float) -> tuple[float, float]:
     """(a, b) of the exact AR(1) x_{n+1} = a·x_n + b·η_{n+1} of a Gauss–Markov (σ, τ) sampled every dt."""
     return float(np.exp(-dt_s / tau_s)), sigma * float(np.sqrt(-np.expm1(-2.0 * dt_s / tau_s)))
+
+
+@njit(cache=True, nogil=True)
+def ar1_irregular(
+    eta: np.ndarray,
+    dt_s: np.ndarray,
+    sigma: float,
+    tau_s: float,
+    x_prev: float,
+    started: bool,
+    out: np.ndarray,
+) -> float:
+    """Gauss–Markov (σ, τ) at irregular times: x_0 = σ·η_0 (if not started, else from x_prev),
+    x_k = a_k·x_{k−1} + σ·√(1 − a_k²)·η_k, a_k = e^{−dt_k/τ} (dt_k s since the previous time) —
+    :func:`ar1_coefficients` per step. Returns the last x (the state)."""
+    x = x_prev
+    for k in range(len(eta)):
+        if k == 0 and not started:
+            x = sigma * eta[0]
+        else:
+            d = dt_s[k]
+            x = np.exp(-d / tau_s) * x + sigma * np.sqrt(-np.expm1(-2.0 * d / tau_s)) * eta[k]
+        out[k] = x
+    return x
+
+
+#: below this h/τ the integral's variance uses its Taylor series (the closed form cancels)
+_SERIES_BELOW = 0.1
+
+
+def _ou_integral_f(x: float) -> float:
+    """f(x) = x − e − e²/2 with e = 1 − e^{−x} (x = h/τ): the integral's noise variance / (2σ²τ²).
+
+    f(x) = Σ_{n≥3} (−1)^n (2 − 2^{n−1}) x^n / n!  (= x³/3 − x⁴/4 + 7x⁵/60 − …) for small x.
+    """
+    if x >= _SERIES_BELOW:
+        e = -float(np.expm1(-x))
+        return x - e - 0.5 * e * e
+    total, term = 0.0, 0.5 * x * x  # term = x^n / n! at n = 2
+    for n in range(3, 30):
+        term *= x / n
+        total += (-1) ** n * (2.0 - 2.0 ** (n - 1)) * term
+    return total
+
+
+def ou_pair_coefficients(sigma: float, tau_s: float, h_s: float) -> tuple[float, float, float, float, float]:
+    """Exact joint step of a Gauss–Markov x (σ, τ) and its integral over one step of h seconds.
+
+    dx = −x/τ·dt + √(2σ²/τ)·dW. Given x_0, the pair (x_h, I = ∫_0^h x dt) is Gaussian:
+        x_h = a·x_0 + l11·η_1,    I = c·x_0 + l21·η_1 + l22·η_2,
+    a = e^{−h/τ}, c = τ(1 − a); noise covariance V11 = σ²(1 − a²), V12 = σ²τ(1 − a)²,
+    V22 = 2σ²τ²·f(h/τ), f(x) = x − e − e²/2, e = 1 − e^{−x} (a Taylor series for h/τ < 0.1,
+    where the closed form cancels); (l11, l21, l22) is its Cholesky factor. Stationary check:
+    c²σ² + V22 = σ²·2τ²(h/τ − 1 + e^{−h/τ}). Returns (a, c, l11, l21, l22); finite for any τ, h > 0.
+    """
+    x = h_s / tau_s
+    a = float(np.exp(-x))
+    e = -float(np.expm1(-x))  # 1 − a, accurate for small x
+    c = tau_s * e
+    l11 = sigma * float(np.sqrt(-np.expm1(-2.0 * x)))
+    v12 = sigma * sigma * tau_s * e * e
+    v22 = 2.0 * sigma * sigma * tau_s * tau_s * _ou_integral_f(x)
+    l21 = v12 / l11 if l11 > 0 else 0.0
+    l22 = float(np.sqrt(max(v22 - l21 * l21, 0.0)))
+    return a, c, l11, l21, l22
 
 
 @njit(cache=True, nogil=True)
@@ -128,32 +195,36 @@ def saturate(rate: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 @njit(cache=True, nogil=True)
-def _carry(x: np.ndarray, lsb: float, out: np.ndarray, resid: np.ndarray) -> None:
+def _carry(x: np.ndarray, lsb: float, out: np.ndarray, resid: np.ndarray, qmax: float) -> None:
     n, m = x.shape
     r = resid.copy()
     for i in range(n):  # columns innermost: their independent carry chains overlap
         for c in range(m):
             v = x[i, c] / lsb + r[c]
-            q = np.rint(v)
+            q = min(max(np.rint(v), -qmax), qmax)
             out[i, c] = q * lsb
             r[c] = v - q
     resid[:] = r
 
 
-def quantize(x: np.ndarray, lsb: float, carry: bool = True, resid: np.ndarray | None = None) -> np.ndarray:
+def quantize(
+    x: np.ndarray, lsb: float, carry: bool = True, resid: np.ndarray | None = None, qmax: float = np.inf
+) -> np.ndarray:
     """x (axis 0 = time) quantised to multiples of lsb, in x's unit.
 
     carry: the residual (in LSB) is carried to the next sample, c_i = rint(x_i/lsb + r_i), so
-    the running sum never drifts more than ½ LSB from the unquantised one — the same result as
-    the codec's ``daq.imu_profile.quantize_with_carry`` (the test oracle), fused for the bulk
-    path; else per-sample round-to-nearest. ``resid`` (one float per column, in LSB) is the
-    residual carried in from a previous block and is updated in place (default: start at 0).
+    the running sum never drifts more than ½ LSB from the unquantised one — the same counts as
+    the codec's ``daq.imu_profile.quantize_with_carry`` (the test oracle) except at exact ties
+    (docs/error-model.md), fused for the bulk path; else per-sample round-to-nearest. ``resid``
+    (one float per column, in LSB) is the residual carried in from a previous block and is
+    updated in place (default: start at 0). ``qmax``: counts are clamped to ±qmax (saturation;
+    give x already clipped to ±qmax·lsb, so the clamp only settles a tie and r stays in [−½, ½]).
     """
     a = np.asarray(x, dtype=np.float64)
     if not carry:
-        return np.rint(a / lsb) * lsb
+        return np.clip(np.rint(a / lsb), -qmax, qmax) * lsb
     a2 = np.ascontiguousarray(a.reshape(len(a), -1))
     out = np.empty_like(a2)
     r = np.zeros(a2.shape[1]) if resid is None else resid
-    _carry(a2, float(lsb), out, r)
+    _carry(a2, float(lsb), out, r, float(qmax))
     return out.reshape(a.shape)

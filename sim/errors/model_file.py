@@ -58,6 +58,9 @@ Sigma3 = Annotated[tuple[float, float, float], _axis3(True)]
 Value3 = Annotated[tuple[float, float, float], _axis3(False)]
 PosSeconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+#: longest time a key may give (s, ≈ 116 days): times become int64 ns, so they must stay far below 9.2e9 s
+MAX_SECONDS = 1e7
+RunSeconds = Annotated[float, Field(ge=0, le=MAX_SECONDS, allow_inf_nan=False)]
 
 
 class _Strict(BaseModel):
@@ -69,7 +72,8 @@ class GyroWave(_Strict):
     """Wave model (method §1.5 a): piecewise-constant bias with steps every Δt."""
 
     bias_sigma_deg_per_h: Sigma3  #: run-to-run σ of δω_BIAS(0)
-    step_interval_s: PosSeconds  #: Δt between impulses
+    #: Δt between impulses (≤ MAX_SECONDS)
+    step_interval_s: Annotated[float, Field(gt=0, le=MAX_SECONDS, allow_inf_nan=False)]
     step_mean_deg_per_h: Value3 = (0.0, 0.0, 0.0)  #: M[c]
     step_sigma_deg_per_h: Sigma3 = (0.0, 0.0, 0.0)  #: σ[c]
     random_phase: bool = False  #: grid phase ~ U(0, Δt] instead of steps at kΔt
@@ -165,9 +169,10 @@ class AccelBiasInstability(_Strict):
 
 
 class AccelRandomWalk(_Strict):
-    """Acceleration random walk: bias random walk with PSD q², q in m/s²/√s, starts at 0."""
+    """Acceleration (bias) random walk: PSD q², q in m/s²/√s, starts at 0 (the accelerometer's
+    counterpart of the gyro's rate random walk)."""
 
-    rrw_m_per_s2_per_sqrt_s: Sigma3
+    rw_m_per_s2_per_sqrt_s: Sigma3
 
 
 class AccelSaturation(_Strict):
@@ -226,8 +231,8 @@ class Accel(_Strict):
 class Outage(_Strict):
     """A GNSS outage [start_s, end_s) in seconds from the start of the run (a scene event)."""
 
-    start_s: NonNeg
-    end_s: NonNeg
+    start_s: RunSeconds
+    end_s: RunSeconds
 
     @model_validator(mode="after")
     def _order(self) -> Outage:

@@ -29,10 +29,18 @@ from nav.exceptions import HilnavError
 from sim.errors import accel as accel_models
 from sim.errors import gyro as gyro_models
 from sim.errors.grid import AXES, Grid
-from sim.errors.imu_terms import ar1_coefficients, g_sensitivity, linear_map
+from sim.errors.imu_terms import g_sensitivity, linear_map
 from sim.errors.model_file import Accel, ErrorModel, Gyro, Misalignment, NonOrthogonality, ScaleFactor
 from sim.errors.streams import Stream, check_seed, normals
-from sim.errors.triad import GridAR1, GridLinear, GridProcess, HiProcess, TriadErrors, WaveLevels
+from sim.errors.triad import (
+    GridAR1,
+    GridLinear,
+    GridProcess,
+    HiProcess,
+    TriadErrors,
+    WaveLevels,
+    gauss_markov_process,
+)
 
 #: chunks with at least this many high-rate samples synthesise the two triads in parallel (threads=2)
 PARALLEL_MIN_SAMPLES = 200_000
@@ -65,13 +73,8 @@ def _any(v: tuple[float, float, float] | None) -> bool:
 
 def _gm(term: str, name: str, seed: int, axis: int, sigma: float, tau_s: float, g: Grid,
         grid: list[GridProcess], hi: list[HiProcess]) -> None:  # fmt: skip
-    st = Stream(seed, name)
-    if g.slow_on_grid(tau_s):
-        a, b = ar1_coefficients(sigma, tau_s, g.frame_dt_s)
-        grid.append(GridAR1(term, axis, st, a, b, sigma))
-    else:
-        a, b = ar1_coefficients(sigma, tau_s, g.dt_hi_s)
-        hi.append(HiProcess(term, axis, st, False, a, b, sigma))
+    p = gauss_markov_process(term, axis, Stream(seed, name), sigma, tau_s, g)
+    (hi if isinstance(p, HiProcess) else grid).append(p)  # type: ignore[arg-type]
 
 
 def _rw(term: str, name: str, seed: int, axis: int, q: float, g: Grid) -> GridAR1:
@@ -83,7 +86,7 @@ def _white(name: str, seed: int, axis: int, root_psd: float, g: Grid) -> HiProce
 
 
 def _gyro_processes(
-    cfg: Gyro, seed: int, g: Grid
+    cfg: Gyro, seed: int, g: Grid, source: str
 ) -> tuple[list[HiProcess], list[GridProcess], list[WaveLevels]]:
     hi: list[HiProcess] = []
     grid: list[GridProcess] = []
@@ -94,7 +97,7 @@ def _gyro_processes(
         if cfg.model == "wave" and cfg.wave is not None:
             w = cfg.wave
             if w.bias_sigma_deg_per_h[i] or w.step_mean_deg_per_h[i] or w.step_sigma_deg_per_h[i]:
-                waves.append(gyro_models.wave(w, seed, axis, g))
+                waves.append(gyro_models.wave(w, seed, axis, g, source))
         elif cfg.model == "continuous" and cfg.continuous is not None:
             c = cfg.continuous
             if c.bias_sigma_deg_per_h[i] or c.trend_sigma_deg_per_h_per_h[i] or c.gm_sigma_deg_per_h[i]:
@@ -127,8 +130,8 @@ def _accel_processes(cfg: Accel, seed: int, g: Grid) -> tuple[list[HiProcess], l
             _gm("bias_instability", f"accel/{axis}/bias_instability", seed, i, bi.sigma_mps2[i],
                 bi.tau_cor_s, g, grid, hi)  # fmt: skip
         rw = cfg.random_walk
-        if rw is not None and rw.rrw_m_per_s2_per_sqrt_s[i] > 0:
-            q = rw.rrw_m_per_s2_per_sqrt_s[i]
+        if rw is not None and rw.rw_m_per_s2_per_sqrt_s[i] > 0:
+            q = rw.rw_m_per_s2_per_sqrt_s[i]
             grid.append(_rw("random_walk", f"accel/{axis}/random_walk", seed, i, q, g))
     return hi, grid
 
@@ -151,12 +154,14 @@ def _matrix(
     )
 
 
-def _check(name: str, a: np.ndarray | None, rows: int) -> np.ndarray | None:
+def _check(name: str, a: np.ndarray | None, rows: int | None) -> np.ndarray | None:
+    """a as a float (rows, 3) array (rows None: any N), finite; else HilnavError naming it."""
     if a is None:
         return None
     a = np.asarray(a, dtype=np.float64)
-    if a.shape != (rows, 3):
-        raise HilnavError(f"synthesize_imu: {name} has shape {a.shape}, expected ({rows}, 3)")
+    if a.ndim != 2 or a.shape[1] != 3 or (rows is not None and a.shape[0] != rows):
+        want = "(N, 3)" if rows is None else f"({rows}, 3)"
+        raise HilnavError(f"synthesize_imu: {name} has shape {a.shape}, expected {want}")
     if np.isfinite(np.add.reduce(a, axis=None)):  # a NaN or ±inf anywhere makes the sum non-finite
         return a
     bad = ~np.isfinite(a)  # (or the sum overflowed)
@@ -175,7 +180,8 @@ class ImuErrorStream:
     chunk's end, starting at 0). Concatenating the chunks' outputs (and their per-frame truth)
     gives bit-identically what one call over the whole record gives, however the record is cut.
     Parameters as :func:`synthesize_imu`; ``threads`` = 2 runs the two triads in parallel on
-    chunks of ≥ PARALLEL_MIN_SAMPLES high-rate samples (same result).
+    chunks of ≥ PARALLEL_MIN_SAMPLES high-rate samples (same result); ``source`` (the model's
+    file or built-in name) prefixes errors about the model's values.
     """
 
     def __init__(
@@ -188,8 +194,10 @@ class ImuErrorStream:
         t0_ns: int = 0,
         gyro_model: str | None = None,
         threads: int = 1,
+        source: str | None = None,
     ) -> None:
         check_seed(seed)
+        src = source or (f"error model {model.name!r}" if model.name else "error model")
         self.grid = g = Grid(1, sub, frame_dt_ns)  # validates sub and frame_dt_ns
         self.frame_dt_ns, self.sub, self.t0_ns, self.threads = int(frame_dt_ns), int(sub), int(t0_ns), threads
         self.next_frame = 0
@@ -202,7 +210,7 @@ class ImuErrorStream:
                     f"gyro_model = {gyro_model!r}, but the error model has no [gyro.{gyro_model}]"
                 )
             gy = gy.model_copy(update={"model": gyro_model})
-        hi, grid, waves = _gyro_processes(gy, seed, g)
+        hi, grid, waves = _gyro_processes(gy, seed, g, src)
         gs = None
         if gy.g_sensitivity is not None and _any(gy.g_sensitivity.sigma_deg_per_h_per_g):
             sig = np.array(gy.g_sensitivity.sigma_deg_per_h_per_g) * DEG_PER_H / G0  # rad/s per m/s²
@@ -245,7 +253,7 @@ class ImuErrorStream:
                 "ImuErrorStream.apply: chunks must be consecutive: "
                 f"expected first_frame = {k0}, got {first_frame}"
             )
-        dth = _check("dtheta", dtheta, len(np.asarray(dtheta)))
+        dth = _check("dtheta", dtheta, None)
         if dth is None or len(dth) == 0:
             raise HilnavError("synthesize_imu: dtheta is empty")
         n = len(dth)
@@ -295,6 +303,7 @@ def synthesize_imu(
     t0_ns: int = 0,
     gyro_model: str | None = None,
     threads: int = 1,
+    source: str | None = None,
 ) -> ImuSynthesis:
     """Corrupt ideal IMU outputs with ``model`` (gyro and accel sections), one realisation per seed.
 
@@ -309,7 +318,7 @@ def synthesize_imu(
     """
     s = ImuErrorStream(
         model, seed=seed, frame_dt_ns=frame_dt_ns, sub=sub, t0_ns=t0_ns, gyro_model=gyro_model,
-        threads=threads,
+        threads=threads, source=source,
     )  # fmt: skip
     out = s.apply(dtheta, dv, rate_samples, accel_samples)
     for kind, key in (("gyro", "gyro_dtheta_error_rad"), ("accel", "accel_dv_error_mps")):

@@ -5,7 +5,7 @@ everything that links one chunk to the next is state held here, so any split int
 bit-identical output (tests/test_error_synthesis.py):
 
 - **high-rate processes** (white noise, fast Gauss–Markov): a named stream each (SFC64 state,
-  advanced by the compiled pass) and the AR(1) value;
+  advanced by the compiled pass) and the Gauss–Markov value at the last sub-interval's end;
 - **grid processes** (slow Gauss–Markov, random walks, the continuous model's constant and
   trend, a constant bias) on the frame boundaries t_k = k·frame_dt: the last boundary value
   (shared by two chunks) and the stream;
@@ -15,8 +15,9 @@ bit-identical output (tests/test_error_synthesis.py):
 The pass (:func:`_triad_pass`) works in blocks of frames: per process it draws the block's
 normals into a small buffer, runs its recursion and adds it to the block's error e (3, block),
 accumulating each term's frame sums for the truth; then it interpolates the grid terms, applies
-y = A·u (+ G·f) + e, saturation and quantisation with carry, and adds Σ e·T_hi to each frame's
-increment (less any clipped excess). Numbers are SI (rad/s or m/s²; increments rad or m/s).
+y = A·u (+ G·f) + e, saturation and quantisation with carry, and adds the exact integral of e to
+each frame's increment (Σ e·T_hi, plus for a fast Gauss–Markov its integral minus that midpoint
+rule; less any clipped excess·T_hi). Numbers are SI (rad/s or m/s²; increments rad or m/s).
 
 Numba cache caveat: the pass compiles in :func:`sim.errors.ziggurat.fill`, but numba's on-disk
 cache is invalidated only when THIS file changes; after editing ziggurat.py, delete
@@ -30,7 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from sim.errors.imu_terms import apply_linear, quantize, saturate
+from sim.errors.grid import Grid
+from sim.errors.imu_terms import apply_linear, ar1_coefficients, ou_pair_coefficients, quantize, saturate
 from sim.errors.streams import Stream
 from sim.errors.ziggurat import fill
 
@@ -52,8 +54,11 @@ def ar1_draw(state: np.ndarray, a: float, b: float, out: np.ndarray) -> float:
 
 @dataclass
 class HiProcess:
-    """A process generated at the high rate on one axis: white (x = b·η) or AR(1)
-    (x_0 = σ·η_0, x_{i+1} = a·x_i + b·η_{i+1}, a stationary Gauss–Markov)."""
+    """A process generated at the high rate on one axis: white (sample = b·η, the mean of white
+    noise of root PSD b·√T_hi over the sample's sub-interval) or a stationary Gauss–Markov
+    integrated exactly: x(0) = σ·η, then per sub-interval two half-steps h = T_hi/2 of
+    :func:`sim.errors.imu_terms.ou_pair_coefficients` (a, c, b = l11, l21, l22) give the value
+    at the midpoint (the sample) and the exact integral over the sub-interval (the increment)."""
 
     term: str
     axis: int
@@ -62,6 +67,20 @@ class HiProcess:
     a: float = 0.0
     b: float = 0.0
     sigma: float = 0.0
+    c: float = 0.0
+    l21: float = 0.0
+    l22: float = 0.0
+
+
+def gauss_markov_process(term: str, axis: int, stream: Stream, sigma: float, tau_s: float,
+                         g: Grid) -> GridProcess | HiProcess:  # fmt: skip
+    """A stationary Gauss–Markov (σ, τ) term: on the frame grid if τ ≥ FAST_TAU_FRAMES frames
+    (exact AR(1) at the boundaries, linear between), else at the high rate with its exact integral."""
+    if g.slow_on_grid(tau_s):
+        a, b = ar1_coefficients(sigma, tau_s, g.frame_dt_s)
+        return GridAR1(term, axis, stream, a, b, sigma)
+    a, c, l11, l21, l22 = ou_pair_coefficients(sigma, tau_s, 0.5 * g.dt_hi_s)
+    return HiProcess(term, axis, stream, False, a, l11, sigma, c, l21, l22)
 
 
 class GridProcess:
@@ -161,22 +180,24 @@ class WaveLevels:
 @njit(cache=True, nogil=True)
 def _triad_pass(
     n, sub, jg0, dt_hi,
-    p_axis, p_slot, p_white, p_a, p_b, p_sigma, p_x, p_started, p_rng,
+    p_axis, p_slot, p_white, p_a, p_b, p_sigma, p_c, p_l21, p_l22, p_x, p_started, p_rng,
     w_on, w_j, w_lv, w_off, w_level, w_slot,
     g_axis, g_slot, gv,
-    u, f, a, gm, lin, limit, lsb, carry, r,
+    u, f, a, gm, lin, limit, lsb, qmax, carry, r,
     inc, out, tr, bias_slot, bias,
 ):  # fmt: skip
     """The compiled pass over one chunk of n frames (see the module docstring).
 
-    p_*: high-rate processes (axis, truth slot, white?, a, b, σ, AR state x and started flag
-    (in/out), SFC64 states (P, 4) (in/out)); w_*: wave steps per axis (flat global first-sample
+    p_*: high-rate processes (axis, truth slot, white?, a, b, σ, c, l21, l22 (see HiProcess),
+    the Gauss–Markov value at the last sub-interval end and started flag (in/out), SFC64 states
+    (P, 4) (in/out)); w_*: wave steps per axis (flat global first-sample
     indices and levels, offsets (4,), level at the chunk start (3,)); g_*: grid processes (axis,
     truth slot, values (G, n+1) on the chunk's boundaries); u (n·sub, 3) ideal samples or empty,
-    f: specific force for G or empty, A, G, lin (use A), limit, lsb (0: none), carry, r (3,)
-    quantisation residuals (in/out); inc (n, 3) in/out (linear part in, + Σ e·T_hi − clipped
-    excess out); out (n·sub, 3); tr (S, n, 3) += frame means of each term; bias (n, 3) = the sum
-    of the slots flagged in bias_slot (S,).
+    f: specific force for G or empty, A, G, lin (use A), limit, lsb (0: none), qmax (count clamp,
+    limit = qmax·lsb when quantised), carry, r (3,) quantisation residuals (in/out); inc (n, 3)
+    in/out (linear part in, + the exact integral of e − clipped excess·T_hi out); out (n·sub, 3);
+    tr (S, n, 3) += frame means of each term; bias (n, 3) = the sum of the slots flagged in
+    bias_slot (S,).
     """
     have_u = u.shape[0] > 0
     have_f = f.shape[0] > 0
@@ -190,6 +211,14 @@ def _triad_pass(
     bs = BLOCK_FRAMES * sub
     e = np.zeros((3, bs))
     buf = np.empty(bs)
+    has_int = False  # any exactly integrated Gauss–Markov: its integral minus the midpoint rule
+    for p in range(n_p):
+        if not p_white[p]:
+            has_int = True
+    xmv = np.zeros((3, bs if has_int else 0))  # their midpoint values (the samples)
+    igv = np.zeros((3, bs if has_int else 0))  # their exact integrals over each sub-interval
+    buf4 = np.empty(4 * bs if has_int else 1)
+    frame_s = sub * dt_hi
     wts = (np.arange(sub) + 0.5) / sub
     wptr = w_off[:3].copy()
     level = w_level.copy()
@@ -202,11 +231,14 @@ def _triad_pass(
         for c in range(3):
             for i in range(m):
                 e[c, i] = 0.0
+                if has_int:
+                    xmv[c, i] = 0.0
+                    igv[c, i] = 0.0
         for p in range(n_p):
             c = p_axis[p]
             s = p_slot[p]
-            fill(p_rng[p], buf, m)
             if p_white[p]:
+                fill(p_rng[p], buf, m)
                 b = p_b[p]
                 for kk in range(kb):
                     acc = 0.0
@@ -217,27 +249,29 @@ def _triad_pass(
                         acc += v
                     tr[s, k0 + kk, c] += acc / sub
                 continue
-            else:
-                aa, b = p_a[p], p_b[p]
-                i1 = 0
-                x = p_x[p]
-                if not p_started[p]:
-                    x = p_sigma[p] * buf[0]
-                    buf[0] = x
-                    p_started[p] = 1
-                    i1 = 1
-                for i in range(i1, m):
-                    x = aa * x + b * buf[i]
-                    buf[i] = x
-                p_x[p] = x
+            # Gauss–Markov: x at the sub-interval start → (midpoint value, first-half integral) →
+            # (end value, second-half integral), each half-step an exact Gaussian pair
+            aa, cc, l11, l21, l22 = p_a[p], p_c[p], p_b[p], p_l21[p], p_l22[p]
+            x = p_x[p]
+            if not p_started[p]:
+                fill(p_rng[p], buf4, 1)
+                x = p_sigma[p] * buf4[0]
+                p_started[p] = 1
+            fill(p_rng[p], buf4, 4 * m)
             for kk in range(kb):
                 acc = 0.0
                 for ii in range(sub):
                     i = kk * sub + ii
-                    v = buf[i]
-                    e[c, i] += v
-                    acc += v
-                tr[s, k0 + kk, c] += acc / sub
+                    n1, n2, n3, n4 = buf4[4 * i], buf4[4 * i + 1], buf4[4 * i + 2], buf4[4 * i + 3]
+                    xm = aa * x + l11 * n1
+                    ig = cc * x + l21 * n1 + l22 * n2
+                    x = aa * xm + l11 * n3
+                    ig += cc * xm + l21 * n3 + l22 * n4
+                    xmv[c, i] += xm
+                    igv[c, i] += ig
+                    acc += ig
+                tr[s, k0 + kk, c] += acc / frame_s
+            p_x[p] = x
         for c in range(3):
             if not w_on[c]:
                 continue
@@ -294,6 +328,13 @@ def _triad_pass(
                 s0 += e0 * dt_hi
                 s1 += e1 * dt_hi
                 s2 += e2 * dt_hi
+                if has_int:  # integrated processes: the exact integral in, the midpoint value out
+                    s0 += igv[0, i]
+                    s1 += igv[1, i]
+                    s2 += igv[2, i]
+                    e0 += xmv[0, i]
+                    e1 += xmv[1, i]
+                    e2 += xmv[2, i]
                 if not have_u:
                     continue
                 j = j0 + i
@@ -316,9 +357,9 @@ def _triad_pass(
                 s1 -= x1 * dt_hi
                 s2 -= x2 * dt_hi
                 if lsb > 0.0:
-                    y0, r0 = _quant(y0, lsb, inv, carry, r0)
-                    y1, r1 = _quant(y1, lsb, inv, carry, r1)
-                    y2, r2 = _quant(y2, lsb, inv, carry, r2)
+                    y0, r0 = _quant(y0, lsb, inv, qmax, carry, r0)
+                    y1, r1 = _quant(y1, lsb, inv, qmax, carry, r1)
+                    y2, r2 = _quant(y2, lsb, inv, qmax, carry, r2)
                 out[j, 0] = y0
                 out[j, 1] = y1
                 out[j, 2] = y2
@@ -337,13 +378,15 @@ def _clip(y: float, limit: float) -> tuple[float, float]:
 
 
 @njit(inline="always")
-def _quant(y: float, lsb: float, inv: float, carry: bool, r: float) -> tuple[float, float]:
-    """y rounded to a multiple of lsb, the residual r (in LSB) carried in and out if carry."""
+def _quant(y: float, lsb: float, inv: float, qmax: float, carry: bool, r: float) -> tuple[float, float]:
+    """y rounded to a multiple of lsb, counts clamped to ±qmax (y is already clipped to ±qmax·lsb,
+    so the clamp only settles a tie and r stays in [−½, ½]); the residual r (in LSB) carried in
+    and out if carry."""
     if carry:
         v = y * inv + r
-        q = np.rint(v)
+        q = min(max(np.rint(v), -qmax), qmax)
         return q * lsb, v - q
-    return np.rint(y * inv) * lsb, r
+    return min(max(np.rint(y * inv), -qmax), qmax) * lsb, r
 
 
 _NONE3 = np.empty((0, 3))
@@ -390,6 +433,9 @@ class TriadErrors:
         self.p_a = np.array([p.a for p in hi], dtype=np.float64)
         self.p_b = np.array([p.b for p in hi], dtype=np.float64)
         self.p_sigma = np.array([p.sigma for p in hi], dtype=np.float64)
+        self.p_c = np.array([p.c for p in hi], dtype=np.float64)
+        self.p_l21 = np.array([p.l21 for p in hi], dtype=np.float64)
+        self.p_l22 = np.array([p.l22 for p in hi], dtype=np.float64)
         self.p_x = np.zeros(len(hi))
         self.p_started = np.zeros(len(hi), dtype=np.uint8)
         self.p_rng = np.array([p.stream.state for p in hi], dtype=np.uint64).reshape(len(hi), 4)
@@ -465,15 +511,20 @@ class TriadErrors:
             bias = np.empty((n, 3))
             u = hi if work_hi and hi is not None else _NONE3
             out = np.empty_like(hi) if work_hi and hi is not None else _NONE3
-            lim = np.inf if self.limit is None or hi is None else self.limit
+            lim, qmax = np.inf, np.inf
+            if self.limit is not None and hi is not None:
+                lim = self.limit
+                if self.lsb_hi is not None:  # saturate at the largest representable output
+                    qmax = float(np.floor(self.limit / self.lsb_hi))
+                    lim = qmax * self.lsb_hi
             _triad_pass(
                 n, self.sub, jg0, self.dt_hi_s,
                 self.p_axis, self.p_slot, self.p_white, self.p_a, self.p_b, self.p_sigma,
-                self.p_x, self.p_started, self.p_rng,
+                self.p_c, self.p_l21, self.p_l22, self.p_x, self.p_started, self.p_rng,
                 self.w_on, w_j, w_lv, off, lev0, self.w_slot,
                 self.g_axis, self.g_slot, gv,
                 u, _NONE3 if f is None or self.gsens is None else f, a, gm, self.matrix is not None,
-                lim, 0.0 if self.lsb_hi is None else self.lsb_hi, self.carry, self.r_hi,
+                lim, 0.0 if self.lsb_hi is None else self.lsb_hi, qmax, self.carry, self.r_hi,
                 inc_out, out, tr, self.bias_slot, bias,
             )  # fmt: skip
             if self.additive:
@@ -483,10 +534,16 @@ class TriadErrors:
             hi_out = out if work_hi else (None if hi is None else hi.copy())
         elif hi is not None:
             hi_out = hi.copy()
-        if self.limit is not None and hi is None:  # increments only: clip the frame-mean rate
-            inc_out, _ = saturate(inc_out, self.limit * self.frame_dt_s)
+        qi = np.inf
+        if self.limit is not None:
+            lim_inc = self.limit * self.frame_dt_s
+            if self.lsb_inc is not None:  # the largest representable increment (< 1 LSB below)
+                qi = float(np.floor(lim_inc / self.lsb_inc))
+                lim_inc = qi * self.lsb_inc
+            if hi is None or self.lsb_inc is not None:  # increments only: clip the frame-mean rate
+                inc_out, _ = saturate(inc_out, lim_inc)
         if self.lsb_inc is not None:
-            inc_out = quantize(inc_out, self.lsb_inc, self.carry, self.r_inc)
+            inc_out = quantize(inc_out, self.lsb_inc, self.carry, self.r_inc, qi)
         return inc_out, hi_out, truth
 
 
