@@ -9,8 +9,14 @@ median over several runs (target: synthesis_s ≤ 0.3 s for 1 h) of wall and CPU
 with the gyro/accel triads in one thread (the default) and in two (``threads=2``), and the same
 hour through ``ImuErrorStream`` in 60 s chunks (as ``sim/render.py`` renders). For scale, the CPU
 time of the six 600 Hz white-noise streams' standard-normal draws with the compiled stream
-generator (``white_noise_draws_cpu_s``, the floor) and with numpy's ``standard_normal``. On a
-shared machine the CPU times are the steadier figures.
+generator (``white_noise_draws_cpu_s``, the floor) and with numpy's ``standard_normal``, and
+the CPU time of a model with only a fast Gauss–Markov term (τ = 50 ms: at 600 Hz with its exact
+integral, 4 draws per sample) on all six axes (``fast_gm_model_cpu_s``). On a shared machine
+the CPU times are the steadier figures.
+
+Every ``*_s`` time is **per 1 h of data** except ``measured_duration_s`` and
+``synthesis_measured_s`` (the raw wall time of the data measured): ``--quick`` measures 10 min
+and scales by 6.
 """
 
 from __future__ import annotations
@@ -46,7 +52,7 @@ def ideal(duration_s: float, sub: int = 6):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="10 min of data, 3 runs")
+    ap.add_argument("--quick", action="store_true", help="10 min of data, 3 runs (times still per hour)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args()
     duration = 600.0 if a.quick else 3600.0
@@ -54,7 +60,15 @@ def main() -> None:
     model = all_terms_model()
     dth, dv, rate, acc = ideal(duration)
     synthesize_imu(model, dth[:100], dv[:100], rate[:600], acc[:600], seed=0)  # numba cache warm-up
-    wall, cpu, wall2, cpu2, wallc, cpuc, draws, np_draws = [], [], [], [], [], [], [], []
+    fast = error_model_from_dict(
+        {
+            "gyro": {"bias_instability": {"sigma_deg_per_h": 1.0, "tau_cor_s": 0.05}},
+            "accel": {"bias_instability": {"sigma_mps2": 1e-4, "tau_cor_s": 0.05}},
+        },
+        "bench fast-GM model",
+    )
+    synthesize_imu(fast, dth[:100], dv[:100], rate[:600], acc[:600], seed=0)
+    wall, cpu, wall2, cpu2, wallc, cpuc, draws, np_draws, fgm = [], [], [], [], [], [], [], [], []
     chunk = 6000  # frames: 60 s
     for k in range(runs):
         for th, w, c in ((1, wall, cpu), (2, wall2, cpu2)):
@@ -79,21 +93,30 @@ def main() -> None:
         for _ in range(6):
             rng.standard_normal(len(rate), out=buf)
         np_draws.append(time.process_time() - t0)
+        t0 = time.process_time()
+        synthesize_imu(fast, dth, dv, rate, acc, seed=k)
+        fgm.append(time.process_time() - t0)
     med = float(np.median(wall))
+    per_h = 3600.0 / duration  # every time below is per hour of data
+
+    def hour(x: list[float]) -> float:
+        return float(np.median(x)) * per_h
+
     res = {
-        "duration_s": duration,
+        "measured_duration_s": duration,
         "runs": runs,
-        "synthesis_s": med,
-        "synthesis_cpu_s": float(np.median(cpu)),
-        "synthesis_2threads_s": float(np.median(wall2)),
-        "synthesis_2threads_cpu_s": float(np.median(cpu2)),
-        "synthesis_60s_chunks_s": float(np.median(wallc)),
-        "synthesis_60s_chunks_cpu_s": float(np.median(cpuc)),
-        "synthesis_per_hour_s": med * 3600.0 / duration,
+        "synthesis_s": med * per_h,
+        "synthesis_measured_s": med,
+        "synthesis_cpu_s": hour(cpu),
+        "synthesis_2threads_s": hour(wall2),
+        "synthesis_2threads_cpu_s": hour(cpu2),
+        "synthesis_60s_chunks_s": hour(wallc),
+        "synthesis_60s_chunks_cpu_s": hour(cpuc),
         "synthesis_x_realtime": duration / med,
-        "white_noise_draws_cpu_s": float(np.median(draws)),
-        "numpy_white_noise_draws_cpu_s": float(np.median(np_draws)),
-        "samples_600hz": len(rate),
+        "white_noise_draws_cpu_s": hour(draws),
+        "numpy_white_noise_draws_cpu_s": hour(np_draws),
+        "fast_gm_model_cpu_s": hour(fgm),
+        "measured_samples_600hz": len(rate),
         "truth_channels": len(out.truth),
     }
     if a.json:
