@@ -129,24 +129,36 @@ def location_fixes(
     cov_enu_m2: np.ndarray | None = None,
     frame_id: str = "gnss",
 ) -> list[dict]:
-    """foxglove.LocationFix messages; cov_enu_m2 (N,3,3) or (N,3) diagonal, metres²."""
+    """foxglove.LocationFix messages; cov_enu_m2 (N,3,3) or (N,3) diagonal, metres².
+
+    A row whose covariance is not finite (no accuracy known) gets zeros and type 0 (UNKNOWN);
+    positions must be finite (JSON has no NaN).
+    """
     t = np.asarray(t_ns, np.int64)
     n = t.size
     lat, lon, alt = (
         _rows(v, n, None, k) for v, k in ((lat_deg, "lat_deg"), (lon_deg, "lon_deg"), (alt_m, "alt_m"))
     )
     cov = None
-    ctype = 0
+    ctype = np.zeros(n, np.int64)
     if cov_enu_m2 is not None:
         c = np.asarray(cov_enu_m2, np.float64)
         if c.shape == (n, 3):
             c = c[:, :, None] * np.eye(3)
-            ctype = 2
+            ctype[:] = 2
         elif c.shape == (n, 3, 3):
-            ctype = 3
+            ctype[:] = 3
         else:
             raise HilnavError(f"cov_enu_m2: shape {c.shape}, expected ({n}, 3) or ({n}, 3, 3)")
-        cov = c.reshape(n, 9).tolist()
+        c = c.reshape(n, 9)
+        unknown = ~np.isfinite(c).all(axis=1)  # no accuracy for this fix: zeros, type 0 (UNKNOWN)
+        c[unknown] = 0.0
+        ctype[unknown] = 0
+        cov = c.tolist()
+    for a, k in ((lat, "lat_deg"), (lon, "lon_deg"), (alt, "alt_m")):
+        if not np.isfinite(a).all():
+            raise HilnavError(f"{k}: value at index {int(np.argmax(~np.isfinite(a)))} is not finite")
+    ctype_l = ctype.tolist()
     out = []
     for i, (ti, la, lo, al) in enumerate(
         zip(t.tolist(), lat.tolist(), lon.tolist(), alt.tolist(), strict=True)
@@ -159,7 +171,7 @@ def location_fixes(
                 "longitude": lo,
                 "altitude": al,
                 "position_covariance": cov[i] if cov else [0.0] * 9,
-                "position_covariance_type": ctype,
+                "position_covariance_type": ctype_l[i],
             }
         )
     return out

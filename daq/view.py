@@ -28,17 +28,26 @@ from nav.exceptions import HilnavError
 
 
 def parse_gga(sentence: bytes) -> tuple[float, float, float] | None:
-    """(lat_deg, lon_deg, h_ell_m) of a GGA sentence with a fix, else None."""
-    f = sentence.split(b"*")[0].split(b",")
-    if len(f) < 12 or not f[0].endswith(b"GGA") or f[6] in (b"", b"0") or not f[2] or not f[4]:
+    """(lat_deg, lon_deg, h_ell_m) of a GGA sentence with a fix and an altitude, else None.
+
+    Parsed by :func:`daq.nmea.parse_nmea` (pynmeagps, checksum checked); h_ell = MSL altitude +
+    geoid separation (0 when the separation is empty).
+    """
+    from daq.nmea import parse_nmea
+
+    try:
+        m = parse_nmea(sentence.strip())
+    except HilnavError:
+        return None
+    if getattr(m, "msgID", "") != "GGA" or not getattr(m, "quality", 0):
         return None
     try:
-        lat = int(f[2][:2]) + float(f[2][2:]) / 60.0
-        lon = int(f[4][:3]) + float(f[4][3:]) / 60.0
-        alt = float(f[9] or b"nan") + float(f[11] or b"0")
-    except ValueError:
+        lat, lon, alt = float(m.lat), float(m.lon), float(m.alt) + float(m.sep or 0.0)
+    except (TypeError, ValueError, AttributeError):
+        return None  # an empty field
+    if not np.isfinite((lat, lon, alt)).all():
         return None
-    return (-lat if f[3] == b"S" else lat), (-lon if f[5] == b"W" else lon), alt
+    return lat, lon, alt
 
 
 def _gnss_fixes(

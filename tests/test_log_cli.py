@@ -21,6 +21,7 @@ from daq.hg1700 import encode_counts, inertial_mask
 from daq.nmea import nmea_sentences
 from daq.recording import CAN_EXTENDED, CAN_REMOTE, RecordingReader, RecordingWriter
 from hilnav.cli import main
+from nav.exceptions import HilnavError
 
 NS = 1_000_000_000
 T0 = 1_700_000_000 * NS  # UTC-like host times
@@ -396,3 +397,50 @@ def test_console_script_subprocess(rec: tuple[Path, dict]) -> None:
         [str(exe), "log", "info", str(rec[0]) + ".nope"], capture_output=True, text=True, timeout=60
     )
     assert r.returncode == 2 and r.stderr.startswith("hilnav: error:") and "Traceback" not in r.stderr
+
+
+def _strict(data: bytes) -> dict:
+    def bad(c: str) -> None:
+        raise ValueError(f"non-JSON constant {c}")
+
+    return json.loads(data, parse_constant=bad)
+
+
+def test_view_writes_strict_json_gga_without_accuracy_is_unknown(tmp_path: Path, capsys) -> None:
+    """Review issue 3 #4: GGA fixes got NaN covariance with type 2 and an empty altitude gave NaN —
+    JSON.parse (Foxglove) rejects NaN. Now zeros + type 0 per row, no fix without altitude."""
+    from daq.nmea import nmea_checksum
+    from daq.ubx import ubx_nav_pvt
+
+    n = 6
+    t = np.arange(n, dtype=np.int64) * 200_000_000
+    lat, lon = np.radians(np.full(n, 55.75)), np.radians(np.full(n, 37.6))
+    gdata, goff = nmea_sentences(T0 + t, lat, lon, np.full(n, 150.0), np.zeros((n, 3)), which=("GGA",))
+    udata, uoff = ubx_nav_pvt(T0 + t, lat, lon, np.full(n, 170.0), np.zeros((n, 3)))
+    body = b"GPGGA,120000.00,5545.0000,N,03736.0000,E,1,08,0.9,,M,14.0,M,,"
+    no_alt = b"$" + body + b"*%02X\r\n" % nmea_checksum(body)
+    pieces, times = [], []
+    for i in range(n):  # one mixed source: GGA, NAV-PVT, and a GGA with an empty altitude
+        g = gdata[goff[i] : (goff[i + 1] if i + 1 < n else None)]
+        u = udata[uoff[i] : (uoff[i + 1] if i + 1 < n else None)]
+        pieces += [g, u, no_alt]
+        times += [t[i], t[i] + 5_000_000, t[i] + 10_000_000]
+    data = b"".join(pieces)
+    off = np.cumsum([0] + [len(x) for x in pieces[:-1]])
+    p = tmp_path / "mixed.mcap"
+    with RecordingWriter(p) as w:
+        w.add_source("gnss", "gnss-mixed")
+        w.write_frames("gnss", data, off, np.array(times, np.int64))
+    rc, _, _ = _run(capsys, "log", "view", str(p), "--rate", "1000")
+    assert rc == 0
+    r = RecordingReader(tmp_path / "mixed.view.mcap")
+    raw = [_strict(d) for _, _, d in r.iter_messages(["/decoded/gnss_fix"])]
+    assert len(raw) == 2 * n  # the altitude-less GGA gives no fix
+    types = [m["position_covariance_type"] for m in raw]
+    assert types == [0, 2] * n
+    for m in raw[0::2]:
+        assert m["position_covariance"] == [0.0] * 9 and abs(m["altitude"] - 150.0) < 1e-6
+    assert all(m["position_covariance"][0] > 0 for m in raw[1::2])
+    with pytest.raises(HilnavError, match="NaN"):  # the writer itself refuses non-JSON numbers
+        with RecordingWriter(tmp_path / "nan.mcap") as w:
+            w.write_scalars("x", np.array([1]), v=np.array([np.nan]))
