@@ -193,8 +193,23 @@ class Environment(_Strict):
 # --------------------------------------------------------------------------- sensors
 class ImuSensor(_Strict):
     error_model: str | None = None  #: built-in name or path; absent → ideal
+    #: the gyro bias model to simulate, overriding the error model's gyro.model (absent: the file's)
+    gyro_model: Literal["wave", "continuous", "none"] | None = None
     mount_deg: Vec3 | None = None  #: IMU mounting (heading, pitch, roll) of the IMU frame in B
     stream: str = "imu"
+
+    @model_validator(mode="after")
+    def _gyro_model_needs_a_file(self) -> ImuSensor:
+        if self.gyro_model is not None and not self.error_model:
+            raise ValueError("gyro_model needs error_model (the file that holds the gyro model's table)")
+        return self
+
+
+class GnssOutage(_Strict):
+    """``[[sensors.gnss.outages]]``: no GNSS fix for duration_s from start_s (s after the scene start)."""
+
+    start_s: Annotated[float, Field(ge=0, le=1e7, allow_inf_nan=False)]
+    duration_s: Annotated[float, Field(gt=0, le=1e7, allow_inf_nan=False)]
 
 
 class GnssSensor(_Strict):
@@ -202,6 +217,8 @@ class GnssSensor(_Strict):
     error_model: str | None = None  #: built-in name or path (its [gnss] part); absent → ideal
     lever_arm_b_m: Vec3 | None = None  #: antenna position in B relative to the IMU, m
     stream: str = "gnss"
+    #: outage events (with or without an error model; they add to the model's [[gnss.outages]])
+    outages: list[GnssOutage] = Field(default_factory=list)
 
     @field_validator("rate_hz")
     @classmethod
