@@ -98,6 +98,8 @@ def _mcap_errors(path: Path) -> Iterator[None]:
 
 def check_mcap_file(path: Path) -> int:
     """Size of ``path`` after checking it is an MCAP file that was finished; else HilnavError."""
+    if path.is_dir():
+        raise HilnavError(f"{path}: is a directory, not a recording file")
     if not path.is_file():
         raise HilnavError(f"{path}: no such file")
     size = path.stat().st_size
@@ -115,6 +117,55 @@ def check_mcap_file(path: Path) -> int:
             f"the file was cut); run `hilnav log recover {path}`"
         )
     return size
+
+
+_REQUIRED = {
+    "bytes": ("t_ns", "offset", "data"),
+    "can": ("t_ns", "arb_id", "dlc", "flags", "data"),
+    "arrays": ("t_ns",),
+}
+
+
+def check_block(blk: dict[str, np.ndarray], block: str, where: str) -> dict[str, np.ndarray]:
+    """Validate one decoded block (vectorised); HilnavError naming ``where`` (file, topic, block time).
+
+    Required arrays for the block kind, one row count, integer times that never go backwards;
+    bytes: offsets start at 0, strictly increase and stay inside ``data``; can: ``data`` (n, 8) or
+    (n, 64); a CAN block without ``hw_t_ns`` (older writers) gets −1.
+    """
+    missing = [k for k in _REQUIRED.get(block, ("t_ns",)) if k not in blk]
+    if missing:
+        raise HilnavError(f"{where}: {block} block lacks array(s) {', '.join(missing)}")
+    t = blk["t_ns"]
+    n = t.shape[0] if t.ndim == 1 else -1
+    if t.ndim != 1 or t.dtype.kind not in "iu":
+        raise HilnavError(f"{where}: t_ns must be a 1-D integer array (got {t.dtype} {t.shape})")
+    if n > 1 and bool((t[1:] < t[:-1]).any()):
+        i = int(np.argmax(t[1:] < t[:-1])) + 1
+        raise HilnavError(f"{where}: times go backwards at row {i} ({int(t[i - 1])} → {int(t[i])} ns)")
+    if block == "bytes":
+        off, data = blk["offset"], blk["data"]
+        if off.shape != (n,) or off.dtype.kind not in "iu" or data.ndim != 1:
+            raise HilnavError(
+                f"{where}: offset must be {n} integers and data 1-D (got {off.shape}, {data.shape})"
+            )
+        if n and (int(off[0]) != 0 or bool((np.diff(off) <= 0).any()) or int(off[-1]) >= data.size):
+            raise HilnavError(
+                f"{where}: piece offsets must start at 0, strictly increase and stay inside the "
+                f"{data.size} data bytes"
+            )
+        return blk
+    lens = {k: v.shape[0] if v.ndim else -1 for k, v in blk.items()}
+    bad = sorted(k for k, m in lens.items() if m != n)
+    if bad:
+        raise HilnavError(f"{where}: array(s) {', '.join(bad)} do not have the {n} rows of t_ns")
+    if block == "can":
+        d = blk["data"]
+        if d.ndim != 2 or d.shape[1] not in (8, 64):
+            raise HilnavError(f"{where}: CAN data must be (n, 8) or (n, 64) bytes (got {d.shape})")
+        if "hw_t_ns" not in blk:
+            blk = {**blk, "hw_t_ns": np.full(n, -1, np.int64)}
+    return blk
 
 
 def _trim(blk: dict[str, np.ndarray], block: str, start_ns: int | None, end_ns: int | None) -> dict | None:
@@ -199,6 +250,17 @@ class RecordingReader:
                     rec.get("kind", ""), settings, rec.get("topic", RAW_PREFIX + src)
                 )
         self.topics: dict[str, Channel] = {c.topic: c for c in self._channels.values()}
+        for topic, ch in self.topics.items():  # raw channels without a hilnav.source.* record
+            src = topic[len(RAW_PREFIX) :]
+            if topic.startswith(RAW_PREFIX) and src not in self.sources:
+                try:
+                    settings = json.loads(ch.metadata.get("hilnav.settings", "{}") or "{}")
+                except json.JSONDecodeError:
+                    settings = {}
+                kind = ch.metadata.get("hilnav.kind", "")
+                if not kind:
+                    kind = "can" if ch.metadata.get("hilnav.block") == "can" else ""
+                self.sources[ch.metadata.get("hilnav.source", src) or src] = SourceInfo(kind, settings, topic)
         self.truth_channels = sorted(
             t[len(TRUTH_PREFIX) :] for t in self.topics if t.startswith(TRUTH_PREFIX)
         )
@@ -244,11 +306,24 @@ class RecordingReader:
             raise HilnavError(f"{self.path}: no {what} {name!r} (known: {', '.join(known) or 'none'})")
         return topic
 
+    def block_kind(self, topic: str) -> str:
+        """"bytes", "can" or "arrays": from the channel's metadata, else the source kind or topic."""
+        ch = self.topics.get(topic)
+        kind = ch.metadata.get("hilnav.block", "") if ch is not None else ""
+        if kind in _REQUIRED:
+            return kind
+        if topic.startswith(TRUTH_PREFIX):
+            return "arrays"
+        name = topic[len(RAW_PREFIX) :]
+        return "can" if self.sources.get(name, SourceInfo("", {})).kind == "can" else "bytes"
+
+    def _decode(self, topic: str, kind: str, t: int, d: bytes) -> dict[str, np.ndarray]:
+        where = f"{self.path} {topic} block at t={t} ns"
+        return check_block(decode_block(d, where), kind, where)
+
     def _blocks(self, topic: str) -> list[dict[str, np.ndarray]]:
-        return [
-            decode_block(d, f"{self.path} {topic} block at t={t} ns")
-            for _, t, d in self.iter_messages([topic], ordered=False)
-        ]
+        kind = self.block_kind(topic)
+        return [self._decode(topic, kind, t, d) for _, t, d in self.iter_messages([topic], ordered=False)]
 
     # ------------------------------------------------------------------ whole-channel reads
     def read_bytes(self, source: str) -> tuple[bytes, np.ndarray, np.ndarray]:
@@ -270,10 +345,19 @@ class RecordingReader:
     ) -> dict[str, np.ndarray]:
         if not blocks:
             return empty
-        return {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
+        keys = [k for k in blocks[0] if all(k in b for b in blocks)]
+        out = {}
+        for k in keys:
+            parts = [b[k] for b in blocks]
+            if k == "data" and parts[0].ndim == 2:  # CAN: blocks with FD frames are 64 bytes wide
+                w = max(p.shape[1] for p in parts)
+                parts = [p if p.shape[1] == w else np.pad(p, ((0, 0), (0, w - p.shape[1]))) for p in parts]
+            out[k] = np.concatenate(parts)
+        return out
 
     def read_can(self, source: str) -> dict[str, np.ndarray]:
-        """CAN frames: t_ns int64, arb_id uint32, dlc uint8, data (N, 8) uint8, flags uint8, hw_t_ns int64."""
+        """CAN frames: t_ns int64, arb_id uint32, dlc uint8, data (N, 8) uint8 — (N, 64) when the source
+        holds CAN FD frames over 8 bytes (flags bit4; dlc = byte length) — flags uint8, hw_t_ns int64."""
         topic = self._topic(source, RAW_PREFIX, "source")
         if source in self.sources and self.sources[source].kind != "can":
             raise HilnavError(
@@ -329,10 +413,7 @@ class RecordingReader:
         else:
             names = list(source)
         topics = {self._topic(n, RAW_PREFIX, "source"): n for n in names}
-        kinds = {
-            t: ("can" if self.sources.get(n, SourceInfo("", {}, t)).kind == "can" else "bytes")
-            for t, n in topics.items()
-        }
+        kinds = {t: self.block_kind(t) for t in topics}
         first = None if start_ns is None else int(start_ns) - max(self.block_max_span_ns, 0)
         if start_ns is not None and self.block_max_span_ns <= 0:
             first = None
@@ -343,9 +424,7 @@ class RecordingReader:
         for topic, t, d in self.iter_messages(topics, first, end_ns):
             while held and held[0][0] <= t:
                 yield heapq.heappop(held)[2]
-            blk = _trim(
-                decode_block(d, f"{self.path} {topic} block at t={t} ns"), kinds[topic], start_ns, end_ns
-            )
+            blk = _trim(self._decode(topic, kinds[topic], t, d), kinds[topic], start_ns, end_ns)
             if blk is None:
                 continue
             b = Block(topics[topic], kinds[topic], blk)

@@ -612,3 +612,101 @@ def test_truncated_at_every_region(tmp_path: Path) -> None:
         assert len(got) >= prev_n  # more file, never less data
         prev_n = len(got)
     assert prev_n == len(sent)  # the cut just before the summary keeps everything
+
+
+def _with_block(p: Path, kind: str, arrays: dict[str, np.ndarray], t: int = 5) -> Path:
+    """A finished recording whose one source holds one hand-made block (CRC valid)."""
+    with RecordingWriter(p) as w:
+        w.add_source("s", kind)
+        w._mcap.add_message(w._channels["/raw/s"].channel_id, t, encode_block(arrays), t)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("kind", "arrays", "needle"),
+    [
+        ("gnss-nmea", {"t_ns": np.array([5]), "offset": np.array([0])}, "lacks array\\(s\\) data"),
+        (
+            "gnss-nmea",
+            {"t_ns": np.array([5, 6]), "offset": np.array([0]), "data": np.ones(4, np.uint8)},
+            "offset must be 2 integers",
+        ),
+        (
+            "gnss-nmea",
+            {"t_ns": np.array([5, 6]), "offset": np.array([0, 9]), "data": np.ones(4, np.uint8)},
+            "stay inside the 4 data bytes",
+        ),
+        (
+            "gnss-nmea",
+            {"t_ns": np.array([5, 4]), "offset": np.array([0, 1]), "data": np.ones(4, np.uint8)},
+            "times go backwards at row 1",
+        ),
+        (
+            "can",
+            {
+                "t_ns": np.array([5, 6]),
+                "arb_id": np.array([1, 2], np.uint32),
+                "dlc": np.array([1], np.uint8),
+                "flags": np.zeros(2, np.uint8),
+                "data": np.zeros((2, 8), np.uint8),
+            },
+            "dlc do not have the 2 rows",
+        ),
+        (
+            "can",
+            {
+                "t_ns": np.array([5]),
+                "arb_id": np.array([1], np.uint32),
+                "dlc": np.array([1], np.uint8),
+                "flags": np.zeros(1, np.uint8),
+                "data": np.zeros((1, 9), np.uint8),
+            },
+            "\\(n, 8\\) or \\(n, 64\\)",
+        ),
+    ],
+)
+def test_blocks_are_validated_when_read(tmp_path, capsys, kind, arrays, needle):
+    """Review issue 3 #5: a block with a valid CRC but no `data` was a KeyError traceback in log info."""
+    from hilnav.cli import main
+
+    p = _with_block(tmp_path / "b.mcap", kind, arrays)
+    _expect_reader_error(p, f"/raw/s block at t=5 ns: .*{needle}")
+    for cmd in (["log", "info", str(p)], ["log", "export", str(p), "-o", str(tmp_path / "x")]):
+        assert main(cmd) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("hilnav: error: ") and "/raw/s block at t=5 ns" in err and err.count("\n") == 1
+
+
+def test_raw_channel_without_source_record_is_read_from_channel_metadata_and_fd_widths_mix(tmp_path):
+    from daq.recording_format import CAN_FD, META_SOURCE_PREFIX
+
+    p = tmp_path / "c.mcap"
+    fd = np.zeros((1, 64), np.uint8)
+    fd[0] = np.arange(64)
+    with RecordingWriter(p) as w:
+        w.add_source("c", "can", settings={"bitrate": 500000})
+        w.write_can("c", [1, 2], [0x10, 0x11], [2, 8], np.full((2, 8), 3, np.uint8))
+        w.flush()
+        w.write_can("c", [100], [0x12], [64], fd, [CAN_FD])
+    r = RecordingReader(p)
+    c = r.read_can("c")
+    assert c["data"].shape == (3, 64) and bytes(c["data"][2]) == bytes(range(64))
+    assert not c["data"][:2, 8:].any() and c["dlc"].tolist() == [2, 8, 64]
+    assert [b.arrays["data"].shape[1] for b in r.iter_blocks("c")] == [8, 64]
+    # the same blocks on a channel with no hilnav.source.c record: the channel's metadata names it
+    assert META_SOURCE_PREFIX + "c" in r.metadata
+    with RecordingWriter(tmp_path / "bare.mcap") as w:
+        cid = w._mcap.register_channel(
+            "/raw/c",
+            "hilnav.block",
+            0,
+            {"hilnav.block": "can", "hilnav.source": "c", "hilnav.kind": "can", "hilnav.settings": "{}"},
+        )
+        for _, t, d in r.iter_messages(["/raw/c"]):
+            w._mcap.add_message(cid, t, d, t)
+    r3 = RecordingReader(tmp_path / "bare.mcap")
+    assert r3.sources["c"].kind == "can" and np.array_equal(r3.read_can("c")["data"], c["data"])
+
+
+def test_a_directory_is_not_called_missing(tmp_path):
+    _expect_reader_error(tmp_path, "is a directory")
