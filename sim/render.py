@@ -589,20 +589,28 @@ class _Pipeline:
             self.imu_stream = ImuErrorStream(
                 self.imu_model, seed=stream_int(scene.scene.seed, s.imu.stream),  # type: ignore[union-attr]
                 frame_dt_ns=FRAME_DT_NS, sub=CONTROL_SUB, t0_ns=0,
+                gyro_model=s.imu.gyro_model, source=s.imu.error_model,  # type: ignore[union-attr]
             )
         self.gnss_stream: Any = None
         gm = self.gnss_model
-        if gm is not None and gm.gnss is not None and s.gnss is not None:
+        if s.gnss is not None and ((gm is not None and gm.gnss is not None) or s.gnss.outages):
             from sim.errors.gnss import GnssErrorStream
+            from sim.errors.model_file import ErrorModel
 
-            no_delay = gm.model_copy(update={"gnss": gm.gnss.model_copy(update={"delay_s": 0.0})})
+            no_delay = ErrorModel() if gm is None or gm.gnss is None else gm.model_copy(
+                update={"gnss": gm.gnss.model_copy(update={"delay_s": 0.0})})  # fmt: skip
+            events = [(e.start_s, e.start_s + e.duration_s) for e in s.gnss.outages]  # scene outage events
             self.gnss_stream = GnssErrorStream(no_delay, seed=stream_int(scene.scene.seed, s.gnss.stream),
-                                               t_ref_ns=0, earth=earth)
+                                               outages=events, t_ref_ns=0, earth=earth)
         self.constants_written = False
         o = scene.outputs
         from daq.imu_profile import get_profile
 
         self.profile = get_profile(o.imu_serial.profile if o.imu_serial else "hg1700-ag58")
+        if self.imu_model is not None and (o.imu_serial or o.imu_can):  # saturation within the i16 fields
+            from sim.errors.wire_range import check_wire_range
+
+            check_wire_range(self.imu_model, self.profile, s.imu.error_model)  # type: ignore[union-attr,arg-type]
         self.serial_enc = None
         if o.imu_serial:
             from daq.hg1700 import Hg1700Encoder
