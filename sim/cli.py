@@ -55,6 +55,12 @@ def _check(args: argparse.Namespace) -> int:
     loaded = load_scene(args.scene)
     sc = loaded.scene
     o = sc.outputs
+    from daq.imu_profile import get_profile
+    from sim.errors.scene_models import check_scene_error_models
+
+    # the error models load, validate and fit the wire as the render will use them
+    profile = get_profile(o.imu_serial.profile if o.imu_serial else "hg1700-ag58")
+    check_scene_error_models(sc.sensors, imu_profile=profile if (o.imu_serial or o.imu_can) else None)
     parts = [
         f"{sc.vehicle.kind}",
         f"{sc.scene.duration_s:g} s",
