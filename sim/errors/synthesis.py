@@ -207,7 +207,7 @@ class ImuErrorStream:
                 raise HilnavError(f"gyro_model must be 'wave', 'continuous' or 'none', got {gyro_model!r}")
             if gyro_model != "none" and getattr(gy, gyro_model) is None:
                 raise HilnavError(
-                    f"gyro_model = {gyro_model!r}, but the error model has no [gyro.{gyro_model}]"
+                    f"{src}: gyro_model = {gyro_model!r}, but the error model has no [gyro.{gyro_model}]"
                 )
             gy = gy.model_copy(update={"model": gyro_model})
         hi, grid, waves = _gyro_processes(gy, seed, g, src)
