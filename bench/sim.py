@@ -9,10 +9,12 @@
    cached, not counted). Reports ``render_x_realtime`` (scene seconds per wall second), the
    same per CPU second (``render_x_realtime_cpu``: the machine is shared, so the load average
    is reported too), the median wall and main-thread CPU time of each pipeline stage
-   (``stage_<name>_s``, ``stage_<name>_cpu_s``), and the peak RSS of a 1 h and a 3 h render, each
-   in a fresh process (``peak_rss_1h_mb``, ``peak_rss_3h_mb``; ``--quick``: ``peak_rss_10min_mb``,
-   ``peak_rss_30min_mb``): the
-   render is chunked, so they should be about equal.
+   (``stage_<name>_s``, ``stage_<name>_cpu_s``), and peak RSS, each in a fresh process: of the
+   ``car-loop`` scene rendered for 1 h and 3 h (``peak_rss_1h_mb``, ``peak_rss_3h_mb``; the route
+   lasts 64 min, then the car stands; ``--quick``: 10 and 30 min, ``peak_rss_10min_mb``,
+   ``peak_rss_30min_mb``) — the render is chunked, so they should be about equal — and of the
+   cross-country render itself (``peak_rss_xc_mb``). (The cross-country flight cannot be
+   rendered for 3 h: sim.flight reports a ground strike at t = 4299 s while braking.)
 2. **Speed/accuracy table**: the Cessna pattern without turbulence (wind noise is drawn per
    internal step, so runs at different rates would see different gusts), first 300 s
    (``--quick``: 90 s: take-off roll, climb, turns), for each integrator (RK4, RK2, Euler) at
@@ -105,17 +107,24 @@ _RSS_SCRIPT = """
 import resource, sys, tempfile, pathlib
 from sim.render import render_scene
 with tempfile.TemporaryDirectory() as tmp:
-    render_scene("cessna-cross-country", pathlib.Path(tmp) / "x.mcap", duration_s=float(sys.argv[1]))
+    render_scene(sys.argv[1], pathlib.Path(tmp) / "x.mcap", duration_s=float(sys.argv[2]))
 print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 """
 
 
-def peak_rss_mb(duration_s: float) -> float:
-    """Peak resident memory (MB) of a fresh process that renders the cross-country scene."""
+def peak_rss_mb(scene: str, duration_s: float) -> float:
+    """Peak resident memory (MB) of a fresh process that renders ``scene`` for ``duration_s``."""
     import subprocess
 
-    r = subprocess.run([sys.executable, "-c", _RSS_SCRIPT, str(duration_s)], capture_output=True, text=True,
-                       check=True)
+    def run(d: float) -> subprocess.CompletedProcess:
+        cmd = [sys.executable, "-c", _RSS_SCRIPT, scene, str(d)]
+        return subprocess.run(cmd, capture_output=True, text=True)
+
+    run(10.0)  # compile into numba's cache first: a compiling process peaks ~150 MB higher
+    r = run(duration_s)
+    if r.returncode:
+        raise SystemExit(f"bench.sim: the {duration_s:g} s render of {scene} failed: "
+                         f"{r.stderr.strip().splitlines()[-1]}")
     return float(r.stdout.split()[-1])
 
 
@@ -174,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     res = render_speed(600.0 if a.quick else 3600.0, max(1, a.repeats), a.profile)
     rss = (("10min", 600.0), ("30min", 1800.0)) if a.quick else (("1h", 3600.0), ("3h", 10800.0))
     for name, d in rss:
-        res[f"peak_rss_{name}_mb"] = peak_rss_mb(d)
+        res[f"peak_rss_{name}_mb"] = peak_rss_mb("car-loop", d)
+    res["peak_rss_xc_mb"] = peak_rss_mb("cessna-cross-country", res["render_duration_s"])
     lines: list[str] = []
     if not a.no_table:
         tab, lines = accuracy_table(90.0 if a.quick else 300.0)
@@ -186,7 +196,8 @@ def main(argv: list[str] | None = None) -> int:
           f"median {res['render_wall_s']:.2f} s wall = {res['render_x_realtime']:.0f}x real time "
           f"({res['render_file_mb']:.1f} MB); CPU {res['render_cpu_s']:.2f} s = "
           f"{res['render_x_realtime_cpu']:.0f}x; load average {res['load_average_1min']:.1f}; "
-          "peak RSS " + ", ".join(f"{res[f'peak_rss_{n}_mb']:.0f} MB ({n})" for n, _ in rss))
+          "peak RSS " + ", ".join(f"{res[f'peak_rss_{n}_mb']:.0f} MB (car-loop {n})" for n, _ in rss)
+          + f", {res['peak_rss_xc_mb']:.0f} MB (this render)")
     stages = sorted(((k[6:-2], v) for k, v in res.items()
                      if k.startswith("stage_") and not k.endswith("_cpu_s")), key=lambda kv: -kv[1])
     print(f"  {'stage':>14} {'wall_s':>7} {'cpu_s':>7}")
