@@ -14,7 +14,6 @@ import pytest
 
 from nav.constants import DEG_PER_H, DEG_PER_SQRT_H
 from nav.exceptions import HilnavError
-from sim.errors.grid import Grid
 from sim.errors.imu_terms import gauss_markov, quantize, quantize_with_carry, random_walk
 from sim.errors.model_file import error_model_from_dict
 from sim.errors.synthesis import synthesize_imu
@@ -314,11 +313,26 @@ def test_wave_step_interval_below_the_sample_interval_is_refused() -> None:
     assert np.count_nonzero(np.diff(out.rate[:, 0])) == 599
 
 
-def test_grid_interpolation_integrates_exactly() -> None:
-    g = Grid(50, 6, 10_000_000)
-    xg = np.random.default_rng(0).standard_normal(51)
-    hi = g.interpolate(xg)
-    assert np.allclose(g.frame_mean(hi), g.frame_mean_of_grid(xg), rtol=0, atol=1e-15)
+def test_grid_terms_are_linear_between_boundaries_and_integrate_exactly() -> None:
+    """The compiled pass's grid terms (slow Gauss–Markov, random walk): the 600 Hz samples of a
+    frame lie on the line through the boundary values x_k, x_{k+1} at (i + ½)/sub, continuous
+    across frames, and the increment is its exact (trapezoid) integral (x_k + x_{k+1})/2·T."""
+    gyro = {
+        "bias_instability": {"sigma_deg_per_h": 3.0, "tau_cor_s": 40.0},
+        "rate_random_walk": {"rrw_deg_per_h_per_sqrt_h": 50.0},
+    }
+    out = _gyro_rate(gyro, 400, 10_000_000, seed=3, sub=6)
+    r = out.rate.reshape(400, 6, 3)
+    w = (np.arange(6) + 0.5) / 6
+    slope = (r[:, 5] - r[:, 0]) / (w[5] - w[0])
+    x0 = r[:, 0] - slope * w[0]  # boundary k from frame k's line …
+    x1 = x0 + slope  # … and boundary k+1
+    scale = np.abs(r).max()
+    assert np.allclose(r, x0[:, None] + slope[:, None] * w[None, :, None], rtol=0, atol=1e-12 * scale)
+    assert np.allclose(x1[:-1], x0[1:], rtol=0, atol=1e-11 * scale)  # continuous at the boundaries
+    assert np.abs(np.diff(slope, axis=0)).max() > 1e-3 * np.abs(slope).max()  # a real process
+    assert np.allclose(out.dtheta, 0.5 * (x0 + x1) * 0.01, rtol=0, atol=1e-12 * scale * 0.01)
+    assert np.allclose(out.truth["gyro_bias_radps"], 0.5 * (x0 + x1), rtol=0, atol=1e-12 * scale)
 
 
 # ---------------------------------------------------------------------- continuous model

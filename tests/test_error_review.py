@@ -287,3 +287,11 @@ def test_accel_saturation_and_quantisation() -> None:
     assert np.abs(out.dv).max() <= 50.0 * 0.01
     counts, _ = quantize_with_carry(acc[:, 2], p.accel_lsb_mps2)
     assert np.array_equal(np.rint(out.accel[:, 2] / p.accel_lsb_mps2), counts)
+
+
+def test_provenance_settings_name_the_bad_key_without_pydantic_jargon() -> None:
+    msg = r"^p\.toml: provenance\.settings: t_c: expected a string, boolean or number, got a table$"
+    with pytest.raises(HilnavError, match=msg):
+        error_model_from_dict({"provenance": {"settings": {"t_c": {"s": 50}}}}, "p.toml")
+    m = error_model_from_dict({"provenance": {"settings": {"t_c_s": 50, "window": "hann", "ok": True}}})
+    assert m.provenance is not None and m.provenance.settings["t_c_s"] == 50

@@ -22,6 +22,7 @@ import numpy as np
 
 from nav.earth import SPHERE, Earth
 from nav.exceptions import HilnavError
+from sim.errors.arrays import rows3
 from sim.errors.imu_terms import ar1_irregular
 from sim.errors.model_file import ErrorModel, Outage
 from sim.errors.streams import Stream, check_seed
@@ -132,16 +133,7 @@ def _linear(t_ns: np.ndarray, p: np.ndarray, q_ns: np.ndarray) -> np.ndarray:
 
 
 def _arr(where: str, name: str, a: np.ndarray | None, n: int) -> np.ndarray | None:
-    if a is None:
-        return None
-    a = np.asarray(a, dtype=np.float64)
-    if a.shape != (n, 3):
-        raise HilnavError(f"{where}: {name} has shape {a.shape}, expected ({n}, 3)")
-    if not np.all(np.isfinite(a)):
-        raise HilnavError(
-            f"{where}: {name} has a non-finite value at row {int(np.argwhere(~np.isfinite(a))[0, 0])}"
-        )
-    return a
+    return rows3(where, name, a, n)
 
 
 def _times(where: str, name: str, t: np.ndarray, allow_empty: bool) -> np.ndarray:

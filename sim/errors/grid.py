@@ -2,10 +2,15 @@
 
 N inertial frames of ``frame_dt_ns`` (10 ms), each split into ``sub`` high-rate samples
 (6 → 600 Hz). High-rate sample j stands for the sub-interval [j, j+1)·T_hi with
-T_hi = frame_dt/sub; its error value is the process at the sub-interval's midpoint.
-Slow processes are generated exactly on the N+1 frame boundaries t_k = k·frame_dt and
-linearly interpolated to the midpoints, so Σ_frame e_j·T_hi is the trapezoid integral of
-the same realisation. Times are integers in ns; T_hi is only used as a float factor.
+T_hi = frame_dt/sub; its error value is the process at the sub-interval's midpoint (white
+noise: its mean over the sub-interval). A fast Gauss–Markov (τ < FAST_TAU_FRAMES frames) is
+realised at the midpoints jointly with its exact integral over each sub-interval, which goes
+into the increment. Slow processes are generated exactly on the N+1 frame boundaries
+t_k = k·frame_dt and linearly interpolated to the midpoints, so Σ_frame e_j·T_hi is the
+trapezoid integral of the same realisation — exact for the interpolant, not for the process:
+at τ = 20 frames the 600 Hz sample variance is 1.6 % and the frame-increment variance 0.8 %
+below σ² resp. the exact OU integral's (both ∝ frame_dt/τ: 0.16 % / 0.08 % at 200 frames).
+Times are integers in ns; T_hi is only used as a float factor.
 """
 
 from __future__ import annotations
@@ -13,13 +18,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from nav.exceptions import HilnavError
 
 AXES = ("x", "y", "z")
 #: a Gauss–Markov process is generated on the frame grid only if τ ≥ FAST_TAU_FRAMES · frame_dt,
-#: else at the high rate (so τ ≪ frame_dt stays exact)
+#: else at the high rate with its exact integral (so τ ≪ frame_dt stays exact); the grid's
+#: interpolation deficit at the threshold: −1.6 % sample variance, −0.8 % increment variance
 FAST_TAU_FRAMES = 20
 
 
@@ -55,29 +60,3 @@ class Grid:
 
     def slow_on_grid(self, tau_s: float) -> bool:
         return tau_s >= FAST_TAU_FRAMES * self.frame_dt_s
-
-    def interpolate(self, x_grid: np.ndarray) -> np.ndarray:
-        """(N+1,) boundary values → (N·sub,) midpoint values by linear interpolation."""
-        w = (np.arange(self.sub) + 0.5) / self.sub
-        a, b = x_grid[:-1, None], x_grid[1:, None]
-        return (a + (b - a) * w).reshape(-1)
-
-    def frame_mean_of_grid(self, x_grid: np.ndarray) -> np.ndarray:
-        """Frame means of the interpolated signal: (x_k + x_{k+1})/2."""
-        return 0.5 * (x_grid[:-1] + x_grid[1:])
-
-    def frame_mean(self, x_hi: np.ndarray) -> np.ndarray:
-        """Frame means of a (N·sub,) high-rate signal."""
-        return _frame_sum(x_hi, self.sub) / self.sub
-
-
-@njit(cache=True, nogil=True)
-def _frame_sum(x: np.ndarray, sub: int) -> np.ndarray:
-    n = len(x) // sub
-    out = np.empty(n)
-    for k in range(n):
-        s = 0.0
-        for i in range(sub):
-            s += x[k * sub + i]
-        out[k] = s
-    return out

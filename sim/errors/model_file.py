@@ -259,12 +259,24 @@ class Gnss(_Strict):
 Scalar = str | bool | int | float
 
 
+def _scalars(v: Any) -> Any:
+    """A table of scalars (string, boolean, number), one message naming the bad key."""
+    if not isinstance(v, dict):
+        raise ValueError(f"expected a table of scalars, got {type(v).__name__}")
+    for k, x in v.items():
+        if not isinstance(x, str | bool | int | float):
+            kind = {dict: "a table", list: "an array"}.get(type(x), type(x).__name__)
+            raise ValueError(f"{k}: expected a string, boolean or number, got {kind}")
+    return v
+
+
 class Provenance(_Strict):
     recording: str | None = None  #: path or name of the recording the values were identified from
     recording_sha256: str | None = None
     created_utc: str | None = None
     tool: str | None = None  #: program and version that wrote the file
-    settings: dict[str, Scalar] = Field(default_factory=dict)  #: identification settings (T_c, Δt, …)
+    #: identification settings (T_c, Δt, …): a table of scalars
+    settings: Annotated[dict[str, Scalar], BeforeValidator(_scalars)] = Field(default_factory=dict)
     notes: str | None = None
 
 

@@ -28,6 +28,7 @@ from nav.constants import DEG, DEG_PER_H, DEG_PER_SQRT_H, G0
 from nav.exceptions import HilnavError
 from sim.errors import accel as accel_models
 from sim.errors import gyro as gyro_models
+from sim.errors.arrays import rows3
 from sim.errors.grid import AXES, Grid
 from sim.errors.imu_terms import g_sensitivity, linear_map
 from sim.errors.model_file import Accel, ErrorModel, Gyro, Misalignment, NonOrthogonality, ScaleFactor
@@ -155,21 +156,7 @@ def _matrix(
 
 
 def _check(name: str, a: np.ndarray | None, rows: int | None) -> np.ndarray | None:
-    """a as a float (rows, 3) array (rows None: any N), finite; else HilnavError naming it."""
-    if a is None:
-        return None
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3 or (rows is not None and a.shape[0] != rows):
-        want = "(N, 3)" if rows is None else f"({rows}, 3)"
-        raise HilnavError(f"synthesize_imu: {name} has shape {a.shape}, expected {want}")
-    if np.isfinite(np.add.reduce(a, axis=None)):  # a NaN or ±inf anywhere makes the sum non-finite
-        return a
-    bad = ~np.isfinite(a)  # (or the sum overflowed)
-    if bad.any():
-        raise HilnavError(
-            f"synthesize_imu: {name} has a non-finite value at row {int(np.argwhere(bad)[0, 0])}"
-        )
-    return a
+    return rows3("synthesize_imu", name, a, rows)
 
 
 class ImuErrorStream:
