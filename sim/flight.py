@@ -342,7 +342,12 @@ def deriv(
     aux[A_ALPHA], aux[A_BETA], aux[A_TAS], aux[A_GROUND], aux[A_ALPHADOT] = alpha, beta, v, ground, alphadot
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+#: the same function, inlined (numba IR) into the RK stages: a call with seven array
+#: arguments costs ~20 % of a stage
+_deriv_inline = njit(cache=True, error_model="numpy", fastmath=True, inline="always")(deriv.py_func)
+
+
+@njit(cache=True, error_model="numpy", fastmath=True, inline="always")
 def orthonormalize_state(x: np.ndarray) -> None:
     """C ← C (3I − CᵀC)/2 on x[6:15] in place (once: applied every step, the residual is ~1 ulp)."""
     for _ in range(1):
@@ -362,7 +367,7 @@ def orthonormalize_state(x: np.ndarray) -> None:
             c[3 * r + 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
-@njit(cache=True, error_model="numpy", fastmath=True)
+@njit(cache=True, error_model="numpy", fastmath=True, inline="always")
 def _step(
     x: np.ndarray,
     k1: np.ndarray,
@@ -376,36 +381,36 @@ def _step(
     xt: np.ndarray,
     k2: np.ndarray,
     k3: np.ndarray,
-    k4: np.ndarray,
     aux: np.ndarray,
 ) -> None:
     """Advance x by dt given k1 = f(x) (integ 0 Euler, 1 RK2 midpoint, 2 RK4), then orthonormalise.
 
     The density at a stage is ρ·(1 + krho·Δz), krho = d ln ρ/dh at the step start (so the
-    step stays high-order in altitude without an ISA power law per stage)."""
+    step stays high-order in altitude without an ISA power law per stage). k2, k3: scratch
+    (RK4 keeps k1 + 2k2 + 2k3 in k2 and k4 in k3)."""
     n = N_STATE
     if integ == 0:
         for i in range(n):
             x[i] += dt * k1[i]
-    elif integ == 1:
-        for i in range(n):
-            xt[i] = x[i] + 0.5 * dt * k1[i]
-        deriv(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k2, aux)
-        for i in range(n):
-            x[i] += dt * k2[i]
     else:
+        # stage 2 (midpoint), shared by RK2 and RK4; three inlined copies of deriv in all
         for i in range(n):
             xt[i] = x[i] + 0.5 * dt * k1[i]
-        deriv(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k2, aux)
-        for i in range(n):
-            xt[i] = x[i] + 0.5 * dt * k2[i]
-        deriv(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k3, aux)
-        for i in range(n):
-            xt[i] = x[i] + dt * k3[i]
-        deriv(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k4, aux)
-        h6 = dt / 6.0
-        for i in range(n):
-            x[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        _deriv_inline(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k2, aux)
+        if integ == 1:
+            for i in range(n):
+                x[i] += dt * k2[i]
+        else:
+            for i in range(n):
+                xt[i] = x[i] + 0.5 * dt * k2[i]
+            _deriv_inline(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k3, aux)
+            for i in range(n):
+                xt[i] = x[i] + dt * k3[i]
+                k2[i] = k1[i] + 2.0 * k2[i] + 2.0 * k3[i]
+            _deriv_inline(xt, u, w, rho * (1.0 + krho * (xt[2] - x[2])), p, k3, aux)  # k4
+            h6 = dt / 6.0
+            for i in range(n):
+                x[i] += h6 * (k2[i] + k3[i])
     orthonormalize_state(x)
 
 
@@ -465,7 +470,7 @@ def _run(
     d² ln ρ/dh², z there) and the pilot and autopilot run (controls held in between).
     In between, ρ follows z to second order in ln ρ (see module docstring) — or, with
     ``exact_rho``, the ISA is evaluated at every step (the reference for tests)."""
-    k1, k2, k3, k4 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
+    k1, k2, k3 = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
     xt, aux, q = np.empty(N_STATE), np.empty(N_AUX), np.empty(N_Q)
     n_ph = pf.shape[0]
     kc = k_start % ctrl_every
@@ -543,7 +548,7 @@ def _run(
             ap[AP_CRASH] = 1.0
         if ap[AP_DONE] > 0.5 or ap[AP_CRASH] > 0.5:
             return j + 1
-        _step(x, k1, u, wcur, rho, p, dt, integ, krho, xt, k2, k3, k4, aux)
+        _step(x, k1, u, wcur, rho, p, dt, integ, krho, xt, k2, k3, aux)
         kc += 1
         if kc == ctrl_every:
             kc = 0
