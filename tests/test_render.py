@@ -3,6 +3,7 @@ named-stream independence, what a recording holds, and bad input through the CLI
 
 from __future__ import annotations
 
+import ast
 import copy
 from pathlib import Path
 from typing import Any
@@ -332,3 +333,15 @@ def test_the_trajectory_buffer_keeps_only_the_current_chunk() -> None:
     per_chunk = chunk // sc.dt_ns
     assert max(sizes) <= per_chunk + 100_000_000 // sc.dt_ns + 3 * MARGIN
     assert buf.hi == 600 * 10**9 // sc.dt_ns + MARGIN // 2 + 1  # the whole scene went through it
+
+
+def test_random_error_constants_are_metadata_once_not_per_frame_truth(tmp_path: Path) -> None:
+    sc = variant("static", {"sensors": {"imu": {"error_model": "hg1700-ag58-aircraft"}}}, duration_s=4.0)
+    render_scene(sc, tmp_path / "a.mcap", chunk_s=1.0)
+    rec = RecordingReader(tmp_path / "a.mcap")
+    consts = rec.metadata["imu_error_constants"]
+    assert set(consts) == {"gyro_matrix", "accel_matrix", "gyro_g_sensitivity_radps_per_mps2"}
+    m = np.array(ast.literal_eval(consts["gyro_matrix"]))  # repr of a nested list of floats
+    assert m.shape == (3, 3) and 0.99 < m[0, 0] < 1.01 and m[0, 1] != 0.0
+    err = rec.read_truth("imu_errors")
+    assert not any("matrix" in k for k in err) and len(err["t_ns"]) == 400
