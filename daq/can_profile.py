@@ -580,3 +580,77 @@ def _segment_cycles(code: np.ndarray, data: np.ndarray, n_msg: int) -> tuple[np.
             c += 1
             last = -1
     return cyc, c + (1 if last >= 0 else 0)
+
+
+BUILTIN_NAMES = ("hg1700", "builtin")
+
+
+def load_mapping(path: str | Path) -> dict[str, list[Any]]:
+    """A field mapping from TOML: ``field = ["MESSAGE", "SIGNAL"]`` or ``[…, factor_to_si]``,
+    at top level or in a ``[mapping]`` (or ``[can.mapping]``) table; HilnavError naming file and key."""
+    import tomllib
+
+    p = Path(path)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise HilnavError(f"{p}: CAN mapping file not found") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise HilnavError(f"{p}: CAN mapping is not readable TOML ({' '.join(str(e).split())})") from None
+    table = doc.get("can", {}).get("mapping") if isinstance(doc.get("can"), dict) else None
+    table = table if table is not None else doc.get("mapping", doc)
+    if not isinstance(table, dict):
+        raise HilnavError(f"{p}: key 'mapping' must be a table of field = [message, signal(, factor)]")
+    allowed = set(INERTIAL_FIELDS) | set(CONTROL_FIELDS)
+    out: dict[str, list[Any]] = {}
+    for k, v in table.items():
+        if k not in allowed:
+            raise HilnavError(f"{p}: key {k!r} is no CAN field; allowed: {', '.join(sorted(allowed))}")
+        ok = isinstance(v, list) and len(v) in (2, 3) and all(isinstance(x, str) for x in v[:2])
+        if not ok or (len(v) == 3 and not isinstance(v[2], int | float)):
+            raise HilnavError(f"{p}: key {k!r} must be [MESSAGE, SIGNAL] or [MESSAGE, SIGNAL, factor_to_si]")
+        out[k] = list(v)
+    return out
+
+
+def load_profile(dbc: str | Path | None = None, mapping: str | Path | None = None) -> CanProfile:
+    """A CanProfile from a DBC name/path (None or "hg1700": built in) and a mapping TOML path."""
+    d = None if dbc is None or str(dbc) in BUILTIN_NAMES else dbc
+    return CanProfile(d, None if mapping is None else load_mapping(mapping))
+
+
+def profile_for(
+    settings: Mapping[str, Any], dbc: str | Path | None = None, mapping: str | Path | None = None
+) -> tuple[CanProfile | None, str]:
+    """The CAN profile a recorded source names, or the one given; (profile or None, description).
+
+    ``dbc``/``mapping`` given → those; else the source settings' ``dbc`` (rendered recordings),
+    or ``profile`` (logger option; a DBC name or path) with an optional ``mapping`` path. None
+    when the settings name none, or a file that is not here (the description says which).
+    """
+    if dbc is None and mapping is None:
+        name = settings.get("dbc") or settings.get("profile")
+        mapping = settings.get("mapping")
+        if not name and not mapping:
+            return None, "no CAN profile named in the source settings"
+        if name and str(name) not in BUILTIN_NAMES and not Path(str(name)).is_file():
+            return None, f"CAN profile/DBC {name!r} is not a file here (pass --dbc)"
+        dbc = name or None
+    prof = load_profile(dbc, mapping)
+    return prof, f"{prof.path.name}" + (f" + {Path(str(mapping)).name}" if mapping else "")
+
+
+def frames_of(can: Mapping[str, np.ndarray]) -> CanFrames:
+    """CanFrames of a recording's CAN arrays (RecordingReader.read_can); FD and remote frames are
+    left out (the profile is classic CAN), error frames too."""
+    from daq.recording_format import CAN_ERROR, CAN_EXTENDED, CAN_FD, CAN_REMOTE
+
+    fl = can["flags"]
+    keep = np.flatnonzero((fl & (CAN_FD | CAN_REMOTE | CAN_ERROR)) == 0)
+    return CanFrames(
+        can["arb_id"][keep],
+        can["dlc"][keep],
+        np.ascontiguousarray(can["data"][keep, :8]),
+        (fl[keep] & CAN_EXTENDED) != 0,
+        can["t_ns"][keep],
+    )

@@ -18,7 +18,13 @@ def _register_info(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", help="recording (.mcap)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-decode", action="store_true", help="raw statistics only (skip the codecs)")
+    _can_profile_args(p)
     p.set_defaults(func=_info)
+
+
+def _can_profile_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dbc", default=None, help="DBC for CAN sources (default: as the source names)")
+    p.add_argument("--mapping", default=None, help="field-mapping TOML (daq.can_profile.load_mapping)")
 
 
 def _register_export(sub: argparse._SubParsersAction) -> None:
@@ -26,6 +32,7 @@ def _register_export(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", help="recording (.mcap)")
     p.add_argument("-o", "--out", default=None, help="output folder (default: FILE without .mcap)")
     p.add_argument("--format", default="npz", choices=["npz", "csv", "blf", "asc"], help="default: npz")
+    _can_profile_args(p)
     p.set_defaults(func=_export)
 
 
@@ -71,7 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _info(args: argparse.Namespace) -> int:
     from daq.log_info import format_info, recording_info
 
-    info = recording_info(args.file, decode=not args.no_decode)
+    info = recording_info(args.file, decode=not args.no_decode, dbc=args.dbc, mapping=args.mapping)
     print(json.dumps(info, default=str) if args.json else format_info(info))
     return 0
 
@@ -80,7 +87,7 @@ def _export(args: argparse.Namespace) -> int:
     from daq.export import export
 
     out = args.out or str(Path(args.file).with_suffix(""))
-    files = export(args.file, out, args.format)
+    files = export(args.file, out, args.format, dbc=args.dbc, mapping=args.mapping)
     for p in files:
         print(p)
     print(f"hilnav: exported {len(files)} files to {out}", file=sys.stderr)

@@ -8,8 +8,15 @@ One file per source or channel, in ``out_dir``:
 - ``<source>_imu.npz|.csv`` for imu-serial sources: frames decoded with ``daq.hg1700``
   (SI columns such as ``rate_x_rps``, ``dv_x_mps``; ``t_ns`` = time of the piece holding the
   frame's last byte, i.e. when it was completely received / its scheduled time).
+- ``<source>_imu.npz|.csv`` for CAN sources whose settings name a CAN profile (``dbc`` or
+  ``profile``; or ``--dbc``/``--mapping``): 100 Hz cycles decoded with ``daq.can_profile``
+  (``dtheta_x_rad``…, ``dv_x_mps``…, ``counter``, ``complete``, ``counter_gap``, ``t_ns`` of the
+  closing frame). CAN FD frames: ``data`` (N, 64), ``dlc`` = byte length, CSV ``is_fd``.
 - ``<source>_sentences.csv`` for GNSS sources: each NMEA sentence (text) or UBX frame (hex)
   with its ``t_ns``.
+- ``<source>_fix.npz|.csv`` for GNSS sources: solutions in SI from NMEA GGA (+RMC/ZDA date, RMC
+  velocity) and UBX NAV-PVT (``t_gps_ns``, ``t_ns`` receive time for NAV-PVT else −1, ``source``
+  0 NMEA / 1 NAV-PVT, ``lat_rad``, ``lon_rad``, ``h_ell_m``, ``h_msl_m``, ``vel_e_mps``…).
 - ``truth_<channel>.npz|.csv``: truth arrays; CSV columns expand vectors with the axis in the
   name (``vel_enu_mps`` → ``vel_e_mps, vel_n_mps, vel_u_mps``; ``omega_bl_b_rps`` →
   ``omega_bl_b_x_rps``…; quaternions ``q_bl`` → ``q_bl_0…3``).
@@ -22,10 +29,11 @@ import csv
 import math
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from daq.recording_format import CAN_ERROR, CAN_EXTENDED, CAN_REMOTE, CAN_RX
+from daq.recording_format import CAN_BRS, CAN_ERROR, CAN_ESI, CAN_EXTENDED, CAN_FD, CAN_REMOTE, CAN_RX
 from daq.recording_reader import RecordingReader
 from nav.exceptions import HilnavError
 
@@ -90,8 +98,92 @@ def _imu_frames(data: bytes, off: np.ndarray, t: np.ndarray, settings: dict) -> 
     return {"t_ns": tf, **d}
 
 
-def export(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str = "npz") -> list[Path]:
-    """Export every source and truth channel of a recording; returns the files written."""
+def _xyz(name: str, a: np.ndarray, unit: str) -> dict[str, np.ndarray]:
+    return {f"{name}_{c}_{unit}": a[:, i] for i, c in enumerate("xyz")}
+
+
+def _can_imu(
+    c: dict[str, np.ndarray], settings: dict, dbc: Any = None, mapping: Any = None
+) -> dict[str, np.ndarray] | None:
+    """IMU cycles of a CAN source in SI (native axes), via the CAN profile it names (or dbc/mapping)."""
+    from daq.can_profile import frames_of, profile_for
+
+    prof, _ = profile_for(settings, dbc, mapping)
+    if prof is None:
+        return None
+    d = prof.decode_inertial(frames_of(c))
+    if not d:
+        return None
+    return {
+        "t_ns": d["t_ns"],
+        "counter": d["counter"],
+        **_xyz("dtheta", d["dtheta_rad"], "rad"),
+        **_xyz("dv", d["dv_mps"], "mps"),
+        "status1": d["status1"],
+        "status2": d["status2"],
+        "complete": d["complete"],
+        "counter_gap": d["counter_gap"],
+    }
+
+
+def _gnss_decoded(
+    data: bytes, off: np.ndarray, t: np.ndarray, settings: dict
+) -> dict[str, np.ndarray] | None:
+    """GNSS solutions in SI: NMEA GGA (+RMC/ZDA date, RMC velocity) and UBX NAV-PVT epochs.
+
+    ``source`` 0 = NMEA, 1 = NAV-PVT; ``t_ns`` = receive time of the piece holding the NAV-PVT frame
+    (−1 for NMEA epochs, whose time is ``t_gps_ns``); lat/lon rad, heights m, velocity ENU m/s
+    (NMEA: up NaN).
+    """
+    from daq.gnss_stream import split_gnss
+    from daq.gps_time import DEFAULT_LEAP_S
+    from daq.nmea import decode_nmea
+    from daq.ubx import NAV_PVT_LEN, decode_nav_pvt
+
+    leap = int(settings.get("leap_seconds", DEFAULT_LEAP_S))
+    pieces, _ = split_gnss(data)
+    nmea = [p.data for p in pieces if p.kind == "nmea"]
+    pvt = [
+        p for p in pieces if p.kind == "ubx" and p.data[2:4] == b"\x01\x07" and len(p.data) == 8 + NAV_PVT_LEN
+    ]
+    parts = []
+    if nmea:
+        try:
+            g = decode_nmea(nmea, leap)
+        except HilnavError:
+            g = None
+        if g is not None and g["t_gps_ns"].size:
+            g["t_ns"] = np.full(g["t_gps_ns"].size, -1, np.int64)
+            g["source"] = np.zeros(g["t_gps_ns"].size, np.int64)
+            parts.append(g)
+    if pvt:
+        u = decode_nav_pvt(b"".join(p.data[6:-2] for p in pvt), leap)
+        last = np.array([p.offset + len(p.data) - 1 for p in pvt], np.int64)
+        u["t_ns"] = _piece_time(off, t, last)
+        u["source"] = np.ones(len(pvt), np.int64)
+        parts.append(u)
+    if not parts:
+        return None
+    keys = ("t_ns", "t_gps_ns", "source", "lat_rad", "lon_rad", "h_ell_m", "h_msl_m")
+    out = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+    v = np.concatenate([p["vel_enu_mps"] for p in parts])
+    out.update({f"vel_{c}_mps": v[:, i] for i, c in enumerate("enu")})
+    order = np.argsort(out["t_gps_ns"], kind="stable")
+    return {k: a[order] for k, a in out.items()}
+
+
+def export(
+    path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    fmt: str = "npz",
+    dbc: Any = None,
+    mapping: Any = None,
+) -> list[Path]:
+    """Export every source and truth channel of a recording; returns the files written.
+
+    CAN sources whose settings name a CAN profile (or with ``dbc``/``mapping``) also get
+    ``<source>_imu`` (decoded cycles in SI); GNSS sources get ``<source>_fix`` (solutions in SI).
+    """
     if fmt not in FORMATS:
         raise HilnavError(f"export format {fmt!r} unknown (allowed: {', '.join(FORMATS)})")
     r = RecordingReader(path)
@@ -126,6 +218,7 @@ def export(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str = "npz"
                     "is_remote": (fl & CAN_REMOTE) > 0,
                     "is_error": (fl & CAN_ERROR) > 0,
                     "is_rx": (fl & CAN_RX) > 0,
+                    "is_fd": (fl & CAN_FD) > 0,
                     "hw_t_ns": c["hw_t_ns"],
                 }
                 p = out / f"{name}.csv"
@@ -136,6 +229,9 @@ def export(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str = "npz"
                     [bytes(row[:k]).hex() for row, k in zip(c["data"], c["dlc"].tolist(), strict=True)],
                 )
                 written.append(p)
+            imu = _can_imu(c, src.settings, dbc, mapping)
+            if imu is not None:
+                written.append(_table(out / f"{name}_imu.{fmt}", imu, fmt))
             continue
         data, off, t = r.read_bytes(name)
         length = np.diff(np.append(off, len(data)))
@@ -164,8 +260,12 @@ def export(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str = "npz"
                 else:
                     _write_csv(p, {k: v.astype(np.int64) if v.dtype == bool else v for k, v in imu.items()})
                 written.append(p)
-        elif fmt == "csv":
-            written.append(_export_sentences(data, off, t, out / f"{name}_sentences.csv"))
+        else:
+            if fmt == "csv":
+                written.append(_export_sentences(data, off, t, out / f"{name}_sentences.csv"))
+            fix = _gnss_decoded(data, off, t, src.settings) if src.kind.startswith("gnss") else None
+            if fix is not None:
+                written.append(_table(out / f"{name}_fix.{fmt}", fix, fmt))
     for ch in r.truth_channels:
         tr = r.read_truth(ch)
         if fmt == "npz":
@@ -175,6 +275,13 @@ def export(path: str | os.PathLike, out_dir: str | os.PathLike, fmt: str = "npz"
             _write_csv(p, tr)
             written.append(p)
     return written
+
+
+def _table(p: Path, cols: dict[str, np.ndarray], fmt: str) -> Path:
+    if fmt == "npz":
+        return _savez(p, cols)
+    _write_csv(p, {k: v.astype(np.int64) if v.dtype == bool else v for k, v in cols.items()})
+    return p
 
 
 def _savez(p: Path, arrays: dict[str, np.ndarray]) -> Path:
@@ -224,8 +331,11 @@ def _export_can_log(c: dict[str, np.ndarray], p: Path, fmt: str) -> Path:
                     is_remote_frame=bool(f & CAN_REMOTE),
                     is_error_frame=bool(f & CAN_ERROR),
                     is_rx=bool(f & CAN_RX),
+                    is_fd=bool(f & CAN_FD),
+                    bitrate_switch=bool(f & CAN_BRS),
+                    error_state_indicator=bool(f & CAN_ESI),
                     dlc=dlc,
-                    data=bytes(d[:dlc]),
+                    data=b"" if f & CAN_REMOTE else bytes(d[:dlc]),
                     channel=0,
                 )
             )

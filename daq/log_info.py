@@ -20,6 +20,7 @@ import numpy as np
 from daq.recording_format import (
     CAN_ERROR,
     CAN_EXTENDED,
+    CAN_FD,
     CAN_REMOTE,
     CAN_RX,
     DECODED_PREFIX,
@@ -54,7 +55,39 @@ def _gaps(t: np.ndarray) -> dict[str, Any]:
 
 
 def _rate(n: int, span: dict[str, Any]) -> float | None:
-    return n / span["duration_s"] if span["duration_s"] > 0 else None
+    """Events per second over the span from the first to the last: (n − 1) intervals."""
+    return (n - 1) / span["duration_s"] if span["duration_s"] > 0 and n > 1 else None
+
+
+def _decode_can(
+    c: dict[str, np.ndarray], settings: dict, dbc: Any = None, mapping: Any = None
+) -> dict[str, Any]:
+    """IMU cycles decoded with the CAN profile the source names (or --dbc/--mapping)."""
+    from daq.can_profile import frames_of, profile_for
+
+    prof, what = profile_for(settings, dbc, mapping)
+    if prof is None:
+        return {"decoder": what}
+    fr = frames_of(c)
+    out: dict[str, Any] = {"decoder": f"can profile ({what})"}
+    d = prof.decode_inertial(fr)
+    if d:
+        k = d["complete"]
+        out.update(
+            cycles=int(k.size),
+            incomplete_cycles=int(np.count_nonzero(~k)),
+            counter_gaps=int(np.count_nonzero(d["counter_gap"])),
+            cycles_missed=int(d["counter_gap"].sum()),
+        )
+    if prof.control_messages:
+        dc = prof.decode_control(fr)
+        if dc and dc["complete"].size:
+            out.update(
+                control_slots=int(dc["complete"].size),
+                incomplete_control_slots=int(np.count_nonzero(~dc["complete"])),
+                control_counter_gaps=int(np.count_nonzero(dc["counter_gap"])),
+            )
+    return out
 
 
 def _decode_imu(data: bytes, settings: dict) -> dict[str, Any]:
@@ -86,8 +119,11 @@ def _decode_gnss(data: bytes) -> dict[str, Any]:
     return {"decoder": "nmea/ubx splitter", **st.as_dict(), "by_type": dict(sorted(types.items()))}
 
 
-def recording_info(path: str | os.PathLike, decode: bool = True) -> dict[str, Any]:
-    """Everything `hilnav log info` prints, as a JSON-able dict."""
+def recording_info(
+    path: str | os.PathLike, decode: bool = True, dbc: Any = None, mapping: Any = None
+) -> dict[str, Any]:
+    """Everything `hilnav log info` prints, as a JSON-able dict (``dbc``/``mapping``: the CAN
+    profile to decode CAN sources with, instead of the one their settings name)."""
     r = RecordingReader(path)
     out: dict[str, Any] = {
         "file": str(r.path),
@@ -124,7 +160,10 @@ def recording_info(path: str | os.PathLike, decode: bool = True) -> dict[str, An
                 remote=int(np.count_nonzero(c["flags"] & CAN_REMOTE)),
                 error_frames=int(np.count_nonzero(c["flags"] & CAN_ERROR)),
                 rx=int(np.count_nonzero(c["flags"] & CAN_RX)),
+                fd=int(np.count_nonzero(c["flags"] & CAN_FD)),
             )
+            if decode:
+                s["decoded"] = _decode_can(c, src.settings, dbc, mapping)
         else:
             data, _off, t = r.read_bytes(name)
             span = _span(t)
@@ -191,8 +230,11 @@ def format_info(info: dict[str, Any]) -> str:
             L.append(
                 f"  {s['frames']} frames ({fr:.1f}/s), ids {_ids(s['by_id'])}, "
                 f"error frames {s['error_frames']}, "
-                f"remote {s['remote']}, extended {s['extended']}"
+                f"remote {s['remote']}, extended {s['extended']}, fd {s['fd']}"
             )
+            d = s.get("decoded")
+            if d:
+                L.append("  decoded: " + ", ".join(f"{k}={v}" for k, v in d.items()))
         else:
             pr, br = s["pieces_per_s"] or 0.0, s["bytes_per_s"] or 0.0
             L.append(f"  {s['pieces']} pieces ({pr:.1f}/s), {s['data_bytes']} bytes ({br:.0f} B/s)")

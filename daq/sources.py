@@ -12,7 +12,10 @@ baud (or CAN bit rate) and the options, so ports may contain ``:``. Serial keys:
 (IMU scale-factor profile, imu only), ``format`` (``8N1``, ``8E1``, ``8O1``, ``8N2``, ``7E1``…),
 ``rtscts`` (0/1), ``read_interval_ms`` (shortest time between reads, default 1; 0 = read at every
 wake-up), ``proto`` (gnss only: ``nmea``, ``ubx``, ``mixed``). CAN keys: ``profile`` (CAN profile /
-DBC name, stored as metadata), ``read_interval_ms`` (slcan) and any python-can bus keyword
+DBC name, stored as metadata), ``dbc`` (DBC file, or ``hg1700``) and ``mapping`` (field-mapping
+TOML, see :func:`daq.can_profile.load_mapping`) — both loaded and checked when the option is
+parsed, their paths stored in the settings so ``hilnav log info|export`` decode the IMU —,
+``read_interval_ms`` (slcan) and any python-can bus keyword
 (``sleep_after_open=0``, ``tty_baudrate=115200``, ``receive_own_messages=false`` …).
 
 Each source runs in its own reader thread (:meth:`Source.run`): it stamps every read with the
@@ -155,9 +158,15 @@ class CanSpec:
     text: str = ""
     kind: str = "can"
     read_interval_ms: float = DEFAULT_READ_INTERVAL_MS  #: slcan only (bulk reads)
+    dbc: str | None = None  #: DBC name ("hg1700") or absolute path, checked when parsed
+    mapping: str | None = None  #: field-mapping TOML (absolute path), checked when parsed
 
     def settings(self) -> dict[str, Any]:
         s: dict[str, Any] = {"interface": self.interface, "channel": self.channel, "spec": self.text}
+        if self.dbc:
+            s["dbc"] = self.dbc
+        if self.mapping:
+            s["mapping"] = self.mapping
         if self.interface == "slcan":
             s["read_interval_ms"] = self.read_interval_ms
         if self.bitrate is not None:
@@ -313,6 +322,16 @@ def parse_can_spec(text: str) -> CanSpec:
         raise HilnavError(f"{option} {text!r}: empty channel")
     bitrate = _parse_rate(rate, text, option, "bit rate", None) if rate else None
     profile = opts.pop("profile", None)
+    dbc, mapping = opts.pop("dbc", None), opts.pop("mapping", None)
+    if dbc or mapping:  # a user DBC / field mapping: load it now, so a bad file stops before recording
+        from daq.can_profile import BUILTIN_NAMES, load_profile
+
+        try:
+            load_profile(dbc, mapping)
+        except HilnavError as exc:
+            raise HilnavError(f"{option} {text!r}: {exc}") from None
+        dbc = dbc if dbc is None or dbc in BUILTIN_NAMES else os.path.abspath(dbc)
+        mapping = None if mapping is None else os.path.abspath(mapping)
     read_interval_ms = _read_interval(opts, text, option)
     kwargs = {k: _typed(v) for k, v in opts.items()}
     for bad in ("interface", "channel", "bitrate"):
@@ -329,6 +348,8 @@ def parse_can_spec(text: str) -> CanSpec:
         bus_kwargs=kwargs,
         text=text,
         read_interval_ms=read_interval_ms,
+        dbc=dbc,
+        mapping=mapping,
     )
 
 

@@ -135,7 +135,8 @@ def test_info_json_counts_and_codec_statistics(rec: tuple[Path, dict], capsys: p
     assert gps["gaps"] == 0  # 3 sentences per 10 Hz epoch: bursts are not gaps
     bus = info["sources"]["bus"]
     assert bus["frames"] == 50 and bus["by_id"] == {"0x174": 40, "0x18ff1234": 10}
-    assert bus["extended"] == 10 and bus["remote"] == 1 and abs(bus["frames_per_s"] - 50 / 0.49) < 1e-6
+    # (n - 1) / span: 50 frames 10 ms apart are 100 frames/s
+    assert bus["extended"] == 10 and bus["remote"] == 1 and abs(bus["frames_per_s"] - 100.0) < 1e-6
     assert info["truth"]["trajectory"]["rows"] == 100
     assert info["truth"]["trajectory"]["arrays"]["q_bl"] == ["float64", [4]]
     assert info["events"] == [
@@ -175,7 +176,12 @@ def test_info_text(rec: tuple[Path, dict], capsys: pytest.CaptureFixture) -> Non
 def test_export_npz_round_trip(rec: tuple[Path, dict], capsys: pytest.CaptureFixture, tmp_path: Path) -> None:
     p, exp = rec
     rc, out, _ = _run(capsys, "log", "export", str(p), "-o", str(tmp_path), "--format", "npz")
-    assert rc == 0 and len(out.split()) == 5
+    assert rc == 0 and len(out.split()) == 6
+    fix = np.load(tmp_path / "gps_fix.npz")  # GNSS solutions in SI from the GGA/RMC sentences
+    assert fix["t_gps_ns"].size == 20 and np.all(fix["source"] == 0)
+    assert np.allclose(fix["lat_rad"], 0.97, atol=1e-8) and np.allclose(fix["lon_rad"], 0.65, atol=1e-8)
+    assert np.allclose(fix["h_msl_m"], 150.0) and np.allclose(fix["vel_e_mps"], 0.0)
+    assert np.all(np.diff(fix["t_gps_ns"]) == 100_000_000)
     raw = np.load(tmp_path / "imu.npz")
     assert raw["data"].tobytes() == exp["data"] and raw["length"].sum() == len(exp["data"])
     imu = np.load(tmp_path / "imu_imu.npz")
@@ -444,3 +450,95 @@ def test_view_writes_strict_json_gga_without_accuracy_is_unknown(tmp_path: Path,
     with pytest.raises(HilnavError, match="NaN"):  # the writer itself refuses non-JSON numbers
         with RecordingWriter(tmp_path / "nan.mcap") as w:
             w.write_scalars("x", np.array([1]), v=np.array([np.nan]))
+
+
+def _can_imu_recording(p: Path, settings: dict) -> tuple[np.ndarray, np.ndarray]:
+    from daq.can_profile import CanProfile
+    from daq.recording_format import CAN_FD
+
+    prof = CanProfile()
+    rng = np.random.default_rng(3)
+    m = 30
+    dth, dv = rng.normal(0, 1e-4, (m, 3)), rng.normal(0, 1e-3, (m, 3))
+    fr = prof.encode_inertial(dth, dv, carry=False)
+    keep = np.ones(len(fr), bool)
+    keep[4 * 10 + 3] = False  # the status frame of cycle 10: cycle 10 incomplete, cycle 11 intact
+    keep[4 * 20 : 4 * 21] = False  # cycle 20 lost whole: a counter gap
+    fr = fr.take(np.flatnonzero(keep))
+    n = len(fr)
+    t = T0 + np.arange(n, dtype=np.int64) * 2_500_000
+    with RecordingWriter(p) as w:
+        w.add_source("bus", "can", settings=settings)
+        w.write_can("bus", t, fr.arb_id, fr.dlc, fr.data, np.zeros(n, np.uint8))
+        fd = np.zeros((1, 64), np.uint8)
+        w.write_can("bus", [t[-1] + 1], [0x7F0], [64], fd, [CAN_FD])  # an FD frame the profile skips
+    return dth, dv
+
+
+def test_info_and_export_decode_can_imu_with_the_profile_the_source_names(tmp_path, capsys) -> None:
+    p = tmp_path / "c.mcap"
+    dth, dv = _can_imu_recording(p, {"dbc": "hg1700", "bitrate": 1_000_000})
+    rc, out, _ = _run(capsys, "log", "info", str(p), "--json")
+    bus = json.loads(out)["sources"]["bus"]
+    assert rc == 0 and bus["fd"] == 1
+    d = bus["decoded"]
+    # the counter skips at cycle 11 (cycle 10's status, which carries it, is lost) and at cycle 21
+    assert (d["cycles"], d["incomplete_cycles"], d["counter_gaps"], d["cycles_missed"]) == (29, 1, 2, 2)
+    rc, _, _ = _run(capsys, "log", "export", str(p), "-o", str(tmp_path / "x"))
+    imu = np.load(tmp_path / "x" / "bus_imu.npz")
+    ok = imu["complete"]
+    ref = np.delete(np.arange(30), 20)  # decoded cycles ↔ true cycles
+    assert np.array_equal(imu["counter"][ok], ref[ok])
+    assert np.allclose(imu["dtheta_x_rad"][ok], dth[ref[ok], 0], atol=2.0**-33)
+    assert np.allclose(imu["dv_z_mps"][ok], dv[ref[ok], 2], atol=2.0**-27 * 0.3048)
+    assert np.isnan(imu["dtheta_x_rad"][~ok]).sum() == 0 and ok.sum() == 28
+    # a CAN source naming no profile: raw statistics only; --dbc/--mapping name one
+    p2 = tmp_path / "bare.mcap"
+    _can_imu_recording(p2, {})
+    rc, out, _ = _run(capsys, "log", "info", str(p2), "--json")
+    assert "cycles" not in json.loads(out)["sources"]["bus"]["decoded"]
+    mp = tmp_path / "map.toml"
+    mp.write_text(
+        "[mapping]\n"
+        + "".join(f'delta_angle_{a} = ["HG_DELTA_{a.upper()}", "DELTA_ANGLE_{a.upper()}"]\n' for a in "xyz")
+        + 'counter = ["HG_STATUS", "COUNTER"]\n'
+    )
+    from daq.can_profile import BUILTIN_DBC
+
+    rc, out, _ = _run(
+        capsys, "log", "info", str(p2), "--json", "--dbc", str(BUILTIN_DBC), "--mapping", str(mp)
+    )
+    d = json.loads(out)["sources"]["bus"]["decoded"]
+    assert rc == 0 and d["cycles"] == 29 and d["counter_gaps"] == 2
+
+
+@pytest.mark.parametrize(
+    ("toml", "needle"),
+    [
+        ('[mapping]\nwarp = ["A", "B"]\n', "key 'warp' is no CAN field"),
+        ('[mapping]\ncounter = ["HG_STATUS"]\n', "key 'counter' must be \\[MESSAGE, SIGNAL\\]"),
+        ('[mapping]\ncounter = ["NOPE", "COUNTER"]\n', "no message 'NOPE'"),
+        ("[mapping\n", "not readable TOML"),
+    ],
+)
+def test_bad_user_mapping_is_one_line(tmp_path, capsys, toml, needle) -> None:
+    from daq.sources import parse_can_spec
+
+    p = tmp_path / "c.mcap"
+    _can_imu_recording(p, {})
+    mp = tmp_path / "m.toml"
+    mp.write_text(toml)
+    for cmd in ("info", "export"):
+        assert main(["log", cmd, str(p), "--mapping", str(mp)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("hilnav: error: ") and err.count("\n") == 1
+        assert __import__("re").search(needle, err), err
+    with pytest.raises(HilnavError, match=needle):  # the logger's source option checks the same
+        parse_can_spec(f"c=virtual:x@500000:mapping={mp}")
+    with pytest.raises(HilnavError, match="DBC file not found"):
+        parse_can_spec(f"c=virtual:x@500000:dbc={tmp_path / 'none.dbc'}")
+    ok = tmp_path / "ok.toml"
+    ok.write_text('[mapping]\ncounter = ["HG_STATUS", "COUNTER"]\n')
+    spec = parse_can_spec(f"c=virtual:x@500000:dbc=hg1700,mapping={ok}")
+    assert spec.settings()["mapping"] == str(ok) and spec.settings()["dbc"] == "hg1700"
+    assert "dbc" not in spec.bus_kwargs and "mapping" not in spec.bus_kwargs
