@@ -107,7 +107,9 @@ class VehicleSource:
 
     def take(self, n: int) -> Trajectory:
         n = max(0, min(int(n), self.n_total - self.done))
-        got = self.run.advance(n) if not self.ended and n else None
+        if n == 0:
+            return self.run.advance(0) if self.last is None else _slice(self.last, 1, 1)
+        got = self.run.advance(n) if not self.ended else None
         m = 0 if got is None else len(got)
         if m < n:
             self.ended = True

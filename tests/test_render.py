@@ -315,6 +315,7 @@ def test_vehicle_pieces_equal_the_whole_flight() -> None:
     for k in whole.extra:
         assert np.array_equal(np.concatenate([p.extra[k] for p in parts]), whole.extra[k]), k
     assert [p.t0_ns for p in parts[:3]] == [0, sc.dt_ns, 8 * sc.dt_ns]
+    assert len(src.take(5)) == 0  # all handed out
 
 
 def test_the_trajectory_buffer_keeps_only_the_current_chunk() -> None:
