@@ -177,6 +177,19 @@ def location_fixes(
     return out
 
 
+#: q_B^D: the display frame D (X forward, Y left, Z up) in body axes (X right wing, Y forward, Z up):
+#: +90° about Z. Foxglove draws a pose's arrow along its +X; q_B^L ⊗ Q_DISPLAY_IN_BODY = q_D^L
+#: makes that arrow the aircraft's nose instead of its right wing.
+Q_DISPLAY_IN_BODY = np.array([np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)])
+
+
+def display_attitude(q_bl: np.ndarray) -> np.ndarray:
+    """q_D^L = q_B^L ⊗ q_D^B (scalar-first, (N, 4)): attitude of the X-forward display frame."""
+    from nav.frames import quat_mul
+
+    return quat_mul(np.asarray(q_bl, np.float64), Q_DISPLAY_IN_BODY)
+
+
 def poses(t_ns: np.ndarray, pos_enu_m: np.ndarray, q_bl: np.ndarray, frame_id: str = "enu") -> list[dict]:
     """foxglove.PoseInFrame messages; q_bl scalar-first Hamilton q_B^L → Foxglove (x, y, z, w)."""
     t = np.asarray(t_ns, np.int64)

@@ -9,8 +9,9 @@ existing viewing channels); then, decimated to ``rate_hz``:
 - imu-serial sources: control-frame rates and accelerations (SI, native axes) →
   ``/decoded/<source>_imu`` (JSON scalars: ``rate_rps``, ``accel_mps2``);
 - truth ``trajectory``: ``lat_rad/lon_rad/h_m`` → ``/decoded/truth_fix``; ``pos_enu_m`` + ``q_bl``
-  → ``/decoded/truth_pose`` (``foxglove.PoseInFrame``, frame ``enu``); ``vel_enu_mps`` →
-  ``/decoded/truth_vel``.
+  → ``/decoded/truth_pose`` (``foxglove.PoseInFrame``, frame ``enu``; orientation of the display
+  frame X forward/Y left/Z up = q_B^L ⊗ Rz(+90°), so Foxglove's +X arrow is the nose);
+  ``vel_enu_mps`` → ``/decoded/truth_vel``.
 """
 
 from __future__ import annotations
@@ -167,7 +168,9 @@ def add_viewing_channels(src: str | os.PathLike, dst: str | os.PathLike, rate_hz
                 )
                 added.append("truth_fix")
             if {"pos_enu_m", "q_bl"} <= set(tr):
-                w.write_pose("truth_pose", t, tr["pos_enu_m"][keep], tr["q_bl"][keep])
+                # Foxglove's pose arrow is +X: show the X-forward display frame, not body X (right wing)
+                q_dl = foxglove.display_attitude(tr["q_bl"][keep])
+                w.write_pose("truth_pose", t, tr["pos_enu_m"][keep], q_dl)
                 added.append("truth_pose")
             if "vel_enu_mps" in tr:
                 w.write_scalars("truth_vel", t, vel_enu_mps=tr["vel_enu_mps"][keep])

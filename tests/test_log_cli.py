@@ -380,7 +380,13 @@ def test_view_adds_foxglove_channels(tmp_path: Path, capsys: pytest.CaptureFixtu
     _, uf = r.read_decoded("ubx_fix")
     assert abs(uf[0]["latitude"] - 55.75) < 1e-7 and uf[0]["position_covariance_type"] == 2
     _, poses = r.read_decoded("truth_pose")
-    assert poses[0]["pose"]["orientation"] == {"x": 0.0, "y": 0.0, "z": 0.3826834, "w": 0.9238795}
+    # shown in the X-forward display frame (q_B^L ⊗ Rz(+90°)): Foxglove's +X arrow is body +Y, the nose
+    o = poses[0]["pose"]["orientation"]
+    from nav.frames import quat_to_dcm
+
+    q_dl = np.array([o["w"], o["x"], o["y"], o["z"]])
+    assert np.allclose(quat_to_dcm(q_dl) @ [1.0, 0, 0], quat_to_dcm(q[0]) @ [0, 1.0, 0], atol=1e-7)
+    assert np.allclose(quat_to_dcm(q_dl) @ [0, 0, 1.0], quat_to_dcm(q[0]) @ [0, 0, 1.0], atol=1e-7)
     assert r.decoded_schema("truth_pose")[0] == "foxglove.PoseInFrame"
     # the copy keeps everything else
     assert r.read_bytes("gps")[0] == gdata and r.read_bytes("ubx")[0] == udata
