@@ -15,6 +15,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+from daq.nmea import nmea_checksum
+from daq.ubx import ubx_checksum
+
 __all__ = ["MAX_NMEA_LEN", "MAX_UBX_PAYLOAD", "GnssPiece", "GnssSplitter", "GnssStats", "split_gnss"]
 
 MAX_NMEA_LEN = 128  #: longest accepted sentence incl. ``$`` and CR LF (the standard says 82)
@@ -44,14 +47,6 @@ class GnssStats:
         return {f.name: int(getattr(self, f.name)) for f in fields(self)}
 
 
-def _fletcher(b: bytes) -> tuple[int, int]:
-    a = c = 0
-    for x in b:
-        a = (a + x) & 0xFF
-        c = (c + a) & 0xFF
-    return a, c
-
-
 def _nmea_ok(s: bytes) -> bool:
     """s: ``$`` … LF."""
     end = len(s) - 1
@@ -63,10 +58,7 @@ def _nmea_ok(s: bytes) -> bool:
     body = s[1:star]
     if any(x < 32 or x > 126 or x == 0x24 for x in body):
         return False
-    c = 0
-    for x in body:
-        c ^= x
-    return c == int(s[star + 1 : star + 3], 16)
+    return nmea_checksum(body) == int(s[star + 1 : star + 3], 16)
 
 
 class GnssSplitter:
@@ -147,7 +139,7 @@ class GnssSplitter:
                 i += 1
                 continue
             f = buf[i : i + 8 + ln]
-            if _fletcher(f[2:-2]) == (f[-2], f[-1]):
+            if ubx_checksum(f[2:-2]) == f[-2:]:
                 out.append(GnssPiece("ubx", f, self._base + i))
                 st.ubx += 1
                 self._in_gap = False

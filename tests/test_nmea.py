@@ -466,3 +466,64 @@ def test_widest_fields_fit_the_preallocated_bound():
     assert b",-92000000000000000.00,M,-92000000000000000.00,M,," in out["GGA"]  # altitude, separation
     assert b",-920000000000000000.0," in out["GGA"]  # HDOP
     assert b",9000.00000,N,18000.00000,E," in out["GGA"] and b",9000.00000,S,18000.00000,W," in out["GGA"]
+
+
+@HYP
+@given(
+    st.integers(0, 1000),
+    st.lists(
+        st.tuples(
+            st.integers(0, 79), st.sampled_from(["cut", "flip", "drop_tail", "dup"]), st.integers(0, 10**6)
+        ),
+        max_size=8,
+    ),
+    st.lists(st.integers(0, 6000), max_size=8),
+)
+def test_splitter_cut_and_flipped_messages(seed, damage, cuts):
+    """Messages cut short, with a flipped bit, losing their tail or doubled: every untouched message is
+    recovered exactly at its offset, no damaged one is accepted, the libraries parse every accepted
+    piece, and chunked feeding gives the same result."""
+    from pyubx2 import UBXReader
+
+    msgs, _ = _mixed_stream(seed % 7)
+    how = {k: (op, x) for k, op, x in damage}
+    pieces, intact, damaged = [], [], []
+    for k, m in enumerate(msgs):
+        op, x = how.get(k, ("", 0))
+        if op == "cut":  # the line/frame stops early and the next message follows
+            pieces.append(m[: 1 + x % (len(m) - 1)])
+            damaged.append(len(pieces) - 1)
+        elif op == "flip":
+            b = bytearray(m)
+            b[x % len(b)] ^= 1 << (x % 8)
+            pieces.append(bytes(b))
+            damaged.append(len(pieces) - 1)
+        elif op == "drop_tail":
+            pieces.append(m[:-2])
+            damaged.append(len(pieces) - 1)
+        elif op == "dup":
+            pieces.append(m)
+            intact.append(len(pieces) - 1)
+            pieces.append(m)
+            intact.append(len(pieces) - 1)
+        else:
+            pieces.append(m)
+            intact.append(len(pieces) - 1)
+    stream = b"".join(pieces)
+    starts = np.concatenate([[0], np.cumsum([len(p) for p in pieces])]).tolist()
+    whole, stats = split_gnss(stream)
+    by_off = {p.offset: p.data for p in whole}
+    for i in intact:  # a cut/flipped neighbour never takes an intact message with it
+        assert by_off.get(starts[i]) == pieces[i]
+    assert stats.bytes_skipped + sum(len(p.data) for p in whole) == len(stream)
+    for p in whole:
+        if p.kind == "nmea":
+            assert parse_nmea(p.data.rstrip(b"\r\n")) is not None
+        else:
+            assert UBXReader.parse(p.data, validate=1) is not None
+    for i in damaged:  # one flipped bit or a cut never passes either checksum/length check
+        assert by_off.get(starts[i]) != pieces[i]
+    sp = GnssSplitter()
+    bounds = sorted({min(c, len(stream)) for c in cuts} | {0, len(stream)})
+    got = [p for a, b in itertools.pairwise(bounds) for p in sp.feed(stream[a:b])] + sp.finish()
+    assert got == whole and sp.stats == stats
