@@ -3,8 +3,10 @@
 The IMU gives, per inertial frame (``frame_dt_ns``, 10 ms), increments Δθ (rad) and Δv (m/s),
 and per high-rate sample (``sub`` per frame, 1/600 s) rates (rad/s) and accelerations (m/s²),
 all in the sensor's native axes. Every additive error process is realised once, at the high
-rate (see :mod:`sim.errors.grid`); a frame's increment error is Σ e_j·T_hi over its samples, so
-both rates carry the same realisation. :class:`ImuErrorStream` applies the model chunk by
+rate (see :mod:`sim.errors.grid`); a frame's increment error is the integral of that
+realisation over the frame — Σ e_j·T_hi over its samples, except that a fast Gauss–Markov adds
+its exact integral (drawn jointly with its midpoint samples) — so both rates carry the same
+realisation. :class:`ImuErrorStream` applies the model chunk by
 chunk of consecutive frames with all state carried (:mod:`sim.errors.triad`), so the output does
 not depend on where the chunks are cut; :func:`synthesize_imu` is one chunk. Per sensor the order is
 

@@ -16,8 +16,8 @@ The pass (:func:`_triad_pass`) works in blocks of frames: per process it draws t
 normals into a small buffer, runs its recursion and adds it to the block's error e (3, block),
 accumulating each term's frame sums for the truth; then it interpolates the grid terms, applies
 y = A·u (+ G·f) + e, saturation and quantisation with carry, and adds the exact integral of e to
-each frame's increment (Σ e·T_hi, plus for a fast Gauss–Markov its integral minus that midpoint
-rule; less any clipped excess·T_hi). Numbers are SI (rad/s or m/s²; increments rad or m/s).
+each frame's increment (Σ e·T_hi for white, wave and grid terms; a fast Gauss–Markov's exact
+integral instead of its midpoint samples × T_hi; less any clipped excess·T_hi). Numbers are SI (rad/s or m/s²; increments rad or m/s).
 
 Numba cache caveat: the pass compiles in :func:`sim.errors.ziggurat.fill`, but numba's on-disk
 cache is invalidated only when THIS file changes; after editing ziggurat.py, delete
@@ -211,7 +211,7 @@ def _triad_pass(
     bs = BLOCK_FRAMES * sub
     e = np.zeros((3, bs))
     buf = np.empty(bs)
-    has_int = False  # any exactly integrated Gauss–Markov: its integral minus the midpoint rule
+    has_int = False  # any exactly integrated (fast) Gauss–Markov?
     for p in range(n_p):
         if not p_white[p]:
             has_int = True
