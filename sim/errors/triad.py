@@ -17,7 +17,8 @@ normals into a small buffer, runs its recursion and adds it to the block's error
 accumulating each term's frame sums for the truth; then it interpolates the grid terms, applies
 y = A·u (+ G·f) + e, saturation and quantisation with carry, and adds the exact integral of e to
 each frame's increment (Σ e·T_hi for white, wave and grid terms; a fast Gauss–Markov's exact
-integral instead of its midpoint samples × T_hi; less any clipped excess·T_hi). Numbers are SI (rad/s or m/s²; increments rad or m/s).
+integral instead of its midpoint samples × T_hi; less any clipped excess·T_hi). Numbers are SI
+(rad/s or m/s²; increments rad or m/s).
 
 Numba cache caveat: the pass compiles in :func:`sim.errors.ziggurat.fill`, but numba's on-disk
 cache is invalidated only when THIS file changes; after editing ziggurat.py, delete
