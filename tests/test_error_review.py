@@ -81,6 +81,12 @@ def test_ou_pair_coefficients_reproduce_the_exact_covariance() -> None:
         assert var_i == pytest.approx(_closed_form_var(sigma, tau, h), rel=1e-9)
         cov = a * c * sigma**2 + l11 * l21  # Cov(x(h), I) = σ²τ(1 − a)
         assert cov == pytest.approx(sigma**2 * tau * -np.expm1(-h / tau), rel=1e-9)
+    for tau in (1e-300, 5e-324):  # τ² underflows: still finite, a → 0, Var I → 2σ²τh ≈ 0
+        coef = ou_pair_coefficients(sigma, tau, 1e-3)
+        assert np.all(np.isfinite(coef)) and coef[0] == 0.0 and coef[2] == pytest.approx(sigma)
+        m = error_model_from_dict({"gyro": {"bias_instability": {"sigma_deg_per_h": 1.0, "tau_cor_s": tau}}})
+        out = synthesize_imu(m, *_zero(10, 6), seed=1)
+        assert np.all(np.isfinite(out.rate)) and np.all(np.isfinite(out.dtheta)) and np.any(out.rate)
     x = 0.1  # the two branches meet
     lo = ou_pair_coefficients(sigma, 1.0, x * (1 - 1e-12))
     hi = ou_pair_coefficients(sigma, 1.0, x * (1 + 1e-12))

@@ -115,7 +115,10 @@ def ou_pair_coefficients(sigma: float, tau_s: float, h_s: float) -> tuple[float,
     c = tau_s * e
     l11 = sigma * float(np.sqrt(-np.expm1(-2.0 * x)))
     v12 = sigma * sigma * tau_s * e * e
-    v22 = 2.0 * sigma * sigma * tau_s * tau_s * _ou_integral_f(x)
+    if x >= _SERIES_BELOW:  # τ²·f(x) as τ·(h − τ(e + e²/2)): finite even when τ² underflows
+        v22 = 2.0 * sigma * sigma * tau_s * (h_s - tau_s * (e + 0.5 * e * e))
+    else:
+        v22 = 2.0 * sigma * sigma * tau_s * tau_s * _ou_integral_f(x)
     l21 = v12 / l11 if l11 > 0 else 0.0
     l22 = float(np.sqrt(max(v22 - l21 * l21, 0.0)))
     return a, c, l11, l21, l22
