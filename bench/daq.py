@@ -96,8 +96,8 @@ def run(quick: bool = False, runs: int | None = None) -> dict[str, float | int |
 
     return {
         "data_duration_s": seconds,
-        "runs": runs,
-        "serial_frames": n,
+        "runs_count": runs,
+        "serial_frames_count": n,
         "serial_bytes": len(buf),
         "serial_encode_s": round(t_enc, 4),
         "serial_encode_frames_per_s": round(n / t_enc),
@@ -106,7 +106,7 @@ def run(quick: bool = False, runs: int | None = None) -> dict[str, float | int |
         "serial_decode_frames_per_s": round(n / t_dec),
         "serial_stream_decode_4k_frames_per_s": round(n / t_stream),
         "serial_stream_decode_4k_MB_per_s": round(len(buf) / t_stream / 1e6, 2),
-        "can_frames": len(cf),
+        "can_frames_count": len(cf),
         "can_encode_frames_per_s": round(len(cf) / t_can_enc),
         "can_decode_frames_per_s": round(len(cf) / t_can_dec),
         "nmea_us_per_sentence": round(t_nmea / (5 * e) * 1e6, 3),

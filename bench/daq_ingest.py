@@ -240,7 +240,7 @@ def ingest_bench(
     med: dict[str, float | str] = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     med["lost_frames"] = float(max(r["lost_frames"] for r in rows))  # the worst run, not the median
     med["ingest_cpu_share_pct_max"] = float(max(r["ingest_cpu_share_pct"] for r in rows))
-    med["ingest_runs"] = float(len(rows))
+    med["ingest_runs_count"] = len(rows)
     med["ingest_run_s"] = duration
     med["ingest_read_interval_ms"] = read_interval_ms
     how = "slcan emulator process on a pty" if can_mode == "slcan" else "in-process"

@@ -104,7 +104,7 @@ def main() -> None:
 
     res = {
         "measured_duration_s": duration,
-        "runs": runs,
+        "runs_count": runs,
         "synthesis_s": med * per_h,
         "synthesis_measured_s": med,
         "synthesis_cpu_s": hour(cpu),
@@ -117,7 +117,7 @@ def main() -> None:
         "numpy_white_noise_draws_cpu_s": hour(np_draws),
         "fast_gm_model_cpu_s": hour(fgm),
         "measured_samples_600hz": len(rate),
-        "truth_channels": len(out.truth),
+        "truth_channels_count": len(out.truth),
     }
     if a.json:
         print(json.dumps(res))
