@@ -81,6 +81,8 @@ _EVENT_LEVELS = {
 
 #: the one call that writes the file (a module attribute so a test can stand in a failing disk)
 _os_write = os.write
+#: pieces at least this long are written without being joined to their neighbours, bytes
+_DIRECT_WRITE = 16_384
 
 
 class _Sink:
@@ -607,6 +609,16 @@ class RecordingWriter:
             self._maybe_autoflush()
 
     # ------------------------------------------------------------------ flush / close
+    def cut_blocks(self) -> None:
+        """Emit every channel's pending rows as blocks now (the last ones may span less than
+        block_s), without closing the MCAP chunk or syncing: a producer that writes in pieces
+        aligned to block_s (a render's chunks) calls it after each piece, so no rows wait to be
+        joined with the next piece's."""
+        with self._lock:
+            self._check_open()
+            for ch in self._channels.values():
+                self._emit(ch, force=True)
+
     def flush(self) -> None:
         """Emit every pending block, finish the MCAP chunk, write and fsync: all so far is recoverable."""
         with self._lock:
@@ -745,22 +757,41 @@ class RecordingWriter:
             self._fail(exc)
 
     def _drain(self) -> None:
-        """Write the sink's complete records to the file (one write call); on error salvage and raise."""
+        """Write the sink's complete records to the file; on error salvage and raise.
+
+        Large pieces (block payloads) are written as they are, runs of small ones (record
+        headers) joined first: no copy of the bulk data, a few write calls per block.
+        """
         parts = self._sink.parts
         if not parts:
             return
-        buf = parts[0] if len(parts) == 1 else b"".join(parts)
         self._sink.parts = []
-        view = memoryview(buf)
+        small: list[bytes | bytearray | memoryview] = []
+        total = 0
         try:
-            done = 0
+            for p in parts:
+                if len(p) < _DIRECT_WRITE:
+                    small.append(p)
+                    continue
+                if small:
+                    total += self._write_all(b"".join(small))
+                    small = []
+                total += self._write_all(p)
+            if small:
+                total += self._write_all(b"".join(small))
+        except OSError as exc:
+            self._fail(exc)
+        self._written += total
+
+    def _write_all(self, data: bytes | bytearray | memoryview) -> int:
+        view = memoryview(data).cast("B")
+        done = 0
+        try:
             while done < len(view):
                 done += _os_write(self._fd, view[done:])
-        except OSError as exc:
+        finally:
             view.release()
-            self._fail(exc)
-        view.release()
-        self._written += len(buf)
+        return done
 
     def _fail(self, exc: OSError) -> None:
         """Cut the file back to its last complete record, end it validly, mark broken, raise."""

@@ -501,6 +501,9 @@ def render_scene(
             bar = _Progress(len(chunks), enabled=progress)
             for ch in chunks:
                 pipe.write_chunk(w, ch)
+                if ch.t1_ns % round(BLOCK_S * 1e9) == 0:  # a chunk of whole blocks (the default 60 s):
+                    with timer("write"):
+                        w.cut_blocks()  # end them now, so no rows wait to be joined with the next
                 bar.update(ch.index + 1)
             bar.close()
             pipe.close(w)

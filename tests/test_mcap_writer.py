@@ -78,3 +78,20 @@ def test_payload_given_as_parts_reads_back_whole(tmp_path) -> None:
 def test_unknown_compression_is_refused() -> None:
     with pytest.raises(HilnavError, match="allowed: none, lz4, zstd"):
         McapWriter(_Buf(), compression="gzip")
+
+
+def test_cut_blocks_ends_the_pending_block_without_losing_rows(tmp_path) -> None:
+    from daq.recording import RecordingReader, RecordingWriter
+
+    path = tmp_path / "r.mcap"
+    t = np.arange(3000, dtype=np.int64) * 10_000_000  # 100 Hz, 30 s
+    x = np.random.default_rng(2).normal(size=(3000, 3))
+    with RecordingWriter(path, block_s=10.0, fsync=False) as w:
+        for a, b in ((0, 1000), (1000, 1500), (1500, 3000)):
+            w.write_truth("tr", t[a:b], x_m=x[a:b])
+            w.cut_blocks()  # after 10 s, 15 s, 30 s
+    got = RecordingReader(path).read_truth("tr")
+    assert np.array_equal(got["t_ns"], t) and np.array_equal(got["x_m"], x)
+    with open(path, "rb") as f:
+        blocks = [m.log_time for _, _, m in make_reader(f).iter_messages()]
+    assert blocks == [0, 10 * 10**9, 15 * 10**9, 25 * 10**9]  # cut at 10 and 15 s, then 10 s blocks

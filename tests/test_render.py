@@ -128,15 +128,16 @@ def test_same_seed_same_bytes_other_seed_other_bytes(tmp_path: Path) -> None:
         assert a[src][0] != c[src][0], src  # IMU noise, GNSS noise and the wind all change
 
 
-def test_bytes_do_not_depend_on_the_chunk_length(tmp_path: Path) -> None:
+@pytest.mark.parametrize("chunk_s", [1.7, 10.0])  # 13 chunks of 1.7 s; 10 s: whole blocks, cut per chunk
+def test_bytes_do_not_depend_on_the_chunk_length(tmp_path: Path, chunk_s: float) -> None:
     sc = variant("cessna-pattern", SHORT, duration_s=21.0)
     render_scene(sc, tmp_path / "big.mcap", chunk_s=60.0)
-    render_scene(sc, tmp_path / "small.mcap", chunk_s=1.7)  # → 1.7 s chunks, 13 of them
+    render_scene(sc, tmp_path / "small.mcap", chunk_s=chunk_s)
     big, small = wire(tmp_path / "big.mcap"), wire(tmp_path / "small.mcap")
     for src in big:
         assert big[src][0] == small[src][0] and np.array_equal(big[src][1], small[src][1]), src
     rb, rs = RecordingReader(tmp_path / "big.mcap"), RecordingReader(tmp_path / "small.mcap")
-    for ch in ("trajectory", "ideal_imu", "imu_errors", "gnss"):
+    for ch in ("trajectory", "vehicle", "ideal_imu", "imu_errors", "gnss"):
         tb, ts = rb.read_truth(ch), rs.read_truth(ch)
         for k in tb:
             assert np.array_equal(tb[k], ts[k]), (ch, k)
