@@ -4,7 +4,9 @@ Scale factors (protocols.md §1.1, §1.3). Control message (0x01, 600 Hz, i16): 
 2⁻²⁰·600 rad/s, acceleration LSB 2⁻¹⁴·600 ft/s². Inertial message (0x02, 100 Hz, i32):
 Δθ LSB 2⁻³³ rad, Δv LSB 2⁻²⁷ ft/s (AG58, HG4930 per Honeywell's async manual) or 2⁻²⁶ ft/s
 (AG62). ft→m is 0.3048 exactly (``nav.constants.FT``); other constants (1/3.2808, the US
-survey foot) are off by hundreds of Δv counts per frame.
+survey foot) are off by hundreds of Δv counts per frame. The HG4930 Δv weight here is the
+IMU's own serial output per Honeywell's manual (2⁻²⁷ ft/s); NovAtel's 2⁻²⁹ m/s for HG4930
+AN01/AN04 (protocols.md §1.3) is the scaling of NovAtel's re-encoded logs, not of the IMU wire.
 
 Axes: the codec always carries the IMU's *native* axes. A profile's ``axes`` says which
 signed body axis each native axis measures, e.g. ``("+y", "-x", "+z")``: native X = body Y,
