@@ -13,8 +13,9 @@
    ``car-loop`` scene rendered for 1 h and 3 h (``peak_rss_1h_mb``, ``peak_rss_3h_mb``; the route
    lasts 64 min, then the car stands; ``--quick``: 10 and 30 min, ``peak_rss_10min_mb``,
    ``peak_rss_30min_mb``) — the render is chunked, so they should be about equal — and of the
-   cross-country render itself (``peak_rss_xc_mb``). (The cross-country flight cannot be
-   rendered for 3 h: sim.flight reports a ground strike at t = 4299 s while braking.)
+   cross-country render itself (``peak_rss_xc_mb``). The pair uses the car, which renders for
+   any duration (it stands after its route); the 75-min cross-country flight would spend most of
+   3 h braking on the runway (measured alike: ≈ 255 MB for 1 h and 3 h).
 2. **Speed/accuracy table**: the Cessna pattern without turbulence (wind noise is drawn per
    internal step, so runs at different rates would see different gusts), first 300 s
    (``--quick``: 90 s: take-off roll, climb, turns), for each integrator (RK4, RK2, Euler) at
