@@ -120,6 +120,9 @@ class Yaw(_Model):
 
 
 class Aero(_Model):
+    #: |α| up to which the linear derivatives are used as they are (see sim/flight.py: beyond
+    #: it the α terms see a bounded, 2π-periodic effective α; reversed flow is mirrored)
+    alpha_linear_max_deg: Annotated[float, Field(gt=0.0, lt=90.0)] = 20.0
     lift: Lift
     drag: Drag
     side: Side
@@ -139,6 +142,8 @@ class Surfaces(_Model):
 
 
 class Wheel(_Model):
+    """One gear contact point (a wheel, or a skid: ``braked = false``, not steerable)."""
+
     name: str
     position_b_m: tuple[Fin, Fin, Fin]
     spring_n_per_m: Pos
@@ -251,6 +256,7 @@ class Aircraft(_Model):
             p[o + 5], p[o + 6] = float(w.steerable), float(w.braked)
         reach = max(math.sqrt(sum(c * c for c in w.position_b_m)) for w in gr.wheels)
         p[P_GEAR_REACH] = reach * (1.0 + 1e-9) + 1e-6
+        p[P_ALPHA_LIN] = a.alpha_linear_max_deg * DEG
         return p
 
 
@@ -302,7 +308,9 @@ P_WHEEL0 = _A0 + 42
 #: max distance of a wheel contact point from the CG (m), slightly enlarged: with the CG higher
 #: than this above the runway plane no wheel can touch, so the kernel skips the gear
 P_GEAR_REACH = P_WHEEL0 + MAX_WHEELS * WHEEL_STRIDE
-N_PARAMS = P_GEAR_REACH + 1
+#: |α| limit of the linear aero model, rad (aero.alpha_linear_max_deg)
+P_ALPHA_LIN = P_GEAR_REACH + 1
+N_PARAMS = P_ALPHA_LIN + 1
 
 
 def _loc(err: dict) -> str:

@@ -60,8 +60,9 @@ from scipy.optimize import least_squares
 
 from nav.constants import G0, NS_PER_S
 from nav.exceptions import HilnavError
-from nav.frames import euler_to_dcm
+from nav.frames import dcm_to_euler, euler_to_dcm
 from sim.aircraft import (
+    P_ALPHA_LIN,
     P_B,
     P_C,
     P_CD0,
@@ -230,7 +231,7 @@ def deriv(
     m = p[P_MASS]
     fx, fy, fz = 0.0, _thrust(p, u[X_THR], v, rho), 0.0
     mx, my, mz = 0.0, 0.0, 0.0
-    alpha, beta, kad, vc, sa, ca, qsc2v = 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0
+    alpha, beta, kad, vc, sa, ca, qsc2v, fad = 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0
     de, da, dr = u[X_DE], u[X_DA], u[X_DR]
     if v > V_AERO_MIN:
         vc = math.sqrt(by * by + bz * bz)
@@ -239,22 +240,36 @@ def deriv(
             sa, ca = -bz * ivc, by * ivc
         alpha = math.atan2(-bz, by)
         beta = math.atan2(bx, vc)  # = asin(v_X/V)
+        # effective α of the linear derivatives: α itself up to α_lin, held at ±α_lin, and in
+        # reversed flow (|α| > π − α_lin) mirrored, sign(α)(π − |α|): bounded by α_lin,
+        # 2π-periodic and continuous (raw α jumps ±π → ∓π with a tailwind on the ground)
+        alin = p[P_ALPHA_LIN]
+        aabs = abs(alpha)
+        if aabs <= alin:
+            ae, fad = alpha, 1.0
+        elif aabs <= math.pi - alin:
+            ae, fad = math.copysign(alin, alpha), 0.0
+        else:
+            ae, fad = math.copysign(math.pi - aabs, alpha), 0.0
+        # α is undefined in a sideways flow (V_c → 0): its terms fade with cos²β = V_c²/V²;
+        # control surfaces work reversed in tail-first flow: factor cos α/cos α_lin in [−1, 1]
         iv = 1.0 / v
+        ae *= (by * by + bz * bz) / v2
+        fsurf = min(max(ca / math.cos(alin), -1.0), 1.0) if vc > 1e-9 else 0.0
+        de, da, dr = de * fsurf, da * fsurf, dr * fsurf
         sb, cb = bx * iv, vc * iv
         qs = 0.5 * rho * v2 * p[P_S]
         qsc2v = 0.25 * rho * v * p[P_S] * p[P_C]  # q̄S·c̄/(2V)
         qsb2v = 0.25 * rho * v * p[P_S] * p[P_B]  # q̄S·b/(2V)
         pr, qr, rr = wy, wx, -wz
-        cl = min(max(p[P_CL0] + p[P_CLA] * alpha + p[P_CLDE] * de, p[P_CLMIN]), p[P_CLMAX])
+        cl = min(max(p[P_CL0] + p[P_CLA] * ae + p[P_CLDE] * de, p[P_CLMIN]), p[P_CLMAX])
         lift = qs * cl + qsc2v * p[P_CLQ] * qr
-        drag = qs * (p[P_CD0] + p[P_CDK] * cl * cl + p[P_CDDE] * abs(de) + p[P_CDB] * abs(beta))
+        drag = qs * (p[P_CD0] + p[P_CDK] * cl * cl + p[P_CDDE] * abs(u[X_DE]) + p[P_CDB] * abs(beta))
         side = qs * (p[P_CYB] * beta + p[P_CYDR] * dr) + qsb2v * (p[P_CYP] * pr + p[P_CYR] * rr)
         l_roll = qs * p[P_B] * (p[P_CRB] * beta + p[P_CRDA] * da + p[P_CRDR] * dr) + qsb2v * p[P_B] * (
             p[P_CRP] * pr + p[P_CRR] * rr
         )
-        m_pitch = (
-            qs * p[P_C] * (p[P_CM0] + p[P_CMA] * alpha + p[P_CMDE] * de) + qsc2v * p[P_C] * p[P_CMQ] * qr
-        )
+        m_pitch = qs * p[P_C] * (p[P_CM0] + p[P_CMA] * ae + p[P_CMDE] * de) + qsc2v * p[P_C] * p[P_CMQ] * qr
         n_yaw = qs * p[P_B] * (p[P_CNB] * beta + p[P_CNDA] * da + p[P_CNDR] * dr) + qsb2v * p[P_B] * (
             p[P_CNP] * pr + p[P_CNR] * rr
         )
@@ -265,7 +280,7 @@ def deriv(
         mx += m_pitch
         my += l_roll
         mz -= n_yaw
-        kad = qsc2v * p[P_CLAD]
+        kad = qsc2v * p[P_CLAD] * fad
     # ---- landing gear ----
     ground = 0.0
     nw = int(p[P_NWHEELS]) if x[2] < p[P_GEAR_REACH] else 0  # CG higher than any wheel reaches
@@ -323,7 +338,7 @@ def deriv(
         ax += (c01 * sa + c02 * ca) * dl
         ay += (c11 * sa + c12 * ca) * dl
         az += (c21 * sa + c22 * ca) * dl
-        mx += qsc2v * p[P_C] * p[P_CMAD] * alphadot
+        mx += qsc2v * p[P_C] * p[P_CMAD] * alphadot * fad
     jx, jy, jz, jyz = p[P_JX], p[P_JY], p[P_JZ], p[P_JYZ]
     hx, hy, hz = jx * wx, jy * wy + jyz * wz, jyz * wy + jz * wz
     tx = mx - (wy * hz - wz * hy)
@@ -949,3 +964,48 @@ def longitudinal_modes(aircraft: Aircraft, t: Trim) -> tuple[Mode, Mode]:
         raise HilnavError(f"longitudinal_modes: expected two oscillatory modes, eigenvalues {lam}")
     modes = tuple(Mode(complex(z), abs(z), -z.real / abs(z), 2.0 * math.pi / z.imag) for z in osc)
     return modes[0], modes[1]
+
+
+def gear_modes(aircraft: Aircraft, heading_rad: float = 0.0, brake: float = 1.0) -> dict[str, Mode]:
+    """Oscillatory modes of the aircraft standing on its gear (no wind, controls neutral).
+
+    Linearisation about :func:`on_runway` of the same derivative function the integrator
+    uses, by central differences, in the states (height, pitch, roll, V^L, ω^B): springs,
+    dampers and the (slip-saturating) tyre friction. Each complex pair is named after the
+    coordinate that dominates its eigenvector, angles weighted by 1 m/rad (about the gear's arms):
+    ``"heave"``, ``"pitch"`` or ``"roll"`` (a name seen twice gets a ``"2"`` suffix)."""
+    p = aircraft.params()
+    x0 = on_runway(aircraft, heading_rad).vector()
+    psi, th0, ga0 = (float(v) for v in dcm_to_euler(x0[6:15].reshape(3, 3)))
+    u = np.array([0.0, 0.0, 0.0, 0.0, brake])
+    w, dx, aux = np.zeros(3), np.empty(N_STATE), np.empty(N_AUX)
+    _, _, rho, _ = isa_scalar(0.0)
+
+    def f(z: np.ndarray) -> np.ndarray:
+        x = x0.copy()
+        x[2] += z[0]
+        c = euler_to_dcm(psi, th0 + z[1], ga0 + z[2])
+        x[6:15] = c.ravel()
+        x[3:6] += z[3:6]
+        x[15:18] = z[6:9]
+        deriv(x, u, w, rho, p, dx, aux)
+        eps = 1e-7  # Euler-angle rates from Ċ
+        e1 = dcm_to_euler(c + eps * dx[6:15].reshape(3, 3))
+        rates = (np.array([e1[1], e1[2]]) - np.array([th0 + z[1], ga0 + z[2]])) / eps
+        return np.concatenate([[dx[2]], rates, dx[3:6], dx[15:18]])
+
+    jac = np.empty((9, 9))
+    for i in range(9):
+        e = np.zeros(9)
+        e[i] = 1e-6
+        jac[:, i] = (f(e) - f(-e)) / 2e-6
+    lam, vec = np.linalg.eig(jac)
+    modes: dict[str, Mode] = {}
+    for k in np.argsort(-np.abs(lam)):
+        z = lam[k]
+        if z.imag <= 1e-6:
+            continue
+        name = ("heave", "pitch", "roll")[int(np.argmax(np.abs(vec[:3, k])))]
+        name = name if name not in modes else name + "2"
+        modes[name] = Mode(complex(z), abs(z), -z.real / abs(z), 2.0 * math.pi / z.imag)
+    return modes

@@ -15,6 +15,7 @@ from sim.aircraft import aircraft_from_dict, load_aircraft
 from sim.flight import (
     FlightRun,
     InitialState,
+    gear_modes,
     longitudinal_modes,
     on_runway,
     simulate_flight,
@@ -37,7 +38,7 @@ def ac():
 def test_aircraft_file_loads_and_bad_values_name_the_key(ac, tmp_path) -> None:
     assert ac.name == "Cessna 172P"
     assert ac.geometry.span_m == pytest.approx(35.8 * FT, rel=1e-3)
-    assert len(ac.gear.wheels) == 3
+    assert [w.name for w in ac.gear.wheels] == ["nose", "left main", "right main", "tail skid"]
     data = ac.model_dump()
     data["geometry"]["span_m"] = -1.0
     with pytest.raises(HilnavError, match=r"x\.toml: key 'geometry\.span_m'"):
@@ -380,3 +381,117 @@ def test_density_expansion_between_control_steps_matches_exact_isa(ac) -> None:
     assert np.max(np.abs(a.vel_enu_mps - b.vel_enu_mps)) < 1e-10
     assert np.max(np.abs(a.acc_enu_mps2 - b.acc_enu_mps2)) < 1e-9
     assert not np.array_equal(a.pos_enu_m, b.pos_enu_m)  # the two really are different schemes
+
+
+# ---------------------------------------------------------------- parked on the gear (issue 4)
+
+
+def test_static_gear_attitude_and_tail_skid_clearance(ac) -> None:
+    """On its wheels the C172 sits 1.05° nose-up with the CG 1.125 m up; the tail skid is clear
+    (it touches only ≈ 12° further nose-up) and the static loads balance the weight."""
+    x0 = on_runway(ac)
+    c, h = x0.c_bl, x0.pos_enu_m[2]
+    _, theta, gamma = dcm_to_euler(c)
+    assert abs(theta - 1.046 * DEG) < 0.01 * DEG and abs(gamma) < 1e-9 and abs(h - 1.1251) < 1e-3
+    loads = {}
+    for w in ac.gear.wheels:
+        zw = h + (c @ np.array(w.position_b_m))[2]
+        loads[w.name] = max(-zw, 0.0) * w.spring_n_per_m
+    assert loads["tail skid"] == 0.0
+    np.testing.assert_allclose(sum(loads.values()), ac.mass.mass_kg * G0, rtol=1e-6)
+    assert 0.15 < loads["nose"] / sum(loads.values()) < 0.3  # the nose wheel carries ~22 %
+    skid = next(w for w in ac.gear.wheels if w.name == "tail skid")
+    main = next(w for w in ac.gear.wheels if w.name == "left main")
+    arm = np.array(skid.position_b_m[1:]) - np.array(main.position_b_m[1:])
+    touch = math.atan2(arm[1], -arm[0]) - theta  # further nose-up rotation about the main wheels
+    assert 10 * DEG < touch < 14 * DEG
+
+
+def test_gear_modes_match_the_spring_damper_values_of_the_toml(ac) -> None:
+    """Without tyre friction the linearised gear modes are those of the TOML springs and
+    dampers — heave–pitch (2-DOF, m and I_pitch) and roll (I_roll), each angle also carrying the
+    overturning stiffness −Σ N_i h_i of the static wheel loads N_i acting h_i below the CG:
+    heave 1.7 Hz ζ 0.49 (the pitch pair is over-damped), roll 1.9 Hz ζ 0.35. With friction
+    and brakes every mode stays damped (ζ > 0.2; heave and pitch ζ > 0.5: the nose gear is not
+    under-damped)."""
+    x0 = on_runway(ac)
+    ws = [w for w in ac.gear.wheels if w.name != "tail skid"]
+    k = np.array([w.spring_n_per_m for w in ws])
+    cd = np.array([w.damper_n_s_per_m for w in ws])
+    x, y, z = np.asarray(x0.c_bl) @ np.array([w.position_b_m for w in ws]).T  # arms, level axes (heading 0)
+    load = k * -(x0.pos_enu_m[2] + z)
+    np.testing.assert_allclose(load.sum(), ac.mass.mass_kg * G0, rtol=1e-6)
+    k_geo = (load * z).sum()  # < 0: the CG above the contact points
+    m_hp = np.diag([ac.mass.mass_kg, ac.mass.iyy_pitch_kgm2])
+    # generalised coordinates (heave z, pitch θ nose-up): wheel deflection z + y θ
+    k_hp = np.array([[k.sum(), (k * y).sum()], [(k * y).sum(), (k * y * y).sum() + k_geo]])
+    c_hp = np.array([[cd.sum(), (cd * y).sum()], [(cd * y).sum(), (cd * y * y).sum()]])
+    a = np.block(
+        [[np.zeros((2, 2)), np.eye(2)], [-np.linalg.solve(m_hp, k_hp), -np.linalg.solve(m_hp, c_hp)]]
+    )
+    lam = [v for v in np.linalg.eigvals(a) if v.imag > 0]
+    assert len(lam) == 1  # one oscillatory pair; the other is over-damped
+    k_roll = (k * x * x).sum() + k_geo
+    roll_wn = math.sqrt(k_roll / ac.mass.ixx_roll_kgm2)
+    roll_zeta = (cd * x * x).sum() / (2.0 * math.sqrt(k_roll * ac.mass.ixx_roll_kgm2))
+    gear = ac.gear.model_copy(update=dict(rolling_friction=0.0, side_friction=0.0, brake_friction=0.0))
+    frictionless = gear_modes(ac.model_copy(update=dict(gear=gear)))
+    assert set(frictionless) == {"heave", "roll"}
+    md = frictionless["heave"]
+    assert abs(md.omega_n_rps - abs(lam[0])) < 0.01 * abs(lam[0]), (md, lam)
+    assert abs(md.damping + lam[0].real / abs(lam[0])) < 0.01, (md, lam)
+    assert abs(frictionless["roll"].omega_n_rps - roll_wn) < 0.01 * roll_wn, (frictionless, roll_wn)
+    assert abs(frictionless["roll"].damping - roll_zeta) < 0.01
+    assert 1.5 < abs(lam[0]) / (2 * math.pi) < 2.0 and 0.4 < -lam[0].real / abs(lam[0]) < 0.6
+    assert 1.7 < roll_wn / (2 * math.pi) < 2.1 and 0.3 < roll_zeta < 0.4
+    braked = gear_modes(ac)
+    assert set(braked) == {"heave", "pitch", "roll"}
+    assert all(md.damping > 0.2 for md in braked.values()), braked
+    assert braked["heave"].damping > 0.5 and braked["pitch"].damping > 0.5
+
+
+@pytest.mark.parametrize("wind_from_deg", [0.0, 90.0, 180.0, 270.0])
+def test_parked_in_strong_turbulence_stays_put(ac, wind_from_deg) -> None:
+    """Brakes on, throttle idle, controls locked neutral, heading north, 10 min in a 10 m/s wind
+    with moderate Dryden turbulence from ahead, the right, behind and the left: pitch and roll
+    within ±2° of the static attitude, no crash, ground speed < 0.5 m/s. (Before the fix, a
+    tailwind put α near ±180°, where C_m^α·α ≈ ±5.6 flipped sign and threw the nose up; a
+    crosswind made α, undefined in a sideways flow, swing the nose down by 5°.)"""
+    from sim.wind import WindModel
+
+    x0 = on_runway(ac)
+    s = InitialState(x0.pos_enu_m, x0.vel_enu_mps, x0.c_bl, x0.omega_bl_b, (0.0, 0.0, 0.0, 0.0, 1.0))
+    wind = WindModel(mean_speed_mps=10.0, mean_from_deg=wind_from_deg, turbulence="dryden",
+                     dryden_intensity="moderate")  # fmt: skip
+    tr = simulate_flight(ac, s, None, wind, duration_s=600.0, rate_hz=400, store_every=4, seed=7)
+    assert len(tr) == 600 * 100 + 1
+    e = dcm_to_euler(tr.c_bl)
+    e0 = dcm_to_euler(x0.c_bl)
+    assert np.max(np.abs(e[:, 1] - e0[1])) < 2 * DEG
+    assert np.max(np.abs(e[:, 2] - e0[2])) < 2 * DEG
+    assert np.max(np.hypot(tr.vel_enu_mps[:, 0], tr.vel_enu_mps[:, 1])) < 0.5
+    assert np.all(tr.extra["on_ground"] == 1)
+    w = tr.extra["wind_enu_mps"]
+    assert np.max(np.hypot(w[:, 0], w[:, 1])) > 15.0  # the gusts were really strong
+    if wind_from_deg == 180.0:  # a tailwind: the flow really came from behind
+        assert np.mean(np.abs(tr.extra["alpha_rad"]) > 90 * DEG) > 0.5
+
+
+@pytest.mark.parametrize("name", ["cessna-cross-country", "cessna-pattern"])
+def test_builtin_cessna_scenes_fly_to_the_end_and_stop(name) -> None:
+    """The whole scene at its own rate (cross-country 4500 s at 400 Hz ≈ 4 s, pattern 1200 s at
+    1 kHz ≈ 2 s): no HilnavError, and it ends parked — on the ground, ground speed < 0.1 m/s and
+    the attitude steady (pitch and roll within 1° of their median) over the last 60 s."""
+    from sim.render import vehicle_trajectory
+    from sim.scene import load_scene
+
+    sc = load_scene(name).scene
+    tr = vehicle_trajectory(sc)
+    n = round(sc.scene.duration_s * 1e9) // tr.dt_ns + 1
+    assert len(tr) >= n  # the whole duration (render adds a few samples of margin)
+    last = slice(len(tr) - round(60e9 / tr.dt_ns), None)
+    assert np.all(tr.extra["on_ground"][last] == 1)
+    assert np.max(np.hypot(tr.vel_enu_mps[last, 0], tr.vel_enu_mps[last, 1])) < 0.1
+    e = dcm_to_euler(tr.c_bl[last])
+    for ang in (e[:, 1], e[:, 2]):
+        assert np.max(np.abs(ang - np.median(ang))) < 1 * DEG
