@@ -157,6 +157,10 @@ class Gear(_Model):
     side_friction: NonNeg = 0.8
     brake_friction: NonNeg = 0.5
     friction_speed_mps: Pos = 0.1
+    #: static friction (stiction): each contact point is held to an anchor on the runway by a
+    #: horizontal tyre spring/damper, capped by the friction limits (the anchor slides beyond)
+    tyre_stiffness_n_per_m: Pos = 100_000.0
+    tyre_damping_n_s_per_m: NonNeg = 5_000.0
     wheels: list[Wheel]
 
     @field_validator("wheels")
@@ -257,6 +261,7 @@ class Aircraft(_Model):
         reach = max(math.sqrt(sum(c * c for c in w.position_b_m)) for w in gr.wheels)
         p[P_GEAR_REACH] = reach * (1.0 + 1e-9) + 1e-6
         p[P_ALPHA_LIN] = a.alpha_linear_max_deg * DEG
+        p[P_TYRE_K], p[P_TYRE_C] = gr.tyre_stiffness_n_per_m, gr.tyre_damping_n_s_per_m
         return p
 
 
@@ -310,7 +315,9 @@ P_WHEEL0 = _A0 + 42
 P_GEAR_REACH = P_WHEEL0 + MAX_WHEELS * WHEEL_STRIDE
 #: |α| limit of the linear aero model, rad (aero.alpha_linear_max_deg)
 P_ALPHA_LIN = P_GEAR_REACH + 1
-N_PARAMS = P_ALPHA_LIN + 1
+#: horizontal tyre spring (N/m) and damper (N·s/m) of the static-friction anchors
+P_TYRE_K, P_TYRE_C = P_ALPHA_LIN + 1, P_ALPHA_LIN + 2
+N_PARAMS = P_TYRE_C + 1
 
 
 def _loc(err: dict) -> str:

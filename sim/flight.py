@@ -16,7 +16,34 @@ held over a step, so dW/dt does not enter). Thrust along +Y_B through the CG:
 T = δT·lapse(σ)·min(T_static, η(V)·P_max/V), lapse = (σ − 0.12)/0.88. Gear: each wheel a
 vertical spring-damper at its contact point (compression below the runway plane z = 0), with
 rolling/brake friction along the wheel's heading and side friction across it, both saturating
-above ``friction_speed_mps``; the nose wheel steers with the rudder.
+above ``friction_speed_mps``; the nose wheel steers with the rudder. The contact points are
+generic: the C172 has a fourth, the tail skid (no brake, no steering).
+
+Issue 4 (a parked C172 flipped over in a 5 m/s breeze), causes and fixes:
+
+- Tail-first flow. With a tailwind on the ground α = atan2(−v_Z, v_Y) sits near ±180° and
+  jumps sign with every gust; the linear terms then gave C_m^α·α ≈ ±5.6 (≈ 4.4 kN·m at 8 m/s,
+  more than the 3.7 kN·m that lifts the nose wheel). The α terms of lift and pitch now use an
+  effective α: α itself for |α| ≤ α_lin (``aero.alpha_linear_max_deg``, 20°; in-flight results
+  unchanged), ±α_lin beyond, and in tail-first flow (|α| > 180° − α_lin) the mirror
+  sign(α)(180° − |α|) — bounded, continuous, 2π-periodic. It is faded by cos²β = V_c²/V²
+  (α is undefined in a sideways flow: a crosswind threw the nose down by 5°), the control
+  surfaces work reversed in tail-first flow (factor cos α/cos α_lin clipped to [−1, 1]), and
+  the α̇ terms apply inside the linear range only.
+- No static friction. Friction saturating with slip speed is viscous near rest, so any
+  steady side load made a braked aircraft creep (it turned 90° into a 10 m/s crosswind in
+  10 min). Each contact point now also has an anchor on the runway, tied to it by a
+  horizontal tyre spring/damper (``gear.tyre_stiffness_n_per_m`` / ``tyre_damping_n_s_per_m``)
+  whose force is capped by the same friction limits; the anchor is set on touching, dragged
+  along when the cap is reached, and blended in below V_STICK·``friction_speed_mps`` of wheel
+  speed (the sliding model alone above it). Anchors are held over a step like the wind and
+  moved after it (:func:`update_anchors`); they live in the run's control vector after the
+  five controls (a 5-element vector, as trim and the linearisations use, has none).
+- No tail contact: a tail skid was added to sim/data/aircraft/c172p.toml.
+
+Checked and not a cause: the gear modes (:func:`gear_modes`: heave 1.9 Hz ζ 0.63, pitch 0.66 Hz
+ζ 0.77, roll 1.26 Hz ζ 0.26 with brakes on: the nose gear is not under-damped); the Dryden
+scales at ~1 m (sim.wind already floors the height at 10 ft).
 
 Integration: RK4 (default), RK2 (midpoint) or Euler at the internal rate, on an integer-ns
 grid (rate_hz must divide 10⁹ ns). After every step C is re-orthonormalised once with
@@ -62,6 +89,7 @@ from nav.constants import G0, NS_PER_S
 from nav.exceptions import HilnavError
 from nav.frames import dcm_to_euler, euler_to_dcm
 from sim.aircraft import (
+    MAX_WHEELS,
     P_ALPHA_LIN,
     P_B,
     P_C,
@@ -114,6 +142,8 @@ from sim.aircraft import (
     P_S,
     P_STEER_MAX,
     P_TSTATIC,
+    P_TYRE_C,
+    P_TYRE_K,
     P_WHEEL0,
     WHEEL_STRIDE,
     Aircraft,
@@ -164,6 +194,11 @@ from sim.wind import N_NORMALS, WindModel, WindNoise, wind_init, wind_step
 INTEGRATORS = {"euler": 0, "rk2": 1, "rk4": 2}
 N_STATE = 18
 (X_THR, X_DE, X_DA, X_DR, X_BRAKE) = range(5)
+#: the run's control vector continues with the static-friction anchors, 3 slots per wheel
+#: (E, N of the anchor in m, set flag); a 5-element control vector means no anchors
+X_ANC0 = 5
+N_U = X_ANC0 + 3 * MAX_WHEELS
+V_STICK = 2.0  #: static friction fades out between rest and V_STICK·friction_speed_mps
 # aux outputs of the derivative
 (A_ALPHA, A_BETA, A_TAS, A_GROUND, A_ALPHADOT) = range(5)
 N_AUX = 5
@@ -314,6 +349,20 @@ def deriv(
         mu = p[P_MU_ROLL] + (p[P_MU_BRAKE] * u[X_BRAKE] if p[o + 6] > 0.5 else 0.0)
         fr = -mu * nrm * _sat(vr / p[P_MU_V0])
         fl = -p[P_MU_SIDE] * nrm * _sat(vl / p[P_MU_V0])
+        ia = X_ANC0 + 3 * i
+        if u.shape[0] > ia + 2 and u[ia + 2] > 0.5:
+            # static friction: tyre spring/damper to the anchor, capped by the friction limits,
+            # blended in below V_STICK·v0 of wheel speed (above it: the sliding model alone)
+            sw = 1.0 - math.sqrt(vwx * vwx + vwy * vwy) / (V_STICK * p[P_MU_V0])
+            if sw > 0.0:
+                ex = x[0] + c00 * px + c01 * py + c02 * pz - u[ia]
+                ey = x[1] + c10 * px + c11 * py + c12 * pz - u[ia + 1]
+                kt, ct = p[P_TYRE_K], p[P_TYRE_C]
+                lr, ll = mu * nrm, p[P_MU_SIDE] * nrm
+                sr = min(max(-(kt * (ex * dlx + ey * dly) + ct * vr), -lr), lr)
+                sl = min(max(-(kt * (ex * latx + ey * laty) + ct * vl), -ll), ll)
+                fr += sw * (sr - fr)
+                fl += sw * (sl - fl)
         gx, gy, gz = fr * dlx + fl * latx, fr * dly + fl * laty, nrm
         gbx = c00 * gx + c10 * gy + c20 * gz
         gby = c01 * gx + c11 * gy + c21 * gz
@@ -427,6 +476,51 @@ def _step(
             for i in range(n):
                 x[i] += h6 * (k2[i] + k3[i])
     orthonormalize_state(x)
+
+
+@njit(cache=True, error_model="numpy")
+def update_anchors(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> None:
+    """Move the static-friction anchors u[X_ANC0:] (per wheel E, N m and a set flag) after a
+    step: cleared off the ground, set at the contact point on touching, and otherwise dragged
+    along so that the tyre spring never stretches beyond its friction limit (μN/k per axis)."""
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = x[6], x[7], x[8], x[9], x[10], x[11], x[12], x[13], x[14]
+    wx, wy, wz = x[15], x[16], x[17]
+    for i in range(int(p[P_NWHEELS])):
+        o = P_WHEEL0 + i * WHEEL_STRIDE
+        ia = X_ANC0 + 3 * i
+        px, py, pz = p[o], p[o + 1], p[o + 2]
+        zw = x[2] + c20 * px + c21 * py + c22 * pz
+        if zw >= 0.0:
+            u[ia], u[ia + 1], u[ia + 2] = 0.0, 0.0, 0.0
+            continue
+        cx = x[0] + c00 * px + c01 * py + c02 * pz
+        cy = x[1] + c10 * px + c11 * py + c12 * pz
+        if u[ia + 2] < 0.5:
+            u[ia], u[ia + 1], u[ia + 2] = cx, cy, 1.0
+            continue
+        vwz = x[5] + c20 * (wy * pz - wz * py) + c21 * (wz * px - wx * pz) + c22 * (wx * py - wy * px)
+        nrm = max(p[o + 3] * (-zw) - p[o + 4] * vwz, 0.0)
+        if p[o + 5] > 0.5:
+            s = u[X_DR] / p[P_DR_MAX] * p[P_STEER_MAX]
+            dbx, dby = -math.sin(s), math.cos(s)
+        else:
+            dbx, dby = 0.0, 1.0
+        dlx = c00 * dbx + c01 * dby
+        dly = c10 * dbx + c11 * dby
+        hn = math.sqrt(dlx * dlx + dly * dly)
+        if hn < 1e-9:
+            dlx, dly = 0.0, 1.0
+        else:
+            dlx, dly = dlx / hn, dly / hn
+        latx, laty = dly, -dlx
+        mu = p[P_MU_ROLL] + (p[P_MU_BRAKE] * u[X_BRAKE] if p[o + 6] > 0.5 else 0.0)
+        kt = p[P_TYRE_K]
+        lr, ll = mu * nrm / kt, p[P_MU_SIDE] * nrm / kt
+        ex, ey = cx - u[ia], cy - u[ia + 1]
+        er = min(max(ex * dlx + ey * dly, -lr), lr)
+        el = min(max(ex * latx + ey * laty, -ll), ll)
+        u[ia] = cx - (er * dlx + el * latx)
+        u[ia + 1] = cy - (er * dly + el * laty)
 
 
 @njit(cache=True, error_model="numpy")
@@ -564,6 +658,7 @@ def _run(
         if ap[AP_DONE] > 0.5 or ap[AP_CRASH] > 0.5:
             return j + 1
         _step(x, k1, u, wcur, rho, p, dt, integ, krho, xt, k2, k3, aux)
+        update_anchors(x, u, p)
         kc += 1
         if kc == ctrl_every:
             kc = 0
@@ -792,7 +887,8 @@ class FlightRun:
         self._schedule = None if pilot_schedule is None else list(pilot_schedule)
         self._p = p = aircraft.params()
         self._x = initial_state.vector()
-        self._u = np.asarray(initial_state.controls, float).copy()
+        self._u = np.zeros(N_U)  # controls, then the static-friction anchors
+        self._u[:5] = np.asarray(initial_state.controls, float)
         self._fixed_u = pilot_schedule is None
         if self._fixed_u:
             self._pf, self._cv = np.zeros((1, N_PF)), np.zeros((1, MAX_CONDITIONS))
@@ -802,7 +898,7 @@ class FlightRun:
             self._pf, self._cq, self._cop, self._cv = compile_schedule(self._schedule)
         self._g = (gains or AutopilotGains()).array()
         self._ap = np.zeros(N_AP)
-        self._ap[AP_U : AP_U + 5] = self._u
+        self._ap[AP_U : AP_U + 5] = self._u[:5]
         self._ap[AP_ENTRY] = 1.0
         self._ap[AP_HDG] = euler_and_rates(self._x)[0]
         self._use_wind = wind is not None

@@ -471,6 +471,9 @@ def test_parked_in_strong_turbulence_stays_put(ac, wind_from_deg) -> None:
     assert np.max(np.abs(e[:, 2] - e0[2])) < 2 * DEG
     assert np.max(np.hypot(tr.vel_enu_mps[:, 0], tr.vel_enu_mps[:, 1])) < 0.5
     assert np.all(tr.extra["on_ground"] == 1)
+    # the brakes hold (static friction): no creep, no weathervaning
+    assert np.max(np.hypot(*(tr.pos_enu_m[:, :2] - tr.pos_enu_m[0, :2]).T)) < 0.3
+    assert np.max(np.abs((e[:, 0] - e0[0] + np.pi) % (2 * np.pi) - np.pi)) < 5 * DEG
     w = tr.extra["wind_enu_mps"]
     assert np.max(np.hypot(w[:, 0], w[:, 1])) > 15.0  # the gusts were really strong
     if wind_from_deg == 180.0:  # a tailwind: the flow really came from behind
@@ -495,3 +498,22 @@ def test_builtin_cessna_scenes_fly_to_the_end_and_stop(name) -> None:
     e = dcm_to_euler(tr.c_bl[last])
     for ang in (e[:, 1], e[:, 2]):
         assert np.max(np.abs(ang - np.median(ang))) < 1 * DEG
+
+
+def test_brakes_hold_against_a_steady_crosswind_and_release(ac) -> None:
+    """Static friction: 10 m/s steady crosswind, brakes on, 10 min: the aircraft stays within
+    5 cm and 0.5° of heading (viscous-only friction let it creep and turn 90° into the wind).
+    Brakes released at full throttle, the anchors (capped at 2 % rolling friction) do not
+    hold it back: the take-off roll starts."""
+    from sim.wind import WindModel
+
+    x0 = on_runway(ac)
+    s = InitialState(x0.pos_enu_m, x0.vel_enu_mps, x0.c_bl, x0.omega_bl_b, (0.0, 0.0, 0.0, 0.0, 1.0))
+    wind = WindModel(mean_speed_mps=10.0, mean_from_deg=90.0)
+    tr = simulate_flight(ac, s, None, wind, duration_s=600.0, rate_hz=400, store_every=40)
+    assert np.max(np.hypot(*(tr.pos_enu_m[:, :2] - tr.pos_enu_m[0, :2]).T)) < 0.05
+    e = dcm_to_euler(tr.c_bl)
+    assert np.max(np.abs(e[:, 0] - e[0, 0])) < 0.5 * DEG
+    go = InitialState(x0.pos_enu_m, x0.vel_enu_mps, x0.c_bl, x0.omega_bl_b, (1.0, 0.0, 0.0, 0.0, 0.0))
+    tr = simulate_flight(ac, go, None, duration_s=10.0, rate_hz=400, store_every=40)
+    assert tr.vel_enu_mps[-1, 1] > 10.0  # static thrust ≫ rolling friction: it accelerates
