@@ -261,6 +261,7 @@ class Aircraft(_Model):
         reach = max(math.sqrt(sum(c * c for c in w.position_b_m)) for w in gr.wheels)
         p[P_GEAR_REACH] = reach * (1.0 + 1e-9) + 1e-6
         p[P_ALPHA_LIN] = a.alpha_linear_max_deg * DEG
+        p[P_SEC_ALPHA_LIN] = 1.0 / math.cos(p[P_ALPHA_LIN])
         p[P_TYRE_K], p[P_TYRE_C] = gr.tyre_stiffness_n_per_m, gr.tyre_damping_n_s_per_m
         return p
 
@@ -317,7 +318,8 @@ P_GEAR_REACH = P_WHEEL0 + MAX_WHEELS * WHEEL_STRIDE
 P_ALPHA_LIN = P_GEAR_REACH + 1
 #: horizontal tyre spring (N/m) and damper (N·s/m) of the static-friction anchors
 P_TYRE_K, P_TYRE_C = P_ALPHA_LIN + 1, P_ALPHA_LIN + 2
-N_PARAMS = P_TYRE_C + 1
+P_SEC_ALPHA_LIN = P_TYRE_C + 1  #: 1/cos(α_lin)
+N_PARAMS = P_SEC_ALPHA_LIN + 1
 
 
 def _loc(err: dict) -> str:

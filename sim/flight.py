@@ -140,6 +140,7 @@ from sim.aircraft import (
     P_NWHEELS,
     P_PMAX,
     P_S,
+    P_SEC_ALPHA_LIN,
     P_STEER_MAX,
     P_TSTATIC,
     P_TYRE_C,
@@ -290,8 +291,9 @@ def deriv(
         # control surfaces work reversed in tail-first flow: factor cos α/cos α_lin in [−1, 1]
         iv = 1.0 / v
         ae *= (by * by + bz * bz) / v2
-        fsurf = min(max(ca / math.cos(alin), -1.0), 1.0) if vc > 1e-9 else 0.0
-        de, da, dr = de * fsurf, da * fsurf, dr * fsurf
+        if aabs > alin:  # (inside the linear range the factor is 1)
+            fsurf = min(max(ca * p[P_SEC_ALPHA_LIN], -1.0), 1.0) if vc > 1e-9 else 0.0
+            de, da, dr = de * fsurf, da * fsurf, dr * fsurf
         sb, cb = bx * iv, vc * iv
         qs = 0.5 * rho * v2 * p[P_S]
         qsc2v = 0.25 * rho * v * p[P_S] * p[P_C]  # q̄S·c̄/(2V)
@@ -485,9 +487,13 @@ def update_anchors(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> None:
     along so that the tyre spring never stretches beyond its friction limit (μN/k per axis)."""
     c00, c01, c02, c10, c11, c12, c20, c21, c22 = x[6], x[7], x[8], x[9], x[10], x[11], x[12], x[13], x[14]
     wx, wy, wz = x[15], x[16], x[17]
+    airborne = x[2] >= p[P_GEAR_REACH]  # no wheel can touch: clear the flags only
     for i in range(int(p[P_NWHEELS])):
         o = P_WHEEL0 + i * WHEEL_STRIDE
         ia = X_ANC0 + 3 * i
+        if airborne:
+            u[ia + 2] = 0.0
+            continue
         px, py, pz = p[o], p[o + 1], p[o + 2]
         zw = x[2] + c20 * px + c21 * py + c22 * pz
         if zw >= 0.0:
