@@ -130,3 +130,16 @@ def test_bad_config_names_the_key() -> None:
         wind_from_dict({"turbulence": "gauss_markov", "gm_tau_s": [1.0, 0.0, 1.0]}, "scene.toml")
     with pytest.raises(HilnavError, match="dt_s"):
         generate_wind(WindModel(), 10, 0.0, V, 100.0, seed=1)
+
+
+def test_dryden_scales_are_held_at_10_ft_on_the_ground() -> None:
+    """MIL-F-8785C's low-altitude forms hold for h ≥ 10 ft: a parked aircraft (CG ~1 m up, or
+    a wheel below the runway plane) sees the 10 ft scales and intensities, not L_w → 0."""
+    wp = WindModel(mean_speed_mps=5.0, turbulence="dryden", dryden_intensity="light").params()
+    at10 = np.array(dryden_scales(wp, 10 * FT))
+    for h in (-0.5, 0.0, 1.1, 3.0):
+        np.testing.assert_array_equal(np.array(dryden_scales(wp, h)), at10)
+    su, sw, lu, lw = at10
+    assert abs(lw - 10 * FT) < 1e-12 and abs(sw - 0.1 * 15 * KNOT) < 1e-12  # L_w = h, σ_w = 0.1·W20
+    assert su > sw and lu > lw
+    assert dryden_scales(wp, 20 * FT)[3] > lw  # above 10 ft they vary again
