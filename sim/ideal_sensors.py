@@ -135,11 +135,12 @@ def _geodetic_kernel(
 @njit(cache=True)
 def _body_kernel(
     code: int, r: float, g: float, u: float, lat: np.ndarray, h: np.ndarray, v: np.ndarray,
-    a: np.ndarray, c: np.ndarray, w: np.ndarray,
+    a: np.ndarray, c: np.ndarray, w: np.ndarray, cols: int = 6,
 ) -> np.ndarray:
-    """(n, 6): ω_B = ω_{B−L} + C_L^B ω_L and f_B = C_L^B (a + (2Ω_ie + ω_EL) × V + g up)."""
+    """(n, 6): ω_B = ω_{B−L} + C_L^B ω_L and f_B = C_L^B (a + (2Ω_ie + ω_EL) × V + g up);
+    ``cols`` = 12 adds v_B = C_L^B V and the smooth part of f_B, ω_{B−L} × v_B + C_L^B (… + g up)."""
     n = lat.shape[0]
-    out = np.empty((n, 6))
+    out = np.empty((n, cols))
     for k in range(n):
         rm, rn, _, _ = _radii(code, r, lat[k])
         sl, cl = math.sin(lat[k]), math.cos(lat[k])
@@ -157,6 +158,16 @@ def _body_kernel(
         for i in range(3):
             out[k, i] = w[k, i] + c[k, 0, i] * wl0 + c[k, 1, i] * wl1 + c[k, 2, i] * wl2
             out[k, 3 + i] = c[k, 0, i] * fe + c[k, 1, i] * fn + c[k, 2, i] * fu
+        if out.shape[1] == 12:  # v_B = C_L^B V and ω_{B−L} × v_B + C_L^B ((2Ω_ie + ω_EL) × V + g up)
+            ge, gn, gu = fe - a[k, 0], fn - a[k, 1], fu - a[k, 2]
+            for i in range(3):
+                out[k, 6 + i] = c[k, 0, i] * ve + c[k, 1, i] * vn + c[k, 2, i] * vu
+            b0, b1, b2 = out[k, 6], out[k, 7], out[k, 8]
+            out[k, 9] = w[k, 1] * b2 - w[k, 2] * b1
+            out[k, 10] = w[k, 2] * b0 - w[k, 0] * b2
+            out[k, 11] = w[k, 0] * b1 - w[k, 1] * b0
+            for i in range(3):
+                out[k, 9 + i] += c[k, 0, i] * ge + c[k, 1, i] * gn + c[k, 2, i] * gu
     return out
 
 
@@ -236,6 +247,14 @@ def geodetic(
 
 
 # --------------------------------------------------------------------------- piecewise-cubic signals
+#: signal kinds at a break (a sample where the model's inputs change, e.g. a control update):
+#: CONTINUOUS — the value is continuous there (a kink at most: ω, V, C), the break sample is a
+#: node of both sides; JUMP — the sample holds the right limit only (dV/dt), the left side must
+#: not use it (its cubic is the one through the segment's own samples, extrapolated to the break)
+CONTINUOUS = 0
+JUMP = 1
+
+
 @njit(cache=True)
 def _stencil(i: int, n: int) -> int:
     j0 = i - 1
@@ -244,6 +263,32 @@ def _stencil(i: int, n: int) -> int:
     if j0 > n - 4:
         j0 = n - 4
     return j0
+
+
+@njit(cache=True)
+def _nodes(i: int, n: int, every: int, phase: int, kind: int) -> tuple[int, int]:
+    """(first node j0, node count m ≤ 4) of the cubic on step i (samples i, i+1).
+
+    Without breaks (``every`` = 0): nodes i−1 … i+2 (one-sided at the ends). With breaks at the
+    samples b ≡ −phase (mod every): only nodes of step i's own segment [b, b+every] (JUMP: b+every
+    excluded), nearest to i; fewer than 4 when a segment holds fewer samples.
+    """
+    if every <= 0:
+        return _stencil(i, n), 4
+    b = i - (i + phase) % every
+    lo = b if b > 0 else 0
+    hi = b + every - kind
+    if hi > n - 1:
+        hi = n - 1
+    m = hi - lo + 1
+    if m > 4:
+        m = 4
+    j0 = i - 1
+    if j0 > hi - m + 1:
+        j0 = hi - m + 1
+    if j0 < lo:
+        j0 = lo
+    return j0, m
 
 
 @njit(cache=True)
@@ -260,6 +305,20 @@ def _antideriv(u: float) -> tuple[float, float, float, float]:
 
 
 @njit(cache=True)
+def _antideriv_m(m: int, u: float) -> tuple[float, float, float, float]:
+    """∫_0^u of the Lagrange basis on nodes 0 … m−1 (m = 1 … 4; unused weights 0)."""
+    if m == 4:
+        return _antideriv(u)
+    u2 = u * u
+    u3 = u2 * u
+    if m == 3:
+        return (u3 / 3.0 - 1.5 * u2 + 2.0 * u) / 2.0, -(u3 / 3.0 - u2), (u3 / 3.0 - 0.5 * u2) / 2.0, 0.0
+    if m == 2:
+        return u - 0.5 * u2, 0.5 * u2, 0.0, 0.0
+    return u, 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
 def _basis(u: float) -> tuple[float, float, float, float]:
     return (
         -(u - 1.0) * (u - 2.0) * (u - 3.0) / 6.0,
@@ -270,8 +329,37 @@ def _basis(u: float) -> tuple[float, float, float, float]:
 
 
 @njit(cache=True)
+def _basis_m(m: int, u: float) -> tuple[float, float, float, float]:
+    """Lagrange basis on nodes 0 … m−1 at u (m = 1 … 4; unused weights 0)."""
+    if m == 4:
+        return _basis(u)
+    if m == 3:
+        return 0.5 * (u - 1.0) * (u - 2.0), -u * (u - 2.0), 0.5 * u * (u - 1.0), 0.0
+    if m == 2:
+        return 1.0 - u, u, 0.0, 0.0
+    return 1.0, 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def _partial_at(f: np.ndarray, i: int, s0: float, s1: float, j0: int, m: int, out: np.ndarray) -> None:
+    """out += ∫_{s0}^{s1} p_i(s) ds (in steps) of the polynomial through nodes j0 … j0+m−1."""
+    b0, b1, b2, b3 = _antideriv_m(m, i - j0 + s0)
+    e0, e1, e2, e3 = _antideriv_m(m, i - j0 + s1)
+    w0, w1, w2, w3 = e0 - b0, e1 - b1, e2 - b2, e3 - b3
+    for c in range(f.shape[1]):
+        acc = w0 * f[j0, c]
+        if m > 1:
+            acc += w1 * f[j0 + 1, c]
+        if m > 2:
+            acc += w2 * f[j0 + 2, c]
+        if m > 3:
+            acc += w3 * f[j0 + 3, c]
+        out[c] += acc
+
+
+@njit(cache=True)
 def _partial(f: np.ndarray, i: int, s0: float, s1: float, out: np.ndarray) -> None:
-    """out += ∫_{s0}^{s1} p_i(s) ds (in steps) of the cubic on step i."""
+    """out += ∫_{s0}^{s1} p_i(s) ds (in steps) of the cubic on step i (no breaks)."""
     n = f.shape[0]
     j0 = _stencil(i, n)
     b0, b1, b2, b3 = _antideriv(i - j0 + s0)
@@ -291,8 +379,11 @@ def _locate(off: int, dt: int, n: int) -> tuple[int, float]:
 
 
 @njit(cache=True)
-def _window_integrals(f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray) -> np.ndarray:
-    """∫ f dt (f per s, result × s) over [bounds[j], bounds[j+1]] (ns offsets from the first sample)."""
+def _window_integrals(
+    f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray, every: int = 0, phase: int = 0, kind: int = 0
+) -> np.ndarray:
+    """∫ f dt (f per s, result × s) over [bounds[j], bounds[j+1]] (ns offsets from the first
+    sample); stencils broken at every ``every``-th sample (see `_nodes`)."""
     n, m = f.shape[0], f.shape[1]
     nw = bounds_ns.shape[0] - 1
     out = np.zeros((nw, m))
@@ -303,41 +394,71 @@ def _window_integrals(f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray) -> np.nd
         kb, sb = _locate(bounds_ns[j + 1], dt_ns, n)
         acc[:] = 0.0
         if ka == kb:
-            _partial(f, ka, sa, sb, acc)
+            j0, mm = _nodes(ka, n, every, phase, kind)
+            _partial_at(f, ka, sa, sb, j0, mm, acc)
         else:
-            _partial(f, ka, sa, 1.0, acc)
+            j0, mm = _nodes(ka, n, every, phase, kind)
+            _partial_at(f, ka, sa, 1.0, j0, mm, acc)
             for i in range(ka + 1, kb):
-                if i == 0 or i == n - 2:
-                    _partial(f, i, 0.0, 1.0, acc)
-                else:
+                j0, mm = _nodes(i, n, every, phase, kind)
+                if j0 == i - 1 and mm == 4:  # interior full step: weights (−1, 13, 13, −1)/24
                     for c in range(m):
                         acc[c] += (13.0 * (f[i, c] + f[i + 1, c]) - f[i - 1, c] - f[i + 2, c]) / 24.0
+                else:
+                    _partial_at(f, i, 0.0, 1.0, j0, mm, acc)
             if sb > 0.0:
-                _partial(f, kb, 0.0, sb, acc)
+                j0, mm = _nodes(kb, n, every, phase, kind)
+                _partial_at(f, kb, 0.0, sb, j0, mm, acc)
         for c in range(m):
             out[j, c] = acc[c] * dt
     return out
 
 
 @njit(cache=True)
-def _sample(f: np.ndarray, dt_ns: int, t_ns: np.ndarray) -> np.ndarray:
-    """Values of the piecewise cubic at ns offsets t_ns from the first sample."""
+def _sample(
+    f: np.ndarray, dt_ns: int, t_ns: np.ndarray, every: int = 0, phase: int = 0, kind: int = 0
+) -> np.ndarray:
+    """Values of the piecewise cubic at ns offsets t_ns from the first sample. With breaks, a
+    time exactly on a break takes the segment that ends there (the left limit: the frame it closes)."""
     n, m = f.shape[0], f.shape[1]
     out = np.empty((t_ns.shape[0], m))
     for q in range(t_ns.shape[0]):
         k, s = _locate(t_ns[q], dt_ns, n)
-        j0 = _stencil(k, n)
-        w0, w1, w2, w3 = _basis(k - j0 + s)
+        if every > 0 and s == 0.0 and k > 0 and (k + phase) % every == 0:
+            k, s = k - 1, 1.0
+        j0, mm = _nodes(k, n, every, phase, kind)
+        w0, w1, w2, w3 = _basis_m(mm, k - j0 + s)
         for c in range(m):
-            out[q, c] = w0 * f[j0, c] + w1 * f[j0 + 1, c] + w2 * f[j0 + 2, c] + w3 * f[j0 + 3, c]
+            v = w0 * f[j0, c]
+            if mm > 1:
+                v += w1 * f[j0 + 1, c]
+            if mm > 2:
+                v += w2 * f[j0 + 2, c]
+            if mm > 3:
+                v += w3 * f[j0 + 3, c]
+            out[q, c] = v
     return out
 
 
-def integrate_windows(f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray) -> np.ndarray:
+def _breaks(breaks: tuple[int, int] | None) -> tuple[int, int]:
+    if breaks is None:
+        return 0, 0
+    every, phase = (int(x) for x in breaks)
+    if every < 1:
+        raise HilnavError(f"breaks: period {every!r} must be a whole number of samples >= 1")
+    return every, phase % every
+
+
+def integrate_windows(
+    f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray, *, breaks: tuple[int, int] | None = None,
+    kind: int = CONTINUOUS,
+) -> np.ndarray:
     """∫ f dt over consecutive windows [bounds[j], bounds[j+1]] of a signal sampled every dt_ns.
 
     ``f`` (n ≥ 4, m) samples at 0, dt, 2dt, …; ``bounds_ns`` int64 offsets within [0, (n−1)·dt].
     4th-order (piecewise-cubic) quadrature, exactly additive over adjacent windows.
+    ``breaks`` = (every, phase): the model's inputs change at the samples k with
+    (k + phase) % every == 0; no stencil crosses them (``kind``: CONTINUOUS or JUMP, see there).
     """
     f = np.ascontiguousarray(f, dtype=float)
     if f.ndim != 2 or f.shape[0] < 4:
@@ -345,10 +466,14 @@ def integrate_windows(f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray) -> np.nd
     b = np.asarray(bounds_ns, dtype=np.int64)
     if len(b) and (b[0] < 0 or b[-1] > (f.shape[0] - 1) * dt_ns or np.any(np.diff(b) < 0)):
         raise HilnavError("integrate_windows: window bounds must be increasing and inside the samples")
-    return _window_integrals(f, int(dt_ns), b)
+    every, phase = _breaks(breaks)
+    return _window_integrals(f, int(dt_ns), b, every, phase, int(kind))
 
 
-def sample_signal(f: np.ndarray, dt_ns: int, t_ns: np.ndarray) -> np.ndarray:
+def sample_signal(
+    f: np.ndarray, dt_ns: int, t_ns: np.ndarray, *, breaks: tuple[int, int] | None = None,
+    kind: int = CONTINUOUS,
+) -> np.ndarray:
     """Values of the same piecewise cubic at ns offsets ``t_ns`` (inside the samples' span)."""
     f = np.ascontiguousarray(f, dtype=float)
     t = np.asarray(t_ns, dtype=np.int64)
@@ -356,7 +481,8 @@ def sample_signal(f: np.ndarray, dt_ns: int, t_ns: np.ndarray) -> np.ndarray:
         raise HilnavError(f"sample_signal needs at least 4 samples of shape (n, m), got {f.shape}")
     if len(t) and (t.min() < 0 or t.max() > (f.shape[0] - 1) * dt_ns):
         raise HilnavError("sample_signal: times must lie inside the samples' span")
-    return _sample(f, int(dt_ns), t)
+    every, phase = _breaks(breaks)
+    return _sample(f, int(dt_ns), t, every, phase, int(kind))
 
 
 # --------------------------------------------------------------------------- truth at any time
@@ -556,12 +682,48 @@ def body_signals(traj: Trajectory, geo: Geodetic, earth: Earth) -> tuple[np.ndar
     return sig[:, :3], sig[:, 3:]
 
 
-def _body_signals(traj: Trajectory, geo: Geodetic, earth: Earth) -> np.ndarray:
+def _body_signals(traj: Trajectory, geo: Geodetic, earth: Earth, cols: int = 6) -> np.ndarray:
     return _body_kernel(
         earth.code, earth.radius_m, earth.g_mps2, earth.rate_radps, geo.lat, geo.h,
         np.ascontiguousarray(traj.vel_enu_mps), np.ascontiguousarray(traj.acc_enu_mps2),
-        np.ascontiguousarray(traj.c_bl), np.ascontiguousarray(traj.omega_bl_b),
+        np.ascontiguousarray(traj.c_bl), np.ascontiguousarray(traj.omega_bl_b), cols,
     )
+
+
+def imu_increments(
+    traj: Trajectory, geo: Geodetic, earth: Earth, bounds_ns: np.ndarray, t_ctrl_ns: np.ndarray,
+    breaks: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Δθ|Δv per window (nw, 6), ω_B|f_B at the control times (nc, 6)), body axes, from the
+    trajectory's samples; ``bounds_ns``/``t_ctrl_ns`` ns offsets from its first sample.
+
+    ``breaks`` = (every, phase): the vehicle's inputs (controls) change at the samples k with
+    (k + phase) % every == 0, where dV/dt jumps and ω, V, C have kinks. Then Δv is taken by parts
+    so that dV/dt never enters: with v_B = C_L^B V and dC_B^L/dt = C_B^L [ω_{B−L}×],
+    C_L^B dV/dt = dv_B/dt + ω_{B−L} × v_B, hence
+
+        ∫ f_B dt = v_B(t_b) − v_B(t_a) + ∫ (ω_{B−L} × v_B + C_L^B ((2Ω_ie + ω_EL) × V + g up)) dt,
+
+    whose integrand is continuous: any jump of the forces (controls, gear contact, a wind held
+    over a step) is only a kink in it; its stencils stop at the breaks (kind CONTINUOUS: 4th
+    order again inside each control span). Δθ = ∫ω_B keeps the global stencils: with the wind
+    held per internal step ω has kinks at every step, and one-sided stencils at the control
+    steps measured worse at 400 Hz (docs/scenes.md). The control samples of f_B use stencils
+    broken at the breaks (kind JUMP); a sample on a break is the left limit (the frame it ends).
+    """
+    dtn = int(traj.dt_ns)
+    if breaks is None:
+        sig = _body_signals(traj, geo, earth)
+        return _window_integrals(sig, dtn, bounds_ns), _sample(sig, dtn, t_ctrl_ns)
+    every, phase = _breaks(breaks)
+    sig = _body_signals(traj, geo, earth, 12)
+    inc = np.empty((len(bounds_ns) - 1, 6))
+    inc[:, :3] = _window_integrals(np.ascontiguousarray(sig[:, :3]), dtn, bounds_ns)
+    inc[:, 3:] = _window_integrals(np.ascontiguousarray(sig[:, 9:]), dtn, bounds_ns, every, phase, CONTINUOUS)
+    vb = _sample(np.ascontiguousarray(sig[:, 6:9]), dtn, bounds_ns, every, phase, CONTINUOUS)
+    inc[:, 3:] += vb[1:] - vb[:-1]
+    ctrl = _sample(np.ascontiguousarray(sig[:, :6]), dtn, t_ctrl_ns, every, phase, JUMP)
+    return inc, ctrl
 
 
 def body_signals_reference(traj: Trajectory, geo: Geodetic, earth: Earth) -> tuple[np.ndarray, np.ndarray]:
@@ -583,11 +745,13 @@ def ideal_imu(
     mount: np.ndarray | None = None,
     earth_rate: bool = True,
     geo: Geodetic | None = None,
+    breaks: tuple[int, int] | None = None,
 ) -> IdealImu:
     """Ideal Δθ, Δv per frame and ``control_sub`` rate/acceleration samples per frame.
 
     ``earth_rate=False`` drops Ω_ie everywhere (gyros and Coriolis; debugging only). ``geo``
     reuses a `geodetic` result computed with the same ``earth``. Needs ≥ 4 internal samples.
+    ``breaks`` = (every, phase): samples where the vehicle's inputs change (`imu_increments`).
     """
     if not isinstance(frame_dt_ns, int | np.integer) or frame_dt_ns <= 0:
         raise HilnavError(f"ideal_imu: frame_dt_ns must be a positive integer, got {frame_dt_ns!r}")
@@ -605,12 +769,10 @@ def ideal_imu(
     nf = span // frame_dt_ns
     if nf < 1:
         raise HilnavError(f"ideal_imu: trajectory span {span} ns is shorter than a frame ({frame_dt_ns} ns)")
-    sig = _body_signals(traj, geo, earth)
     bounds = np.arange(nf + 1, dtype=np.int64) * np.int64(frame_dt_ns)
-    inc = _window_integrals(sig, int(traj.dt_ns), bounds)
     q = np.arange(1, control_sub * nf + 1, dtype=np.int64)
     t_ctrl = (2 * q * np.int64(frame_dt_ns) + control_sub) // (2 * control_sub)
-    ctrl = _sample(sig, int(traj.dt_ns), t_ctrl)
+    inc, ctrl = imu_increments(traj, geo, earth, bounds, t_ctrl, breaks)
     truth = truth_at(traj, geo, traj.t0_ns + bounds)
     def axes(x: np.ndarray) -> np.ndarray:  # body → IMU axes (a plain copy without a mount)
         x = np.ascontiguousarray(x)

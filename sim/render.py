@@ -47,6 +47,8 @@ MARGIN_STEPS = 4
 BLOCK_S = 10.0
 #: period of the 'vehicle' truth channel (for viewing: α, IAS, controls …), ns — 10 Hz
 VEHICLE_TRUTH_NS = 100_000_000
+#: the flight's pilot/autopilot rate (sim.flight.FlightRun's default control_rate_hz), Hz
+CONTROL_RATE_HZ = 100.0
 
 
 @dataclass
@@ -206,6 +208,14 @@ def vehicle_source(scene: Scene) -> VehicleSource:
                          "the flight (its last phase's 'until' held)", scene)
 
 
+def control_every(scene: Scene) -> int:
+    """Internal steps between the flight's control updates (sim.flight.FlightRun at its default
+    100 Hz control rate: round(rate_hz/100), ≥ 1), 0 for vehicles without control steps."""
+    if scene.vehicle.kind != "cessna":
+        return 0
+    return max(1, round(scene.integration.rate_hz / CONTROL_RATE_HZ))
+
+
 def _span_ns(scene: Scene) -> int:
     """Trajectory span needed: the scene plus a few internal steps (interpolation stencils)."""
     return scene.duration_ns + MARGIN_STEPS * scene.dt_ns
@@ -279,11 +289,13 @@ def _flight_run(scene: Scene) -> Any:
         init = flight.state_from_trim(tr, i.agl_m, heading_rad=hdg)
     else:
         init = flight.on_runway(ac, heading_rad=hdg, h0_m=i.h_m)
-    return flight.FlightRun(
+    run = flight.FlightRun(
         ac, init, list(p.phases), scene.environment.wind,
         rate_hz=scene.integration.rate_hz, integrator=scene.integration.integrator,
         seed=scene.scene.seed, gains=p.gains, origin=(i.lat_deg * DEG, i.lon_deg * DEG, i.h_m),
     )
+    assert getattr(run, "_ctrl_every", control_every(scene)) == control_every(scene)  # the IMU's breaks
+    return run
 
 
 def _trusted(**fields: Any) -> Trajectory:
@@ -584,6 +596,7 @@ class _Pipeline:
         self.nbytes: dict[str, int] = {}
         self.t_utc0_ns = start_utc_ns(scene.scene.start_utc)
         self.mount = _mount(scene)
+        self.control_every = control_every(scene)
         s = scene.sensors
         self.imu_model = _load_model(s.imu.error_model) if s.imu else None
         self.gnss_model = _load_model(s.gnss.error_model) if s.gnss else None
@@ -636,14 +649,16 @@ class _Pipeline:
         Uses only the samples around the chunk (stencil margin), so the values do not depend
         on where the chunks are cut.
         """
-        from sim.ideal_sensors import _body_signals, integrate_windows, sample_signal
+        from sim.ideal_sensors import imu_increments
 
         win = self.buf.window(ch.t0_ns, ch.t1_ns)
-        sig = _body_signals(win.traj, win.geo, self.earth)  # (n, 6): ω_B rad/s, f_B m/s²
         rel = -win.off_ns
         bounds = rel + np.arange(ch.f0, ch.f1 + 1, dtype=np.int64) * FRAME_DT_NS
-        inc = integrate_windows(sig, win.traj.dt_ns, bounds)
-        ctrl = sample_signal(sig, win.traj.dt_ns, rel + control_times_ns(ch.f0, ch.f1))
+        breaks = None
+        if self.control_every:  # the flight's control updates: samples k ≡ 0 (mod every)
+            breaks = (self.control_every, win.off_ns // win.traj.dt_ns)
+        inc, ctrl = imu_increments(win.traj, win.geo, self.earth, bounds,
+                                   rel + control_times_ns(ch.f0, ch.f1), breaks)
         ct = self.c_native_t
         if ct is None:  # native axes = body axes (no mount, identity axis map): no rotation
             c = np.ascontiguousarray

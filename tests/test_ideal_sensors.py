@@ -520,3 +520,88 @@ def test_compiled_dcm_to_quat_gives_the_same_bits_as_nav_frames():
     a, b = dcm_to_quat(c), dcm_to_quat_fast(c)
     assert np.array_equal(a.view(np.uint64), b.view(np.uint64))
     assert np.all(b[:, 0] >= 0)
+
+
+# ------------------------------------------------------------------- control steps (review issue 4 #2)
+class ControlSteps:
+    """Vertical motion whose acceleration a_j is held over each 10 ms frame (a digital pilot's
+    controls, jumping on the frame boundaries), pitching at a constant rate w about body X.
+
+    Sample k holds the right limit (the flight's convention: the derivative with the new
+    controls). Exact f_B = C_L^B (0, 0, a_j + g) per frame, integrated by Gauss–Legendre.
+    """
+
+    dt_ns, per_frame, n_frames, w = 2_500_000, 4, 120, 0.3
+
+    def __init__(self) -> None:
+        rng = np.random.default_rng(4)
+        self.a = rng.uniform(-2.0, 2.0, self.n_frames + 1)  # per frame (and one after the end)
+        n = self.n_frames * self.per_frame + 1
+        k = np.arange(n)
+        j = k // self.per_frame
+        tau = (k - j * self.per_frame) * self.dt_ns * 1e-9  # time into the frame
+        aj = self.a[np.minimum(j, self.n_frames)]
+        t_frame = FRAME * 1e-9
+        v_start = np.concatenate([[0.0], np.cumsum(self.a * t_frame)])  # velocity at frame starts
+        z_start = np.concatenate([[0.0], np.cumsum(v_start[:-1] * t_frame + 0.5 * self.a * t_frame**2)])
+        jj = np.minimum(j, self.n_frames)
+        vz = v_start[jj] + aj * tau
+        z = z_start[jj] + v_start[jj] * tau + 0.5 * aj * tau**2
+        t = k * self.dt_ns * 1e-9
+        zero = np.zeros(n)
+        self.traj = Trajectory(
+            t0_ns=0, dt_ns=self.dt_ns, pos_enu_m=np.column_stack([zero, zero, z]),
+            vel_enu_mps=np.column_stack([zero, zero, vz]), acc_enu_mps2=np.column_stack([zero, zero, aj]),
+            c_bl=rotvec_to_dcm(np.column_stack([self.w * t, zero, zero])),
+            omega_bl_b=np.column_stack([np.full(n, self.w), zero, zero]), origin=(0.9, 0.3, 100.0),
+        )
+
+    def f_b(self, t: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Specific force in B at times t (s) in frames j (the frame's own, left-side value)."""
+        c = rotvec_to_dcm(np.column_stack([self.w * t, 0 * t, 0 * t]))
+        up = np.zeros((len(t), 3))
+        up[:, 2] = self.a[j] + G0
+        return np.einsum("nji,nj->ni", c, up)
+
+    def exact_dv(self) -> np.ndarray:
+        x, wq = np.polynomial.legendre.leggauss(8)
+        T = FRAME * 1e-9
+        j = np.repeat(np.arange(self.n_frames), len(x))
+        t = (j + 0.5 + 0.5 * np.tile(x, self.n_frames)) * T
+        f = self.f_b(t, j) * np.tile(wq, self.n_frames)[:, None] * 0.5 * T
+        return f.reshape(self.n_frames, len(x), 3).sum(axis=1)
+
+
+def test_dv_across_control_steps_is_exact_to_quadrature_level():
+    """Jumps of dV/dt on frame boundaries: Δv by parts (v_B differences + the continuous ω × v_B
+    + C(g up) integral) is exact to ~1e-12; the plain cubic across the jumps is off ~1e-5 m/s
+    per frame (the review's 400 Hz closure defect), so the test can fail."""
+    m = ControlSteps()
+    exact = m.exact_dv()
+    broken = ideal_imu(m.traj, earth_rate=False, breaks=(m.per_frame, 0))
+    plain = ideal_imu(m.traj, earth_rate=False)
+    assert len(broken.dv) == m.n_frames
+    assert np.abs(broken.dv - exact).max() < 1e-11, np.abs(broken.dv - exact).max()
+    assert np.abs(plain.dv - exact).max() > 1e-5
+    assert np.abs(broken.dtheta[:, 0] - m.w * FRAME * 1e-9).max() < 1e-15
+
+
+def test_accel_samples_take_the_frame_they_close():
+    """600 Hz accelerometer samples never mix two frames' controls: the one on a frame end is
+    that frame's left limit, the others are the frame's own (smooth) specific force."""
+    m = ControlSteps()
+    imu = ideal_imu(m.traj, earth_rate=False, breaks=(m.per_frame, 0))
+    t = imu.t_ctrl_ns
+    j = (t - 1) // FRAME  # the frame each sample belongs to (the end belongs to its frame)
+    ref = m.f_b(t * 1e-9, j)
+    assert np.abs(imu.accel - ref).max() < 1e-6  # a cubic of the smooth C(t)ᵀ up within the frame
+    ends = t % FRAME == 0
+    assert np.abs(imu.accel[ends] - ref[ends]).max() < 1e-6
+    plain = ideal_imu(m.traj, earth_rate=False)
+    assert np.abs(plain.accel - ref).max() > 0.1  # across the jumps: off by a fraction of a_j
+
+
+def test_breaks_need_a_positive_period():
+    m = ControlSteps()
+    with pytest.raises(HilnavError, match="breaks"):
+        ideal_imu(m.traj, breaks=(0, 0))

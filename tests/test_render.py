@@ -112,6 +112,25 @@ def test_ideal_closure_of_the_cessna_pattern_on_unquantised_increments(ideal_pat
     assert np.abs(np.cumsum(q - ideal["dtheta_rad"], axis=0)).max() <= 2.0**-33
 
 
+def test_ideal_closure_of_the_cessna_pattern_at_400_hz(tmp_path: Path) -> None:
+    """At 400 Hz the 100 Hz control steps (and the gear's force jumps) made dV/dt jump inside
+    the Δv stencils: 12.5 mm/s before Δv was taken by parts (review issue 4 #2); now ~9.5 mm/s."""
+    sc = variant(
+        "cessna-pattern",
+        {
+            "integration": {"rate_hz": 400},
+            "sensors": {"imu": {"error_model": None}, "gnss": None},
+            "outputs": {"nmea": None, "ubx": None, "imu_serial": None},
+        },
+    )
+    render_scene(sc, tmp_path / "p400.mcap")
+    rec = RecordingReader(tmp_path / "p400.mcap")
+    ideal = rec.read_truth("ideal_imu")
+    dvel, datt = _closure(rec, ideal["dtheta_rad"], ideal["dv_mps"])
+    assert dvel < 0.01, dvel
+    assert datt < 1e-5, datt
+
+
 # ------------------------------------------------------------------ determinism and chunking
 SHORT = {"outputs": {"imu_can": {"dbc": "hg1700", "control": True}}}
 
