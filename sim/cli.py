@@ -50,11 +50,12 @@ def _scenes(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from sim.scene import load_scene
+    from sim.scene import load_error_models, load_scene
 
     loaded = load_scene(args.scene)
     sc = loaded.scene
     o = sc.outputs
+    load_error_models(sc, loaded.origin)  # an unknown model: named with the scene file and key
     from daq.imu_profile import get_profile
     from sim.errors.scene_models import check_scene_error_models
 

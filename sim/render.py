@@ -32,7 +32,15 @@ import numpy as np
 
 from nav.constants import DEG
 from nav.exceptions import HilnavError
-from sim.scene import CessnaVehicle, LoadedScene, Scene, load_scene, start_utc_ns, stream_int
+from sim.scene import (
+    CessnaVehicle,
+    LoadedScene,
+    Scene,
+    load_error_models,
+    load_scene,
+    start_utc_ns,
+    stream_int,
+)
 from sim.trajectory import Trajectory
 
 #: IMU inertial frame (Δθ/Δv) period and control samples per frame (600 Hz)
@@ -504,7 +512,8 @@ def render_scene(
     chunks = plan_chunks(scene, chunk_s)
     say(f"{scene.vehicle.kind} scene, {scene.scene.duration_s:g} s at {scene.integration.rate_hz} Hz, "
         f"{len(chunks)} chunks …")
-    pipe = _Pipeline(scene, TrajectoryBuffer(vehicle_source(scene), earth), earth, timer)
+    pipe = _Pipeline(scene, TrajectoryBuffer(vehicle_source(scene), earth), earth, timer,
+                     loaded.origin if loaded else "scene")
     tmp = out.with_name(out.name + ".part")
     try:
         with RecordingWriter(tmp, metadata=pipe.metadata(), flush_interval_s=30.0, block_s=BLOCK_S,
@@ -590,16 +599,19 @@ _IMU_CONSTANTS = ("gyro_matrix", "accel_matrix", "gyro_g_sensitivity_radps_per_m
 class _Pipeline:
     """The render's stages, run chunk by chunk, and the state carried between chunks."""
 
-    def __init__(self, scene: Scene, buf: TrajectoryBuffer, earth: Any, timer: _Timer) -> None:
+    def __init__(self, scene: Scene, buf: TrajectoryBuffer, earth: Any, timer: _Timer,
+                 where: str = "scene") -> None:
         self.scene, self.buf, self.earth, self.timer = scene, buf, earth, timer
         self.frames: dict[str, int] = {}
         self.nbytes: dict[str, int] = {}
         self.t_utc0_ns = start_utc_ns(scene.scene.start_utc)
         self.mount = _mount(scene)
         self.control_every = control_every(scene)
-        s = scene.sensors
-        self.imu_model = _load_model(s.imu.error_model) if s.imu else None
-        self.gnss_model = _load_model(s.gnss.error_model) if s.gnss else None
+        s, o, t = scene.sensors, scene.outputs, scene.outputs.truth
+        #: the error stages run only for a consumer: a wire output or the truth's error channels
+        self.imu_measured = bool(o.imu_serial or o.imu_can or (t and t.errors))
+        self.gnss_measured = bool(o.nmea or o.ubx or (t and t.errors))
+        self.imu_model, self.gnss_model = load_error_models(scene, where)
         self.imu_stream: Any = None
         if self.imu_model is not None:
             from sim.errors.synthesis import ImuErrorStream
@@ -784,8 +796,9 @@ class _Pipeline:
         if s.imu is not None:
             with self.timer("ideal_imu"):
                 ideal = self.ideal_imu(ch)
-            with self.timer("imu_errors"):
-                meas, imu_truth = self.imu_errors(ideal, ch)
+            if self.imu_measured:
+                with self.timer("imu_errors"):
+                    meas, imu_truth = self.imu_errors(ideal, ch)
             if not self.constants_written:
                 consts = {k: v for k, v in imu_truth.items() if k in _IMU_CONSTANTS and np.shape(v) == (3, 3)}
                 if consts:
@@ -812,8 +825,10 @@ class _Pipeline:
         if s.gnss is not None:
             with self.timer("ideal_gnss"):
                 gnss_ideal = self.ideal_gnss(ch)
-            with self.timer("gnss_errors"):
-                part, gnss_truth = self.gnss_errors(gnss_ideal)
+            part = gnss_ideal
+            if self.gnss_measured:
+                with self.timer("gnss_errors"):
+                    part, gnss_truth = self.gnss_errors(gnss_ideal)
             leap = self.scene.scene.leap_seconds
             if len(part.t_ns) and (o.nmea or o.ubx):
                 if o.nmea:
@@ -952,14 +967,6 @@ def _encode_ubx(gn: Any, t0_ns: int, leap_s: int, baud: int) -> tuple[bytes, np.
 
 
 # =========================================================================== small helpers
-def _load_model(name: str | None) -> Any:
-    if not name:
-        return None
-    from sim.errors.model_file import load_error_model
-
-    return load_error_model(name)
-
-
 def _error_model_path(name: str) -> Path:
     from sim.errors.model_file import BUILTIN_DIR
 

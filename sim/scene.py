@@ -13,6 +13,7 @@ Units are SI unless the key name says otherwise (``…_deg``, ``…_kias``, ``�
 
 from __future__ import annotations
 
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -328,6 +329,18 @@ class Scene(_Strict):
             raise ValueError("outputs.imu_serial/imu_can need a [sensors.imu] section")
         if (o.nmea or o.ubx) and self.sensors.gnss is None:
             raise ValueError("outputs.nmea/ubx need a [sensors.gnss] section")
+        t, imu, gnss = o.truth, self.sensors.imu, self.sensors.gnss
+        imu_truth = bool(t and imu and (t.ideal_imu or (t.errors and imu.error_model)))
+        if imu is not None and not (o.imu_serial or o.imu_can or imu_truth):
+            raise ValueError(
+                "sensors.imu is named but no output or truth channel uses it: add [outputs.imu_serial]/"
+                "[outputs.imu_can] or [outputs.truth] (ideal_imu = true), or remove it"
+            )
+        if gnss is not None and not (o.nmea or o.ubx or (t and (t.trajectory or t.errors))):
+            raise ValueError(
+                "sensors.gnss is named but no output or truth channel uses it: add [outputs.nmea]/"
+                "[outputs.ubx] or [outputs.truth], or remove it"
+            )
         if o.imu_serial and o.imu_can and o.imu_serial.source == o.imu_can.source:
             raise ValueError("outputs.imu_serial.source and outputs.imu_can.source must differ")
         if o.nmea and o.ubx and o.nmea.source == o.ubx.source:
@@ -351,6 +364,24 @@ class Scene(_Strict):
         if duration_s is not None:
             data["scene"]["duration_s"] = duration_s
         return _validate(data, "command line")
+
+
+# --------------------------------------------------------------------------- error models
+def load_error_models(scene: Scene, where: str = "scene") -> tuple[Any, Any]:
+    """(IMU, GNSS) error models the scene's ``sensors.*.error_model`` names (None where absent);
+    a model that does not load raises HilnavError naming the scene file and the key."""
+    from sim.errors.model_file import load_error_model
+
+    out = []
+    for key, sensor in (("imu", scene.sensors.imu), ("gnss", scene.sensors.gnss)):
+        model = None
+        if sensor is not None and sensor.error_model:
+            try:
+                model = load_error_model(sensor.error_model)
+            except HilnavError as exc:
+                raise HilnavError(f"scene file {where!r}: key 'sensors.{key}.error_model': {exc}") from None
+        out.append(model)
+    return out[0], out[1]
 
 
 # --------------------------------------------------------------------------- seeds
@@ -440,7 +471,7 @@ def _first_error(exc: ValidationError) -> str:
         hint = f" (allowed keys: {', '.join(allowed)})" if allowed else ""
         return f"unknown key {key!r}{hint}"
     if typ == "missing":
-        return f"missing key {key!r}"
+        return _short_vector(errors) or f"missing key {key!r}"
     if typ == "union_tag_invalid":
         ctx = err.get("ctx", {})
         disc = str(ctx.get("discriminator", "kind")).strip("'")
@@ -449,8 +480,23 @@ def _first_error(exc: ValidationError) -> str:
     msg = err["msg"].removeprefix("Value error, ")
     if not key:
         return msg
+    phase = re.match(r"pilot phase (\d+) (.*)", msg) if key == "pilot.phases" else None
+    if phase:  # sim.pilot.parse_schedule names the phase: key it, never echo the schedule
+        return f"key 'pilot.phases[{phase[1]}]' {phase[2]}"
     got = err.get("input")
-    return f"key {key!r}: {msg}" + ("" if isinstance(got, dict) else f" (got {got!r})")
+    return f"key {key!r}: {msg}" + ("" if isinstance(got, dict | list) else f" (got {got!r})")
+
+
+def _short_vector(errors: list[Any]) -> str | None:
+    """'key needs N values' for a fixed-length list given too few items (pydantic reports the
+    missing positions as 'missing key …[i]'), else None."""
+    miss = [e["loc"] for e in errors if e["type"] == "missing" and e["loc"] and isinstance(e["loc"][-1], int)]
+    if not miss:
+        return None
+    parent = miss[0][:-1]
+    n = max(loc[-1] for loc in miss if loc[:-1] == parent) + 1
+    key = _key_path([p for p in parent if not _is_union_tag(p)])
+    return f"key {key!r} needs {n} values (got {miss[0][-1]})"
 
 
 def _is_union_tag(p: object) -> bool:

@@ -229,6 +229,22 @@ def test_only_what_the_scene_names_is_computed(tmp_path: Path) -> None:
         rec.read_truth("gnss")
 
 
+def test_error_stages_run_only_for_a_consumer(tmp_path: Path) -> None:
+    """Review issue 4 #3: sensors with error models feeding only the ideal truth channels run
+    the ideal stages but not imu_errors / gnss_errors (nothing would use their output)."""
+    sc = variant("static", {"outputs": {"imu_serial": None, "nmea": None, "truth": {"errors": False}}})
+    assert sc.sensors.imu.error_model and sc.sensors.gnss.error_model  # type: ignore[union-attr]
+    summary = render_scene(sc, tmp_path / "truth_only.mcap", duration_s=3.0)
+    assert {"ideal_imu", "ideal_gnss", "truth"} <= set(summary.stage_cpu_s), summary.stage_cpu_s
+    assert not {"imu_errors", "gnss_errors"} & set(summary.stage_cpu_s), summary.stage_cpu_s
+    rec = RecordingReader(tmp_path / "truth_only.mcap")
+    assert set(rec.sources) == set()
+    assert len(rec.read_truth("ideal_imu")["t_ns"]) == 300 and len(rec.read_truth("gnss")["t_ns"]) == 3
+    with_errors = variant("static", {"outputs": {"imu_serial": None, "nmea": None}})
+    summary = render_scene(with_errors, tmp_path / "errors.mcap", duration_s=3.0)
+    assert {"imu_errors", "gnss_errors"} <= set(summary.stage_cpu_s)
+
+
 def test_car_loop_renders_can_and_serial(tmp_path: Path) -> None:
     out = tmp_path / "car.mcap"
     s = render_scene("car-loop", out, duration_s=20.0)

@@ -110,7 +110,7 @@ def test_cross_section_rules(tmp_path: Path) -> None:
     with pytest.raises(HilnavError, match=r"\[pilot\] is only for vehicle 'cessna'"):
         load_scene(_write(tmp_path, STATIC + '\n[[pilot.phases]]\nname = "x"\n'))
     text = STATIC.replace('kind = "static"', 'kind = "cessna"')
-    with pytest.raises(HilnavError, match=r"key 'pilot.phases'.*phase 0 \('up'\).*'up'.*allowed: fixed"):
+    with pytest.raises(HilnavError, match=r"key 'pilot.phases\[0\]' \('up'\): elevator 'up'; allowed: fixed"):
         load_scene(_write(tmp_path, text + '\n[[pilot.phases]]\nname = "up"\nelevator = "up"\n'))
     with pytest.raises(HilnavError, match=r"unknown key\(s\) \['ias'\]"):
         load_scene(_write(tmp_path, text + '\n[[pilot.phases]]\nias = 3\n'))
@@ -174,3 +174,66 @@ def test_console_script_bad_scene_exit_2_no_traceback(tmp_path: Path) -> None:
     assert "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines() == [r.stderr.strip()]
     assert "unknown key 'scene.seeed'" in r.stderr
+
+
+# ------------------------------------------------------------------ review issue 4 (#3, #4, #5, wind)
+def test_a_sensor_feeding_nothing_is_refused(tmp_path: Path) -> None:
+    """#3: a sensor section that no output or truth channel uses would be computed for nothing."""
+    no_outputs = STATIC.split("[outputs.imu_serial]")[0]
+    with pytest.raises(HilnavError) as ei:
+        load_scene(_write(tmp_path, no_outputs))
+    msg = str(ei.value)
+    assert "bad.toml" in msg and "sensors.imu is named but no output or truth channel uses it" in msg
+    assert "\n" not in msg
+    gnss_only = no_outputs + '[outputs.truth]\nrate_hz = 100\ntrajectory = false\nerrors = false\n'
+    with pytest.raises(HilnavError, match=r"bad.toml.*sensors.gnss is named but no output or truth channel"
+                       r" uses it: add \[outputs.nmea\]/\[outputs.ubx\]"):
+        load_scene(_write(tmp_path, gnss_only))
+    # the IMU feeding only the ideal-IMU truth channel is a use
+    truth_only = no_outputs.replace("[sensors.gnss]\nrate_hz = 1\nerror_model = \"hg1700-ag58\"\n", "")
+    assert "[sensors.gnss]" not in truth_only
+    assert load_scene(_write(tmp_path, truth_only + "[outputs.truth]\n")).scene.sensors.imu is not None
+
+
+def test_pilot_phase_error_keys_the_phase_and_does_not_echo_the_schedule(tmp_path: Path) -> None:
+    """#4: the message is one short line keyed pilot.phases[1] (it appended the whole schedule)."""
+    base = (SCENE_DIR / "cessna-pattern.toml").read_text()
+    bad = base.replace('elevator = "pitch"', 'elevator = "pich"', 1)
+    with pytest.raises(HilnavError) as ei:
+        load_scene(_write(tmp_path, bad))
+    msg = str(ei.value)
+    assert "key 'pilot.phases[1]' ('rotate'): elevator 'pich'; allowed: fixed" in msg, msg
+    assert "take-off roll" not in msg and len(msg) < 200, msg
+
+
+def test_unknown_error_model_names_the_scene_file_and_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """#5: sim check and render name the scene file and sensors.imu/gnss.error_model."""
+    from sim.render import render_scene
+
+    cases = {
+        "sensors.imu.error_model": STATIC.replace('error_model = "hg1700-ag58"\n[sensors.gnss]',
+                                                  'error_model = "nope"\n[sensors.gnss]'),
+        "sensors.gnss.error_model": STATIC.replace('rate_hz = 1\nerror_model = "hg1700-ag58"',
+                                                   'rate_hz = 1\nerror_model = "nope"'),
+    }
+    for key, text in cases.items():
+        assert text != STATIC
+        path = _write(tmp_path, text)
+        assert main(["sim", "check", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and str(path) in err and f"key '{key}'" in err and "'nope'" in err, err
+        out = tmp_path / "o.mcap"
+        with pytest.raises(HilnavError, match=rf"{path}.*key '{key}'.*'nope'"):
+            render_scene(path, out, duration_s=1.0)
+        assert not out.exists() and not (tmp_path / "o.mcap.part").exists()
+
+
+def test_short_wind_vector_says_how_many_values(tmp_path: Path) -> None:
+    base = (SCENE_DIR / "cessna-pattern.toml").read_text()
+    old = "gm_sigma_mps = [1.0, 1.0, 0.5]"
+    assert old in base
+    needle = r"bad.toml.*key 'environment.wind.gm_sigma_mps' needs 3 values \(got 2\)"
+    with pytest.raises(HilnavError, match=needle):
+        load_scene(_write(tmp_path, base.replace(old, "gm_sigma_mps = [1.0, 1.0]")))
