@@ -11,7 +11,8 @@ An slcan adapter sends one ASCII line per frame, ending in CR::
 
 (``TTTT``: optional adapter time stamp in ms, 4 hex, when enabled with ``Z1``.) Other lines —
 command replies (empty line, ``z``, ``Z``, ``V…``, BEL for an error) — carry no frame and are
-skipped; malformed frame lines are counted (a wrong length, a bad hex digit, a classic dlc > 8, a
+skipped; malformed frame lines are counted (a wrong length, a bad hex digit — also in the time
+stamp —, a classic dlc > 8, a
 standard id > 0x7FF or an extended id ≥ 2²⁹: nothing accepted here is refused by the writer).
 
 python-can's ``slcan`` interface parses one Message object per line after reading the port one
@@ -110,6 +111,7 @@ def parse_slcan(buf: bytes | bytearray) -> tuple[dict[str, np.ndarray], int, int
     ts_pos = (s + 2 + idlen + 2 * nd)[:, None] + np.arange(4)[None, :]
     ts_nib = nib[ts_pos].astype(np.int32)
     ts_ok = has_ts & np.all(ts_nib <= 15, axis=1)
+    bad |= has_ts & ~ts_ok  # a time stamp with a non-hex character is a malformed line too
     ts = np.where(ts_ok, (ts_nib << np.array([12, 8, 4, 0], np.int32)).sum(axis=1), -1).astype(np.int32)
     ok = ~bad
     frames = {

@@ -658,3 +658,15 @@ def test_parse_slcan_fuzz_mutations_chunking_oracle_and_writer(seed, n_mut, junk
             w.write_can(
                 "c", np.arange(n), whole["arb_id"], whole["dlc"], whole["data"], flags.astype(np.uint8)
             )
+
+
+def test_parse_slcan_time_stamp_with_a_non_hex_byte_is_malformed():
+    """Found by the fuzz test: a 4-character time stamp holding a non-hex byte was accepted as a
+    frame without a time stamp; it is a malformed line (counted, not stored)."""
+    from daq.slcan import parse_slcan
+
+    good, _, bad0 = parse_slcan(b"t1232AABB1A2F\r")
+    assert bad0 == 0 and good["adapter_ms"].tolist() == [0x1A2F]
+    fr, used, bad = parse_slcan(b"t1232AABB1\xce2F\rt1231CC\r")
+    assert bad == 1 and used == 22
+    assert fr["arb_id"].tolist() == [0x123] and fr["dlc"].tolist() == [1] and fr["data"][0, 0] == 0xCC
