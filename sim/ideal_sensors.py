@@ -36,17 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from daq.gps_time import DEFAULT_LEAP_S, gps_week_tow, utc_to_gps_ns
 from nav.constants import WGS84_A, WGS84_E2
 from nav.earth import SPHERE, Earth, gravity_scalar, gyro_rate_b, specific_force_l
 from nav.exceptions import HilnavError
 from nav.frames import orthogonality_error
 from sim.trajectory import Trajectory
-
-#: GPS epoch 1980-01-06T00:00:00 UTC in ns since the Unix epoch
-GPS_EPOCH_UNIX_NS = 315_964_800 * 1_000_000_000
-#: GPS − UTC leap seconds since 2017-01-01
-LEAP_SECONDS = 18
-_WEEK_NS = 604_800 * 1_000_000_000
 
 
 # --------------------------------------------------------------------------- geodetic position
@@ -815,16 +810,17 @@ class IdealGnss:
 
     @property
     def gps_week(self) -> np.ndarray:
-        return self.gps_ns // _WEEK_NS
+        return gps_week_tow(self.gps_ns)[0]
 
     @property
     def tow_ns(self) -> np.ndarray:
         """Time of week, ns."""
-        return self.gps_ns % _WEEK_NS
+        return gps_week_tow(self.gps_ns)[1]
 
 
 def utc_to_unix_ns(utc: str | int) -> int:
-    """ISO-8601 UTC text (``2026-01-01T00:00:00Z``) or int ns since the Unix epoch → int ns."""
+    """ISO-8601 UTC text (``2026-01-01T00:00:00Z``) or int ns since the Unix epoch → int ns
+    (also the scene's ``start_utc`` check); HilnavError (a ValueError) for anything else."""
     if isinstance(utc, int | np.integer):
         return int(utc)
     try:
@@ -832,7 +828,7 @@ def utc_to_unix_ns(utc: str | int) -> int:
     except ValueError:
         t = np.datetime64("NaT")
     if np.isnat(t):
-        raise HilnavError(f"utc_start {utc!r} is not an ISO-8601 UTC time such as 2026-01-01T00:00:00Z")
+        raise HilnavError(f"{utc!r} is not an ISO-8601 UTC time such as 2026-01-01T00:00:00Z")
     return int(t.astype(np.int64))
 
 
@@ -842,14 +838,23 @@ def ideal_gnss(
     rate_hz: int = 10,
     lever_arm_b: np.ndarray | None = None,
     utc_start: str | int = "2026-01-01T00:00:00Z",
-    leap_seconds: int = LEAP_SECONDS,
+    leap_seconds: int = DEFAULT_LEAP_S,
     earth: Earth = SPHERE,
     geo: Geodetic | None = None,
 ) -> IdealGnss:
     """GNSS epochs on the GPS-time grid (multiples of 1/rate_hz s of GPS time) inside the trajectory.
 
     The trajectory's t0_ns is the instant ``utc_start`` (UTC); GPS = UTC + ``leap_seconds``.
-    With ``lever_arm_b`` (m, body axes) the antenna: r + C l, v + C (ω_{B−L} × l).
+    With ``lever_arm_b`` = l (m, body axes) the antenna is at r + d, d = C_B^L l (lat/lon/h moved
+    by d to first order in d/R), and its velocity is the Earth-relative one in the ANTENNA's
+    local ENU, as a receiver reports it. Relative to Earth, in the vehicle's L (which turns by
+    ω_EL): d/dt|_E d = Ċ l + ω_EL × d = C (ω_{B−L} × l) + ω_EL × d; the antenna's ENU is L
+    turned by ρ(d) = ω_EL's formula with V → d, (−d_N/(R_M+h), d_E/(R_N+h), d_E tan φ/(R_N+h)), so
+
+        v_a = u + ω_EL × d − ρ(d) × u,   u = v + C (ω_{B−L} × l)     (first order in d/R)
+
+    — the time derivative of the antenna's lat/lon/h to that order (tested by differencing them;
+    what is left, ~|Ċ l|·|d|/R, is the first-order position mapping's own error).
     """
     allowed = [r for r in range(1, 21) if 1_000_000_000 % r == 0]
     if not isinstance(rate_hz, int | np.integer) or rate_hz not in allowed:
@@ -859,7 +864,7 @@ def ideal_gnss(
     if geo is None:
         geo = geodetic(traj, earth)
     period = 1_000_000_000 // int(rate_hz)
-    offset = utc_to_unix_ns(utc_start) - GPS_EPOCH_UNIX_NS + int(leap_seconds) * 1_000_000_000
+    offset = int(utc_to_gps_ns(utc_to_unix_ns(utc_start), int(leap_seconds)))
     gps0 = offset  # GPS time of t0
     gps_end = offset + (len(traj) - 1) * traj.dt_ns
     first = -(-gps0 // period) * period
@@ -873,7 +878,9 @@ def ideal_gnss(
         if arm.shape != (3,) or not np.all(np.isfinite(arm)):
             raise HilnavError(f"ideal_gnss: lever_arm_b must be 3 finite numbers (m), got {lever_arm_b!r}")
         d = tr.c_bl @ arm
+        w_el, rho = earth.omega_el_l(vel, lat, h), earth.omega_el_l(d, lat, h)
+        v_l = vel + np.einsum("nij,nj->ni", tr.c_bl, np.cross(tr.omega_bl_b, arm))  # v + Ċ l
+        vel = v_l + np.cross(w_el, d) - np.cross(rho, v_l)
         rm, rn = earth.radii(lat)
         lat, lon, h = lat + d[:, 1] / (rm + h), lon + d[:, 0] / ((rn + h) * np.cos(lat)), h + d[:, 2]
-        vel = vel + np.einsum("nij,nj->ni", tr.c_bl, np.cross(tr.omega_bl_b, arm))
     return IdealGnss(t_ns=t, gps_ns=gps, lat=lat, lon=lon, h=h, vel_enu=vel)

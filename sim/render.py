@@ -38,7 +38,6 @@ from sim.scene import (
     Scene,
     load_error_models,
     load_scene,
-    start_utc_ns,
     stream_int,
 )
 from sim.trajectory import Trajectory
@@ -604,7 +603,9 @@ class _Pipeline:
         self.scene, self.buf, self.earth, self.timer = scene, buf, earth, timer
         self.frames: dict[str, int] = {}
         self.nbytes: dict[str, int] = {}
-        self.t_utc0_ns = start_utc_ns(scene.scene.start_utc)
+        from sim.ideal_sensors import utc_to_unix_ns
+
+        self.t_utc0_ns = utc_to_unix_ns(scene.scene.start_utc)
         self.mount = _mount(scene)
         self.control_every = control_every(scene)
         s, o, t = scene.sensors, scene.outputs, scene.outputs.truth

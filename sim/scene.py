@@ -46,16 +46,10 @@ class SceneHeader(_Strict):
     @field_validator("start_utc")
     @classmethod
     def _iso(cls, v: str) -> str:
-        start_utc_ns(v)
+        from sim.ideal_sensors import utc_to_unix_ns
+
+        utc_to_unix_ns(v)  # HilnavError is a ValueError: pydantic reports it under the key
         return v
-
-
-def start_utc_ns(text: str) -> int:
-    """ISO-8601 UTC time → integer ns since the Unix epoch."""
-    t = np.datetime64(text.rstrip("Zz"), "ns") if text else None
-    if t is None or np.isnat(t):
-        raise ValueError(f"not an ISO-8601 UTC time: {text!r}")
-    return int(t.astype(np.int64))
 
 
 class Integration(_Strict):

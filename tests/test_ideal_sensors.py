@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dtm
 import itertools
 import math
@@ -24,6 +25,7 @@ from sim.ideal_sensors import (
     ideal_gnss,
     ideal_imu,
     integrate_windows,
+    truth_at,
 )
 from sim.kinematic import (
     CarRoute,
@@ -363,8 +365,10 @@ def test_gnss_lever_arm_in_a_turn():
     yaw = np.interp(ant.t_ns, tr.t_ns, tr.extra["yaw_rate_radps"])
     hold = np.flatnonzero(np.abs(yaw - r) < 1e-15)
     assert len(hold) > 200
-    # body ω = (0, 0, −r), v_B = (0, v, 0): antenna v_B + ω×l = (r l_y, v − r l_x, 0)
-    speed = np.linalg.norm(ant.vel_enu[hold], axis=1)
+    # body ω = (0, 0, −r), v_B = (0, v, 0): antenna v_B + ω×l = (r l_y, v − r l_x, 0) — on an
+    # Earth so large that the transport-rate terms (~|l|·v/R) vanish
+    flat = dataclasses.replace(SPHERE, radius_m=1e15)
+    speed = np.linalg.norm(ideal_gnss(tr, rate_hz=20, lever_arm_b=arm, earth=flat).vel_enu[hold], axis=1)
     assert np.abs(speed - math.hypot(r * arm[1], v - r * arm[0])).max() < 1e-12
     assert np.abs(ant.h - plain.h - arm[2]).max() < 1e-12
     # independent: the antenna's lat/lon, differenced, give its velocity. Bound: central-difference
@@ -442,6 +446,34 @@ def test_truth_at_frame_boundaries():
     assert np.abs(imu.lat - lat).max() < 1e-15
     assert np.abs(imu.vel_enu - vel).max() < 1e-12
     assert np.linalg.norm(attitude_error(imu.c_bl, c), axis=1).max() < 1e-11
+
+
+def test_gnss_lever_arm_velocity_is_the_derivative_of_the_antenna_position():
+    """Review issue 4 minor: the antenna's velocity includes the transport-rate terms
+    ω_EL × d − ρ(d) × v (the antenna's own ENU). Independent check: its lat/lon/h differenced
+    with a 5-point stencil over the 20 Hz epochs (truncation ~1e-8, rounding ~5e-8 m/s) at 70°N,
+    30 m/s, in a steady turn; the old v + C(ω × l) alone is off by ~1e-4 m/s (the test can fail)."""
+    r, v, arm = 0.1, 30.0, np.array([3.0, 5.0, 4.0])
+    tr = _drive(Straight(v, duration_s=2.0), Turn(+5.0, r, ramp_s=2.0), Stop(), lat=70 * DEG, h=300.0,
+                heading=0.6)
+    ant = ideal_gnss(tr, rate_hz=20, lever_arm_b=arm)
+    yaw = np.interp(ant.t_ns, tr.t_ns, tr.extra["yaw_rate_radps"])
+    k = np.flatnonzero(np.abs(yaw - r) < 1e-15)
+    k = k[(k >= k[0] + 2) & (k <= k[-1] - 2)]
+    assert len(k) > 300
+
+    def d5(x: np.ndarray) -> np.ndarray:
+        return (x[k - 2] - 8 * x[k - 1] + 8 * x[k + 1] - x[k + 2]) / (12 * 0.05)
+
+    rr = R_EARTH + ant.h[k]
+    ref = np.stack([d5(ant.lon) * rr * np.cos(ant.lat[k]), d5(ant.lat) * rr, d5(ant.h)], 1)
+    # left: the first-order offset mapping's own error, ~|Ċ l|·|l|/R·(2 + tan φ) (= 2.4e-6 here)
+    bound = r * np.linalg.norm(arm) ** 2 / R_EARTH * (2 + math.tan(70 * DEG))
+    assert np.abs(ref - ant.vel_enu[k]).max() < bound, (np.abs(ref - ant.vel_enu[k]).max(), bound)
+    plain = ideal_gnss(tr, rate_hz=20)
+    tru = truth_at(tr, geodetic(tr), plain.t_ns)
+    old = plain.vel_enu + np.einsum("nij,nj->ni", tru.c_bl, np.cross(tru.omega_bl_b, arm))
+    assert np.abs(ref - old[k]).max() > 1e-5
 
 
 # --------------------------------------------------------------------------- closure through the free INS
