@@ -20,6 +20,7 @@ from sim.kinematic import (
     Turn,
     car_loop,
     car_trajectory,
+    closing_blocks_route,
     compile_route,
     evaluate,
     static_trajectory,
@@ -180,8 +181,8 @@ def test_stop_and_static_are_at_rest(short_traj):
     assert np.all(tr.vel_enu_mps[tail] == 0.0) and np.all(tr.omega_bl_b[tail] == 0.0)
 
 
-def test_car_loop_shape_and_closure():
-    route = car_loop()
+def test_closing_blocks_route_shape_and_closure():
+    route = closing_blocks_route()
     tr = car_trajectory(route, dt_ns=10_000_000)
     e = tr.extra
     dur = (len(tr) - 1) * tr.dt_ns * 1e-9
@@ -293,3 +294,19 @@ def test_spans_with_carried_position_are_bit_identical_to_one_run(short_traj):
     assert a.t0_ns == k0 * 2_000_000
     with pytest.raises(HilnavError, match="k0 <= k1"):
         car_trajectory(SHORT, dt_ns=2_000_000, k0=10, k1=5)
+
+
+def test_car_loop_is_the_builtin_scenes_route():
+    """car_loop() is what `hilnav sim render car-loop` drives (review issue 4 gap)."""
+    from sim.render import vehicle_source
+    from sim.scene import load_scene
+
+    sc = load_scene("car-loop").scene
+    route = car_loop()
+    assert len(route.segments) == len(sc.route or []) > 40
+    assert route.lat_rad == pytest.approx(sc.initial.lat_deg * DEG) and route.h_m == sc.initial.h_m
+    tr = car_trajectory(route, dt_ns=sc.dt_ns)
+    src = vehicle_source(sc).take(20_000)
+    for k in ("pos_enu_m", "vel_enu_mps", "c_bl", "omega_bl_b"):
+        assert np.array_equal(getattr(tr, k)[:20_000], getattr(src, k)), k
+    assert (len(tr) - 1) * tr.dt_ns * 1e-9 == pytest.approx(sc.scene.duration_s, abs=15.0)
