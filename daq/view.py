@@ -11,7 +11,9 @@ existing viewing channels); then, decimated to ``rate_hz``:
 - truth ``trajectory``: ``lat_rad/lon_rad/h_m`` → ``/decoded/truth_fix``; ``pos_enu_m`` + ``q_bl``
   → ``/decoded/truth_pose`` (``foxglove.PoseInFrame``, frame ``enu``; orientation of the display
   frame X forward/Y left/Z up = q_B^L ⊗ Rz(+90°), so Foxglove's +X arrow is the nose);
-  ``vel_enu_mps`` → ``/decoded/truth_vel``.
+  ``vel_enu_mps`` → ``/decoded/truth_vel``;
+- truth ``vehicle`` (a simulated vehicle's own values: IAS/TAS, α, β, controls, on_ground, phase,
+  wind …, SI, units in the names) → ``/decoded/truth_vehicle`` (JSON scalars for Plot panels).
 """
 
 from __future__ import annotations
@@ -175,4 +177,12 @@ def add_viewing_channels(src: str | os.PathLike, dst: str | os.PathLike, rate_hz
             if "vel_enu_mps" in tr:
                 w.write_scalars("truth_vel", t, vel_enu_mps=tr["vel_enu_mps"][keep])
                 added.append("truth_vel")
+        veh = truth.get("vehicle")
+        if veh is not None and veh["t_ns"].size:
+            keep = foxglove.decimate(veh["t_ns"], rate_hz)
+            values = {k: np.asarray(a)[keep].astype(np.float64) for k, a in veh.items()
+                      if k != "t_ns" and np.asarray(a).dtype.kind in "fiub"}
+            if values:
+                w.write_scalars("truth_vehicle", veh["t_ns"][keep], **values)
+                added.append("truth_vehicle")
     return added

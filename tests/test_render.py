@@ -245,6 +245,32 @@ def test_error_stages_run_only_for_a_consumer(tmp_path: Path) -> None:
     assert {"imu_errors", "gnss_errors"} <= set(summary.stage_cpu_s)
 
 
+def test_log_view_plots_the_vehicle_channel(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`hilnav log view` of a Cessna render: /decoded/truth_vehicle with IAS, α, β and the
+    controls as JSON scalars (Foxglove Plot panels), strict JSON, equal to the truth values."""
+    import json
+
+    from mcap.reader import make_reader
+
+    out = tmp_path / "flight.mcap"
+    no_gnss = {"sensors": {"gnss": None}, "outputs": {"nmea": None, "ubx": None}}
+    render_scene(variant("cessna-pattern", no_gnss, duration_s=20.0), out)
+    assert main(["log", "view", str(out), "--rate", "5"]) == 0
+    assert "/decoded/truth_vehicle" in capsys.readouterr().out
+    view = tmp_path / "flight.view.mcap"
+    veh = RecordingReader(out).read_truth("vehicle")
+    t, msgs = RecordingReader(view).read_decoded("truth_vehicle")
+    assert np.array_equal(t, veh["t_ns"][::2])  # 10 Hz decimated to 5 Hz
+    for key in ("ias_mps", "alpha_rad", "beta_rad", "throttle", "elevator_rad", "aileron_rad", "rudder_rad"):
+        assert np.allclose([m[key] for m in msgs], veh[key][::2], rtol=0, atol=1e-12), key
+    assert max(m["ias_mps"] for m in msgs) > 10.0  # the take-off roll accelerates
+    with view.open("rb") as f:
+        for schema, _channel, message in make_reader(f).iter_messages(topics=["/decoded/truth_vehicle"]):
+            assert schema.encoding == "jsonschema"
+            assert "ias_mps" in json.loads(schema.data)["properties"]
+            json.loads(message.data, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(c)))
+
+
 def test_car_loop_renders_can_and_serial(tmp_path: Path) -> None:
     out = tmp_path / "car.mcap"
     s = render_scene("car-loop", out, duration_s=20.0)
