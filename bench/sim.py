@@ -20,10 +20,14 @@
    internal step, so runs at different rates would see different gusts), first 300 s
    (``--quick``: 90 s: take-off roll, climb, turns), for each integrator (RK4, RK2, Euler) at
    100/200/400/500 Hz (600 Hz is not a whole number of ns per step, which sim.flight needs;
-   500 Hz stands in), against a 2 kHz RK4 reference: maximum position, velocity and
-   attitude error of the trajectory at the 100 Hz frame boundaries, and maximum error of the
-   ideal increments Δθ, Δv per 10 ms frame; with the wall time of the flight and of the ideal
-   IMU stage. ``--json`` prints ONE object with units in the keys.
+   500 Hz stands in — the table says so), against a 2 kHz RK4 reference: maximum position,
+   velocity and attitude error of the trajectory at the 100 Hz frame boundaries, and maximum
+   error of the ideal increments Δθ, Δv per 10 ms frame; with the wall time of the flight and
+   of the ideal IMU stage. The pattern rows measure ground handling and the 100 Hz control
+   steps (every integrator ~first order there); the **airborne** rows (``airborne_…`` keys) fly
+   a 120 s trimmed cruise with a fixed small aileron (a gentle turn; no gear contact, no
+   control steps, no wind), where RK4 ≫ RK2 ≫ Euler shows. ``--json`` prints ONE object with
+   units in the keys.
 3. ``--profile``: cProfile of one render (top functions by cumulative time) on stderr.
 """
 
@@ -129,33 +133,87 @@ def peak_rss_mb(scene: str, duration_s: float) -> float:
     return float(r.stdout.split()[-1])
 
 
+#: why the table has no 600 Hz row (printed with it)
+NO_600_HZ = ("600 Hz is not a row: 1/600 s = 1 666 666.67 ns is not a whole number of ns, and sim.flight "
+             "steps on an integer-ns grid (rate_hz must divide 1e9); 500 Hz stands in")
+#: the airborne segment: trimmed at 100 KIAS, 1500 m, controls fixed with +0.002 rad aileron
+#: (a gentle turn, bank → 16°, −21 m in 120 s): no gear contact, no control steps, no wind
+AIRBORNE_S = 120.0
+
+
 def _ideal(scene: Scene) -> tuple[Any, Any, float, float]:
     """(trajectory truth at frame boundaries, ideal IMU, flight wall s, ideal-IMU wall s)."""
-    from nav.earth import SPHERE
-    from sim.ideal_sensors import geodetic, ideal_imu
+    from sim.render import control_every
 
     t0 = time.perf_counter()
     traj = vehicle_trajectory(scene)
     t1 = time.perf_counter()
+    return traj, *_imu_of(traj, control_every(scene)), t1 - t0  # type: ignore[return-value]
+
+
+def _imu_of(traj: Any, every: int) -> tuple[Any, float]:
+    """Ideal IMU of a flight trajectory (control-step breaks every ``every`` steps, as render)."""
+    from nav.earth import SPHERE
+    from sim.ideal_sensors import geodetic, ideal_imu
+
+    t1 = time.perf_counter()
     geo = geodetic(traj, SPHERE)
-    imu = ideal_imu(traj, earth=SPHERE, geo=geo)
-    t2 = time.perf_counter()
-    return traj, imu, t1 - t0, t2 - t1
+    imu = ideal_imu(traj, earth=SPHERE, geo=geo, breaks=(every, 0) if every else None)
+    return imu, time.perf_counter() - t1
+
+
+def _airborne(integ: str, hz: int) -> tuple[Any, Any, float, float]:
+    """The airborne-only segment at (integrator, rate): (trajectory, ideal IMU, flight s, ideal s)."""
+    import dataclasses
+
+    from nav.constants import DEG, KNOT
+    from sim import flight
+    from sim.aircraft import load_aircraft
+
+    ac = load_aircraft("c172p")
+    init = flight.state_from_trim(flight.trim(ac, 100 * KNOT, 1500.0), 1350.0)
+    c = list(init.controls)
+    c[2] += 0.002
+    init = dataclasses.replace(init, controls=tuple(c))
+    t0 = time.perf_counter()
+    traj = flight.simulate_flight(ac, init, None, rate_hz=hz, integrator=integ, duration_s=AIRBORNE_S,
+                                  origin=(55.75 * DEG, 37.62 * DEG, 150.0))
+    t1 = time.perf_counter()
+    imu, t_id = _imu_of(traj, 0)  # fixed controls: nothing jumps
+    return traj, imu, t1 - t0, t_id
 
 
 def accuracy_table(duration_s: float) -> tuple[dict[str, float], list[str]]:
+    """Rows for the pattern (ground roll, take-off, autopilot turns: the 100 Hz control steps and
+    gear contact make every integrator ~first order) and for the airborne-only segment (smooth:
+    the integrators' own orders show)."""
     base = {"environment": {"wind": None}, "scene": {"duration_s": duration_s}}
-    ref_sc = _scene("cessna-pattern", {**base, "integration": {"rate_hz": REF_HZ, "integrator": "rk4"}})
-    _, ref, _, _ = _ideal(ref_sc)
+
+    def pattern(integ: str, hz: int) -> tuple[Any, Any, float, float]:
+        sc = _scene("cessna-pattern", {**base, "integration": {"rate_hz": hz, "integrator": integ}})
+        return _ideal(sc)
+
+    out: dict[str, float] = {}
+    lines = [NO_600_HZ]
+    for label, run, dur in (("pattern", pattern, duration_s), ("airborne", _airborne, AIRBORNE_S)):
+        o, ls = _table(label, run, dur)
+        out.update(o)
+        lines += ls
+    return out, lines
+
+
+def _table(label: str, run: Any, duration_s: float) -> tuple[dict[str, float], list[str]]:
+    _, ref, _, _ = run("rk4", REF_HZ)
     n_frames = int(duration_s * 100)
     out: dict[str, float] = {}
-    lines = [f"{'integrator':>10} {'rate':>6} {'pos_m':>10} {'vel_mps':>10} {'att_rad':>10} "
+    prefix = "" if label == "pattern" else f"{label}_"
+    lines = [f"\n{label} ({duration_s:g} s) vs {REF_HZ} Hz RK4:",
+             f"{'integrator':>10} {'rate':>6} {'pos_m':>10} {'vel_mps':>10} {'att_rad':>10} "
              f"{'dtheta_rad':>10} {'dv_mps':>10} {'flight_s':>9} {'ideal_s':>8} {'steps/s':>10}"]
     for integ in INTEGRATORS:
         for hz in RATES_HZ:
-            sc = _scene("cessna-pattern", {**base, "integration": {"rate_hz": hz, "integrator": integ}})
-            _ideal(sc) if (integ, hz) == (INTEGRATORS[0], RATES_HZ[0]) else None  # warm the JIT once
-            _, imu, t_fl, t_id = _ideal(sc)
+            run(integ, hz) if (integ, hz) == (INTEGRATORS[0], RATES_HZ[0]) else None  # warm the JIT once
+            _, imu, t_fl, t_id = run(integ, hz)
             m = min(n_frames, len(imu.dtheta), len(ref.dtheta))
             pos = np.abs((imu.lat[: m + 1] - ref.lat[: m + 1]) * 6_371_000.0).max()
             pos = max(pos, float(np.abs(imu.h[: m + 1] - ref.h[: m + 1]).max()))
@@ -163,7 +221,7 @@ def accuracy_table(duration_s: float) -> tuple[dict[str, float], list[str]]:
             att = float(np.linalg.norm(attitude_error(imu.c_bl[: m + 1], ref.c_bl[: m + 1]), axis=-1).max())
             dth = float(np.abs(imu.dtheta[:m] - ref.dtheta[:m]).max())
             dv = float(np.abs(imu.dv[:m] - ref.dv[:m]).max())
-            key = f"{integ}_{hz}hz"
+            key = f"{prefix}{integ}_{hz}hz"
             steps = duration_s * hz / t_fl
             out.update({f"{key}_pos_err_m": float(pos), f"{key}_vel_err_mps": vel, f"{key}_att_err_rad": att,
                         f"{key}_dtheta_err_rad": dth, f"{key}_dv_err_mps": dv, f"{key}_flight_s": t_fl,
@@ -205,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     for k, v in stages:
         print(f"  {k:>14} {v:7.3f} {res.get(f'stage_{k}_cpu_s', float('nan')):7.3f}")
     if lines:
-        print(f"\nspeed/accuracy vs {REF_HZ} Hz RK4 (Cessna pattern, no turbulence):")
+        print("\nspeed/accuracy (Cessna, no turbulence):")
         print("\n".join(lines))
     return 0
 
