@@ -712,13 +712,12 @@ def imu_increments(
         return _window_integrals(sig, dtn, bounds_ns), _sample(sig, dtn, t_ctrl_ns)
     every, phase = _breaks(breaks)
     sig = _body_signals(traj, geo, earth, 12)
-    inc = np.empty((len(bounds_ns) - 1, 6))
-    inc[:, :3] = _window_integrals(np.ascontiguousarray(sig[:, :3]), dtn, bounds_ns)
-    inc[:, 3:] = _window_integrals(np.ascontiguousarray(sig[:, 9:]), dtn, bounds_ns, every, phase, CONTINUOUS)
-    vb = _sample(np.ascontiguousarray(sig[:, 6:9]), dtn, bounds_ns, every, phase, CONTINUOUS)
+    inc = np.empty((len(bounds_ns) - 1, 6))  # column views: numba reads them in place (no copies)
+    inc[:, :3] = _window_integrals(sig[:, :3], dtn, bounds_ns)
+    inc[:, 3:] = _window_integrals(sig[:, 9:], dtn, bounds_ns, every, phase, CONTINUOUS)
+    vb = _sample(sig[:, 6:9], dtn, bounds_ns, every, phase, CONTINUOUS)
     inc[:, 3:] += vb[1:] - vb[:-1]
-    ctrl = _sample(np.ascontiguousarray(sig[:, :6]), dtn, t_ctrl_ns, every, phase, JUMP)
-    return inc, ctrl
+    return inc, _sample(sig[:, :6], dtn, t_ctrl_ns, every, phase, JUMP)
 
 
 def body_signals_reference(traj: Trajectory, geo: Geodetic, earth: Earth) -> tuple[np.ndarray, np.ndarray]:
