@@ -70,6 +70,29 @@ def stop_peer(proc: subprocess.Popen) -> None:
     proc.communicate(timeout=10)
 
 
+def serial_writer(
+    tmp_path: Path, link: str, frames: str, rate_bps: int, sent: str, go: Path, *extra: str
+) -> subprocess.Popen:
+    """A ``serial-writer`` peer: feeds tmp_path/frames to the pty tmp_path/link at rate_bps once
+    ``go`` exists, saving its send times to tmp_path/sent; ``extra`` are further peer options."""
+    return start_peer(
+        [
+            "serial-writer",
+            "--link",
+            str(tmp_path / link),
+            "--frames",
+            str(tmp_path / frames),
+            "--rate-bps",
+            str(rate_bps),
+            "--sent",
+            str(tmp_path / sent),
+            "--go-file",
+            str(go),
+            *extra,
+        ]
+    )
+
+
 def mono_of(reader: RecordingReader, utc_ns: np.ndarray) -> np.ndarray:
     """Recorded host times (UTC ns) back to CLOCK_MONOTONIC via the mapping in the recording."""
     hc = reader.metadata["host_clock"]
@@ -97,40 +120,8 @@ def test_three_sources_across_processes_sigint_finishes_file(tmp_path):
     np.savez(tmp_path / "can.npz", **cf)
     go = tmp_path / "go"
     out = tmp_path / "drive.mcap"
-    w_imu = start_peer(
-        [
-            "serial-writer",
-            "--link",
-            str(tmp_path / "ttyIMU"),
-            "--frames",
-            str(tmp_path / "imu.npz"),
-            "--rate-bps",
-            "100000",
-            "--sent",
-            str(tmp_path / "imu_sent.npz"),
-            "--go-file",
-            str(go),
-            "--linger-s",
-            "60",
-        ]
-    )
-    w_gps = start_peer(
-        [
-            "serial-writer",
-            "--link",
-            str(tmp_path / "ttyGPS"),
-            "--frames",
-            str(tmp_path / "gps.npz"),
-            "--rate-bps",
-            "11520",
-            "--sent",
-            str(tmp_path / "gps_sent.npz"),
-            "--go-file",
-            str(go),
-            "--linger-s",
-            "60",
-        ]
-    )
+    w_imu = serial_writer(tmp_path, "ttyIMU", "imu.npz", 100000, "imu_sent.npz", go, "--linger-s", "60")
+    w_gps = serial_writer(tmp_path, "ttyGPS", "gps.npz", 11520, "gps_sent.npz", go, "--linger-s", "60")
     w_can = start_peer(
         [
             "slcan-peer",
@@ -238,21 +229,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
     save_frames(tmp_path / "imu.npz", imu, imu_off)
     go = tmp_path / "go"
     out = tmp_path / "killed.mcap"
-    w = start_peer(
-        [
-            "serial-writer",
-            "--link",
-            str(tmp_path / "ttyIMU"),
-            "--frames",
-            str(tmp_path / "imu.npz"),
-            "--rate-bps",
-            "100000",
-            "--sent",
-            str(tmp_path / "sent.npz"),
-            "--go-file",
-            str(go),
-        ]
-    )
+    w = serial_writer(tmp_path, "ttyIMU", "imu.npz", 100000, "sent.npz", go)
     lg = logger_proc(["-o", str(out), "--quiet", "--serial", f"imu={tmp_path / 'ttyIMU'}@1000000"])
     try:
         wait_for(out, lg)
@@ -286,29 +263,11 @@ def test_pty_dropped_and_replugged_then_sigterm(tmp_path):
     save_frames(tmp_path / "imu.npz", imu, imu_off)
     go = tmp_path / "go"
     out = tmp_path / "replug.mcap"
-    w = start_peer(
-        [
-            "serial-writer",
-            "--link",
-            str(tmp_path / "ttyIMU"),
-            "--frames",
-            str(tmp_path / "imu.npz"),
-            "--rate-bps",
-            "100000",
-            "--sent",
-            str(tmp_path / "sent.npz"),
-            "--go-file",
-            str(go),
-            "--drop-after-s",
-            "0.7",
-            "--quiet-before-drop-s",
-            "0.2",
-            "--drop-gap-s",
-            "0.3",
-            "--resume-after-s",
-            "1.2",
-        ]
-    )
+    w = serial_writer(
+        tmp_path, "ttyIMU", "imu.npz", 100000, "sent.npz", go,
+        "--drop-after-s", "0.7", "--quiet-before-drop-s", "0.2",
+        "--drop-gap-s", "0.3", "--resume-after-s", "1.2",
+    )  # fmt: skip
     lg = logger_proc(["-o", str(out), "--serial", f"imu={tmp_path / 'ttyIMU'}@1000000"])
     try:
         wait_for(out, lg)
