@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
-import statistics
 import time
 from collections.abc import Callable
 
 import numpy as np
 
+from bench._timing import emit, median_time
 from daq.can_profile import CanProfile
 from daq.gps_time import gps_from_datetime
 from daq.hg1700 import Hg1700Decoder, decode_buffer, encode_frames, n_inertial
@@ -29,13 +28,8 @@ from daq.ubx import ubx_nav_pvt
 
 
 def _median_s(fn: Callable[[], object], runs: int, clock: Callable[[], float] = time.perf_counter) -> float:
-    fn()
-    ts = []
-    for _ in range(runs):
-        t = clock()
-        fn()
-        ts.append(clock() - t)
-    return statistics.median(ts)
+    fn()  # warm-up
+    return median_time(fn, runs, clock)[0]
 
 
 def run(quick: bool = False, runs: int | None = None) -> dict[str, float | int | str]:
@@ -128,11 +122,7 @@ def main() -> None:
     from bench.daq_ingest import ingest_bench  # end-to-end logger ingest: pty serial + slcan CAN
 
     res.update(ingest_bench(a.quick))
-    if a.json:
-        print(json.dumps(res))
-    else:
-        for k, val in res.items():
-            print(f"{k:40s} {val}")
+    emit(res, a.json, 40)
 
 
 if __name__ == "__main__":

@@ -22,11 +22,11 @@ and scales by 6.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
 
+from bench._timing import emit
 from sim.errors.model_file import error_model_from_dict, error_model_to_dict, load_error_model
 from sim.errors.streams import Stream
 from sim.errors.synthesis import ImuErrorStream, synthesize_imu
@@ -119,11 +119,7 @@ def main() -> None:
         "measured_samples_600hz": len(rate),
         "truth_channels_count": len(out.truth),
     }
-    if a.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k:24s} {v}")
+    emit(res, a.json, 24)
 
 
 if __name__ == "__main__":

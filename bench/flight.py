@@ -18,25 +18,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
+from bench._timing import median_cpu_wall as _time
 from nav.constants import FT, KNOT
 from sim.aircraft import load_aircraft
 from sim.flight import FlightRun, simulate_flight, state_from_trim, trim
 from sim.wind import WindModel
 
 RATE_HZ = 500
-
-
-def _time(fn, runs: int) -> tuple[float, float]:
-    cpu, wall = [], []
-    for _ in range(runs):
-        c0, w0 = time.process_time(), time.perf_counter()
-        fn()
-        cpu.append(time.process_time() - c0)
-        wall.append(time.perf_counter() - w0)
-    return statistics.median(cpu), statistics.median(wall)
 
 
 def main() -> None:

@@ -10,26 +10,14 @@ Times are medians of several runs on one thread (numba compiled before timing).
 from __future__ import annotations
 
 import argparse
-import json
-import statistics
-import time
 
 import numpy as np
 
+from bench._timing import emit, median_time
 from nav.frames import attitude_error
 from nav.strapdown import InsState, run_free_ins
 from sim.ideal_sensors import geodetic, ideal_gnss, ideal_imu
 from sim.kinematic import CarRoute, car_loop, car_trajectory
-
-
-def _median_time(fn, repeats: int) -> tuple[float, object]:
-    out = None
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
 
 
 def _closure(imu) -> tuple[float, float]:
@@ -56,11 +44,11 @@ def main(argv: list[str] | None = None) -> int:
 
     res: dict[str, float] = {}
     for name, dt_ns in (("400hz", 2_500_000), ("600hz", 1_666_667)):
-        t_traj, tr = _median_time(lambda d=dt_ns: car_trajectory(route, dt_ns=d), repeats)
+        t_traj, tr = median_time(lambda d=dt_ns: car_trajectory(route, dt_ns=d), repeats)
         n = len(tr)
-        t_geo, geo = _median_time(lambda t=tr: geodetic(t), repeats)
-        t_imu, imu = _median_time(lambda t=tr, g=geo: ideal_imu(t, geo=g), repeats)
-        t_gnss, _ = _median_time(lambda t=tr, g=geo: ideal_gnss(t, rate_hz=10, geo=g), repeats)
+        t_geo, geo = median_time(lambda t=tr: geodetic(t), repeats)
+        t_imu, imu = median_time(lambda t=tr, g=geo: ideal_imu(t, geo=g), repeats)
+        t_gnss, _ = median_time(lambda t=tr, g=geo: ideal_gnss(t, rate_hz=10, geo=g), repeats)
         dv, da = _closure(imu)
         res[f"scene_duration_{name}_s"] = (n - 1) * dt_ns * 1e-9
         res[f"car_trajectory_{name}_samples_per_s"] = n / t_traj
@@ -71,11 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         res[f"ideal_gnss_10hz_{name}_s"] = t_gnss
         res[f"closure_dv_{name}_mps"] = dv
         res[f"closure_att_{name}_rad"] = da
-    if args.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k:45s} {v:.4g}")
+    emit(res, args.json, 45, ".4g")
     return 0
 
 

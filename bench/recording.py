@@ -13,7 +13,6 @@ shared; wall time under contention measures the neighbours), single-threaded cod
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import tempfile
 import time
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench._timing import emit
 from daq.recording import RecordingReader, RecordingWriter
 
 NS = 1_000_000_000
@@ -130,11 +130,7 @@ def main(argv: list[str] | None = None) -> int:
             "car_recover_s": round(recover_s, 4),
             "logger_write_us": round(statistics.median(logger_call_us() for _ in range(runs)), 3),
         }
-    if a.json:
-        print(json.dumps(res))
-    else:
-        for k, v in res.items():
-            print(f"{k:28s} {v}")
+    emit(res, a.json, 28)
     return 0
 
 
