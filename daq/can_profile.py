@@ -529,9 +529,8 @@ class CanProfile:
         d = self._decode_group(frames, self.inertial_messages, INERTIAL_FIELDS, "counter")
         if not d:
             return d
-        k = len(d["complete"])
-        d["dtheta_rad"] = np.stack([d.pop(f"delta_angle_{a}", np.full(k, np.nan)) for a in "xyz"], axis=1)
-        d["dv_mps"] = np.stack([d.pop(f"delta_velocity_{a}", np.full(k, np.nan)) for a in "xyz"], axis=1)
+        d["dtheta_rad"] = _pop_xyz(d, "delta_angle")
+        d["dv_mps"] = _pop_xyz(d, "delta_velocity")
         return d
 
     def decode_control(self, frames: CanFrames) -> dict[str, np.ndarray]:
@@ -541,10 +540,15 @@ class CanProfile:
         d = self._decode_group(frames, self.control_messages, CONTROL_FIELDS, "rate_counter")
         if not d:
             return d
-        k = len(d["complete"])
-        d["rate_rps"] = np.stack([d.pop(f"rate_{a}", np.full(k, np.nan)) for a in "xyz"], axis=1)
-        d["accel_mps2"] = np.stack([d.pop(f"accel_{a}", np.full(k, np.nan)) for a in "xyz"], axis=1)
+        d["rate_rps"] = _pop_xyz(d, "rate")
+        d["accel_mps2"] = _pop_xyz(d, "accel")
         return d
+
+
+def _pop_xyz(d: dict[str, np.ndarray], prefix: str) -> np.ndarray:
+    """Pop a decoded group's ``prefix_x/_y/_z`` columns → (K, 3) (NaN for an axis the profile lacks)."""
+    k = len(d["complete"])
+    return np.stack([d.pop(f"{prefix}_{a}", np.full(k, np.nan)) for a in "xyz"], axis=1)
 
 
 @numba.njit(cache=True)
