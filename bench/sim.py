@@ -46,7 +46,7 @@ import numpy as np
 
 from nav.frames import attitude_error
 from sim.render import render_scene, vehicle_trajectory
-from sim.scene import Scene, load_scene
+from sim.scene import Scene, load_scene, merge_edit
 
 RATES_HZ = (100, 200, 400, 500)
 INTEGRATORS = ("rk4", "rk2", "euler")
@@ -55,17 +55,7 @@ REF_HZ = 2000
 
 def _scene(name: str, edit: dict[str, Any]) -> Scene:
     data = load_scene(name).scene.model_dump(exclude_none=True)
-
-    def merge(d: dict[str, Any], e: dict[str, Any]) -> None:
-        for k, v in e.items():
-            if v is None:
-                d.pop(k, None)
-            elif isinstance(v, dict) and isinstance(d.get(k), dict):
-                merge(d[k], v)
-            else:
-                d[k] = v
-
-    merge(data, edit)
+    merge_edit(data, edit)
     return Scene.model_validate(data)
 
 

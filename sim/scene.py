@@ -445,6 +445,17 @@ def load_scene(name_or_path: str | Path) -> LoadedScene:
     return LoadedScene(_validate(data, str(path)), str(path), text)
 
 
+def merge_edit(data: dict[str, Any], edit: dict[str, Any]) -> None:
+    """Apply nested key edits to scene data in place: dicts merge key by key, ``None`` removes a key."""
+    for k, v in edit.items():
+        if v is None:
+            data.pop(k, None)
+        elif isinstance(v, dict) and isinstance(data.get(k), dict):
+            merge_edit(data[k], v)
+        else:
+            data[k] = v
+
+
 def _validate(data: dict[str, Any], where: str) -> Scene:
     try:
         return Scene.model_validate(data)

@@ -19,23 +19,13 @@ from nav.frames import attitude_error, quat_to_dcm
 from nav.strapdown import InsState, run_free_ins
 from sim.render import MARGIN_STEPS as MARGIN
 from sim.render import render_scene, vehicle_source, vehicle_trajectory
-from sim.scene import Scene, load_scene
+from sim.scene import Scene, load_scene, merge_edit
 
 
 def variant(name: str, edit: dict[str, Any] | None = None, **scene: Any) -> Scene:
     """A built-in scene with nested keys replaced (``None`` removes a section)."""
     data = copy.deepcopy(load_scene(name).scene.model_dump(exclude_none=True))
-
-    def merge(d: dict[str, Any], e: dict[str, Any]) -> None:
-        for k, v in e.items():
-            if v is None:
-                d.pop(k, None)
-            elif isinstance(v, dict) and isinstance(d.get(k), dict):
-                merge(d[k], v)
-            else:
-                d[k] = v
-
-    merge(data, {**(edit or {}), "scene": {**data["scene"], **scene}})
+    merge_edit(data, {**(edit or {}), "scene": {**data["scene"], **scene}})
     return Scene.model_validate(data)
 
 
