@@ -43,6 +43,19 @@ def wire(path: Path) -> dict[str, tuple[bytes, np.ndarray]]:
     return out
 
 
+def assert_same_render(a: Path, b: Path) -> dict[str, tuple[bytes, np.ndarray]]:
+    """Two recordings hold the same wire bytes, frame times and truth channels → a's :func:`wire`."""
+    wa, wb = wire(a), wire(b)
+    for src in wa:
+        assert wa[src][0] == wb[src][0] and np.array_equal(wa[src][1], wb[src][1]), src
+    ra, rb = RecordingReader(a), RecordingReader(b)
+    for ch in ("trajectory", "vehicle", "ideal_imu", "imu_errors", "gnss"):
+        ta, tb = ra.read_truth(ch), rb.read_truth(ch)
+        for k in ta:
+            assert np.array_equal(ta[k], tb[k]), (ch, k)
+    return wa
+
+
 # ------------------------------------------------------------------ ideal closure (method S1)
 @pytest.fixture(scope="module")
 def ideal_pattern(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -142,14 +155,7 @@ def test_bytes_do_not_depend_on_the_chunk_length(tmp_path: Path, chunk_s: float)
     sc = variant("cessna-pattern", SHORT, duration_s=21.0)
     render_scene(sc, tmp_path / "big.mcap", chunk_s=60.0)
     render_scene(sc, tmp_path / "small.mcap", chunk_s=chunk_s)
-    big, small = wire(tmp_path / "big.mcap"), wire(tmp_path / "small.mcap")
-    for src in big:
-        assert big[src][0] == small[src][0] and np.array_equal(big[src][1], small[src][1]), src
-    rb, rs = RecordingReader(tmp_path / "big.mcap"), RecordingReader(tmp_path / "small.mcap")
-    for ch in ("trajectory", "vehicle", "ideal_imu", "imu_errors", "gnss"):
-        tb, ts = rb.read_truth(ch), rs.read_truth(ch)
-        for k in tb:
-            assert np.array_equal(tb[k], ts[k]), (ch, k)
+    assert_same_render(tmp_path / "big.mcap", tmp_path / "small.mcap")
 
 
 def test_toggling_wind_leaves_the_gnss_and_imu_noise_realisations_unchanged(tmp_path: Path) -> None:
@@ -328,16 +334,9 @@ def test_a_route_shorter_than_the_scene_is_held_at_rest_whatever_the_chunks(tmp_
     sc = variant("car-loop", {"route": SHORT_ROUTE}, duration_s=40.0)
     render_scene(sc, tmp_path / "big.mcap", chunk_s=60.0)
     render_scene(sc, tmp_path / "small.mcap", chunk_s=0.3)  # the route ends inside a chunk
-    big, small = wire(tmp_path / "big.mcap"), wire(tmp_path / "small.mcap")
+    big = assert_same_render(tmp_path / "big.mcap", tmp_path / "small.mcap")
     assert set(big) == {"imu", "imu_can", "gnss"}
-    for src in big:
-        assert big[src][0] == small[src][0] and np.array_equal(big[src][1], small[src][1]), src
-    rb, rs = RecordingReader(tmp_path / "big.mcap"), RecordingReader(tmp_path / "small.mcap")
-    for ch in ("trajectory", "vehicle", "ideal_imu", "imu_errors", "gnss"):
-        tb, ts = rb.read_truth(ch), rs.read_truth(ch)
-        for k in tb:
-            assert np.array_equal(tb[k], ts[k]), (ch, k)
-    tr = rb.read_truth("trajectory")
+    tr = RecordingReader(tmp_path / "big.mcap").read_truth("trajectory")
     rest = tr["t_ns"] >= 32 * 10**9  # the route (31.94 s) is over: standing still at its end
     assert rest.sum() == 801 and np.all(tr["vel_enu_mps"][rest] == 0.0)
     assert np.all(tr["pos_enu_m"][rest] == tr["pos_enu_m"][rest][0])
