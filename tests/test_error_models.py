@@ -36,6 +36,14 @@ def _gyro_rate(gyro: dict, n_frames: int, frame_dt_ns: int, seed: int, sub: int 
     return synthesize_imu(model, dth, dv, r, a, frame_dt_ns=frame_dt_ns, sub=sub, seed=seed)
 
 
+def _truth_runs_deg_per_h(gyro: dict, key: str, n_frames: int, frame_dt_ns: int, runs: int) -> np.ndarray:
+    """Truth channel ``key`` (rad/s) of seeds 0 … runs−1, each axis a row → (3·runs, n_frames) °/h."""
+    return (
+        np.concatenate([_gyro_rate(gyro, n_frames, frame_dt_ns, s).truth[key].T for s in range(runs)])
+        / DEG_PER_H
+    )
+
+
 def _avar(x: np.ndarray, rate: float, taus: np.ndarray) -> np.ndarray:
     """Non-overlapping Allan variance of a rate signal with allantools (windows aligned at 0)."""
     t, ad, _, _ = allantools.adev(x, rate=rate, data_type="freq", taus=taus)
@@ -59,16 +67,8 @@ WAVE = {
 def test_s8_wave_mean_and_variance_growth() -> None:
     """E[b(t)] = M[c]·n(t), Var[b(t)] = σ_0² + n(t)·σ²[c], n(t) = ⌊t/Δt⌋ (1 Hz samples, Δt = 10 s)."""
     runs = 700  # × 3 axes = 2100 iid realisations
-    b = (
-        np.concatenate(
-            [
-                _gyro_rate({"model": "wave", "wave": WAVE}, 100, 1_000_000_000, seed)
-                .truth["gyro_wave_radps"]
-                .T
-                for seed in range(runs)
-            ]
-        )
-        / DEG_PER_H
+    b = _truth_runs_deg_per_h(
+        {"model": "wave", "wave": WAVE}, "gyro_wave_radps", 100, 1_000_000_000, runs
     )  # (2100, 100) °/h
     n = np.floor((np.arange(100) + 0.5) / 10.0)
     mean, se = _mean_se(b)
@@ -345,16 +345,8 @@ def test_continuous_model_moments() -> None:
         "tau_cor_s": 100.0,
     }
     runs = 500  # × 3 axes
-    b = (
-        np.concatenate(
-            [
-                _gyro_rate({"model": "continuous", "continuous": c}, 360, 10_000_000_000, s)
-                .truth["gyro_continuous_radps"]
-                .T
-                for s in range(runs)
-            ]
-        )
-        / DEG_PER_H
+    b = _truth_runs_deg_per_h(
+        {"model": "continuous", "continuous": c}, "gyro_continuous_radps", 360, 10_000_000_000, runs
     )  # (1500, 360) °/h, frames of 10 s over 1 h
     t_h = (np.arange(360) + 0.5) * 10.0 / 3600.0  # frame-mean time, h
     idx = [0, 120, 359]
