@@ -56,7 +56,9 @@ def _axis3(nonneg: bool):
 Sigma3 = Annotated[tuple[float, float, float], _axis3(True)]
 #: per-axis signed value: scalar or [x, y, z]
 Value3 = Annotated[tuple[float, float, float], _axis3(False)]
-PosSeconds = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+#: finite and > 0 (a limit, an LSB, a time)
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+PosSeconds = Positive
 NonNeg = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 #: longest time a key may give (s, ≈ 116 days): times become int64 ns, so they must stay far below 9.2e9 s
 MAX_SECONDS = 1e7
@@ -108,14 +110,14 @@ class GyroGSensitivity(_Strict):
 
 
 class GyroSaturation(_Strict):
-    max_deg_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    max_deg_per_s: Positive
 
 
 class GyroQuantization(_Strict):
     """Output LSBs; residual carried to the next sample (no truncation bias) unless carry = false."""
 
-    dtheta_lsb_rad: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    rate_lsb_rad_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
+    dtheta_lsb_rad: Positive | None = None
+    rate_lsb_rad_per_s: Positive | None = None
     carry: bool = True
 
 
@@ -176,13 +178,13 @@ class AccelRandomWalk(_Strict):
 
 
 class AccelSaturation(_Strict):
-    max_mps2: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    max_mps2: Positive
 
 
 class AccelQuantization(_Strict):
-    dv_lsb_m_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    dv_lsb_ft_per_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    accel_lsb_mps2: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
+    dv_lsb_m_per_s: Positive | None = None
+    dv_lsb_ft_per_s: Positive | None = None
+    accel_lsb_mps2: Positive | None = None
     carry: bool = True
 
     @model_validator(mode="after")
