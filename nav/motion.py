@@ -61,8 +61,8 @@ class Motion:
 
 
 @dataclass
-class Stationary(Motion):
-    """Vehicle at rest at (lat0, lon0, h0) with constant heading/pitch/roll (rad)."""
+class _Posed(Motion):
+    """Start (lat0, lon0 rad; h0 m) and base attitude (heading, pitch, roll; rad) of a motion."""
 
     lat0: float = 45.0 * DEG
     lon0: float = 0.0
@@ -70,6 +70,12 @@ class Stationary(Motion):
     heading: float = 0.0
     pitch: float = 0.0
     roll: float = 0.0
+
+
+@dataclass
+class Stationary(_Posed):
+    """Vehicle at rest at (lat0, lon0, h0) with constant heading/pitch/roll (rad)."""
+
     static: bool = True
 
     def kinematics(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -125,7 +131,7 @@ class ClimbingTurn(Motion):
 
 
 @dataclass
-class Oscillation(Motion):
+class Oscillation(_Posed):
     """Vehicle at (lat0, lon0, h0) with a base attitude (heading, pitch, roll; rad) and
 
     - classical coning: C_B^L = C0 · K(t), K the rotation by ``cone_angle`` (rad) about an axis
@@ -138,12 +144,6 @@ class Oscillation(Motion):
     - a steady roll (spin about body Y) at ``roll_rate`` rad/s, added to the roll oscillation.
     """
 
-    lat0: float = 45.0 * DEG
-    lon0: float = 0.0
-    h0: float = 0.0
-    heading: float = 0.0
-    pitch: float = 0.0
-    roll: float = 0.0
     cone_angle: float = 0.0
     cone_hz: float = 0.0
     roll_amp: float = 0.0
