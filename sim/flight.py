@@ -45,17 +45,18 @@ Checked and not a cause: the gear modes (:func:`gear_modes`: heave 1.9 Hz ζ 0.6
 ζ 0.77, roll 1.26 Hz ζ 0.26 with brakes on: the nose gear is not under-damped); the Dryden
 scales at ~1 m (sim.wind already floors the height at 10 ft).
 
-Integration: RK4 (default), RK2 (midpoint) or Euler at the internal rate, on an integer-ns
-grid (rate_hz must divide 10⁹ ns). After every step C is re-orthonormalised once with
-C ← C (3I − CᵀC)/2 (applied every step the drift it removes is ~1e-16, so one pass leaves
-‖CᵀC − I‖ at rounding level). Within a step the controls and the wind are held at the values
-computed at the step's start (zero-order hold). Air density: the ISA is evaluated exactly at
-every control step (k ≡ 0 mod ctrl_every; z_c, ρ_c, a₁ = d ln ρ/dh, a₂ = d² ln ρ/dh² there);
-at the other steps ρ = ρ_c·(1 + a₁Δ + (a₁² + a₂)Δ²/2), Δ = z − z_c (relative error
-≈ (a₁³ + 3a₁a₂)Δ³/6 ≈ 3e-13·(Δ/1 m)³: < 1e-16 for the 5 cm a 5 m/s climb covers in a 10 ms
-control step), and the RK stages follow the stage altitude to first order, ρ·(1 + a·δz) with
-a = a₁ + a₂Δ. ``FlightRun(..., exact_density=True)`` evaluates the ISA every step instead
-(tests bound the difference).
+Integration: RK4 (default), RK2 (midpoint) or Euler at the internal rate, dt = 1/rate_hz s; the
+stored samples must fall on whole ns (store_every/rate_hz; the render stores every step, so its
+rate must divide 10⁹ ns; 600 Hz works stored every 3rd or 6th step). After every step C is
+re-orthonormalised once with C ← C (3I − CᵀC)/2 (applied every step the drift it removes is
+~1e-16, so one pass leaves ‖CᵀC − I‖ at rounding level). Within a step the controls and the
+wind are held at the values computed at the step's start (zero-order hold). Air density: the
+ISA is evaluated exactly at every control step (k ≡ 0 mod ctrl_every; z_c, ρ_c, a₁ = d ln ρ/dh,
+a₂ = d² ln ρ/dh² there); at the other steps ρ = ρ_c·(1 + a₁Δ + (a₁² + a₂)Δ²/2), Δ = z − z_c
+(relative error ≈ (a₁³ + 3a₁a₂)Δ³/6 ≈ 3e-13·(Δ/1 m)³: < 1e-16 for the 5 cm a 5 m/s climb covers
+in a 10 ms control step), and the RK stages follow the stage altitude to first order, ρ·(1 +
+a·δz) with a = a₁ + a₂Δ. ``FlightRun(..., exact_density=True)`` evaluates the ISA every step
+instead (tests bound the difference).
 
 Resumable: :class:`FlightRun` carries every state between calls (rigid body, autopilot,
 pilot, wind filters and random streams, the ISA expansion point), so a flight rendered in
@@ -830,16 +831,26 @@ def _phase_name(schedule: list, i: int) -> str:
     return str(item.get("name", "phase") if isinstance(item, dict) else getattr(item, "name", "phase"))
 
 
-def _dt_ns(rate_hz: float) -> int:
+def _check_rate(rate_hz: float) -> None:
     if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and 10 <= rate_hz <= 10_000):
         raise HilnavError(f"rate_hz must be within 10..10000 Hz, got {rate_hz}")
-    dt_ns = round(NS_PER_S / rate_hz)
-    if abs(dt_ns * rate_hz - NS_PER_S) > 1e-6:
+
+
+def _whole_ns(rate_hz: float, every: int = 1) -> int | None:
+    """every/rate_hz in ns when that is a whole number of ns, else None."""
+    ns = round(every * NS_PER_S / rate_hz)
+    return int(ns) if abs(ns * rate_hz - every * NS_PER_S) <= 1e-6 * every else None
+
+
+def _dt_ns(rate_hz: float) -> int:
+    _check_rate(rate_hz)
+    dt_ns = _whole_ns(rate_hz)
+    if dt_ns is None:
         raise HilnavError(
             f"rate_hz {rate_hz} does not divide 1 s into whole nanoseconds; use e.g. 100, 200, 400, 500, "
             "800, 1000, 1250, 2000 Hz"
         )
-    return int(dt_ns)
+    return dt_ns
 
 
 class FlightRun:
@@ -879,16 +890,28 @@ class FlightRun:
     ) -> None:
         if integrator not in INTEGRATORS:
             raise HilnavError(f"integrator {integrator!r}; allowed: {', '.join(INTEGRATORS)}")
-        self.dt_ns = _dt_ns(rate_hz)
         if not (isinstance(store_every, int) and store_every >= 1):
             raise HilnavError(f"store_every must be an integer >= 1, got {store_every!r}")
+        _check_rate(rate_hz)
+        #: ns between stored samples (the Trajectory's grid): must be whole; the internal step
+        #: itself need not be (600 Hz flown with dt = 1/600 s, stored every 6th step = 10 ms)
+        sample_ns = _whole_ns(rate_hz, store_every)
+        if sample_ns is None:
+            raise HilnavError(
+                f"rate_hz {rate_hz} with store_every {store_every}: the stored samples would not fall on "
+                "whole nanoseconds; use a rate that divides 1 s into whole ns (100, 200, 400, 500, 800, "
+                "1000, 1250, 2000 Hz) or a store_every that makes store_every/rate_hz whole ns (600 Hz: 3, 6)"
+            )
+        self.sample_dt_ns = sample_ns
+        #: the internal step in ns, or None when it is not a whole number of ns
+        self.dt_ns = _whole_ns(rate_hz)
         if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
             raise HilnavError(f"control_rate_hz must be > 0, got {control_rate_hz}")
         self._ctrl_every = max(1, round(rate_hz / control_rate_hz))
         self.store_every = store_every
         self.t0_ns = int(t0_ns)
         self.origin = tuple(float(o) for o in origin)
-        self._dt = self.dt_ns / NS_PER_S
+        self._dt = 1.0 / float(rate_hz)  # = dt_ns/1e9 bit for bit when dt_ns is whole (both round 1/rate)
         self._integ = INTEGRATORS[integrator]
         self._schedule = None if pilot_schedule is None else list(pilot_schedule)
         self._p = p = aircraft.params()
@@ -927,7 +950,7 @@ class FlightRun:
     @property
     def t_next_ns(self) -> int:
         """Time stamp of the next sample :meth:`advance` returns, ns."""
-        return self.t0_ns + self.samples_done * self.dt_ns * self.store_every
+        return self.t0_ns + self.samples_done * self.sample_dt_ns
 
     @property
     def phase(self) -> int:
@@ -984,7 +1007,7 @@ class FlightRun:
         t0 = self.t_next_ns
         self.samples_done += n_keep
         return Trajectory(
-            t0, self.dt_ns * se, cut(o_pos), cut(o_vel), cut(o_acc), cut(o_c), cut(o_w), self.origin, ex
+            t0, self.sample_dt_ns, cut(o_pos), cut(o_vel), cut(o_acc), cut(o_c), cut(o_w), self.origin, ex
         )
 
 
@@ -1021,8 +1044,8 @@ def simulate_flight(
     )  # fmt: skip
     if not (math.isfinite(duration_s) and 0 < duration_s <= 100 * 3600):
         raise HilnavError(f"duration_s must be in (0, 360000] s, got {duration_s}")
-    n_steps = round(duration_s * NS_PER_S) // run.dt_ns
-    return run.advance(n_steps // store_every + 1)
+    n_samples = round(duration_s * NS_PER_S) // run.sample_dt_ns
+    return run.advance(n_samples + 1)
 
 
 @dataclass(frozen=True)

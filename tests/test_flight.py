@@ -207,6 +207,19 @@ def test_integrators_converge_in_order(ac) -> None:
         simulate_flight(ac, s, None, integrator="rk45")
     with pytest.raises(HilnavError, match="whole nanoseconds"):
         simulate_flight(ac, s, None, rate_hz=600)
+    # 600 Hz (dt = 1/600 s, not whole ns) flies when its stored samples fall on whole ns: every
+    # 6th step = the 10 ms frames; Euler's error there sits between its 500 and 1000 Hz errors
+    e600 = simulate_flight(ac, s, None, duration_s=10.0, rate_hz=600, store_every=6, integrator="euler")
+    assert e600.dt_ns == 10_000_000 and len(e600) == 1001
+    e_at = {}
+    for hz in (500, 1000):
+        tr = simulate_flight(ac, s, None, duration_s=10.0, rate_hz=hz, integrator="euler",
+                             store_every=hz // 100)
+        assert np.array_equal(tr.t_ns, e600.t_ns)
+        e_at[hz] = np.max(np.abs(tr.pos_enu_m[-1] - ref.pos_enu_m[-1]))
+    e6 = np.max(np.abs(e600.pos_enu_m[-1] - ref.pos_enu_m[-1]))
+    assert e_at[1000] < e6 < e_at[500]
+    assert e6 == pytest.approx(e_at[500] * 500 / 600, rel=0.05)  # first order: error ∝ dt
 
 
 # ---------------------------------------------------------------- ground
