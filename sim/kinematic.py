@@ -19,8 +19,10 @@ Angles in rad, speeds m/s, times s (segment data) and integer ns (the grid).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -501,3 +503,367 @@ def closing_blocks_route(
         h_m=h_m,
         heading_rad=heading_rad,
     )
+
+
+# --------------------------------------------------------------------------- waypoint routes
+#: corner speed floor of the fitting search, m/s: a corner that does not fit even this slowly is an error
+MIN_CORNER_SPEED_MPS = 1.0
+#: sharpest corner a waypoint route takes (a reversal has no fillet), rad
+MAX_CORNER_RAD = 170.0 * DEG
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """A route point: local ENU east/north of the start in m; ``speed_mps`` = cruise speed of the
+    leg leaving this point (kept for the following legs until another point sets one; None =
+    keep); ``stop_s`` = come to rest here and stand that long (None = drive through)."""
+
+    e_m: float
+    n_m: float
+    speed_mps: float | None = None
+    stop_s: float | None = None
+
+
+@dataclass(frozen=True)
+class DriveLimits:
+    """Route-wide driving limits of a waypoint route (SI).
+
+    ``speed_mps`` is the cruise speed until a waypoint sets another; ``lat_accel_mps2`` bounds
+    v·ψ̇ (so a corner at speed v has radius ≥ v²/lat_accel); ``accel_mps2``/``decel_mps2`` the
+    peak longitudinal acceleration/braking; ``yaw_accel_radps2`` the peak |ψ̈| of the turn-entry
+    and -exit ramps (the yaw rate is continuous); ``max_yaw_rate_radps`` caps ψ̇ at low speed;
+    ``stop_turn_speed_mps`` is the speed of a corner taken from a stop; ``close`` drives back to
+    the first point (and stands there for its ``stop_s`` again).
+    """
+
+    speed_mps: float = 15.0
+    lat_accel_mps2: float = 2.0
+    accel_mps2: float = 1.5
+    decel_mps2: float = 2.0
+    yaw_accel_radps2: float = 10.0 * DEG
+    max_yaw_rate_radps: float = 30.0 * DEG
+    stop_turn_speed_mps: float = 5.0
+    close: bool = False
+
+
+@dataclass(frozen=True)
+class WaypointRoute:
+    """Waypoints (the first is the start, at rest, heading along the first leg) at (lat, lon, h)."""
+
+    waypoints: tuple[Waypoint, ...]
+    lat_rad: float
+    lon_rad: float
+    h_m: float = 0.0
+    limits: DriveLimits = DriveLimits()
+
+
+@dataclass(frozen=True)
+class Corner:
+    """The fillet at a waypoint, driven at constant ``speed_mps``: yaw rate ramps 0 → ±``yaw_rate_radps``
+    over ``ramp_s``, holds ``hold_s``, ramps back (raised cosine, clothoid-like), turning by ``angle_rad``.
+
+    Symmetric about the corner's bisector: it leaves the incoming leg ``tangent_m`` before the
+    waypoint and joins the outgoing leg ``tangent_m`` after it; its midpoint (apex) passes
+    ``apex_m`` from the waypoint; ``radius_m`` = v/ψ̇ on the hold (the tightest curvature).
+    """
+
+    node: int
+    angle_rad: float
+    speed_mps: float
+    yaw_rate_radps: float
+    ramp_s: float
+    hold_s: float
+    tangent_m: float
+    apex_m: float
+    apex_en_m: tuple[float, float]
+
+    @property
+    def radius_m(self) -> float:
+        return self.speed_mps / self.yaw_rate_radps
+
+
+@dataclass(frozen=True)
+class Leg:
+    """The straight from node ``node`` to ``node + 1``: ``start_m``/``end_m`` = distances from its
+    first point where the straight part starts (previous corner's exit) and ends (next corner's
+    entry or the stop point); speed ``v_start`` → peak ``v_peak`` (cruise ``cruise_m``) → ``v_end``."""
+
+    node: int
+    length_m: float
+    start_m: float
+    end_m: float
+    v_start: float
+    v_peak: float
+    v_end: float
+    cruise_m: float
+
+
+@dataclass(frozen=True)
+class WaypointPlan:
+    """A waypoint route compiled into segments: ``route`` (a :class:`CarRoute`) plus the geometry.
+
+    ``points_en_m`` are the nodes (n + 1 for a closed route, the last = the first); ``corners``
+    the fillets (turning nodes only); ``legs`` one per pair of nodes; ``segment_node[s]`` and
+    ``segment_role[s]`` say which node/leg route segment s comes from ("static", "leg", "brake",
+    "stop", "launch", "turn").
+    """
+
+    route: CarRoute
+    points_en_m: np.ndarray
+    corners: tuple[Corner, ...]
+    legs: tuple[Leg, ...]
+    segment_node: tuple[int, ...]
+    segment_role: tuple[str, ...]
+
+    @property
+    def duration_s(self) -> float:
+        return compile_route(self.route).duration_ns * 1e-9
+
+
+def geodetic_to_local_en(lat_rad: float, lon_rad: float, lat0_rad: float, lon0_rad: float, h0_m: float,
+                         earth: Any = None) -> tuple[float, float]:
+    """(east, north) m of (lat, lon) from the start (lat0, lon0, h0) on the tangent plane at the
+    start: n = Δφ (R_M + h0), e = Δλ (R_N + h0) cos φ0 with the Earth model's radii at φ0 (sphere
+    default). First order: the route's ENU track maps back to (lat, lon) along the way, so a point
+    d m east lands ≈ d² tan φ0 / (2R) off (0.5 m at 2 km, 55° N)."""
+    if earth is None:
+        from nav.earth import SPHERE
+
+        earth = SPHERE
+    rm, rn = earth.radii(lat0_rad)
+    dlon = (lon_rad - lon0_rad + math.pi) % (2 * math.pi) - math.pi
+    e = dlon * (float(rn) + h0_m) * math.cos(lat0_rad)
+    return float(e), float((lat_rad - lat0_rad) * (float(rm) + h0_m))
+
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(16)
+
+
+def _turn_heading(t: np.ndarray, r: float, ramp: float, hold: float) -> np.ndarray:
+    """Heading change (rad, ≥ 0) at time t from the start of a turn with peak rate r, as `evaluate`."""
+    out = np.empty_like(t)
+    a = t < ramp
+    tau = t[a] / ramp
+    out[a] = r * ramp * 0.5 * (tau - np.sin(np.pi * tau) / np.pi)
+    b = ~a & (t < ramp + hold)
+    out[b] = r * ramp * 0.5 + r * (t[b] - ramp)
+    c = ~a & ~b
+    tau = np.minimum((t[c] - ramp - hold) / ramp, 1.0)
+    out[c] = r * ramp * 0.5 + r * hold + r * ramp * (tau - 0.5 * (tau - np.sin(np.pi * tau) / np.pi))
+    return out
+
+
+def _turn_displacement(v: float, r: float, ramp: float, hold: float, t_end: float) -> np.ndarray:
+    """(forward, right) m travelled from a turn's start to t_end (Gauss–Legendre, ≤ 0.05 rad per cell)."""
+    edges = [0.0, ramp, ramp + hold, 2 * ramp + hold]
+    out = np.zeros(2)
+    for a, b_edge in itertools.pairwise(edges):
+        b = min(b_edge, t_end)
+        if b <= a:
+            continue
+        m = max(1, math.ceil(r * (b - a) / 0.05))
+        lo = a + (b - a) * np.arange(m) / m
+        h = (b - a) / m
+        t = (lo[:, None] + 0.5 * h * (_GL_X[None, :] + 1.0)).ravel()
+        phi = _turn_heading(t, r, ramp, hold)
+        w = np.tile(0.5 * h * _GL_W, m)
+        out += v * np.array([w @ np.cos(phi), w @ np.sin(phi)])
+    return out
+
+
+def _corner(node: int, angle: float, v: float, lim: DriveLimits) -> Corner:
+    """The fillet for turning by ``angle`` at speed v: peak rate min(a_lat/v, max rate), ramps at
+    the yaw-acceleration limit (a turn too small for two full ramps peaks lower, no hold)."""
+    a = abs(angle)
+    r = min(lim.lat_accel_mps2 / v, lim.max_yaw_rate_radps)
+    ramp = r * math.pi / (2.0 * lim.yaw_accel_radps2)  # peak ψ̈ of a raised cosine: r π / (2 T)
+    if r * ramp > a:  # two ramps alone turn r·ramp: lower the peak so that they turn exactly `a`
+        r = math.sqrt(2.0 * lim.yaw_accel_radps2 * a / math.pi)
+        ramp = a / r
+        hold = 0.0
+    else:
+        hold = a / r - ramp
+    total = 2 * ramp + hold
+    d = _turn_displacement(v, r, ramp, hold, total)
+    w = np.array([1.0 + math.cos(a), math.sin(a)])  # D = tangent · (u_in + u_out)
+    tangent = float(d @ w / (w @ w))
+    apex = _turn_displacement(v, r, ramp, hold, total / 2) - np.array([tangent, 0.0])
+    s = 1.0 if angle > 0 else -1.0
+    return Corner(node, angle, v, r, ramp, hold, tangent, float(np.hypot(*apex)),
+                  (float(apex[0]), float(s * apex[1])))  # (forward, right) of the incoming leg
+
+
+def _speed_dist(v0: float, v1: float, acc: float) -> float:
+    """Distance of a raised-cosine speed change v0 → v1 at peak acceleration acc: π|v1² − v0²|/(4 acc)."""
+    return math.pi * abs(v1 * v1 - v0 * v0) / (4.0 * acc)
+
+
+def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
+    """Compile a waypoint route into :class:`Straight`/:class:`Turn`/:class:`Stop`/:class:`Static`
+    segments (so `compile_route`, the kernel and the chunking are those of any segment route).
+
+    Corners are fillets at the corner speed min(speed of the legs either side) — from a stop
+    ``stop_turn_speed_mps`` — lowered (×0.97 steps, down to MIN_CORNER_SPEED_MPS) until every leg
+    holds its corners' tangents plus the speed changes; a stop waypoint without a corner stops on
+    the point, one with a corner stops before the fillet (tangent + launch distance). Bad input
+    raises HilnavError keyed ``waypoints[i]`` / ``waypoints[i].field`` / ``drive.field``.
+    """
+    lim, pts = wr.limits, wr.waypoints
+    for name in ("speed_mps", "lat_accel_mps2", "accel_mps2", "decel_mps2", "yaw_accel_radps2",
+                 "max_yaw_rate_radps", "stop_turn_speed_mps"):
+        _positive(getattr(lim, name), name, "drive")
+    if lim.max_yaw_rate_radps > math.pi / 3:
+        raise HilnavError(f"drive: max_yaw_rate_radps must be <= π/3 rad/s, got {lim.max_yaw_rate_radps}")
+    if lim.speed_mps > 70.0:
+        raise HilnavError(f"drive: speed_mps must be <= 70 m/s, got {lim.speed_mps}")
+    n = len(pts)
+    need = 3 if lim.close else 2
+    if n < need:
+        what = " for a closed route" if lim.close else ""
+        raise HilnavError(f"waypoints: need at least {need} points{what}, got {n}")
+    for i, p in enumerate(pts):
+        for f in ("e_m", "n_m"):
+            if not math.isfinite(getattr(p, f)):
+                raise HilnavError(f"waypoints[{i}].{f}: must be finite, got {getattr(p, f)!r}")
+        if p.speed_mps is not None:
+            _positive(p.speed_mps, "speed_mps", f"waypoints[{i}]")
+            if p.speed_mps > 70.0:
+                raise HilnavError(f"waypoints[{i}].speed_mps: must be <= 70 m/s, got {p.speed_mps}")
+        if p.stop_s is not None:
+            _positive(p.stop_s, "stop_s", f"waypoints[{i}]", zero_ok=True)
+    if pts[0].e_m != 0.0 or pts[0].n_m != 0.0:
+        raise HilnavError(f"waypoints[0]: the first point is the start ([initial]): e_m = n_m = 0, "
+                          f"got ({pts[0].e_m}, {pts[0].n_m})")
+    if not lim.close and pts[-1].speed_mps is not None:
+        raise HilnavError(f"waypoints[{n - 1}].speed_mps: the last point of an open route has no leg after")
+    if lim.close and pts[-1].e_m == 0.0 and pts[-1].n_m == 0.0:
+        raise HilnavError(f"waypoints[{n - 1}]: repeats the start; with drive.close = true leave it out")
+
+    idx = [*range(n), 0] if lim.close else list(range(n))  # node → waypoint index
+    m = len(idx) - 1  # legs
+    xy = np.array([[pts[i].e_m, pts[i].n_m] for i in idx])
+    seg_vec = np.diff(xy, axis=0)
+    length = np.hypot(seg_vec[:, 0], seg_vec[:, 1])
+    for j in range(m):
+        if length[j] < 1e-3:
+            raise HilnavError(f"waypoints[{idx[j + 1]}]: the same point as waypoints[{idx[j]}] "
+                              f"({length[j]:.3g} m apart; consecutive points must differ)")
+    bearing = np.arctan2(seg_vec[:, 0], seg_vec[:, 1])  # clockwise from north
+    vleg, v = [], lim.speed_mps
+    for j in range(m):
+        v = pts[idx[j]].speed_mps or v
+        vleg.append(v)
+    angle = [0.0] * (m + 1)
+    stop = [False] * (m + 1)
+    for k in range(1, m):
+        d = float((bearing[k] - bearing[k - 1] + math.pi) % (2 * math.pi) - math.pi)
+        if abs(d) > MAX_CORNER_RAD:
+            raise HilnavError(f"waypoints[{idx[k]}]: corner of {math.degrees(d):+.1f}° is too sharp "
+                              f"(allowed |turn| <= {math.degrees(MAX_CORNER_RAD):.0f}°)")
+        angle[k] = d if abs(d) > 1e-9 else 0.0
+        stop[k] = pts[idx[k]].stop_s is not None
+    vc = [0.0] * (m + 1)
+    for k in range(1, m):
+        vc[k] = min(vleg[k - 1], vleg[k])
+        if stop[k]:
+            vc[k] = min(vc[k], lim.stop_turn_speed_mps) if angle[k] else 0.0
+    floor = [min(MIN_CORNER_SPEED_MPS, x) for x in vc]
+    corners: dict[int, Corner] = {}
+
+    def corner(k: int) -> Corner | None:
+        if not angle[k]:
+            return None
+        c = corners.get(k)
+        if c is None or c.speed_mps != vc[k]:
+            c = corners[k] = _corner(k, angle[k], vc[k], lim)
+        return c
+
+    def offsets(j: int) -> tuple[float, float, float, float]:
+        """(start offset, end offset, start speed, end speed) of leg j."""
+        ca, cb = corner(j), corner(j + 1)
+        a = ca.tangent_m if ca else 0.0
+        b = cb.tangent_m if cb else 0.0
+        if cb and stop[j + 1]:
+            b += _speed_dist(0.0, vc[j + 1], lim.accel_mps2)
+        va = 0.0 if j == 0 else vc[j]
+        vb = 0.0 if j + 1 == m or stop[j + 1] else vc[j + 1]
+        return a, b, va, vb
+
+    def shortfall(j: int) -> float:
+        a, b, va, vb = offsets(j)
+        acc = lim.accel_mps2 if vb > va else lim.decel_mps2
+        return a + b + _speed_dist(va, vb, acc) - float(length[j])
+
+    for _ in range(100_000):
+        bad = next((j for j in range(m) if shortfall(j) > 1e-9), None)
+        if bad is None:
+            break
+        ends = [k for k in (bad, bad + 1) if 0 < k < m and vc[k] > floor[k]]
+        if not ends:
+            a, b, va, vb = offsets(bad)
+            turning = [k for k in (bad, bad + 1) if 0 < k < m and angle[k]]
+            if turning:
+                k = max(turning, key=lambda q: corners[q].tangent_m)
+                raise HilnavError(
+                    f"waypoints[{idx[k]}]: the corner of {math.degrees(angle[k]):+.1f}° does not fit between "
+                    f"waypoints[{idx[bad]}] and waypoints[{idx[bad + 1]}]: the fillets need {a + b:.1f} m "
+                    f"of the {length[bad]:.1f} m leg even at {MIN_CORNER_SPEED_MPS:g} m/s; move the points "
+                    "apart or raise drive.yaw_accel_dps2"
+                )
+            raise HilnavError(
+                f"waypoints[{idx[bad + 1]}]: {length[bad]:.2f} m from waypoints[{idx[bad]}] is too short to "
+                f"change speed from {va:g} to {vb:g} m/s; move the points apart"
+            )
+        for k in ends:
+            vc[k] = max(floor[k], vc[k] * 0.97)
+
+    segs: list[Segment] = []
+    seg_node: list[int] = []
+    role: list[str] = []
+
+    def put(s: Segment, node: int, what: str) -> None:
+        segs.append(s)
+        seg_node.append(node)
+        role.append(what)
+
+    dwell0 = pts[0].stop_s or 0.0
+    if dwell0 > 0:
+        put(Static(dwell0), 0, "static")
+    legs: list[Leg] = []
+    for j in range(m):
+        c = corner(j) if j > 0 else None
+        if c is not None:
+            if stop[j]:
+                put(Straight(vc[j], duration_s=0.0, accel_mps2=lim.accel_mps2), j, "launch")
+            put(Turn(c.angle_rad, c.yaw_rate_radps, ramp_s=c.ramp_s), j, "turn")
+        a, b, va, vb = offsets(j)
+        span = float(length[j]) - a - b
+        ka, kd = math.pi / (4 * lim.accel_mps2), math.pi / (4 * lim.decel_mps2)
+        vp = math.sqrt(max((span + ka * va * va + kd * vb * vb) / (ka + kd), 0.0))
+        vp = max(min(vp, vleg[j]), va, vb)
+        cruise = max(span - ka * (vp * vp - va * va) - kd * (vp * vp - vb * vb), 0.0)
+        legs.append(Leg(j, float(length[j]), a, float(length[j]) - b, va, vp, vb, cruise))
+        put(Straight(vp, duration_s=cruise / vp, accel_mps2=lim.accel_mps2), j, "leg")
+        if vb == 0.0:
+            dwell = pts[idx[j + 1]].stop_s or 0.0
+            put(Stop(duration_s=dwell, decel_mps2=lim.decel_mps2), j + 1, "stop")
+        elif vb < vp:
+            put(Straight(vb, duration_s=0.0, accel_mps2=lim.decel_mps2), j, "brake")
+    out = []
+    for k in range(1, m):
+        c = corner(k)
+        if c is not None:  # the apex in ENU: vertex + forward·u_in + right·(u_in turned +90°)
+            f, rgt = c.apex_en_m
+            b = float(bearing[k - 1])
+            ae = xy[k, 0] + f * math.sin(b) + rgt * math.cos(b)
+            an = xy[k, 1] + f * math.cos(b) - rgt * math.sin(b)
+            out.append(Corner(c.node, c.angle_rad, c.speed_mps, c.yaw_rate_radps, c.ramp_s, c.hold_s,
+                              c.tangent_m, c.apex_m, (float(ae), float(an))))
+    route = CarRoute(segments=tuple(segs), lat_rad=wr.lat_rad, lon_rad=wr.lon_rad, h_m=wr.h_m,
+                     heading_rad=float(bearing[0]))
+    return WaypointPlan(route, xy, tuple(out), tuple(legs), tuple(seg_node), tuple(role))
+
+
+def waypoint_route(wr: WaypointRoute) -> CarRoute:
+    """The :class:`CarRoute` a waypoint route drives (`plan_waypoints(wr).route`)."""
+    return plan_waypoints(wr).route

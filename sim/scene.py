@@ -170,6 +170,40 @@ class RouteSegment(_Strict):
         return self
 
 
+class WaypointSpec(_Strict):
+    """One ``[[waypoints]]`` point: ``e_m``/``n_m`` (m east/north of the start) or ``lat_deg``/``lon_deg``
+    (converted on the scene's Earth model at the start: sim.kinematic.geodetic_to_local_en);
+    ``speed_mps`` = cruise speed from here on; ``stop_s`` = stop here and stand that long."""
+
+    e_m: float | None = Field(default=None, ge=-1e6, le=1e6, allow_inf_nan=False)
+    n_m: float | None = Field(default=None, ge=-1e6, le=1e6, allow_inf_nan=False)
+    lat_deg: float | None = Field(default=None, ge=-89.9, le=89.9)
+    lon_deg: float | None = Field(default=None, ge=-180, le=180)
+    speed_mps: float | None = Field(default=None, gt=0, le=60)
+    stop_s: float | None = Field(default=None, ge=0, le=86_400)
+
+    @model_validator(mode="after")
+    def _one_position(self) -> WaypointSpec:
+        local = (self.e_m is not None, self.n_m is not None)
+        geo = (self.lat_deg is not None, self.lon_deg is not None)
+        if not ((all(local) and not any(geo)) or (all(geo) and not any(local))):
+            raise ValueError("give the point as e_m and n_m, or as lat_deg and lon_deg (exactly one pair)")
+        return self
+
+
+class Drive(_Strict):
+    """``[drive]``: route-wide limits of a ``[[waypoints]]`` route (sim.kinematic.DriveLimits)."""
+
+    speed_mps: float = Field(default=15.0, gt=0, le=60)  #: cruise speed until a waypoint sets one
+    lat_accel_mps2: float = Field(default=2.0, gt=0, le=8)  #: |v·ψ̇| in corners
+    accel_mps2: float = Field(default=1.5, gt=0, le=8)  #: peak acceleration
+    decel_mps2: float = Field(default=2.0, gt=0, le=10)  #: peak braking
+    yaw_accel_dps2: float = Field(default=10.0, gt=0, le=180)  #: peak |ψ̈| of the turn-entry/exit ramps
+    max_yaw_rate_dps: float = Field(default=30.0, gt=0, le=57)  #: yaw-rate cap (slow corners)
+    stop_turn_speed_mps: float = Field(default=5.0, gt=0, le=20)  #: corner speed after a stop there
+    close: bool = False  #: drive back to the first point (and stand its stop_s there again)
+
+
 # --------------------------------------------------------------------------- environment
 def _wind_model() -> Any:
     from sim.wind import WindModel
@@ -288,6 +322,8 @@ class Scene(_Strict):
     integration: Integration = Field(default_factory=Integration)
     pilot: Pilot | None = None
     route: list[RouteSegment] | None = None
+    waypoints: list[WaypointSpec] | None = None
+    drive: Drive | None = None
     environment: Environment = Field(default_factory=Environment)
     sensors: Sensors = Field(default_factory=Sensors)
     outputs: Outputs = Field(default_factory=Outputs)
@@ -301,10 +337,15 @@ class Scene(_Strict):
             raise ValueError(f"[pilot] is only for vehicle 'cessna', not {kind!r}")
         if kind != "cessna" and self.environment.wind is not None:
             raise ValueError(f"[environment.wind] is only for vehicle 'cessna', not {kind!r}")
-        if kind == "car" and not self.route:
-            raise ValueError("vehicle 'car' needs a [[route]]")
-        if kind != "car" and self.route:
-            raise ValueError(f"[[route]] is only for vehicle 'car', not {kind!r}")
+        if kind == "car" and not (self.route or self.waypoints):
+            raise ValueError("vehicle 'car' needs a [[route]] of segments or [[waypoints]]")
+        if self.route and self.waypoints:
+            raise ValueError("give the car route as [[route]] segments or as [[waypoints]], not both")
+        for key, given in (("[[route]]", self.route), ("[[waypoints]]", self.waypoints)):
+            if kind != "car" and given:
+                raise ValueError(f"{key} is only for vehicle 'car', not {kind!r}")
+        if self.drive is not None and not self.waypoints:
+            raise ValueError("[drive] is for a [[waypoints]] route: add [[waypoints]] or drop it")
         try:  # the parts' own checks, so `hilnav sim check` catches what render would reject
             if kind == "car":
                 from sim.kinematic import compile_route
@@ -316,8 +357,12 @@ class Scene(_Strict):
 
                 load_aircraft(self.vehicle.aircraft)
         except HilnavError as exc:
-            where = "route" if kind == "car" else "vehicle.aircraft"
-            raise ValueError(f"key {where!r}: {exc}") from None
+            msg = str(exc)
+            head, sep, rest = msg.partition(": ")
+            if self.waypoints and sep and re.fullmatch(r"(waypoints|drive|initial)(\[\d+\])?(\.\w+)?", head):
+                raise ValueError(f"key {head!r}: {rest}") from None
+            where = ("waypoints" if self.waypoints else "route") if kind == "car" else "vehicle.aircraft"
+            raise ValueError(f"key {where!r}: {msg}") from None
         o = self.outputs
         if (o.imu_serial or o.imu_can) and self.sensors.imu is None:
             raise ValueError("outputs.imu_serial/imu_can need a [sensors.imu] section")
@@ -358,6 +403,51 @@ class Scene(_Strict):
         if duration_s is not None:
             data["scene"]["duration_s"] = duration_s
         return _validate(data, "command line")
+
+
+# --------------------------------------------------------------------------- waypoint route
+def waypoint_route_of(scene: Scene) -> Any:
+    """``[initial]`` + ``[[waypoints]]`` + ``[drive]`` → :class:`sim.kinematic.WaypointRoute` (SI, rad).
+
+    Points given as lat/lon are mapped to E/N m on the tangent plane at the start (the scene's
+    Earth model); the first point must be the start. A waypoint route is level (``[initial]
+    pitch_deg`` 0) and starts along its first leg (``[initial] heading_deg``, if given, must agree).
+    """
+    import math
+
+    from nav.constants import DEG
+    from nav.earth import SPHERE, WGS84
+    from sim import kinematic as k
+
+    i, d = scene.initial, scene.drive or Drive()
+    lat0, lon0 = i.lat_deg * DEG, i.lon_deg * DEG
+    earth = WGS84 if scene.environment.earth == "wgs84" else SPHERE
+    pts = []
+    for j, w in enumerate(scene.waypoints or []):
+        if w.lat_deg is not None and w.lon_deg is not None:
+            e, n = k.geodetic_to_local_en(w.lat_deg * DEG, w.lon_deg * DEG, lat0, lon0, i.h_m, earth)
+            if j == 0:
+                if math.hypot(e, n) > 0.01:
+                    raise HilnavError(f"waypoints[0]: the first point is the start: it must be [initial] "
+                                      f"lat_deg/lon_deg ({math.hypot(e, n):.2f} m away)")
+                e = n = 0.0
+        else:
+            e, n = float(w.e_m or 0.0), float(w.n_m or 0.0)
+        pts.append(k.Waypoint(e, n, speed_mps=w.speed_mps, stop_s=w.stop_s))
+    if i.pitch_deg != 0.0:
+        raise HilnavError(f"initial.pitch_deg: a waypoint route is level: must be 0, got {i.pitch_deg}")
+    limits = k.DriveLimits(
+        speed_mps=d.speed_mps, lat_accel_mps2=d.lat_accel_mps2, accel_mps2=d.accel_mps2,
+        decel_mps2=d.decel_mps2, yaw_accel_radps2=d.yaw_accel_dps2 * DEG,
+        max_yaw_rate_radps=d.max_yaw_rate_dps * DEG, stop_turn_speed_mps=d.stop_turn_speed_mps, close=d.close,
+    )
+    wr = k.WaypointRoute(tuple(pts), lat_rad=lat0, lon_rad=lon0, h_m=i.h_m, limits=limits)
+    if "heading_deg" in i.model_fields_set and len(pts) > 1:
+        b = math.degrees(math.atan2(pts[1].e_m - pts[0].e_m, pts[1].n_m - pts[0].n_m))
+        if abs((i.heading_deg - b + 180.0) % 360.0 - 180.0) > 0.01:
+            raise HilnavError(f"initial.heading_deg: a waypoint route starts along its first leg "
+                              f"(bearing {b:.2f}°), got {i.heading_deg}; omit it or make it agree")
+    return wr
 
 
 # --------------------------------------------------------------------------- error models

@@ -18,7 +18,7 @@ STATIC = (SCENE_DIR / "static.toml").read_text()
 
 def test_builtin_scenes_all_validate() -> None:
     names = builtin_scenes()
-    assert set(names) == {"cessna-pattern", "cessna-cross-country", "car-loop", "static"}
+    assert set(names) == {"cessna-pattern", "cessna-cross-country", "car-loop", "car-waypoints", "static"}
     for name in names:
         sc = load_scene(name).scene
         assert sc.scene.name == name
@@ -123,7 +123,7 @@ def test_cross_section_rules(tmp_path: Path) -> None:
         load_scene(_write(tmp_path, STATIC + "\n[[["))
     with pytest.raises(HilnavError, match="not found"):
         load_scene(tmp_path / "nope.toml")
-    with pytest.raises(HilnavError, match="built-in scenes: car-loop, cessna-cross-country"):
+    with pytest.raises(HilnavError, match="built-in scenes: car-loop, car-waypoints, cessna-cross-country"):
         load_scene("cessna-patern")
 
 
