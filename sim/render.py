@@ -245,9 +245,13 @@ def static_of(scene: Scene) -> Any:
 
 
 def car_route_of(scene: Scene) -> Any:
-    """``[initial]`` + ``route`` → :class:`sim.kinematic.CarRoute` (SI, rad)."""
+    """``[initial]`` + ``route`` (or ``[[waypoints]]``) → :class:`sim.kinematic.CarRoute` (SI, rad)."""
     from sim import kinematic as k
 
+    if scene.waypoints:
+        from sim.scene import waypoint_route_of
+
+        return k.waypoint_route(waypoint_route_of(scene))
     segs: list[Any] = []
     for s in scene.route or []:
         opt: dict[str, Any] = {}
