@@ -40,3 +40,26 @@ def emit(res: dict[str, Any], as_json: bool, width: int, spec: str = "") -> None
     else:
         for k, v in res.items():
             print(f"{k:{width}s} {v:{spec}}")
+
+
+def _baseline_work() -> float:
+    """The fixed reference workload: sort 2¹⁹ seeded normals (numpy, one thread) and a pure-Python
+    loop of 2·10⁵ multiply-adds — project-independent, so a regression never moves it."""
+    import numpy as np
+
+    x = np.random.default_rng(20261214).standard_normal(1 << 19)
+    s = float(np.sort(x)[-1])
+    for i in range(200_000):
+        s += i * 1e-9
+    return s
+
+
+def baseline_run() -> tuple[float, float]:
+    """One run of the fixed baseline workload (~40 ms on the 2-core VM) → (wall s, process CPU s).
+
+    Timed right before each repeat of a benchmark, its ratio to that repeat tells a loaded
+    machine (both slow down, the ratio holds) from a regression (only the benchmark slows)."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    _baseline_work()
+    return time.perf_counter() - w0, time.process_time() - c0
+

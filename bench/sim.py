@@ -1,14 +1,16 @@
 """Benchmark of the simulator: render speed and the integrator speed/accuracy trade.
 
-``python -m bench.sim [--quick] [--json] [--repeats N] [--no-table] [--profile]``.
+``python -m bench.sim [--quick] [--json] [--repeats N] [--table-repeats N] [--no-table] [--profile]``.
 
 1. **Render speed**, end to end to the MCAP file: the built-in ``cessna-cross-country`` scene
    (600 Hz HG1700 serial IMU with the hg1700-ag58 error model, 10 Hz GNSS as five NMEA
    sentences + UBX NAV-PVT, Dryden turbulence, truth channels), 1 h (``--quick``: 10 min),
    median of ``--repeats`` runs (default 3) after one warm-up render (numba compilation is
-   cached, not counted). Reports ``render_x_realtime`` (scene seconds per wall second), the
-   same per CPU second (``render_x_realtime_cpu``: the machine is shared, so the load average
-   is reported too), the median wall and main-thread CPU time of each pipeline stage
+   cached, not counted). Each repeat renders to a fresh file: the previous output is removed
+   before it, outside the timed region (a user renders to a new file; the render's atomic
+   rename over an old 42 MB file would free its blocks inside the timing, ~0.04 s of 0.6 s).
+   Reports ``render_x_realtime`` (scene seconds per wall second), the same per CPU second
+   (``render_x_realtime_cpu``), the median wall and main-thread CPU time of each pipeline stage
    (``stage_<name>_s``, ``stage_<name>_cpu_s``), and peak RSS, each in a fresh process: of the
    ``car-loop`` scene rendered for 1 h and 3 h (``peak_rss_1h_mb``, ``peak_rss_3h_mb``; the route
    lasts 64 min, then the car stands; ``--quick``: 10 and 30 min, ``peak_rss_10min_mb``,
@@ -16,39 +18,85 @@
    cross-country render itself (``peak_rss_xc_mb``). The pair uses the car, which renders for
    any duration (it stands after its route); the 75-min cross-country flight would spend most of
    3 h braking on the runway (measured alike: ≈ 255 MB for 1 h and 3 h).
+   **Baseline**: the machine is shared and noisy, so right before each render repeat a fixed,
+   project-independent workload runs (``bench._timing.baseline_run``: a numpy sort and a Python
+   loop, ~36 ms on an idle 2-core VM): ``baseline_wall_s``/``baseline_cpu_s`` (medians) and
+   ``render_wall_over_baseline_ratio`` (median of the per-repeat ratios). A loaded machine slows
+   both (the ratio holds, the load average rises); a regression raises the ratio.
 2. **Speed/accuracy table**: the Cessna pattern without turbulence (wind noise is drawn per
    internal step, so runs at different rates would see different gusts), first 300 s
    (``--quick``: 90 s: take-off roll, climb, turns), for each integrator (RK4, RK2, Euler) at
-   100/200/400/500 Hz (600 Hz is not a whole number of ns per step, which sim.flight needs;
-   500 Hz stands in — the table says so), against a 2 kHz RK4 reference: maximum position,
-   velocity and attitude error of the trajectory at the 100 Hz frame boundaries, and maximum
-   error of the ideal increments Δθ, Δv per 10 ms frame; with the wall time of the flight and
-   of the ideal IMU stage. The pattern rows measure ground handling and the 100 Hz control
-   steps (every integrator ~first order there); the **airborne** rows (``airborne_…`` keys) fly
-   a 120 s trimmed cruise with a fixed small aileron (a gentle turn; no gear contact, no
-   control steps, no wind), where RK4 ≫ RK2 ≫ Euler shows. ``--json`` prints ONE object with
-   units in the keys.
+   100/200/400/500/600 Hz, against a 2 kHz RK4 reference: maximum position (the flight's
+   flat-Earth ENU displacement), velocity and attitude error of the trajectory at the 100 Hz
+   frame boundaries, and maximum error of the ideal increments Δθ, Δv per 10 ms frame; with the
+   wall time of the flight (every step stored) and of the ideal IMU stage, medians of
+   ``--table-repeats`` runs (default 3; the errors must repeat bit for bit), and the flight time
+   over a baseline run made before each row (``…_flight_over_baseline_ratio``). The pattern rows
+   measure ground handling and the 100 Hz control steps (every integrator ~first order there);
+   the **airborne** rows (``airborne_…`` keys) fly a 120 s trimmed cruise with a fixed small
+   aileron (a gentle turn; no gear contact, no control steps, no wind), where RK4 ≫ RK2 ≫ Euler
+   shows (RK4's position and velocity errors there sit at the reference's rounding floor,
+   ~1e-9 m and ~3e-11 m/s after 240 000 steps of a 6 km displacement; its attitude, Δθ and Δv
+   errors keep falling as dt⁴). 500 Hz stays as a row: it was the stand-in for 600 Hz before
+   sim.flight flew 600 Hz, and costs about a fifth of the table.
+   **600 Hz** (1/600 s = 1 666 666.67 ns, not whole ns; marked ``*``) takes the index-grid path:
+   sim.flight flies dt = 1/600 s exactly but stores only whole-ns samples (every 3rd/6th step),
+   and the render's ideal-IMU functions work on integer-ns grids. So (a) the flight is a
+   FlightRun built with store_every = 6 and switched to store every step before it advances
+   (`every_step`: store_every selects the stored rows only, never the dynamics), (b) a second
+   run stored every 6th step (10 ms) must equal every 6th of those samples bit for bit and gives
+   the trajectory truth at the frame boundaries, (c) the increments come from the render's own
+   kernels with time in units of one step (`index_grid_imu`: ``_geodetic_kernel`` with
+   dt = 1/600 s, ``_body_kernel``, ``_window_integrals``/``_sample`` with dt_ns = 1, bounds every
+   6 samples, integrals scaled by (1/600 s)/(1e-9 s), control-step breaks every 6 samples). The
+   table runs the same path at 400 Hz RK4 (pattern and airborne) against the render's path and
+   stops if any field differs by more than 1e-12 relative (``…index_grid_check_400hz_max_rel_diff``;
+   measured ~3e-16: the flights are bit-identical, the increments differ by the scaling's rounding).
+   ``--json`` prints ONE object with units in the keys.
 3. ``--profile``: cProfile of one render (top functions by cumulative time) on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import json
+import math
+import os
 import statistics
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from bench._timing import baseline_run
+from nav.constants import DEG, KNOT, NS_PER_S
+from nav.earth import SPHERE, Earth
+from nav.exceptions import HilnavError
 from nav.frames import attitude_error
-from sim.render import render_scene, vehicle_trajectory
+from sim import flight
+from sim.aircraft import load_aircraft
+from sim.flight import FlightRun
+from sim.ideal_sensors import (
+    CONTINUOUS,
+    Geodetic,
+    _body_signals,
+    _geodetic_kernel,
+    _sample,
+    _window_integrals,
+    geodetic,
+    ideal_imu,
+)
+from sim.render import CONTROL_RATE_HZ, MARGIN_STEPS, render_scene, vehicle_source
 from sim.scene import Scene, load_scene, merge_edit
+from sim.trajectory import Trajectory
 
-RATES_HZ = (100, 200, 400, 500)
+RATES_HZ = (100, 200, 400, 500, 600)
 INTEGRATORS = ("rk4", "rk2", "euler")
 REF_HZ = 2000
 
@@ -65,18 +113,27 @@ def render_speed(duration_s: float, repeats: int, profile: bool = False) -> dict
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "xc.mcap"
         render_scene(loaded, path, duration_s=min(duration_s, 30.0))  # warm-up: numba caches, imports
-        walls, cpus, stages, cpu_stages = [], [], [], []
+        baseline_run()  # its imports and first-touch pages
+        walls, cpus, stages, cpu_stages, base, base_cpu, ratio = [], [], [], [], [], [], []
         for _ in range(repeats):
+            # a user renders to a new file: the atomic rename over the previous render would free
+            # its blocks (~40 MB) inside the timed region (~0.04 s of 0.6 s in --profile)
+            path.unlink(missing_ok=True)
+            b, bc = baseline_run()  # the same moment's machine speed, for the ratio
             s = render_scene(loaded, path, duration_s=duration_s)
             walls.append(s.wall_s)
             cpus.append(s.cpu_s)
             stages.append(s.stage_s)
             cpu_stages.append(s.stage_cpu_s)
+            base.append(b)
+            base_cpu.append(bc)
+            ratio.append(s.wall_s / b)
         size = path.stat().st_size
         if profile:
             import cProfile
             import pstats
 
+            path.unlink()
             pr = cProfile.Profile()
             pr.enable()
             render_scene(loaded, path, duration_s=duration_s)
@@ -84,11 +141,15 @@ def render_speed(duration_s: float, repeats: int, profile: bool = False) -> dict
             pstats.Stats(pr, stream=sys.stderr).sort_stats("cumulative").print_stats(25)
     wall = statistics.median(walls)
     out["render_duration_s"] = duration_s
+    out["render_repeats_count"] = repeats
     out["render_wall_s"] = wall
     out["render_x_realtime"] = duration_s / wall
     out["render_cpu_s"] = statistics.median(cpus)
     out["render_x_realtime_cpu"] = duration_s / out["render_cpu_s"]
-    out["load_average_1min"] = __import__("os").getloadavg()[0]
+    out["baseline_wall_s"] = statistics.median(base)
+    out["baseline_cpu_s"] = statistics.median(base_cpu)
+    out["render_wall_over_baseline_ratio"] = statistics.median(ratio)
+    out["load_average_1min"] = os.getloadavg()[0]
     out["render_file_mb"] = size / 1e6
     out["render_frames_per_s"] = s.frames.get("imu", 0) / wall
     for k in stages[0]:
@@ -123,101 +184,297 @@ def peak_rss_mb(scene: str, duration_s: float) -> float:
     return float(r.stdout.split()[-1])
 
 
-#: why the table has no 600 Hz row (printed with it)
-NO_600_HZ = ("600 Hz is not a row: 1/600 s = 1 666 666.67 ns is not a whole number of ns, and sim.flight "
-             "steps on an integer-ns grid (rate_hz must divide 1e9); 500 Hz stands in")
 #: the airborne segment: trimmed at 100 KIAS, 1500 m, controls fixed with +0.002 rad aileron
 #: (a gentle turn, bank → 16°, −21 m in 120 s): no gear contact, no control steps, no wind
 AIRBORNE_S = 120.0
+#: the whole-ns rate at which the table checks its index-grid path against the render's path
+CHECK_HZ = 400
+#: largest relative difference (per array, against its largest magnitude) the check allows
+CHECK_REL = 1e-12
 
 
-def _ideal(scene: Scene) -> tuple[Any, Any, float, float]:
-    """(trajectory truth at frame boundaries, ideal IMU, flight wall s, ideal-IMU wall s)."""
-    from sim.render import control_every
+@dataclass(frozen=True)
+class Frames:
+    """What one table row compares: truth at the 10 ms frame boundaries k = 0 … N — pos_enu
+    (m, the flight's flat-Earth ENU displacement), lat (rad), h (m), vel_enu (m/s, ENU), c_bl
+    (C_B^L) — and the ideal increments of frame j = 0 … N−1 in body axes: dtheta (rad), dv (m/s)."""
 
-    t0 = time.perf_counter()
-    traj = vehicle_trajectory(scene)
-    t1 = time.perf_counter()
-    return traj, *_imu_of(traj, control_every(scene)), t1 - t0  # type: ignore[return-value]
+    pos_enu: np.ndarray
+    lat: np.ndarray
+    h: np.ndarray
+    vel_enu: np.ndarray
+    c_bl: np.ndarray
+    dtheta: np.ndarray
+    dv: np.ndarray
 
 
-def _imu_of(traj: Any, every: int) -> tuple[Any, float]:
-    """Ideal IMU of a flight trajectory (control-step breaks every ``every`` steps, as render)."""
-    from nav.earth import SPHERE
-    from sim.ideal_sensors import geodetic, ideal_imu
+def _frames_of(imu: Any, traj: Trajectory) -> Frames:
+    spf = imu.frame_dt_ns // traj.dt_ns
+    pos = traj.pos_enu_m[: spf * len(imu.h) : spf]
+    return Frames(pos, imu.lat, imu.h, imu.vel_enu, imu.c_bl, imu.dtheta, imu.dv)
 
+
+def whole_ns(hz: int) -> bool:
+    """True when one step at ``hz`` is a whole number of ns (the render's grid)."""
+    return NS_PER_S % hz == 0
+
+
+# ----------------------------------------------------------------- the render's path (whole-ns rates)
+def _imu_of(traj: Trajectory, every: int) -> tuple[Frames, float]:
+    """Ideal IMU of a flight trajectory on its ns grid (control-step breaks every ``every``
+    steps, as render) → (frames, wall s)."""
     t1 = time.perf_counter()
     geo = geodetic(traj, SPHERE)
     imu = ideal_imu(traj, earth=SPHERE, geo=geo, breaks=(every, 0) if every else None)
-    return imu, time.perf_counter() - t1
+    return _frames_of(imu, traj), time.perf_counter() - t1
 
 
-def _airborne(integ: str, hz: int) -> tuple[Any, Any, float, float]:
-    """The airborne-only segment at (integrator, rate): (trajectory, ideal IMU, flight s, ideal s)."""
-    import dataclasses
+# ----------------------------------------------------------------- the index-grid path (any rate)
+def every_step(run: FlightRun, n: int) -> Trajectory:
+    """The first ``n`` internal steps of a fresh ``run``, one sample per step, at any rate.
 
-    from nav.constants import DEG, KNOT
-    from sim import flight
-    from sim.aircraft import load_aircraft
+    ``FlightRun`` accepts 600 Hz only with stored samples on whole ns (``store_every`` 3 or 6),
+    so ``run`` is built with a whole-ns ``store_every`` and switched to 1 before its first
+    advance. ``store_every`` is the kernel's storage stride only (sim.flight._run: it selects the
+    rows written and where the stored IAS is evaluated, never the state), so this flies the same
+    steps; :func:`_check_stride` confirms it bit for bit against a run stored every 6th step. The
+    returned Trajectory's ``dt_ns`` is set to None: the samples are 1/rate_hz s apart, which is
+    not whole ns, and anything that reads ``dt_ns`` must fail instead of using a wrong grid.
+    """
+    if run.samples_done:
+        raise HilnavError("every_step: needs a FlightRun that has not advanced yet")
+    run.store_every = 1
+    traj = run.advance(n)
+    if len(traj) != n:
+        raise HilnavError(f"every_step: the flight ended after {len(traj)} of {n} steps")
+    traj.dt_ns = None  # type: ignore[assignment]
+    return traj
 
+
+def _check_stride(steps: Trajectory, stored: Trajectory, stride: int) -> None:
+    """Every ``stride``-th sample of the every-step run is the stored run's, bit for bit."""
+    for name in ("pos_enu_m", "vel_enu_mps", "acc_enu_mps2", "c_bl", "omega_bl_b"):
+        a, b = getattr(steps, name)[::stride], getattr(stored, name)
+        if a.shape != b.shape or not np.array_equal(a, b):
+            raise HilnavError(f"bench.sim: the every-step flight's {name} differs from the run stored "
+                              f"every {stride}th step; sim.flight's store_every now changes the dynamics")
+
+
+def index_grid_imu(traj: Trajectory, rate_hz: int, every: int, earth: Earth = SPHERE) -> Frames:
+    """The render's quadrature on the index grid of an every-step trajectory at ``rate_hz``.
+
+    The kernels of sim.ideal_sensors, called as its public functions call them, with time in
+    units of one internal step: latitude/longitude by ``_geodetic_kernel`` with dt = 1/rate_hz s;
+    ω_B, f_B, v_B by ``_body_kernel``; Δθ, Δv over frames of rate_hz/100 samples by
+    ``_window_integrals`` with dt_ns = 1 (one "ns" = one step) and bounds in samples, the
+    integrals scaled by (1/rate_hz s)/(1e-9 s); Δv by parts (v_B at the bounds by ``_sample``,
+    unscaled) with stencil breaks every ``every`` samples (the control steps; 0: none), exactly as
+    ``imu_increments``. Truth at the frame boundaries: the samples there (``truth_at`` on the grid).
+    """
+    spf = rate_hz // 100
+    if spf * 100 != rate_hz:
+        raise HilnavError(f"index_grid_imu: rate_hz {rate_hz} is not a whole number of 10 ms frames")
+    dt = 1.0 / rate_hz
+    lat0, lon0, h0 = traj.origin
+    h = h0 + traj.pos_enu_m[:, 2]
+    rm, rn = earth.radii(lat0)  # geodetic()'s default start: the origin moved by pos[0]
+    e0, n0 = traj.pos_enu_m[0, 0], traj.pos_enu_m[0, 1]
+    lat0, lon0 = lat0 + n0 / (float(rm) + h[0]), lon0 + e0 / ((float(rn) + h[0]) * math.cos(lat0))
+    dlat, dlon, rates, _ = _geodetic_kernel(
+        earth.code, earth.radius_m, float(lat0), float(lon0), np.zeros(0), dt, np.ascontiguousarray(h),
+        np.ascontiguousarray(traj.vel_enu_mps), np.ascontiguousarray(traj.acc_enu_mps2),
+    )
+    geo = Geodetic(lat0 + dlat, lon0 + dlon, h, rates[:, 0], rates[:, 1])
+    nf = (len(traj) - 1) // spf
+    bounds = np.arange(nf + 1, dtype=np.int64) * spf
+    scale = dt / 1e-9  # _window_integrals multiplies by dt_ns·1e-9 = 1e-9
+    if every:
+        sig = _body_signals(traj, geo, earth, 12)
+        dth = _window_integrals(sig[:, :3], 1, bounds) * scale
+        dv = _window_integrals(sig[:, 9:], 1, bounds, every, 0, CONTINUOUS) * scale
+        vb = _sample(sig[:, 6:9], 1, bounds, every, 0, CONTINUOUS)
+        dv += vb[1:] - vb[:-1]
+    else:
+        inc = _window_integrals(_body_signals(traj, geo, earth), 1, bounds) * scale
+        dth, dv = inc[:, :3], inc[:, 3:]
+    c = traj.c_bl[bounds]
+    return Frames(traj.pos_enu_m[bounds], geo.lat[bounds], h[bounds], traj.vel_enu_mps[bounds], c, dth, dv)
+
+
+def rel_diff(a: Frames, b: Frames) -> float:
+    """max over the fields of max|a − b| / max|b| (NaN-free frames of equal length)."""
+    out = 0.0
+    for f in dataclasses.fields(Frames):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if x.shape != y.shape:
+            raise HilnavError(f"bench.sim: {f.name} has {x.shape} on the index grid, {y.shape} on ns")
+        out = max(out, float(np.abs(x - y).max() / max(np.abs(y).max(), 1e-300)))
+    return out
+
+
+# ----------------------------------------------------------------- the two segments
+def _pattern_scene(integ: str, hz: int, duration_s: float) -> Scene:
+    """The Cessna pattern without wind for ``duration_s``; at a rate that is not whole ns the
+    scene is validated at 100 Hz (its rate is then only the FlightRun's, see `_flight_run_at`)."""
+    edit = {"environment": {"wind": None}, "scene": {"duration_s": duration_s},
+            "integration": {"rate_hz": hz if whole_ns(hz) else 100, "integrator": integ}}
+    return _scene("cessna-pattern", edit)
+
+
+def _flight_run_at(scene: Scene, rate_hz: int, store_every: int) -> FlightRun:
+    """sim.render's FlightRun of a Cessna scene (same aircraft, start, pilot, wind, seed, gains,
+    origin) at ``rate_hz`` stored every ``store_every``-th step; the index check at CHECK_HZ
+    compares its flight with the render's (``vehicle_source``) bit for bit."""
+    v, i, p = scene.vehicle, scene.initial, scene.pilot
+    assert p is not None and i.speed_mps == 0  # the pattern starts on the runway
+    ac = load_aircraft(v.aircraft)  # type: ignore[union-attr]
+    init = flight.on_runway(ac, heading_rad=i.heading_deg * DEG, h0_m=i.h_m)
+    return FlightRun(ac, init, list(p.phases), scene.environment.wind, rate_hz=rate_hz,
+                     integrator=scene.integration.integrator, seed=scene.scene.seed, gains=p.gains,
+                     origin=(i.lat_deg * DEG, i.lon_deg * DEG, i.h_m), store_every=store_every)
+
+
+@functools.cache
+def _airborne_init() -> Any:
     ac = load_aircraft("c172p")
     init = flight.state_from_trim(flight.trim(ac, 100 * KNOT, 1500.0), 1350.0)
     c = list(init.controls)
     c[2] += 0.002
-    init = dataclasses.replace(init, controls=tuple(c))
+    return ac, dataclasses.replace(init, controls=tuple(c))
+
+
+def _airborne_run(integ: str, hz: int, store_every: int) -> FlightRun:
+    ac, init = _airborne_init()
+    return FlightRun(ac, init, None, None, rate_hz=hz, integrator=integ, store_every=store_every,
+                     origin=(55.75 * DEG, 37.62 * DEG, 150.0))
+
+
+def row(label: str, integ: str, hz: int, duration_s: float, index: bool | None = None,
+        check: bool = True) -> tuple[Frames, float, float]:
+    """One table row of segment ``label`` ("pattern" | "airborne") → (frames, flight wall s,
+    ideal-IMU wall s). ``index`` (default: when a step is not whole ns) takes the index-grid path:
+    the flight stored every step (`every_step`), its ideal IMU by `index_grid_imu`, and a second
+    flight stored every rate/100-th step (10 ms, whole ns) that must match it (`_check_stride`) and
+    gives the trajectory truth at the frame boundaries (``check=False``: skipped, the every-step
+    samples there are the same bits). Both paths' flight times store every step (the scene is
+    loaded and the aircraft trimmed before the clock starts)."""
+    pattern = label == "pattern"
+    every = round(hz / CONTROL_RATE_HZ) if pattern else 0
+    n = round(duration_s * hz) + (MARGIN_STEPS + 1 if pattern else 1)  # render.n_samples / simulate_flight
+    scene = _pattern_scene(integ, hz, duration_s) if pattern else None
+    if index is None:
+        index = not whole_ns(hz)
+
+    def make(store_every: int) -> FlightRun:
+        if scene is not None:
+            return _flight_run_at(scene, hz, store_every)
+        return _airborne_run(integ, hz, store_every)
+
+    if not index:  # the render's path: sim.render's vehicle source (= vehicle_trajectory) or simulate_flight
+        src = vehicle_source(scene) if scene is not None else None
+        run = make(1) if scene is None else None
+        t0 = time.perf_counter()
+        traj = src.take(src.n_total) if src is not None else run.advance(n)  # type: ignore[union-attr]
+        t_fl = time.perf_counter() - t0
+        fr, t_id = _imu_of(traj, every)
+        return fr, t_fl, t_id
+    spf = hz // 100
+    run = make(spf)
     t0 = time.perf_counter()
-    traj = flight.simulate_flight(ac, init, None, rate_hz=hz, integrator=integ, duration_s=AIRBORNE_S,
-                                  origin=(55.75 * DEG, 37.62 * DEG, 150.0))
+    steps = every_step(run, n)
+    t_fl = time.perf_counter() - t0
     t1 = time.perf_counter()
-    imu, t_id = _imu_of(traj, 0)  # fixed controls: nothing jumps
-    return traj, imu, t1 - t0, t_id
+    fr = index_grid_imu(steps, hz, every)
+    t_id = time.perf_counter() - t1
+    if not check:
+        return fr, t_fl, t_id
+    stored = make(spf).advance((n - 1) // spf + 1)
+    _check_stride(steps, stored, spf)
+    nb = len(fr.h)
+    fr = dataclasses.replace(
+        fr, pos_enu=stored.pos_enu_m[:nb], h=stored.origin[2] + stored.pos_enu_m[:nb, 2],
+        vel_enu=stored.vel_enu_mps[:nb], c_bl=stored.c_bl[:nb],
+    )
+    return fr, t_fl, t_id
 
 
-def accuracy_table(duration_s: float) -> tuple[dict[str, float], list[str]]:
+def accuracy_table(
+    duration_s: float, airborne_s: float = AIRBORNE_S, rates_hz: tuple[int, ...] = RATES_HZ,
+    integrators: tuple[str, ...] = INTEGRATORS, check_hz: int | None = CHECK_HZ, repeats: int = 3,
+) -> tuple[dict[str, float], list[str]]:
     """Rows for the pattern (ground roll, take-off, autopilot turns: the 100 Hz control steps and
     gear contact make every integrator ~first order) and for the airborne-only segment (smooth:
-    the integrators' own orders show)."""
-    base = {"environment": {"wind": None}, "scene": {"duration_s": duration_s}}
-
-    def pattern(integ: str, hz: int) -> tuple[Any, Any, float, float]:
-        sc = _scene("cessna-pattern", {**base, "integration": {"rate_hz": hz, "integrator": integ}})
-        return _ideal(sc)
-
+    the integrators' own orders show), and the index-grid check at ``check_hz`` (None: skip).
+    Times: medians of ``repeats`` runs, after one baseline run per row (bench._timing.baseline_run)."""
+    baseline_run()  # imports, first-touch pages
     out: dict[str, float] = {}
-    lines = [NO_600_HZ]
-    for label, run, dur in (("pattern", pattern, duration_s), ("airborne", _airborne, AIRBORNE_S)):
-        o, ls = _table(label, run, dur)
+    lines: list[str] = []
+    base: list[float] = []
+    for label, dur in (("pattern", duration_s), ("airborne", airborne_s)):
+        o, ls = _table(label, dur, rates_hz, integrators, check_hz, max(1, repeats), base)
         out.update(o)
         lines += ls
+    out["table_repeats_count"] = max(1, repeats)
+    out["table_baseline_wall_s"] = statistics.median(base)
+    lines.append(f"\ntimes: medians of {max(1, repeats)} runs; flight_b = flight time / the row's baseline "
+                 f"run (bench._timing.baseline_run, median {out['table_baseline_wall_s'] * 1e3:.1f} ms)")
     return out, lines
 
 
-def _table(label: str, run: Any, duration_s: float) -> tuple[dict[str, float], list[str]]:
-    _, ref, _, _ = run("rk4", REF_HZ)
-    n_frames = int(duration_s * 100)
+def _table(label: str, duration_s: float, rates_hz: tuple[int, ...], integrators: tuple[str, ...],
+           check_hz: int | None, repeats: int, base: list[float]) -> tuple[dict[str, float], list[str]]:
+    ref, _, _ = row(label, "rk4", REF_HZ, duration_s)
+    n_frames = round(duration_s * 100)
     out: dict[str, float] = {}
     prefix = "" if label == "pattern" else f"{label}_"
-    lines = [f"\n{label} ({duration_s:g} s) vs {REF_HZ} Hz RK4:",
+    lines = [f"\n{label} ({duration_s:g} s) vs {REF_HZ} Hz RK4 (* = index grid: a step is not whole ns):",
              f"{'integrator':>10} {'rate':>6} {'pos_m':>10} {'vel_mps':>10} {'att_rad':>10} "
-             f"{'dtheta_rad':>10} {'dv_mps':>10} {'flight_s':>9} {'ideal_s':>8} {'steps/s':>10}"]
-    for integ in INTEGRATORS:
-        for hz in RATES_HZ:
-            run(integ, hz) if (integ, hz) == (INTEGRATORS[0], RATES_HZ[0]) else None  # warm the JIT once
-            _, imu, t_fl, t_id = run(integ, hz)
-            m = min(n_frames, len(imu.dtheta), len(ref.dtheta))
-            pos = np.abs((imu.lat[: m + 1] - ref.lat[: m + 1]) * 6_371_000.0).max()
-            pos = max(pos, float(np.abs(imu.h[: m + 1] - ref.h[: m + 1]).max()))
-            vel = float(np.abs(imu.vel_enu[: m + 1] - ref.vel_enu[: m + 1]).max())
-            att = float(np.linalg.norm(attitude_error(imu.c_bl[: m + 1], ref.c_bl[: m + 1]), axis=-1).max())
-            dth = float(np.abs(imu.dtheta[:m] - ref.dtheta[:m]).max())
-            dv = float(np.abs(imu.dv[:m] - ref.dv[:m]).max())
+             f"{'dtheta_rad':>10} {'dv_mps':>10} {'flight_s':>9} {'flight_b':>8} {'ideal_s':>8} "
+             f"{'steps/s':>10}"]
+    check_key = f"{prefix}index_grid_check_{check_hz}hz_max_rel_diff"
+    for integ in integrators:
+        for hz in rates_hz:
+            if (integ, hz) == (integrators[0], rates_hz[0]):
+                row(label, integ, hz, min(duration_s, 2.0))  # warm the JIT once (numba cache: loads)
+            t_fl, t_id = [], []
+            fr = None
+            b, _ = baseline_run()  # the machine's speed now, for the ratio
+            for r in range(repeats):
+                f, tf, ti = row(label, integ, hz, duration_s, check=r == 0)
+                same = fr is None or (np.array_equal(f.dtheta, fr.dtheta) and np.array_equal(f.dv, fr.dv))
+                if not same:
+                    raise HilnavError(f"bench.sim: {label} {integ} {hz} Hz differs between repeats")
+                fr = f
+                t_fl.append(tf)
+                t_id.append(ti)
+            assert fr is not None
+            base.append(b)
+            if hz == check_hz and integ == "rk4":
+                d = rel_diff(row(label, integ, hz, duration_s, index=True)[0], fr)
+                out[check_key] = d
+                if not d <= CHECK_REL:
+                    raise HilnavError(f"bench.sim: the index-grid path differs from the render's path by "
+                                      f"{d:.2e} (relative) at {hz} Hz on the {label}; allowed {CHECK_REL:g}")
+            m = min(n_frames, len(fr.dtheta), len(ref.dtheta))
+            pos = float(np.abs(fr.pos_enu[: m + 1] - ref.pos_enu[: m + 1]).max())
+            vel = float(np.abs(fr.vel_enu[: m + 1] - ref.vel_enu[: m + 1]).max())
+            att = float(np.linalg.norm(attitude_error(fr.c_bl[: m + 1], ref.c_bl[: m + 1]), axis=-1).max())
+            dth = float(np.abs(fr.dtheta[:m] - ref.dtheta[:m]).max())
+            dv = float(np.abs(fr.dv[:m] - ref.dv[:m]).max())
             key = f"{prefix}{integ}_{hz}hz"
-            steps = duration_s * hz / t_fl
-            out.update({f"{key}_pos_err_m": float(pos), f"{key}_vel_err_mps": vel, f"{key}_att_err_rad": att,
-                        f"{key}_dtheta_err_rad": dth, f"{key}_dv_err_mps": dv, f"{key}_flight_s": t_fl,
-                        f"{key}_ideal_imu_s": t_id, f"{key}_steps_per_s": steps})
-            lines.append(f"{integ:>10} {hz:>6} {pos:10.3e} {vel:10.3e} {att:10.3e} {dth:10.3e} {dv:10.3e} "
-                         f"{t_fl:9.3f} {t_id:8.3f} {steps:10.3e}")
+            tf, ti = statistics.median(t_fl), statistics.median(t_id)
+            rb = tf / b
+            steps = duration_s * hz / tf
+            out.update({f"{key}_pos_err_m": pos, f"{key}_vel_err_mps": vel, f"{key}_att_err_rad": att,
+                        f"{key}_dtheta_err_rad": dth, f"{key}_dv_err_mps": dv, f"{key}_flight_s": tf,
+                        f"{key}_flight_over_baseline_ratio": rb, f"{key}_ideal_imu_s": ti,
+                        f"{key}_steps_per_s": steps})
+            mark = " " if whole_ns(hz) else "*"
+            lines.append(f"{integ:>10} {hz:>5}{mark} {pos:10.3e} {vel:10.3e} {att:10.3e} {dth:10.3e} "
+                         f"{dv:10.3e} {tf:9.3f} {rb:8.2f} {ti:8.3f} {steps:10.3e}")
+    if check_key in out:
+        lines.append(f"index-grid path vs the render's path at {check_hz} Hz RK4: max relative difference "
+                     f"{out[check_key]:.1e} (allowed {CHECK_REL:g})")
     return out, lines
 
 
@@ -226,6 +483,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="10-min render, 90-s accuracy table")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--repeats", type=int, default=3, help="render repeats (median), default 3")
+    p.add_argument("--table-repeats", type=int, default=3, help="runs per table row (median), default 3")
     p.add_argument("--no-table", action="store_true", help="skip the speed/accuracy table")
     p.add_argument("--profile", action="store_true", help="cProfile one render (stderr)")
     a = p.parse_args(argv)
@@ -236,7 +494,7 @@ def main(argv: list[str] | None = None) -> int:
     res["peak_rss_xc_mb"] = peak_rss_mb("cessna-cross-country", res["render_duration_s"])
     lines: list[str] = []
     if not a.no_table:
-        tab, lines = accuracy_table(90.0 if a.quick else 300.0)
+        tab, lines = accuracy_table(90.0 if a.quick else 300.0, repeats=max(1, a.table_repeats))
         res.update(tab)
     if a.json:
         print(json.dumps(res, sort_keys=True))
@@ -244,7 +502,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"render cessna-cross-country {res['render_duration_s']:.0f} s: "
           f"median {res['render_wall_s']:.2f} s wall = {res['render_x_realtime']:.0f}x real time "
           f"({res['render_file_mb']:.1f} MB); CPU {res['render_cpu_s']:.2f} s = "
-          f"{res['render_x_realtime_cpu']:.0f}x; load average {res['load_average_1min']:.1f}; "
+          f"{res['render_x_realtime_cpu']:.0f}x; {res['render_wall_over_baseline_ratio']:.1f} baseline runs "
+          f"(baseline {res['baseline_wall_s'] * 1e3:.1f} ms); load average {res['load_average_1min']:.1f}; "
           "peak RSS " + ", ".join(f"{res[f'peak_rss_{n}_mb']:.0f} MB (car-loop {n})" for n, _ in rss)
           + f", {res['peak_rss_xc_mb']:.0f} MB (this render)")
     stages = sorted(((k[6:-2], v) for k, v in res.items()
