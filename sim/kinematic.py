@@ -508,6 +508,8 @@ def closing_blocks_route(
 # --------------------------------------------------------------------------- waypoint routes
 #: corner speed floor of the fitting search, m/s: a corner that does not fit even this slowly is an error
 MIN_CORNER_SPEED_MPS = 1.0
+#: a short leg whose peak speed would exceed its end speeds by less than this holds the higher end speed, m/s
+MIN_SPEED_BUMP_MPS = 0.5
 #: sharpest corner a waypoint route takes (a reversal has no fillet), rad
 MAX_CORNER_RAD = 170.0 * DEG
 
@@ -841,6 +843,8 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
         ka, kd = math.pi / (4 * lim.accel_mps2), math.pi / (4 * lim.decel_mps2)
         vp = math.sqrt(max((span + ka * va * va + kd * vb * vb) / (ka + kd), 0.0))
         vp = max(min(vp, vleg[j]), va, vb)
+        if vp - max(va, vb) < MIN_SPEED_BUMP_MPS:  # no speed-up-and-brake blip on a short leg
+            vp = max(va, vb)
         cruise = max(span - ka * (vp * vp - va * va) - kd * (vp * vp - vb * vb), 0.0)
         legs.append(Leg(j, float(length[j]), a, float(length[j]) - b, va, vp, vb, cruise))
         put(Straight(vp, duration_s=cruise / vp, accel_mps2=lim.accel_mps2), j, "leg")
