@@ -30,8 +30,10 @@
    flat-Earth ENU displacement), velocity and attitude error of the trajectory at the 100 Hz
    frame boundaries, and maximum error of the ideal increments Δθ, Δv per 10 ms frame; with the
    wall time of the flight (every step stored) and of the ideal IMU stage, medians of
-   ``--table-repeats`` runs (default 3; the errors must repeat bit for bit), and the flight time
-   over a baseline run made before each row (``…_flight_over_baseline_ratio``). The pattern rows
+   ``--table-repeats`` runs (default 3; the errors must repeat bit for bit), and the sum of all
+   rows' flight times over the median of baseline runs made before each row
+   (``table_flight_total_s``, ``table_baseline_wall_s``, ``table_flight_over_baseline_ratio``;
+   one row lasts tens of ms, too short for a steady ratio of its own). The pattern rows
    measure ground handling and the 100 Hz control steps (every integrator ~first order there);
    the **airborne** rows (``airborne_…`` keys) fly a 120 s trimmed cruise with a fixed small
    aileron (a gentle turn; no gear contact, no control steps, no wind), where RK4 ≫ RK2 ≫ Euler
@@ -257,7 +259,7 @@ def _check_stride(steps: Trajectory, stored: Trajectory, stride: int) -> None:
         a, b = getattr(steps, name)[::stride], getattr(stored, name)
         if a.shape != b.shape or not np.array_equal(a, b):
             raise HilnavError(f"bench.sim: the every-step flight's {name} differs from the run stored "
-                              f"every {stride}th step; sim.flight's store_every now changes the dynamics")
+                              f"every {stride} steps; sim.flight's store_every now changes the dynamics")
 
 
 def index_grid_imu(traj: Trajectory, rate_hz: int, every: int, earth: Earth = SPHERE) -> Frames:
@@ -405,7 +407,9 @@ def accuracy_table(
     """Rows for the pattern (ground roll, take-off, autopilot turns: the 100 Hz control steps and
     gear contact make every integrator ~first order) and for the airborne-only segment (smooth:
     the integrators' own orders show), and the index-grid check at ``check_hz`` (None: skip).
-    Times: medians of ``repeats`` runs, after one baseline run per row (bench._timing.baseline_run)."""
+    Times: medians of ``repeats`` runs; one baseline run (bench._timing.baseline_run) before each
+    row, whose median sets ``table_flight_over_baseline_ratio`` (the sum of the rows' flight times
+    over it: the rows last tens of ms, too short for a steady ratio each on a shared machine)."""
     baseline_run()  # imports, first-touch pages
     out: dict[str, float] = {}
     lines: list[str] = []
@@ -415,9 +419,11 @@ def accuracy_table(
         out.update(o)
         lines += ls
     out["table_repeats_count"] = max(1, repeats)
-    out["table_baseline_wall_s"] = statistics.median(base)
-    lines.append(f"\ntimes: medians of {max(1, repeats)} runs; flight_b = flight time / the row's baseline "
-                 f"run (bench._timing.baseline_run, median {out['table_baseline_wall_s'] * 1e3:.1f} ms)")
+    out["table_baseline_wall_s"] = b = statistics.median(base)
+    out["table_flight_total_s"] = t = sum(v for k, v in out.items() if k.endswith("hz_flight_s"))
+    out["table_flight_over_baseline_ratio"] = t / b
+    lines.append(f"\ntimes: medians of {max(1, repeats)} runs; all rows' flights {t:.2f} s = {t / b:.1f} "
+                 f"baseline runs (bench._timing.baseline_run before each row, median {b * 1e3:.1f} ms)")
     return out, lines
 
 
@@ -429,8 +435,7 @@ def _table(label: str, duration_s: float, rates_hz: tuple[int, ...], integrators
     prefix = "" if label == "pattern" else f"{label}_"
     lines = [f"\n{label} ({duration_s:g} s) vs {REF_HZ} Hz RK4 (* = index grid: a step is not whole ns):",
              f"{'integrator':>10} {'rate':>6} {'pos_m':>10} {'vel_mps':>10} {'att_rad':>10} "
-             f"{'dtheta_rad':>10} {'dv_mps':>10} {'flight_s':>9} {'flight_b':>8} {'ideal_s':>8} "
-             f"{'steps/s':>10}"]
+             f"{'dtheta_rad':>10} {'dv_mps':>10} {'flight_s':>9} {'ideal_s':>8} {'steps/s':>10}"]
     check_key = f"{prefix}index_grid_check_{check_hz}hz_max_rel_diff"
     for integ in integrators:
         for hz in rates_hz:
@@ -438,7 +443,7 @@ def _table(label: str, duration_s: float, rates_hz: tuple[int, ...], integrators
                 row(label, integ, hz, min(duration_s, 2.0))  # warm the JIT once (numba cache: loads)
             t_fl, t_id = [], []
             fr = None
-            b, _ = baseline_run()  # the machine's speed now, for the ratio
+            base.append(baseline_run()[0])  # the machine's speed along the table
             for r in range(repeats):
                 f, tf, ti = row(label, integ, hz, duration_s, check=r == 0)
                 same = fr is None or (np.array_equal(f.dtheta, fr.dtheta) and np.array_equal(f.dv, fr.dv))
@@ -448,7 +453,6 @@ def _table(label: str, duration_s: float, rates_hz: tuple[int, ...], integrators
                 t_fl.append(tf)
                 t_id.append(ti)
             assert fr is not None
-            base.append(b)
             if hz == check_hz and integ == "rk4":
                 d = rel_diff(row(label, integ, hz, duration_s, index=True)[0], fr)
                 out[check_key] = d
@@ -463,15 +467,14 @@ def _table(label: str, duration_s: float, rates_hz: tuple[int, ...], integrators
             dv = float(np.abs(fr.dv[:m] - ref.dv[:m]).max())
             key = f"{prefix}{integ}_{hz}hz"
             tf, ti = statistics.median(t_fl), statistics.median(t_id)
-            rb = tf / b
             steps = duration_s * hz / tf
             out.update({f"{key}_pos_err_m": pos, f"{key}_vel_err_mps": vel, f"{key}_att_err_rad": att,
                         f"{key}_dtheta_err_rad": dth, f"{key}_dv_err_mps": dv, f"{key}_flight_s": tf,
-                        f"{key}_flight_over_baseline_ratio": rb, f"{key}_ideal_imu_s": ti,
+                        f"{key}_ideal_imu_s": ti,
                         f"{key}_steps_per_s": steps})
             mark = " " if whole_ns(hz) else "*"
             lines.append(f"{integ:>10} {hz:>5}{mark} {pos:10.3e} {vel:10.3e} {att:10.3e} {dth:10.3e} "
-                         f"{dv:10.3e} {tf:9.3f} {rb:8.2f} {ti:8.3f} {steps:10.3e}")
+                         f"{dv:10.3e} {tf:9.3f} {ti:8.3f} {steps:10.3e}")
     if check_key in out:
         lines.append(f"index-grid path vs the render's path at {check_hz} Hz RK4: max relative difference "
                      f"{out[check_key]:.1e} (allowed {CHECK_REL:g})")

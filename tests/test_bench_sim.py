@@ -12,7 +12,7 @@ from nav.exceptions import HilnavError
 from sim.ideal_sensors import geodetic
 
 SUFFIXES = ("pos_err_m", "vel_err_mps", "att_err_rad", "dtheta_err_rad", "dv_err_mps", "flight_s",
-            "flight_over_baseline_ratio", "ideal_imu_s", "steps_per_s")
+            "ideal_imu_s", "steps_per_s")
 ERRORS = SUFFIXES[:5]
 
 
@@ -36,6 +36,10 @@ def test_600hz_rows_have_every_key_and_beat_100hz(table: dict[str, float]) -> No
     # airborne (smooth, no control steps): RK4's Δθ error falls ~ dt⁴ from 100 to 600 Hz (6⁴ ≈ 1296)
     assert table["airborne_rk4_100hz_dtheta_err_rad"] / table["airborne_rk4_600hz_dtheta_err_rad"] > 300
     assert table["table_baseline_wall_s"] > 0 and table["table_repeats_count"] == 1
+    flights = [v for k, v in table.items() if k.endswith("hz_flight_s")]
+    assert len(flights) == 4  # 2 rates × 2 segments: the reference and the warm-up are not rows
+    assert table["table_flight_total_s"] == pytest.approx(sum(flights))
+    assert table["table_flight_over_baseline_ratio"] > 0
 
 
 @pytest.mark.parametrize("label", ["pattern", "airborne"])
@@ -62,7 +66,7 @@ def test_every_step_flies_the_stored_steps_and_refuses_misuse() -> None:
         run = bench_sim._airborne_run("rk2", 600, 6)
         run.advance(2)
         bench_sim.every_step(run, 10)
-    with pytest.raises(HilnavError, match="every 6th"):
+    with pytest.raises(HilnavError, match="every 6 steps"):
         shifted = bench_sim._airborne_run("rk2", 600, 6).advance(102)
         shifted.pos_enu_m = shifted.pos_enu_m[1:]
         bench_sim._check_stride(steps, shifted, 6)
