@@ -1,5 +1,8 @@
 """Kinematic scenes: a car driving a route of segments, and a vehicle at rest → `Trajectory`.
 
+A route from waypoints (:class:`WaypointRoute`, :func:`plan_waypoints`) is compiled into such
+segments: fillet corners with yaw-rate ramps, speed changes and stops within route-wide limits.
+
 A route is a list of segments (:class:`Static`, :class:`Straight`, :class:`Turn`, :class:`Stop`)
 compiled into *pieces*: intervals on which speed v, yaw rate ψ̇ and road grade ϑ each blend
 from a start to an end value with the raised cosine σ(τ) = (1 − cos πτ)/2, τ ∈ [0, 1]. So v,
@@ -22,12 +25,12 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numba import njit
 
 from nav.constants import DEG
+from nav.earth import SPHERE, Earth
 from nav.exceptions import HilnavError
 from nav.frames import euler_to_dcm
 from sim.trajectory import Trajectory
@@ -565,8 +568,9 @@ class Corner:
     over ``ramp_s``, holds ``hold_s``, ramps back (raised cosine, clothoid-like), turning by ``angle_rad``.
 
     Symmetric about the corner's bisector: it leaves the incoming leg ``tangent_m`` before the
-    waypoint and joins the outgoing leg ``tangent_m`` after it; its midpoint (apex) passes
-    ``apex_m`` from the waypoint; ``radius_m`` = v/ψ̇ on the hold (the tightest curvature).
+    waypoint and joins the outgoing leg ``tangent_m`` after it; its midpoint (apex, at
+    ``apex_en_m`` ENU m) passes ``apex_m`` from the waypoint; ``radius_m`` = v/ψ̇ on the hold
+    (the tightest curvature).
     """
 
     node: int
@@ -606,7 +610,7 @@ class WaypointPlan:
 
     ``points_en_m`` are the nodes (n + 1 for a closed route, the last = the first); ``corners``
     the fillets (turning nodes only); ``legs`` one per pair of nodes; ``segment_node[s]`` and
-    ``segment_role[s]`` say which node/leg route segment s comes from ("static", "leg", "brake",
+    ``segment_role[s]`` say which node route segment s comes from ("static", "leg", "brake",
     "stop", "launch", "turn").
     """
 
@@ -623,15 +627,11 @@ class WaypointPlan:
 
 
 def geodetic_to_local_en(lat_rad: float, lon_rad: float, lat0_rad: float, lon0_rad: float, h0_m: float,
-                         earth: Any = None) -> tuple[float, float]:
+                         earth: Earth = SPHERE) -> tuple[float, float]:
     """(east, north) m of (lat, lon) from the start (lat0, lon0, h0) on the tangent plane at the
     start: n = Δφ (R_M + h0), e = Δλ (R_N + h0) cos φ0 with the Earth model's radii at φ0 (sphere
     default). First order: the route's ENU track maps back to (lat, lon) along the way, so a point
     d m east lands ≈ d² tan φ0 / (2R) off (0.5 m at 2 km, 55° N)."""
-    if earth is None:
-        from nav.earth import SPHERE
-
-        earth = SPHERE
     rm, rn = earth.radii(lat0_rad)
     dlon = (lon_rad - lon0_rad + math.pi) % (2 * math.pi) - math.pi
     e = dlon * (float(rn) + h0_m) * math.cos(lat0_rad)
@@ -673,9 +673,11 @@ def _turn_displacement(v: float, r: float, ramp: float, hold: float, t_end: floa
     return out
 
 
-def _corner(node: int, angle: float, v: float, lim: DriveLimits) -> Corner:
-    """The fillet for turning by ``angle`` at speed v: peak rate min(a_lat/v, max rate), ramps at
-    the yaw-acceleration limit (a turn too small for two full ramps peaks lower, no hold)."""
+def _corner(node: int, angle: float, v: float, lim: DriveLimits, vertex_en: np.ndarray,
+            bearing_in: float) -> Corner:
+    """The fillet for turning by ``angle`` at speed v at ``vertex_en`` (ENU m), coming in on
+    ``bearing_in``: peak rate min(a_lat/v, max rate), ramps at the yaw-acceleration limit (a turn
+    too small for two full ramps peaks lower, no hold)."""
     a = abs(angle)
     r = min(lim.lat_accel_mps2 / v, lim.max_yaw_rate_radps)
     ramp = r * math.pi / (2.0 * lim.yaw_accel_radps2)  # peak ψ̈ of a raised cosine: r π / (2 T)
@@ -689,10 +691,11 @@ def _corner(node: int, angle: float, v: float, lim: DriveLimits) -> Corner:
     d = _turn_displacement(v, r, ramp, hold, total)
     w = np.array([1.0 + math.cos(a), math.sin(a)])  # D = tangent · (u_in + u_out)
     tangent = float(d @ w / (w @ w))
-    apex = _turn_displacement(v, r, ramp, hold, total / 2) - np.array([tangent, 0.0])
-    s = 1.0 if angle > 0 else -1.0
-    return Corner(node, angle, v, r, ramp, hold, tangent, float(np.hypot(*apex)),
-                  (float(apex[0]), float(s * apex[1])))  # (forward, right) of the incoming leg
+    fwd, right = _turn_displacement(v, r, ramp, hold, total / 2) - np.array([tangent, 0.0])
+    right = math.copysign(right, angle)  # a left turn mirrors the right one
+    sb, cb = math.sin(bearing_in), math.cos(bearing_in)  # forward (sin, cos), right (cos, −sin) in E, N
+    apex = (float(vertex_en[0] + fwd * sb + right * cb), float(vertex_en[1] + fwd * cb - right * sb))
+    return Corner(node, angle, v, r, ramp, hold, tangent, float(math.hypot(fwd, right)), apex)
 
 
 def _speed_dist(v0: float, v1: float, acc: float) -> float:
@@ -700,16 +703,8 @@ def _speed_dist(v0: float, v1: float, acc: float) -> float:
     return math.pi * abs(v1 * v1 - v0 * v0) / (4.0 * acc)
 
 
-def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
-    """Compile a waypoint route into :class:`Straight`/:class:`Turn`/:class:`Stop`/:class:`Static`
-    segments (so `compile_route`, the kernel and the chunking are those of any segment route).
-
-    Corners are fillets at the corner speed min(speed of the legs either side) — from a stop
-    ``stop_turn_speed_mps`` — lowered (×0.97 steps, down to MIN_CORNER_SPEED_MPS) until every leg
-    holds its corners' tangents plus the speed changes; a stop waypoint without a corner stops on
-    the point, one with a corner stops before the fillet (tangent + launch distance). Bad input
-    raises HilnavError keyed ``waypoints[i]`` / ``waypoints[i].field`` / ``drive.field``.
-    """
+def _check_waypoints(wr: WaypointRoute) -> None:
+    """The values plan_waypoints needs, keyed ``drive.…`` / ``waypoints[i].…`` (SI names)."""
     lim, pts = wr.limits, wr.waypoints
     for name in ("speed_mps", "lat_accel_mps2", "accel_mps2", "decel_mps2", "yaw_accel_radps2",
                  "max_yaw_rate_radps", "stop_turn_speed_mps"):
@@ -741,6 +736,20 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
     if lim.close and pts[-1].e_m == 0.0 and pts[-1].n_m == 0.0:
         raise HilnavError(f"waypoints[{n - 1}]: repeats the start; with drive.close = true leave it out")
 
+
+def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
+    """Compile a waypoint route into :class:`Straight`/:class:`Turn`/:class:`Stop`/:class:`Static`
+    segments (so `compile_route`, the kernel and the chunking are those of any segment route).
+
+    Corners are fillets at the corner speed min(speed of the legs either side) — from a stop
+    ``stop_turn_speed_mps`` — lowered (×0.97 steps, down to MIN_CORNER_SPEED_MPS) until every leg
+    holds its corners' tangents plus the speed changes; a stop waypoint without a corner stops on
+    the point, one with a corner stops before the fillet (tangent + launch distance). Bad input
+    raises HilnavError keyed ``waypoints[i]`` / ``waypoints[i].field`` / ``drive.field``.
+    """
+    lim, pts = wr.limits, wr.waypoints
+    _check_waypoints(wr)
+    n = len(pts)
     idx = [*range(n), 0] if lim.close else list(range(n))  # node → waypoint index
     m = len(idx) - 1  # legs
     xy = np.array([[pts[i].e_m, pts[i].n_m] for i in idx])
@@ -777,7 +786,7 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
             return None
         c = corners.get(k)
         if c is None or c.speed_mps != vc[k]:
-            c = corners[k] = _corner(k, angle[k], vc[k], lim)
+            c = corners[k] = _corner(k, angle[k], vc[k], lim, xy[k], float(bearing[k - 1]))
         return c
 
     def offsets(j: int) -> tuple[float, float, float, float]:
@@ -843,7 +852,7 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
         ka, kd = math.pi / (4 * lim.accel_mps2), math.pi / (4 * lim.decel_mps2)
         vp = math.sqrt(max((span + ka * va * va + kd * vb * vb) / (ka + kd), 0.0))
         vp = max(min(vp, vleg[j]), va, vb)
-        if vp - max(va, vb) < MIN_SPEED_BUMP_MPS:  # no speed-up-and-brake blip on a short leg
+        if 0.0 < max(va, vb) and vp - max(va, vb) < MIN_SPEED_BUMP_MPS:  # no speed-up-and-brake blip
             vp = max(va, vb)
         cruise = max(span - ka * (vp * vp - va * va) - kd * (vp * vp - vb * vb), 0.0)
         legs.append(Leg(j, float(length[j]), a, float(length[j]) - b, va, vp, vb, cruise))
@@ -853,19 +862,10 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
             put(Stop(duration_s=dwell, decel_mps2=lim.decel_mps2), j + 1, "stop")
         elif vb < vp:
             put(Straight(vb, duration_s=0.0, accel_mps2=lim.decel_mps2), j, "brake")
-    out = []
-    for k in range(1, m):
-        c = corner(k)
-        if c is not None:  # the apex in ENU: vertex + forward·u_in + right·(u_in turned +90°)
-            f, rgt = c.apex_en_m
-            b = float(bearing[k - 1])
-            ae = xy[k, 0] + f * math.sin(b) + rgt * math.cos(b)
-            an = xy[k, 1] + f * math.cos(b) - rgt * math.sin(b)
-            out.append(Corner(c.node, c.angle_rad, c.speed_mps, c.yaw_rate_radps, c.ramp_s, c.hold_s,
-                              c.tangent_m, c.apex_m, (float(ae), float(an))))
+    out = tuple(c for k in range(1, m) if (c := corner(k)) is not None)
     route = CarRoute(segments=tuple(segs), lat_rad=wr.lat_rad, lon_rad=wr.lon_rad, h_m=wr.h_m,
                      heading_rad=float(bearing[0]))
-    return WaypointPlan(route, xy, tuple(out), tuple(legs), tuple(seg_node), tuple(role))
+    return WaypointPlan(route, xy, out, tuple(legs), tuple(seg_node), tuple(role))
 
 
 def waypoint_route(wr: WaypointRoute) -> CarRoute:

@@ -372,3 +372,38 @@ def test_python_api_errors():
         plan_waypoints(WaypointRoute(POINTS, 0.9, 0.1, limits=DriveLimits(yaw_accel_radps2=0.0)))
     with pytest.raises(HilnavError, match=r"waypoints\[1\]\.n_m: must be finite"):
         plan_waypoints(WaypointRoute((Waypoint(0, 0), Waypoint(0, float("nan"))), 0.9, 0.1))
+
+
+def test_random_routes_plan_or_refuse_by_name():
+    """Seeded random polylines (2–8 points, 30–600 m steps, random speeds, stops, closing): each
+    either plans — and then drives on its polyline, ends on its last point, within the limits —
+    or is refused with a HilnavError naming a waypoint (never another exception)."""
+    rng = np.random.default_rng(20261214)
+    lim = DriveLimits()
+    planned = refused = 0
+    for _ in range(40):
+        n = int(rng.integers(2, 9))
+        close = n >= 3 and bool(rng.random() < 0.3)
+        xy = np.vstack([[0.0, 0.0], np.cumsum(rng.normal(0, 1, (n - 1, 2)) * rng.choice([30, 200, 600]), 0)])
+        pts = []
+        for i, (e, nn) in enumerate(xy):
+            fast = rng.random() < 0.3 and (close or i < n - 1)
+            pts.append(Waypoint(float(e), float(nn), speed_mps=float(rng.uniform(3, 25)) if fast else None,
+                                stop_s=float(rng.uniform(0, 5)) if rng.random() < 0.2 else None))
+        try:
+            plan = plan_waypoints(WaypointRoute(tuple(pts), 0.8, 0.1, limits=DriveLimits(close=close)))
+        except HilnavError as exc:
+            assert str(exc).startswith("waypoints["), str(exc)
+            refused += 1
+            continue
+        planned += 1
+        tr = car_trajectory(plan.route, dt_ns=20_000_000)
+        role = np.array(plan.segment_role)[tr.extra["segment"]]
+        d = _dist_to_polyline(tr.pos_enu_m[:, :2], plan.points_en_m)
+        assert d[role != "turn"].max(initial=0.0) < 1e-4
+        assert np.linalg.norm(tr.pos_enu_m[-1, :2] - plan.points_en_m[-1]) < 1e-3
+        v, r = tr.extra["speed_mps"], tr.extra["yaw_rate_radps"]
+        assert np.abs(v * r).max() <= lim.lat_accel_mps2 * (1 + 1e-12)
+        assert np.abs(np.diff(r)).max() <= lim.yaw_accel_radps2 * 0.02 * (1 + 1e-9)
+        assert all(leg.cruise_m >= 0 and leg.v_peak > 0 for leg in plan.legs)
+    assert planned >= 20 and refused >= 3, (planned, refused)
