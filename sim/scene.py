@@ -411,7 +411,7 @@ def waypoint_route_of(scene: Scene) -> Any:
 
     Points given as lat/lon are mapped to E/N m on the tangent plane at the start (the scene's
     Earth model); the first point must be the start. A waypoint route is level (``[initial]
-    pitch_deg`` 0) and starts along its first leg (``[initial] heading_deg``, if given, must agree).
+    pitch_deg`` 0) and starts along its first leg (``[initial] heading_deg`` 0 = absent, else must agree).
     """
     import math
 
@@ -442,7 +442,7 @@ def waypoint_route_of(scene: Scene) -> Any:
         max_yaw_rate_radps=d.max_yaw_rate_dps * DEG, stop_turn_speed_mps=d.stop_turn_speed_mps, close=d.close,
     )
     wr = k.WaypointRoute(tuple(pts), lat_rad=lat0, lon_rad=lon0, h_m=i.h_m, limits=limits)
-    if "heading_deg" in i.model_fields_set and len(pts) > 1:
+    if i.heading_deg != 0.0 and len(pts) > 1:  # 0 = the default (a dumped/re-validated scene has it set)
         b = math.degrees(math.atan2(pts[1].e_m - pts[0].e_m, pts[1].n_m - pts[0].n_m))
         if abs((i.heading_deg - b + 180.0) % 360.0 - 180.0) > 0.01:
             raise HilnavError(f"initial.heading_deg: a waypoint route starts along its first leg "

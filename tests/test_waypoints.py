@@ -353,8 +353,12 @@ def test_initial_heading_and_pitch_must_fit_a_waypoint_route(tmp_path: Path):
     with pytest.raises(HilnavError, match=r"key 'initial\.heading_deg': a waypoint route starts along "
                        r"its first leg \(bearing 0\.00°\), got 90\.0"):
         load_scene(p)
-    p.write_text(HEAD.replace("h_m = 520.0", "h_m = 520.0\nheading_deg = 0.0") + OK_PTS + TAIL)
-    assert load_scene(p).scene.waypoints is not None  # agreeing heading is fine
+    east = _points("e_m = 0\nn_m = 0", "e_m = 800\nn_m = 0", "e_m = 800\nn_m = 600")
+    p.write_text(HEAD.replace("h_m = 520.0", "h_m = 520.0\nheading_deg = 90.0") + east + TAIL)
+    sc = load_scene(p).scene  # an agreeing heading is fine; 0 is the default (= not given)
+    assert sc.with_overrides(seed=3).initial.heading_deg == 90.0
+    p.write_text(HEAD + east + TAIL)
+    assert load_scene(p).scene.with_overrides(seed=3).scene.seed == 3  # dumped and re-validated
     p.write_text(HEAD.replace("h_m = 520.0", "h_m = 520.0\npitch_deg = 2.0") + OK_PTS + TAIL)
     with pytest.raises(HilnavError, match=r"key 'initial\.pitch_deg': a waypoint route is level"):
         load_scene(p)
