@@ -742,10 +742,11 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
     segments (so `compile_route`, the kernel and the chunking are those of any segment route).
 
     Corners are fillets at the corner speed min(speed of the legs either side) — from a stop
-    ``stop_turn_speed_mps`` — lowered (×0.97 steps, down to MIN_CORNER_SPEED_MPS) until every leg
-    holds its corners' tangents plus the speed changes; a stop waypoint without a corner stops on
-    the point, one with a corner stops before the fillet (tangent + launch distance). Bad input
-    raises HilnavError keyed ``waypoints[i]`` / ``waypoints[i].field`` / ``drive.field``.
+    ``stop_turn_speed_mps`` — lowered (×0.97 steps, the faster end of a leg first, down to
+    MIN_CORNER_SPEED_MPS) until every leg holds its corners' tangents plus the speed changes; a
+    stop waypoint without a corner stops on the point, one with a corner stops before the fillet
+    (tangent + launch distance). Bad input raises HilnavError keyed ``waypoints[i]``,
+    ``waypoints[i].field`` or ``drive.field``.
     """
     lim, pts = wr.limits, wr.waypoints
     _check_waypoints(wr)
@@ -825,8 +826,10 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
                 f"waypoints[{idx[bad + 1]}]: {length[bad]:.2f} m from waypoints[{idx[bad]}] is too short to "
                 f"change speed from {va:g} to {vb:g} m/s; move the points apart"
             )
-        for k in ends:
-            vc[k] = max(floor[k], vc[k] * 0.97)
+        top = max(vc[k] for k in ends)  # slow the faster end first: it shrinks both the fillet and
+        for k in ends:  # the speed change; equal speeds slow together
+            if vc[k] == top:
+                vc[k] = max(floor[k], vc[k] * 0.97)
 
     segs: list[Segment] = []
     seg_node: list[int] = []

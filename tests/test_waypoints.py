@@ -76,8 +76,9 @@ def test_plan_has_both_turn_signs_a_slowed_corner_and_stops(plan, traj):
     assert np.allclose(traj.omega_bl_b[:, 2], -r, atol=1e-15)
     by_node = {c.node: c for c in plan.corners}
     assert set(by_node) == {1, 2, 3, 5, 6}  # node 4 is collinear: no corner
-    # the 182-m leg between waypoints 1 and 2 cannot hold both fillets at 18 and 12 m/s: slowed to fit
-    assert by_node[1].speed_mps < 18.0 * 0.95 and by_node[2].speed_mps < 12.0
+    # the 182-m leg between waypoints 1 and 2 cannot hold both fillets at 18 and 12 m/s: the faster
+    # corner is slowed to fit, the slower one keeps its speed
+    assert by_node[1].speed_mps < 18.0 * 0.95 and by_node[2].speed_mps == 12.0
     leg = plan.legs[1]
     assert leg.start_m + (leg.length_m - leg.end_m) + math.pi * (leg.v_peak**2 - leg.v_end**2) / (
         4 * LIM.decel_mps2) <= leg.length_m + 1e-6
