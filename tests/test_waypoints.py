@@ -63,6 +63,13 @@ def _dist_to_polyline(p: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return np.linalg.norm(p[:, None, :] - near, axis=-1).min(axis=1)
 
 
+def _dist_to_line(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance of point q to the infinite line through a and b (2-D)."""
+    u = (b - a) / np.linalg.norm(b - a)
+    w = q - a
+    return float(abs(w[0] * u[1] - w[1] * u[0]))
+
+
 def _roles(plan, traj) -> np.ndarray:
     return np.array(plan.segment_role)[traj.extra["segment"]]
 
@@ -107,8 +114,14 @@ def test_path_follows_the_polyline_and_the_planned_fillets(plan, traj):
         step = c.speed_mps * DT_NS * 1e-9
         assert dv.min() == pytest.approx(c.apex_m, abs=1e-3)
         assert np.linalg.norm(p[idx[np.argmin(dv)]] - c.apex_en_m) < step
-        # the fillet stays between the polyline and its apex distance from it
-        assert d[idx].max() <= c.apex_m + 1e-3
+        # symmetric about the bisector: at the apex it is apex·cos(Δψ/2) from both legs' lines (the
+        # sample nearest the apex is off it along the path: the two distances move oppositely to
+        # first order, so their mean is exact to second order)
+        k = idx[np.argmin(dv)]
+        from_in = _dist_to_line(p[k], xy[c.node - 1], xy[c.node])
+        from_out = _dist_to_line(p[k], xy[c.node], xy[c.node + 1])
+        assert (from_in + from_out) / 2 == pytest.approx(c.apex_m * math.cos(c.angle_rad / 2), abs=1e-4)
+        assert d[idx].max() <= c.apex_m * math.cos(c.angle_rad / 2) + 1e-3  # the bulge is at the apex
         # tangent points: first/last turn samples are tangent_m from the vertex on the legs
         assert dv[0] == pytest.approx(c.tangent_m, abs=step + 1e-3)
         assert dv[-1] == pytest.approx(c.tangent_m, abs=step + 1e-3)
