@@ -12,9 +12,10 @@ p = ω_YB, q = ω_XB, r = −ω_ZB; M^B = (M, L, −N)); lift ⟂ V_TAS in the s
 drag along −V_TAS, side force along e_S (method.md). The α̇ terms are exact: α̇ depends on
 the lift, which depends on α̇; the linear loop is solved in closed form,
 α̇ = α̇₀/(1 + q̄S(c̄/2V)C_L^α̇/(m V_c)), α̇₀ the kinematic α̇ from all other forces (the wind is
-held over a step, so dW/dt does not enter). Thrust along +Y_B through the CG:
+held over a control step, so dW/dt does not enter). Thrust along +Y_B through the CG:
 T = δT·lapse(σ)·min(T_static, η(V)·P_max/V), lapse = (σ − 0.12)/0.88. Gear: each wheel a
-vertical spring-damper at its contact point (compression below the runway plane z = 0), with
+vertical spring-damper at its contact point (compression below the runway plane z = 0; the
+damper fades in over the first DAMP_RAMP_M = 1 cm, so the force is continuous at touch), with
 rolling/brake friction along the wheel's heading and side friction across it, both saturating
 above ``friction_speed_mps``; the nose wheel steers with the rudder. The contact points are
 generic: the C172 has a fourth, the tail skid (no brake, no steering).
@@ -36,7 +37,7 @@ Issue 4 (a parked C172 flipped over in a 5 m/s breeze), causes and fixes:
   horizontal tyre spring/damper (``gear.tyre_stiffness_n_per_m`` / ``tyre_damping_n_s_per_m``)
   whose force is capped by the same friction limits; the anchor is set on touching, dragged
   along when the cap is reached, and blended in below V_STICK·``friction_speed_mps`` of wheel
-  speed (the sliding model alone above it). Anchors are held over a step like the wind and
+  speed (the sliding model alone above it). Anchors are held over a step like the controls and
   moved after it (:func:`update_anchors`); they live in the run's control vector after the
   five controls (a 5-element vector, as trim and the linearisations use, has none).
 - No tail contact: a tail skid was added to sim/data/aircraft/c172p.toml.
@@ -49,14 +50,18 @@ Integration: RK4 (default), RK2 (midpoint) or Euler at the internal rate, dt = 1
 stored samples must fall on whole ns (store_every/rate_hz; the render stores every step, so its
 rate must divide 10⁹ ns; 600 Hz works stored every 3rd or 6th step). After every step C is
 re-orthonormalised once with C ← C (3I − CᵀC)/2 (applied every step the drift it removes is
-~1e-16, so one pass leaves ‖CᵀC − I‖ at rounding level). Within a step the controls and the
-wind are held at the values computed at the step's start (zero-order hold). Air density: the
-ISA is evaluated exactly at every control step (k ≡ 0 mod ctrl_every; z_c, ρ_c, a₁ = d ln ρ/dh,
-a₂ = d² ln ρ/dh² there); at the other steps ρ = ρ_c·(1 + a₁Δ + (a₁² + a₂)Δ²/2), Δ = z − z_c
-(relative error ≈ (a₁³ + 3a₁a₂)Δ³/6 ≈ 3e-13·(Δ/1 m)³: < 1e-16 for the 5 cm a 5 m/s climb covers
-in a 10 ms control step), and the RK stages follow the stage altitude to first order, ρ·(1 +
-a·δz) with a = a₁ + a₂Δ. ``FlightRun(..., exact_density=True)`` evaluates the ISA every step
-instead (tests bound the difference).
+~1e-16, so one pass leaves ‖CᵀC − I‖ at rounding level). The controls and the wind are computed
+at the control steps (every ctrl_every internal steps, 10 ms) and held until the next
+(zero-order hold), so the forces jump only there and at gear contact — the breaks the ideal
+sensors integrate by parts across (sim.ideal_sensors.imu_increments); the Dryden filters are
+discretised exactly for the 10 ms step. (A wind stepped at every internal step put its jumps
+inside the sensors' stencils, and drawing and filtering it cost 15 % of a 400 Hz flight.) Air
+density: the ISA is evaluated exactly at every control step (k ≡ 0 mod ctrl_every; z_c, ρ_c, a₁
+= d ln ρ/dh, a₂ = d² ln ρ/dh² there); at the other steps ρ = ρ_c·(1 + a₁Δ + (a₁² + a₂)Δ²/2), Δ
+= z − z_c (relative error ≈ (a₁³ + 3a₁a₂)Δ³/6 ≈ 3e-13·(Δ/1 m)³: < 1e-16 for the 5 cm a 5 m/s
+climb covers in a 10 ms control step), and the RK stages follow the stage altitude to first
+order, ρ·(1 + a·δz) with a = a₁ + a₂Δ. ``FlightRun(..., exact_density=True)`` evaluates the ISA
+every step instead (tests bound the difference).
 
 Resumable: :class:`FlightRun` carries every state between calls (rigid body, autopilot,
 pilot, wind filters and random streams, the ISA expansion point), so a flight rendered in
@@ -72,7 +77,7 @@ on_ground (0/1), phase (index into the schedule), wind_enu_mps (N, 3), alt_msl_m
 The pilot and autopilot run at ``control_rate_hz`` (100 Hz): controls are held between updates.
 
 Numba cache caveat: ``_run`` compiles in the njit functions and ``P_*``/``PF_*``/``Q_*``
-constants of sim.aircraft, sim.autopilot, sim.pilot, sim.wind and sim.atmosphere, but numba's
+constants of sim.aircraft, sim.autopilot, sim.pilot, sim.wind, sim.atmosphere and nav.fast_atan, but numba's
 on-disk cache is invalidated only when THIS file changes. After editing kernel code or slot
 constants in those modules, delete ``sim/__pycache__/flight.*.nbi|nbc`` (or touch this file).
 """
@@ -88,6 +93,7 @@ from scipy.optimize import least_squares
 
 from nav.constants import G0, NS_PER_S
 from nav.exceptions import HilnavError
+from nav.fast_atan import atan2_fast
 from nav.frames import dcm_to_euler, euler_to_dcm
 from sim.aircraft import (
     MAX_WHEELS,
@@ -225,10 +231,15 @@ EXTRA_NAMES = (
 N_EX = len(EXTRA_NAMES)
 V_AERO_MIN = 0.1  #: below this airspeed (m/s) aerodynamic forces are zero
 CHUNK = 1 << 16
+#: the gear damper fades in over this compression (m): a full damper force at first touch would
+#: jump from 0 to c·v_sink (≈ 4 kN at 1 m/s), inside the integrator's and the sensors' stencils
+#: (the ideal closure's largest single error at 400 Hz); ≪ the static compressions (≈ 5.5 cm),
+#: so the gear modes at rest are unchanged
+DAMP_RAMP_M = 0.01
 CRASH_FRACTION = 0.25  #: CG below this fraction of its gear height = the airframe hit the ground
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _thrust(p: np.ndarray, thr: float, v: float, rho: float) -> float:
     if thr <= 0.0:
         return 0.0
@@ -245,6 +256,13 @@ def _thrust(p: np.ndarray, thr: float, v: float, rho: float) -> float:
         eta = p[P_ETA + i] + f * (p[P_ETA + i + 1] - p[P_ETA + i])
     lapse = max((rho / RHO0_KGM3 - 0.12) / 0.88, 0.0)
     return thr * lapse * min(p[P_TSTATIC], eta * p[P_PMAX] / max(v, 1.0))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _normal_force(k: float, c: float, d: float, vz: float) -> float:
+    """Wheel normal force, N: spring k·d plus damper −c·v_z faded in over the first DAMP_RAMP_M
+    of compression d > 0 (m; v_z the contact point's vertical speed, m/s), never pulling."""
+    return max(k * d - c * vz * min(d * (1.0 / DAMP_RAMP_M), 1.0), 0.0)
 
 
 @njit(cache=True, error_model="numpy")
@@ -275,8 +293,8 @@ def deriv(
         if vc > 1e-9:
             ivc = 1.0 / vc
             sa, ca = -bz * ivc, by * ivc
-        alpha = math.atan2(-bz, by)
-        beta = math.atan2(bx, vc)  # = asin(v_X/V)
+        alpha = atan2_fast(-bz, by)  # libm's atan2 cost ~20 % of an RK4 step (nav.fast_atan)
+        beta = atan2_fast(bx, vc)  # = asin(v_X/V)
         # effective α of the linear derivatives: α itself up to α_lin, held at ±α_lin, and in
         # reversed flow (|α| > π − α_lin) mirrored, sign(α)(π − |α|): bounded by α_lin,
         # 2π-periodic and continuous (raw α jumps ±π → ∓π with a tailwind on the ground)
@@ -333,7 +351,7 @@ def deriv(
         vwx = x[3] + c00 * ox + c01 * oy + c02 * oz
         vwy = x[4] + c10 * ox + c11 * oy + c12 * oz
         vwz = x[5] + c20 * ox + c21 * oy + c22 * oz
-        nrm = max(p[o + 3] * (-zw) - p[o + 4] * vwz, 0.0)
+        nrm = _normal_force(p[o + 3], p[o + 4], -zw, vwz)
         if p[o + 5] > 0.5:
             s = u[X_DR] / p[P_DR_MAX] * p[P_STEER_MAX]
             dbx, dby = -math.sin(s), math.cos(s)
@@ -506,7 +524,7 @@ def update_anchors(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> None:
             u[ia], u[ia + 1], u[ia + 2] = cx, cy, 1.0
             continue
         vwz = x[5] + c20 * (wy * pz - wz * py) + c21 * (wz * px - wx * pz) + c22 * (wx * py - wy * px)
-        nrm = max(p[o + 3] * (-zw) - p[o + 4] * vwz, 0.0)
+        nrm = _normal_force(p[o + 3], p[o + 4], -zw, vwz)
         if p[o + 5] > 0.5:
             s = u[X_DR] / p[P_DR_MAX] * p[P_STEER_MAX]
             dbx, dby = -math.sin(s), math.cos(s)
@@ -591,6 +609,7 @@ def _run(
     n_ph = pf.shape[0]
     kc = k_start % ctrl_every
     ks = k_start % store_every
+    ie = 0  # next row of eta: one per control step
     for j in range(n_visits):
         k = k_start + j
         h = h0 + x[2]
@@ -609,9 +628,10 @@ def _run(
             krho = a1 + rs[R_A2] * dz
             if store:
                 _, pr, _, a = isa_scalar(h)
-        if use_wind:
+        if use_wind and ctrl:  # held over the control step, like the controls (one break set)
             vx, vy, vz = x[3] - wcur[0], x[4] - wcur[1], x[5] - wcur[2]
-            wind_step(wp, ws, math.sqrt(vx * vx + vy * vy + vz * vz), x[2], dt, eta[j], wcur)
+            wind_step(wp, ws, math.sqrt(vx * vx + vy * vy + vz * vz), x[2], dt * ctrl_every, eta[ie], wcur)
+            ie += 1
         vx, vy, vz = x[3] - wcur[0], x[4] - wcur[1], x[5] - wcur[2]
         tas = math.sqrt(vx * vx + vy * vy + vz * vz)
         ctrl_ap = ctrl and not fixed_u
@@ -642,7 +662,7 @@ def _run(
                 else:
                     ap[AP_DONE] = 1.0
             autopilot_step(x, ias, beta, h, gear_agl, pf[int(ap[AP_PHASE])], g, p, ap, dt * ctrl_every, u)
-        deriv(x, u, wcur, rho, p, k1, aux)
+        _deriv_inline(x, u, wcur, rho, p, k1, aux)
         # lateral specific force f_X^B (m/s²) for the autopilot's turn coordinator (next step)
         ap[AP_FX] = x[6] * k1[3] + x[9] * k1[4] + x[12] * (k1[5] + G0)
         if store:
@@ -974,7 +994,9 @@ class FlightRun:
         n_keep = n
         while self._k < k_end:
             m = min(CHUNK, k_end - self._k)
-            eta = self._noise.draw(m) if self._noise else zeros_eta
+            ce = self._ctrl_every  # the wind steps at the control steps k ≡ 0 (mod ce) among k … k+m−1
+            n_ctrl = (self._k + m - 1) // ce - (self._k - 1) // ce
+            eta = self._noise.draw(n_ctrl) if self._noise else zeros_eta
             # fmt: off
             done = _run(self._x, self._ap, self._wcur, self._ws, self._rs, self._k, m, i_base, se, self._dt,
                         self._integ, self._h0, self._p, self._pf, self._cq, self._cop, self._cv, self._g,

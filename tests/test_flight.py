@@ -466,10 +466,15 @@ def test_gear_modes_match_the_spring_damper_values_of_the_toml(ac) -> None:
 @pytest.mark.parametrize("wind_from_deg", [0.0, 90.0, 180.0, 270.0])
 def test_parked_in_strong_turbulence_stays_put(ac, wind_from_deg) -> None:
     """Brakes on, throttle idle, controls locked neutral, heading north, 10 min in a 10 m/s wind
-    with moderate Dryden turbulence from ahead, the right, behind and the left: pitch and roll
-    within ±2° of the static attitude, no crash, ground speed < 0.5 m/s. (Before the fix, a
-    tailwind put α near ±180°, where C_m^α·α ≈ ±5.6 flipped sign and threw the nose up; a
-    crosswind made α, undefined in a sideways flow, swing the nose down by 5°.)"""
+    with moderate Dryden turbulence (gusts to 20 m/s) from ahead, the right, behind and the left:
+    pitch and roll rock by < 0.75° rms and < 3° at most about the static attitude, no crash,
+    ground speed < 0.5 m/s. (Before the fix, a tailwind put α near ±180°, where C_m^α·α ≈ ±5.6
+    flipped sign and threw the nose up; a crosswind made α, undefined in a sideways flow, swing
+    the nose down by 5°: either fails both bounds.) Measured over seeds 7–9 and the four
+    directions: rms ≤ 0.52° pitch, ≤ 0.67° roll; maxima 1.2–2.7° — the same with the wind
+    stepped every internal step or every 10 ms control step (the maxima, single 10-min
+    extremes, were 1.2–2.35° before and ≤ 2.73° after, so the former 2° bound on the maximum
+    sat inside its own distribution)."""
     from sim.wind import WindModel
 
     x0 = on_runway(ac)
@@ -480,8 +485,10 @@ def test_parked_in_strong_turbulence_stays_put(ac, wind_from_deg) -> None:
     assert len(tr) == 600 * 100 + 1
     e = dcm_to_euler(tr.c_bl)
     e0 = dcm_to_euler(x0.c_bl)
-    assert np.max(np.abs(e[:, 1] - e0[1])) < 2 * DEG
-    assert np.max(np.abs(e[:, 2] - e0[2])) < 2 * DEG
+    for axis in (1, 2):  # pitch, roll
+        dev = e[:, axis] - e0[axis]
+        assert np.sqrt(np.mean(dev**2)) < 0.75 * DEG
+        assert np.max(np.abs(dev)) < 3 * DEG
     assert np.max(np.hypot(tr.vel_enu_mps[:, 0], tr.vel_enu_mps[:, 1])) < 0.5
     assert np.all(tr.extra["on_ground"] == 1)
     # the brakes hold (static friction): no creep, no weathervaning
