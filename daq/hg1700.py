@@ -198,6 +198,92 @@ def _pack(rc, ac, dth, dvc, s1, s2, first_slot, out, offs):  # pragma: no cover 
         pos = p + 2
 
 
+@numba.njit(cache=True)
+def _count(x, lsb, lo, hi):  # pragma: no cover - compiled
+    """(round(x/lsb), ok): ok False when x is non-finite or the count is outside [lo, hi]."""
+    q = np.rint(x / lsb)
+    if not (q >= lo and q <= hi):  # NaN fails too
+        return 0, False
+    return int(q), True
+
+
+@numba.njit(cache=True)
+def _carry_counts(x, lsb, res, axis, out):  # pragma: no cover - compiled
+    """`quantize_with_carry` of column ``axis`` of x (M, 3) into out (M, 3) int64, residual
+    res[axis] in/out, operation for operation (same bits); False on a non-finite or i32 overflow."""
+    m = x.shape[0]
+    r0 = res[axis]
+    cs = 0.0  # the running sum of the fractional parts (np.cumsum)
+    prev = 0.0
+    fs = r0
+    rs = 0.0
+    for i in range(m):
+        y = x[i, axis] / lsb
+        if not (abs(y) <= 4.0e9):  # non-finite or far outside the i32 field
+            return False
+        fl = np.floor(y)
+        f = y - fl
+        cs = f if i == 0 else cs + f
+        fs = r0 + cs
+        rs = np.rint(fs)
+        v = int(fl) + int(rs - prev)
+        if v < -2147483648 or v > 2147483647:
+            return False
+        out[i, axis] = v
+        prev = rs
+    if m:
+        res[axis] = fs - rs
+    return True
+
+
+@numba.njit(cache=True)
+def _encode_si(rate, accel, dth, dv, lsb_r, lsb_a, lsb_t, lsb_v, carry, res, status1, s2a, s2b, first_slot,
+               out, offs):  # pragma: no cover - compiled
+    """SI values → wire bytes in one pass: rates/accelerations rounded to the LSB, Δθ/Δv with
+    carry (res (2, 3) in/out) or rounded, status 1 counter = slot % 4, status 2A/2B by slot
+    parity; False (nothing valid written) when a value is non-finite or outside its field."""
+    n = rate.shape[0]
+    m = dth.shape[0]
+    rc = np.empty((n, 3), dtype=np.int64)
+    ac = np.empty((n, 3), dtype=np.int64)
+    for i in range(n):
+        for a in range(3):
+            v, ok = _count(rate[i, a], lsb_r, -32768.0, 32767.0)
+            if not ok:
+                return False
+            rc[i, a] = v
+        for a in range(3):
+            v, ok = _count(accel[i, a], lsb_a, -32768.0, 32767.0)
+            if not ok:
+                return False
+            ac[i, a] = v
+    tc = np.empty((m, 3), dtype=np.int64)
+    vc = np.empty((m, 3), dtype=np.int64)
+    r = res.copy()
+    for a in range(3):
+        if carry:
+            if not (_carry_counts(dth, lsb_t, r[0], a, tc) and _carry_counts(dv, lsb_v, r[1], a, vc)):
+                return False
+        else:
+            for i in range(m):
+                v, ok = _count(dth[i, a], lsb_t, -2147483648.0, 2147483647.0)
+                w, ok2 = _count(dv[i, a], lsb_v, -2147483648.0, 2147483647.0)
+                if not (ok and ok2):
+                    return False
+                tc[i, a] = v
+                vc[i, a] = w
+    s1 = np.empty(n, dtype=np.int64)
+    s2 = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        k = first_slot + i
+        s1[i] = (status1 & 0xFFFC) | (k & 3)
+        s2[i] = s2a if k % 2 == 0 else s2b | STATUS2_B
+    _pack(rc, ac, tc, vc, s1, s2, first_slot, out, offs)
+    res[0, 0], res[0, 1], res[0, 2] = r[0, 0], r[0, 1], r[0, 2]
+    res[1, 0], res[1, 1], res[1, 2] = r[1, 0], r[1, 1], r[1, 2]
+    return True
+
+
 def _round_counts(x: np.ndarray, lsb: float, name: str) -> np.ndarray:
     y = np.asarray(x, dtype=np.float64)
     if y.size and not np.all(np.isfinite(y)):
@@ -272,6 +358,10 @@ class Hg1700Encoder:
                     f"{nm}: expected shape ({rows}, 3) for slots {self.next_slot}.."
                     f"{self.next_slot + n - 1}, got {np.shape(a)}"
                 )
+        if status1 is None:  # the usual case: one compiled pass (the numpy path below is its oracle)
+            fast = self._encode_fused(rate, accel_mps2, dtheta_rad, dv_mps, n, m)
+            if fast is not None:
+                return fast
         rc = _round_counts(rate, p.rate_lsb_rad_s, "rate_rps")
         ac = _round_counts(accel_mps2, p.accel_lsb_mps2, "accel_mps2")
         if self.carry:
@@ -286,6 +376,31 @@ class Hg1700Encoder:
         self.residual = np.stack([r0, r1])
         self.next_slot += n
         return out
+
+    def _encode_fused(self, rate: np.ndarray, accel: np.ndarray, dtheta: np.ndarray, dv: np.ndarray,
+                      n: int, m: int) -> tuple[bytes, np.ndarray] | None:
+        """`encode` in one compiled pass over the slots (rounding, carry, status words, packing),
+        ~4x faster than the numpy steps and bit-identical to them (tests/test_hg1700.py); None
+        when a value is non-finite or outside its field (the numpy path then names it)."""
+        p = self.profile
+        assert isinstance(p, ImuProfile)
+        if n == 0:
+            return None
+        out = np.empty(n * CONTROL_LEN + m * (INERTIAL_LEN - CONTROL_LEN), dtype=np.uint8)
+        offsets = np.empty(n, dtype=np.int64)
+        res = np.array(self.residual, dtype=np.float64).reshape(2, 3)
+        c = np.ascontiguousarray
+        ok = _encode_si(
+            c(rate, dtype=np.float64), c(accel, dtype=np.float64), c(dtheta, dtype=np.float64),
+            c(dv, dtype=np.float64), p.rate_lsb_rad_s, p.accel_lsb_mps2, p.dtheta_lsb_rad, p.dv_lsb_mps,
+            self.carry, res, int(self.status1), int(self.status2a) & 0x7FFF, int(self.status2b) & 0x7FFF,
+            self.next_slot, out, offsets,
+        )  # fmt: skip
+        if not ok:
+            return None
+        self.residual = res
+        self.next_slot += n
+        return out.tobytes(), offsets
 
     def powerup(self, n: int) -> tuple[bytes, np.ndarray]:
         """The next n slots as the power-up pattern (0x5555 / 0x55555555, BIT mode 0, start-data bit)."""

@@ -73,19 +73,69 @@ def _pad8(n: int) -> int:
 
 def encode_block(arrays: dict[str, np.ndarray]) -> bytes:
     """Serialise named arrays (allowed dtypes: (u)int8–64, float32/64, bool) into one block."""
-    key = []
-    bodies: list[bytes | memoryview] = []
+    return b"".join(encode_block_parts(arrays))
+
+
+def encode_block_parts(arrays: dict[str, np.ndarray]) -> list[bytes | memoryview]:
+    """The block of `encode_block` as a list of buffers whose concatenation it is: the header,
+    then each array's bytes (a view of the array when it is C-contiguous and little-endian, so
+    the caller must not modify the arrays while it holds the list) and its padding."""
+    key: list[tuple[str, str, tuple[int, ...]]] = []
+    out: list[bytes | memoryview] = [b""]
     for name, a in arrays.items():
-        if a.dtype.byteorder == ">":
-            a = a.astype(a.dtype.newbyteorder("<"))
-        key.append((name, a.dtype.str, a.shape))
-        if not a.flags.c_contiguous:
-            a = np.ascontiguousarray(a)
-        bodies.append(a.data.cast("B") if a.ndim != 1 or a.data.format != "B" else a.data)
-        pad = _pad8(a.nbytes)
-        if pad:
-            bodies.append(_ZEROS[:pad])
-    return b"".join([_header(tuple(key)), *bodies])
+        _add_array(name, a, key, out)
+    out[0] = _header(tuple(key))
+    return out
+
+
+def _add_array(name: str, a: np.ndarray, key: list, out: list) -> None:
+    if a.dtype.byteorder == ">":
+        a = a.astype(a.dtype.newbyteorder("<"))
+    key.append((name, a.dtype.str, a.shape))
+    if not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a)
+    nb = a.nbytes
+    if nb:
+        out.append(a.data.cast("B") if a.ndim != 1 or a.data.format != "B" else a.data)
+        if nb & 7:
+            out.append(_ZEROS[: 8 - (nb & 7)])
+
+
+class BlockRows:
+    """Named arrays with a common leading dimension (rows), cut into blocks of consecutive rows
+    without copying: ``parts(i0, i1, extra)`` is ``encode_block_parts({k: v[i0:i1]} | extra)``.
+    The per-array work (byte order, contiguity, a byte view) is done once here, not per block;
+    the caller must not modify the arrays while it holds the parts."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        self.cols = []
+        for name, a in arrays.items():
+            if a.ndim < 1:
+                raise HilnavError(f"block array {name!r}: needs a leading (row) dimension")
+            if a.dtype.byteorder == ">":
+                a = a.astype(a.dtype.newbyteorder("<"))
+            if not a.flags.c_contiguous:
+                a = np.ascontiguousarray(a)
+            row = a.itemsize * math.prod(a.shape[1:])
+            view = a.data.cast("B") if a.nbytes else memoryview(b"")
+            self.cols.append((name, a.dtype.str, a.shape[1:], row, view))
+
+    def parts(self, i0: int, i1: int, extra: dict[str, np.ndarray] | None = None) -> list[bytes | memoryview]:
+        n = i1 - i0
+        key: list[tuple[str, str, tuple[int, ...]]] = []
+        out: list[bytes | memoryview] = [b""]
+        for name, code, trailing, row, view in self.cols:
+            key.append((name, code, (n, *trailing)))
+            nb = n * row
+            if nb:
+                out.append(view[i0 * row : i0 * row + nb])
+                if nb & 7:
+                    out.append(_ZEROS[: 8 - (nb & 7)])
+        if extra:
+            for name, a in extra.items():
+                _add_array(name, a, key, out)
+        out[0] = _header(tuple(key))
+        return out
 
 
 @functools.lru_cache(maxsize=256)

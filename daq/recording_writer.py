@@ -53,7 +53,7 @@ from daq.recording_format import (
     RAW_PREFIX,
     SOURCE_KINDS,
     TRUTH_PREFIX,
-    encode_block,
+    BlockRows,
 )
 from nav.exceptions import HilnavError
 
@@ -707,6 +707,7 @@ class RecordingWriter:
         ch.clear()
         n = t.size
         start = 0
+        rows: BlockRows | None = None  # byte views of the columns, made once for all blocks cut here
         while start < n:
             end = start + int(np.searchsorted(t[start:], t[start] + self._block_ns, side="left"))
             if ch.block == "bytes":
@@ -717,7 +718,9 @@ class RecordingWriter:
                 end = max(min(end, lim), start + 1)
             if end >= n and not force:
                 break
-            self._add_block(ch, t, cols, payload, start, end)
+            if rows is None:
+                rows = BlockRows({"t_ns": t} if ch.block == "bytes" else {"t_ns": t, **cols})
+            self._add_block(ch, rows, t, cols, payload, start, end)
             start = end
         if start < n:  # keep the incomplete last block pending
             rest = {k: v[start:] for k, v in cols.items()}
@@ -729,24 +732,26 @@ class RecordingWriter:
                 self._append(ch, t[start:], rest, None)
 
     def _add_block(
-        self, ch: _Channel, t: np.ndarray, cols: dict[str, np.ndarray], payload: bytes, i0: int, i1: int
+        self, ch: _Channel, rows: BlockRows, t: np.ndarray, cols: dict[str, np.ndarray], payload: bytes,
+        i0: int, i1: int,
     ) -> None:
-        tb = t[i0:i1]
+        """Rows i0 … i1−1 as one block message (its parts view the arrays: no copy)."""
         if ch.block == "bytes":
             off = cols["offset"]
             b0 = int(off[i0])
             b1 = int(off[i1]) if i1 < t.size else len(payload)
-            arrays = {
-                "t_ns": tb,
+            parts = rows.parts(i0, i1, {
                 "offset": off[i0:i1] - b0,
                 "data": np.frombuffer(payload, np.uint8, count=b1 - b0, offset=b0),
-            }
+            })  # fmt: skip
         else:
-            arrays = {"t_ns": tb, **{k: v[i0:i1] for k, v in cols.items()}}
-        t0 = int(tb[0])
-        self._mcap.add_message(ch.channel_id, t0, encode_block(arrays), t0, ch.seq & 0xFFFFFFFF)
+            parts = rows.parts(i0, i1)
+        t0 = int(t[i0])
+        self._mcap.add_message(ch.channel_id, t0, parts, t0, ch.seq & 0xFFFFFFFF)
         ch.seq += 1
-        self._emitted_t_ns = max(self._emitted_t_ns, int(tb[-1]))
+        last = int(t[i1 - 1])
+        if last > self._emitted_t_ns:
+            self._emitted_t_ns = last
         if self._sink.parts:
             self._drain()
 

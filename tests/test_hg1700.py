@@ -359,3 +359,34 @@ def test_counter_gap_counts_each_drop():
     _, st = decode_buffer(b"".join(f for k, f in enumerate(frames) if k not in drop))
     assert st.frames == 60 - len(drop) and st.bytes_skipped == 0 and st.resyncs == 0
     assert st.counter_gaps == 3
+
+
+def test_fused_encoder_matches_the_numpy_steps() -> None:
+    """Hg1700Encoder.encode runs one compiled pass; the numpy steps (taken when status1 is given)
+    are its oracle: the same bytes, offsets, residuals and slot counter over consecutive blocks,
+    with and without carry, from any first slot, including values on exact half-LSB ties."""
+    rng = np.random.default_rng(11)
+    for trial in range(60):
+        first, carry = int(rng.integers(0, 12)), bool(trial % 2)
+        fused, steps = (Hg1700Encoder(first_slot=first, carry=carry) for _ in range(2))
+        for _ in range(3):
+            n = int(rng.integers(1, 30))
+            m = int(inertial_mask(fused.next_slot, n).sum())
+            rate, acc = rng.normal(0, 0.5, (n, 3)), rng.normal(0, 10.0, (n, 3))
+            dth, dv = rng.normal(0, 1e-4, (m, 3)), rng.normal(0, 1e-2, (m, 3))
+            if trial % 3 == 0:  # ties: half-LSB multiples in every field
+                rate = (rng.integers(-99, 99, (n, 3)) + 0.5) * P.rate_lsb_rad_s
+                dth = (rng.integers(-99, 99, (m, 3)) + 0.5) * P.dtheta_lsb_rad
+            a = fused.encode(rate, acc, dth, dv)
+            b = steps.encode(rate, acc, dth, dv, status1=steps.status1)
+            assert a[0] == b[0] and np.array_equal(a[1], b[1])
+            assert np.array_equal(fused.residual, steps.residual) and fused.next_slot == steps.next_slot
+    enc = Hg1700Encoder()
+    z6, z1 = np.zeros((6, 3)), np.zeros((1, 3))
+    with pytest.raises(HilnavError, match=r"rate_rps\[2\]: non-finite"):
+        enc.encode(np.where(np.arange(6)[:, None] == 2, np.nan, z6), z6, z1, z1)
+    with pytest.raises(HilnavError, match=r"accel_counts\[0\].*outside the field range"):
+        enc.encode(z6, np.full((6, 3), 1e9), z1, z1)
+    with pytest.raises(HilnavError, match=r"dtheta_counts\[0\].*outside the field range"):
+        enc.encode(z6, z6, np.full((1, 3), 1e3), z1)
+    assert enc.next_slot == 0 and not enc.residual.any()  # a refused block changes nothing

@@ -272,6 +272,36 @@ def test_block_codec_layout() -> None:
         encode_block({"s": np.array(["a"])})
 
 
+def test_block_rows_cut_without_copy_give_encode_block_bytes() -> None:
+    """The writer cuts pending rows into blocks with BlockRows (views, no copies): every cut, with
+    extra per-block arrays, joins to exactly encode_block of the sliced arrays."""
+    from daq.recording_format import BlockRows, encode_block_parts
+
+    rng = np.random.default_rng(5)
+    n = 37
+    arrays = {
+        "t_ns": np.arange(n, dtype=np.int64) * 7,
+        "f": rng.normal(size=(n, 3)),
+        "be": rng.normal(size=(n, 2)).astype(">f4"),  # big-endian: stored little-endian
+        "strided": rng.normal(size=(n, 4))[:, ::2],  # not contiguous
+        "b": rng.integers(0, 2, n).astype(bool),
+        "u1": rng.integers(0, 255, (n, 5), dtype=np.uint8),  # rows of 5 bytes: padding varies
+        "i2": rng.integers(-9, 9, n).astype(np.int16),
+    }
+    rows = BlockRows(arrays)
+    for i0, i1 in [(0, n), (0, 1), (3, 11), (11, 12), (12, n), (5, 5)]:
+        extra = {"off": np.arange(i1 - i0, dtype=np.int64), "data": rng.integers(0, 255, i1 - i0 + 3,
+                                                                               dtype=np.uint8)}
+        want = encode_block({**{k: v[i0:i1] for k, v in arrays.items()}, **extra})
+        got = b"".join(rows.parts(i0, i1, extra))
+        assert got == want, (i0, i1)
+        assert b"".join(encode_block_parts(extra)) == encode_block(extra)
+        back = decode_block(got)
+        assert np.array_equal(back["strided"], arrays["strided"][i0:i1]) and back["be"].dtype == "<f4"
+    with pytest.raises(HilnavError, match="leading"):
+        BlockRows({"x": np.float64(1.0)})
+
+
 def test_writer_rejects_bad_input(tmp_path: Path) -> None:
     with RecordingWriter(tmp_path / "x.mcap") as w:
         w.add_source("imu", "imu-serial")
