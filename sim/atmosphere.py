@@ -128,10 +128,20 @@ def isa_scalar(h_m: float) -> tuple[float, float, float, float]:
 
 
 @njit(cache=True, error_model="numpy")
+def isa_temperature_scalar(h_m: float) -> float:
+    """ISA temperature, K, at geometric altitude h (m), clipped as :func:`isa_scalar` (no power
+    law: with a density known to rounding, p = ρ·R·T gives the pressure for the price of a division)."""
+    h = min(max(h_m, H_MIN_M), H_MAX_M)
+    hg = R_GEOPOT_M * h / (R_GEOPOT_M + h)
+    return T0_K - LAPSE_K_PER_M * hg if hg <= H_TROPOPAUSE_M else T_TROPOPAUSE_K
+
+
+@njit(cache=True, error_model="numpy")
 def cas_scalar(tas_mps: float, p_pa: float, a_mps: float) -> float:
     """CAS, m/s, from TAS and the local static pressure and speed of sound (subsonic)."""
     mach = tas_mps / a_mps
-    qc = p_pa * ((1.0 + 0.2 * mach * mach) ** 3.5 - 1.0)
+    y = 1.0 + 0.2 * mach * mach
+    qc = p_pa * (y * y * y * math.sqrt(y) - 1.0)  # y^3.5 without a power law
     return A0_MPS * math.sqrt(5.0 * ((qc / P0_PA + 1.0) ** (2.0 / 7.0) - 1.0))
 
 

@@ -157,11 +157,14 @@ from sim.aircraft import (
     Aircraft,
 )
 from sim.atmosphere import (
+    GAMMA_AIR,
+    R_AIR,
     RHO0_KGM3,
     cas_scalar,
     dln_density_dh2_scalar,
     dln_density_dh_scalar,
     isa_scalar,
+    isa_temperature_scalar,
     tas_from_cas,
 )
 from sim.autopilot import (
@@ -626,8 +629,9 @@ def _run(
             a1 = rs[R_A1]
             rho = rs[R_RHO] * (1.0 + dz * (a1 + 0.5 * (a1 * a1 + rs[R_A2]) * dz))
             krho = a1 + rs[R_A2] * dz
-            if store:
-                _, pr, _, a = isa_scalar(h)
+            if store:  # for the stored IAS: p = ρ R T from the expanded ρ (two power laws saved)
+                t_k = isa_temperature_scalar(h)
+                pr, a = rho * R_AIR * t_k, math.sqrt(GAMMA_AIR * R_AIR * t_k)
         if use_wind and ctrl:  # held over the control step, like the controls (one break set)
             vx, vy, vz = x[3] - wcur[0], x[4] - wcur[1], x[5] - wcur[2]
             wind_step(wp, ws, math.sqrt(vx * vx + vy * vy + vz * vz), x[2], dt * ctrl_every, eta[ie], wcur)

@@ -17,6 +17,7 @@ from sim.atmosphere import (
     eas_from_tas,
     isa,
     isa_scalar,
+    isa_temperature_scalar,
     tas_from_cas,
 )
 
@@ -51,6 +52,8 @@ def test_numba_scalar_matches_numpy() -> None:
         assert (t, p, rho, a) == pytest.approx(tuple(float(v) for v in s), rel=1e-13)
         tas = 55.0
         assert cas_scalar(tas, p, a) == pytest.approx(float(cas_from_tas(tas, h)), rel=1e-13)
+        assert isa_temperature_scalar(h) == t  # the same clip and layers, bit for bit
+    assert isa_temperature_scalar(-9000.0) == isa_scalar(-9000.0)[0]  # clipped at the model's floor
 
 
 def test_cas_tas_relations() -> None:

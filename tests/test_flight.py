@@ -12,6 +12,7 @@ from nav.constants import DEG, FT, G0, KNOT
 from nav.exceptions import HilnavError
 from nav.frames import dcm_to_euler, dcm_to_rotvec, euler_to_dcm
 from sim.aircraft import aircraft_from_dict, load_aircraft
+from sim.atmosphere import cas_from_tas
 from sim.flight import (
     FlightRun,
     InitialState,
@@ -190,6 +191,9 @@ def test_trajectory_is_self_consistent(ac) -> None:
               "rudder_rad", "on_ground", "phase", "wind_enu_mps"):  # fmt: skip
         assert k in tr.extra and len(tr.extra[k]) == len(tr)
     np.testing.assert_array_equal(tr.extra["wind_enu_mps"], 0.0)
+    # the stored IAS (between control steps: p = ρRT from the expanded ρ) is the ISA's CAS
+    ias = cas_from_tas(tr.extra["tas_mps"], tr.extra["alt_msl_m"])
+    np.testing.assert_allclose(tr.extra["ias_mps"], ias, rtol=1e-12, atol=0)
 
 
 def test_integrators_converge_in_order(ac) -> None:
