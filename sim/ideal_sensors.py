@@ -270,7 +270,14 @@ def _nodes(i: int, n: int, every: int, phase: int, kind: int) -> tuple[int, int]
     """
     if every <= 0:
         return _stencil(i, n), 4
-    b = i - (i + phase) % every
+    return _nodes_b(i, i - (i + phase) % every, n, every, kind)
+
+
+@njit(cache=True)
+def _nodes_b(i: int, b: int, n: int, every: int, kind: int) -> tuple[int, int]:
+    """`_nodes` given the break b at or before step i (b = i − (i + phase) mod every)."""
+    if every <= 0:
+        return _stencil(i, n), 4
     lo = b if b > 0 else 0
     hi = b + every - kind
     if hi > n - 1:
@@ -374,6 +381,45 @@ def _locate(off: int, dt: int, n: int) -> tuple[int, float]:
 
 
 @njit(cache=True)
+def _locate_all(
+    t_ns: np.ndarray, dt_ns: int, n: int, every: int, phase: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`_locate` of every offset (k, s) and (k + phase) mod every (0 without breaks). Increasing
+    offsets (the usual case) step forward from the previous one instead of dividing (the same
+    integers, hence the same s); others are divided afresh."""
+    nq = t_ns.shape[0]
+    ks = np.empty(nq, dtype=np.int64)
+    ss = np.empty(nq)
+    rs = np.empty(nq, dtype=np.int64)
+    k = -1
+    base = 0  # k·dt_ns
+    r = 0  # (k + phase) mod every
+    for q in range(nq):
+        off = t_ns[q]
+        if k >= 0 and off >= base and off - base < 8 * dt_ns:
+            while off - base >= dt_ns:
+                k += 1
+                base += dt_ns
+                if every > 0:
+                    r += 1
+                    if r == every:
+                        r = 0
+        else:
+            k = off // dt_ns
+            base = k * dt_ns
+            r = (k + phase) % every if every > 0 else 0
+        if k >= n - 1:  # the last sample: end of the last step (as _locate)
+            ks[q] = n - 2
+            ss[q] = 1.0 + (off - (n - 1) * dt_ns) / dt_ns
+            rs[q] = (n - 2 + phase) % every if every > 0 else 0
+        else:
+            ks[q] = k
+            ss[q] = (off - base) / dt_ns
+            rs[q] = r
+    return ks, ss, rs
+
+
+@njit(cache=True)
 def _window_integrals(
     f: np.ndarray, dt_ns: int, bounds_ns: np.ndarray, every: int = 0, phase: int = 0, kind: int = 0
 ) -> np.ndarray:
@@ -384,25 +430,30 @@ def _window_integrals(
     out = np.zeros((nw, m))
     acc = np.zeros(m)
     dt = dt_ns * 1e-9
+    ks, ss, rs = _locate_all(bounds_ns, dt_ns, n, every, phase)
     for j in range(nw):
-        ka, sa = _locate(bounds_ns[j], dt_ns, n)
-        kb, sb = _locate(bounds_ns[j + 1], dt_ns, n)
+        ka, sa, ra = ks[j], ss[j], rs[j]
+        kb, sb = ks[j + 1], ss[j + 1]
         acc[:] = 0.0
+        j0, mm = _nodes_b(ka, ka - ra, n, every, kind)
         if ka == kb:
-            j0, mm = _nodes(ka, n, every, phase, kind)
             _partial_at(f, ka, sa, sb, j0, mm, acc)
         else:
-            j0, mm = _nodes(ka, n, every, phase, kind)
             _partial_at(f, ka, sa, 1.0, j0, mm, acc)
+            r = ra
             for i in range(ka + 1, kb):
-                j0, mm = _nodes(i, n, every, phase, kind)
+                if every > 0:
+                    r += 1
+                    if r == every:
+                        r = 0
+                j0, mm = _nodes_b(i, i - r, n, every, kind)
                 if j0 == i - 1 and mm == 4:  # interior full step: weights (−1, 13, 13, −1)/24
                     for c in range(m):
                         acc[c] += (13.0 * (f[i, c] + f[i + 1, c]) - f[i - 1, c] - f[i + 2, c]) / 24.0
                 else:
                     _partial_at(f, i, 0.0, 1.0, j0, mm, acc)
             if sb > 0.0:
-                j0, mm = _nodes(kb, n, every, phase, kind)
+                j0, mm = _nodes_b(kb, kb - rs[j + 1], n, every, kind)
                 _partial_at(f, kb, 0.0, sb, j0, mm, acc)
         for c in range(m):
             out[j, c] = acc[c] * dt
@@ -415,14 +466,32 @@ def _sample(
 ) -> np.ndarray:
     """Values of the piecewise cubic at ns offsets t_ns from the first sample. With breaks, a
     time exactly on a break takes the segment that ends there (the left limit: the frame it closes)."""
+    out = np.empty((t_ns.shape[0], f.shape[1]))
+    _sample_to(f, dt_ns, t_ns, every, phase, kind, out, out[:, f.shape[1]:])
+    return out
+
+
+@njit(cache=True)
+def _sample_to(
+    f: np.ndarray, dt_ns: int, t_ns: np.ndarray, every: int, phase: int, kind: int, lo: np.ndarray,
+    hi: np.ndarray,
+) -> None:
+    """`_sample` into two outputs: columns 0 … m1−1 of f into lo (nq, m1), the rest into hi."""
     n, m = f.shape[0], f.shape[1]
-    out = np.empty((t_ns.shape[0], m))
+    m1 = lo.shape[1]
+    ks, ss, rs = _locate_all(t_ns, dt_ns, n, every, phase)
     for q in range(t_ns.shape[0]):
-        k, s = _locate(t_ns[q], dt_ns, n)
-        if every > 0 and s == 0.0 and k > 0 and (k + phase) % every == 0:
-            k, s = k - 1, 1.0
-        j0, mm = _nodes(k, n, every, phase, kind)
+        k, s, r = ks[q], ss[q], rs[q]
+        if every > 0 and s == 0.0 and k > 0 and r == 0:
+            k, s, r = k - 1, 1.0, every - 1
+        j0, mm = _nodes_b(k, k - r, n, every, kind)
         w0, w1, w2, w3 = _basis_m(mm, k - j0 + s)
+        if mm == 4:  # the usual full stencil: the same sums, without the per-term tests
+            for c in range(m1):
+                lo[q, c] = w0 * f[j0, c] + w1 * f[j0 + 1, c] + w2 * f[j0 + 2, c] + w3 * f[j0 + 3, c]
+            for c in range(m1, m):
+                hi[q, c - m1] = w0 * f[j0, c] + w1 * f[j0 + 1, c] + w2 * f[j0 + 2, c] + w3 * f[j0 + 3, c]
+            continue
         for c in range(m):
             v = w0 * f[j0, c]
             if mm > 1:
@@ -431,8 +500,10 @@ def _sample(
                 v += w2 * f[j0 + 2, c]
             if mm > 3:
                 v += w3 * f[j0 + 3, c]
-            out[q, c] = v
-    return out
+            if c < m1:
+                lo[q, c] = v
+            else:
+                hi[q, c - m1] = v
 
 
 def _breaks(breaks: tuple[int, int] | None) -> tuple[int, int]:
@@ -495,8 +566,11 @@ class TruthAt:
     omega_bl_b: np.ndarray
 
 
-def truth_at(traj: Trajectory, geo: Geodetic, t_ns: np.ndarray) -> TruthAt:
+def truth_at(traj: Trajectory, geo: Geodetic, t_ns: np.ndarray, *, views: bool = False) -> TruthAt:
     """Position, velocity, attitude at arbitrary times inside the trajectory (exact at samples).
+
+    ``views=True``: times evenly spaced on the sample grid give strided views of the trajectory's
+    arrays (no gather; read-only use, e.g. straight into a recording) instead of copies.
 
     Between samples: cubic Hermite for position (with V), velocity (with dV/dt), lat/lon (with
     their rates); C_B^L = C_k exp([θ×]), θ the rotation vector of the partial step: the integral of
@@ -509,6 +583,13 @@ def truth_at(traj: Trajectory, geo: Geodetic, t_ns: np.ndarray) -> TruthAt:
         raise HilnavError("truth_at: times outside the trajectory")
     if np.all(off % dtn == 0):  # on the grid: the samples themselves
         k = off // dtn
+        step = int(k[1] - k[0]) if len(k) > 1 else 1
+        if views and step > 0 and np.all(np.diff(k) == step):  # evenly spaced: strided views
+            sl = slice(int(k[0]), int(k[-1]) + 1, step)
+            return TruthAt(
+                t_ns=t, lat=geo.lat[sl], lon=geo.lon[sl], h=geo.h[sl], pos_enu_m=traj.pos_enu_m[sl],
+                vel_enu=traj.vel_enu_mps[sl], c_bl=traj.c_bl[sl], omega_bl_b=traj.omega_bl_b[sl],
+            )
         return TruthAt(
             t_ns=t, lat=geo.lat[k], lon=geo.lon[k], h=geo.h[k], pos_enu_m=traj.pos_enu_m[k],
             vel_enu=traj.vel_enu_mps[k], c_bl=traj.c_bl[k], omega_bl_b=traj.omega_bl_b[k],
@@ -623,7 +704,10 @@ def _quat_kernel(c: np.ndarray) -> np.ndarray:
 
 def dcm_to_quat_fast(c_bl: np.ndarray) -> np.ndarray:
     """q_B^L (scalar first, ≥ 0) of C_B^L (n, 3, 3); the same bits as nav.frames.dcm_to_quat."""
-    return _quat_kernel(np.ascontiguousarray(c_bl, dtype=float).reshape(-1, 3, 3))
+    c = np.asarray(c_bl)
+    if c.ndim == 3 and c.shape[1:] == (3, 3) and c.dtype == np.float64:  # any strides: read in place
+        return _quat_kernel(c)
+    return _quat_kernel(np.ascontiguousarray(c, dtype=float).reshape(-1, 3, 3))
 
 
 # --------------------------------------------------------------------------- IMU
@@ -718,6 +802,28 @@ def imu_increments(
     vb = _sample(sig[:, 6:9], dtn, bounds_ns, every, phase, CONTINUOUS)
     inc[:, 3:] += vb[1:] - vb[:-1]
     return inc, _sample(sig[:, :6], dtn, t_ctrl_ns, every, phase, JUMP)
+
+
+def imu_increments_split(
+    traj: Trajectory, geo: Geodetic, earth: Earth, bounds_ns: np.ndarray, t_ctrl_ns: np.ndarray,
+    breaks: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`imu_increments` as four C-contiguous (n, 3) arrays (Δθ rad, Δv m/s, ω_B rad/s, f_B m/s²),
+    the same values, each computed into its own array (no column copies afterwards)."""
+    dtn = int(traj.dt_ns)
+    if breaks is None:
+        inc, ctrl = imu_increments(traj, geo, earth, bounds_ns, t_ctrl_ns)
+        c = np.ascontiguousarray
+        return c(inc[:, :3]), c(inc[:, 3:]), c(ctrl[:, :3]), c(ctrl[:, 3:])
+    every, phase = _breaks(breaks)
+    sig = _body_signals(traj, geo, earth, 12)
+    dth = _window_integrals(sig[:, :3], dtn, bounds_ns)
+    dv = _window_integrals(sig[:, 9:], dtn, bounds_ns, every, phase, CONTINUOUS)
+    vb = _sample(sig[:, 6:9], dtn, bounds_ns, every, phase, CONTINUOUS)
+    dv += vb[1:] - vb[:-1]
+    rate, acc = np.empty((len(t_ctrl_ns), 3)), np.empty((len(t_ctrl_ns), 3))
+    _sample_to(sig[:, :6], dtn, t_ctrl_ns, every, phase, JUMP, rate, acc)
+    return dth, dv, rate, acc
 
 
 def body_signals_reference(traj: Trajectory, geo: Geodetic, earth: Earth) -> tuple[np.ndarray, np.ndarray]:

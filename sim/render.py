@@ -658,6 +658,7 @@ class _Pipeline:
         c = np.eye(3) if self.mount is None else self.mount
         ct = (self.profile.axes.matrix() @ c).T  # body → IMU mount → native axes
         self.c_native_t: np.ndarray | None = None if np.array_equal(ct, np.eye(3)) else ct
+        self._ctrl_pattern: np.ndarray | None = None
 
     # ---------------------------------------------------------------- per-chunk stages
     def ideal_imu(self, ch: Chunk) -> ImuStreams:
@@ -666,7 +667,7 @@ class _Pipeline:
         Uses only the samples around the chunk (stencil margin), so the values do not depend
         on where the chunks are cut.
         """
-        from sim.ideal_sensors import imu_increments
+        from sim.ideal_sensors import imu_increments_split
 
         win = self.buf.window(ch.t0_ns, ch.t1_ns)
         rel = -win.off_ns
@@ -674,13 +675,20 @@ class _Pipeline:
         breaks = None
         if self.control_every:  # the flight's control updates: samples k ≡ 0 (mod every)
             breaks = (self.control_every, win.off_ns // win.traj.dt_ns)
-        inc, ctrl = imu_increments(win.traj, win.geo, self.earth, bounds,
-                                   rel + control_times_ns(ch.f0, ch.f1), breaks)
+        dth, dv, rate, acc = imu_increments_split(win.traj, win.geo, self.earth, bounds,
+                                                  rel + self.control_times(ch), breaks)
         ct = self.c_native_t
         if ct is None:  # native axes = body axes (no mount, identity axis map): no rotation
-            c = np.ascontiguousarray
-            return ImuStreams(c(inc[:, :3]), c(inc[:, 3:]), c(ctrl[:, :3]), c(ctrl[:, 3:]))
-        return ImuStreams(inc[:, :3] @ ct, inc[:, 3:] @ ct, ctrl[:, :3] @ ct, ctrl[:, 3:] @ ct)
+            return ImuStreams(dth, dv, rate, acc)
+        return ImuStreams(dth @ ct, dv @ ct, rate @ ct, acc @ ct)
+
+    def control_times(self, ch: Chunk) -> np.ndarray:
+        """`control_times_ns` of the chunk's frames: f0·10 ms + the pattern of frames [0, f1 − f0)
+        (round(q·10 ms/6) shifts by whole frames: 6·f0·10 ms/6 is whole ns), made once per length."""
+        n = ch.f1 - ch.f0
+        if self._ctrl_pattern is None or len(self._ctrl_pattern) < CONTROL_SUB * n:
+            self._ctrl_pattern = control_times_ns(0, n)
+        return self._ctrl_pattern[: CONTROL_SUB * n] + ch.f0 * FRAME_DT_NS
 
     def imu_errors(self, ideal: ImuStreams, ch: Chunk) -> tuple[ImuStreams, dict[str, np.ndarray]]:
         if self.imu_stream is None:
@@ -810,7 +818,7 @@ class _Pipeline:
                     w.set_metadata("imu_error_constants", {k: repr(v.tolist()) for k, v in consts.items()})
                 self.constants_written = True
             f0, f1 = ch.f0, ch.f1
-            t_ctrl = control_times_ns(f0, f1)
+            t_ctrl = self.control_times(ch)
             t_frame = (np.arange(f0, f1, dtype=np.int64) + 1) * FRAME_DT_NS
             if o.imu_serial:
                 with self.timer("encode_serial"):
@@ -888,7 +896,7 @@ class _Pipeline:
             t_rel = np.arange(j0, j1 + 1, dtype=np.int64) * period
             if len(t_rel):
                 win = self.buf.window(t0 + int(t_rel[0]), t0 + int(t_rel[-1]))
-                tr = truth_at(win.traj, win.geo, t0 + t_rel)
+                tr = truth_at(win.traj, win.geo, t0 + t_rel, views=True)
                 w.write_truth("trajectory", t_rel, lat_rad=tr.lat, lon_rad=tr.lon, h_m=tr.h,
                               pos_enu_m=tr.pos_enu_m, vel_enu_mps=tr.vel_enu,
                               q_bl=dcm_to_quat_fast(tr.c_bl),

@@ -637,3 +637,37 @@ def test_breaks_need_a_positive_period():
     m = ControlSteps()
     with pytest.raises(HilnavError, match="breaks"):
         ideal_imu(m.traj, breaks=(0, 0))
+
+
+def test_render_shortcuts_give_the_same_bits_as_the_general_paths():
+    """The render's fast paths equal the general ones bit for bit: `_locate_all` (stepping from the
+    previous offset) == `_locate` per offset, sorted or not, up to the last sample; the split
+    increments == imu_increments' columns (with breaks); truth_at(views=True) == its gathered
+    copies; dcm_to_quat_fast of a strided view == of a contiguous copy."""
+    from sim import ideal_sensors as ids
+
+    rng = np.random.default_rng(4)
+    dt, n = 2_500_000, 801
+    for offs in (np.sort(rng.integers(0, (n - 1) * dt + 1, 500)), rng.integers(0, (n - 1) * dt + 1, 500),
+                 np.arange(0, (n - 1) * dt + 1, 1_666_667), np.array([0, (n - 1) * dt, 3, 3, (n - 1) * dt])):
+        for every, phase in ((0, 0), (4, 1), (6, 5), (1, 0)):
+            ks, ss, rs = ids._locate_all(offs.astype(np.int64), dt, n, every, phase)
+            ref = [ids._locate(int(o), dt, n) for o in offs]
+            assert ks.tolist() == [k for k, _ in ref] and ss.tolist() == [s for _, s in ref]
+            assert rs.tolist() == [(k + phase) % every if every else 0 for k, _ in ref]
+    tr = CIRCLE.trajectory(dt, 2.0)
+    geo = geodetic(tr)
+    bounds = np.arange(0, 199, dtype=np.int64) * FRAME + 3 * dt
+    q = np.arange(1, 6 * 198 + 1, dtype=np.int64)
+    t_ctrl = 3 * dt + (2 * q * FRAME + 6) // 12
+    for br in (None, (4, 1), (4, 0)):
+        inc, ctrl = ids.imu_increments(tr, geo, SPHERE, bounds, t_ctrl, br)
+        split = ids.imu_increments_split(tr, geo, SPHERE, bounds, t_ctrl, br)
+        for got, want in zip(split, (inc[:, :3], inc[:, 3:], ctrl[:, :3], ctrl[:, 3:]), strict=True):
+            assert got.flags.c_contiguous and np.array_equal(got, want)
+    t = np.arange(5, 700, 4, dtype=np.int64) * dt
+    a, b = truth_at(tr, geo, t), truth_at(tr, geo, t, views=True)
+    for f in dataclasses.fields(a):
+        assert np.array_equal(getattr(a, f.name), getattr(b, f.name)), f.name
+    assert np.shares_memory(b.c_bl, tr.c_bl) and not np.shares_memory(a.c_bl, tr.c_bl)
+    assert np.array_equal(dcm_to_quat_fast(b.c_bl), dcm_to_quat_fast(np.ascontiguousarray(b.c_bl)))

@@ -397,3 +397,15 @@ def test_random_error_constants_are_metadata_once_not_per_frame_truth(tmp_path: 
     assert m.shape == (3, 3) and 0.99 < m[0, 0] < 1.01 and m[0, 1] != 0.0
     err = rec.read_truth("imu_errors")
     assert not any("matrix" in k for k in err) and len(err["t_ns"]) == 400
+
+
+def test_control_times_of_a_chunk_equal_control_times_ns_whatever_the_chunk_lengths() -> None:
+    """The pipeline shifts one per-length pattern of the 600 Hz sample times by whole frames."""
+    from sim.render import Chunk, TrajectoryBuffer, _earth, _Pipeline, _Timer, control_times_ns
+
+    sc = variant("cessna-cross-country", duration_s=5.0)
+    e = _earth(sc)
+    pipe = _Pipeline(sc, TrajectoryBuffer(vehicle_source(sc), e), e, _Timer({}, {}))
+    for f0, f1 in ((0, 7), (7, 9), (9, 9 + 12345), (12354, 12355), (10**7, 10**7 + 3)):
+        got = pipe.control_times(Chunk(0, f0, f1, False))
+        assert got.dtype == np.int64 and np.array_equal(got, control_times_ns(f0, f1)), (f0, f1)
