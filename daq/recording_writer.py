@@ -83,6 +83,8 @@ _EVENT_LEVELS = {
 _os_write = os.write
 #: pieces at least this long are written without being joined to their neighbours, bytes
 _DIRECT_WRITE = 16_384
+#: buffers per os.writev call (0: no writev on this system)
+_IOV_MAX = min(1024, os.sysconf("SC_IOV_MAX")) if hasattr(os, "writev") and hasattr(os, "sysconf") else 0
 
 
 class _Sink:
@@ -774,6 +776,9 @@ class RecordingWriter:
         small: list[bytes | bytearray | memoryview] = []
         total = 0
         try:
+            if _os_write is os.write and _IOV_MAX:  # the OS's own write: gather the pieces (writev)
+                self._written += self._writev_all(parts, self._sink.pos - self._written)
+                return
             for p in parts:
                 if len(p) < _DIRECT_WRITE:
                     small.append(p)
@@ -787,6 +792,24 @@ class RecordingWriter:
         except OSError as exc:
             self._fail(exc)
         self._written += total
+
+    def _writev_all(self, parts: list, expected: int) -> int:
+        """Write the pieces in order with os.writev (≤ IOV_MAX per call, no joins); a short write
+        goes on piece by piece. ``expected``: their total length (checked per call)."""
+        done = 0
+        for i in range(0, len(parts), _IOV_MAX):
+            batch = parts[i : i + _IOV_MAX]
+            want = expected if len(parts) <= _IOV_MAX else sum(len(p) for p in batch)
+            got = os.writev(self._fd, batch)
+            done += got
+            if got < want:  # partial (e.g. the disk filled up): finish this batch piece by piece
+                for p in batch:
+                    if got >= len(p):
+                        got -= len(p)
+                        continue
+                    done += self._write_all(memoryview(p).cast("B")[got:])
+                    got = 0
+        return done
 
     def _write_all(self, data: bytes | bytearray | memoryview) -> int:
         view = memoryview(data).cast("B")

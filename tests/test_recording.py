@@ -7,6 +7,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -300,6 +301,37 @@ def test_block_rows_cut_without_copy_give_encode_block_bytes() -> None:
         assert np.array_equal(back["strided"], arrays["strided"][i0:i1]) and back["be"].dtype == "<f4"
     with pytest.raises(HilnavError, match="leading"):
         BlockRows({"x": np.float64(1.0)})
+
+
+def test_short_gathered_writes_are_finished_piece_by_piece(tmp_path: Path, monkeypatch) -> None:
+    """The writer gathers pieces with os.writev; a short writev (allowed by POSIX, e.g. a signal
+    or a filling disk) is completed piece by piece: the file equals one written without writev."""
+    def render(p: Path) -> bytes:
+        rng = np.random.default_rng(3)
+        with RecordingWriter(p, compression="none", block_s=0.05, chunk_size=1 << 16) as w:
+            w.add_source("imu", "imu-serial")
+            for i in range(40):
+                w.write_frames("imu", rng.bytes(3000), np.arange(0, 3000, 100), i * 10**7 + np.arange(30))
+                w.write_truth("x", np.array([i * 10**7]), v=rng.normal(size=(1, 3)))
+        return p.read_bytes()
+
+    monkeypatch.setattr(rw, "_IOV_MAX", 0)  # the per-piece path
+    want = render(tmp_path / "plain.mcap")
+    monkeypatch.setattr(rw, "_IOV_MAX", 7)  # several writev batches per drain
+    real, calls = os.writev, []
+
+    def short(fd: int, bufs: list) -> int:  # every other call writes only part of what it was given
+        calls.append(len(bufs))
+        if len(calls) % 2:
+            return real(fd, bufs)
+        total = sum(len(b) for b in bufs)
+        return os.write(fd, b"".join(bytes(b) for b in bufs)[: total // 3]) if total else 0
+
+    monkeypatch.setattr(os, "writev", short)
+    got = render(tmp_path / "gathered.mcap")
+    assert len(calls) > 4 and max(calls) <= 7
+    created = re.compile(rb"created_utc.{4}[^\x00-\x1f]{25}")  # the header's wall-clock stamp differs
+    assert created.sub(b"", got) == created.sub(b"", want)
 
 
 def test_writer_rejects_bad_input(tmp_path: Path) -> None:
