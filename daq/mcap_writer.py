@@ -140,12 +140,16 @@ class McapWriter:
 
     def add_message(
         self, channel_id: int, log_time: int, data: bytes | Sequence[bytes | memoryview], publish_time: int,
-        sequence: int = 0,
+        sequence: int = 0, size: int | None = None,
     ) -> None:
         """One message; ``data`` bytes or a sequence of buffers that make up its payload (kept by
-        reference until the chunk is written, so they must not change afterwards)."""
-        parts = [data] if isinstance(data, bytes | bytearray | memoryview) else list(data)
-        n = sum(len(p) for p in parts)
+        reference until the chunk is written, so they must not change afterwards); ``size`` their
+        total length in bytes if the caller knows it."""
+        if isinstance(data, bytes | bytearray | memoryview):
+            parts: Sequence[bytes | bytearray | memoryview] = [data]
+        else:
+            parts = data if isinstance(data, list | tuple) else list(data)
+        n = sum(len(p) for p in parts) if size is None else size
         if self._n_messages == 0:
             self._t_start, self._t_end = log_time, log_time
         else:
@@ -193,8 +197,12 @@ class McapWriter:
         start = self._sink.tell()
         head = _CHUNK_HEAD.pack(Opcode.CHUNK, length, self._c_start, self._c_end, usize, crc, len(name))
         self._sink.write(head + name + _U64.pack(csize))
-        for p in body:
-            self._sink.write(p)
+        write_parts = getattr(self._sink, "write_parts", None)
+        if write_parts is not None:  # a sink that takes the list at once (RecordingWriter's)
+            write_parts(body, csize)
+        else:
+            for p in body:
+                self._sink.write(p)
         chunk_len = 9 + length
         idx_start = self._sink.tell()
         offsets: dict[int, int] = {}

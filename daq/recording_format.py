@@ -109,33 +109,51 @@ class BlockRows:
 
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
         self.cols = []
+        self._heads: dict[int, tuple[bytes, int]] = {}  # rows → (header, block size in bytes)
         for name, a in arrays.items():
-            if a.ndim < 1:
-                raise HilnavError(f"block array {name!r}: needs a leading (row) dimension")
-            if a.dtype.byteorder == ">":
-                a = a.astype(a.dtype.newbyteorder("<"))
+            code = _LITTLE.get(a.dtype)
+            if code is None or a.ndim < 1:
+                if a.ndim < 1:
+                    raise HilnavError(f"block array {name!r}: needs a leading (row) dimension")
+                if a.dtype.byteorder == ">":
+                    a = a.astype(a.dtype.newbyteorder("<"))
+                code = a.dtype.str
             if not a.flags.c_contiguous:
                 a = np.ascontiguousarray(a)
-            row = a.itemsize * math.prod(a.shape[1:])
+            shape = a.shape
+            row = a.itemsize * (math.prod(shape[1:]) if len(shape) > 1 else 1)
             view = a.data.cast("B") if a.nbytes else memoryview(b"")
-            self.cols.append((name, a.dtype.str, a.shape[1:], row, view))
+            self.cols.append((name, code, shape[1:], row, view))
 
     def parts(self, i0: int, i1: int, extra: dict[str, np.ndarray] | None = None) -> list[bytes | memoryview]:
         n = i1 - i0
-        key: list[tuple[str, str, tuple[int, ...]]] = []
         out: list[bytes | memoryview] = [b""]
-        for name, code, trailing, row, view in self.cols:
-            key.append((name, code, (n, *trailing)))
+        for _name, _code, _trailing, row, view in self.cols:
             nb = n * row
             if nb:
                 out.append(view[i0 * row : i0 * row + nb])
                 if nb & 7:
                     out.append(_ZEROS[: 8 - (nb & 7)])
         if extra:
+            key = [(name, code, (n, *trailing)) for name, code, trailing, _, _ in self.cols]
             for name, a in extra.items():
                 _add_array(name, a, key, out)
-        out[0] = _header(tuple(key))
+            out[0] = _header(tuple(key))
+            return out
+        head = self._heads.get(n)
+        if head is None:
+            h = _header(tuple((name, code, (n, *trailing)) for name, code, trailing, _, _ in self.cols))
+            head = self._heads[n] = (h, len(h) + sum(-(-n * c[3] // 8) * 8 for c in self.cols))
+        out[0] = head[0]
         return out
+
+    def size(self, n: int) -> int:
+        """Bytes of a block of n rows without extra arrays (after a `parts` call for n rows)."""
+        return self._heads[n][1]
+
+
+#: dtypes whose block code is their own str (little-endian or byte-order free), by dtype
+_LITTLE = {np.dtype(c): c for c in _ALLOWED_DTYPES}
 
 
 @functools.lru_cache(maxsize=256)

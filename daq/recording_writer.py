@@ -99,6 +99,11 @@ class _Sink:
         self.pos += len(data)
         return len(data)
 
+    def write_parts(self, parts: list[bytes | bytearray | memoryview], nbytes: int) -> None:
+        """``write`` of each of ``parts`` (``nbytes`` long in all), in one call."""
+        self.parts.extend(parts)
+        self.pos += nbytes
+
     def tell(self) -> int:
         return self.pos
 
@@ -711,12 +716,10 @@ class RecordingWriter:
         start = 0
         rows: BlockRows | None = None  # byte views of the columns, made once for all blocks cut here
         while start < n:
-            end = start + int(np.searchsorted(t[start:], t[start] + self._block_ns, side="left"))
+            end = start + int(t[start:].searchsorted(t[start] + self._block_ns, side="left"))
             if ch.block == "bytes":
                 off = cols["offset"]
-                lim = start + int(
-                    np.searchsorted(off[start:], off[start] + self._max_block_bytes, side="left")
-                )
+                lim = start + int(off[start:].searchsorted(off[start] + self._max_block_bytes, side="left"))
                 end = max(min(end, lim), start + 1)
             if end >= n and not force:
                 break
@@ -746,10 +749,12 @@ class RecordingWriter:
                 "offset": off[i0:i1] - b0,
                 "data": np.frombuffer(payload, np.uint8, count=b1 - b0, offset=b0),
             })  # fmt: skip
+            size = None
         else:
             parts = rows.parts(i0, i1)
+            size = rows.size(i1 - i0)
         t0 = int(t[i0])
-        self._mcap.add_message(ch.channel_id, t0, parts, t0, ch.seq & 0xFFFFFFFF)
+        self._mcap.add_message(ch.channel_id, t0, parts, t0, ch.seq & 0xFFFFFFFF, size)
         ch.seq += 1
         last = int(t[i1 - 1])
         if last > self._emitted_t_ns:
