@@ -298,7 +298,8 @@ def test_block_rows_cut_without_copy_give_encode_block_bytes() -> None:
         assert got == want, (i0, i1)
         assert b"".join(encode_block_parts(extra)) == encode_block(extra)
         plain = b"".join(rows.parts(i0, i1))
-        assert plain == encode_block({k: v[i0:i1] for k, v in arrays.items()}) and rows.size(i1 - i0) == len(plain)
+        assert plain == encode_block({k: v[i0:i1] for k, v in arrays.items()})
+        assert rows.size(i1 - i0) == len(plain)
         back = decode_block(got)
         assert np.array_equal(back["strided"], arrays["strided"][i0:i1]) and back["be"].dtype == "<f4"
     with pytest.raises(HilnavError, match="leading"):
