@@ -292,7 +292,7 @@ def index_grid_imu(traj: Trajectory, rate_hz: int, every: int, earth: Earth = SP
     scale = dt / 1e-9  # _window_integrals multiplies by dt_ns·1e-9 = 1e-9
     if every:
         sig = _body_signals(traj, geo, earth, 12)
-        dth = _window_integrals(sig[:, :3], 1, bounds) * scale
+        dth = _window_integrals(sig[:, :3], 1, bounds, every, 0, CONTINUOUS) * scale
         dv = _window_integrals(sig[:, 9:], 1, bounds, every, 0, CONTINUOUS) * scale
         vb = _sample(sig[:, 6:9], 1, bounds, every, 0, CONTINUOUS)
         dv += vb[1:] - vb[:-1]

@@ -783,12 +783,14 @@ def imu_increments(
 
         ∫ f_B dt = v_B(t_b) − v_B(t_a) + ∫ (ω_{B−L} × v_B + C_L^B ((2Ω_ie + ω_EL) × V + g up)) dt,
 
-    whose integrand is continuous: any jump of the forces (controls, gear contact, a wind held
-    over a step) is only a kink in it; its stencils stop at the breaks (kind CONTINUOUS: 4th
-    order again inside each control span). Δθ = ∫ω_B keeps the global stencils: with the wind
-    held per internal step ω has kinks at every step, and one-sided stencils at the control
-    steps measured worse at 400 Hz (docs/scenes.md). The control samples of f_B use stencils
-    broken at the breaks (kind JUMP); a sample on a break is the left limit (the frame it ends).
+    whose integrand is continuous: any jump of the forces (controls, the wind, both held over a
+    control step) is only a kink in it; its stencils stop at the breaks (kind CONTINUOUS: 4th
+    order again inside each control span). Δθ = ∫ω_B on the same broken stencils: ω is
+    continuous with kinks at the breaks only (sim.flight steps the wind there too; when the wind
+    stepped every internal step, its kinks made the global stencils the better choice — now the
+    broken ones cut the 400 Hz pattern's attitude closure error 15-fold, docs/scenes.md). The
+    control samples of f_B use stencils broken at the breaks (kind JUMP); a sample on a break is
+    the left limit (the frame it ends).
     """
     dtn = int(traj.dt_ns)
     if breaks is None:
@@ -797,7 +799,7 @@ def imu_increments(
     every, phase = _breaks(breaks)
     sig = _body_signals(traj, geo, earth, 12)
     inc = np.empty((len(bounds_ns) - 1, 6))  # column views: numba reads them in place (no copies)
-    inc[:, :3] = _window_integrals(sig[:, :3], dtn, bounds_ns)
+    inc[:, :3] = _window_integrals(sig[:, :3], dtn, bounds_ns, every, phase, CONTINUOUS)
     inc[:, 3:] = _window_integrals(sig[:, 9:], dtn, bounds_ns, every, phase, CONTINUOUS)
     vb = _sample(sig[:, 6:9], dtn, bounds_ns, every, phase, CONTINUOUS)
     inc[:, 3:] += vb[1:] - vb[:-1]
@@ -817,7 +819,7 @@ def imu_increments_split(
         return c(inc[:, :3]), c(inc[:, 3:]), c(ctrl[:, :3]), c(ctrl[:, 3:])
     every, phase = _breaks(breaks)
     sig = _body_signals(traj, geo, earth, 12)
-    dth = _window_integrals(sig[:, :3], dtn, bounds_ns)
+    dth = _window_integrals(sig[:, :3], dtn, bounds_ns, every, phase, CONTINUOUS)
     dv = _window_integrals(sig[:, 9:], dtn, bounds_ns, every, phase, CONTINUOUS)
     vb = _sample(sig[:, 6:9], dtn, bounds_ns, every, phase, CONTINUOUS)
     dv += vb[1:] - vb[:-1]

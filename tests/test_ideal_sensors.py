@@ -618,6 +618,33 @@ def test_dv_across_control_steps_is_exact_to_quadrature_level():
     assert np.abs(broken.dtheta[:, 0] - m.w * FRAME * 1e-9).max() < 1e-15
 
 
+def test_dtheta_across_rate_kinks_on_the_control_steps_is_exact():
+    """A roll whose angular acceleration is held over each 10 ms frame (the autopilot's aileron
+    and the wind both change on the frame boundaries only): ω is piecewise linear with kinks
+    there. Δθ on stencils broken at the control steps is exact to rounding; the global cubic
+    across the kinks is off by ~1e-7 rad per frame (the attitude closure error it caused)."""
+    dt_ns, per, nf = 2_500_000, 4, 120
+    rng = np.random.default_rng(11)
+    alpha = rng.uniform(-2.0, 2.0, nf + 1)  # rad/s² per frame
+    T = FRAME * 1e-9
+    w0 = np.concatenate([[0.05], 0.05 + np.cumsum(alpha * T)])  # ω at the frame starts
+    phi0 = np.concatenate([[0.0], np.cumsum(w0[:-1] * T + 0.5 * alpha * T**2)])
+    k = np.arange(nf * per + 1)
+    j = np.minimum(k // per, nf)
+    tau = (k - j * per) * dt_ns * 1e-9
+    w = w0[j] + alpha[j] * tau
+    phi = phi0[j] + w0[j] * tau + 0.5 * alpha[j] * tau**2
+    zero, z3 = np.zeros(len(k)), np.zeros((len(k), 3))
+    traj = Trajectory(t0_ns=0, dt_ns=dt_ns, pos_enu_m=z3, vel_enu_mps=z3, acc_enu_mps2=z3,
+                      c_bl=rotvec_to_dcm(np.column_stack([phi, zero, zero])),
+                      omega_bl_b=np.column_stack([w, zero, zero]), origin=(0.9, 0.3, 100.0))  # fmt: skip
+    exact = w0[:nf] * T + 0.5 * alpha[:nf] * T**2
+    broken = ideal_imu(traj, earth_rate=False, breaks=(per, 0))
+    plain = ideal_imu(traj, earth_rate=False)
+    assert np.abs(broken.dtheta[:, 0] - exact).max() < 1e-16
+    assert np.abs(plain.dtheta[:, 0] - exact).max() > 1e-8
+
+
 def test_accel_samples_take_the_frame_they_close():
     """600 Hz accelerometer samples never mix two frames' controls: the one on a frame end is
     that frame's left limit, the others are the frame's own (smooth) specific force."""

@@ -117,7 +117,9 @@ def test_ideal_closure_of_the_cessna_pattern_on_unquantised_increments(ideal_pat
 
 def test_ideal_closure_of_the_cessna_pattern_at_400_hz(tmp_path: Path) -> None:
     """At 400 Hz the 100 Hz control steps (and the gear's force jumps) made dV/dt jump inside
-    the Δv stencils: 12.5 mm/s before Δv was taken by parts (review issue 4 #2); now ~9.5 mm/s."""
+    the Δv stencils: 12.5 mm/s before Δv was taken by parts (review issue 4 #2), 9.5 mm/s after;
+    0.60 mm/s and 2.4e-7 rad since the wind steps with the controls, the gear damper fades in
+    and Δθ uses the broken stencils too (docs/scenes.md) — bounded at 2 mm/s, 1e-6 rad here."""
     sc = variant(
         "cessna-pattern",
         {
@@ -130,8 +132,8 @@ def test_ideal_closure_of_the_cessna_pattern_at_400_hz(tmp_path: Path) -> None:
     rec = RecordingReader(tmp_path / "p400.mcap")
     ideal = rec.read_truth("ideal_imu")
     dvel, datt = _closure(rec, ideal["dtheta_rad"], ideal["dv_mps"])
-    assert dvel < 0.01, dvel
-    assert datt < 1e-5, datt
+    assert dvel < 2e-3, dvel
+    assert datt < 1e-6, datt
 
 
 # ------------------------------------------------------------------ determinism and chunking
