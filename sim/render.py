@@ -318,8 +318,8 @@ def _trusted(**fields: Any) -> Trajectory:
     return t
 
 
-def _slice(traj: Trajectory, k0: int, k1: int) -> Trajectory:
-    """Samples k0 … k1−1 of a trajectory (views, no copies)."""
+def _slice(traj: Trajectory, k0: int, k1: int, extra: bool = True) -> Trajectory:
+    """Samples k0 … k1−1 of a trajectory (views, no copies); ``extra=False`` leaves out the extras."""
     return _trusted(
         t0_ns=traj.t0_ns + k0 * traj.dt_ns,
         dt_ns=traj.dt_ns,
@@ -329,7 +329,7 @@ def _slice(traj: Trajectory, k0: int, k1: int) -> Trajectory:
         c_bl=traj.c_bl[k0:k1],
         omega_bl_b=traj.omega_bl_b[k0:k1],
         origin=traj.origin,
-        extra={k: v[k0:k1] for k, v in traj.extra.items()},
+        extra={k: v[k0:k1] for k, v in traj.extra.items()} if extra else {},
     )
 
 
@@ -406,8 +406,11 @@ class TrajectoryBuffer:
         self.src, self.earth = src, earth
         self.n, self.dt = src.n_total, src.dt_ns
         self.lo = 0
-        self.traj: Trajectory | None = None
+        self.traj: Trajectory | None = None  # without extras: those stay in their pieces (below)
         self.geo: Any = None
+        #: the vehicle's extra arrays (α, IAS, controls …; read only at the 10 Hz vehicle truth) as
+        #: (first sample index, arrays) per piece taken from the source: not concatenated per chunk
+        self.extras: list[tuple[int, dict[str, np.ndarray]]] = []
 
     @property
     def hi(self) -> int:
@@ -436,6 +439,9 @@ class TrajectoryBuffer:
                 new = self.src.take(k1 + 1 - self.hi)
             with timer("geodetic"):
                 g = geodetic(new, self.earth, resume=None if self.geo is None else self.geo.carry)
+            if new.extra:
+                self.extras.append((self.hi, new.extra))
+                new = _slice(new, 0, len(new), extra=False)
             if self.traj is None:
                 self.traj, self.geo = new, g
             else:
@@ -446,6 +452,8 @@ class TrajectoryBuffer:
                     (self.geo.lat, g.lat), (self.geo.lon, g.lon), (self.geo.h, g.h),
                     (self.geo.lat_rate, g.lat_rate), (self.geo.lon_rate, g.lon_rate))), g.carry)
                 self.lo += cut
+                while len(self.extras) > 1 and self.extras[1][0] <= self.lo:  # pieces wholly behind
+                    self.extras.pop(0)
         assert self.lo <= k0 and k1 < self.hi, (self.lo, k0, k1, self.hi)
 
     def window(self, t_a: int, t_b: int) -> _Window:
@@ -459,10 +467,25 @@ class TrajectoryBuffer:
         geo = Geodetic(g.lat[i0:i1], g.lon[i0:i1], g.h[i0:i1], g.lat_rate[i0:i1], g.lon_rate[i0:i1])
         return _Window(sub, geo, sub.t0_ns)
 
+    @property
+    def has_extra(self) -> bool:
+        """Does the vehicle model hand out extra arrays (a vehicle truth channel)?"""
+        return bool(self.extras)
+
     def extra_at(self, k: np.ndarray) -> dict[str, np.ndarray]:
         """The vehicle model's extra arrays at absolute sample indices k (inside the buffer)."""
-        assert self.traj is not None
-        return {n: np.asarray(a)[k - self.lo] for n, a in self.traj.extra.items()}
+        assert self.traj is not None and self.extras
+        k = np.asarray(k, dtype=np.int64)
+        starts = np.array([s for s, _ in self.extras], dtype=np.int64)
+        piece = np.searchsorted(starts, k, side="right") - 1
+        out: dict[str, np.ndarray] = {}
+        for name, a in self.extras[0][1].items():
+            r = np.empty((len(k), *a.shape[1:]), dtype=a.dtype)
+            for j, (s0, arrays) in enumerate(self.extras):
+                sel = piece == j
+                r[sel] = arrays[name][k[sel] - s0]
+            out[name] = r
+        return out
 
 
 def control_times_ns(f0: int, f1: int) -> np.ndarray:
@@ -901,7 +924,7 @@ class _Pipeline:
                               pos_enu_m=tr.pos_enu_m, vel_enu_mps=tr.vel_enu,
                               q_bl=dcm_to_quat_fast(tr.c_bl),
                               omega_bl_b_radps=tr.omega_bl_b)
-                if win.traj.extra:  # the vehicle model's own values (α, β, IAS, controls, phase …)
+                if self.buf.has_extra:  # the vehicle model's own values (α, β, IAS, controls, phase …)
                     tv = t_rel[t_rel % VEHICLE_TRUTH_NS == 0]
                     dt = self.buf.dt
                     k = np.minimum((tv + dt // 2) // dt, self.buf.n - 1)

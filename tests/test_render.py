@@ -411,3 +411,21 @@ def test_control_times_of_a_chunk_equal_control_times_ns_whatever_the_chunk_leng
     for f0, f1 in ((0, 7), (7, 9), (9, 9 + 12345), (12354, 12355), (10**7, 10**7 + 3)):
         got = pipe.control_times(Chunk(0, f0, f1, False))
         assert got.dtype == np.int64 and np.array_equal(got, control_times_ns(f0, f1)), (f0, f1)
+
+
+def test_the_buffer_reads_vehicle_extras_across_its_pieces() -> None:
+    """The buffer keeps the flight's extra arrays in the pieces the source handed out (no copy per
+    chunk); extra_at gathers them across pieces exactly as from the whole flight."""
+    from sim.render import TrajectoryBuffer, _earth, _Timer
+
+    sc = variant("cessna-pattern", {"environment": {"wind": None}}, duration_s=6.0)
+    whole = vehicle_trajectory(sc)
+    buf = TrajectoryBuffer(vehicle_source(sc), _earth(sc))
+    step = 1_000_000_000
+    for t in range(0, 6 * step, step):
+        buf.need(t, t + step, _Timer({}, {}))
+        k = np.arange(max(buf.lo, (t - 50_000_000) // sc.dt_ns), buf.hi, 7)
+        got = buf.extra_at(k)
+        assert buf.has_extra and set(got) == set(whole.extra) and len(buf.extras) <= 3
+        for name, a in got.items():
+            assert a.dtype == whole.extra[name].dtype and np.array_equal(a, whole.extra[name][k]), name
