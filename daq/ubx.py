@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from daq.gps_time import DEFAULT_LEAP_S, gps_to_utc_ns, gps_week_tow, utc_fields, utc_to_gps_ns
 from nav.exceptions import HilnavError
@@ -220,6 +221,110 @@ def ubx_nav_pvt(
     ellipsoid, ``h_msl_m`` above MSL (default = h_ell_m); ``vel_enu_mps`` (N, 3) m/s.
     Accuracy arguments are 1-σ in SI; scalars or (N,).
     """
+    args = (t_gps_ns, lat_rad, lon_rad, h_ell_m, vel_enu_mps, h_msl_m, leap_s, fix_type, num_sv, h_acc_m,
+            v_acc_m, s_acc_mps, head_acc_rad, pdop, t_acc_ns)  # fmt: skip
+    try:
+        fast = _nav_pvt_compiled(*args)
+    except HilnavError:
+        fast = None  # the numpy steps below name the first bad value, in their order
+    if fast is not None:
+        return fast
+    return _nav_pvt_steps(*args)
+
+
+def _nav_pvt_compiled(
+    t_gps_ns: Any, lat_rad: Any, lon_rad: Any, h_ell_m: Any, vel_enu_mps: Any, h_msl_m: Any, leap_s: int,
+    fix_type: int, num_sv: Any, h_acc_m: Any, v_acc_m: Any, s_acc_mps: Any, head_acc_rad: Any, pdop: Any,
+    t_acc_ns: Any,
+) -> tuple[bytes, np.ndarray] | None:
+    """`ubx_nav_pvt` with the rounding, range checks, packing and checksums in one compiled pass
+    (the numpy steps, `_nav_pvt_steps`, are its oracle: the same bytes); None (or HilnavError)
+    when any value is out of range, for the steps to report."""
+    t = np.asarray(t_gps_ns, np.int64)
+    n = len(t)
+    v = np.asarray(vel_enu_mps, np.float64)
+    if n == 0 or v.shape != (n, 3) or not np.all(np.isfinite(v)) or fix_type not in range(6):
+        return None
+    lat = np.degrees(_col(lat_rad, n, "lat_rad"))
+    lon = np.degrees(_col(lon_rad, n, "lon_rad"))
+    if np.any(np.abs(lat) > 90) or np.any(np.abs(lon) > 180):
+        return None
+    h = _col(h_ell_m, n, "h_ell_m")
+    hm = h if h_msl_m is None else _col(h_msl_m, n, "h_msl_m")
+    _, tow = gps_week_tow(t)
+    u = utc_fields(gps_to_utc_ns(t, leap_s))
+    ints = np.stack([tow // 1_000_000, u["year"], u["month"], u["day"], u["hour"], u["minute"], u["second"],
+                     u["nanosecond"]])  # fmt: skip
+    head = np.rint(np.degrees(np.arctan2(v[:, 0], v[:, 1])) % 360.0 * 1e5).astype(np.int64) % 36_000_000
+    vals = np.stack([
+        _col(t_acc_ns, n, "t_acc_ns"), _col(num_sv, n, "num_sv"), lon * 1e7, lat * 1e7, h * 1e3, hm * 1e3,
+        _col(h_acc_m, n, "h_acc_m") * 1e3, _col(v_acc_m, n, "v_acc_m") * 1e3, v[:, 1] * 1e3, v[:, 0] * 1e3,
+        -v[:, 2] * 1e3, np.hypot(v[:, 0], v[:, 1]) * 1e3, _col(s_acc_mps, n, "s_acc_mps") * 1e3,
+        np.degrees(_col(head_acc_rad, n, "head_acc_rad")) * 1e5, _col(pdop, n, "pdop") * 100,
+    ])  # fmt: skip
+    out = np.empty((n, 8 + NAV_PVT_LEN), np.uint8)
+    if not _pack_nav_pvt(ints, vals, head, fix_type, 0x01 if fix_type >= 2 else 0x00, out):
+        return None
+    return out.tobytes(), np.arange(n, dtype=np.int64) * out.shape[1]
+
+
+#: (payload offset, bytes, lowest, highest) of the rounded fields, in `_nav_pvt_compiled`'s vals order
+_PVT_ROUNDED = np.array([
+    (12, 4, 0, 2**32 - 1), (23, 1, 0, 255), (24, 4, -(2**31), 2**31 - 1), (28, 4, -(2**31), 2**31 - 1),
+    (32, 4, -(2**31), 2**31 - 1), (36, 4, -(2**31), 2**31 - 1), (40, 4, 0, 2**32 - 1), (44, 4, 0, 2**32 - 1),
+    (48, 4, -(2**31), 2**31 - 1), (52, 4, -(2**31), 2**31 - 1), (56, 4, -(2**31), 2**31 - 1),
+    (60, 4, -(2**31), 2**31 - 1), (68, 4, 0, 2**32 - 1), (72, 4, 0, 2**32 - 1), (76, 2, 0, 2**16 - 1),
+], dtype=np.int64)  # fmt: skip
+#: (payload offset, bytes) of iTOW, year, month, day, hour, min, sec, nano (the ints rows)
+_PVT_INTS = np.array([(0, 4), (4, 2), (6, 1), (7, 1), (8, 1), (9, 1), (10, 1), (16, 4)], dtype=np.int64)
+
+
+@njit(cache=True)
+def _put_le(out, i, p, x, nb):  # pragma: no cover - compiled
+    for b in range(nb):
+        out[i, p + b] = (x >> (8 * b)) & 0xFF
+
+
+@njit(cache=True)
+def _pack_nav_pvt(ints, vals, head, fix_type, flags, out):  # pragma: no cover - compiled
+    """Frames (n, 100): sync, class/id/length, the payload (ints as they are, vals rounded to the
+    nearest integer and range-checked as `_int`), Fletcher checksum; False if a value is out of range."""
+    n = out.shape[0]
+    rounded = _PVT_ROUNDED
+    fixed = _PVT_INTS
+    for i in range(n):
+        for b in range(8 + NAV_PVT_LEN):
+            out[i, b] = 0
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4], out[i, 5] = 0xB5, 0x62, 0x01, 0x07, 92, 0
+        for j in range(fixed.shape[0]):
+            _put_le(out, i, 6 + fixed[j, 0], ints[j, i], fixed[j, 1])
+        out[i, 6 + 11] = 0x07  # valid
+        out[i, 6 + 20] = fix_type
+        out[i, 6 + 21] = flags
+        out[i, 6 + 22] = 0xE0  # flags2
+        for j in range(rounded.shape[0]):
+            r = np.rint(vals[j, i])
+            if not (r >= rounded[j, 2] and r <= rounded[j, 3]):
+                return False
+            _put_le(out, i, 6 + rounded[j, 0], int(r), rounded[j, 1])
+        _put_le(out, i, 6 + 64, head[i], 4)  # headMot
+        _put_le(out, i, 6 + 84, head[i], 4)  # headVeh
+        a = 0
+        c = 0
+        for b in range(2, 6 + NAV_PVT_LEN):
+            a = (a + out[i, b]) & 0xFF
+            c = (c + a) & 0xFF
+        out[i, 6 + NAV_PVT_LEN] = a
+        out[i, 7 + NAV_PVT_LEN] = c
+    return True
+
+
+def _nav_pvt_steps(
+    t_gps_ns: Any, lat_rad: Any, lon_rad: Any, h_ell_m: Any, vel_enu_mps: Any, h_msl_m: Any, leap_s: int,
+    fix_type: int, num_sv: Any, h_acc_m: Any, v_acc_m: Any, s_acc_mps: Any, head_acc_rad: Any, pdop: Any,
+    t_acc_ns: Any,
+) -> tuple[bytes, np.ndarray]:
+    """`ubx_nav_pvt` in numpy steps (a structured array per field): the compiled pass's oracle."""
     t = np.asarray(t_gps_ns, np.int64)
     n = len(t)
     v = np.asarray(vel_enu_mps, np.float64)

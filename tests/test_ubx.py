@@ -128,3 +128,33 @@ def test_decode_nav_pvt_arbitrary_payloads_agree_with_pyubx2(payloads):
         assert d["h_ell_m"][i] == pytest.approx(m.height * 1e-3) and d["num_sv"][i] == m.numSV
         assert d["vel_enu_mps"][i].tolist() == pytest.approx([m.velE * 1e-3, m.velN * 1e-3, -m.velD * 1e-3])
         assert d["itow_ms"][i] == m.iTOW
+
+
+def test_compiled_nav_pvt_matches_the_numpy_steps():
+    """ubx_nav_pvt packs in one compiled pass; the structured-array steps are its oracle: the same
+    bytes for random epochs (any sign, ties on the last digit, per-epoch accuracies, every fix type),
+    and out-of-range values still get the steps' error."""
+    from daq.ubx import _nav_pvt_compiled, _nav_pvt_steps
+
+    rng = np.random.default_rng(8)
+    for trial in range(40):
+        n = int(rng.integers(1, 50))
+        t = 1_450_000_000 * 10**9 + np.cumsum(rng.integers(1, 10**9, n))
+        lat, lon = rng.uniform(-1.5, 1.5, n), rng.uniform(-3.1, 3.1, n)
+        h = rng.normal(0, 3000, n)
+        v = rng.normal(0, 50, (n, 3))
+        if trial % 4 == 0:  # ties: half a unit of the last digit
+            h = (rng.integers(-10**6, 10**6, n) + 0.5) / 1e3
+            v[:, 0] = (rng.integers(-10**5, 10**5, n) + 0.5) / 1e3
+        fix = int(trial % 6)
+        nsv, hacc, hmsl = rng.integers(0, 30, n), rng.uniform(0, 9, n), h - 20.0 if trial % 2 else None
+        kw = {"fix_type": fix, "num_sv": nsv, "h_acc_m": hacc, "pdop": 1.25, "h_msl_m": hmsl, "leap_s": 18}
+        args = (t, lat, lon, h, v, hmsl, 18, fix, nsv, hacc, 3.0, 0.1, 0.01, 1.25, 20)
+        got = ubx_nav_pvt(t, lat, lon, h, v, **kw)
+        want = _nav_pvt_steps(*args)
+        assert got[0] == want[0] and np.array_equal(got[1], want[1]), trial
+        assert _nav_pvt_compiled(*args) is not None  # the compiled pass took these, no fallback
+    with pytest.raises(HilnavError, match=r"NAV-PVT height\[1\].*outside the field range"):
+        ubx_nav_pvt(t[:2], lat[:2], lon[:2], np.array([0.0, 3e6]), v[:2])
+    with pytest.raises(HilnavError, match=r"NAV-PVT numSV\[0\]"):
+        ubx_nav_pvt(t[:2], lat[:2], lon[:2], h[:2], v[:2], num_sv=300)
