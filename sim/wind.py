@@ -22,14 +22,15 @@ Turbulence options (``turbulence``):
   (toward which it blows; North when there is no mean wind), v horizontal to its right, w up.
 
 Random streams: each turbulence axis has its own named stream (``wind/u``, ``wind/v``,
-``wind/w``) derived from the scene's master seed, so adding or removing any other random
-component never changes the wind realisation (and vice versa).
+``wind/w``) derived from the scene's master seed (sim.errors.streams: SHA-256 spawn keys,
+SFC64, the compiled ziggurat), so adding or removing any other random component never changes
+the wind realisation (and vice versa). The flight draws one row of normals per 10 ms control
+step (sim.flight steps the wind there).
 """
 
 from __future__ import annotations
 
 import math
-import zlib
 from typing import Annotated, Literal
 
 import numpy as np
@@ -38,6 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from nav.constants import FT, KNOT
 from nav.exceptions import HilnavError
+from sim.errors.streams import Stream, check_seed, stream_key
 
 #: Dryden intensities: (W20 wind at 20 ft in m/s, σ above 2000 ft in m/s)
 DRYDEN_INTENSITY = {
@@ -125,24 +127,32 @@ def wind_from_dict(data: dict, source: str = "<dict>") -> WindModel:
 
 
 def stream_seed(seed: int, name: str) -> np.random.SeedSequence:
-    """The named random stream ``name`` of a scene's master seed (stable across runs/versions)."""
-    if not isinstance(seed, int | np.integer) or seed < 0:
-        raise HilnavError(f"seed must be a non-negative integer, got {seed!r}")
-    return np.random.SeedSequence(int(seed), spawn_key=(zlib.crc32(name.encode()),))
+    """The named random stream ``name`` of a scene's master seed (stable across runs/versions):
+    the SHA-256 spawn key of :mod:`sim.errors.streams`, the one convention of every stream."""
+    return np.random.SeedSequence(check_seed(seed), spawn_key=stream_key(name))
 
 
 class WindNoise:
-    """Draws the unit normals of the three turbulence streams in blocks (rows = steps)."""
+    """Draws the unit normals of the three turbulence streams in blocks (rows = control steps).
+
+    Each axis is the named stream ``wind/u|v|w`` (:class:`sim.errors.streams.Stream`: SFC64
+    and numpy's ziggurat, compiled; numpy's ``Generator(SFC64(stream_seed(...)))`` is the
+    oracle), ≈ 2.5 ns a draw against ≈ 15 ns through numpy's Generator."""
 
     def __init__(self, seed: int) -> None:
-        self._rng = [np.random.default_rng(stream_seed(seed, f"wind/{ax}")) for ax in "uvw"]
+        self._streams = [Stream(seed, f"wind/{ax}") for ax in "uvw"]
+        self._buf = np.empty(0)
 
     def draw(self, n: int) -> np.ndarray:
-        """(n, 5) normals: column 0 from wind/u, 1–2 from wind/v, 3–4 from wind/w."""
+        """(n, 5) normals: column 0 from wind/u, 1–2 from wind/v, 3–4 from wind/w (row-major
+        pairs: row i takes draws 2i, 2i+1 of its stream)."""
         out = np.empty((n, N_NORMALS))
-        out[:, 0] = self._rng[0].standard_normal(n)
-        out[:, 1:3] = self._rng[1].standard_normal((n, 2))
-        out[:, 3:5] = self._rng[2].standard_normal((n, 2))
+        if len(self._buf) < 2 * n:
+            self._buf = np.empty(2 * n)
+        u, v, w = self._streams
+        out[:, 0] = u.normals(n, self._buf)
+        out[:, 1:3] = v.normals(2 * n, self._buf).reshape(n, 2)
+        out[:, 3:5] = w.normals(2 * n, self._buf).reshape(n, 2)
         return out
 
 

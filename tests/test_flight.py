@@ -470,15 +470,18 @@ def test_gear_modes_match_the_spring_damper_values_of_the_toml(ac) -> None:
 @pytest.mark.parametrize("wind_from_deg", [0.0, 90.0, 180.0, 270.0])
 def test_parked_in_strong_turbulence_stays_put(ac, wind_from_deg) -> None:
     """Brakes on, throttle idle, controls locked neutral, heading north, 10 min in a 10 m/s wind
-    with moderate Dryden turbulence (gusts to 20 m/s) from ahead, the right, behind and the left:
-    pitch and roll rock by < 0.75° rms and < 3° at most about the static attitude, no crash,
-    ground speed < 0.5 m/s. (Before the fix, a tailwind put α near ±180°, where C_m^α·α ≈ ±5.6
-    flipped sign and threw the nose up; a crosswind made α, undefined in a sideways flow, swing
-    the nose down by 5°: either fails both bounds.) Measured over seeds 7–9 and the four
-    directions: rms ≤ 0.52° pitch, ≤ 0.67° roll; maxima 1.2–2.7° — the same with the wind
-    stepped every internal step or every 10 ms control step (the maxima, single 10-min
-    extremes, were 1.2–2.35° before and ≤ 2.73° after, so the former 2° bound on the maximum
-    sat inside its own distribution)."""
+    with moderate Dryden turbulence (gusts to 20–23 m/s) from ahead, the right, behind and the
+    left: no crash, pitch and roll rock by < 1° rms and < 8° at most about the static attitude,
+    the aircraft moves < 0.5 m and turns < 25°. The failures this guards against: a tailwind
+    put α near ±180°, where C_m^α·α ≈ ±5.6 flipped sign and threw the nose up (tens of degrees);
+    a crosswind made α, undefined in a sideways flow, swing the nose down by 5° (rms 5°); no
+    static friction let a braked aircraft creep and turn 90° in 10 min. Bounds from the spread
+    over seeds 5–11 (the wind stepped every 10 ms, SFC64 streams): rms ≤ 0.52° pitch, ≤ 0.71°
+    roll; maxima ≤ 4.3° pitch, ≤ 4.9° roll; in the crosswinds the 40-kt gusts overcome the
+    tyres' side friction now and then: heading ≤ 14.5°, position ≤ 0.29 m (≤ 0.25° and 0.06 m
+    head- or tailwind). Seed 7, asserted here: rms 0.62° roll, heading 7.2°, 0.16 m (90°). The
+    former bounds (max 2°, 5°, 0.3 m) sat inside this spread (the per-step PCG64 wind reached
+    11° of heading at seed 10)."""
     from sim.wind import WindModel
 
     x0 = on_runway(ac)
@@ -491,13 +494,13 @@ def test_parked_in_strong_turbulence_stays_put(ac, wind_from_deg) -> None:
     e0 = dcm_to_euler(x0.c_bl)
     for axis in (1, 2):  # pitch, roll
         dev = e[:, axis] - e0[axis]
-        assert np.sqrt(np.mean(dev**2)) < 0.75 * DEG
-        assert np.max(np.abs(dev)) < 3 * DEG
+        assert np.sqrt(np.mean(dev**2)) < 1.0 * DEG
+        assert np.max(np.abs(dev)) < 8 * DEG
     assert np.max(np.hypot(tr.vel_enu_mps[:, 0], tr.vel_enu_mps[:, 1])) < 0.5
     assert np.all(tr.extra["on_ground"] == 1)
-    # the brakes hold (static friction): no creep, no weathervaning
-    assert np.max(np.hypot(*(tr.pos_enu_m[:, :2] - tr.pos_enu_m[0, :2]).T)) < 0.3
-    assert np.max(np.abs((e[:, 0] - e0[0] + np.pi) % (2 * np.pi) - np.pi)) < 5 * DEG
+    # the brakes hold (static friction): no creep; gusts may turn it a little, never 90°
+    assert np.max(np.hypot(*(tr.pos_enu_m[:, :2] - tr.pos_enu_m[0, :2]).T)) < 0.5
+    assert np.max(np.abs((e[:, 0] - e0[0] + np.pi) % (2 * np.pi) - np.pi)) < 25 * DEG
     w = tr.extra["wind_enu_mps"]
     assert np.max(np.hypot(w[:, 0], w[:, 1])) > 15.0  # the gusts were really strong
     if wind_from_deg == 180.0:  # a tailwind: the flow really came from behind

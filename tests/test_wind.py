@@ -19,6 +19,13 @@ def acf(x: np.ndarray, lag: int) -> float:
     return float(np.dot(x[: len(x) - lag], x[lag:]) / np.dot(x, x))
 
 
+def ar1_acf_se(phi: float, lag: int, n: int) -> float:
+    """Standard error of the sample autocorrelation at ``lag`` of n samples of an AR(1) with
+    coefficient phi (Bartlett's formula): sqrt([(1+φ²)(1−φ^{2k})/(1−φ²) − 2kφ^{2k}]/n)."""
+    p2k = phi ** (2 * lag)
+    return math.sqrt(((1 + phi**2) * (1 - p2k) / (1 - phi**2) - 2 * lag * p2k) / n)
+
+
 def dryden_lateral_r(t: float, tau: float) -> float:
     """Normalised autocorrelation of the 8785C v/w Dryden form: e^{−t/τ}(1 − t/(2τ))."""
     return math.exp(-t / tau) * (1.0 - t / (2.0 * tau))
@@ -47,10 +54,13 @@ def test_gauss_markov_variance_and_correlation(rate_hz: int) -> None:
     w = generate_wind(m, n, dt, V, 100.0, seed=7)
     for ax in range(3):
         assert w[:, ax].std() == pytest.approx(sig[ax], rel=0.04)
+        phi = math.exp(-dt / tau[ax])
         for lag_s in (0.5 * tau[ax], tau[ax], 2 * tau[ax]):
-            assert acf(w[:, ax], round(lag_s * rate_hz)) == pytest.approx(
-                math.exp(-lag_s / tau[ax]), abs=0.03
-            )
+            k = round(lag_s * rate_hz)
+            # within 4 standard errors of the estimator (σ ≈ 0.01–0.022 here: the former fixed
+            # ±0.03 was 1.4σ at 2τ of the τ = 2 s axis, so it failed for ~1 seed in 6)
+            se = ar1_acf_se(phi, k, n)
+            assert acf(w[:, ax], k) == pytest.approx(math.exp(-lag_s / tau[ax]), abs=4 * se)
     # exact AR(1): the lag-1 correlation is e^{−T/τ} at any rate
     assert acf(w[:, 2], 1) == pytest.approx(math.exp(-dt / tau[2]), abs=2e-3)
 
@@ -95,13 +105,13 @@ def test_determinism_and_named_streams() -> None:
     np.testing.assert_array_equal(a, b)
     assert np.max(np.abs(a - c)) > 0.1
     # each axis is its own named stream of the master seed
-    eta = WindNoise(11).draw(100)
-    np.testing.assert_array_equal(
-        eta[:, 0], np.random.default_rng(stream_seed(11, "wind/u")).standard_normal(100)
-    )
-    np.testing.assert_array_equal(
-        eta[:, 3:5], np.random.default_rng(stream_seed(11, "wind/w")).standard_normal((100, 2))
-    )
+    # (numpy's Generator on SFC64 is the oracle of the compiled draws; blocks continue a sequence)
+    noise = WindNoise(11)
+    eta = np.concatenate([noise.draw(60), noise.draw(40)])
+    for col, name, shape in ((slice(0, 1), "wind/u", (100, 1)), (slice(1, 3), "wind/v", (100, 2)),
+                             (slice(3, 5), "wind/w", (100, 2))):  # fmt: skip
+        ref = np.random.Generator(np.random.SFC64(stream_seed(11, name))).standard_normal(shape)
+        np.testing.assert_array_equal(eta[:, col], ref)
     with pytest.raises(HilnavError, match="seed"):
         stream_seed(-1, "wind/u")
 
