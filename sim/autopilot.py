@@ -30,6 +30,7 @@ from numba import njit
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from nav.exceptions import HilnavError
+from nav.fast_atan import atan2_fast
 from sim.aircraft import P_DA_MAX, P_DE_MAX, P_DE_MIN, P_DR_MAX, P_SURF_RATE, P_THR_RATE
 from sim.pilot import (
     EM_ALT,
@@ -125,10 +126,11 @@ def euler_and_rates(x: np.ndarray) -> tuple[float, float, float, float, float]:
     """(ψ, ϑ, γ, dϑ/dt, dγ/dt) from the state's C_B^L (x[6:15], row-major) and ω (x[15:18])."""
     c01, c11, c20, c21, c22 = x[7], x[10], x[12], x[13], x[14]
     wx, wy, wz = x[15], x[16], x[17]
-    psi = math.atan2(c01, c11)
-    theta = math.asin(min(max(c21, -1.0), 1.0))
-    gam = math.atan2(-c20, c22)
-    cth = math.sqrt(max(1.0 - c21 * c21, 1e-12))
+    psi = atan2_fast(c01, c11)  # nav.fast_atan: libm's atan2/asin dominated this per-step helper
+    s2 = max(1.0 - c21 * c21, 0.0)
+    theta = atan2_fast(min(max(c21, -1.0), 1.0), math.sqrt(s2))  # = asin(c21)
+    gam = atan2_fast(-c20, c22)
+    cth = math.sqrt(max(s2, 1e-12))
     dc21 = -c20 * wz + c22 * wx
     dc20 = c21 * wz - c22 * wy
     dc22 = c20 * wy - c21 * wx
