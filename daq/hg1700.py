@@ -241,22 +241,10 @@ def _encode_si(rate, accel, dth, dv, lsb_r, lsb_a, lsb_t, lsb_v, carry, res, sta
                out, offs):  # pragma: no cover - compiled
     """SI values → wire bytes in one pass: rates/accelerations rounded to the LSB, Δθ/Δv with
     carry (res (2, 3) in/out) or rounded, status 1 counter = slot % 4, status 2A/2B by slot
-    parity; False (nothing valid written) when a value is non-finite or outside its field."""
+    parity, written as `_pack` writes them; False (nothing valid written, res unchanged) when a
+    value is non-finite or outside its field."""
     n = rate.shape[0]
     m = dth.shape[0]
-    rc = np.empty((n, 3), dtype=np.int64)
-    ac = np.empty((n, 3), dtype=np.int64)
-    for i in range(n):
-        for a in range(3):
-            v, ok = _count(rate[i, a], lsb_r, -32768.0, 32767.0)
-            if not ok:
-                return False
-            rc[i, a] = v
-        for a in range(3):
-            v, ok = _count(accel[i, a], lsb_a, -32768.0, 32767.0)
-            if not ok:
-                return False
-            ac[i, a] = v
     tc = np.empty((m, 3), dtype=np.int64)
     vc = np.empty((m, 3), dtype=np.int64)
     r = res.copy()
@@ -272,13 +260,39 @@ def _encode_si(rate, accel, dth, dv, lsb_r, lsb_a, lsb_t, lsb_v, carry, res, sta
                     return False
                 tc[i, a] = v
                 vc[i, a] = w
-    s1 = np.empty(n, dtype=np.int64)
-    s2 = np.empty(n, dtype=np.int64)
+    pos = 0
+    j = 0
     for i in range(n):
+        offs[i] = pos
         k = first_slot + i
-        s1[i] = (status1 & 0xFFFC) | (k & 3)
-        s2[i] = s2a if k % 2 == 0 else s2b | STATUS2_B
-    _pack(rc, ac, tc, vc, s1, s2, first_slot, out, offs)
+        iner = k % 6 == 5
+        w0 = ADDRESS | ((MSG_INERTIAL if iner else MSG_CONTROL) << 8)
+        csum = _put16(out, pos, w0)
+        p = pos + 2
+        for a in range(3):
+            v, ok = _count(rate[i, a], lsb_r, -32768.0, 32767.0)
+            if not ok:
+                return False
+            csum += _put16(out, p, v & 0xFFFF)
+            p += 2
+        for a in range(3):
+            v, ok = _count(accel[i, a], lsb_a, -32768.0, 32767.0)
+            if not ok:
+                return False
+            csum += _put16(out, p, v & 0xFFFF)
+            p += 2
+        csum += _put16(out, p, ((status1 & 0xFFFC) | (k & 3)) & 0xFFFF)
+        csum += _put16(out, p + 2, (s2a if k % 2 == 0 else s2b | STATUS2_B) & 0xFFFF)
+        p += 4
+        if iner:
+            for a in range(6):
+                v = (tc[j, a] if a < 3 else vc[j, a - 3]) & 0xFFFFFFFF
+                csum += _put16(out, p, v & 0xFFFF)
+                csum += _put16(out, p + 2, v >> 16)
+                p += 4
+            j += 1
+        _put16(out, p, csum & 0xFFFF)
+        pos = p + 2
     res[0, 0], res[0, 1], res[0, 2] = r[0, 0], r[0, 1], r[0, 2]
     res[1, 0], res[1, 1], res[1, 2] = r[1, 0], r[1, 1], r[1, 2]
     return True
