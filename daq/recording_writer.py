@@ -148,9 +148,8 @@ def _check_times(t: np.ndarray, last: int, where: str) -> None:
         raise HilnavError(f"{where}: t_ns must be >= 0 (index 0 is {int(t[0])})")
     if t[0] < last:
         raise HilnavError(f"{where}: t_ns goes backwards ({int(t[0])} after {last} ns)")
-    d = np.diff(t)
-    if d.size and d.min() < 0:
-        i = int(np.argmin(d)) + 1
+    if t.size > 1 and (t[1:] < t[:-1]).any():  # (a bool per row, not an int64 diff, when all is well)
+        i = int(np.argmin(np.diff(t))) + 1
         raise HilnavError(f"{where}: t_ns must be non-decreasing (index {i}: {int(t[i])} < {int(t[i - 1])})")
 
 
@@ -371,10 +370,9 @@ class RecordingWriter:
                 return
             if off[0] != 0:
                 raise HilnavError(f"{where}: offsets[0] must be 0 (got {int(off[0])})")
-            d = np.diff(off)
-            if d.size and d.min() <= 0:
+            if off.size > 1 and (off[1:] <= off[:-1]).any():
                 raise HilnavError(
-                    f"{where}: offsets must be strictly increasing (index {int(np.argmin(d)) + 1})"
+                    f"{where}: offsets must be strictly increasing (index {int(np.argmin(np.diff(off))) + 1})"
                 )
             if off[-1] >= len(data):
                 raise HilnavError(

@@ -461,6 +461,77 @@ def _window_integrals(
 
 
 @njit(cache=True)
+def _partial_cols(
+    f: np.ndarray, cols: np.ndarray, i: int, s0: float, s1: float, j0: int, m: int, out: np.ndarray
+) -> None:
+    """`_partial_at` on the columns ``cols`` of f: out[q] += … of column cols[q]."""
+    b0, b1, b2, b3 = _antideriv_m(m, i - j0 + s0)
+    e0, e1, e2, e3 = _antideriv_m(m, i - j0 + s1)
+    w0, w1, w2, w3 = e0 - b0, e1 - b1, e2 - b2, e3 - b3
+    for q in range(cols.shape[0]):
+        c = cols[q]
+        acc = w0 * f[j0, c]
+        if m > 1:
+            acc += w1 * f[j0 + 1, c]
+        if m > 2:
+            acc += w2 * f[j0 + 2, c]
+        if m > 3:
+            acc += w3 * f[j0 + 3, c]
+        out[q] += acc
+
+
+@njit(cache=True)
+def _window_integrals_to(
+    f: np.ndarray, cols: np.ndarray, dt_ns: int, bounds_ns: np.ndarray, every: int, phase: int, kind: int,
+    lo: np.ndarray, hi: np.ndarray,
+) -> None:
+    """`_window_integrals` of the columns ``cols`` of f in one pass (one locate per bound, one node
+    choice per step for all of them), the first lo.shape[1] into lo (nw, ·), the rest into hi:
+    the same sums, term for term, as separate calls on those columns."""
+    n = f.shape[0]
+    mc = cols.shape[0]
+    m1 = lo.shape[1]
+    nw = bounds_ns.shape[0] - 1
+    acc = np.zeros(mc)
+    dt = dt_ns * 1e-9
+    ks, ss, rs = _locate_all(bounds_ns, dt_ns, n, every, phase)
+    for j in range(nw):
+        ka, sa, ra = ks[j], ss[j], rs[j]
+        kb, sb = ks[j + 1], ss[j + 1]
+        acc[:] = 0.0
+        j0, mm = _nodes_b(ka, ka - ra, n, every, kind)
+        if ka == kb:
+            _partial_cols(f, cols, ka, sa, sb, j0, mm, acc)
+        else:
+            _partial_cols(f, cols, ka, sa, 1.0, j0, mm, acc)
+            r = ra
+            for i in range(ka + 1, kb):
+                if every > 0:
+                    r += 1
+                    if r == every:
+                        r = 0
+                j0, mm = _nodes_b(i, i - r, n, every, kind)
+                if j0 == i - 1 and mm == 4:  # interior full step: weights (−1, 13, 13, −1)/24
+                    for q in range(mc):
+                        c = cols[q]
+                        acc[q] += (13.0 * (f[i, c] + f[i + 1, c]) - f[i - 1, c] - f[i + 2, c]) / 24.0
+                else:
+                    _partial_cols(f, cols, i, 0.0, 1.0, j0, mm, acc)
+            if sb > 0.0:
+                j0, mm = _nodes_b(kb, kb - rs[j + 1], n, every, kind)
+                _partial_cols(f, cols, kb, 0.0, sb, j0, mm, acc)
+        for q in range(mc):
+            if q < m1:
+                lo[j, q] = acc[q] * dt
+            else:
+                hi[j, q - m1] = acc[q] * dt
+
+
+#: the 12-column body signals' ω_B and smooth-f_B columns (Δθ and Δv by parts)
+_OMEGA_SMOOTH = np.array([0, 1, 2, 9, 10, 11], dtype=np.int64)
+
+
+@njit(cache=True)
 def _sample(
     f: np.ndarray, dt_ns: int, t_ns: np.ndarray, every: int = 0, phase: int = 0, kind: int = 0
 ) -> np.ndarray:
@@ -819,8 +890,9 @@ def imu_increments_split(
         return c(inc[:, :3]), c(inc[:, 3:]), c(ctrl[:, :3]), c(ctrl[:, 3:])
     every, phase = _breaks(breaks)
     sig = _body_signals(traj, geo, earth, 12)
-    dth = _window_integrals(sig[:, :3], dtn, bounds_ns, every, phase, CONTINUOUS)
-    dv = _window_integrals(sig[:, 9:], dtn, bounds_ns, every, phase, CONTINUOUS)
+    nw = len(bounds_ns) - 1
+    dth, dv = np.empty((nw, 3)), np.empty((nw, 3))
+    _window_integrals_to(sig, _OMEGA_SMOOTH, dtn, bounds_ns, every, phase, CONTINUOUS, dth, dv)
     vb = _sample(sig[:, 6:9], dtn, bounds_ns, every, phase, CONTINUOUS)
     dv += vb[1:] - vb[:-1]
     rate, acc = np.empty((len(t_ctrl_ns), 3)), np.empty((len(t_ctrl_ns), 3))
