@@ -41,6 +41,11 @@ from mcap.records import (
 
 from nav.exceptions import HilnavError
 
+try:  # ISA-L's CRC-32 (the same polynomial and bits as zlib's), ~3x faster: 3.8 vs 12.6 ms per 42 MB
+    from isal.isal_zlib import crc32 as _crc32
+except ImportError:  # pragma: no cover - isal is a dependency; zlib is the fallback
+    from zlib import crc32 as _crc32
+
 MAGIC = b"\x89MCAP0\r\n"
 COMPRESSIONS = ("none", "lz4", "zstd")
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish time
@@ -177,7 +182,7 @@ class McapWriter:
         parts, usize = self._parts, self._size
         crc = 0
         for p in parts:
-            crc = zlib.crc32(p, crc)
+            crc = _crc32(p, crc)
         if self._compression == "none":
             body: list[bytes | memoryview] = parts
             csize = usize
