@@ -22,8 +22,9 @@ Angles in rad, speeds m/s, times s (segment data) and integer ns (the grid).
 
 from __future__ import annotations
 
-import itertools
 import math
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,10 +34,17 @@ from nav.constants import DEG
 from nav.earth import SPHERE, Earth
 from nav.exceptions import HilnavError
 from nav.frames import euler_to_dcm
+from sim.autopilot import wrap_pi
 from sim.trajectory import Trajectory
 
 #: default internal rate of kinematic scenes: 400 Hz (2.5 ms, four steps per 10 ms IMU frame)
 DEFAULT_DT_NS = 2_500_000
+#: speed limits of any car route (segments and waypoints; the scene schema uses the same), m/s
+MIN_SPEED_MPS, MAX_SPEED_MPS = 0.1, 60.0
+#: yaw-rate cap of any car route, rad/s (60 °/s)
+MAX_YAW_RATE_RADPS = math.pi / 3
+#: longest car route compile_route accepts, s (≈ 11.6 days; the ns grid holds it with room)
+MAX_ROUTE_S = 1e6
 
 
 @dataclass(frozen=True)
@@ -144,17 +152,31 @@ def _positive(value: float | None, what: str, where: str, *, zero_ok: bool = Fal
     return float(value)
 
 
+def _speed(value: float | None, where: str, what: str = "speed_mps", low: float = MIN_SPEED_MPS) -> float:
+    """A speed in [low, MAX_SPEED_MPS] m/s (low = 0: > 0; the planner's short legs may peak lower
+    than the MIN_SPEED_MPS that inputs need)."""
+    v = _positive(value, what, where)
+    if not low <= v <= MAX_SPEED_MPS:
+        rel = f"within [{low:g}, {MAX_SPEED_MPS:g}]" if low else f"<= {MAX_SPEED_MPS:g}"
+        raise HilnavError(f"{where}: {what} must be {rel} m/s, got {v:g}")
+    return v
+
+
 def compile_route(route: CarRoute) -> Pieces:
     """Turn the segment list into pieces; bad segments raise HilnavError naming index and field."""
     # (dur_ns, v_a, v_b, peak yaw rate, kind 0 none/1 ramp-in/2 hold/3 ramp-out, th_a, th_b, segment)
     rows: list[tuple[int, float, float, float, int, float, float, int]] = []
-    state = {"v": 0.0, "th": float(route.grade_rad)}
+    state = {"v": 0.0, "th": float(route.grade_rad), "t": 0.0}
     if not route.segments:
         raise HilnavError("car route: no segments")
     if abs(route.grade_rad) > 0.3 or not math.isfinite(route.grade_rad):
         raise HilnavError(f"car route: grade_rad must be within ±0.3 rad, got {route.grade_rad!r}")
 
     def add(dur_s: float, v_b: float, r: float, th_b: float, i: int, ramp_r: int = 0) -> None:
+        state["t"] += dur_s
+        if state["t"] > MAX_ROUTE_S:
+            raise HilnavError(f"car route segment {i}: the route would last more than {MAX_ROUTE_S:g} s "
+                              f"(> {state['t']:.3g} s here); raise the speeds or shorten it")
         n = round(dur_s * 1e9)
         if n <= 0:
             return
@@ -177,9 +199,7 @@ def compile_route(route: CarRoute) -> Pieces:
             speed_to(0.0, _positive(s.decel_mps2, "decel_mps2", where), i)
             add(_positive(s.duration_s, "duration_s", where, zero_ok=True), 0.0, 0.0, state["th"], i)
         elif isinstance(s, Straight):
-            v = _positive(s.speed_mps, "speed_mps", where)
-            if v > 70.0:
-                raise HilnavError(f"{where}: speed_mps must be <= 70 m/s, got {v}")
+            v = _speed(s.speed_mps, where, low=0.0)
             speed_to(v, _positive(s.accel_mps2, "accel_mps2", where), i)
             if s.grade_rad is not None and s.grade_rad != state["th"]:
                 if not (math.isfinite(s.grade_rad) and abs(s.grade_rad) <= 0.3):
@@ -195,12 +215,12 @@ def compile_route(route: CarRoute) -> Pieces:
         elif isinstance(s, Turn):
             if s.speed_mps is not None:
                 acc = _positive(s.accel_mps2, "accel_mps2", where)
-                speed_to(_positive(s.speed_mps, "speed_mps", where), acc, i)
+                speed_to(_speed(s.speed_mps, where, low=0.0), acc, i)
             v = state["v"]
             if v <= 0.0:
                 raise HilnavError(f"{where}: a car cannot turn at rest; give speed_mps or drive first")
             r = _positive(s.yaw_rate_radps, "yaw_rate_radps", where)
-            if r > math.pi / 3:
+            if r > MAX_YAW_RATE_RADPS:
                 raise HilnavError(f"{where}: yaw_rate_radps must be <= π/3 rad/s (60 °/s), got {r}")
             ramp = _positive(s.ramp_s, "ramp_s", where)
             ang = float(s.angle_rad)
@@ -515,18 +535,28 @@ MIN_CORNER_SPEED_MPS = 1.0
 MIN_SPEED_BUMP_MPS = 0.5
 #: sharpest corner a waypoint route takes (a reversal has no fillet), rad
 MAX_CORNER_RAD = 170.0 * DEG
+#: a stop on a bend gentler than this is a stop on the point: the bend is taken at a creep speed
+#: right after pulling away, and the car stands within STOP_SNAP_M before the point, rad
+STOP_BEND_RAD = 1.0 * DEG
+#: how far before the point the car may stand at a gentle-bend stop (the creep corner's tangent
+#: plus its launch), m
+STOP_SNAP_M = 0.05
+#: lat/lon waypoints: largest predicted landing error (tangent-plane mapping) accepted, m
+MAX_LATLON_ERROR_M = 1.0
 
 
 @dataclass(frozen=True)
 class Waypoint:
     """A route point: local ENU east/north of the start in m; ``speed_mps`` = cruise speed of the
     leg leaving this point (kept for the following legs until another point sets one; None =
-    keep); ``stop_s`` = come to rest here and stand that long (None = drive through)."""
+    keep); ``stop_s`` = come to rest here and stand that long (None = drive through);
+    ``corner_speed_mps`` caps the speed of the corner (or drive-through) at this point."""
 
     e_m: float
     n_m: float
     speed_mps: float | None = None
     stop_s: float | None = None
+    corner_speed_mps: float | None = None
 
 
 @dataclass(frozen=True)
@@ -537,8 +567,9 @@ class DriveLimits:
     v·ψ̇ (so a corner at speed v has radius ≥ v²/lat_accel); ``accel_mps2``/``decel_mps2`` the
     peak longitudinal acceleration/braking; ``yaw_accel_radps2`` the peak |ψ̈| of the turn-entry
     and -exit ramps (the yaw rate is continuous); ``max_yaw_rate_radps`` caps ψ̇ at low speed;
-    ``stop_turn_speed_mps`` is the speed of a corner taken from a stop; ``close`` drives back to
-    the first point (and stands there for its ``stop_s`` again).
+    ``stop_turn_speed_mps`` is the speed of a corner taken from a stop; ``max_cut_m`` the largest
+    distance of a corner's apex from its waypoint (corners are slowed until they pass that close);
+    ``close`` drives back to the first point (and stands there for its ``stop_s`` again).
     """
 
     speed_mps: float = 15.0
@@ -548,6 +579,7 @@ class DriveLimits:
     yaw_accel_radps2: float = 10.0 * DEG
     max_yaw_rate_radps: float = 30.0 * DEG
     stop_turn_speed_mps: float = 5.0
+    max_cut_m: float = 5.0
     close: bool = False
 
 
@@ -630,55 +662,74 @@ def geodetic_to_local_en(lat_rad: float, lon_rad: float, lat0_rad: float, lon0_r
                          earth: Earth = SPHERE) -> tuple[float, float]:
     """(east, north) m of (lat, lon) from the start (lat0, lon0, h0) on the tangent plane at the
     start: n = Δφ (R_M + h0), e = Δλ (R_N + h0) cos φ0 with the Earth model's radii at φ0 (sphere
-    default). First order: the route's ENU track maps back to (lat, lon) along the way, so a point
-    d m east lands ≈ d² tan φ0 / (2R) off (0.5 m at 2 km, 55° N)."""
+    default). First order only: the route is driven in these ENU metres and its lat/lon (GNSS
+    truth) follows from integrating the track, so where the car reaches a point depends on the
+    path (`latlon_landing_error_m`)."""
     rm, rn = earth.radii(lat0_rad)
-    dlon = (lon_rad - lon0_rad + math.pi) % (2 * math.pi) - math.pi
+    dlon = wrap_pi(lon_rad - lon0_rad)
     e = dlon * (float(rn) + h0_m) * math.cos(lat0_rad)
     return float(e), float((lat_rad - lat0_rad) * (float(rm) + h0_m))
+
+
+def latlon_landing_error_m(points_en_m: np.ndarray, lat0_rad: float, h0_m: float = 0.0,
+                           earth: Earth = SPHERE) -> np.ndarray:
+    """Predicted east offset (m) of the car's lat/lon from each point's own lat/lon when it reaches
+    the point along the polyline ``points_en_m`` (N, 2; ENU m from the start; first order).
+
+    Driving de east at north offset n from the start happens at latitude φ0 + n/R, where a metre
+    east is 1/((R_N + h) cos φ) of longitude, not the start's 1/((R_N + h) cos φ0): each piece adds
+    de·n·tanφ0/R. Summed over the legs (trapezoid, exact on straight legs): tanφ0/R · ∫n de — path
+    dependent (around a closed loop: the enclosed area · tanφ0/R)."""
+    xy = np.asarray(points_en_m, dtype=float)
+    _, rn = earth.radii(lat0_rad)
+    seg = 0.5 * (xy[1:, 1] + xy[:-1, 1]) * np.diff(xy[:, 0])
+    return np.abs(np.concatenate([[0.0], np.cumsum(seg)])) * math.tan(lat0_rad) / (float(rn) + h0_m)
 
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(16)
 
 
-def _turn_heading(t: np.ndarray, r: float, ramp: float, hold: float) -> np.ndarray:
+@njit(cache=True)
+def _turn_heading(t: float, r: float, ramp: float, hold: float) -> float:
     """Heading change (rad, ≥ 0) at time t from the start of a turn with peak rate r, as `evaluate`."""
-    out = np.empty_like(t)
-    a = t < ramp
-    tau = t[a] / ramp
-    out[a] = r * ramp * 0.5 * (tau - np.sin(np.pi * tau) / np.pi)
-    b = ~a & (t < ramp + hold)
-    out[b] = r * ramp * 0.5 + r * (t[b] - ramp)
-    c = ~a & ~b
-    tau = np.minimum((t[c] - ramp - hold) / ramp, 1.0)
-    out[c] = r * ramp * 0.5 + r * hold + r * ramp * (tau - 0.5 * (tau - np.sin(np.pi * tau) / np.pi))
-    return out
+    if t < ramp:
+        tau = t / ramp
+        return r * ramp * 0.5 * (tau - math.sin(math.pi * tau) / math.pi)
+    if t < ramp + hold:
+        return r * ramp * 0.5 + r * (t - ramp)
+    tau = min((t - ramp - hold) / ramp, 1.0)
+    return r * ramp * 0.5 + r * hold + r * ramp * (tau - 0.5 * (tau - math.sin(math.pi * tau) / math.pi))
 
 
-def _turn_displacement(v: float, r: float, ramp: float, hold: float, t_end: float) -> np.ndarray:
-    """(forward, right) m travelled from a turn's start to t_end (Gauss–Legendre, ≤ 0.05 rad per cell)."""
-    edges = [0.0, ramp, ramp + hold, 2 * ramp + hold]
-    out = np.zeros(2)
-    for a, b_edge in itertools.pairwise(edges):
-        b = min(b_edge, t_end)
+@njit(cache=True)
+def _turn_displacement(v: float, r: float, ramp: float, hold: float, t_end: float,
+                       glx: np.ndarray, glw: np.ndarray) -> tuple[float, float]:
+    """(forward, right) m travelled from a turn's start to t_end: 16-point Gauss–Legendre on cells
+    of ≤ 0.5 rad heading change per ramp/hold phase (the heading is analytic on each: ~1e-16 relative)."""
+    edges = (0.0, ramp, ramp + hold, 2.0 * ramp + hold)
+    fwd = 0.0
+    right = 0.0
+    for s in range(3):
+        a = edges[s]
+        b = min(edges[s + 1], t_end)
         if b <= a:
             continue
-        m = max(1, math.ceil(r * (b - a) / 0.05))
-        lo = a + (b - a) * np.arange(m) / m
+        m = max(1, math.ceil(r * (b - a) / 0.5))
         h = (b - a) / m
-        t = (lo[:, None] + 0.5 * h * (_GL_X[None, :] + 1.0)).ravel()
-        phi = _turn_heading(t, r, ramp, hold)
-        w = np.tile(0.5 * h * _GL_W, m)
-        out += v * np.array([w @ np.cos(phi), w @ np.sin(phi)])
-    return out
+        for c in range(m):
+            lo = a + (b - a) * c / m
+            for q in range(glx.shape[0]):
+                phi = _turn_heading(lo + 0.5 * h * (glx[q] + 1.0), r, ramp, hold)
+                w = 0.5 * h * glw[q]
+                fwd += w * math.cos(phi)
+                right += w * math.sin(phi)
+    return v * fwd, v * right
 
 
-def _corner(node: int, angle: float, v: float, lim: DriveLimits, vertex_en: np.ndarray,
-            bearing_in: float) -> Corner:
-    """The fillet for turning by ``angle`` at speed v at ``vertex_en`` (ENU m), coming in on
-    ``bearing_in``: peak rate min(a_lat/v, max rate), ramps at the yaw-acceleration limit (a turn
-    too small for two full ramps peaks lower, no hold)."""
-    a = abs(angle)
+def _corner_shape(a: float, v: float, lim: DriveLimits) -> tuple[float, float, float, float, float, float]:
+    """(peak rate, ramp, hold, tangent, apex forward, apex right) of a right turn by a > 0 at speed v:
+    peak rate min(a_lat/v, max rate), ramps at the yaw-acceleration limit (a turn too small for two
+    full ramps peaks lower, no hold); the apex relative to the vertex, in the incoming leg's frame."""
     r = min(lim.lat_accel_mps2 / v, lim.max_yaw_rate_radps)
     ramp = r * math.pi / (2.0 * lim.yaw_accel_radps2)  # peak ψ̈ of a raised cosine: r π / (2 T)
     if r * ramp > a:  # two ramps alone turn r·ramp: lower the peak so that they turn exactly `a`
@@ -688,14 +739,42 @@ def _corner(node: int, angle: float, v: float, lim: DriveLimits, vertex_en: np.n
     else:
         hold = a / r - ramp
     total = 2 * ramp + hold
-    d = _turn_displacement(v, r, ramp, hold, total)
-    w = np.array([1.0 + math.cos(a), math.sin(a)])  # D = tangent · (u_in + u_out)
-    tangent = float(d @ w / (w @ w))
-    fwd, right = _turn_displacement(v, r, ramp, hold, total / 2) - np.array([tangent, 0.0])
-    right = math.copysign(right, angle)  # a left turn mirrors the right one
+    dx, dy = _turn_displacement(v, r, ramp, hold, total, _GL_X, _GL_W)
+    # D = tangent · (u_in + u_out), u_in + u_out = (1 + cos a, sin a) in (forward, right)
+    tangent = (dx * (1.0 + math.cos(a)) + dy * math.sin(a)) / ((1.0 + math.cos(a)) ** 2 + math.sin(a) ** 2)
+    hx, hy = _turn_displacement(v, r, ramp, hold, total / 2, _GL_X, _GL_W)
+    return r, ramp, hold, tangent, hx - tangent, hy
+
+
+def _corner(node: int, angle: float, v: float, lim: DriveLimits, vertex_en: np.ndarray,
+            bearing_in: float) -> Corner:
+    """The fillet for turning by ``angle`` at speed v at ``vertex_en`` (ENU m), coming in on
+    ``bearing_in`` (`_corner_shape`; a left turn mirrors the right one)."""
+    r, ramp, hold, tangent, fwd, right = _corner_shape(abs(angle), v, lim)
+    right = math.copysign(right, angle)
     sb, cb = math.sin(bearing_in), math.cos(bearing_in)  # forward (sin, cos), right (cos, −sin) in E, N
     apex = (float(vertex_en[0] + fwd * sb + right * cb), float(vertex_en[1] + fwd * cb - right * sb))
     return Corner(node, angle, v, r, ramp, hold, tangent, float(math.hypot(fwd, right)), apex)
+
+
+def _apex(a: float, v: float, lim: DriveLimits) -> float:
+    *_, fwd, right = _corner_shape(a, v, lim)
+    return math.hypot(fwd, right)
+
+
+def _largest_speed(ok: Callable[[float], bool], lo: float, hi: float) -> float:
+    """The largest v in [lo, hi] with ok(v) (ok monotone: true below some speed; ok(lo) holds)."""
+    if ok(hi):
+        return hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-7 * hi:
+            break
+    return lo
 
 
 def _speed_dist(v0: float, v1: float, acc: float) -> float:
@@ -703,16 +782,22 @@ def _speed_dist(v0: float, v1: float, acc: float) -> float:
     return math.pi * abs(v1 * v1 - v0 * v0) / (4.0 * acc)
 
 
+def _m(x: float) -> str:
+    """A distance for a message: three significant digits below 100 m (0.02, 3.16, 35.1), else whole m."""
+    return f"{x:.3g}" if abs(x) < 100 else f"{x:.0f}"
+
+
 def _check_waypoints(wr: WaypointRoute) -> None:
     """The values plan_waypoints needs, keyed ``drive.…`` / ``waypoints[i].…`` (SI names)."""
     lim, pts = wr.limits, wr.waypoints
-    for name in ("speed_mps", "lat_accel_mps2", "accel_mps2", "decel_mps2", "yaw_accel_radps2",
-                 "max_yaw_rate_radps", "stop_turn_speed_mps"):
+    for name in ("lat_accel_mps2", "accel_mps2", "decel_mps2", "yaw_accel_radps2",
+                 "max_yaw_rate_radps", "max_cut_m"):
         _positive(getattr(lim, name), name, "drive")
-    if lim.max_yaw_rate_radps > math.pi / 3:
-        raise HilnavError(f"drive: max_yaw_rate_radps must be <= π/3 rad/s, got {lim.max_yaw_rate_radps}")
-    if lim.speed_mps > 70.0:
-        raise HilnavError(f"drive: speed_mps must be <= 70 m/s, got {lim.speed_mps}")
+    for name in ("speed_mps", "stop_turn_speed_mps"):
+        _speed(getattr(lim, name), "drive", name)
+    if lim.max_yaw_rate_radps > MAX_YAW_RATE_RADPS:
+        raise HilnavError(f"drive: max_yaw_rate_radps must be <= π/3 rad/s (60 °/s), "
+                          f"got {lim.max_yaw_rate_radps}")
     n = len(pts)
     need = 3 if lim.close else 2
     if n < need:
@@ -722,10 +807,9 @@ def _check_waypoints(wr: WaypointRoute) -> None:
         for f in ("e_m", "n_m"):
             if not math.isfinite(getattr(p, f)):
                 raise HilnavError(f"waypoints[{i}].{f}: must be finite, got {getattr(p, f)!r}")
-        if p.speed_mps is not None:
-            _positive(p.speed_mps, "speed_mps", f"waypoints[{i}]")
-            if p.speed_mps > 70.0:
-                raise HilnavError(f"waypoints[{i}].speed_mps: must be <= 70 m/s, got {p.speed_mps}")
+        for f in ("speed_mps", "corner_speed_mps"):
+            if getattr(p, f) is not None:
+                _speed(getattr(p, f), f"waypoints[{i}]", f)
         if p.stop_s is not None:
             _positive(p.stop_s, "stop_s", f"waypoints[{i}]", zero_ok=True)
     if pts[0].e_m != 0.0 or pts[0].n_m != 0.0:
@@ -733,6 +817,10 @@ def _check_waypoints(wr: WaypointRoute) -> None:
                           f"got ({pts[0].e_m}, {pts[0].n_m})")
     if not lim.close and pts[-1].speed_mps is not None:
         raise HilnavError(f"waypoints[{n - 1}].speed_mps: the last point of an open route has no leg after")
+    for i in (0, n - 1) if not lim.close else (0,):
+        if pts[i].corner_speed_mps is not None:
+            raise HilnavError(f"waypoints[{i}].corner_speed_mps: the route starts/ends at rest there "
+                              "(no corner)")
     if lim.close and pts[-1].e_m == 0.0 and pts[-1].n_m == 0.0:
         raise HilnavError(f"waypoints[{n - 1}]: repeats the start; with drive.close = true leave it out")
 
@@ -741,12 +829,14 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
     """Compile a waypoint route into :class:`Straight`/:class:`Turn`/:class:`Stop`/:class:`Static`
     segments (so `compile_route`, the kernel and the chunking are those of any segment route).
 
-    Corners are fillets at the corner speed min(speed of the legs either side) — from a stop
-    ``stop_turn_speed_mps`` — lowered (×0.97 steps, the faster end of a leg first, down to
+    Corner speeds start at min(speed of the legs either side, the point's ``corner_speed_mps``) —
+    from a stop ``stop_turn_speed_mps`` — lowered until the apex passes within ``max_cut_m`` of the
+    point, then, leg by leg, lowered (the faster end first, by bisection, down to
     MIN_CORNER_SPEED_MPS) until every leg holds its corners' tangents plus the speed changes; a
     stop waypoint without a corner stops on the point, one with a corner stops before the fillet
-    (tangent + launch distance). Bad input raises HilnavError keyed ``waypoints[i]``,
-    ``waypoints[i].field`` or ``drive.field``.
+    (tangent + launch distance; a bend under STOP_BEND_RAD is crept round, within STOP_SNAP_M of
+    the point). Bad input raises HilnavError keyed ``waypoints[i]``, ``waypoints[i].field`` or
+    ``drive.field``.
     """
     lim, pts = wr.limits, wr.waypoints
     _check_waypoints(wr)
@@ -768,18 +858,38 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
     angle = [0.0] * (m + 1)
     stop = [False] * (m + 1)
     for k in range(1, m):
-        d = float((bearing[k] - bearing[k - 1] + math.pi) % (2 * math.pi) - math.pi)
+        d = wrap_pi(float(bearing[k] - bearing[k - 1]))
         if abs(d) > MAX_CORNER_RAD:
             raise HilnavError(f"waypoints[{idx[k]}]: corner of {math.degrees(d):+.1f}° is too sharp "
                               f"(allowed |turn| <= {math.degrees(MAX_CORNER_RAD):.0f}°)")
         angle[k] = d if abs(d) > 1e-9 else 0.0
         stop[k] = pts[idx[k]].stop_s is not None
     vc = [0.0] * (m + 1)
+    floor = [0.0] * (m + 1)
     for k in range(1, m):
-        vc[k] = min(vleg[k - 1], vleg[k])
-        if stop[k]:
-            vc[k] = min(vc[k], lim.stop_turn_speed_mps) if angle[k] else 0.0
-    floor = [min(MIN_CORNER_SPEED_MPS, x) for x in vc]
+        p, a = pts[idx[k]], abs(angle[k])
+        vc[k] = min(vleg[k - 1], vleg[k], p.corner_speed_mps or math.inf)
+        if stop[k] and not a:
+            vc[k] = 0.0
+        elif stop[k] and a < STOP_BEND_RAD:  # creep round: stand within STOP_SNAP_M of the point
+
+            def near(u: float, a: float = a) -> bool:
+                return _corner_shape(a, u, lim)[3] + _speed_dist(0.0, u, lim.accel_mps2) <= STOP_SNAP_M
+
+            vc[k] = _largest_speed(near, MIN_SPEED_MPS, min(vc[k], lim.stop_turn_speed_mps))
+        elif stop[k]:
+            vc[k] = min(vc[k], lim.stop_turn_speed_mps)
+        floor[k] = min(MIN_CORNER_SPEED_MPS, vc[k])
+        if a:
+            cut = _apex(a, floor[k], lim)
+            if cut > lim.max_cut_m:
+                capped = lim.lat_accel_mps2 / floor[k] > lim.max_yaw_rate_radps
+                why = " (the yaw rate is capped there by drive.max_yaw_rate_radps)" if capped else ""
+                raise HilnavError(
+                    f"waypoints[{idx[k]}]: the corner of {math.degrees(angle[k]):+.1f}° passes {_m(cut)} m "
+                    f"from the point even at {floor[k]:g} m/s{why}, more than drive.max_cut_m = "
+                    f"{lim.max_cut_m:g}: raise drive.max_cut_m or split the corner with another waypoint")
+            vc[k] = _largest_speed(lambda u, a=a: _apex(a, u, lim) <= lim.max_cut_m, floor[k], vc[k])
     corners: dict[int, Corner] = {}
 
     def corner(k: int) -> Corner | None:
@@ -806,30 +916,56 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
         acc = lim.accel_mps2 if vb > va else lim.decel_mps2
         return a + b + _speed_dist(va, vb, acc) - float(length[j])
 
-    for _ in range(100_000):
-        bad = next((j for j in range(m) if shortfall(j) > 1e-9), None)
-        if bad is None:
-            break
-        ends = [k for k in (bad, bad + 1) if 0 < k < m and vc[k] > floor[k]]
-        if not ends:
-            a, b, va, vb = offsets(bad)
-            turning = [k for k in (bad, bad + 1) if 0 < k < m and angle[k]]
-            if turning:
-                k = max(turning, key=lambda q: corners[q].tangent_m)
-                raise HilnavError(
-                    f"waypoints[{idx[k]}]: the corner of {math.degrees(angle[k]):+.1f}° does not fit between "
-                    f"waypoints[{idx[bad]}] and waypoints[{idx[bad + 1]}]: the fillets need {a + b:.1f} m "
-                    f"of the {length[bad]:.1f} m leg even at {MIN_CORNER_SPEED_MPS:g} m/s; move the points "
-                    "apart or raise drive.yaw_accel_dps2"
-                )
-            raise HilnavError(
-                f"waypoints[{idx[bad + 1]}]: {length[bad]:.2f} m from waypoints[{idx[bad]}] is too short to "
-                f"change speed from {va:g} to {vb:g} m/s; move the points apart"
-            )
-        top = max(vc[k] for k in ends)  # slow the faster end first: it shrinks both the fillet and
-        for k in ends:  # the speed change; equal speeds slow together
-            if vc[k] == top:
-                vc[k] = max(floor[k], vc[k] * 0.97)
+    def refuse(j: int) -> HilnavError:
+        a, b, va, vb = offsets(j)
+        turning = [k for k in (j, j + 1) if 0 < k < m and angle[k]]
+        if turning:
+            k = max(turning, key=lambda q: corners[q].tangent_m)
+            c = corners[k]
+            capped = c.yaw_rate_radps >= lim.max_yaw_rate_radps and c.hold_s > 0
+            why = "raise drive.max_yaw_rate_radps (it binds there) or drive.yaw_accel_radps2" if capped else \
+                "raise drive.yaw_accel_radps2"
+            return HilnavError(
+                f"waypoints[{idx[k]}]: the corner of {math.degrees(angle[k]):+.1f}° does not fit between "
+                f"waypoints[{idx[j]}] and waypoints[{idx[j + 1]}]: the fillets need {_m(a + b)} m "
+                f"of the {_m(length[j])} m leg even at {c.speed_mps:g} m/s; move the points apart or {why}")
+        return HilnavError(
+            f"waypoints[{idx[j + 1]}]: {_m(length[j])} m from waypoints[{idx[j]}] is too short to "
+            f"change speed from {va:g} to {vb:g} m/s; move the points apart")
+
+    def fit(j: int) -> None:
+        """Lower leg j's free end speeds to the highest common level L (each end min(own, L), not
+        below its floor) at which the leg holds its corners and speed changes."""
+        ends = [k for k in (j, j + 1) if 0 < k < m and vc[k] > floor[k]]
+        old = {k: vc[k] for k in ends}
+
+        def holds(level: float) -> bool:
+            for k in ends:
+                vc[k] = max(floor[k], min(old[k], level))
+            return shortfall(j) <= 1e-9
+
+        if not ends or not holds(0.0):
+            raise refuse(j)
+        holds(_largest_speed(holds, 0.0, max(old.values())))
+
+    queue, queued = deque(range(m)), set(range(m))
+    budget = 50 * m + 1000
+    while queue:
+        budget -= 1
+        if budget < 0:
+            raise HilnavError(f"waypoints: the corner speeds did not settle in {50 * m + 1000} leg fits "
+                              "(legs much shorter than their corners?); move the points apart")
+        j = queue.popleft()
+        queued.discard(j)
+        if shortfall(j) > 1e-9:
+            fit(j)
+            for q in (j - 1, j + 1):
+                if 0 <= q < m and q not in queued:
+                    queue.append(q)
+                    queued.add(q)
+    bad = next((j for j in range(m) if shortfall(j) > 1e-9), None)
+    if bad is not None:  # cannot happen after the queue empties; never hand out an infeasible plan
+        raise refuse(bad)
 
     segs: list[Segment] = []
     seg_node: list[int] = []
@@ -851,7 +987,7 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
                 put(Straight(vc[j], duration_s=0.0, accel_mps2=lim.accel_mps2), j, "launch")
             put(Turn(c.angle_rad, c.yaw_rate_radps, ramp_s=c.ramp_s), j, "turn")
         a, b, va, vb = offsets(j)
-        span = float(length[j]) - a - b
+        span = max(float(length[j]) - a - b, 0.0)
         ka, kd = math.pi / (4 * lim.accel_mps2), math.pi / (4 * lim.decel_mps2)
         vp = math.sqrt(max((span + ka * va * va + kd * vb * vb) / (ka + kd), 0.0))
         vp = max(min(vp, vleg[j]), va, vb)
@@ -859,7 +995,8 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
             vp = max(va, vb)
         cruise = max(span - ka * (vp * vp - va * va) - kd * (vp * vp - vb * vb), 0.0)
         legs.append(Leg(j, float(length[j]), a, float(length[j]) - b, va, vp, vb, cruise))
-        put(Straight(vp, duration_s=cruise / vp, accel_mps2=lim.accel_mps2), j, "leg")
+        if vp > 0.0:  # (a leg from a stop to a stop filled by the corner's tangent and launch: none)
+            put(Straight(vp, duration_s=cruise / vp, accel_mps2=lim.accel_mps2), j, "leg")
         if vb == 0.0:
             dwell = pts[idx[j + 1]].stop_s or 0.0
             put(Stop(duration_s=dwell, decel_mps2=lim.decel_mps2), j + 1, "stop")

@@ -143,9 +143,9 @@ class RouteSegment(_Strict):
     segment: Literal["static", "straight", "turn", "stop"]
     duration_s: float | None = Field(default=None, ge=0)
     length_m: float | None = Field(default=None, gt=0)
-    speed_mps: float | None = Field(default=None, ge=0, le=60)
+    speed_mps: float | None = Field(default=None, ge=0.1, le=60)  #: sim.kinematic.MIN/MAX_SPEED_MPS
     angle_deg: float | None = Field(default=None, ge=-720, le=720)
-    yaw_rate_dps: float | None = Field(default=None, gt=0, le=57)
+    yaw_rate_dps: float | None = Field(default=None, gt=0, le=60)  #: sim.kinematic.MAX_YAW_RATE_RADPS
     ramp_s: float | None = Field(default=None, gt=0, le=30)  #: yaw-rate ramp in/out of a turn
     accel_mps2: float | None = Field(default=None, gt=0, le=8)
     grade_pct: float | None = Field(default=None, ge=-15, le=15)
@@ -173,14 +173,16 @@ class RouteSegment(_Strict):
 class WaypointSpec(_Strict):
     """One ``[[waypoints]]`` point: ``e_m``/``n_m`` (m east/north of the start) or ``lat_deg``/``lon_deg``
     (converted on the scene's Earth model at the start: sim.kinematic.geodetic_to_local_en);
-    ``speed_mps`` = cruise speed from here on; ``stop_s`` = stop here and stand that long."""
+    ``speed_mps`` = cruise speed from here on; ``stop_s`` = stop here and stand that long;
+    ``corner_speed_mps`` caps the speed of the corner at this point."""
 
     e_m: float | None = Field(default=None, ge=-1e6, le=1e6, allow_inf_nan=False)
     n_m: float | None = Field(default=None, ge=-1e6, le=1e6, allow_inf_nan=False)
     lat_deg: float | None = Field(default=None, ge=-89.9, le=89.9)
     lon_deg: float | None = Field(default=None, ge=-180, le=180)
-    speed_mps: float | None = Field(default=None, gt=0, le=60)
+    speed_mps: float | None = Field(default=None, ge=0.1, le=60)
     stop_s: float | None = Field(default=None, ge=0, le=86_400)
+    corner_speed_mps: float | None = Field(default=None, ge=0.1, le=60)
 
     @model_validator(mode="after")
     def _one_position(self) -> WaypointSpec:
@@ -194,13 +196,14 @@ class WaypointSpec(_Strict):
 class Drive(_Strict):
     """``[drive]``: route-wide limits of a ``[[waypoints]]`` route (sim.kinematic.DriveLimits)."""
 
-    speed_mps: float = Field(default=15.0, gt=0, le=60)  #: cruise speed until a waypoint sets one
+    speed_mps: float = Field(default=15.0, ge=0.1, le=60)  #: cruise speed until a waypoint sets one
     lat_accel_mps2: float = Field(default=2.0, gt=0, le=8)  #: |v·ψ̇| in corners
     accel_mps2: float = Field(default=1.5, gt=0, le=8)  #: peak acceleration
     decel_mps2: float = Field(default=2.0, gt=0, le=10)  #: peak braking
     yaw_accel_dps2: float = Field(default=10.0, gt=0, le=180)  #: peak |ψ̈| of the turn-entry/exit ramps
-    max_yaw_rate_dps: float = Field(default=30.0, gt=0, le=57)  #: yaw-rate cap (slow corners)
-    stop_turn_speed_mps: float = Field(default=5.0, gt=0, le=20)  #: corner speed after a stop there
+    max_yaw_rate_dps: float = Field(default=30.0, gt=0, le=60)  #: yaw-rate cap (slow corners)
+    stop_turn_speed_mps: float = Field(default=5.0, ge=0.1, le=20)  #: corner speed after a stop there
+    max_cut_m: float = Field(default=5.0, gt=0, le=1000)  #: farthest a corner's apex passes from its point
     close: bool = False  #: drive back to the first point (and stand its stop_s there again)
 
 
@@ -358,6 +361,9 @@ class Scene(_Strict):
                 load_aircraft(self.vehicle.aircraft)
         except HilnavError as exc:
             msg = str(exc)
+            if self.waypoints:  # the planner names the SI fields of DriveLimits; the file has these
+                msg = msg.replace("yaw_accel_radps2", "yaw_accel_dps2").replace("max_yaw_rate_radps",
+                                                                                "max_yaw_rate_dps")
             head, sep, rest = msg.partition(": ")
             if self.waypoints and sep and re.fullmatch(r"(waypoints|drive|initial)(\[\d+\])?(\.\w+)?", head):
                 raise ValueError(f"key {head!r}: {rest}") from None
@@ -397,7 +403,7 @@ class Scene(_Strict):
 
     def with_overrides(self, *, seed: int | None = None, duration_s: float | None = None) -> Scene:
         """A copy with the command line's ``--seed`` / ``--duration`` applied (re-validated)."""
-        data = self.model_dump()
+        data = self.model_dump(exclude_unset=True)  # keeps what the file gave (model_fields_set)
         if seed is not None:
             data["scene"]["seed"] = seed
         if duration_s is not None:
@@ -406,14 +412,23 @@ class Scene(_Strict):
 
 
 # --------------------------------------------------------------------------- waypoint route
+#: lat/lon waypoints: farthest from the start the tangent-plane mapping takes, m
+MAX_LATLON_DIST_M = 20_000.0
+
+
 def waypoint_route_of(scene: Scene) -> Any:
     """``[initial]`` + ``[[waypoints]]`` + ``[drive]`` → :class:`sim.kinematic.WaypointRoute` (SI, rad).
 
     Points given as lat/lon are mapped to E/N m on the tangent plane at the start (the scene's
-    Earth model); the first point must be the start. A waypoint route is level (``[initial]
-    pitch_deg`` 0) and starts along its first leg (``[initial] heading_deg`` 0 = absent, else must agree).
+    Earth model); the first point must be the start, and a lat/lon point must lie within
+    MAX_LATLON_DIST_M of it, on the start's side of the pole (|Δlon| ≤ 90°), where the car reaches
+    it within sim.kinematic.MAX_LATLON_ERROR_M of its lat/lon (`latlon_landing_error_m`). A
+    waypoint route starts at rest ([initial] speed_mps 0), level and unrolled (pitch_deg, roll_deg
+    0), along its first leg (heading_deg absent, else it must agree).
     """
     import math
+
+    import numpy as np
 
     from nav.constants import DEG
     from nav.earth import SPHERE, WGS84
@@ -422,27 +437,47 @@ def waypoint_route_of(scene: Scene) -> Any:
     i, d = scene.initial, scene.drive or Drive()
     lat0, lon0 = i.lat_deg * DEG, i.lon_deg * DEG
     earth = WGS84 if scene.environment.earth == "wgs84" else SPHERE
-    pts = []
+    for key, value in (("speed_mps", i.speed_mps), ("pitch_deg", i.pitch_deg), ("roll_deg", i.roll_deg)):
+        if value != 0.0:
+            what = {"speed_mps": "starts at rest", "pitch_deg": "is level", "roll_deg": "has no roll"}[key]
+            raise HilnavError(f"initial.{key}: a waypoint route {what}: must be 0 (or absent), got {value}")
+    pts, geo = [], []
     for j, w in enumerate(scene.waypoints or []):
         if w.lat_deg is not None and w.lon_deg is not None:
+            if abs(((w.lon_deg - i.lon_deg) + 180.0) % 360.0 - 180.0) > 90.0:
+                raise HilnavError(f"waypoints[{j}]: lat/lon is across the pole from the start "
+                                  "(|Δlon| > 90°); give the point as e_m/n_m or split the route")
             e, n = k.geodetic_to_local_en(w.lat_deg * DEG, w.lon_deg * DEG, lat0, lon0, i.h_m, earth)
             if j == 0:
                 if math.hypot(e, n) > 0.01:
                     raise HilnavError(f"waypoints[0]: the first point is the start: it must be [initial] "
                                       f"lat_deg/lon_deg ({math.hypot(e, n):.2f} m away)")
                 e = n = 0.0
+            elif math.hypot(e, n) > MAX_LATLON_DIST_M:
+                raise HilnavError(f"waypoints[{j}]: lat/lon is {math.hypot(e, n) / 1e3:.1f} km from the "
+                                  f"start, farther than the tangent-plane mapping's "
+                                  f"{MAX_LATLON_DIST_M / 1e3:g} km; give the point as e_m/n_m")
+            geo.append(j)
         else:
             e, n = float(w.e_m or 0.0), float(w.n_m or 0.0)
-        pts.append(k.Waypoint(e, n, speed_mps=w.speed_mps, stop_s=w.stop_s))
-    if i.pitch_deg != 0.0:
-        raise HilnavError(f"initial.pitch_deg: a waypoint route is level: must be 0, got {i.pitch_deg}")
+        pts.append(k.Waypoint(e, n, speed_mps=w.speed_mps, stop_s=w.stop_s,
+                              corner_speed_mps=w.corner_speed_mps))
+    if geo:
+        land = k.latlon_landing_error_m(np.array([(p.e_m, p.n_m) for p in pts]), lat0, i.h_m, earth)
+        worst = max(geo, key=lambda j: land[j])
+        if land[worst] > k.MAX_LATLON_ERROR_M:
+            raise HilnavError(
+                f"waypoints[{worst}]: the car would reach this lat/lon point ≈ {land[worst]:.2f} m east/west"
+                " of its coordinates (the ENU route maps back to lat/lon along the way: tan φ0 / R · ∫ n de),"
+                f" more than {k.MAX_LATLON_ERROR_M:g} m; give it as e_m/n_m or stay nearer the start")
     limits = k.DriveLimits(
         speed_mps=d.speed_mps, lat_accel_mps2=d.lat_accel_mps2, accel_mps2=d.accel_mps2,
         decel_mps2=d.decel_mps2, yaw_accel_radps2=d.yaw_accel_dps2 * DEG,
-        max_yaw_rate_radps=d.max_yaw_rate_dps * DEG, stop_turn_speed_mps=d.stop_turn_speed_mps, close=d.close,
+        max_yaw_rate_radps=d.max_yaw_rate_dps * DEG, stop_turn_speed_mps=d.stop_turn_speed_mps,
+        max_cut_m=d.max_cut_m, close=d.close,
     )
     wr = k.WaypointRoute(tuple(pts), lat_rad=lat0, lon_rad=lon0, h_m=i.h_m, limits=limits)
-    if i.heading_deg != 0.0 and len(pts) > 1:  # 0 = the default (a dumped/re-validated scene has it set)
+    if "heading_deg" in i.model_fields_set and len(pts) > 1:
         b = math.degrees(math.atan2(pts[1].e_m - pts[0].e_m, pts[1].n_m - pts[0].n_m))
         if abs((i.heading_deg - b + 180.0) % 360.0 - 180.0) > 0.01:
             raise HilnavError(f"initial.heading_deg: a waypoint route starts along its first leg "

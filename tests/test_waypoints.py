@@ -15,20 +15,28 @@ from nav.earth import SPHERE, WGS84
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error
 from sim.kinematic import (
+    MAX_SPEED_MPS,
+    MAX_YAW_RATE_RADPS,
+    MIN_SPEED_MPS,
+    STOP_SNAP_M,
+    CarRoute,
     DriveLimits,
+    Straight,
     Waypoint,
     WaypointRoute,
     car_trajectory,
     compile_route,
     evaluate,
     geodetic_to_local_en,
+    latlon_landing_error_m,
     plan_waypoints,
 )
 from sim.scene import SCENE_DIR, load_scene, waypoint_route_of
 
 DT_NS = 5_000_000
 LIM = DriveLimits(speed_mps=14.0, lat_accel_mps2=2.5, accel_mps2=1.2, decel_mps2=2.0,
-                  yaw_accel_radps2=12 * DEG, max_yaw_rate_radps=25 * DEG, stop_turn_speed_mps=4.0)
+                  yaw_accel_radps2=12 * DEG, max_yaw_rate_radps=25 * DEG, stop_turn_speed_mps=4.0,
+                  max_cut_m=40.0)  # wide corners: the fit of short legs, not the cut, slows node 1
 #: an open route: right and left corners, a slowed corner (short legs), a stop on a straight,
 #: a stop at a corner, speed changes, a gentle bend, a dwell at the start and at the end
 POINTS = (
@@ -209,11 +217,11 @@ def test_closed_route_returns_to_the_start_and_stands_again():
     assert _still_runs_s(tr.extra["speed_mps"]) == pytest.approx([3.0, 3.0], abs=1.01 * DT_NS * 1e-9)
 
 
-def _still_runs_s(v: np.ndarray) -> list[float]:
+def _still_runs_s(v: np.ndarray, dt_ns: int = DT_NS) -> list[float]:
     """Lengths (s) of the runs of zero speed."""
     still = np.concatenate([[0], (v == 0).astype(int), [0]])
     edges = np.flatnonzero(np.diff(still))
-    return list((edges[1::2] - edges[::2] - 1) * DT_NS * 1e-9)
+    return list((edges[1::2] - edges[::2] - 1) * dt_ns * 1e-9)
 
 
 # --------------------------------------------------------------------------- closure through the free INS
@@ -261,11 +269,34 @@ def _points(*pts: str) -> str:
 
 
 def test_builtin_waypoint_scene(tmp_path: Path):
+    """The built-in route: its length and duration, corners of both signs passing within the
+    default max_cut_m of their junctions (the trajectory's closest approach), two stops where
+    asked, closure on the start in ENU; its lat/lon ends where latlon_landing_error_m predicts."""
+    from sim.ideal_sensors import geodetic
+
     sc = load_scene("car-waypoints").scene
-    plan = plan_waypoints(waypoint_route_of(sc))
+    wr = waypoint_route_of(sc)
+    plan = plan_waypoints(wr)
     assert 540 <= plan.duration_s <= sc.scene.duration_s <= 660
+    assert sum(leg.length_m for leg in plan.legs) == pytest.approx(6384.4, abs=0.1)
+    assert sc.drive is not None and sc.drive.close and wr.limits.max_cut_m == 5.0
     assert {math.copysign(1, c.angle_rad) for c in plan.corners} == {-1.0, 1.0}
-    assert sc.drive is not None and sc.drive.close
+    assert {c.node for c in plan.corners} == {1, 2, 3, 4, 7, 8, 9}  # 5, 6 straight on
+    tr = car_trajectory(plan.route, dt_ns=10_000_000)
+    p = tr.pos_enu_m[:, :2]
+    for c in plan.corners:
+        closest = np.linalg.norm(p - plan.points_en_m[c.node], axis=1).min()
+        assert closest <= 5.0 + 1e-3 and closest == pytest.approx(c.apex_m, abs=1e-3)
+    v = tr.extra["speed_mps"]
+    assert _still_runs_s(v, 10_000_000) == pytest.approx([60.0, 10.0, 10.0, 60.0], abs=0.011)
+    assert np.linalg.norm(tr.pos_enu_m[-1]) < 1e-3  # the loop closes on its start in ENU
+    # its GNSS truth does not close: tan φ0 / R times the enclosed area (≈ 0.4 m), as predicted
+    g = geodetic(tr, WGS84)
+    rm, rn = (float(x) for x in WGS84.radii(wr.lat_rad))
+    off_e = (g.lon[-1] - g.lon[0]) * (rn + wr.h_m) * math.cos(wr.lat_rad)
+    pred = latlon_landing_error_m(plan.points_en_m, wr.lat_rad, wr.h_m, WGS84)[-1]
+    assert 0.3 < pred < 0.5 and abs(off_e) == pytest.approx(pred, rel=0.01)
+    assert abs((g.lat[-1] - g.lat[0]) * rm) < 1e-3
     from sim.render import render_scene
 
     s = render_scene("car-waypoints", tmp_path / "wp.mcap", duration_s=5.0)
@@ -274,8 +305,8 @@ def test_builtin_waypoint_scene(tmp_path: Path):
 
 def test_latlon_waypoints_match_the_local_ones_and_land_on_their_coordinates(tmp_path: Path):
     """lat/lon points convert on the scene's Earth model at the start; the GNSS truth of the car
-    standing on a straight-through stop point lands on that point's lat/lon within the tangent-plane
-    approximation's d² tan φ / R."""
+    standing on a straight-through stop point lands off that point's lat/lon by the path-dependent
+    tan φ0 / R · ∫ n de of latlon_landing_error_m (1500 m north, then 900 m east: 0.235 m east)."""
     from sim.ideal_sensors import geodetic
     from sim.render import car_route_of
 
@@ -295,11 +326,37 @@ def test_latlon_waypoints_match_the_local_ones_and_land_on_their_coordinates(tmp
     k = np.flatnonzero(tr.extra["speed_mps"] == 0)
     k = k[k > len(tr) // 4][0]  # standing on the middle point
     assert np.linalg.norm(tr.pos_enu_m[k, :2] - target[1]) < 1e-3
-    d = math.hypot(*target[1])
-    bound = d**2 * (1 + math.tan(lat0)) / float(rn)
-    err_n = (g.lat[k] - geo[1][0]) * float(rm)
-    err_e = (g.lon[k] - geo[1][1]) * float(rn) * math.cos(lat0)
-    assert math.hypot(err_n, err_e) < bound, (err_n, err_e, bound)
+    pred = latlon_landing_error_m(np.array([(0.0, 0.0), *target]), lat0, h0, WGS84)[2]
+    assert pred == pytest.approx(1500 * 900 * math.tan(lat0) / (float(rn) + h0), rel=1e-12)
+    err_n = (g.lat[k] - geo[1][0]) * (float(rm) + h0)
+    err_e = (g.lon[k] - geo[1][1]) * (float(rn) + h0) * math.cos(lat0)
+    # north: second order only (R_M grows 15 m over the 1.5 km: n² R_M' / (2 R²) = 1.8 mm)
+    assert abs(err_n) < 2.5e-3 and err_e == pytest.approx(pred, rel=0.01), (err_n, err_e, pred)
+
+
+def test_latlon_points_too_far_across_the_pole_or_landing_off_are_refused(tmp_path: Path):
+    lat0, lon0 = 48.0, 11.0
+    dlat = 3000.0 / 6_371_000 / DEG  # ≈ 3 km north
+    dlon = 3000.0 / (6_371_000 * math.cos(lat0 * DEG)) / DEG
+    cases = [  # (points after the start, expected message)
+        ((f"lat_deg = {lat0 + 0.3}\nlon_deg = {lon0}",),
+         r"key 'waypoints\[1\]': lat/lon is 33\.\d km from the start, farther than the tangent-plane "
+         r"mapping's 20 km"),
+        ((f"lat_deg = {lat0}\nlon_deg = {lon0 + 179.0 - 360.0}",),
+         r"key 'waypoints\[1\]': lat/lon is across the pole"),
+        # 3 km north then 3 km east: the car reaches the corner point ≈ 1.56 m east of its lat/lon
+        (("e_m = 0\nn_m = 3000", f"lat_deg = {lat0 + dlat}\nlon_deg = {lon0 + dlon}"),
+         r"key 'waypoints\[2\]': the car would reach this lat/lon point ≈ 1\.5\d m east/west of its "
+         r"coordinates \(.*\), more than 1 m"),
+    ]
+    for pts, match in cases:
+        with pytest.raises(HilnavError, match=match):
+            load_scene(_scene(tmp_path, _points("e_m = 0\nn_m = 0", *pts)))
+    # the same 3 km leg east given at 1 km north lands 0.52 m off: accepted
+    one = 1000.0 / 6_371_000 / DEG
+    ok = _points("e_m = 0\nn_m = 0", "e_m = 0\nn_m = 1000",
+                 f"lat_deg = {lat0 + one}\nlon_deg = {lon0 + dlon}")
+    assert len(load_scene(_scene(tmp_path, ok)).scene.waypoints) == 3
 
 
 OK_PTS = _points("e_m = 0\nn_m = 0", "e_m = 0\nn_m = 800", "e_m = 600\nn_m = 800")
@@ -315,7 +372,19 @@ OK_PTS = _points("e_m = 0\nn_m = 0", "e_m = 0\nn_m = 800", "e_m = 600\nn_m = 800
          r"key 'waypoints\[2\]': the same point as waypoints\[1\]"),
         (_points("e_m = 0\nn_m = 0", "e_m = 0\nn_m = 500", "e_m = 3\nn_m = 501", "e_m = 3\nn_m = 900"),
          r"key 'waypoints\[1\]': the corner of \+71\.6° does not fit between waypoints\[1\] and "
-         r"waypoints\[2\]: the fillets need [0-9.]+ m of the 3\.2 m leg even at 1 m/s"),
+         r"waypoints\[2\]: the fillets need [0-9.]+ m of the 3\.16 m leg even at 1 m/s; move the points "
+         r"apart or raise drive\.yaw_accel_dps2$"),
+        (_points("e_m = 0\nn_m = 0", "e_m = 0\nn_m = 500", "e_m = 87\nn_m = 8"),  # a hairpin
+         r"key 'waypoints\[1\]': the corner of \+170\.0° passes 23 m from the point even at 1 m/s \(the yaw "
+         r"rate is capped there by drive\.max_yaw_rate_dps\), more than drive\.max_cut_m = 5: raise "
+         r"drive\.max_cut_m or split the corner"),
+        ("[drive]\nspeed_mps = 1e-9\n" + OK_PTS,
+         r"key 'drive\.speed_mps': Input should be greater than or equal to 0\.1"),
+        (_points("e_m = 0\nn_m = 0", "e_m = 0\nn_m = 500\ncorner_speed_mps = 0.01", "e_m = 9\nn_m = 900"),
+         r"key 'waypoints\[1\]\.corner_speed_mps': Input should be greater than or equal to 0\.1"),
+        (_points("e_m = 0\nn_m = 0\ncorner_speed_mps = 3", "e_m = 0\nn_m = 500"),
+         r"key 'waypoints\[0\]\.corner_speed_mps': the route starts/ends at rest there"),
+        ("[drive]\nmax_cut_m = 0\n" + OK_PTS, r"key 'drive\.max_cut_m': Input should be greater than 0"),
         (_points("e_m = 0\nn_m = 0", "e_m = 0\nn_m = 500", "e_m = 5\nn_m = 0"),
          r"key 'waypoints\[1\]': corner of \+179\.4° is too sharp \(allowed \|turn\| <= 170°\)"),
         (_points("e_m = 0\nn_m = 0", "e_m = 0\nn_m = 500\nspeed_mps = 75", "e_m = 9\nn_m = 900"),
@@ -324,7 +393,7 @@ OK_PTS = _points("e_m = 0\nn_m = 0", "e_m = 0\nn_m = 800", "e_m = 600\nn_m = 800
          r"key 'waypoints\[1\]\.stop_s': Input should be greater than or equal to 0"),
         (_points("e_m = 0\nn_m = 0", "e_m = 0\nspeeed = 3\nn_m = 500"),
          r"unknown key 'waypoints\[1\]\.speeed' \(allowed keys: e_m, n_m, lat_deg, lon_deg, speed_mps, "
-         r"stop_s\)"),
+         r"stop_s, corner_speed_mps\)"),
         (_points("e_m = 0\nn_m = 0", "e_m = 0\nlat_deg = 48.1"),
          r"key 'waypoints\[1\]': give the point as e_m and n_m, or as lat_deg and lon_deg"),
         (_points("e_m = 10\nn_m = 0", "e_m = 0\nn_m = 500"),
@@ -369,13 +438,26 @@ def test_initial_heading_and_pitch_must_fit_a_waypoint_route(tmp_path: Path):
         load_scene(p)
     east = _points("e_m = 0\nn_m = 0", "e_m = 800\nn_m = 0", "e_m = 800\nn_m = 600")
     p.write_text(HEAD.replace("h_m = 520.0", "h_m = 520.0\nheading_deg = 90.0") + east + TAIL)
-    sc = load_scene(p).scene  # an agreeing heading is fine; 0 is the default (= not given)
+    sc = load_scene(p).scene  # an agreeing heading is fine
     assert sc.with_overrides(seed=3).initial.heading_deg == 90.0
-    p.write_text(HEAD + east + TAIL)
-    assert load_scene(p).scene.with_overrides(seed=3).scene.seed == 3  # dumped and re-validated
-    p.write_text(HEAD.replace("h_m = 520.0", "h_m = 520.0\npitch_deg = 2.0") + OK_PTS + TAIL)
-    with pytest.raises(HilnavError, match=r"key 'initial\.pitch_deg': a waypoint route is level"):
+    # a given 0 is a heading like any other (north), not "absent": it disagrees with an east-bound route
+    p.write_text(HEAD.replace("h_m = 520.0", "h_m = 520.0\nheading_deg = 0") + east + TAIL)
+    with pytest.raises(HilnavError, match=r"key 'initial\.heading_deg': .*\(bearing 90\.00°\), got 0\.0"):
         load_scene(p)
+    # absent: along the first leg, also after --seed/--duration (the override re-validates only what
+    # the file gave: the fields set survive the round trip)
+    p.write_text(HEAD + east + TAIL)
+    sc = load_scene(p).scene
+    again = sc.with_overrides(seed=3, duration_s=100.0)
+    assert again.scene.seed == 3 and again.scene.duration_s == 100.0
+    assert "heading_deg" not in again.initial.model_fields_set
+    assert again.initial.model_fields_set == sc.initial.model_fields_set
+    assert again.waypoints[1].model_fields_set == {"e_m", "n_m"}
+    for key, value, what in (("pitch_deg", 2.0, "is level"), ("speed_mps", 12.0, "starts at rest"),
+                             ("roll_deg", 5.0, "has no roll")):
+        p.write_text(HEAD.replace("h_m = 520.0", f"h_m = 520.0\n{key} = {value}") + OK_PTS + TAIL)
+        with pytest.raises(HilnavError, match=rf"key 'initial\.{key}': a waypoint route {what}: must be 0"):
+            load_scene(p)
 
 
 def test_waypoints_only_for_the_car(tmp_path: Path):
@@ -394,12 +476,14 @@ def test_python_api_errors():
 
 def test_random_routes_plan_or_refuse_by_name():
     """Seeded random polylines (2–8 points, 30–600 m steps, random speeds, stops, closing): each
-    either plans — and then drives on its polyline, ends on its last point, within the limits —
-    or is refused with a HilnavError naming a waypoint (never another exception)."""
+    either plans — and then drives on its polyline, passes each corner within max_cut_m (its
+    planned apex), stands on each stop point (or before its corner's fillet), ends on its last
+    point, within the limits — or is refused with a HilnavError naming a waypoint (never another
+    exception)."""
     rng = np.random.default_rng(20261214)
     lim = DriveLimits()
     planned = refused = 0
-    for _ in range(40):
+    for _ in range(60):
         n = int(rng.integers(2, 9))
         close = n >= 3 and bool(rng.random() < 0.3)
         xy = np.vstack([[0.0, 0.0], np.cumsum(rng.normal(0, 1, (n - 1, 2)) * rng.choice([30, 200, 600]), 0)])
@@ -416,12 +500,173 @@ def test_random_routes_plan_or_refuse_by_name():
             continue
         planned += 1
         tr = car_trajectory(plan.route, dt_ns=20_000_000)
+        p = tr.pos_enu_m[:, :2]
         role = np.array(plan.segment_role)[tr.extra["segment"]]
-        d = _dist_to_polyline(tr.pos_enu_m[:, :2], plan.points_en_m)
+        d = _dist_to_polyline(p, plan.points_en_m)
         assert d[role != "turn"].max(initial=0.0) < 1e-4
-        assert np.linalg.norm(tr.pos_enu_m[-1, :2] - plan.points_en_m[-1]) < 1e-3
+        assert np.linalg.norm(p[-1] - plan.points_en_m[-1]) < 1e-3
         v, r = tr.extra["speed_mps"], tr.extra["yaw_rate_radps"]
         assert np.abs(v * r).max() <= lim.lat_accel_mps2 * (1 + 1e-12)
         assert np.abs(np.diff(r)).max() <= lim.yaw_accel_radps2 * 0.02 * (1 + 1e-9)
         assert all(leg.cruise_m >= 0 and leg.v_peak > 0 for leg in plan.legs)
+        by_node = {c.node: c for c in plan.corners}
+        for c in plan.corners:
+            closest = np.linalg.norm(p - plan.points_en_m[c.node], axis=1).min()
+            assert c.apex_m <= lim.max_cut_m * (1 + 1e-9) and closest <= c.apex_m + c.speed_mps * 0.02
+        # stops: at the end of each Stop segment (at rest after its braking and dwell) the car stands on
+        # its point (a bend under 1°: within STOP_SNAP_M), or tangent + launch before its corner
+        seg = tr.extra["segment"]
+        stops = [i for i, rl in enumerate(plan.segment_role) if rl == "stop"]
+        m = len(plan.legs)
+        assert [plan.segment_node[i] for i in stops] == [
+            k for k in range(1, m + 1) if k == m or pts[k % len(pts)].stop_s is not None]
+        for i in stops:
+            k, here = plan.segment_node[i], np.flatnonzero(seg == i)
+            if not len(here):
+                continue
+            gap = float(np.linalg.norm(p[here[-1]] - plan.points_en_m[k]))
+            c = by_node.get(k)
+            if c is None or abs(c.angle_rad) < 1 * DEG:
+                assert gap <= (STOP_SNAP_M if c else 0.0) + 1e-3, (k, gap)
+            else:
+                assert gap == pytest.approx(c.tangent_m + math.pi * c.speed_mps**2 / (4 * lim.accel_mps2),
+                                            abs=1e-3)
     assert planned >= 20 and refused >= 3, (planned, refused)
+
+
+# --------------------------------------------------------------------------- review fixes (issue 4 item 4)
+def _plan(pts, **kw):
+    return plan_waypoints(WaypointRoute(tuple(pts), 0.8, 0.1, limits=DriveLimits(**kw)))
+
+
+def _apex_from_track(plan, node: int) -> float:
+    tr = car_trajectory(plan.route, dt_ns=2_000_000)
+    return float(np.linalg.norm(tr.pos_enu_m[:, :2] - plan.points_en_m[node], axis=1).min())
+
+
+def test_corners_pass_within_max_cut_m_of_their_points():
+    """A 90° junction at 15 m/s would pass 47 m off its point: the corner is slowed until its apex
+    is max_cut_m (5 m default) off; a wider max_cut_m keeps more speed; corner_speed_mps caps it."""
+    pts = [Waypoint(0, 0), Waypoint(0, 500), Waypoint(500, 500)]
+    plan = _plan(pts)
+    (c,) = plan.corners
+    assert c.apex_m == pytest.approx(5.0, abs=1e-5) and 3.0 < c.speed_mps < 5.0
+    assert _apex_from_track(plan, 1) == pytest.approx(c.apex_m, abs=1e-3)
+    wide = _plan(pts, max_cut_m=30.0).corners[0]
+    assert wide.apex_m == pytest.approx(30.0, abs=1e-4) and wide.speed_mps > 2 * c.speed_mps
+    free = _plan(pts, max_cut_m=1000.0).corners[0]
+    assert free.speed_mps == 15.0 and free.apex_m > 45.0  # the old behaviour, now opt-in
+    capped = _plan([pts[0], Waypoint(0, 500, corner_speed_mps=2.5), pts[2]]).corners[0]
+    assert capped.speed_mps == 2.5 and capped.apex_m < 5.0
+    # a hairpin cannot pass within 5 m at any speed down to the floor: refused, naming the point
+    with pytest.raises(HilnavError, match=r"^waypoints\[1\]: the corner of \+150\.0° passes 6\.5 m from the "
+                       r"point even at 1 m/s \(the yaw rate is capped there by "
+                       r"drive\.max_yaw_rate_radps\), more than drive\.max_cut_m = 5: raise"):
+        _plan([pts[0], pts[1], Waypoint(500 * math.sin(150 * DEG), 500 + 500 * math.cos(150 * DEG))])
+    hair = _plan([pts[0], pts[1], Waypoint(500 * math.sin(150 * DEG), 500 + 500 * math.cos(150 * DEG))],
+                 max_cut_m=15.0)
+    assert hair.corners[0].apex_m <= 15.0 + 1e-6 and _apex_from_track(hair, 1) <= 15.0 + 1e-3
+
+
+def test_a_leg_filled_exactly_by_a_stop_corner_plans():
+    """From the start to a stop at a corner whose tangent plus launch fill the leg exactly (and a
+    hair more or less): no zero-speed straight (was ZeroDivisionError), the car stops at once."""
+    probe = _plan([Waypoint(0, 0), Waypoint(0, 300, stop_s=2), Waypoint(300, 300)])
+    fill = 300.0 - probe.legs[0].end_m  # tangent + launch before waypoint 1
+    for n in (fill, float(np.nextafter(fill, 0)), fill - 1e-10, fill + 1e-10):
+        plan = _plan([Waypoint(0, 0), Waypoint(0, n, stop_s=2), Waypoint(300, n)])
+        assert plan.corners[0].speed_mps == probe.corners[0].speed_mps
+        tr = car_trajectory(plan.route, dt_ns=DT_NS)
+        assert np.linalg.norm(tr.pos_enu_m[-1, :2] - [300, n]) < 1e-3
+        if n <= fill:  # no "leg" straight before the stop (its span is <= 0)
+            assert plan.segment_role[:2] == ("stop", "launch")
+
+
+def test_tiny_speeds_and_endless_routes_are_refused_by_name(tmp_path: Path):
+    with pytest.raises(HilnavError, match=r"^drive: speed_mps must be within \[0\.1, 60\] m/s, got 1e-09"):
+        _plan([Waypoint(0, 0), Waypoint(0, 1000)], speed_mps=1e-9)
+    with pytest.raises(HilnavError, match=r"^waypoints\[1\]: speed_mps must be within \[0\.1, 60\] m/s"):
+        _plan([Waypoint(0, 0), Waypoint(0, 500, speed_mps=0.05), Waypoint(9, 900)])
+    with pytest.raises(HilnavError, match=r"^car route segment 0: the route would last more than 1e\+06 s"):
+        compile_route(CarRoute((Straight(0.001, length_m=1e4),), 0.8, 0.1))
+    body = 'route = [{ segment = "straight", speed_mps = 0.01, duration_s = 5 }]\n'  # HEAD has no points
+    p = tmp_path / "r.toml"
+    p.write_text(body + HEAD + TAIL)
+    with pytest.raises(HilnavError, match=r"key 'route\[0\]\.speed_mps': Input should be greater than or "
+                       r"equal to 0\.1"):
+        load_scene(p)
+
+
+def test_limits_agree_between_the_file_and_the_api():
+    from sim.scene import Drive, RouteSegment, WaypointSpec
+
+    def bounds(model, name):
+        meta = {type(m).__name__: m for m in model.model_fields[name].metadata}
+        lo = meta.get("Ge") or meta.get("Gt")
+        return (getattr(lo, "ge", None) or getattr(lo, "gt", None)), meta["Le"].le
+
+    for model, name in ((Drive, "speed_mps"), (WaypointSpec, "speed_mps"), (WaypointSpec, "corner_speed_mps"),
+                        (RouteSegment, "speed_mps")):
+        assert bounds(model, name) == (MIN_SPEED_MPS, MAX_SPEED_MPS), (model, name)
+    for model, name in ((Drive, "max_yaw_rate_dps"), (RouteSegment, "yaw_rate_dps")):
+        assert bounds(model, name)[1] * DEG == pytest.approx(MAX_YAW_RATE_RADPS, rel=1e-12)
+    _plan([Waypoint(0, 0), Waypoint(0, 500)], speed_mps=60.0, max_yaw_rate_radps=MAX_YAW_RATE_RADPS)
+    with pytest.raises(HilnavError, match=r"^drive: speed_mps must be within \[0\.1, 60\] m/s, got 60\.5"):
+        _plan([Waypoint(0, 0), Waypoint(0, 500)], speed_mps=60.5)
+
+
+def test_messages_give_the_true_floor_short_lengths_and_a_binding_yaw_rate_cap():
+    # a 0.5 m/s leg: its corners' floor is 0.5 m/s, and the message says so; 2 cm is "0.02 m"
+    with pytest.raises(HilnavError, match=r"the fillets need [0-9.]+ m of the 3\.16 m leg even at 0\.5 m/s; "
+                       r"move the points apart or raise drive\.yaw_accel_radps2$"):
+        _plan([Waypoint(0, 0), Waypoint(0, 100, speed_mps=0.5), Waypoint(3, 101), Waypoint(3, 200)])
+    with pytest.raises(HilnavError, match=r"^waypoints\[3\]: the corner of -\d+\.\d° does not fit between "
+                       r"waypoints\[3\] and waypoints\[0\]: the fillets need [0-9.]+ m of the 0\.02 m leg"):
+        _plan([Waypoint(0, 0), Waypoint(0, 300), Waypoint(-250, 320), Waypoint(-0.02, 0.0)], close=True)
+    # with a low yaw-rate cap the hold binds at the floor: the message names the cap
+    with pytest.raises(HilnavError, match=r"even at 1 m/s; move the points apart or raise "
+                       r"drive\.max_yaw_rate_radps \(it binds there\) or drive\.yaw_accel_radps2$"):
+        _plan([Waypoint(0, 0), Waypoint(0, 100), Waypoint(5, 105), Waypoint(5, 300)],
+              max_yaw_rate_radps=5 * DEG, yaw_accel_radps2=60 * DEG, max_cut_m=50.0)
+
+
+@pytest.mark.parametrize(("offset_m", "near"), [(0.0, True), (1e-4, True), (0.05, True), (20.0, False)])
+def test_a_stop_on_a_gentle_bend_stops_on_the_point(offset_m: float, near: bool):
+    """A stop at a point 500 m up a 1-km straight, the point offset sideways: a bend under 1°
+    (STOP_BEND_RAD) is crept round right after pulling away, so the car stands within STOP_SNAP_M
+    of the point (it used to stand 13 m early, as at a corner); a real corner (4.6°) stops before
+    its fillet (tangent + launch)."""
+    plan = _plan([Waypoint(0, 0), Waypoint(offset_m, 500, stop_s=5), Waypoint(0, 1000)])
+    tr = car_trajectory(plan.route, dt_ns=DT_NS)
+    v = tr.extra["speed_mps"]
+    k = np.flatnonzero(v == 0)
+    k = k[k > 10][0]
+    gap = float(np.linalg.norm(tr.pos_enu_m[k, :2] - [offset_m, 500]))
+    assert _dist_to_polyline(tr.pos_enu_m[:, :2], plan.points_en_m).max() < 1e-3 + (0 if near else 1.0)
+    if near:
+        assert gap <= STOP_SNAP_M + 1e-6, gap
+    else:
+        c = plan.corners[0]
+        assert gap == pytest.approx(c.tangent_m + math.pi * c.speed_mps**2 / (4 * 1.5), abs=1e-3)
+        assert c.speed_mps == 5.0 and c.apex_m <= 5.0 + 1e-6  # stop_turn_speed_mps
+    assert np.linalg.norm(tr.pos_enu_m[-1, :2] - [0, 1000]) < 1e-3
+
+
+def test_densely_sampled_curves_drive_as_corners_joined_by_straights():
+    """Documented behaviour (docs/scenes.md): waypoints are corners joined by straights. A quarter
+    circle of R = 200 m sampled every 10 m at 15 m/s (a circle would take 1.1 m/s² laterally)
+    becomes 32 small corners, each with its own yaw-rate ramps: the short legs slow them to about
+    half the speed and the yaw rate pulses back to zero between them."""
+    R, ds = 200.0, 10.0
+    th = np.arange(int(0.5 * math.pi * R / ds) + 1) * ds / R
+    pts = [Waypoint(0, 0), *[Waypoint(R - R * math.cos(t), 300 + R * math.sin(t)) for t in th],
+           Waypoint(R + 300, 300 + R)]
+    plan = _plan(pts)
+    assert len(plan.corners) == 32
+    speeds = np.array([c.speed_mps for c in plan.corners])
+    assert speeds.max() < 0.55 * 15.0
+    tr = car_trajectory(plan.route, dt_ns=10_000_000)
+    node = np.array(plan.segment_node)[tr.extra["segment"]]
+    arc = (node >= 3) & (node <= 29)
+    r = tr.extra["yaw_rate_radps"][arc]
+    assert r.max() > 0.99 * speeds.min() / R and r.min() < 1e-3 * r.max()  # pulses, not a constant 15/R
