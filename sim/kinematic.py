@@ -543,6 +543,8 @@ STOP_BEND_RAD = 1.0 * DEG
 STOP_SNAP_M = 0.05
 #: lat/lon waypoints: largest predicted landing error (tangent-plane mapping) accepted, m
 MAX_LATLON_ERROR_M = 1.0
+#: the corner-speed fit may refit each leg this many times (plus 20) before it gives up with an error
+FIT_ROUNDS_PER_LEG = 50
 
 
 @dataclass(frozen=True)
@@ -949,11 +951,11 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
         holds(_largest_speed(holds, 0.0, max(old.values())))
 
     queue, queued = deque(range(m)), set(range(m))
-    budget = 50 * m + 1000
+    budget = total = FIT_ROUNDS_PER_LEG * (m + 20)
     while queue:
         budget -= 1
         if budget < 0:
-            raise HilnavError(f"waypoints: the corner speeds did not settle in {50 * m + 1000} leg fits "
+            raise HilnavError(f"waypoints: the corner speeds did not settle in {total} leg fits "
                               "(legs much shorter than their corners?); move the points apart")
         j = queue.popleft()
         queued.discard(j)

@@ -433,6 +433,7 @@ def waypoint_route_of(scene: Scene) -> Any:
     from nav.constants import DEG
     from nav.earth import SPHERE, WGS84
     from sim import kinematic as k
+    from sim.autopilot import wrap_pi
 
     i, d = scene.initial, scene.drive or Drive()
     lat0, lon0 = i.lat_deg * DEG, i.lon_deg * DEG
@@ -444,7 +445,7 @@ def waypoint_route_of(scene: Scene) -> Any:
     pts, geo = [], []
     for j, w in enumerate(scene.waypoints or []):
         if w.lat_deg is not None and w.lon_deg is not None:
-            if abs(((w.lon_deg - i.lon_deg) + 180.0) % 360.0 - 180.0) > 90.0:
+            if abs(wrap_pi((w.lon_deg - i.lon_deg) * DEG)) > 90.0 * DEG:
                 raise HilnavError(f"waypoints[{j}]: lat/lon is across the pole from the start "
                                   "(|Δlon| > 90°); give the point as e_m/n_m or split the route")
             e, n = k.geodetic_to_local_en(w.lat_deg * DEG, w.lon_deg * DEG, lat0, lon0, i.h_m, earth)
@@ -479,7 +480,7 @@ def waypoint_route_of(scene: Scene) -> Any:
     wr = k.WaypointRoute(tuple(pts), lat_rad=lat0, lon_rad=lon0, h_m=i.h_m, limits=limits)
     if "heading_deg" in i.model_fields_set and len(pts) > 1:
         b = math.degrees(math.atan2(pts[1].e_m - pts[0].e_m, pts[1].n_m - pts[0].n_m))
-        if abs((i.heading_deg - b + 180.0) % 360.0 - 180.0) > 0.01:
+        if abs(wrap_pi((i.heading_deg - b) * DEG)) > 0.01 * DEG:
             raise HilnavError(f"initial.heading_deg: a waypoint route starts along its first leg "
                               f"(bearing {b:.2f}°), got {i.heading_deg}; omit it or make it agree")
     return wr

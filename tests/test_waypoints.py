@@ -670,3 +670,20 @@ def test_densely_sampled_curves_drive_as_corners_joined_by_straights():
     arc = (node >= 3) & (node <= 29)
     r = tr.extra["yaw_rate_radps"][arc]
     assert r.max() > 0.99 * speeds.min() / R and r.min() < 1e-3 * r.max()  # pulses, not a constant 15/R
+
+
+def test_a_fit_that_does_not_settle_is_an_error(monkeypatch):
+    """The fit loop never hands out a plan it did not finish: out of rounds, it raises. The
+    serpentine's 30-m legs cannot hold two 90° fillets at the speed the 5-m cut allows a lone
+    90° corner (4.2 m/s): the fit slows them further; with no rounds allowed the planner refuses."""
+    import sim.kinematic as kin
+
+    xy = [(0, 0), (0, 30), (30, 30), (30, 60), (0, 60), (0, 90), (30, 90), (30, 120)]
+    pts = [Waypoint(float(e), float(n), speed_mps=25.0 if i == 0 else None) for i, (e, n) in enumerate(xy)]
+    lone = _plan([Waypoint(0, 0), Waypoint(0, 300), Waypoint(300, 300)]).corners[0]
+    plan = _plan(pts)
+    assert len(plan.corners) == 6 and max(c.speed_mps for c in plan.corners) < 0.9 * lone.speed_mps
+    assert all(c.apex_m < 0.9 * lone.apex_m for c in plan.corners)
+    monkeypatch.setattr(kin, "FIT_ROUNDS_PER_LEG", 0)
+    with pytest.raises(HilnavError, match=r"^waypoints: the corner speeds did not settle in 0 leg fits"):
+        _plan(pts)
