@@ -1021,6 +1021,10 @@ class FlightRun:
             if self._ap[AP_DONE] > 0.5:
                 self.finished = True
                 n_keep = (self._k - 1) // se - i_base + 1
+                if n_keep and not np.all(np.isfinite(o_acc[n_keep - 1])):  # its step was not flown
+                    t_s = (self._k - 1) * self._dt
+                    self._error = f"flight diverged (non-finite state) near t = {t_s:.2f} s"
+                    raise HilnavError(self._error)
                 break
 
         def cut(a: np.ndarray) -> np.ndarray:  # copy only when the flight ended early
@@ -1032,8 +1036,11 @@ class FlightRun:
         ex["wind_enu_mps"] = cut(o_wind)
         t0 = self.t_next_ns
         self.samples_done += n_keep
-        return Trajectory(
-            t0, self.sample_dt_ns, cut(o_pos), cut(o_vel), cut(o_acc), cut(o_c), cut(o_w), self.origin, ex
+        # trusted: the state was checked finite after every kernel call above, and a NaN in any
+        # stored sample (x_k or f(x_k)) propagates into the state by the next step
+        return Trajectory.trusted(
+            t0_ns=t0, dt_ns=self.sample_dt_ns, pos_enu_m=cut(o_pos), vel_enu_mps=cut(o_vel),
+            acc_enu_mps2=cut(o_acc), c_bl=cut(o_c), omega_bl_b=cut(o_w), origin=self.origin, extra=ex,
         )
 
 

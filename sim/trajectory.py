@@ -56,6 +56,17 @@ class Trajectory:
             if not np.all(np.isfinite(a)):
                 raise HilnavError(f"trajectory {name} contains NaN or inf")
 
+    @classmethod
+    def trusted(cls, **fields: object) -> Trajectory:
+        """A Trajectory from arrays already known to be valid (shapes and finite values), without
+        the checks of ``__post_init__`` (whose finite-value scan costs ~60 ns per sample: 6 % of a
+        200 Hz flight step). For producers that guarantee it (sim.flight checks its state after
+        every kernel call: a NaN anywhere in a chunk reaches the state and is refused) and for
+        views/concatenations of validated trajectories."""
+        t = cls.__new__(cls)
+        t.__dict__.update({"extra": {}, **fields})
+        return t
+
     def __len__(self) -> int:
         return len(self.pos_enu_m)
 
