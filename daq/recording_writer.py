@@ -354,7 +354,8 @@ class RecordingWriter:
             self._after_write(ch)
 
     def write_frames(self, source: str, data: bytes, offsets: np.ndarray, t_ns: np.ndarray) -> None:
-        """Store a block of scheduled frames: offsets = start of each frame in data, t_ns per frame."""
+        """Store a block of scheduled frames: offsets = start of each frame in data, t_ns per frame
+        (kept by reference until written: do not modify it afterwards)."""
         with self._lock:
             where = f"write_frames({source!r})"
             ch = self._source(source, "bytes", where)
@@ -471,7 +472,9 @@ class RecordingWriter:
             self._after_write(ch)
 
     def write_truth(self, channel: str, t_ns: np.ndarray, **arrays: np.ndarray) -> None:
-        """Store truth rows: arrays with leading dim N, names carrying units (e.g. vel_enu_mps)."""
+        """Store truth rows: arrays with leading dim N, names carrying units (e.g. vel_enu_mps).
+
+        The arrays are kept by reference until written (no copy): do not modify them afterwards."""
         with self._lock:
             where = f"write_truth({channel!r})"
             self._check_open()
