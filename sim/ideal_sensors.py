@@ -563,6 +563,18 @@ def _sample_to(
             for c in range(m1, m):
                 hi[q, c - m1] = w0 * f[j0, c] + w1 * f[j0 + 1, c] + w2 * f[j0 + 2, c] + w3 * f[j0 + 3, c]
             continue
+        if mm == 2:  # two nodes (e.g. a JUMP segment of two steps at 200 Hz): the same two terms
+            for c in range(m1):
+                lo[q, c] = w0 * f[j0, c] + w1 * f[j0 + 1, c]
+            for c in range(m1, m):
+                hi[q, c - m1] = w0 * f[j0, c] + w1 * f[j0 + 1, c]
+            continue
+        if mm == 3:
+            for c in range(m1):
+                lo[q, c] = w0 * f[j0, c] + w1 * f[j0 + 1, c] + w2 * f[j0 + 2, c]
+            for c in range(m1, m):
+                hi[q, c - m1] = w0 * f[j0, c] + w1 * f[j0 + 1, c] + w2 * f[j0 + 2, c]
+            continue
         for c in range(m):
             v = w0 * f[j0, c]
             if mm > 1:

@@ -476,14 +476,18 @@ class TrajectoryBuffer:
         """The vehicle model's extra arrays at absolute sample indices k (inside the buffer)."""
         assert self.traj is not None and self.extras
         k = np.asarray(k, dtype=np.int64)
+        s_last, last = self.extras[-1]
+        if len(k) == 0 or k[0] >= s_last:  # all in the newest piece: one gather per array
+            return {name: a[k - s_last] for name, a in last.items()}
         starts = np.array([s for s, _ in self.extras], dtype=np.int64)
         piece = np.searchsorted(starts, k, side="right") - 1
+        sel = [(j, piece == j) for j in range(len(self.extras))]
+        sel = [(j, m, k[m] - self.extras[j][0]) for j, m in sel if m.any()]
         out: dict[str, np.ndarray] = {}
         for name, a in self.extras[0][1].items():
             r = np.empty((len(k), *a.shape[1:]), dtype=a.dtype)
-            for j, (s0, arrays) in enumerate(self.extras):
-                sel = piece == j
-                r[sel] = arrays[name][k[sel] - s0]
+            for j, m, idx in sel:
+                r[m] = self.extras[j][1][name][idx]
             out[name] = r
         return out
 

@@ -698,3 +698,29 @@ def test_render_shortcuts_give_the_same_bits_as_the_general_paths():
         assert np.array_equal(getattr(a, f.name), getattr(b, f.name)), f.name
     assert np.shares_memory(b.c_bl, tr.c_bl) and not np.shares_memory(a.c_bl, tr.c_bl)
     assert np.array_equal(dcm_to_quat_fast(b.c_bl), dcm_to_quat_fast(np.ascontiguousarray(b.c_bl)))
+
+
+def test_sample_kernel_equals_the_term_by_term_reference():
+    """_sample's unrolled 2-, 3- and 4-node sums give the bits of the plain loop (v = w0·f0; v +=
+    w1·f1; …), here in Python from the same node and weight functions, for breaks that leave
+    segments of 2, 3 and 4+ nodes (JUMP and CONTINUOUS) and times on and between samples."""
+    from sim import ideal_sensors as ids
+
+    rng = np.random.default_rng(9)
+    dt, n = 5_000_000, 60
+    f = rng.normal(size=(n, 6))
+    t = np.concatenate([np.sort(rng.integers(0, (n - 1) * dt + 1, 300)), np.arange(0, (n - 1) * dt + 1, dt)])
+    for every, phase, kind in ((2, 0, ids.JUMP), (2, 1, ids.CONTINUOUS), (3, 2, ids.JUMP), (0, 0, 0),
+                               (5, 0, ids.CONTINUOUS), (1, 0, ids.JUMP)):
+        got = ids._sample(f, dt, t, every, phase, kind)
+        for q, off in enumerate(t):
+            k, s = ids._locate(int(off), dt, n)
+            if every > 0 and s == 0.0 and k > 0 and (k + phase) % every == 0:
+                k, s = k - 1, 1.0
+            j0, mm = ids._nodes(k, n, every, phase, kind)
+            w = ids._basis_m(mm, k - j0 + s)
+            for c in range(6):
+                v = w[0] * f[j0, c]
+                for i in range(1, mm):
+                    v += w[i] * f[j0 + i, c]
+                assert got[q, c] == v, (every, kind, q, c)
