@@ -31,6 +31,7 @@ carry (:func:`daq.imu_profile.quantize_with_carry`) unless ``carry=False``.
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field, fields
 
 import numba
@@ -260,39 +261,47 @@ def _encode_si(rate, accel, dth, dv, lsb_r, lsb_a, lsb_t, lsb_v, carry, res, sta
                     return False
                 tc[i, a] = v
                 vc[i, a] = w
+    o16 = out.view(np.uint16)  # every message and word starts on an even byte: write words (LE host)
     pos = 0
     j = 0
     for i in range(n):
         offs[i] = pos
         k = first_slot + i
         iner = k % 6 == 5
-        w0 = ADDRESS | ((MSG_INERTIAL if iner else MSG_CONTROL) << 8)
-        csum = _put16(out, pos, w0)
-        p = pos + 2
+        w = pos >> 1
+        csum = ADDRESS | ((MSG_INERTIAL if iner else MSG_CONTROL) << 8)
+        o16[w] = csum
         for a in range(3):
             v, ok = _count(rate[i, a], lsb_r, -32768.0, 32767.0)
             if not ok:
                 return False
-            csum += _put16(out, p, v & 0xFFFF)
-            p += 2
+            v &= 0xFFFF
+            o16[w + 1 + a] = v
+            csum += v
         for a in range(3):
             v, ok = _count(accel[i, a], lsb_a, -32768.0, 32767.0)
             if not ok:
                 return False
-            csum += _put16(out, p, v & 0xFFFF)
-            p += 2
-        csum += _put16(out, p, ((status1 & 0xFFFC) | (k & 3)) & 0xFFFF)
-        csum += _put16(out, p + 2, (s2a if k % 2 == 0 else s2b | STATUS2_B) & 0xFFFF)
-        p += 4
+            v &= 0xFFFF
+            o16[w + 4 + a] = v
+            csum += v
+        v = ((status1 & 0xFFFC) | (k & 3)) & 0xFFFF
+        o16[w + 7] = v
+        csum += v
+        v = (s2a if k % 2 == 0 else s2b | STATUS2_B) & 0xFFFF
+        o16[w + 8] = v
+        csum += v
+        w += 9
         if iner:
             for a in range(6):
                 v = (tc[j, a] if a < 3 else vc[j, a - 3]) & 0xFFFFFFFF
-                csum += _put16(out, p, v & 0xFFFF)
-                csum += _put16(out, p + 2, v >> 16)
-                p += 4
+                o16[w] = v & 0xFFFF
+                o16[w + 1] = v >> 16
+                csum += (v & 0xFFFF) + (v >> 16)
+                w += 2
             j += 1
-        _put16(out, p, csum & 0xFFFF)
-        pos = p + 2
+        o16[w] = csum & 0xFFFF
+        pos = (w + 1) << 1
     res[0, 0], res[0, 1], res[0, 2] = r[0, 0], r[0, 1], r[0, 2]
     res[1, 0], res[1, 1], res[1, 2] = r[1, 0], r[1, 1], r[1, 2]
     return True
@@ -398,7 +407,7 @@ class Hg1700Encoder:
         when a value is non-finite or outside its field (the numpy path then names it)."""
         p = self.profile
         assert isinstance(p, ImuProfile)
-        if n == 0:
+        if n == 0 or sys.byteorder != "little":  # the pass writes native 16-bit words
             return None
         out = np.empty(n * CONTROL_LEN + m * (INERTIAL_LEN - CONTROL_LEN), dtype=np.uint8)
         offsets = np.empty(n, dtype=np.int64)
