@@ -543,6 +543,59 @@ def _sample(
 
 
 @njit(cache=True)
+def _dbasis_m(m: int, u: float) -> tuple[float, float, float, float]:
+    """d/du of the Lagrange basis on nodes 0 … m−1 at u (m = 1 … 4; unused weights 0)."""
+    if m == 4:
+        a, b, c, d = u, u - 1.0, u - 2.0, u - 3.0
+        return (
+            -(b * c + b * d + c * d) / 6.0,
+            (c * d + a * d + a * c) / 2.0,
+            -(b * d + a * d + a * b) / 2.0,
+            (b * c + a * c + a * b) / 6.0,
+        )
+    if m == 3:
+        return u - 1.5, 2.0 - 2.0 * u, u - 0.5, 0.0
+    if m == 2:
+        return -1.0, 1.0, 0.0, 0.0
+    return 0.0, 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def _sample_rates_by_parts(
+    sig: np.ndarray, dt_ns: int, t_ns: np.ndarray, every: int, phase: int, rate: np.ndarray,
+    acc: np.ndarray,
+) -> None:
+    """600 Hz samples with breaks: ω_B (sig[:, 0:3], continuous) from its cubic on stencils that
+    stop at the breaks but include both ends (CONTINUOUS), and f_B by parts,
+    f_B = dv_B/dt + (ω_{B−L} × v_B + C_L^B((2Ω_ie + ω_EL) × V + g up)): the derivative of the
+    same piecewise cubic of the continuous v_B (sig[:, 6:9]) plus that of the continuous rest
+    (sig[:, 9:12]). A sample on a break is the left limit (the frame it ends). No stencil needs
+    the samples' dV/dt, whose one-sided (JUMP) stencils left 2 nodes per 10 ms at 200 Hz and one
+    at 100 Hz (a linear extrapolation; a constant)."""
+    n = sig.shape[0]
+    idt = 1.0 / (dt_ns * 1e-9)
+    ks, ss, rs = _locate_all(t_ns, dt_ns, n, every, phase)
+    for q in range(t_ns.shape[0]):
+        k, s, r = ks[q], ss[q], rs[q]
+        if every > 0 and s == 0.0 and k > 0 and r == 0:
+            k, s, r = k - 1, 1.0, every - 1
+        j0, mm = _nodes_b(k, k - r, n, every, CONTINUOUS)
+        u = k - j0 + s
+        w0, w1, w2, w3 = _basis_m(mm, u)
+        d0, d1, d2, d3 = _dbasis_m(mm, u)
+        for c in range(3):
+            wr, vb, g = 0.0, 0.0, 0.0
+            for i, wi, di in ((0, w0, d0), (1, w1, d1), (2, w2, d2), (3, w3, d3)):
+                if i < mm:
+                    row = sig[j0 + i]
+                    wr += wi * row[c]
+                    vb += di * row[6 + c]
+                    g += wi * row[9 + c]
+            rate[q, c] = wr
+            acc[q, c] = vb * idt + g
+
+
+@njit(cache=True)
 def _sample_to(
     f: np.ndarray, dt_ns: int, t_ns: np.ndarray, every: int, phase: int, kind: int, lo: np.ndarray,
     hi: np.ndarray,
@@ -872,8 +925,9 @@ def imu_increments(
     continuous with kinks at the breaks only (sim.flight steps the wind there too; when the wind
     stepped every internal step, its kinks made the global stencils the better choice — now the
     broken ones cut the 400 Hz pattern's attitude closure error 15-fold, docs/scenes.md). The
-    control samples of f_B use stencils broken at the breaks (kind JUMP); a sample on a break is
-    the left limit (the frame it ends).
+    control samples: ω_B on the same broken stencils, f_B by parts as dv_B/dt + the continuous
+    rest (:func:`_sample_rates_by_parts`); a sample on a break is the left limit (the frame it
+    ends).
     """
     dtn = int(traj.dt_ns)
     if breaks is None:
@@ -886,7 +940,9 @@ def imu_increments(
     inc[:, 3:] = _window_integrals(sig[:, 9:], dtn, bounds_ns, every, phase, CONTINUOUS)
     vb = _sample(sig[:, 6:9], dtn, bounds_ns, every, phase, CONTINUOUS)
     inc[:, 3:] += vb[1:] - vb[:-1]
-    return inc, _sample(sig[:, :6], dtn, t_ctrl_ns, every, phase, JUMP)
+    ctrl = np.empty((len(t_ctrl_ns), 6))
+    _sample_rates_by_parts(sig, dtn, t_ctrl_ns, every, phase, ctrl[:, :3], ctrl[:, 3:])
+    return inc, ctrl
 
 
 def imu_increments_split(
@@ -908,7 +964,7 @@ def imu_increments_split(
     vb = _sample(sig[:, 6:9], dtn, bounds_ns, every, phase, CONTINUOUS)
     dv += vb[1:] - vb[:-1]
     rate, acc = np.empty((len(t_ctrl_ns), 3)), np.empty((len(t_ctrl_ns), 3))
-    _sample_to(sig[:, :6], dtn, t_ctrl_ns, every, phase, JUMP, rate, acc)
+    _sample_rates_by_parts(sig, dtn, t_ctrl_ns, every, phase, rate, acc)
     return dth, dv, rate, acc
 
 

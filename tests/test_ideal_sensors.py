@@ -645,6 +645,48 @@ def test_dtheta_across_rate_kinks_on_the_control_steps_is_exact():
     assert np.abs(plain.dtheta[:, 0] - exact).max() > 1e-8
 
 
+@pytest.mark.parametrize(("per", "acc_tol"), [(4, 1e-8), (2, 2e-5), (1, 1e-2)])
+def test_control_samples_at_two_and_one_internal_steps_per_frame(per: int, acc_tol: float) -> None:
+    """At 200 Hz (2 steps per 10 ms frame) and 100 Hz (1) the one-sided stencils of dV/dt had
+    2 and 1 nodes: the 600 Hz accelerometer samples were a linear extrapolation and a constant
+    (all six of a frame equal), the gyro samples likewise although ω is continuous (15 °/h
+    error on the 200 Hz cross-country). Now ω uses the continuous broken stencils and f_B comes
+    by parts (dv_B/dt + the continuous rest): measured 8e-10 / 4.4e-6 / 5.8e-3 m/s² at 4/2/1
+    steps per frame on a pitching vertical motion with per-frame acceleration jumps (the old
+    one-sided samples: ~2e-5 / 3e-5 / 3.5e-2), and a kinked ω is sampled exactly."""
+
+    class Coarse(ControlSteps):
+        dt_ns, per_frame = FRAME // per, per
+
+    m = Coarse()
+    imu = ideal_imu(m.traj, earth_rate=False, breaks=(per, 0))
+    t = imu.t_ctrl_ns
+    ref = m.f_b(t * 1e-9, (t - 1) // FRAME)
+    assert np.abs(imu.accel - ref).max() < acc_tol
+    within = imu.accel[:, 2].reshape(-1, 6)  # the six samples of each frame differ (not a constant)
+    assert np.all(np.ptp(within, axis=1) > 0)
+    # a roll whose ω is piecewise linear with kinks on the frame boundaries: sampled exactly
+    rng = np.random.default_rng(5)
+    nf, T = 40, FRAME * 1e-9
+    alpha = rng.uniform(-2.0, 2.0, nf + 1)
+    w0 = np.concatenate([[0.05], 0.05 + np.cumsum(alpha * T)])
+    phi0 = np.concatenate([[0.0], np.cumsum(w0[:-1] * T + 0.5 * alpha * T**2)])
+    k = np.arange(nf * per + 1)
+    j = np.minimum(k // per, nf)
+    tau = (k - j * per) * (FRAME // per) * 1e-9
+    zero, z3 = np.zeros(len(k)), np.zeros((len(k), 3))
+    traj = Trajectory(t0_ns=0, dt_ns=FRAME // per, pos_enu_m=z3, vel_enu_mps=z3, acc_enu_mps2=z3,
+                      c_bl=rotvec_to_dcm(np.column_stack([phi0[j] + w0[j] * tau + 0.5 * alpha[j] * tau**2,
+                                                          zero, zero])),
+                      omega_bl_b=np.column_stack([w0[j] + alpha[j] * tau, zero, zero]),
+                      origin=(0.9, 0.3, 100.0))  # fmt: skip
+    roll = ideal_imu(traj, earth_rate=False, breaks=(per, 0))
+    tq = roll.t_ctrl_ns
+    jq = (tq - 1) // FRAME  # the frame a sample closes or lies in (left limit on the boundary)
+    exact = w0[jq] + alpha[jq] * (tq - jq * FRAME) * 1e-9
+    assert np.abs(roll.rate[:, 0] - exact).max() < 1e-15
+
+
 def test_accel_samples_take_the_frame_they_close():
     """600 Hz accelerometer samples never mix two frames' controls: the one on a frame end is
     that frame's left limit, the others are the frame's own (smooth) specific force."""
