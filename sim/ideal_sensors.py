@@ -565,15 +565,19 @@ def _sample_rates_by_parts(
     sig: np.ndarray, dt_ns: int, t_ns: np.ndarray, every: int, phase: int, rate: np.ndarray,
     acc: np.ndarray,
 ) -> None:
-    """600 Hz samples with breaks: ω_B (sig[:, 0:3], continuous) from its cubic on stencils that
-    stop at the breaks but include both ends (CONTINUOUS), and f_B by parts,
-    f_B = dv_B/dt + (ω_{B−L} × v_B + C_L^B((2Ω_ie + ω_EL) × V + g up)): the derivative of the
-    same piecewise cubic of the continuous v_B (sig[:, 6:9]) plus that of the continuous rest
-    (sig[:, 9:12]). A sample on a break is the left limit (the frame it ends). No stencil needs
-    the samples' dV/dt, whose one-sided (JUMP) stencils left 2 nodes per 10 ms at 200 Hz and one
-    at 100 Hz (a linear extrapolation; a constant)."""
+    """600 Hz samples with breaks every ``every`` samples. ω_B (sig[:, 0:3], continuous) from its
+    cubic on stencils that stop at the breaks but include both ends (CONTINUOUS). f_B jumps at
+    the breaks: with ≥ 4 samples per segment, from its own cubic on one-sided stencils (JUMP,
+    4th order); with fewer (200 Hz: 2, 100 Hz: 1 — a linear extrapolation, a constant) by
+    parts, f_B = dv_B/dt + (ω_{B−L} × v_B + C_L^B((2Ω_ie + ω_EL) × V + g up)): the derivative
+    of the piecewise cubic of the continuous v_B (sig[:, 6:9]) plus the continuous rest
+    (sig[:, 9:12]). Measured on a 200 Hz cross-country against 2 kHz: gyro 7.4e-5 → 2.0e-7
+    rad/s, accelerometer max 2.5e-3 → 1.0e-3 m/s² (p99 ≈ 3e-4 either way); at 400 Hz the
+    derivative (3rd order) loses to JUMP's values at p99, hence the switch. A sample on a break
+    is the left limit (the frame it ends)."""
     n = sig.shape[0]
     idt = 1.0 / (dt_ns * 1e-9)
+    jump = every >= 4
     ks, ss, rs = _locate_all(t_ns, dt_ns, n, every, phase)
     for q in range(t_ns.shape[0]):
         k, s, r = ks[q], ss[q], rs[q]
@@ -593,6 +597,15 @@ def _sample_rates_by_parts(
                     g += wi * row[9 + c]
             rate[q, c] = wr
             acc[q, c] = vb * idt + g
+        if jump:
+            j1, m1 = _nodes_b(k, k - r, n, every, JUMP)
+            e0, e1, e2, e3 = _basis_m(m1, k - j1 + s)
+            for c in range(3):
+                v = 0.0
+                for i, wi in ((0, e0), (1, e1), (2, e2), (3, e3)):
+                    if i < m1:
+                        v += wi * sig[j1 + i, 3 + c]
+                acc[q, c] = v
 
 
 @njit(cache=True)
@@ -925,9 +938,9 @@ def imu_increments(
     continuous with kinks at the breaks only (sim.flight steps the wind there too; when the wind
     stepped every internal step, its kinks made the global stencils the better choice — now the
     broken ones cut the 400 Hz pattern's attitude closure error 15-fold, docs/scenes.md). The
-    control samples: ω_B on the same broken stencils, f_B by parts as dv_B/dt + the continuous
-    rest (:func:`_sample_rates_by_parts`); a sample on a break is the left limit (the frame it
-    ends).
+    control samples: ω_B on the same broken stencils, f_B on one-sided ones or, with fewer than
+    4 samples per control step, by parts (:func:`_sample_rates_by_parts`); a sample on a break
+    is the left limit (the frame it ends).
     """
     dtn = int(traj.dt_ns)
     if breaks is None:

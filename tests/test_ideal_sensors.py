@@ -650,10 +650,11 @@ def test_control_samples_at_two_and_one_internal_steps_per_frame(per: int, acc_t
     """At 200 Hz (2 steps per 10 ms frame) and 100 Hz (1) the one-sided stencils of dV/dt had
     2 and 1 nodes: the 600 Hz accelerometer samples were a linear extrapolation and a constant
     (all six of a frame equal), the gyro samples likewise although ω is continuous (15 °/h
-    error on the 200 Hz cross-country). Now ω uses the continuous broken stencils and f_B comes
-    by parts (dv_B/dt + the continuous rest): measured 8e-10 / 4.4e-6 / 5.8e-3 m/s² at 4/2/1
-    steps per frame on a pitching vertical motion with per-frame acceleration jumps (the old
-    one-sided samples: ~2e-5 / 3e-5 / 3.5e-2), and a kinked ω is sampled exactly."""
+    error on the 200 Hz cross-country). Now ω uses the continuous broken stencils, and f_B with
+    fewer than 4 steps per frame comes by parts (dv_B/dt + the continuous rest): measured
+    3.7e-12 (one-sided, 4 steps) / 4.4e-6 / 5.8e-3 m/s² at 4/2/1 steps per frame on a pitching
+    vertical motion with per-frame acceleration jumps (one-sided at 2 and 1: ~3e-5 / 3.5e-2),
+    and a kinked ω is sampled exactly."""
 
     class Coarse(ControlSteps):
         dt_ns, per_frame = FRAME // per, per
