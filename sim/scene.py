@@ -301,6 +301,17 @@ class UbxOut(_Strict):
 
 class TruthOut(_Strict):
     rate_hz: int = Field(default=100, gt=0, le=1000)
+
+    @field_validator("rate_hz")
+    @classmethod
+    def _on_the_vehicle_grid(cls, v: int) -> int:
+        # whole-ns period, and every 100 ms (the 10 Hz vehicle truth) on a truth sample
+        if 1_000_000_000 % v or v % 10:
+            raise ValueError(
+                "must be a multiple of 10 Hz with a whole-ns period: 10, 20, 40, 50, 80, 100, 200, 250, "
+                "400, 500, 1000 Hz"
+            )
+        return v
     trajectory: bool = True  #: position/velocity/attitude (+ lat/lon/h) at ``rate_hz``
     ideal_imu: bool = True  #: ideal Δθ/Δv per 10 ms frame
     errors: bool = True  #: realised error signals (if an error model is named)
@@ -349,6 +360,14 @@ class Scene(_Strict):
                 raise ValueError(f"{key} is only for vehicle 'car', not {kind!r}")
         if self.drive is not None and not self.waypoints:
             raise ValueError("[drive] is for a [[waypoints]] route: add [[waypoints]] or drop it")
+        if kind == "cessna" and self.integration.rate_hz % 100:
+            # the pilot/autopilot and the wind step every 10 ms = a whole number of internal steps;
+            # another rate would silently change the control (and gust) grid (250 Hz: every 8 ms)
+            raise ValueError(
+                f"key 'integration.rate_hz': {self.integration.rate_hz} Hz; the Cessna's controls and wind "
+                "step every 10 ms, so the rate must be a multiple of 100 Hz: 100, 200, 400, 500, 800, 1000, "
+                "2000 … Hz"
+            )
         try:  # the parts' own checks, so `hilnav sim check` catches what render would reject
             if kind == "car":
                 from sim.kinematic import compile_route

@@ -127,3 +127,25 @@ def test_sim_check_accepts_the_builtin_scenes(capsys: pytest.CaptureFixture[str]
     for name in ("static", "car-loop", "cessna-pattern", "cessna-cross-country"):
         assert main(["sim", "check", name]) == 0
     assert capsys.readouterr().out.count(": ok (") == 4
+
+
+def test_cessna_rate_must_keep_the_10ms_control_grid_and_truth_the_10hz_vehicle_grid(tmp_path: Path) -> None:
+    """250 Hz divides 1 s into whole ns but not 10 ms into whole steps: the flight would update
+    its controls and gusts every 8 ms (round(250/100) = 2 steps) and differ from any other rate's
+    gusts; a 33 Hz truth period is truncated and the 10 Hz vehicle truth lost its samples."""
+    data = load_scene("cessna-pattern").scene.model_dump(exclude_none=True)
+    data["integration"]["rate_hz"] = 250
+    with pytest.raises(HilnavError, match=r"key 'integration.rate_hz': 250 Hz.*multiple of 100 Hz"):
+        _load(tmp_path, data)
+    data["integration"]["rate_hz"] = 500
+    _load(tmp_path, data)  # a multiple of 100 Hz is fine
+    car = load_scene("car-loop").scene.model_dump(exclude_none=True)
+    car["integration"]["rate_hz"] = 250  # the car has no control steps: any whole-ns rate
+    _load(tmp_path, car)
+    for bad in (33, 4, 125):
+        data["outputs"]["truth"] = {"rate_hz": bad}
+        msg = rf"key 'outputs.truth.rate_hz': must be a multiple of 10 Hz.*got {bad}"
+        with pytest.raises(HilnavError, match=msg):
+            _load(tmp_path, data)
+    data["outputs"]["truth"] = {"rate_hz": 50}
+    _load(tmp_path, data)
