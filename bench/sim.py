@@ -23,8 +23,10 @@
    loop, ~36 ms on an idle 2-core VM): ``baseline_wall_s``/``baseline_cpu_s`` (medians) and
    ``render_wall_over_baseline_ratio`` (median of the per-repeat ratios). A loaded machine slows
    both (the ratio holds, the load average rises); a regression raises the ratio.
-2. **Speed/accuracy table**: the Cessna pattern without turbulence (wind noise is drawn per
-   internal step, so runs at different rates would see different gusts), first 300 s
+2. **Speed/accuracy table**: the Cessna pattern without turbulence (the gusts are drawn per
+   10 ms control step, so all rates see the same ones, but their filters follow each run's own
+   airspeed and height, which differ at the integration-error level; calm keeps the rows a pure
+   integrator comparison), first 300 s
    (``--quick``: 90 s: take-off roll, climb, turns), for each integrator (RK4, RK2, Euler) at
    100/200/400/500/600 Hz, against a 2 kHz RK4 reference: maximum position (the flight's
    flat-Earth ENU displacement), velocity and attitude error of the trajectory at the 100 Hz
