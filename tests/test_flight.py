@@ -544,3 +544,24 @@ def test_brakes_hold_against_a_steady_crosswind_and_release(ac) -> None:
     go = InitialState(x0.pos_enu_m, x0.vel_enu_mps, x0.c_bl, x0.omega_bl_b, (1.0, 0.0, 0.0, 0.0, 0.0))
     tr = simulate_flight(ac, go, None, duration_s=10.0, rate_hz=400, store_every=40)
     assert tr.vel_enu_mps[-1, 1] > 10.0  # static thrust ≫ rolling friction: it accelerates
+
+
+def test_gusts_do_not_depend_on_the_internal_rate(ac) -> None:
+    """The wind steps with the controls every 10 ms, one row of named-stream normals per step,
+    so the same seed gives the same gusts at 200 and 800 Hz: they differ only through the
+    filters' airspeed and height inputs, which differ at the integration-error level
+    (measured ~1e-4 m/s). When the wind stepped per internal step the two runs drew different
+    numbers per second and shared nothing."""
+    from sim.wind import WindModel
+
+    t = trim(ac, 100 * KNOT, 3000 * FT)
+    s = state_from_trim(t, 300.0)
+    wind = WindModel(mean_speed_mps=5.0, mean_from_deg=300.0, turbulence="dryden",
+                     dryden_intensity="moderate")  # fmt: skip
+    w = {}
+    for hz in (200, 800):
+        tr = simulate_flight(ac, s, None, wind, duration_s=60.0, rate_hz=hz, store_every=hz // 100, seed=3)
+        w[hz] = tr.extra["wind_enu_mps"]
+    assert w[200].shape == w[800].shape == (6001, 3)
+    assert np.std(w[200][:, :2] - np.mean(w[200][:, :2], axis=0)) > 0.5  # real gusts
+    assert np.max(np.abs(w[200] - w[800])) < 1e-2
