@@ -118,7 +118,7 @@ def test_ideal_closure_of_the_cessna_pattern_on_unquantised_increments(ideal_pat
 def test_ideal_closure_of_the_cessna_pattern_at_400_hz(tmp_path: Path) -> None:
     """At 400 Hz the 100 Hz control steps (and the gear's force jumps) made dV/dt jump inside
     the Δv stencils: 12.5 mm/s before Δv was taken by parts (review issue 4 #2), 9.5 mm/s after;
-    0.60 mm/s and 2.4e-7 rad since the wind steps with the controls, the gear damper fades in
+    0.32 mm/s and 1.3e-7 rad since the wind steps with the controls, the gear damper fades in
     and Δθ uses the broken stencils too (docs/scenes.md) — bounded at 2 mm/s, 1e-6 rad here."""
     sc = variant(
         "cessna-pattern",
@@ -134,6 +134,27 @@ def test_ideal_closure_of_the_cessna_pattern_at_400_hz(tmp_path: Path) -> None:
     dvel, datt = _closure(rec, ideal["dtheta_rad"], ideal["dv_mps"])
     assert dvel < 2e-3, dvel
     assert datt < 1e-6, datt
+
+
+def test_ideal_closure_of_the_cross_country_at_its_own_200_hz(tmp_path: Path) -> None:
+    """The 75-min cross-country at its scene rate (200 Hz): the issue's closure bounds hold over
+    the whole flight. Measured 6.5 mm/s and 4.1e-6 rad, nearly all from touchdown (≤ 0.3 mm/s
+    before it: the gear's contact kink inside the 5 ms stencils); 400 Hz: 1.45 mm/s, 8.6e-7 rad."""
+    sc = variant(
+        "cessna-cross-country",
+        {
+            "sensors": {"imu": {"error_model": None}, "gnss": None},
+            "outputs": {"nmea": None, "ubx": None, "imu_serial": None},
+        },
+    )
+    assert sc.integration.rate_hz == 200
+    render_scene(sc, tmp_path / "xc.mcap")
+    rec = RecordingReader(tmp_path / "xc.mcap")
+    ideal = rec.read_truth("ideal_imu")
+    assert len(ideal["dtheta_rad"]) == 450_000
+    dvel, datt = _closure(rec, ideal["dtheta_rad"], ideal["dv_mps"])
+    assert dvel < 0.01, dvel
+    assert datt < 1e-5, datt
 
 
 # ------------------------------------------------------------------ determinism and chunking
