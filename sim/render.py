@@ -818,6 +818,10 @@ class _Pipeline:
         name = Path(loaded.origin).name if loaded else f"{s.scene.name or 'scene'}.toml"
         text = loaded.text if loaded else _scene_toml(s)
         w.attach(f"scene/{name}", text.encode("utf-8"), "application/toml")
+        given = loaded.scene.scene if loaded else None
+        if given and (s.scene.seed, s.scene.duration_s) != (given.seed, given.duration_s):
+            # --seed/--duration changed what was rendered: the text as given would not reproduce it
+            w.attach("scene/effective.toml", _scene_toml(s).encode("utf-8"), "application/toml")
         seen = set()
         for sensor in (s.sensors.imu, s.sensors.gnss):
             if sensor is not None and sensor.error_model and sensor.error_model not in seen:
