@@ -147,7 +147,7 @@ def _hold(end: Trajectory, n: int) -> Trajectory:
         return np.repeat(a[-1:], n, axis=0)
 
     zero = np.zeros((n, 3))
-    return _trusted(
+    return Trajectory.trusted(
         t0_ns=end.t0_ns + end.dt_ns, dt_ns=end.dt_ns, pos_enu_m=rep(end.pos_enu_m), vel_enu_mps=zero,
         acc_enu_mps2=zero.copy(), c_bl=rep(end.c_bl), omega_bl_b=zero.copy(), origin=end.origin,
         extra={k: rep(v) for k, v in end.extra.items()},
@@ -163,7 +163,7 @@ def _concat(parts: list[Trajectory]) -> Trajectory:
     def cat(k: str) -> np.ndarray:
         return np.concatenate([getattr(p, k) for p in parts])
 
-    return _trusted(
+    return Trajectory.trusted(
         t0_ns=f.t0_ns, dt_ns=f.dt_ns, pos_enu_m=cat("pos_enu_m"), vel_enu_mps=cat("vel_enu_mps"),
         acc_enu_mps2=cat("acc_enu_mps2"), c_bl=cat("c_bl"), omega_bl_b=cat("omega_bl_b"), origin=f.origin,
         extra={k: np.concatenate([p.extra[k] for p in parts]) for k in f.extra},
@@ -309,18 +309,9 @@ def _flight_run(scene: Scene) -> Any:
     return run
 
 
-def _trusted(**fields: Any) -> Trajectory:
-    """A Trajectory from arrays taken out of validated ones (slices, concatenations, holds):
-    skips the finite-value scan of ``Trajectory.__post_init__``, ~0.2 s per hour of a 400 Hz
-    render when every window re-checked it."""
-    t = Trajectory.__new__(Trajectory)
-    t.__dict__.update(fields)
-    return t
-
-
 def _slice(traj: Trajectory, k0: int, k1: int, extra: bool = True) -> Trajectory:
     """Samples k0 … k1−1 of a trajectory (views, no copies); ``extra=False`` leaves out the extras."""
-    return _trusted(
+    return Trajectory.trusted(
         t0_ns=traj.t0_ns + k0 * traj.dt_ns,
         dt_ns=traj.dt_ns,
         pos_enu_m=traj.pos_enu_m[k0:k1],
