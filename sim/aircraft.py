@@ -344,7 +344,10 @@ def load_aircraft(path: str | Path = "c172p") -> Aircraft:
         with open(p, "rb") as f:
             data = tomllib.load(f)
     except FileNotFoundError:
-        raise HilnavError(f"aircraft file not found: {p}") from None
+        builtin = ", ".join(sorted(q.stem for q in DATA_DIR.glob("*.toml")))
+        raise HilnavError(
+            f"aircraft file not found: {p} (built-in aircraft: {builtin}; or a path to a TOML file)"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise HilnavError(f"{p}: not valid TOML: {exc}") from None
     return aircraft_from_dict(data, str(p))

@@ -127,10 +127,14 @@ class VehicleSource:
                 raise HilnavError(f"{self.what} produced no samples")
             end = _slice(last, len(last) - 1, len(last))
             if np.linalg.norm(end.vel_enu_mps[-1]) > 1e-9:
+                fix = (
+                    "let the last pilot phase brake to a stop (no 'until')"
+                    if self.scene.vehicle.kind == "cessna"
+                    else "end the route with a 'stop' segment (or a stop at its last waypoint)"
+                )
                 raise HilnavError(
                     f"{self.what} lasts {end.t0_ns / 1e9:.1f} s, shorter than scene.duration_s "
-                    f"{self.scene.scene.duration_s:g} s, and does not end at rest; add a 'stop' segment or "
-                    "shorten the scene"
+                    f"{self.scene.scene.duration_s:g} s, and does not end at rest; {fix} or shorten the scene"
                 )
             held = _hold(end, n - m)
             got = held if not m else _concat([got, held])  # type: ignore[list-item]

@@ -50,6 +50,8 @@ def test_aircraft_file_loads_and_bad_values_name_the_key(ac, tmp_path) -> None:
         aircraft_from_dict(data, "x.toml")
     with pytest.raises(HilnavError, match="not found"):
         load_aircraft(tmp_path / "nope.toml")
+    with pytest.raises(HilnavError, match=r"not found: .*pa28\.toml \(built-in aircraft: c172p; or a path"):
+        load_aircraft("pa28")
     bad = tmp_path / "bad.toml"
     bad.write_text("name = \n")
     with pytest.raises(HilnavError, match="not valid TOML"):

@@ -380,7 +380,7 @@ def test_a_route_that_ends_moving_cannot_be_held(tmp_path: Path) -> None:
               {"segment": "straight", "speed_mps": 5.0, "duration_s": 2.0}]
     sc = variant("car-loop", {"route": moving}, duration_s=10.0)
     with pytest.raises(HilnavError, match=r"car route lasts 8\.2 s, shorter than scene\.duration_s 10 s, "
-                                          "and does not end at rest"):
+                                          "and does not end at rest; end the route with a 'stop' segment"):
         render_scene(sc, tmp_path / "x.mcap", chunk_s=1.0)
     assert not list(tmp_path.iterdir())  # neither the recording nor its .part
 
