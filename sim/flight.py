@@ -866,17 +866,6 @@ def _whole_ns(rate_hz: float, every: int = 1) -> int | None:
     return int(ns) if abs(ns * rate_hz - every * NS_PER_S) <= 1e-6 * every else None
 
 
-def _dt_ns(rate_hz: float) -> int:
-    _check_rate(rate_hz)
-    dt_ns = _whole_ns(rate_hz)
-    if dt_ns is None:
-        raise HilnavError(
-            f"rate_hz {rate_hz} does not divide 1 s into whole nanoseconds; use e.g. 100, 200, 400, 500, "
-            "800, 1000, 1250, 2000 Hz"
-        )
-    return dt_ns
-
-
 class FlightRun:
     """A flight in progress, flown in pieces: :meth:`advance` returns the next samples.
 

@@ -524,19 +524,12 @@ def load_error_models(scene: Scene, where: str = "scene") -> tuple[Any, Any]:
 
 
 # --------------------------------------------------------------------------- seeds
-def stream_seed(master: int, name: str) -> np.random.SeedSequence:
-    """The named, independent seed stream ``name`` of the scene's master seed.
-
-    Keyed by the name as in :mod:`sim.errors.streams` (SHA-256 spawn key, stable across runs
-    and Python versions), so adding or removing a component never changes another's realisation.
-    """
-    from sim.errors.streams import stream_key
-
-    return np.random.SeedSequence(entropy=master, spawn_key=stream_key(name))
-
-
 def stream_int(master: int, name: str) -> int:
-    """The named stream as one 63-bit integer seed (for APIs that take ``seed: int``)."""
+    """The named stream of the master seed (:func:`sim.errors.streams.stream_seed`: SHA-256 key,
+    stable across runs and Python versions) as one 63-bit integer seed (for APIs that take
+    ``seed: int``)."""
+    from sim.errors.streams import stream_seed
+
     return int(stream_seed(master, name).generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 

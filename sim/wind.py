@@ -39,7 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from nav.constants import FT, KNOT
 from nav.exceptions import HilnavError
-from sim.errors.streams import Stream, check_seed, stream_key
+from sim.errors.streams import Stream
 
 #: Dryden intensities: (W20 wind at 20 ft in m/s, σ above 2000 ft in m/s)
 DRYDEN_INTENSITY = {
@@ -126,17 +126,11 @@ def wind_from_dict(data: dict, source: str = "<dict>") -> WindModel:
         raise HilnavError(f"{source}: key 'wind.{'.'.join(map(str, e['loc']))}': {e['msg']}") from None
 
 
-def stream_seed(seed: int, name: str) -> np.random.SeedSequence:
-    """The named random stream ``name`` of a scene's master seed (stable across runs/versions):
-    the SHA-256 spawn key of :mod:`sim.errors.streams`, the one convention of every stream."""
-    return np.random.SeedSequence(check_seed(seed), spawn_key=stream_key(name))
-
-
 class WindNoise:
     """Draws the unit normals of the three turbulence streams in blocks (rows = control steps).
 
     Each axis is the named stream ``wind/u|v|w`` (:class:`sim.errors.streams.Stream`: SFC64
-    and numpy's ziggurat, compiled; numpy's ``Generator(SFC64(stream_seed(...)))`` is the
+    and numpy's ziggurat, compiled; numpy's ``Generator(SFC64(sim.errors.streams.stream_seed(...)))`` is the
     oracle), ≈ 2.5 ns a draw against ≈ 15 ns through numpy's Generator."""
 
     def __init__(self, seed: int) -> None:

@@ -11,7 +11,8 @@ import pytest
 
 from hilnav.cli import main
 from nav.exceptions import HilnavError
-from sim.scene import SCENE_DIR, builtin_scenes, load_scene, stream_int, stream_seed
+from sim.errors.streams import stream_seed
+from sim.scene import SCENE_DIR, builtin_scenes, load_scene, stream_int
 
 STATIC = (SCENE_DIR / "static.toml").read_text()
 

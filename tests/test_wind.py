@@ -9,7 +9,8 @@ import pytest
 
 from nav.constants import FT, KNOT
 from nav.exceptions import HilnavError
-from sim.wind import WindModel, WindNoise, dryden_scales, generate_wind, stream_seed, wind_from_dict
+from sim.errors.streams import stream_seed
+from sim.wind import WindModel, WindNoise, dryden_scales, generate_wind, wind_from_dict
 
 V = 50.0  # m/s
 

@@ -34,10 +34,15 @@ def check_seed(seed: int) -> int:
     return int(seed)
 
 
+def stream_seed(seed: int, name: str) -> np.random.SeedSequence:
+    """The SeedSequence of the named stream of a master seed (every random stream of a scene —
+    sensor errors, GNSS, wind — is keyed this way)."""
+    return np.random.SeedSequence(check_seed(seed), spawn_key=stream_key(name))
+
+
 def stream(seed: int, name: str) -> np.random.Generator:
     """The numpy generator of the named stream (the reference for :class:`Stream`'s draws)."""
-    ss = np.random.SeedSequence(check_seed(seed), spawn_key=stream_key(name))
-    return np.random.Generator(np.random.SFC64(ss))
+    return np.random.Generator(np.random.SFC64(stream_seed(seed, name)))
 
 
 class Stream:
