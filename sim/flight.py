@@ -913,14 +913,23 @@ class FlightRun:
             raise HilnavError(
                 f"rate_hz {rate_hz} with store_every {store_every}: the stored samples would not fall on "
                 "whole nanoseconds; use a rate that divides 1 s into whole ns (100, 200, 400, 500, 800, "
-                "1000, 1250, 2000 Hz) or a store_every that makes store_every/rate_hz whole ns (600 Hz: 3, 6)"
+                "1000, 2000 Hz) or a store_every that makes store_every/rate_hz whole ns (600 Hz: 3, 6)"
             )
         self.sample_dt_ns = sample_ns
         #: the internal step in ns, or None when it is not a whole number of ns
         self.dt_ns = _whole_ns(rate_hz)
         if not (math.isfinite(control_rate_hz) and control_rate_hz > 0):
             raise HilnavError(f"control_rate_hz must be > 0, got {control_rate_hz}")
-        self._ctrl_every = max(1, round(rate_hz / control_rate_hz))
+        ratio = rate_hz / control_rate_hz
+        if ratio > 1.0 and abs(ratio - round(ratio)) > 1e-9 * ratio:
+            # a rounded spacing would move the controls and the gusts off their grid (250 Hz:
+            # every 8 ms instead of 10), and the ideal sensors' breaks with them
+            raise HilnavError(
+                f"rate_hz {rate_hz} is not a whole multiple of control_rate_hz {control_rate_hz} (the "
+                "pilot, autopilot and wind step every control period); use e.g. 100, 200, 400, 500, 800, "
+                "1000, 2000 Hz"
+            )
+        self._ctrl_every = max(1, round(ratio))  # every step when rate_hz ≤ control_rate_hz
         self.store_every = store_every
         self.t0_ns = int(t0_ns)
         self.origin = tuple(float(o) for o in origin)

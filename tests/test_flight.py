@@ -213,6 +213,9 @@ def test_integrators_converge_in_order(ac) -> None:
         simulate_flight(ac, s, None, integrator="rk45")
     with pytest.raises(HilnavError, match="whole nanoseconds"):
         simulate_flight(ac, s, None, rate_hz=600)
+    for hz in (250, 1250):  # whole ns, but the 10 ms control period is no whole number of steps
+        with pytest.raises(HilnavError, match=f"rate_hz {hz} is not a whole multiple of control_rate_hz"):
+            simulate_flight(ac, s, None, rate_hz=hz, duration_s=1.0)
     # 600 Hz (dt = 1/600 s, not whole ns) flies when its stored samples fall on whole ns: every
     # 6th step = the 10 ms frames; Euler's error there sits between its 500 and 1000 Hz errors
     e600 = simulate_flight(ac, s, None, duration_s=10.0, rate_hz=600, store_every=6, integrator="euler")
