@@ -816,7 +816,7 @@ class _Pipeline:
         given = loaded.scene.scene if loaded else None
         if given and (s.scene.seed, s.scene.duration_s) != (given.seed, given.duration_s):
             # --seed/--duration changed what was rendered: the text as given would not reproduce it
-            w.attach("scene/effective.toml", _scene_toml(s).encode("utf-8"), "application/toml")
+            w.attach(f"scene-effective/{name}", _scene_toml(s).encode("utf-8"), "application/toml")
         seen = set()
         for sensor in (s.sensors.imu, s.sensors.gnss):
             if sensor is not None and sensor.error_model and sensor.error_model not in seen:

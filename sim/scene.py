@@ -307,10 +307,8 @@ class TruthOut(_Strict):
     def _on_the_vehicle_grid(cls, v: int) -> int:
         # whole-ns period, and every 100 ms (the 10 Hz vehicle truth) on a truth sample
         if 1_000_000_000 % v or v % 10:
-            raise ValueError(
-                "must be a multiple of 10 Hz with a whole-ns period: 10, 20, 40, 50, 80, 100, 200, 250, "
-                "400, 500, 1000 Hz"
-            )
+            ok = ", ".join(str(r) for r in range(10, 1001, 10) if 1_000_000_000 % r == 0)
+            raise ValueError(f"must be a multiple of 10 Hz with a whole-ns period: {ok} Hz")
         return v
     trajectory: bool = True  #: position/velocity/attitude (+ lat/lon/h) at ``rate_hz``
     ideal_imu: bool = True  #: ideal Δθ/Δv per 10 ms frame

@@ -210,14 +210,15 @@ def test_recording_contents_static_scene(tmp_path: Path) -> None:
     assert att["scene/static.toml"] == load_scene("static").text.encode()
     assert b'name = "hg1700-ag58"' in att["error-model/hg1700-ag58.toml"]
     # --seed/--duration changed the scene: the effective one is attached too, and reproduces it
-    eff = tmp_path / "effective.toml"
-    eff.write_bytes(att["scene/effective.toml"])
+    eff = tmp_path / "static.toml"  # the same name as the original: the attachments must not collide
+    eff.write_bytes(att["scene-effective/static.toml"])
     again = load_scene(eff).scene.scene
     assert (again.seed, again.duration_s) == (9, 12.0)
     render_scene(eff, tmp_path / "again.mcap")  # no overrides this time: nothing extra attached
     again_rec = RecordingReader(tmp_path / "again.mcap")
     assert again_rec.read_bytes("imu")[0] == rec.read_bytes("imu")[0]
-    assert set(again_rec.attachments()) == {"scene/effective.toml", "error-model/hg1700-ag58.toml"}
+    assert set(again_rec.attachments()) == {"scene/static.toml", "error-model/hg1700-ag58.toml"}
+    assert again_rec.attachments()["scene/static.toml"] == att["scene-effective/static.toml"]
     data, _, t = rec.read_bytes("imu")
     assert np.all(np.diff(t) > 0) and t.dtype == np.int64
     assert t[5] == 10_000_000 and t[-1] == 12 * 10**9  # inertial message at each frame end
