@@ -565,47 +565,91 @@ def _sample_rates_by_parts(
     sig: np.ndarray, dt_ns: int, t_ns: np.ndarray, every: int, phase: int, rate: np.ndarray,
     acc: np.ndarray,
 ) -> None:
-    """600 Hz samples with breaks every ``every`` samples. ω_B (sig[:, 0:3], continuous) from its
-    cubic on stencils that stop at the breaks but include both ends (CONTINUOUS). f_B jumps at
-    the breaks: with ≥ 4 samples per segment, from its own cubic on one-sided stencils (JUMP,
-    4th order); with fewer (200 Hz: 2, 100 Hz: 1 — a linear extrapolation, a constant) by
-    parts, f_B = dv_B/dt + (ω_{B−L} × v_B + C_L^B((2Ω_ie + ω_EL) × V + g up)): the derivative
-    of the piecewise cubic of the continuous v_B (sig[:, 6:9]) plus the continuous rest
-    (sig[:, 9:12]). Measured on a 200 Hz cross-country against 2 kHz: gyro 7.4e-5 → 2.0e-7
-    rad/s, accelerometer max 2.5e-3 → 1.0e-3 m/s² (p99 ≈ 3e-4 either way); at 400 Hz the
-    derivative (3rd order) loses to JUMP's values at p99, hence the switch. A sample on a break
-    is the left limit (the frame it ends)."""
+    """600 Hz samples with breaks every ``every`` samples (columns of ``_body_kernel``: 0:3 ω_B,
+    3:6 f_B, 6:9 v_B, 9:12 the continuous rest g = ω_{B−L} × v_B + C_L^B((2Ω_ie + ω_EL) × V + g up),
+    so that f_B = dv_B/dt + g).
+
+    ω_B is continuous: its cubic on stencils that stop at the breaks but include both ends
+    (CONTINUOUS). f_B jumps at the breaks. With ≥ 3 samples per segment it comes from its own
+    polynomial on one-sided stencils (JUMP: the break's right value and the segment's interior
+    samples). With fewer (200 Hz: 2, 100 Hz: 1, where JUMP is a linear extrapolation or a
+    constant) it comes by parts: dv_B/dt of the Hermite polynomial of v_B through the segment's
+    values and the slopes known at its nodes, dv_B/dt = f_B − g at the break (right value) and
+    inside (not at the closing break), plus g's interpolant — so it equals the stored f_B at
+    those nodes. Measured on the cross-country flown at 2 kHz and sampled at 200 Hz: p99
+    1.8e-6 m/s², max 1.1e-3 (JUMP 2.5e-4 and 2.5e-3; the derivative of v_B's Lagrange
+    polynomial alone 3.4e-4), at 100 Hz p99 7.8e-4 (JUMP 2.7e-2). Segments cut by the ends of
+    the samples (the chunk margins, never queried by the render) use that plain derivative. A
+    sample on a break is the left limit (the frame it ends)."""
     n = sig.shape[0]
-    idt = 1.0 / (dt_ns * 1e-9)
-    jump = every >= 4
+    dt = dt_ns * 1e-9
+    idt = 1.0 / dt
+    jump = every >= 3
     ks, ss, rs = _locate_all(t_ns, dt_ns, n, every, phase)
     for q in range(t_ns.shape[0]):
         k, s, r = ks[q], ss[q], rs[q]
         if every > 0 and s == 0.0 and k > 0 and r == 0:
             k, s, r = k - 1, 1.0, every - 1
-        j0, mm = _nodes_b(k, k - r, n, every, CONTINUOUS)
+        b = k - r  # the segment's break
+        j0, mm = _nodes_b(k, b, n, every, CONTINUOUS)
         u = k - j0 + s
         w0, w1, w2, w3 = _basis_m(mm, u)
-        d0, d1, d2, d3 = _dbasis_m(mm, u)
         for c in range(3):
-            wr, vb, g = 0.0, 0.0, 0.0
-            for i, wi, di in ((0, w0, d0), (1, w1, d1), (2, w2, d2), (3, w3, d3)):
-                if i < mm:
-                    row = sig[j0 + i]
-                    wr += wi * row[c]
-                    vb += di * row[6 + c]
-                    g += wi * row[9 + c]
-            rate[q, c] = wr
-            acc[q, c] = vb * idt + g
+            v = w0 * sig[j0, c]
+            if mm > 1:
+                v += w1 * sig[j0 + 1, c]
+            if mm > 2:
+                v += w2 * sig[j0 + 2, c]
+            if mm > 3:
+                v += w3 * sig[j0 + 3, c]
+            rate[q, c] = v
         if jump:
-            j1, m1 = _nodes_b(k, k - r, n, every, JUMP)
+            j1, m1 = _nodes_b(k, b, n, every, JUMP)
             e0, e1, e2, e3 = _basis_m(m1, k - j1 + s)
             for c in range(3):
-                v = 0.0
-                for i, wi in ((0, e0), (1, e1), (2, e2), (3, e3)):
-                    if i < m1:
-                        v += wi * sig[j1 + i, 3 + c]
+                v = e0 * sig[j1, 3 + c]
+                if m1 > 1:
+                    v += e1 * sig[j1 + 1, 3 + c]
+                if m1 > 2:
+                    v += e2 * sig[j1 + 2, 3 + c]
+                if m1 > 3:
+                    v += e3 * sig[j1 + 3, 3 + c]
                 acc[q, c] = v
+            continue
+        hermite = b >= 0 and b + every <= n - 1 and every >= 1
+        uu = (k - b) + s  # steps from the break
+        d0, d1, d2, d3 = _dbasis_m(mm, u)
+        for c in range(3):
+            g = w0 * sig[j0, 9 + c]
+            if mm > 1:
+                g += w1 * sig[j0 + 1, 9 + c]
+            if mm > 2:
+                g += w2 * sig[j0 + 2, 9 + c]
+            if mm > 3:
+                g += w3 * sig[j0 + 3, 9 + c]
+            if hermite:
+                v0 = sig[b, 6 + c]
+                s0 = (sig[b, 3 + c] - sig[b, 9 + c]) * dt  # dv_B/dt at the break, per step
+                if every == 1:  # v0, v1, slope at 0: a quadratic
+                    dv = s0 + 2.0 * (sig[b + 1, 6 + c] - v0 - s0) * uu
+                else:  # every == 2: v0, v1, v2, slopes at 0 and 1: a quartic
+                    s1 = (sig[b + 1, 3 + c] - sig[b + 1, 9 + c]) * dt
+                    aa = sig[b + 1, 6 + c] - v0 - s0
+                    bb = sig[b + 2, 6 + c] - v0 - 2.0 * s0
+                    cc = s1 - s0
+                    a4 = 0.25 * (bb + 4.0 * aa - 4.0 * cc)
+                    a3 = cc - 2.0 * aa - 2.0 * a4
+                    a2 = aa - a3 - a4
+                    dv = s0 + uu * (2.0 * a2 + uu * (3.0 * a3 + uu * 4.0 * a4))
+            else:
+                dv = d0 * sig[j0, 6 + c]
+                if mm > 1:
+                    dv += d1 * sig[j0 + 1, 6 + c]
+                if mm > 2:
+                    dv += d2 * sig[j0 + 2, 6 + c]
+                if mm > 3:
+                    dv += d3 * sig[j0 + 3, 6 + c]
+            acc[q, c] = dv * idt + g
 
 
 @njit(cache=True)
@@ -918,6 +962,11 @@ def _body_signals(traj: Trajectory, geo: Geodetic, earth: Earth, cols: int = 6) 
     )
 
 
+def _need_four(traj: Trajectory) -> None:
+    if len(traj) < 4:  # the cubic stencils index 4 samples (numba would wrap a −1 index)
+        raise HilnavError(f"imu_increments needs at least 4 trajectory samples, got {len(traj)}")
+
+
 def imu_increments(
     traj: Trajectory, geo: Geodetic, earth: Earth, bounds_ns: np.ndarray, t_ctrl_ns: np.ndarray,
     breaks: tuple[int, int] | None = None,
@@ -943,6 +992,7 @@ def imu_increments(
     is the left limit (the frame it ends).
     """
     dtn = int(traj.dt_ns)
+    _need_four(traj)
     if breaks is None:
         sig = _body_signals(traj, geo, earth)
         return _window_integrals(sig, dtn, bounds_ns), _sample(sig, dtn, t_ctrl_ns)
@@ -965,6 +1015,7 @@ def imu_increments_split(
     """`imu_increments` as four C-contiguous (n, 3) arrays (Δθ rad, Δv m/s, ω_B rad/s, f_B m/s²),
     the same values, each computed into its own array (no column copies afterwards)."""
     dtn = int(traj.dt_ns)
+    _need_four(traj)
     if breaks is None:
         inc, ctrl = imu_increments(traj, geo, earth, bounds_ns, t_ctrl_ns)
         c = np.ascontiguousarray

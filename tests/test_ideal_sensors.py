@@ -24,6 +24,8 @@ from sim.ideal_sensors import (
     geodetic,
     ideal_gnss,
     ideal_imu,
+    imu_increments,
+    imu_increments_split,
     integrate_windows,
     truth_at,
 )
@@ -645,16 +647,17 @@ def test_dtheta_across_rate_kinks_on_the_control_steps_is_exact():
     assert np.abs(plain.dtheta[:, 0] - exact).max() > 1e-8
 
 
-@pytest.mark.parametrize(("per", "acc_tol"), [(4, 1e-8), (2, 2e-5), (1, 1e-2)])
+@pytest.mark.parametrize(("per", "acc_tol"), [(4, 1e-8), (2, 1e-8), (1, 1e-4)])
 def test_control_samples_at_two_and_one_internal_steps_per_frame(per: int, acc_tol: float) -> None:
     """At 200 Hz (2 steps per 10 ms frame) and 100 Hz (1) the one-sided stencils of dV/dt had
     2 and 1 nodes: the 600 Hz accelerometer samples were a linear extrapolation and a constant
     (all six of a frame equal), the gyro samples likewise although ω is continuous (15 °/h
     error on the 200 Hz cross-country). Now ω uses the continuous broken stencils, and f_B with
-    fewer than 4 steps per frame comes by parts (dv_B/dt + the continuous rest): measured
-    3.7e-12 (one-sided, 4 steps) / 4.4e-6 / 5.8e-3 m/s² at 4/2/1 steps per frame on a pitching
-    vertical motion with per-frame acceleration jumps (one-sided at 2 and 1: ~3e-5 / 3.5e-2),
-    and a kinked ω is sampled exactly."""
+    fewer than 3 steps per frame comes by parts (dv_B/dt of v_B's Hermite polynomial through its
+    values and the known slopes f_B − g, plus the continuous rest g): measured 3.7e-12
+    (one-sided, 4 steps) / 3.2e-9 / 1.3e-5 m/s² at 4/2/1 steps per frame on a pitching vertical
+    motion with per-frame acceleration jumps (one-sided at 2 and 1: ~3e-5 / 3.5e-2; the plain
+    derivative of v_B's Lagrange polynomial 4.4e-6 / 5.8e-3), and a kinked ω is sampled exactly."""
 
     class Coarse(ControlSteps):
         dt_ns, per_frame = FRAME // per, per
@@ -701,6 +704,17 @@ def test_accel_samples_take_the_frame_they_close():
     assert np.abs(imu.accel[ends] - ref[ends]).max() < 1e-6
     plain = ideal_imu(m.traj, earth_rate=False)
     assert np.abs(plain.accel - ref).max() > 0.1  # across the jumps: off by a fraction of a_j
+
+
+def test_increments_need_four_samples():
+    m = ControlSteps()
+    short = dataclasses.replace(m.traj, pos_enu_m=m.traj.pos_enu_m[:3], vel_enu_mps=m.traj.vel_enu_mps[:3],
+                                acc_enu_mps2=m.traj.acc_enu_mps2[:3], c_bl=m.traj.c_bl[:3],
+                                omega_bl_b=m.traj.omega_bl_b[:3])  # fmt: skip
+    geo = geodetic(short, SPHERE)
+    for fn in (imu_increments, imu_increments_split):
+        with pytest.raises(HilnavError, match="at least 4 trajectory samples, got 3"):
+            fn(short, geo, SPHERE, np.array([0, FRAME // 4]), np.array([1]), breaks=(4, 0))
 
 
 def test_breaks_need_a_positive_period():

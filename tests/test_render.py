@@ -181,6 +181,16 @@ def test_bytes_do_not_depend_on_the_chunk_length(tmp_path: Path, chunk_s: float)
     assert_same_render(tmp_path / "big.mcap", tmp_path / "small.mcap")
 
 
+@pytest.mark.parametrize("rate_hz", [100, 200])
+def test_bytes_do_not_depend_on_the_chunk_length_at_low_internal_rates(tmp_path: Path, rate_hz: int) -> None:
+    """At 100/200 Hz a control segment has 2/3 samples and the accelerometer samples come by parts
+    from the whole segment: chunks cut anywhere (0.03 s is 3–6 samples) still give the same bytes."""
+    sc = variant("cessna-cross-country", {**SHORT, "integration": {"rate_hz": rate_hz}}, duration_s=12.0)
+    render_scene(sc, tmp_path / "big.mcap", chunk_s=60.0)
+    render_scene(sc, tmp_path / "small.mcap", chunk_s=0.03)
+    assert_same_render(tmp_path / "big.mcap", tmp_path / "small.mcap")
+
+
 def test_toggling_wind_leaves_the_gnss_and_imu_noise_realisations_unchanged(tmp_path: Path) -> None:
     with_wind = variant("cessna-pattern", duration_s=40.0)
     calm = variant("cessna-pattern", {"environment": {"wind": None}}, duration_s=40.0)
