@@ -585,6 +585,8 @@ def _sample_rates_by_parts(
     dt = dt_ns * 1e-9
     idt = 1.0 / dt
     jump = every >= 3
+    coef = np.zeros((3, 4))  # the current segment's dv_B/dt polynomial per axis (s0, a2, a3, a4)
+    seg = -(1 << 62)  # its break
     ks, ss, rs = _locate_all(t_ns, dt_ns, n, every, phase)
     for q in range(t_ns.shape[0]):
         k, s, r = ks[q], ss[q], rs[q]
@@ -618,6 +620,21 @@ def _sample_rates_by_parts(
             continue
         hermite = b >= 0 and b + every <= n - 1 and every >= 1
         uu = (k - b) + s  # steps from the break
+        if hermite and b != seg:  # a new segment: its polynomial, once for its six samples
+            seg = b
+            for c in range(3):
+                v0 = sig[b, 6 + c]
+                s0 = (sig[b, 3 + c] - sig[b, 9 + c]) * dt  # dv_B/dt at the break, per step
+                if every == 1:  # v0, v1, slope at 0: a quadratic
+                    coef[c, 0], coef[c, 1], coef[c, 2], coef[c, 3] = s0, sig[b + 1, 6 + c] - v0 - s0, 0.0, 0.0
+                else:  # every == 2: v0, v1, v2, slopes at 0 and 1: a quartic
+                    s1 = (sig[b + 1, 3 + c] - sig[b + 1, 9 + c]) * dt
+                    aa = sig[b + 1, 6 + c] - v0 - s0
+                    bb = sig[b + 2, 6 + c] - v0 - 2.0 * s0
+                    cc = s1 - s0
+                    a4 = 0.25 * (bb + 4.0 * aa - 4.0 * cc)
+                    a3 = cc - 2.0 * aa - 2.0 * a4
+                    coef[c, 0], coef[c, 1], coef[c, 2], coef[c, 3] = s0, aa - a3 - a4, a3, a4
         d0, d1, d2, d3 = _dbasis_m(mm, u)
         for c in range(3):
             g = w0 * sig[j0, 9 + c]
@@ -627,20 +644,8 @@ def _sample_rates_by_parts(
                 g += w2 * sig[j0 + 2, 9 + c]
             if mm > 3:
                 g += w3 * sig[j0 + 3, 9 + c]
-            if hermite:
-                v0 = sig[b, 6 + c]
-                s0 = (sig[b, 3 + c] - sig[b, 9 + c]) * dt  # dv_B/dt at the break, per step
-                if every == 1:  # v0, v1, slope at 0: a quadratic
-                    dv = s0 + 2.0 * (sig[b + 1, 6 + c] - v0 - s0) * uu
-                else:  # every == 2: v0, v1, v2, slopes at 0 and 1: a quartic
-                    s1 = (sig[b + 1, 3 + c] - sig[b + 1, 9 + c]) * dt
-                    aa = sig[b + 1, 6 + c] - v0 - s0
-                    bb = sig[b + 2, 6 + c] - v0 - 2.0 * s0
-                    cc = s1 - s0
-                    a4 = 0.25 * (bb + 4.0 * aa - 4.0 * cc)
-                    a3 = cc - 2.0 * aa - 2.0 * a4
-                    a2 = aa - a3 - a4
-                    dv = s0 + uu * (2.0 * a2 + uu * (3.0 * a3 + uu * 4.0 * a4))
+            if hermite:  # P'(u) = s0 + 2 a2 u + 3 a3 u² + 4 a4 u³
+                dv = coef[c, 0] + uu * (2.0 * coef[c, 1] + uu * (3.0 * coef[c, 2] + uu * 4.0 * coef[c, 3]))
             else:
                 dv = d0 * sig[j0, 6 + c]
                 if mm > 1:
