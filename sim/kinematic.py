@@ -1,7 +1,8 @@
 """Kinematic scenes: a car driving a route of segments, and a vehicle at rest → `Trajectory`.
 
 A route from waypoints (:class:`WaypointRoute`, :func:`plan_waypoints`) is compiled into such
-segments: fillet corners with yaw-rate ramps, speed changes and stops within route-wide limits.
+segments: fillet corners with yaw-rate ramps, speed changes and stops within route-wide limits;
+a run of small corners (a densely sampled curve) is driven as one constant-yaw-rate arc.
 
 A route is a list of segments (:class:`Static`, :class:`Straight`, :class:`Turn`, :class:`Stop`)
 compiled into *pieces*: intervals on which speed v, yaw rate ψ̇ and road grade ϑ each blend
@@ -25,7 +26,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -605,6 +606,11 @@ class Corner:
     waypoint and joins the outgoing leg ``tangent_m`` after it; its midpoint (apex, at
     ``apex_en_m`` ENU m) passes ``apex_m`` from the waypoint; ``radius_m`` = v/ψ̇ on the hold
     (the tightest curvature).
+
+    A merged arc (a run of small corners, e.g. a sampled curve) has ``nodes`` = the run's nodes
+    (``node`` = its first), its fillet is about ``vertex_en_m`` (where the run's first and last
+    legs meet), ``angle_rad`` is the run's total turn, and ``apex_m`` is the farthest any point
+    of the run lies from the driven path (≤ max_cut_m). A plain corner has ``nodes`` = ().
     """
 
     node: int
@@ -616,6 +622,8 @@ class Corner:
     tangent_m: float
     apex_m: float
     apex_en_m: tuple[float, float]
+    nodes: tuple[int, ...] = ()
+    vertex_en_m: tuple[float, float] | None = None
 
     @property
     def radius_m(self) -> float:
@@ -643,7 +651,9 @@ class WaypointPlan:
     """A waypoint route compiled into segments: ``route`` (a :class:`CarRoute`) plus the geometry.
 
     ``points_en_m`` are the nodes (n + 1 for a closed route, the last = the first); ``corners``
-    the fillets (turning nodes only); ``legs`` one per pair of nodes; ``segment_node[s]`` and
+    the fillets (turning nodes only; a merged arc once, for all nodes of its run); ``legs`` one per
+    pair of nodes, except inside a merged arc (none; the legs either side run to its vertex,
+    ``length_m`` measured from/to it); ``segment_node[s]`` and
     ``segment_role[s]`` say which node route segment s comes from ("static", "leg", "brake",
     "stop", "launch", "turn").
     """
@@ -728,11 +738,13 @@ def _turn_displacement(v: float, r: float, ramp: float, hold: float, t_end: floa
     return v * fwd, v * right
 
 
-def _corner_shape(a: float, v: float, lim: DriveLimits) -> tuple[float, float, float, float, float, float]:
+def _corner_shape(a: float, v: float, lim: DriveLimits,
+                  rho: float = 0.0) -> tuple[float, float, float, float, float, float]:
     """(peak rate, ramp, hold, tangent, apex forward, apex right) of a right turn by a > 0 at speed v:
-    peak rate min(a_lat/v, max rate), ramps at the yaw-acceleration limit (a turn too small for two
-    full ramps peaks lower, no hold); the apex relative to the vertex, in the incoming leg's frame."""
-    r = min(lim.lat_accel_mps2 / v, lim.max_yaw_rate_radps)
+    peak rate min(a_lat/v, max rate, v/rho if rho > 0 m), ramps at the yaw-acceleration limit (a turn
+    too small for two full ramps peaks lower, no hold); the apex relative to the vertex, in the
+    incoming leg's frame."""
+    r = min(lim.lat_accel_mps2 / v, lim.max_yaw_rate_radps, v / rho if rho > 0.0 else math.inf)
     ramp = r * math.pi / (2.0 * lim.yaw_accel_radps2)  # peak ψ̈ of a raised cosine: r π / (2 T)
     if r * ramp > a:  # two ramps alone turn r·ramp: lower the peak so that they turn exactly `a`
         r = math.sqrt(2.0 * lim.yaw_accel_radps2 * a / math.pi)
@@ -749,10 +761,10 @@ def _corner_shape(a: float, v: float, lim: DriveLimits) -> tuple[float, float, f
 
 
 def _corner(node: int, angle: float, v: float, lim: DriveLimits, vertex_en: np.ndarray,
-            bearing_in: float) -> Corner:
+            bearing_in: float, rho: float = 0.0) -> Corner:
     """The fillet for turning by ``angle`` at speed v at ``vertex_en`` (ENU m), coming in on
     ``bearing_in`` (`_corner_shape`; a left turn mirrors the right one)."""
-    r, ramp, hold, tangent, fwd, right = _corner_shape(abs(angle), v, lim)
+    r, ramp, hold, tangent, fwd, right = _corner_shape(abs(angle), v, lim, rho)
     right = math.copysign(right, angle)
     sb, cb = math.sin(bearing_in), math.cos(bearing_in)  # forward (sin, cos), right (cos, −sin) in E, N
     apex = (float(vertex_en[0] + fwd * sb + right * cb), float(vertex_en[1] + fwd * cb - right * sb))
@@ -827,6 +839,113 @@ def _check_waypoints(wr: WaypointRoute) -> None:
         raise HilnavError(f"waypoints[{n - 1}]: repeats the start; with drive.close = true leave it out")
 
 
+#: consecutive same-sign corners with less than this much straight between their fillets (at the
+#: slower one's speed; overlapping fillets: negative) form a run that is driven as one arc, s
+MERGE_GAP_S = 1.0
+#: sample spacing of the driven path when a merged arc is checked against its points, m
+ARC_STEP_M = 0.5
+
+
+def _dist_to_path(q: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance (m) of points q (K, 2) to the polyline ``path`` (N, 2)."""
+    a, ab = path[:-1], np.diff(path, axis=0)
+    den = np.maximum(np.einsum("nk,nk->n", ab, ab), 1e-300)
+    t = np.clip(np.einsum("qnk,nk->qn", q[:, None, :] - a[None], ab) / den, 0.0, 1.0)
+    return np.linalg.norm(q[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=-1).min(axis=1)
+
+
+def _turn_path(c: Corner, bearing_in: float, vertex_en: np.ndarray) -> np.ndarray:
+    """ENU points (N, 2) m of corner c's fillet about ``vertex_en``, entry to exit, ≤ ARC_STEP_M apart."""
+    total = 2.0 * c.ramp_s + c.hold_s
+    n = max(16, math.ceil(c.speed_mps * total / ARC_STEP_M)) + 1
+    v, r = c.speed_mps, c.yaw_rate_radps
+    fr = np.array([_turn_displacement(v, r, c.ramp_s, c.hold_s, float(t), _GL_X, _GL_W)
+                   for t in np.linspace(0.0, total, n)])
+    u = np.array([math.sin(bearing_in), math.cos(bearing_in)])
+    right = math.copysign(1.0, c.angle_rad) * np.array([u[1], -u[0]])
+    return vertex_en - c.tangent_m * u + fr[:, :1] * u + fr[:, 1:] * right
+
+
+def _fit_radius(q: np.ndarray, vertex: np.ndarray, u_in: np.ndarray, u_out: np.ndarray, a: float,
+                rho_max: float) -> float:
+    """Radius (m, ≤ rho_max) of the circle tangent to both legs' lines (meeting at ``vertex`` at a
+    turn of ``a`` rad) that passes closest (minimax) to the points q (K, 2): a grid, then a finer one."""
+    sgn = math.copysign(1.0, a)
+    w = sgn * (np.array([u_in[1], -u_in[0]]) + np.array([u_out[1], -u_out[0]]))
+    w /= np.linalg.norm(w)
+    k = 1.0 / math.cos(0.5 * abs(a))
+
+    def dev(rho: np.ndarray) -> np.ndarray:
+        c = vertex + (k * rho)[:, None] * w
+        return np.abs(np.linalg.norm(q[None] - c[:, None], axis=-1) - rho[:, None]).max(axis=1)
+
+    grid = np.geomspace(1e-3 * rho_max, rho_max, 400)
+    i = int(np.argmin(dev(grid)))
+    fine = np.linspace(grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)], 400)
+    return float(fine[int(np.argmin(dev(fine)))])
+
+
+def _merge_runs(xy: np.ndarray, length: np.ndarray, bearing: np.ndarray, vleg: list[float],
+                angle: list[float], stop: list[bool], cap: list[float],
+                lim: DriveLimits) -> list[tuple[int, int, np.ndarray, float, float, float]]:
+    """Runs of small corners to drive as one arc: (first node, last node, vertex ENU m, total turn
+    rad, radius m, speed m/s) for each run of ≥ 2 consecutive same-sign, non-stop corners whose
+    fillets leave < MERGE_GAP_S of straight between them, that turns ≤ MAX_CORNER_RAD in all, and
+    whose arc (the circle tangent to the run's first and last legs fitted to its points, at
+    v ≤ √(lat_accel·R), ramps at the yaw-acceleration limit) starts and ends on those legs' lines
+    after the previous and before the next point, and passes within max_cut_m of every point of
+    the run, at its speed and at the floor speed."""
+    m = len(length)
+
+    def free(k: int) -> bool:
+        return 0 < k < m and angle[k] != 0.0 and not stop[k]
+
+    v0 = [min(vleg[k - 1], vleg[k], cap[k]) if free(k) else 0.0 for k in range(m + 1)]
+    tan = [_corner_shape(abs(angle[k]), v0[k], lim)[3] if free(k) else 0.0 for k in range(m + 1)]
+    runs, k = [], 1
+    while k < m:
+        k1 = k
+        while (free(k1) and free(k1 + 1) and angle[k1] * angle[k1 + 1] > 0
+               and length[k1] - tan[k1] - tan[k1 + 1] < MERGE_GAP_S * min(v0[k1], v0[k1 + 1])):
+            k1 += 1
+        if k1 > k:
+            runs.append((k, k1))
+        k = k1 + 1
+    out = []
+    for k0, k1 in runs:
+        a = float(sum(angle[k0:k1 + 1]))
+        if abs(a) > MAX_CORNER_RAD:
+            continue
+        b_in, b_out = float(bearing[k0 - 1]), float(bearing[k1])
+        u_in = np.array([math.sin(b_in), math.cos(b_in)])
+        u_out = np.array([math.sin(b_out), math.cos(b_out)])
+        det = u_in[0] * u_out[1] - u_in[1] * u_out[0]
+        d = xy[k1] - xy[k0]
+        s = (d[0] * u_out[1] - d[1] * u_out[0]) / det  # xy[k0] + s u_in = vertex = xy[k1] − t u_out
+        t = (u_in[0] * d[1] - u_in[1] * d[0]) / det
+        if not (s > 0.0 and t > 0.0):
+            continue
+        vertex = xy[k0] + s * u_in
+        room_in, room_out = float(length[k0 - 1] + s), float(length[k1] + t)
+        q = xy[k0:k1 + 1]
+        rho = _fit_radius(q, vertex, u_in, u_out, a, min(room_in, room_out) / math.tan(0.5 * abs(a)))
+        v = min(*vleg[k0 - 1:k1 + 1], *cap[k0:k1 + 1], math.sqrt(lim.lat_accel_mps2 * rho),
+                lim.max_yaw_rate_radps * rho)
+        ok = v >= MIN_SPEED_MPS
+        for u in (v, min(MIN_CORNER_SPEED_MPS, v)) if ok else ():
+            c = _corner(k0, a, u, lim, vertex, b_in, rho)
+            if c.tangent_m > min(room_in, room_out):
+                ok = False
+                break
+            path = np.vstack([xy[k0 - 1], _turn_path(c, b_in, vertex), xy[k1 + 1]])
+            if _dist_to_path(q, path).max() > lim.max_cut_m:
+                ok = False
+                break
+        if ok:
+            out.append((k0, k1, vertex, a, rho, v))
+    return out
+
+
 def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
     """Compile a waypoint route into :class:`Straight`/:class:`Turn`/:class:`Stop`/:class:`Static`
     segments (so `compile_route`, the kernel and the chunking are those of any segment route).
@@ -839,6 +958,13 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
     (tangent + launch distance; a bend under STOP_BEND_RAD is crept round, within STOP_SNAP_M of
     the point). Bad input raises HilnavError keyed ``waypoints[i]``, ``waypoints[i].field`` or
     ``drive.field``.
+
+    First, runs of small corners (`_merge_runs`: same sign, no stops, fillets leaving less than
+    MERGE_GAP_S of straight between them) become one arc each: a turn by the run's total angle
+    about the vertex of its first and last legs, at the radius R fitted to its points and the speed
+    min(legs, corner_speed_mps caps, √(lat_accel R), max_yaw_rate R) — kept only where it passes
+    every point of the run within max_cut_m. If the arcs then do not fit with their neighbours,
+    the route is planned corner by corner instead.
     """
     lim, pts = wr.limits, wr.waypoints
     _check_waypoints(wr)
@@ -866,11 +992,49 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
                               f"(allowed |turn| <= {math.degrees(MAX_CORNER_RAD):.0f}°)")
         angle[k] = d if abs(d) > 1e-9 else 0.0
         stop[k] = pts[idx[k]].stop_s is not None
+    cap = [(pts[i].corner_speed_mps or math.inf) for i in idx]
+    runs = _merge_runs(xy, length, bearing, vleg, angle, stop, cap, lim)
+    if runs:  # drive each run as one arc: its nodes collapse into one about the legs' vertex
+        first = {r[0]: r for r in runs}
+        keep, k = [], 0
+        while k <= m:
+            keep.append(k)
+            k = first[k][1] + 1 if k in first else k + 1
+        xy_r = np.array([first[k][2] if k in first else xy[k] for k in keep])
+        leg_of = [keep[j + 1] - 1 for j in range(len(keep) - 1)]  # reduced leg → original leg
+        seg_r = np.diff(xy_r, axis=0)
+        b_r = bearing[leg_of]
+        if np.all(seg_r[:, 0] * np.sin(b_r) + seg_r[:, 1] * np.cos(b_r) > 1e-3):  # arcs in order
+            try:
+                return _solve(wr, [idx[k] for k in keep], keep, xy, xy_r, b_r, [vleg[j] for j in leg_of],
+                              [sum(angle[k:first[k][1] + 1]) if k in first else angle[k] for k in keep],
+                              [stop[k] for k in keep], [cap[k] for k in keep],
+                              {j: first[k] for j, k in enumerate(keep) if k in first})
+            except HilnavError:
+                pass  # the arcs do not fit with their neighbours: drive the runs corner by corner
+    return _solve(wr, idx, list(range(m + 1)), xy, xy, bearing, vleg, angle, stop, cap, {})
+
+
+def _solve(wr: WaypointRoute, idx: list[int], orig: list[int], xy_pts: np.ndarray, xy: np.ndarray,
+           bearing: np.ndarray, vleg: list[float], angle: list[float], stop: list[bool], cap: list[float],
+           arcs: dict[int, tuple[int, int, np.ndarray, float, float, float]]) -> WaypointPlan:
+    """Corner speeds, fit and segments of the node list (merged arcs collapsed: node j is waypoint
+    idx[j], original node orig[j], at xy[j]; arcs[j] = its `_merge_runs` entry; legs along
+    ``bearing``); `plan_waypoints` documents it."""
+    lim, pts = wr.limits, wr.waypoints
+    m = len(xy) - 1
+    seg_vec = np.diff(xy, axis=0)
+    length = np.hypot(seg_vec[:, 0], seg_vec[:, 1])
     vc = [0.0] * (m + 1)
     floor = [0.0] * (m + 1)
+    rho = [0.0] * (m + 1)
     for k in range(1, m):
-        p, a = pts[idx[k]], abs(angle[k])
-        vc[k] = min(vleg[k - 1], vleg[k], p.corner_speed_mps or math.inf)
+        a = abs(angle[k])
+        if k in arcs:  # checked against its points by _merge_runs at its speed and the floor
+            rho[k], vc[k] = arcs[k][4], arcs[k][5]
+            floor[k] = min(MIN_CORNER_SPEED_MPS, vc[k])
+            continue
+        vc[k] = min(vleg[k - 1], vleg[k], cap[k])
         if stop[k] and not a:
             vc[k] = 0.0
         elif stop[k] and a < STOP_BEND_RAD:  # creep round: stand within STOP_SNAP_M of the point
@@ -899,7 +1063,15 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
             return None
         c = corners.get(k)
         if c is None or c.speed_mps != vc[k]:
-            c = corners[k] = _corner(k, angle[k], vc[k], lim, xy[k], float(bearing[k - 1]))
+            c = _corner(orig[k], angle[k], vc[k], lim, xy[k], float(bearing[k - 1]), rho[k])
+            if k in arcs:  # apex_m: the farthest point of the run from the driven path
+                k0, k1 = arcs[k][:2]
+                arc = _turn_path(c, float(bearing[k - 1]), xy[k])
+                path = np.vstack([xy_pts[k0 - 1], arc, xy_pts[k1 + 1]])
+                cut = float(_dist_to_path(xy_pts[k0:k1 + 1], path).max())
+                c = replace(c, apex_m=cut, nodes=tuple(range(k0, k1 + 1)),
+                            vertex_en_m=(float(xy[k][0]), float(xy[k][1])))
+            corners[k] = c
         return c
 
     def offsets(j: int) -> tuple[float, float, float, float]:
@@ -986,8 +1158,8 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
         c = corner(j) if j > 0 else None
         if c is not None:
             if stop[j]:
-                put(Straight(vc[j], duration_s=0.0, accel_mps2=lim.accel_mps2), j, "launch")
-            put(Turn(c.angle_rad, c.yaw_rate_radps, ramp_s=c.ramp_s), j, "turn")
+                put(Straight(vc[j], duration_s=0.0, accel_mps2=lim.accel_mps2), orig[j], "launch")
+            put(Turn(c.angle_rad, c.yaw_rate_radps, ramp_s=c.ramp_s), orig[j], "turn")
         a, b, va, vb = offsets(j)
         span = max(float(length[j]) - a - b, 0.0)
         ka, kd = math.pi / (4 * lim.accel_mps2), math.pi / (4 * lim.decel_mps2)
@@ -996,18 +1168,22 @@ def plan_waypoints(wr: WaypointRoute) -> WaypointPlan:
         if 0.0 < max(va, vb) and vp - max(va, vb) < MIN_SPEED_BUMP_MPS:  # no speed-up-and-brake blip
             vp = max(va, vb)
         cruise = max(span - ka * (vp * vp - va * va) - kd * (vp * vp - vb * vb), 0.0)
-        legs.append(Leg(j, float(length[j]), a, float(length[j]) - b, va, vp, vb, cruise))
+        legs.append(Leg(orig[j], float(length[j]), a, float(length[j]) - b, va, vp, vb, cruise))
         if vp > 0.0:  # (a leg from a stop to a stop filled by the corner's tangent and launch: none)
-            put(Straight(vp, duration_s=cruise / vp, accel_mps2=lim.accel_mps2), j, "leg")
+            put(Straight(vp, duration_s=cruise / vp, accel_mps2=lim.accel_mps2), orig[j], "leg")
         if vb == 0.0:
             dwell = pts[idx[j + 1]].stop_s or 0.0
-            put(Stop(duration_s=dwell, decel_mps2=lim.decel_mps2), j + 1, "stop")
+            put(Stop(duration_s=dwell, decel_mps2=lim.decel_mps2), orig[j + 1], "stop")
         elif vb < vp:
-            put(Straight(vb, duration_s=0.0, accel_mps2=lim.decel_mps2), j, "brake")
+            put(Straight(vb, duration_s=0.0, accel_mps2=lim.decel_mps2), orig[j], "brake")
     out = tuple(c for k in range(1, m) if (c := corner(k)) is not None)
+    for c in out:
+        if c.nodes and c.apex_m > lim.max_cut_m:  # (the fit slowed it; plan_waypoints falls back)
+            raise HilnavError(f"waypoints[{idx[orig.index(c.node)]}]: the arc passes {_m(c.apex_m)} m from "
+                              f"a point of its run, more than drive.max_cut_m = {lim.max_cut_m:g}")
     route = CarRoute(segments=tuple(segs), lat_rad=wr.lat_rad, lon_rad=wr.lon_rad, h_m=wr.h_m,
                      heading_rad=float(bearing[0]))
-    return WaypointPlan(route, xy, out, tuple(legs), tuple(seg_node), tuple(role))
+    return WaypointPlan(route, xy_pts, out, tuple(legs), tuple(seg_node), tuple(role))
 
 
 def waypoint_route(wr: WaypointRoute) -> CarRoute:

@@ -78,6 +78,19 @@ def _dist_to_line(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return float(abs(w[0] * u[1] - w[1] * u[0]))
 
 
+def _straights(plan) -> np.ndarray:
+    """The polyline the straights lie on: the points, each merged arc's run replaced by its vertex."""
+    out, k, arcs = [], 0, {c.node: c for c in plan.corners if c.nodes}
+    while k < len(plan.points_en_m):
+        if k in arcs:
+            out.append(arcs[k].vertex_en_m)
+            k = arcs[k].nodes[-1] + 1
+        else:
+            out.append(plan.points_en_m[k])
+            k += 1
+    return np.array(out, dtype=float)
+
+
 def _roles(plan, traj) -> np.ndarray:
     return np.array(plan.segment_role)[traj.extra["segment"]]
 
@@ -502,7 +515,7 @@ def test_random_routes_plan_or_refuse_by_name():
         tr = car_trajectory(plan.route, dt_ns=20_000_000)
         p = tr.pos_enu_m[:, :2]
         role = np.array(plan.segment_role)[tr.extra["segment"]]
-        d = _dist_to_polyline(p, plan.points_en_m)
+        d = _dist_to_polyline(p, _straights(plan))
         assert d[role != "turn"].max(initial=0.0) < 1e-4
         assert np.linalg.norm(p[-1] - plan.points_en_m[-1]) < 1e-3
         v, r = tr.extra["speed_mps"], tr.extra["yaw_rate_radps"]
@@ -511,13 +524,14 @@ def test_random_routes_plan_or_refuse_by_name():
         assert all(leg.cruise_m >= 0 and leg.v_peak > 0 for leg in plan.legs)
         by_node = {c.node: c for c in plan.corners}
         for c in plan.corners:
-            closest = np.linalg.norm(p - plan.points_en_m[c.node], axis=1).min()
-            assert c.apex_m <= lim.max_cut_m * (1 + 1e-9) and closest <= c.apex_m + c.speed_mps * 0.02
+            for k in c.nodes or (c.node,):  # a merged arc: every point of its run
+                closest = np.linalg.norm(p - plan.points_en_m[k], axis=1).min()
+                assert c.apex_m <= lim.max_cut_m * (1 + 1e-9) and closest <= c.apex_m + c.speed_mps * 0.02
         # stops: at the end of each Stop segment (at rest after its braking and dwell) the car stands on
         # its point (a bend under 1°: within STOP_SNAP_M), or tangent + launch before its corner
         seg = tr.extra["segment"]
         stops = [i for i, rl in enumerate(plan.segment_role) if rl == "stop"]
-        m = len(plan.legs)
+        m = len(plan.points_en_m) - 1
         assert [plan.segment_node[i] for i in stops] == [
             k for k in range(1, m + 1) if k == m or pts[k % len(pts)].stop_s is not None]
         for i in stops:
@@ -652,24 +666,121 @@ def test_a_stop_on_a_gentle_bend_stops_on_the_point(offset_m: float, near: bool)
     assert np.linalg.norm(tr.pos_enu_m[-1, :2] - [0, 1000]) < 1e-3
 
 
-def test_densely_sampled_curves_drive_as_corners_joined_by_straights():
-    """Documented behaviour (docs/scenes.md): waypoints are corners joined by straights. A quarter
-    circle of R = 200 m sampled every 10 m at 15 m/s (a circle would take 1.1 m/s² laterally)
-    becomes 32 small corners, each with its own yaw-rate ramps: the short legs slow them to about
-    half the speed and the yaw rate pulses back to zero between them."""
-    R, ds = 200.0, 10.0
+def _sampled_arc(R: float, ds: float) -> list[Waypoint]:
+    """300 m north, a right quarter circle of radius R sampled every ds m, then 300 m east."""
     th = np.arange(int(0.5 * math.pi * R / ds) + 1) * ds / R
-    pts = [Waypoint(0, 0), *[Waypoint(R - R * math.cos(t), 300 + R * math.sin(t)) for t in th],
-           Waypoint(R + 300, 300 + R)]
-    plan = _plan(pts)
-    assert len(plan.corners) == 32
-    speeds = np.array([c.speed_mps for c in plan.corners])
-    assert speeds.max() < 0.55 * 15.0
+    return [Waypoint(0, 0), *[Waypoint(R - R * math.cos(t), 300 + R * math.sin(t)) for t in th],
+            Waypoint(R + 300, 300 + R)]
+
+
+def test_densely_sampled_curves_drive_as_one_arc():
+    """A quarter circle of R = 200 m sampled every 10 m (a recorded track) at 15 m/s (a circle
+    takes 1.1 m/s² laterally): its 32 small corners merge into ONE arc about the vertex of the
+    first and last legs, fitted to the points, driven at 15 m/s with the yaw rate held at v/R
+    (no pulsing), passing every sample point within 10 cm (max_cut_m = 5 m)."""
+    R = 200.0
+    plan = _plan(_sampled_arc(R, 10.0))
+    (c,) = plan.corners
+    assert c.nodes == tuple(range(1, 33)) and c.node == 1
+    assert c.speed_mps == 15.0 and c.radius_m == pytest.approx(R, rel=2e-3)
+    assert c.angle_rad == pytest.approx(0.5 * math.pi, abs=1e-3) and c.apex_m < 0.1
+    assert plan.segment_role == ("leg", "turn", "leg", "stop") and plan.segment_node == (0, 1, 1, 33)
     tr = car_trajectory(plan.route, dt_ns=10_000_000)
-    node = np.array(plan.segment_node)[tr.extra["segment"]]
-    arc = (node >= 3) & (node <= 29)
-    r = tr.extra["yaw_rate_radps"][arc]
-    assert r.max() > 0.99 * speeds.min() / R and r.min() < 1e-3 * r.max()  # pulses, not a constant 15/R
+    role = _roles(plan, tr)
+    v, r = tr.extra["speed_mps"], tr.extra["yaw_rate_radps"]
+    assert np.all(v[role == "turn"] == 15.0)
+    t = (np.arange(len(v)) * tr.dt_ns) * 1e-9
+    t_in = t[role == "turn"][0]
+    hold = (role == "turn") & (t > t_in + c.ramp_s + 0.02) & (t < t_in + c.ramp_s + c.hold_s - 0.02)
+    assert hold.sum() > 1500  # 20 s of constant yaw rate
+    assert r[hold].min() == pytest.approx(15.0 / R, rel=2e-3) and r[hold].max() - r[hold].min() < 1e-12
+    assert np.abs(v * r).max() <= 2.0
+    p = tr.pos_enu_m[:, :2]
+    closest = np.array([np.linalg.norm(p - q, axis=1).min() for q in plan.points_en_m])
+    assert closest[1:33].max() <= c.apex_m + 15.0 * 0.01
+    assert np.linalg.norm(p[-1] - plan.points_en_m[-1]) < 1e-3
+    # the straights lie on the first and last legs' lines (through the vertex)
+    assert _dist_to_polyline(p[role != "turn"], _straights(plan)).max() < 1e-4
+    # a tighter curve (R = 60 m every 3 m): one arc at the speed lat_accel allows, √(2 · 60) m/s;
+    # its 1.6-s ramps (18 m) shift the path inwards by about (v T)²/(24 R) = 0.22 m
+    (t,) = _plan(_sampled_arc(60.0, 3.0)).corners
+    assert len(t.nodes) == 32 and t.speed_mps == pytest.approx(math.sqrt(2.0 * 60.0), rel=2e-3)
+    assert t.speed_mps * t.yaw_rate_radps <= 2.0 * (1 + 1e-12)
+    assert t.apex_m < 1.5 * (t.speed_mps * t.ramp_s) ** 2 / (24 * 60.0)
+
+
+def _track(parts: list[tuple[float, float, float]], ds: float) -> list[Waypoint]:
+    """Waypoints from the start heading north: parts (length m, radius m or 0 = straight, sign),
+    arcs sampled every ds m (the points exactly on the circle)."""
+    p, psi, out = np.zeros(2), 0.0, [Waypoint(0.0, 0.0)]
+    for length, radius, sgn in parts:
+        if radius == 0.0:
+            p = p + length * np.array([math.sin(psi), math.cos(psi)])
+            out.append(Waypoint(float(p[0]), float(p[1])))
+            continue
+        n = max(1, round(length / ds))
+        dth = length / radius / n
+        for _ in range(n):
+            mid = psi + sgn * 0.5 * dth
+            p = p + 2 * radius * math.sin(0.5 * dth) * np.array([math.sin(mid), math.cos(mid)])
+            psi += sgn * dth
+            out.append(Waypoint(float(p[0]), float(p[1])))
+    return out
+
+
+def test_random_sampled_curves_drive_within_max_cut_m_and_the_limits():
+    """Seeded sampled tracks (one arc of either sign, R 40–400 m, 20–150°, points every 2–15 m, or
+    an S of two such arcs with 0–80 m between): each plans, passes every point within max_cut_m,
+    keeps v·ψ̇ and ψ̈ within the limits and ends on its last point; a single arc is merged
+    (the fitted radius is the track's to 1 %), driven at min(15, √(lat_accel R)) m/s."""
+    rng = np.random.default_rng(7)
+    lim = DriveLimits()
+    arcs = 0
+    for case in range(12):
+        ds = float(rng.uniform(2, 15))
+        sgn = float(rng.choice([-1.0, 1.0]))
+        arc = [(float(rng.uniform(40, 400)), sgn, float(rng.uniform(20, 150)) * DEG)]
+        if case % 3 == 2:
+            arc.append((float(rng.uniform(40, 400)), -arc[0][1], float(rng.uniform(20, 90)) * DEG))
+        parts = [(150.0, 0.0, 0.0), (arc[0][2] * arc[0][0], arc[0][0], arc[0][1])]
+        if len(arc) == 2:
+            parts += [(float(rng.uniform(0, 80)), 0.0, 0.0), (arc[1][2] * arc[1][0], arc[1][0], arc[1][1])]
+        parts = [q for q in parts if q[0] > 0.0] + [(150.0, 0.0, 0.0)]
+        plan = _plan(_track(parts, ds))
+        tr = car_trajectory(plan.route, dt_ns=20_000_000)
+        p, v, r = tr.pos_enu_m[:, :2], tr.extra["speed_mps"], tr.extra["yaw_rate_radps"]
+        closest = np.array([np.linalg.norm(p - q, axis=1).min() for q in plan.points_en_m])
+        assert closest.max() <= lim.max_cut_m + v.max() * 0.02, case
+        assert np.abs(v * r).max() <= lim.lat_accel_mps2 * (1 + 1e-12)
+        assert np.abs(np.diff(r)).max() <= lim.yaw_accel_radps2 * 0.02 * (1 + 1e-9)
+        assert np.linalg.norm(p[-1] - plan.points_en_m[-1]) < 1e-3
+        merged = [c for c in plan.corners if c.nodes]
+        arcs += len(merged)
+        for c in merged:
+            assert c.apex_m <= lim.max_cut_m
+            assert all(closest[k] <= c.apex_m + c.speed_mps * 0.02 for k in c.nodes)
+        if len(arc) == 1:
+            (c,) = plan.corners
+            radius, sgn = arc[0][0], arc[0][1]
+            assert c.nodes and c.radius_m == pytest.approx(radius, rel=1e-2), case
+            v_arc = min(15.0, math.sqrt(lim.lat_accel_mps2 * c.radius_m))
+            assert c.speed_mps == pytest.approx(v_arc, rel=1e-9)
+            assert math.copysign(1.0, c.angle_rad) == sgn
+    assert arcs >= 10, arcs
+
+
+def test_a_run_no_arc_fits_is_driven_corner_by_corner(monkeypatch):
+    """Two same-sign corners 61 m apart at 15 m/s (fillets overlap) whose points sit 10 and 60 m
+    from the legs' vertex: no circle tangent to both legs passes within max_cut_m of both, so the
+    planner falls back to two plain corners — the same plan as with merging switched off."""
+    import sim.kinematic as kin
+
+    pts = [Waypoint(0, 0), Waypoint(0, 310), Waypoint(60, 320), Waypoint(400, 320)]
+    plan = _plan(pts)
+    assert len(plan.corners) == 2 and all(not c.nodes for c in plan.corners)
+    assert _plan(pts, max_cut_m=40.0).corners[0].nodes == (1, 2)  # a wide cut lets the arc fit
+    monkeypatch.setattr(kin, "MERGE_GAP_S", -math.inf)
+    assert _plan(pts).corners == plan.corners
 
 
 def test_a_fit_that_does_not_settle_is_an_error(monkeypatch):
