@@ -779,6 +779,11 @@ def test_a_run_no_arc_fits_is_driven_corner_by_corner(monkeypatch):
     plan = _plan(pts)
     assert len(plan.corners) == 2 and all(not c.nodes for c in plan.corners)
     assert _plan(pts, max_cut_m=40.0).corners[0].nodes == (1, 2)  # a wide cut lets the arc fit
+    # a densely sampled 200° curve (R = 100 m, every 5 m) turns more than MAX_CORNER_RAD in all: no
+    # vertex to fit one arc about, so (a documented limitation) it keeps its small, slow corners
+    loop = _plan(_track([(150.0, 0.0, 0.0), (200 * DEG * 100.0, 100.0, 1.0), (150.0, 0.0, 0.0)], 5.0))
+    assert len(loop.corners) == 71 and not any(c.nodes for c in loop.corners)
+    assert max(c.speed_mps for c in loop.corners) < 5.0
     monkeypatch.setattr(kin, "MERGE_GAP_S", -math.inf)
     assert _plan(pts).corners == plan.corners
 
