@@ -846,12 +846,20 @@ MERGE_GAP_S = 1.0
 ARC_STEP_M = 0.5
 
 
-def _dist_to_path(q: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Distance (m) of points q (K, 2) to the polyline ``path`` (N, 2)."""
+def _dist_to_path(q: np.ndarray, path: np.ndarray, block_elems: int = 250_000) -> np.ndarray:
+    """Distance (m) of points q (K, 2) to the polyline ``path`` (N, 2), in blocks of points so
+    that the (points × segments) temporaries stay under ``block_elems`` pairs (a 10 km curve
+    sampled every 10 m against its 0.5-m path needed 3 GB in one piece)."""
     a, ab = path[:-1], np.diff(path, axis=0)
     den = np.maximum(np.einsum("nk,nk->n", ab, ab), 1e-300)
-    t = np.clip(np.einsum("qnk,nk->qn", q[:, None, :] - a[None], ab) / den, 0.0, 1.0)
-    return np.linalg.norm(q[:, None, :] - (a[None] + t[..., None] * ab[None]), axis=-1).min(axis=1)
+    out = np.empty(len(q))
+    step = max(1, block_elems // max(len(a), 1))
+    for i in range(0, len(q), step):
+        qb = q[i : i + step]
+        t = np.clip(np.einsum("qnk,nk->qn", qb[:, None, :] - a[None], ab) / den, 0.0, 1.0)
+        near = a[None] + t[..., None] * ab[None]
+        out[i : i + step] = np.linalg.norm(qb[:, None, :] - near, axis=-1).min(axis=1)
+    return out
 
 
 def _turn_path(c: Corner, bearing_in: float, vertex_en: np.ndarray) -> np.ndarray:
@@ -932,9 +940,20 @@ def _merge_runs(xy: np.ndarray, length: np.ndarray, bearing: np.ndarray, vleg: l
         v = min(*vleg[k0 - 1:k1 + 1], *cap[k0:k1 + 1], math.sqrt(lim.lat_accel_mps2 * rho),
                 lim.max_yaw_rate_radps * rho)
         ok = v >= MIN_SPEED_MPS
+        # next to a stop (or the route's start and end, at rest) the arc's ONE speed must leave
+        # room to brake to it (launch from it) on the short leg; else the fit would slow the whole
+        # arc to a crawl (twice the time of braking corner by corner along the curve): keep corners
+        at_rest_after = k1 + 1 >= m or stop[k1 + 1]
+        at_rest_before = k0 - 1 <= 0 or stop[k0 - 1]
         for u in (v, min(MIN_CORNER_SPEED_MPS, v)) if ok else ():
             c = _corner(k0, a, u, lim, vertex, b_in, rho)
             if c.tangent_m > min(room_in, room_out):
+                ok = False
+                break
+            if u == v and (
+                (at_rest_after and room_out - c.tangent_m < v * v / (2.0 * lim.decel_mps2))
+                or (at_rest_before and room_in - c.tangent_m < v * v / (2.0 * lim.accel_mps2))
+            ):
                 ok = False
                 break
             path = np.vstack([xy[k0 - 1], _turn_path(c, b_in, vertex), xy[k1 + 1]])

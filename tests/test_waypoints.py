@@ -803,3 +803,36 @@ def test_a_fit_that_does_not_settle_is_an_error(monkeypatch):
     monkeypatch.setattr(kin, "FIT_ROUNDS_PER_LEG", 0)
     with pytest.raises(HilnavError, match=r"^waypoints: the corner speeds did not settle in 0 leg fits"):
         _plan(pts)
+
+
+def test_a_stop_next_to_a_sampled_curve_keeps_its_corners():
+    """Next to a stop the merged arc's one speed had to brake within the short leg to it, and the
+    fit slowed the whole 157-m arc to 2 m/s (218 s against 112 s corner by corner, review of
+    session 2). Such a run now keeps its corners, which brake along the curve: the plan equals
+    the one without merging; without the stop the same curve still merges."""
+    import sim.kinematic as kin
+
+    pts = _sampled_arc(200.0, 10.0)
+    for k in (32, 28, 24):
+        with_stop = list(pts)
+        with_stop[k] = Waypoint(pts[k].e_m, pts[k].n_m, stop_s=0.0)
+        merged = _plan(with_stop)
+        old, kin.MERGE_GAP_S = kin.MERGE_GAP_S, -math.inf
+        try:
+            unmerged = _plan(with_stop)
+        finally:
+            kin.MERGE_GAP_S = old
+        assert all(not c.nodes for c in merged.corners)
+        assert merged.duration_s == unmerged.duration_s
+    assert len(_plan(pts).corners) == 1
+
+
+def test_distance_to_the_path_in_blocks_equals_one_piece():
+    from sim.kinematic import _dist_to_path
+
+    rng = np.random.default_rng(3)
+    path = np.cumsum(rng.normal(size=(400, 2)), axis=0)
+    q = rng.normal(scale=10.0, size=(57, 2))
+    whole = _dist_to_path(q, path, block_elems=10**9)
+    assert np.array_equal(_dist_to_path(q, path, block_elems=1000), whole)  # 2 points per block
+    assert np.array_equal(_dist_to_path(q, path, block_elems=1), whole)
