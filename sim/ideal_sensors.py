@@ -343,23 +343,6 @@ def _basis_m(m: int, u: float) -> tuple[float, float, float, float]:
 
 
 @njit(cache=True)
-def _partial_at(f: np.ndarray, i: int, s0: float, s1: float, j0: int, m: int, out: np.ndarray) -> None:
-    """out += ∫_{s0}^{s1} p_i(s) ds (in steps) of the polynomial through nodes j0 … j0+m−1."""
-    b0, b1, b2, b3 = _antideriv_m(m, i - j0 + s0)
-    e0, e1, e2, e3 = _antideriv_m(m, i - j0 + s1)
-    w0, w1, w2, w3 = e0 - b0, e1 - b1, e2 - b2, e3 - b3
-    for c in range(f.shape[1]):
-        acc = w0 * f[j0, c]
-        if m > 1:
-            acc += w1 * f[j0 + 1, c]
-        if m > 2:
-            acc += w2 * f[j0 + 2, c]
-        if m > 3:
-            acc += w3 * f[j0 + 3, c]
-        out[c] += acc
-
-
-@njit(cache=True)
 def _partial(f: np.ndarray, i: int, s0: float, s1: float, out: np.ndarray) -> None:
     """out += ∫_{s0}^{s1} p_i(s) ds (in steps) of the cubic on step i (no breaks)."""
     n = f.shape[0]
@@ -425,38 +408,9 @@ def _window_integrals(
 ) -> np.ndarray:
     """∫ f dt (f per s, result × s) over [bounds[j], bounds[j+1]] (ns offsets from the first
     sample); stencils broken at every ``every``-th sample (see `_nodes`)."""
-    n, m = f.shape[0], f.shape[1]
-    nw = bounds_ns.shape[0] - 1
-    out = np.zeros((nw, m))
-    acc = np.zeros(m)
-    dt = dt_ns * 1e-9
-    ks, ss, rs = _locate_all(bounds_ns, dt_ns, n, every, phase)
-    for j in range(nw):
-        ka, sa, ra = ks[j], ss[j], rs[j]
-        kb, sb = ks[j + 1], ss[j + 1]
-        acc[:] = 0.0
-        j0, mm = _nodes_b(ka, ka - ra, n, every, kind)
-        if ka == kb:
-            _partial_at(f, ka, sa, sb, j0, mm, acc)
-        else:
-            _partial_at(f, ka, sa, 1.0, j0, mm, acc)
-            r = ra
-            for i in range(ka + 1, kb):
-                if every > 0:
-                    r += 1
-                    if r == every:
-                        r = 0
-                j0, mm = _nodes_b(i, i - r, n, every, kind)
-                if j0 == i - 1 and mm == 4:  # interior full step: weights (−1, 13, 13, −1)/24
-                    for c in range(m):
-                        acc[c] += (13.0 * (f[i, c] + f[i + 1, c]) - f[i - 1, c] - f[i + 2, c]) / 24.0
-                else:
-                    _partial_at(f, i, 0.0, 1.0, j0, mm, acc)
-            if sb > 0.0:
-                j0, mm = _nodes_b(kb, kb - rs[j + 1], n, every, kind)
-                _partial_at(f, kb, 0.0, sb, j0, mm, acc)
-        for c in range(m):
-            out[j, c] = acc[c] * dt
+    nw, m = bounds_ns.shape[0] - 1, f.shape[1]
+    out = np.empty((nw, m))
+    _window_integrals_to(f, np.arange(m), dt_ns, bounds_ns, every, phase, kind, out, out[:, m:])
     return out
 
 
@@ -464,7 +418,8 @@ def _window_integrals(
 def _partial_cols(
     f: np.ndarray, cols: np.ndarray, i: int, s0: float, s1: float, j0: int, m: int, out: np.ndarray
 ) -> None:
-    """`_partial_at` on the columns ``cols`` of f: out[q] += … of column cols[q]."""
+    """out[q] += ∫_{s0}^{s1} p_i(s) ds (in steps) of the polynomial through nodes j0 … j0+m−1 of
+    column cols[q] of f."""
     b0, b1, b2, b3 = _antideriv_m(m, i - j0 + s0)
     e0, e1, e2, e3 = _antideriv_m(m, i - j0 + s1)
     w0, w1, w2, w3 = e0 - b0, e1 - b1, e2 - b2, e3 - b3
