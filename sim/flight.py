@@ -268,6 +268,32 @@ def _normal_force(k: float, c: float, d: float, vz: float) -> float:
     return max(k * d - c * vz * min(d * (1.0 / DAMP_RAMP_M), 1.0), 0.0)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _wheel_heading(
+    p: np.ndarray, o: int, u: np.ndarray, c00: float, c01: float, c10: float, c11: float
+) -> tuple[float, float]:
+    """Unit (E, N) direction a wheel rolls in: body +Y, turned by the rudder's nose-wheel
+    steering if the wheel steers, projected on the runway plane (north when it points straight
+    up or down)."""
+    if p[o + 5] > 0.5:
+        s = u[X_DR] / p[P_DR_MAX] * p[P_STEER_MAX]
+        dbx, dby = -math.sin(s), math.cos(s)
+    else:
+        dbx, dby = 0.0, 1.0
+    dlx = c00 * dbx + c01 * dby
+    dly = c10 * dbx + c11 * dby
+    hn = math.sqrt(dlx * dlx + dly * dly)
+    if hn < 1e-9:
+        return 0.0, 1.0
+    return dlx / hn, dly / hn
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _rolling_mu(p: np.ndarray, o: int, u: np.ndarray) -> float:
+    """Friction coefficient along a wheel's heading: rolling, plus braking if the wheel brakes."""
+    return p[P_MU_ROLL] + (p[P_MU_BRAKE] * u[X_BRAKE] if p[o + 6] > 0.5 else 0.0)
+
+
 @njit(cache=True, error_model="numpy")
 def _sat(x: float) -> float:
     return x / math.sqrt(1.0 + x * x)
@@ -355,22 +381,11 @@ def deriv(
         vwy = x[4] + c10 * ox + c11 * oy + c12 * oz
         vwz = x[5] + c20 * ox + c21 * oy + c22 * oz
         nrm = _normal_force(p[o + 3], p[o + 4], -zw, vwz)
-        if p[o + 5] > 0.5:
-            s = u[X_DR] / p[P_DR_MAX] * p[P_STEER_MAX]
-            dbx, dby = -math.sin(s), math.cos(s)
-        else:
-            dbx, dby = 0.0, 1.0
-        dlx = c00 * dbx + c01 * dby
-        dly = c10 * dbx + c11 * dby
-        hn = math.sqrt(dlx * dlx + dly * dly)
-        if hn < 1e-9:
-            dlx, dly = 0.0, 1.0
-        else:
-            dlx, dly = dlx / hn, dly / hn
+        dlx, dly = _wheel_heading(p, o, u, c00, c01, c10, c11)
         latx, laty = dly, -dlx
         vr = vwx * dlx + vwy * dly
         vl = vwx * latx + vwy * laty
-        mu = p[P_MU_ROLL] + (p[P_MU_BRAKE] * u[X_BRAKE] if p[o + 6] > 0.5 else 0.0)
+        mu = _rolling_mu(p, o, u)
         fr = -mu * nrm * _sat(vr / p[P_MU_V0])
         fl = -p[P_MU_SIDE] * nrm * _sat(vl / p[P_MU_V0])
         ia = X_ANC0 + 3 * i
@@ -528,20 +543,9 @@ def update_anchors(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> None:
             continue
         vwz = x[5] + c20 * (wy * pz - wz * py) + c21 * (wz * px - wx * pz) + c22 * (wx * py - wy * px)
         nrm = _normal_force(p[o + 3], p[o + 4], -zw, vwz)
-        if p[o + 5] > 0.5:
-            s = u[X_DR] / p[P_DR_MAX] * p[P_STEER_MAX]
-            dbx, dby = -math.sin(s), math.cos(s)
-        else:
-            dbx, dby = 0.0, 1.0
-        dlx = c00 * dbx + c01 * dby
-        dly = c10 * dbx + c11 * dby
-        hn = math.sqrt(dlx * dlx + dly * dly)
-        if hn < 1e-9:
-            dlx, dly = 0.0, 1.0
-        else:
-            dlx, dly = dlx / hn, dly / hn
+        dlx, dly = _wheel_heading(p, o, u, c00, c01, c10, c11)
         latx, laty = dly, -dlx
-        mu = p[P_MU_ROLL] + (p[P_MU_BRAKE] * u[X_BRAKE] if p[o + 6] > 0.5 else 0.0)
+        mu = _rolling_mu(p, o, u)
         kt = p[P_TYRE_K]
         lr, ll = mu * nrm / kt, p[P_MU_SIDE] * nrm / kt
         ex, ey = cx - u[ia], cy - u[ia + 1]
