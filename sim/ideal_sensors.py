@@ -515,19 +515,6 @@ def _dbasis_m(m: int, u: float) -> tuple[float, float, float, float]:
     return 0.0, 0.0, 0.0, 0.0
 
 
-@njit(cache=True, inline="always")
-def _wsum(f: np.ndarray, j0: int, m: int, c: int, w0: float, w1: float, w2: float, w3: float) -> float:
-    """Σ_{i<m} w_i·f[j0 + i, c] (m = 1 … 4), summed in that order."""
-    v = w0 * f[j0, c]
-    if m > 1:
-        v += w1 * f[j0 + 1, c]
-    if m > 2:
-        v += w2 * f[j0 + 2, c]
-    if m > 3:
-        v += w3 * f[j0 + 3, c]
-    return v
-
-
 @njit(cache=True)
 def _sample_rates_by_parts(
     sig: np.ndarray, dt_ns: int, t_ns: np.ndarray, every: int, phase: int, rate: np.ndarray,
@@ -565,12 +552,26 @@ def _sample_rates_by_parts(
         u = k - j0 + s
         w0, w1, w2, w3 = _basis_m(mm, u)
         for c in range(3):
-            rate[q, c] = _wsum(sig, j0, mm, c, w0, w1, w2, w3)
+            v = w0 * sig[j0, c]
+            if mm > 1:
+                v += w1 * sig[j0 + 1, c]
+            if mm > 2:
+                v += w2 * sig[j0 + 2, c]
+            if mm > 3:
+                v += w3 * sig[j0 + 3, c]
+            rate[q, c] = v
         if jump:
             j1, m1 = _nodes_b(k, b, n, every, JUMP)
             e0, e1, e2, e3 = _basis_m(m1, k - j1 + s)
             for c in range(3):
-                acc[q, c] = _wsum(sig, j1, m1, 3 + c, e0, e1, e2, e3)
+                v = e0 * sig[j1, 3 + c]
+                if m1 > 1:
+                    v += e1 * sig[j1 + 1, 3 + c]
+                if m1 > 2:
+                    v += e2 * sig[j1 + 2, 3 + c]
+                if m1 > 3:
+                    v += e3 * sig[j1 + 3, 3 + c]
+                acc[q, c] = v
             continue
         hermite = b >= 0 and b + every <= n - 1 and every >= 1
         uu = (k - b) + s  # steps from the break
@@ -591,11 +592,23 @@ def _sample_rates_by_parts(
                     coef[c, 0], coef[c, 1], coef[c, 2], coef[c, 3] = s0, aa - a3 - a4, a3, a4
         d0, d1, d2, d3 = _dbasis_m(mm, u)
         for c in range(3):
-            g = _wsum(sig, j0, mm, 9 + c, w0, w1, w2, w3)
+            g = w0 * sig[j0, 9 + c]
+            if mm > 1:
+                g += w1 * sig[j0 + 1, 9 + c]
+            if mm > 2:
+                g += w2 * sig[j0 + 2, 9 + c]
+            if mm > 3:
+                g += w3 * sig[j0 + 3, 9 + c]
             if hermite:  # P'(u) = s0 + 2 a2 u + 3 a3 u² + 4 a4 u³
                 dv = coef[c, 0] + uu * (2.0 * coef[c, 1] + uu * (3.0 * coef[c, 2] + uu * 4.0 * coef[c, 3]))
             else:
-                dv = _wsum(sig, j0, mm, 6 + c, d0, d1, d2, d3)
+                dv = d0 * sig[j0, 6 + c]
+                if mm > 1:
+                    dv += d1 * sig[j0 + 1, 6 + c]
+                if mm > 2:
+                    dv += d2 * sig[j0 + 2, 6 + c]
+                if mm > 3:
+                    dv += d3 * sig[j0 + 3, 6 + c]
             acc[q, c] = dv * idt + g
 
 
