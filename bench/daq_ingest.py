@@ -86,7 +86,7 @@ def ingest_run(
     from daq.logger import Logger
     from daq.recording import RecordingReader
     from daq.sources import parse_can_spec, parse_serial_spec
-    from daq.testpeers import can_traffic, hg1700_traffic, save_frames, start_peer
+    from hilnav.testing import can_traffic, hg1700_traffic, save_frames, start_peer
 
     tmp = Path(workdir or tempfile.mkdtemp(prefix="hilnav-ingest-"))
     n_serial = int(duration_s * SERIAL_RATE_BPS / 24)  # 24 B per slot on average (144 B / 6)

@@ -246,7 +246,7 @@ class Logger:
 
     def _create_recording(self) -> None:
         from daq.recording import RecordingWriter
-        from hilnav import __version__
+        from nav.version import __version__
 
         assert self.clock is not None
         meta = {"producer": "hilnav daq record", "software_version": __version__}

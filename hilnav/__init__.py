@@ -1,8 +1,5 @@
-"""hilnav — umbrella package holding the `hilnav` command line and the version."""
+"""hilnav — umbrella package holding the `hilnav` command line and the test peers (`hilnav.testing`)."""
 
-from importlib.metadata import PackageNotFoundError, version
+from nav.version import __version__
 
-try:
-    __version__ = version("hilnav")
-except PackageNotFoundError:  # running from a source tree without installation
-    __version__ = "0.0.0+src"
+__all__ = ["__version__"]

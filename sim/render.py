@@ -765,7 +765,7 @@ class _Pipeline:
 
     # ---------------------------------------------------------------- recording
     def metadata(self) -> dict[str, str]:
-        from hilnav import __version__
+        from nav.version import __version__
 
         s = self.scene
         return {

@@ -1,6 +1,6 @@
 """The logger end to end with real parts: writer processes → ptys / slcan-over-pty → logger process → MCAP.
 
-Peers are separate processes (``python -m daq.testpeers``): an HG1700-style byte feeder and an
+Peers are separate processes (``python -m hilnav.testing``): an HG1700-style byte feeder and an
 slcan adapter emulator on pty masters; the logger is ``python -m daq.record_cli`` (the same
 handler as ``hilnav daq record``) with python-can's real ``slcan`` interface on the slave side.
 Send times (CLOCK_MONOTONIC, stamped before each write) are compared with the recorded
@@ -29,7 +29,7 @@ from daq.logger import Logger, status_stream
 from daq.record_cli import main as record_main
 from daq.recording import RecordingReader
 from daq.sources import parse_serial_spec
-from daq.testpeers import PtyLink, can_traffic, gnss_mixed_traffic, hg1700_traffic, save_frames, start_peer
+from hilnav.testing import PtyLink, can_traffic, gnss_mixed_traffic, hg1700_traffic, save_frames, start_peer
 from nav.exceptions import HilnavError
 
 NS = 1_000_000_000

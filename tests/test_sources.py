@@ -24,7 +24,7 @@ from daq.sources import (
     parse_can_spec,
     parse_serial_spec,
 )
-from daq.testpeers import PtyLink, hg1700_traffic
+from hilnav.testing import PtyLink, hg1700_traffic
 from nav.exceptions import HilnavError
 
 
@@ -452,7 +452,7 @@ def test_parse_slcan_counts_malformed_lines():
 def test_slcan_source_adapter_unplugged_and_replugged(tmp_path):
     """slcan adapter on a pty (commands written by python-can, lines parsed in bulk) vanishes and returns."""
     from daq.sources import SlcanSource, make_source
-    from daq.testpeers import can_traffic, slcan_lines
+    from hilnav.testing import can_traffic, slcan_lines
 
     link = PtyLink(tmp_path / "ttyCAN")
     src = make_source(

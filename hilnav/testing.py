@@ -1,12 +1,12 @@
-"""Real peers for logger tests and benchmarks, no hardware needed.
+"""Real peers for tests and benchmarks (not product code), no hardware needed.
 
 - :class:`PtyLink`: a raw pseudo-terminal pair with a stable symlink path; ``reopen()`` closes it
   (the reader sees EIO, as with an unplugged USB adapter) and makes a fresh pty behind the same
   symlink.
-- ``python -m daq.testpeers serial-writer``: a separate process that feeds frames (bytes +
+- ``python -m hilnav.testing serial-writer``: a separate process that feeds frames (bytes +
   offsets from an ``.npz``) through a pty at a byte rate on an absolute schedule, optionally
   dropping the pty mid-run, and saves every frame's send time (CLOCK_MONOTONIC ns).
-- ``python -m daq.testpeers slcan-peer``: a separate process that plays a USB-CAN adapter speaking
+- ``python -m hilnav.testing slcan-peer``: a separate process that plays a USB-CAN adapter speaking
   the slcan (LAWICEL) ASCII protocol on the pty master: answers ``C``/``S8``/``O``/``V``…, and
   once opened sends frames as ``t``/``T`` lines at a frame rate, saving their send times.
 - :func:`hg1700_traffic`, :func:`can_traffic`: deterministic test traffic (seeded).
@@ -181,7 +181,7 @@ def _wait_go(go_file: str | None, timeout_s: float = 60.0) -> None:
     t_end = time.monotonic() + timeout_s
     while not os.path.exists(go_file):
         if time.monotonic() > t_end:
-            raise SystemExit(f"testpeers: no go file {go_file} after {timeout_s} s")
+            raise SystemExit(f"hilnav.testing: no go file {go_file} after {timeout_s} s")
         time.sleep(0.005)
 
 
@@ -320,9 +320,9 @@ def slcan_peer(args: argparse.Namespace) -> int:
 def start_peer(
     argv: list[str], *, cwd: str | Path | None = None, timeout_s: float = 20.0
 ) -> subprocess.Popen:
-    """Start ``python -m daq.testpeers ARGV`` and wait for its ``ready`` line."""
+    """Start ``python -m hilnav.testing ARGV`` and wait for its ``ready`` line."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "daq.testpeers", *argv],
+        [sys.executable, "-m", "hilnav.testing", *argv],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -343,7 +343,7 @@ def save_frames(path: str | Path, data: bytes, offsets: np.ndarray) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m daq.testpeers")
+    p = argparse.ArgumentParser(prog="python -m hilnav.testing")
     sub = p.add_subparsers(dest="cmd", required=True)
     w = sub.add_parser("serial-writer")
     w.add_argument("--link", required=True)
