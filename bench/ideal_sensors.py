@@ -17,7 +17,15 @@ from bench._timing import emit, median_time
 from nav.frames import attitude_error
 from nav.strapdown import InsState, run_free_ins
 from sim.ideal_sensors import geodetic, ideal_gnss, ideal_imu
-from sim.kinematic import CarRoute, car_loop, car_trajectory
+from sim.kinematic import CarRoute, car_trajectory
+from sim.scene import load_scene
+from sim.vehicles.car import car_route_of
+
+
+def car_loop() -> CarRoute:
+    """The route of the built-in ``car-loop`` scene, as ``hilnav sim render car-loop`` drives it."""
+    return car_route_of(load_scene("car-loop").scene)
+
 
 
 def _closure(imu) -> tuple[float, float]:

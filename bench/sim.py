@@ -96,9 +96,11 @@ from sim.ideal_sensors import (
     geodetic,
     ideal_imu,
 )
-from sim.render import CONTROL_RATE_HZ, MARGIN_STEPS, render_scene, vehicle_source
+from sim.render import render_scene
 from sim.scene import Scene, load_scene, merge_edit
 from sim.trajectory import Trajectory
+from sim.vehicles.cessna import CONTROL_RATE_HZ
+from sim.vehicles.source import MARGIN_STEPS, vehicle_source
 
 RATES_HZ = (100, 200, 400, 500, 600)
 INTEGRATORS = ("rk4", "rk2", "euler")

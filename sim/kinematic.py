@@ -482,19 +482,11 @@ def static_trajectory(scene: StaticScene, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: 
     )
 
 
-def car_loop() -> CarRoute:
-    """The route of the built-in ``car-loop`` scene (sim/data/scenes/car-loop.toml: its
-    ``[initial]`` and ``[[route]]``, as ``hilnav sim render car-loop`` drives it)."""
-    from sim.render import car_route_of
-    from sim.scene import load_scene
-
-    return car_route_of(load_scene("car-loop").scene)  # type: ignore[no-any-return]
-
-
 def closing_blocks_route(
     lat_rad: float = 55.0 * DEG, lon_rad: float = 37.0 * DEG, h_m: float = 150.0, heading_rad: float = 0.0
 ) -> CarRoute:
-    """A synthetic ≈ 1 h test route that closes on itself (not a built-in scene; see `car_loop`).
+    """A synthetic ≈ 1 h test route that closes on itself (not a built-in scene;
+    the built-in ``car-loop``'s route is ``sim.vehicles.car.car_route_of(load_scene('car-loop').scene)``).
 
     5 min static, then four identical blocks, each with net heading change +90°: a 320 s straight
     at 15 m/s, a chicane of turns of both signs at 0.1–0.3 rad/s, a hill (grade ±3 %, net climb

@@ -3,7 +3,7 @@
 Pipeline (docs/scenes.md, "What render writes"), every stage chunk by chunk (``integration.chunk_s``,
 default 60 s), so memory is bounded by the chunk, not by the scene's length:
 
-    per chunk:  vehicle samples (sim.flight.FlightRun | sim.kinematic.CarRun | at rest)
+    per chunk:  vehicle samples (sim.vehicles.source: the scene's vehicle kind, whatever it is)
                   ─▶ geodetic position (sim.ideal_sensors.geodetic, resumed from its carry)
                   ─▶ ideal IMU (Δθ/Δv per 10 ms, 600 Hz samples) and GNSS (sim.ideal_sensors)
                   ─▶ errors (sim.errors.ImuErrorStream / GnssErrorStream)   only if a model is named
@@ -13,7 +13,7 @@ default 60 s), so memory is bounded by the chunk, not by the scene's length:
 A :class:`TrajectoryBuffer` holds the trajectory samples the current chunk's windows need
 (stencil margin, GNSS delay) and drops the rest. Chunks end on 10 ms frame boundaries that are
 also GNSS epochs, so every frame and epoch is computed by exactly one chunk, from the samples
-around it; the flight, route, geodetic integration, error streams and encoders carry their
+around it; the vehicle run, geodetic integration, error streams and encoders carry their
 state (slot counters, quantisation residuals, random streams), so the bytes do not depend on
 ``chunk_s`` (tested). Only what the scene names is computed (no GNSS section → no GNSS; no
 error model → ideal).
@@ -33,20 +33,18 @@ import numpy as np
 from nav.constants import DEG
 from nav.exceptions import HilnavError
 from sim.scene import (
-    CessnaVehicle,
     LoadedScene,
     Scene,
     load_error_models,
     load_scene,
     stream_int,
 )
-from sim.trajectory import Trajectory
+from sim.trajectory import Trajectory, concat_trajectories, slice_trajectory
+from sim.vehicles.source import MARGIN_STEPS, VehicleSource, vehicle_source
 
 #: IMU inertial frame (Δθ/Δv) period and control samples per frame (600 Hz)
 FRAME_DT_NS = 10_000_000
 CONTROL_SUB = 6
-#: internal steps beyond the scene's end and around each chunk (the cubic stencils reach ±2)
-MARGIN_STEPS = 4
 #: time span of one recording block, s: each block costs ~40 µs to encode and index whatever its
 #: size, so 10 s blocks (a 600 Hz serial stream: ~240 kB, under the writer's 1 MiB block limit)
 #: halve the write cost of 2 s blocks (measured 1.1 → 0.57 s CPU per hour of the cross-country
@@ -54,8 +52,6 @@ MARGIN_STEPS = 4
 BLOCK_S = 10.0
 #: period of the 'vehicle' truth channel (for viewing: α, IAS, controls …), ns — 10 Hz
 VEHICLE_TRUTH_NS = 100_000_000
-#: the flight's pilot/autopilot rate (sim.flight.FlightRun's default control_rate_hz), Hz
-CONTROL_RATE_HZ = 100.0
 
 
 @dataclass
@@ -83,249 +79,6 @@ class RenderSummary:
             f"rendered {self.scene} ({self.duration_s:g} s, seed {self.seed}) to {self.path}: {srcs}; "
             f"{self.wall_s:.2f} s wall ({self.x_realtime:.0f}x real time)"
         )
-
-
-# =========================================================================== vehicle → Trajectory
-def vehicle_trajectory(scene: Scene) -> Trajectory:
-    """The vehicle's trajectory at the internal rate over the whole scene (flat Earth), in one
-    piece: the same samples the render takes in chunks."""
-    src = vehicle_source(scene)
-    return src.take(src.n_total)
-
-
-def n_samples(scene: Scene) -> int:
-    """Internal samples a render needs: the scene plus the stencil margin."""
-    return -(-_span_ns(scene) // scene.dt_ns) + 1
-
-
-class VehicleSource:
-    """The vehicle trajectory handed out in consecutive pieces (bounded memory).
-
-    ``take(n)`` returns the next n of the ``n_total`` samples; a run that ends before the scene
-    (a car route, a flight whose last phase ended) holds its last state — allowed only at rest.
-    Concatenated pieces are bit-identical to one whole piece, however they are cut.
-    """
-
-    def __init__(self, run: Any, n_total: int, dt_ns: int, origin: tuple[float, float, float], what: str,
-                 scene: Scene) -> None:
-        self.run, self.n_total, self.dt_ns, self.origin, self.what = run, n_total, dt_ns, origin, what
-        self.scene = scene
-        self.done = 0
-        self.last: Trajectory | None = None  # the last sample handed out (held after the run ends)
-        self.ended = False
-
-    def take(self, n: int) -> Trajectory:
-        n = max(0, min(int(n), self.n_total - self.done))
-        if n == 0:
-            return self.run.advance(0) if self.last is None else _slice(self.last, 1, 1)
-        got = self.run.advance(n) if not self.ended else None
-        m = 0 if got is None else len(got)
-        if m < n:
-            self.ended = True
-            last = got if m else self.last
-            if last is None:
-                raise HilnavError(f"{self.what} produced no samples")
-            end = _slice(last, len(last) - 1, len(last))
-            if np.linalg.norm(end.vel_enu_mps[-1]) > 1e-9:
-                fix = (
-                    "let the last pilot phase brake to a stop (no 'until')"
-                    if self.scene.vehicle.kind == "cessna"
-                    else "end the route with a 'stop' segment (or a stop at its last waypoint)"
-                )
-                raise HilnavError(
-                    f"{self.what} lasts {end.t0_ns / 1e9:.1f} s, shorter than scene.duration_s "
-                    f"{self.scene.scene.duration_s:g} s, and does not end at rest; {fix} or shorten the scene"
-                )
-            held = _hold(end, n - m)
-            got = held if not m else _concat([got, held])  # type: ignore[list-item]
-        assert got is not None
-        self.done += n
-        if n:
-            self.last = _slice(got, n - 1, n)
-        return got
-
-
-def _hold(end: Trajectory, n: int) -> Trajectory:
-    """n samples after ``end`` (one sample) at rest: position, attitude and extras held."""
-    def rep(a: np.ndarray) -> np.ndarray:
-        return np.repeat(a[-1:], n, axis=0)
-
-    zero = np.zeros((n, 3))
-    return Trajectory.trusted(
-        t0_ns=end.t0_ns + end.dt_ns, dt_ns=end.dt_ns, pos_enu_m=rep(end.pos_enu_m), vel_enu_mps=zero,
-        acc_enu_mps2=zero.copy(), c_bl=rep(end.c_bl), omega_bl_b=zero.copy(), origin=end.origin,
-        extra={k: rep(v) for k, v in end.extra.items()},
-    )
-
-
-def _concat(parts: list[Trajectory]) -> Trajectory:
-    parts = [p for p in parts if len(p)] or parts[:1]
-    if len(parts) == 1:
-        return parts[0]
-    f = parts[0]
-
-    def cat(k: str) -> np.ndarray:
-        return np.concatenate([getattr(p, k) for p in parts])
-
-    return Trajectory.trusted(
-        t0_ns=f.t0_ns, dt_ns=f.dt_ns, pos_enu_m=cat("pos_enu_m"), vel_enu_mps=cat("vel_enu_mps"),
-        acc_enu_mps2=cat("acc_enu_mps2"), c_bl=cat("c_bl"), omega_bl_b=cat("omega_bl_b"), origin=f.origin,
-        extra={k: np.concatenate([p.extra[k] for p in parts]) for k in f.extra},
-    )
-
-
-class _StaticRun:
-    """A vehicle at rest: every sample the same (sim.kinematic.static_trajectory's values)."""
-
-    def __init__(self, scene: Scene) -> None:
-        from sim.kinematic import static_trajectory
-
-        st = static_of(scene)
-        one = static_trajectory(replace(st, duration_s=scene.dt_ns / 1e9), dt_ns=scene.dt_ns)
-        self.first = _slice(one, 0, 1)
-        self.done = 0
-
-    def advance(self, n: int) -> Trajectory:
-        t = _hold(self.first, n)
-        t.t0_ns = self.first.t0_ns + self.done * self.first.dt_ns
-        self.done += n
-        return t
-
-
-class _Whole:
-    """A run computed in one piece (no resumable API), handed out in slices."""
-
-    def __init__(self, traj: Trajectory) -> None:
-        self.traj, self.done = traj, 0
-
-    def advance(self, n: int) -> Trajectory:
-        k0, self.done = self.done, min(self.done + n, len(self.traj))
-        return _slice(self.traj, k0, self.done)
-
-
-def vehicle_source(scene: Scene) -> VehicleSource:
-    """The scene's vehicle (static, car route or Cessna flight) as a :class:`VehicleSource`."""
-    kind, n = scene.vehicle.kind, n_samples(scene)
-    i = scene.initial
-    origin = (i.lat_deg * DEG, i.lon_deg * DEG, i.h_m)
-    if kind == "static":
-        return VehicleSource(_StaticRun(scene), n, scene.dt_ns, origin, "static scene", scene)
-    if kind == "car":
-        from sim.kinematic import CarRun
-
-        return VehicleSource(CarRun(car_route_of(scene), dt_ns=scene.dt_ns), n, scene.dt_ns, origin,
-                             "car route", scene)
-    return VehicleSource(_flight_run(scene), n, scene.dt_ns, origin,
-                         "the flight (its last phase's 'until' held)", scene)
-
-
-def control_every(scene: Scene) -> int:
-    """Internal steps between the flight's control updates (sim.flight.FlightRun at its default
-    100 Hz control rate: round(rate_hz/100), ≥ 1), 0 for vehicles without control steps."""
-    if scene.vehicle.kind != "cessna":
-        return 0
-    return max(1, round(scene.integration.rate_hz / CONTROL_RATE_HZ))
-
-
-def _span_ns(scene: Scene) -> int:
-    """Trajectory span needed: the scene plus a few internal steps (interpolation stencils)."""
-    return scene.duration_ns + MARGIN_STEPS * scene.dt_ns
-
-
-def static_of(scene: Scene) -> Any:
-    """``[initial]`` → :class:`sim.kinematic.StaticScene`."""
-    from sim.kinematic import StaticScene
-
-    i = scene.initial
-    return StaticScene(
-        lat_rad=i.lat_deg * DEG,
-        lon_rad=i.lon_deg * DEG,
-        h_m=i.h_m,
-        duration_s=scene.scene.duration_s,
-        heading_rad=i.heading_deg * DEG,
-        pitch_rad=i.pitch_deg * DEG,
-        roll_rad=i.roll_deg * DEG,
-    )
-
-
-def car_route_of(scene: Scene) -> Any:
-    """``[initial]`` + ``route`` (or ``[[waypoints]]``) → :class:`sim.kinematic.CarRoute` (SI, rad)."""
-    from sim import kinematic as k
-
-    if scene.waypoints:
-        from sim.scene import waypoint_route_of
-
-        return k.waypoint_route(waypoint_route_of(scene))
-    segs: list[Any] = []
-    for s in scene.route or []:
-        opt: dict[str, Any] = {}
-        if s.segment == "static":
-            segs.append(k.Static(duration_s=s.duration_s))
-        elif s.segment == "straight":
-            if s.accel_mps2 is not None:
-                opt["accel_mps2"] = s.accel_mps2
-            if s.grade_pct is not None:
-                opt["grade_rad"] = math.atan(s.grade_pct / 100.0)
-            segs.append(k.Straight(s.speed_mps, duration_s=s.duration_s, length_m=s.length_m, **opt))
-        elif s.segment == "turn":
-            if s.ramp_s is not None:
-                opt["ramp_s"] = s.ramp_s
-            if s.accel_mps2 is not None:
-                opt["accel_mps2"] = s.accel_mps2
-            segs.append(
-                k.Turn(s.angle_deg * DEG, s.yaw_rate_dps * DEG, speed_mps=s.speed_mps, **opt)  # type: ignore[operator]
-            )
-        else:
-            if s.accel_mps2 is not None:
-                opt["decel_mps2"] = s.accel_mps2
-            segs.append(k.Stop(duration_s=s.duration_s or 0.0, **opt))
-    i = scene.initial
-    return k.CarRoute(
-        segments=tuple(segs),
-        lat_rad=i.lat_deg * DEG,
-        lon_rad=i.lon_deg * DEG,
-        h_m=i.h_m,
-        heading_rad=i.heading_deg * DEG,
-        grade_rad=i.pitch_deg * DEG,
-    )
-
-
-def _flight_run(scene: Scene) -> Any:
-    """The Cessna's 6-DOF flight under the scripted pilot (sim.flight.FlightRun), origin at the runway."""
-    from sim import flight
-    from sim.aircraft import load_aircraft
-
-    v, i, p = scene.vehicle, scene.initial, scene.pilot
-    assert isinstance(v, CessnaVehicle) and p is not None
-    ac = load_aircraft(v.aircraft)
-    hdg = i.heading_deg * DEG
-    if i.speed_mps > 0:  # airborne start: trimmed straight and level at that IAS
-        tr = flight.trim(ac, i.speed_mps, i.h_m + i.agl_m, heading_rad=hdg)
-        init = flight.state_from_trim(tr, i.agl_m, heading_rad=hdg)
-    else:
-        init = flight.on_runway(ac, heading_rad=hdg, h0_m=i.h_m)
-    run = flight.FlightRun(
-        ac, init, list(p.phases), scene.environment.wind,
-        rate_hz=scene.integration.rate_hz, integrator=scene.integration.integrator,
-        seed=scene.scene.seed, gains=p.gains, origin=(i.lat_deg * DEG, i.lon_deg * DEG, i.h_m),
-    )
-    assert getattr(run, "_ctrl_every", control_every(scene)) == control_every(scene)  # the IMU's breaks
-    return run
-
-
-def _slice(traj: Trajectory, k0: int, k1: int, extra: bool = True) -> Trajectory:
-    """Samples k0 … k1−1 of a trajectory (views, no copies); ``extra=False`` leaves out the extras."""
-    return Trajectory.trusted(
-        t0_ns=traj.t0_ns + k0 * traj.dt_ns,
-        dt_ns=traj.dt_ns,
-        pos_enu_m=traj.pos_enu_m[k0:k1],
-        vel_enu_mps=traj.vel_enu_mps[k0:k1],
-        acc_enu_mps2=traj.acc_enu_mps2[k0:k1],
-        c_bl=traj.c_bl[k0:k1],
-        omega_bl_b=traj.omega_bl_b[k0:k1],
-        origin=traj.origin,
-        extra={k: v[k0:k1] for k, v in traj.extra.items()} if extra else {},
-    )
 
 
 # =========================================================================== chunks
@@ -436,13 +189,13 @@ class TrajectoryBuffer:
                 g = geodetic(new, self.earth, resume=None if self.geo is None else self.geo.carry)
             if new.extra:
                 self.extras.append((self.hi, new.extra))
-                new = _slice(new, 0, len(new), extra=False)
+                new = slice_trajectory(new, 0, len(new), extra=False)
             if self.traj is None:
                 self.traj, self.geo = new, g
             else:
                 cut = max(0, min(k0, self.hi) - self.lo)
-                kept = _slice(self.traj, cut, len(self.traj))
-                self.traj = _concat([kept, new])
+                kept = slice_trajectory(self.traj, cut, len(self.traj))
+                self.traj = concat_trajectories([kept, new])
                 self.geo = Geodetic(*(np.concatenate([x[cut:], y]) for x, y in (
                     (self.geo.lat, g.lat), (self.geo.lon, g.lon), (self.geo.h, g.h),
                     (self.geo.lat_rate, g.lat_rate), (self.geo.lon_rate, g.lon_rate))), g.carry)
@@ -457,7 +210,7 @@ class TrajectoryBuffer:
         k0, k1 = self.indices(t_a, t_b)
         i0, i1 = k0 - self.lo, k1 + 1 - self.lo
         assert self.traj is not None and i0 >= 0 and i1 <= len(self.traj)
-        sub = _slice(self.traj, i0, i1)
+        sub = slice_trajectory(self.traj, i0, i1)
         g = self.geo
         geo = Geodetic(g.lat[i0:i1], g.lon[i0:i1], g.h[i0:i1], g.lat_rate[i0:i1], g.lon_rate[i0:i1])
         return _Window(sub, geo, sub.t0_ns)
@@ -633,7 +386,7 @@ class _Pipeline:
 
         self.t_utc0_ns = utc_to_unix_ns(scene.scene.start_utc)
         self.mount = _mount(scene)
-        self.control_every = control_every(scene)
+        self.control_every = buf.src.control_every  # the vehicle's control updates (0: none)
         s, o, t = scene.sensors, scene.outputs, scene.outputs.truth
         #: the error stages run only for a consumer: a wire output or the truth's error channels
         self.imu_measured = bool(o.imu_serial or o.imu_can or (t and t.errors))
@@ -695,7 +448,7 @@ class _Pipeline:
         rel = -win.off_ns
         bounds = rel + np.arange(ch.f0, ch.f1 + 1, dtype=np.int64) * FRAME_DT_NS
         breaks = None
-        if self.control_every:  # the flight's control updates: samples k ≡ 0 (mod every)
+        if self.control_every:  # the vehicle's control updates: samples k ≡ 0 (mod every)
             breaks = (self.control_every, win.off_ns // win.traj.dt_ns)
         dth, dv, rate, acc = imu_increments_split(win.traj, win.geo, self.earth, bounds,
                                                   rel + self.control_times(ch), breaks)

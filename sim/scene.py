@@ -16,20 +16,23 @@ from __future__ import annotations
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
 from nav.exceptions import HilnavError
+from sim.vehicles import KINDS, vehicle_kind
+from sim.vehicles.base import Strict
+from sim.vehicles.car import Drive, RouteSegment, WaypointSpec
+from sim.vehicles.cessna import Pilot
 
 SCENE_DIR = Path(__file__).parent / "data" / "scenes"
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+_Strict = Strict
 
 
 # --------------------------------------------------------------------------- scene header
@@ -70,20 +73,8 @@ class Integration(_Strict):
 
 
 # --------------------------------------------------------------------------- vehicles
-class CessnaVehicle(_Strict):
-    kind: Literal["cessna"]
-    aircraft: str = "c172p"  #: built-in aircraft name or path to an aircraft TOML
-
-
-class CarVehicle(_Strict):
-    kind: Literal["car"]
-
-
-class StaticVehicle(_Strict):
-    kind: Literal["static"]
-
-
-Vehicle = Annotated[CessnaVehicle | CarVehicle | StaticVehicle, Field(discriminator="kind")]
+#: ``[vehicle]``: one table model per registered vehicle kind (sim.vehicles), told apart by ``kind``
+Vehicle = Annotated[Union[tuple(k.vehicle_model for k in KINDS.values())], Field(discriminator="kind")]  # type: ignore[valid-type]  # noqa: UP007
 
 
 class Initial(_Strict):
@@ -97,114 +88,6 @@ class Initial(_Strict):
     agl_m: float = Field(default=0.0, ge=0, le=5000)  #: Cessna airborne start: height above the origin
     pitch_deg: float = Field(default=0.0, ge=-30, le=30)  #: static scene / car road grade
     roll_deg: float = Field(default=0.0, ge=-60, le=60)  #: static scene only
-
-
-# --------------------------------------------------------------------------- pilot (Cessna)
-def _gains_model() -> Any:
-    from sim.autopilot import AutopilotGains
-
-    return AutopilotGains
-
-
-class Pilot(_Strict):
-    """``[pilot]``: the scripted pilot's schedule, ``[[pilot.phases]]`` tables.
-
-    Each phase has exactly the keys of :class:`sim.pilot.Phase` (name, elevator, throttle,
-    lateral, ias_kt, alt_ft, vs_fpm, pitch_deg, heading_deg, bank_deg, bank_max_deg,
-    elevator_deg, brake, flare_tau_s, until); :func:`sim.pilot.parse_schedule` validates them.
-    """
-
-    phases: Annotated[list[dict[str, Any]], Field(min_length=1)]
-    gains: _gains_model() | None = None  # type: ignore[valid-type]  #: sim.autopilot.AutopilotGains
-
-    @field_validator("phases")
-    @classmethod
-    def _phases(cls, v: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        from sim.pilot import parse_schedule
-
-        try:
-            parse_schedule(v)
-        except HilnavError as exc:
-            raise ValueError(str(exc)) from None
-        return v
-
-
-# --------------------------------------------------------------------------- car route
-class RouteSegment(_Strict):
-    """One ``[[route]]`` segment of the car route.
-
-    static   : stand still for ``duration_s``
-    straight : accelerate/cruise/brake along the heading: reach ``speed_mps``, hold for ``duration_s``
-               (``length_m`` instead of duration is allowed)
-    turn     : turn by ``angle_deg`` (+ right, − left) at ``yaw_rate_dps`` keeping ``speed_mps``
-    stop     : brake to a stop (then ``duration_s`` standing)
-    """
-
-    segment: Literal["static", "straight", "turn", "stop"]
-    duration_s: float | None = Field(default=None, ge=0)
-    length_m: float | None = Field(default=None, gt=0)
-    speed_mps: float | None = Field(default=None, ge=0.1, le=60)  #: sim.kinematic.MIN/MAX_SPEED_MPS
-    angle_deg: float | None = Field(default=None, ge=-720, le=720)
-    yaw_rate_dps: float | None = Field(default=None, gt=0, le=60)  #: sim.kinematic.MAX_YAW_RATE_RADPS
-    ramp_s: float | None = Field(default=None, gt=0, le=30)  #: yaw-rate ramp in/out of a turn
-    accel_mps2: float | None = Field(default=None, gt=0, le=8)
-    grade_pct: float | None = Field(default=None, ge=-15, le=15)
-
-    _required = {
-        "static": ("duration_s",),
-        "straight": ("speed_mps",),
-        "turn": ("angle_deg", "yaw_rate_dps"),
-        "stop": (),
-    }
-
-    @model_validator(mode="after")
-    def _needs(self) -> RouteSegment:
-        need = self._required[self.segment]  # type: ignore[index]
-        missing = [k for k in need if getattr(self, k) is None]
-        if missing:
-            raise ValueError(
-                f"segment {self.segment!r} needs {', '.join(missing)} (required: {', '.join(need)})"
-            )
-        if self.segment == "straight" and self.duration_s is None and self.length_m is None:
-            raise ValueError("segment 'straight' needs duration_s or length_m")
-        return self
-
-
-class WaypointSpec(_Strict):
-    """One ``[[waypoints]]`` point: ``e_m``/``n_m`` (m east/north of the start) or ``lat_deg``/``lon_deg``
-    (converted on the scene's Earth model at the start: sim.kinematic.geodetic_to_local_en);
-    ``speed_mps`` = cruise speed from here on; ``stop_s`` = stop here and stand that long;
-    ``corner_speed_mps`` caps the speed of the corner at this point."""
-
-    e_m: float | None = Field(default=None, ge=-1e6, le=1e6, allow_inf_nan=False)
-    n_m: float | None = Field(default=None, ge=-1e6, le=1e6, allow_inf_nan=False)
-    lat_deg: float | None = Field(default=None, ge=-89.9, le=89.9)
-    lon_deg: float | None = Field(default=None, ge=-180, le=180)
-    speed_mps: float | None = Field(default=None, ge=0.1, le=60)
-    stop_s: float | None = Field(default=None, ge=0, le=86_400)
-    corner_speed_mps: float | None = Field(default=None, ge=0.1, le=60)
-
-    @model_validator(mode="after")
-    def _one_position(self) -> WaypointSpec:
-        local = (self.e_m is not None, self.n_m is not None)
-        geo = (self.lat_deg is not None, self.lon_deg is not None)
-        if not ((all(local) and not any(geo)) or (all(geo) and not any(local))):
-            raise ValueError("give the point as e_m and n_m, or as lat_deg and lon_deg (exactly one pair)")
-        return self
-
-
-class Drive(_Strict):
-    """``[drive]``: route-wide limits of a ``[[waypoints]]`` route (sim.kinematic.DriveLimits)."""
-
-    speed_mps: float = Field(default=15.0, ge=0.1, le=60)  #: cruise speed until a waypoint sets one
-    lat_accel_mps2: float = Field(default=2.0, gt=0, le=8)  #: |v·ψ̇| in corners
-    accel_mps2: float = Field(default=1.5, gt=0, le=8)  #: peak acceleration
-    decel_mps2: float = Field(default=2.0, gt=0, le=10)  #: peak braking
-    yaw_accel_dps2: float = Field(default=10.0, gt=0, le=180)  #: peak |ψ̈| of the turn-entry/exit ramps
-    max_yaw_rate_dps: float = Field(default=30.0, gt=0, le=60)  #: yaw-rate cap (slow corners)
-    stop_turn_speed_mps: float = Field(default=5.0, ge=0.1, le=20)  #: corner speed after a stop there
-    max_cut_m: float = Field(default=5.0, gt=0, le=1000)  #: farthest a corner's apex passes from its point
-    close: bool = False  #: drive back to the first point (and stand its stop_s there again)
 
 
 # --------------------------------------------------------------------------- environment
@@ -343,49 +226,14 @@ class Scene(_Strict):
     @model_validator(mode="after")
     def _consistent(self) -> Scene:
         kind = self.vehicle.kind
-        if kind == "cessna" and not self.pilot:
-            raise ValueError("vehicle 'cessna' needs a [pilot] schedule ([[pilot.phases]] tables)")
-        if kind != "cessna" and self.pilot:
-            raise ValueError(f"[pilot] is only for vehicle 'cessna', not {kind!r}")
-        if kind != "cessna" and self.environment.wind is not None:
-            raise ValueError(f"[environment.wind] is only for vehicle 'cessna', not {kind!r}")
-        if kind == "car" and not (self.route or self.waypoints):
-            raise ValueError("vehicle 'car' needs a [[route]] of segments or [[waypoints]]")
-        if self.route and self.waypoints:
-            raise ValueError("give the car route as [[route]] segments or as [[waypoints]], not both")
-        for key, given in (("[[route]]", self.route), ("[[waypoints]]", self.waypoints)):
-            if kind != "car" and given:
-                raise ValueError(f"{key} is only for vehicle 'car', not {kind!r}")
-        if self.drive is not None and not self.waypoints:
-            raise ValueError("[drive] is for a [[waypoints]] route: add [[waypoints]] or drop it")
-        if kind == "cessna" and self.integration.rate_hz % 100:
-            # the pilot/autopilot and the wind step every 10 ms = a whole number of internal steps;
-            # another rate would silently change the control (and gust) grid (250 Hz: every 8 ms)
-            raise ValueError(
-                f"key 'integration.rate_hz': {self.integration.rate_hz} Hz; the Cessna's controls and wind "
-                "step every 10 ms, so the rate must be a multiple of 100 Hz: 100, 200, 400, 500, 800, 1000, "
-                "2000 … Hz"
-            )
-        try:  # the parts' own checks, so `hilnav sim check` catches what render would reject
-            if kind == "car":
-                from sim.kinematic import compile_route
-                from sim.render import car_route_of
-
-                compile_route(car_route_of(self))
-            if isinstance(self.vehicle, CessnaVehicle):
-                from sim.aircraft import load_aircraft
-
-                load_aircraft(self.vehicle.aircraft)
-        except HilnavError as exc:
-            msg = str(exc)
-            if self.waypoints:  # the planner names the SI fields of DriveLimits; the file has these
-                msg = msg.replace("yaw_accel_radps2", "yaw_accel_dps2").replace("max_yaw_rate_radps",
-                                                                                "max_yaw_rate_dps")
-            head, sep, rest = msg.partition(": ")
-            if self.waypoints and sep and re.fullmatch(r"(waypoints|drive|initial)(\[\d+\])?(\.\w+)?", head):
-                raise ValueError(f"key {head!r}: {rest}") from None
-            where = ("waypoints" if self.waypoints else "route") if kind == "car" else "vehicle.aircraft"
-            raise ValueError(f"key {where!r}: {msg}") from None
+        for other in KINDS.values():  # another kind's sections are errors, whatever the kinds are
+            for path, label in other.sections.items() if other.kind != kind else ():
+                value: Any = self
+                for part in path.split("."):
+                    value = getattr(value, part)
+                if value:
+                    raise ValueError(f"{label} is only for vehicle {other.kind!r}, not {kind!r}")
+        vehicle_kind(kind).check(self)  # what the kind needs, and its parts' own checks
         o = self.outputs
         if (o.imu_serial or o.imu_can) and self.sensors.imu is None:
             raise ValueError("outputs.imu_serial/imu_can need a [sensors.imu] section")
@@ -426,81 +274,6 @@ class Scene(_Strict):
         if duration_s is not None:
             data["scene"]["duration_s"] = duration_s
         return _validate(data, "command line")
-
-
-# --------------------------------------------------------------------------- waypoint route
-#: lat/lon waypoints: farthest from the start the tangent-plane mapping takes, m
-MAX_LATLON_DIST_M = 20_000.0
-
-
-def waypoint_route_of(scene: Scene) -> Any:
-    """``[initial]`` + ``[[waypoints]]`` + ``[drive]`` → :class:`sim.kinematic.WaypointRoute` (SI, rad).
-
-    Points given as lat/lon are mapped to E/N m on the tangent plane at the start (the scene's
-    Earth model); the first point must be the start, and a lat/lon point must lie within
-    MAX_LATLON_DIST_M of it, on the start's side of the pole (|Δlon| ≤ 90°), where the car reaches
-    it within sim.kinematic.MAX_LATLON_ERROR_M of its lat/lon (`latlon_landing_error_m`). A
-    waypoint route starts at rest ([initial] speed_mps 0), level and unrolled (pitch_deg, roll_deg
-    0), along its first leg (heading_deg absent, else it must agree).
-    """
-    import math
-
-    import numpy as np
-
-    from nav.constants import DEG
-    from nav.earth import SPHERE, WGS84
-    from sim import kinematic as k
-    from sim.autopilot import wrap_pi
-
-    i, d = scene.initial, scene.drive or Drive()
-    lat0, lon0 = i.lat_deg * DEG, i.lon_deg * DEG
-    earth = WGS84 if scene.environment.earth == "wgs84" else SPHERE
-    for key, value in (("speed_mps", i.speed_mps), ("pitch_deg", i.pitch_deg), ("roll_deg", i.roll_deg)):
-        if value != 0.0:
-            what = {"speed_mps": "starts at rest", "pitch_deg": "is level", "roll_deg": "has no roll"}[key]
-            raise HilnavError(f"initial.{key}: a waypoint route {what}: must be 0 (or absent), got {value}")
-    pts, geo = [], []
-    for j, w in enumerate(scene.waypoints or []):
-        if w.lat_deg is not None and w.lon_deg is not None:
-            if abs(wrap_pi((w.lon_deg - i.lon_deg) * DEG)) > 90.0 * DEG:
-                raise HilnavError(f"waypoints[{j}]: lat/lon is across the pole from the start "
-                                  "(|Δlon| > 90°); give the point as e_m/n_m or split the route")
-            e, n = k.geodetic_to_local_en(w.lat_deg * DEG, w.lon_deg * DEG, lat0, lon0, i.h_m, earth)
-            if j == 0:
-                if math.hypot(e, n) > 0.01:
-                    raise HilnavError(f"waypoints[0]: the first point is the start: it must be [initial] "
-                                      f"lat_deg/lon_deg ({math.hypot(e, n):.2f} m away)")
-                e = n = 0.0
-            elif math.hypot(e, n) > MAX_LATLON_DIST_M:
-                raise HilnavError(f"waypoints[{j}]: lat/lon is {math.hypot(e, n) / 1e3:.1f} km from the "
-                                  f"start, farther than the tangent-plane mapping's "
-                                  f"{MAX_LATLON_DIST_M / 1e3:g} km; give the point as e_m/n_m")
-            geo.append(j)
-        else:
-            e, n = float(w.e_m or 0.0), float(w.n_m or 0.0)
-        pts.append(k.Waypoint(e, n, speed_mps=w.speed_mps, stop_s=w.stop_s,
-                              corner_speed_mps=w.corner_speed_mps))
-    if geo:
-        land = k.latlon_landing_error_m(np.array([(p.e_m, p.n_m) for p in pts]), lat0, i.h_m, earth)
-        worst = max(geo, key=lambda j: land[j])
-        if land[worst] > k.MAX_LATLON_ERROR_M:
-            raise HilnavError(
-                f"waypoints[{worst}]: the car would reach this lat/lon point ≈ {land[worst]:.2f} m east/west"
-                " of its coordinates (the ENU route maps back to lat/lon along the way: tan φ0 / R · ∫ n de),"
-                f" more than {k.MAX_LATLON_ERROR_M:g} m; give it as e_m/n_m or stay nearer the start")
-    limits = k.DriveLimits(
-        speed_mps=d.speed_mps, lat_accel_mps2=d.lat_accel_mps2, accel_mps2=d.accel_mps2,
-        decel_mps2=d.decel_mps2, yaw_accel_radps2=d.yaw_accel_dps2 * DEG,
-        max_yaw_rate_radps=d.max_yaw_rate_dps * DEG, stop_turn_speed_mps=d.stop_turn_speed_mps,
-        max_cut_m=d.max_cut_m, close=d.close,
-    )
-    wr = k.WaypointRoute(tuple(pts), lat_rad=lat0, lon_rad=lon0, h_m=i.h_m, limits=limits)
-    if "heading_deg" in i.model_fields_set and len(pts) > 1:
-        b = math.degrees(math.atan2(pts[1].e_m - pts[0].e_m, pts[1].n_m - pts[0].n_m))
-        if abs(wrap_pi((i.heading_deg - b) * DEG)) > 0.01 * DEG:
-            raise HilnavError(f"initial.heading_deg: a waypoint route starts along its first leg "
-                              f"(bearing {b:.2f}°), got {i.heading_deg}; omit it or make it agree")
-    return wr
 
 
 # --------------------------------------------------------------------------- error models

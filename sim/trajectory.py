@@ -74,3 +74,49 @@ class Trajectory:
     def t_ns(self) -> np.ndarray:
         """Sample times, int64 ns (computed from integers, never accumulated)."""
         return self.t0_ns + np.arange(len(self), dtype=np.int64) * np.int64(self.dt_ns)
+
+
+# ------------------------------------------------------------------ pieces of a trajectory
+def slice_trajectory(traj: Trajectory, k0: int, k1: int, extra: bool = True) -> Trajectory:
+    """Samples k0 … k1−1 of a trajectory (views, no copies); ``extra=False`` leaves out the extras."""
+    return Trajectory.trusted(
+        t0_ns=traj.t0_ns + k0 * traj.dt_ns,
+        dt_ns=traj.dt_ns,
+        pos_enu_m=traj.pos_enu_m[k0:k1],
+        vel_enu_mps=traj.vel_enu_mps[k0:k1],
+        acc_enu_mps2=traj.acc_enu_mps2[k0:k1],
+        c_bl=traj.c_bl[k0:k1],
+        omega_bl_b=traj.omega_bl_b[k0:k1],
+        origin=traj.origin,
+        extra={k: v[k0:k1] for k, v in traj.extra.items()} if extra else {},
+    )
+
+
+def hold_at_rest(end: Trajectory, n: int) -> Trajectory:
+    """n samples after ``end`` (one sample) at rest: position, attitude and extras held."""
+    def rep(a: np.ndarray) -> np.ndarray:
+        return np.repeat(a[-1:], n, axis=0)
+
+    zero = np.zeros((n, 3))
+    return Trajectory.trusted(
+        t0_ns=end.t0_ns + end.dt_ns, dt_ns=end.dt_ns, pos_enu_m=rep(end.pos_enu_m), vel_enu_mps=zero,
+        acc_enu_mps2=zero.copy(), c_bl=rep(end.c_bl), omega_bl_b=zero.copy(), origin=end.origin,
+        extra={k: rep(v) for k, v in end.extra.items()},
+    )
+
+
+def concat_trajectories(parts: list[Trajectory]) -> Trajectory:
+    """Consecutive pieces of one trajectory joined (empty pieces skipped; one piece: itself)."""
+    parts = [p for p in parts if len(p)] or parts[:1]
+    if len(parts) == 1:
+        return parts[0]
+    f = parts[0]
+
+    def cat(k: str) -> np.ndarray:
+        return np.concatenate([getattr(p, k) for p in parts])
+
+    return Trajectory.trusted(
+        t0_ns=f.t0_ns, dt_ns=f.dt_ns, pos_enu_m=cat("pos_enu_m"), vel_enu_mps=cat("vel_enu_mps"),
+        acc_enu_mps2=cat("acc_enu_mps2"), c_bl=cat("c_bl"), omega_bl_b=cat("omega_bl_b"), origin=f.origin,
+        extra={k: np.concatenate([p.extra[k] for p in parts]) for k in f.extra},
+    )

@@ -36,13 +36,14 @@ from sim.kinematic import (
     Stop,
     Straight,
     Turn,
-    car_loop,
     car_trajectory,
     compile_route,
     evaluate,
     static_trajectory,
 )
+from sim.scene import load_scene
 from sim.trajectory import Trajectory
+from sim.vehicles.car import car_route_of
 
 U = OMEGA_EARTH
 FRAME = 10_000_000
@@ -114,6 +115,11 @@ class Circle:
         vals = [np.concatenate(self.body(t + k * h), 1) for k in (-2, -1, 0, 1, 2)]
         d4 = (vals[0] - 4 * vals[1] + 6 * vals[2] - 4 * vals[3] + vals[4]) / h**4
         return 1.05 * np.abs(d4).max(0)  # 5 % for the sampling of the maximum
+
+def car_loop() -> CarRoute:
+    """The route of the built-in ``car-loop`` scene, as ``hilnav sim render car-loop`` drives it."""
+    return car_route_of(load_scene("car-loop").scene)
+
 
 
 CIRCLE = Circle()
@@ -530,7 +536,7 @@ def test_static_route_segment_keeps_position():
 @pytest.mark.parametrize("earth", [SPHERE, WGS84], ids=["sphere", "wgs84"])
 def test_geodetic_resumed_in_pieces_is_bit_identical(earth):
     """Each piece continues from the previous piece's carry (chunked render)."""
-    from sim.render import _slice
+    from sim.trajectory import slice_trajectory as _slice
 
     traj = car_trajectory(car_loop(), dt_ns=10_000_000)  # ~1 h at 100 Hz
     whole = geodetic(traj, earth)

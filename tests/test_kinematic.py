@@ -18,15 +18,21 @@ from sim.kinematic import (
     Stop,
     Straight,
     Turn,
-    car_loop,
     car_trajectory,
     closing_blocks_route,
     compile_route,
     evaluate,
     static_trajectory,
 )
+from sim.scene import load_scene
+from sim.vehicles.car import car_route_of
 
 LAT = 45.0 * DEG
+
+def car_loop() -> CarRoute:
+    """The route of the built-in ``car-loop`` scene, as ``hilnav sim render car-loop`` drives it."""
+    return car_route_of(load_scene("car-loop").scene)
+
 
 
 def _route(*segs, heading=0.0, grade=0.0) -> CarRoute:
@@ -287,7 +293,7 @@ def test_spans_with_carried_position_are_bit_identical_to_one_run(short_traj):
     a = car_trajectory(SHORT, dt_ns=2_000_000, k0=k0, k1=k1, pos0_m=pos0)
     b = car_trajectory(SHORT, dt_ns=2_000_000, k0=k0, k1=k1)
     whole = short_traj
-    from sim.render import _slice
+    from sim.trajectory import slice_trajectory as _slice
 
     _same(a, _slice(whole, k0, k1))
     _same(b, _slice(whole, k0, k1))
@@ -298,8 +304,8 @@ def test_spans_with_carried_position_are_bit_identical_to_one_run(short_traj):
 
 def test_car_loop_is_the_builtin_scenes_route():
     """car_loop() is what `hilnav sim render car-loop` drives (review issue 4 gap)."""
-    from sim.render import vehicle_source
     from sim.scene import load_scene
+    from sim.vehicles.source import vehicle_source
 
     sc = load_scene("car-loop").scene
     route = car_loop()

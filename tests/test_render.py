@@ -17,9 +17,10 @@ from hilnav.cli import main
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error, quat_to_dcm
 from nav.strapdown import InsState, run_free_ins
-from sim.render import MARGIN_STEPS as MARGIN
-from sim.render import render_scene, vehicle_source, vehicle_trajectory
+from sim.render import render_scene
 from sim.scene import Scene, load_scene, merge_edit
+from sim.vehicles.source import MARGIN_STEPS as MARGIN
+from sim.vehicles.source import vehicle_source, vehicle_trajectory
 
 
 def variant(name: str, edit: dict[str, Any] | None = None, **scene: Any) -> Scene:

@@ -27,7 +27,7 @@ def test_builtin_scenes_all_validate() -> None:
     assert load_scene("cessna-cross-country").scene.scene.duration_s >= 3600
     assert 900 <= load_scene("cessna-pattern").scene.scene.duration_s <= 1800
     assert 3000 <= load_scene("car-loop").scene.scene.duration_s <= 4500
-    from sim.render import vehicle_trajectory
+    from sim.vehicles.source import vehicle_trajectory
 
     car = vehicle_trajectory(load_scene("car-loop").scene)
     assert np.linalg.norm(car.pos_enu_m[-1]) < 200 and np.all(car.vel_enu_mps[-1] == 0)  # closes, at rest

@@ -31,7 +31,8 @@ from sim.kinematic import (
     latlon_landing_error_m,
     plan_waypoints,
 )
-from sim.scene import SCENE_DIR, load_scene, waypoint_route_of
+from sim.scene import SCENE_DIR, load_scene
+from sim.vehicles.car import waypoint_route_of
 
 DT_NS = 5_000_000
 LIM = DriveLimits(speed_mps=14.0, lat_accel_mps2=2.5, accel_mps2=1.2, decel_mps2=2.0,
@@ -253,7 +254,7 @@ def test_closure_of_the_builtin_waypoint_scene():
     at least as tight as the segment routes' (test_ideal_sensors: 1e-5 m/s, 1e-8 rad), and the
     other Earth model is visibly off (the test can fail)."""
     from sim.ideal_sensors import ideal_imu
-    from sim.render import car_route_of
+    from sim.vehicles.car import car_route_of
 
     sc = load_scene("car-waypoints").scene
     tr = car_trajectory(car_route_of(sc), dt_ns=sc.dt_ns)
@@ -321,7 +322,7 @@ def test_latlon_waypoints_match_the_local_ones_and_land_on_their_coordinates(tmp
     standing on a straight-through stop point lands off that point's lat/lon by the path-dependent
     tan φ0 / R · ∫ n de of latlon_landing_error_m (1500 m north, then 900 m east: 0.235 m east)."""
     from sim.ideal_sensors import geodetic
-    from sim.render import car_route_of
+    from sim.vehicles.car import car_route_of
 
     lat0, lon0, h0 = 48.0 * DEG, 11.0 * DEG, 520.0
     rm, rn = WGS84.radii(lat0)
