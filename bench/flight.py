@@ -22,7 +22,8 @@ import json
 from bench._timing import median_cpu_wall as _time
 from nav.constants import FT, KNOT
 from sim.aircraft import load_aircraft
-from sim.flight import FlightRun, simulate_flight, state_from_trim, trim
+from sim.flight import FlightRun, simulate_flight
+from sim.trim import state_from_trim, trim
 from sim.wind import WindModel
 
 RATE_HZ = 500

@@ -83,7 +83,7 @@ from nav.constants import DEG, KNOT, NS_PER_S
 from nav.earth import SPHERE, Earth
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error
-from sim import flight
+from sim import trim
 from sim.aircraft import load_aircraft
 from sim.flight import FlightRun
 from sim.ideal_sensors import (
@@ -334,7 +334,7 @@ def _flight_run_at(scene: Scene, rate_hz: int, store_every: int) -> FlightRun:
     v, i, p = scene.vehicle, scene.initial, scene.pilot
     assert p is not None and i.speed_mps == 0  # the pattern starts on the runway
     ac = load_aircraft(v.aircraft)  # type: ignore[union-attr]
-    init = flight.on_runway(ac, heading_rad=i.heading_deg * DEG, h0_m=i.h_m)
+    init = trim.on_runway(ac, heading_rad=i.heading_deg * DEG, h0_m=i.h_m)
     return FlightRun(ac, init, list(p.phases), scene.environment.wind, rate_hz=rate_hz,
                      integrator=scene.integration.integrator, seed=scene.scene.seed, gains=p.gains,
                      origin=(i.lat_deg * DEG, i.lon_deg * DEG, i.h_m), store_every=store_every)
@@ -343,7 +343,7 @@ def _flight_run_at(scene: Scene, rate_hz: int, store_every: int) -> FlightRun:
 @functools.cache
 def _airborne_init() -> Any:
     ac = load_aircraft("c172p")
-    init = flight.state_from_trim(flight.trim(ac, 100 * KNOT, 1500.0), 1350.0)
+    init = trim.state_from_trim(trim.trim(ac, 100 * KNOT, 1500.0), 1350.0)
     c = list(init.controls)
     c[2] += 0.002
     return ac, dataclasses.replace(init, controls=tuple(c))

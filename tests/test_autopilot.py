@@ -10,8 +10,9 @@ from nav.exceptions import HilnavError
 from nav.frames import dcm_to_euler
 from sim.aircraft import load_aircraft
 from sim.autopilot import gains_from_dict
-from sim.flight import on_runway, simulate_flight, state_from_trim, trim
+from sim.flight import simulate_flight
 from sim.pilot import QUANTITIES, compile_schedule, parse_schedule, pattern_flight
+from sim.trim import on_runway, state_from_trim, trim
 from sim.wind import WindModel
 
 ALT = 3000 * FT

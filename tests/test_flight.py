@@ -13,16 +13,8 @@ from nav.exceptions import HilnavError
 from nav.frames import dcm_to_euler, dcm_to_rotvec, euler_to_dcm
 from sim.aircraft import aircraft_from_dict, load_aircraft
 from sim.atmosphere import cas_from_tas
-from sim.flight import (
-    FlightRun,
-    InitialState,
-    gear_modes,
-    longitudinal_modes,
-    on_runway,
-    simulate_flight,
-    state_from_trim,
-    trim,
-)
+from sim.flight import FlightRun, simulate_flight
+from sim.trim import InitialState, gear_modes, longitudinal_modes, on_runway, state_from_trim, trim
 
 FPM = FT / 60.0
 MTOW_KG = 2400 * 0.45359237

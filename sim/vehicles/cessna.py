@@ -58,18 +58,19 @@ class Pilot(Strict):
 # --------------------------------------------------------------------------- scene → flight
 def flight_run(scene: Any) -> Any:
     """The Cessna's 6-DOF flight under the scripted pilot (sim.flight.FlightRun), origin at the runway."""
-    from sim import flight  # imported when a flight is built (numba kernels, the aircraft tables)
+    from sim import trim  # imported when a flight is built (numba kernels, the aircraft tables)
+    from sim.flight import FlightRun
 
     v, i, p = scene.vehicle, scene.initial, scene.pilot
     assert isinstance(v, CessnaVehicle) and p is not None
     ac = load_aircraft(v.aircraft)
     hdg = i.heading_deg * DEG
     if i.speed_mps > 0:  # airborne start: trimmed straight and level at that IAS
-        tr = flight.trim(ac, i.speed_mps, i.h_m + i.agl_m, heading_rad=hdg)
-        init = flight.state_from_trim(tr, i.agl_m, heading_rad=hdg)
+        tr = trim.trim(ac, i.speed_mps, i.h_m + i.agl_m, heading_rad=hdg)
+        init = trim.state_from_trim(tr, i.agl_m, heading_rad=hdg)
     else:
-        init = flight.on_runway(ac, heading_rad=hdg, h0_m=i.h_m)
-    run = flight.FlightRun(
+        init = trim.on_runway(ac, heading_rad=hdg, h0_m=i.h_m)
+    run = FlightRun(
         ac, init, list(p.phases), scene.environment.wind,
         rate_hz=scene.integration.rate_hz, integrator=scene.integration.integrator,
         seed=scene.scene.seed, gains=p.gains, origin=(i.lat_deg * DEG, i.lon_deg * DEG, i.h_m),
