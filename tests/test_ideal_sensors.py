@@ -29,19 +29,9 @@ from sim.ideal_sensors import (
     integrate_windows,
     truth_at,
 )
-from sim.kinematic import (
-    CarRoute,
-    Static,
-    StaticScene,
-    Stop,
-    Straight,
-    Turn,
-    car_trajectory,
-    compile_route,
-    evaluate,
-    static_trajectory,
-)
+from sim.kinematic import StaticScene, car_trajectory, static_trajectory
 from sim.scene import load_scene
+from sim.speed_profile import CarRoute, Static, Stop, Straight, Turn, compile_route, evaluate
 from sim.trajectory import Trajectory
 from sim.vehicles.car import car_route_of
 

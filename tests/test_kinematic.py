@@ -1,4 +1,5 @@
-"""sim.kinematic: car route profiles (smooth, analytic, self-consistent), the built-in loop, static scene."""
+"""sim.speed_profile and sim.kinematic: car route profiles (smooth, analytic, self-consistent), the
+built-in loop, static scene."""
 
 from __future__ import annotations
 
@@ -10,21 +11,18 @@ import pytest
 from nav.constants import DEG
 from nav.exceptions import HilnavError
 from nav.frames import dcm_to_euler, euler_to_dcm, orthogonality_error, rotvec_to_dcm
-from sim.kinematic import (
+from sim.kinematic import CarRun, StaticScene, car_trajectory, static_trajectory
+from sim.scene import load_scene
+from sim.speed_profile import (
     CarRoute,
-    CarRun,
     Static,
-    StaticScene,
     Stop,
     Straight,
     Turn,
-    car_trajectory,
     closing_blocks_route,
     compile_route,
     evaluate,
-    static_trajectory,
 )
-from sim.scene import load_scene
 from sim.vehicles.car import car_route_of
 
 LAT = 45.0 * DEG

@@ -17,8 +17,9 @@ from sim.vehicles.source import vehicle_source
 
 def test_the_render_imports_no_vehicle_and_names_none() -> None:
     deps = import_graph()["sim.render"]
-    vehicle_modules = {f"sim.vehicles.{k}" for k in KINDS} | {"sim.flight", "sim.kinematic", "sim.aircraft",
-                                                              "sim.pilot", "sim.autopilot"}
+    kinds = {f"sim.vehicles.{k}" for k in KINDS}
+    vehicle_modules = kinds | {"sim.flight", "sim.kinematic", "sim.waypoints", "sim.speed_profile",
+                               "sim.aircraft", "sim.pilot", "sim.autopilot"}
     assert not deps & vehicle_modules, deps & vehicle_modules
     text = inspect.getsource(sim.render)
     for kind in KINDS:

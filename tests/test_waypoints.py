@@ -1,4 +1,4 @@
-"""Car routes from waypoints (sim.kinematic.plan_waypoints, scene ``[[waypoints]]``/``[drive]``):
+"""Car routes from waypoints (sim.waypoints.plan_waypoints, scene ``[[waypoints]]``/``[drive]``):
 the path follows the polyline and the planned fillets, the limits hold, stops stand still,
 turns of both signs, ideal closure through the free INS, and bad files give named errors."""
 
@@ -14,25 +14,27 @@ from nav.constants import DEG
 from nav.earth import SPHERE, WGS84
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error
-from sim.kinematic import (
+from sim.kinematic import car_trajectory
+from sim.scene import SCENE_DIR, load_scene
+from sim.speed_profile import (
     MAX_SPEED_MPS,
     MAX_YAW_RATE_RADPS,
     MIN_SPEED_MPS,
-    STOP_SNAP_M,
     CarRoute,
-    DriveLimits,
     Straight,
-    Waypoint,
-    WaypointRoute,
-    car_trajectory,
     compile_route,
     evaluate,
+)
+from sim.vehicles.car import waypoint_route_of
+from sim.waypoints import (
+    STOP_SNAP_M,
+    DriveLimits,
+    Waypoint,
+    WaypointRoute,
     geodetic_to_local_en,
     latlon_landing_error_m,
     plan_waypoints,
 )
-from sim.scene import SCENE_DIR, load_scene
-from sim.vehicles.car import waypoint_route_of
 
 DT_NS = 5_000_000
 LIM = DriveLimits(speed_mps=14.0, lat_accel_mps2=2.5, accel_mps2=1.2, decel_mps2=2.0,
@@ -774,7 +776,7 @@ def test_a_run_no_arc_fits_is_driven_corner_by_corner(monkeypatch):
     """Two same-sign corners 61 m apart at 15 m/s (fillets overlap) whose points sit 10 and 60 m
     from the legs' vertex: no circle tangent to both legs passes within max_cut_m of both, so the
     planner falls back to two plain corners — the same plan as with merging switched off."""
-    import sim.kinematic as kin
+    import sim.waypoints as kin
 
     pts = [Waypoint(0, 0), Waypoint(0, 310), Waypoint(60, 320), Waypoint(400, 320)]
     plan = _plan(pts)
@@ -793,7 +795,7 @@ def test_a_fit_that_does_not_settle_is_an_error(monkeypatch):
     """The fit loop never hands out a plan it did not finish: out of rounds, it raises. The
     serpentine's 30-m legs cannot hold two 90° fillets at the speed the 5-m cut allows a lone
     90° corner (4.2 m/s): the fit slows them further; with no rounds allowed the planner refuses."""
-    import sim.kinematic as kin
+    import sim.waypoints as kin
 
     xy = [(0, 0), (0, 30), (30, 30), (30, 60), (0, 60), (0, 90), (30, 90), (30, 120)]
     pts = [Waypoint(float(e), float(n), speed_mps=25.0 if i == 0 else None) for i, (e, n) in enumerate(xy)]
@@ -811,7 +813,7 @@ def test_a_stop_next_to_a_sampled_curve_keeps_its_corners():
     fit slowed the whole 157-m arc to 2 m/s (218 s against 112 s corner by corner, review of
     session 2). Such a run now keeps its corners, which brake along the curve: the plan equals
     the one without merging; without the stop the same curve still merges."""
-    import sim.kinematic as kin
+    import sim.waypoints as kin
 
     pts = _sampled_arc(200.0, 10.0)
     for k in (32, 28, 24):
@@ -829,7 +831,7 @@ def test_a_stop_next_to_a_sampled_curve_keeps_its_corners():
 
 
 def test_distance_to_the_path_in_blocks_equals_one_piece():
-    from sim.kinematic import _dist_to_path
+    from sim.waypoints import _dist_to_path
 
     rng = np.random.default_rng(3)
     path = np.cumsum(rng.normal(size=(400, 2)), axis=0)

@@ -1,9 +1,9 @@
 """The car: a route of segments (``[[route]]``) or of waypoints (``[[waypoints]]`` + ``[drive]``).
 
-Its scene sections (the models below) become a :class:`sim.kinematic.CarRoute` or
-:class:`sim.kinematic.WaypointRoute` (SI, rad) and, through :class:`sim.kinematic.CarRun`, the
+Its scene sections (the models below) become a :class:`sim.speed_profile.CarRoute` or
+:class:`sim.waypoints.WaypointRoute` (SI, rad) and, through :class:`sim.kinematic.CarRun`, the
 trajectory, in pieces. The planning itself (route geometry, speed profile, car dynamics) is in
-``sim.kinematic``.
+``sim.speed_profile``, ``sim.waypoints`` and ``sim.kinematic``.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pydantic import Field, model_validator
 from nav.constants import DEG
 from nav.earth import SPHERE, WGS84
 from nav.exceptions import HilnavError
-from sim import kinematic as k
+from sim import kinematic, speed_profile, waypoints
 from sim.autopilot import wrap_pi
 from sim.vehicles.base import Strict, VehicleKind
 
@@ -41,9 +41,9 @@ class RouteSegment(Strict):
     segment: Literal["static", "straight", "turn", "stop"]
     duration_s: float | None = Field(default=None, ge=0)
     length_m: float | None = Field(default=None, gt=0)
-    speed_mps: float | None = Field(default=None, ge=0.1, le=60)  #: sim.kinematic.MIN/MAX_SPEED_MPS
+    speed_mps: float | None = Field(default=None, ge=0.1, le=60)  #: sim.speed_profile.MIN/MAX_SPEED_MPS
     angle_deg: float | None = Field(default=None, ge=-720, le=720)
-    yaw_rate_dps: float | None = Field(default=None, gt=0, le=60)  #: sim.kinematic.MAX_YAW_RATE_RADPS
+    yaw_rate_dps: float | None = Field(default=None, gt=0, le=60)  #: sim.speed_profile.MAX_YAW_RATE_RADPS
     ramp_s: float | None = Field(default=None, gt=0, le=30)  #: yaw-rate ramp in/out of a turn
     accel_mps2: float | None = Field(default=None, gt=0, le=8)
     grade_pct: float | None = Field(default=None, ge=-15, le=15)
@@ -70,7 +70,7 @@ class RouteSegment(Strict):
 
 class WaypointSpec(Strict):
     """One ``[[waypoints]]`` point: ``e_m``/``n_m`` (m east/north of the start) or ``lat_deg``/``lon_deg``
-    (converted on the scene's Earth model at the start: sim.kinematic.geodetic_to_local_en);
+    (converted on the scene's Earth model at the start: sim.waypoints.geodetic_to_local_en);
     ``speed_mps`` = cruise speed from here on; ``stop_s`` = stop here and stand that long;
     ``corner_speed_mps`` caps the speed of the corner at this point."""
 
@@ -92,7 +92,7 @@ class WaypointSpec(Strict):
 
 
 class Drive(Strict):
-    """``[drive]``: route-wide limits of a ``[[waypoints]]`` route (sim.kinematic.DriveLimits)."""
+    """``[drive]``: route-wide limits of a ``[[waypoints]]`` route (sim.waypoints.DriveLimits)."""
 
     speed_mps: float = Field(default=15.0, ge=0.1, le=60)  #: cruise speed until a waypoint sets one
     lat_accel_mps2: float = Field(default=2.0, gt=0, le=8)  #: |v·ψ̇| in corners
@@ -106,35 +106,37 @@ class Drive(Strict):
 
 
 # --------------------------------------------------------------------------- scene → route
-def car_route_of(scene: Any) -> k.CarRoute:
-    """``[initial]`` + ``route`` (or ``[[waypoints]]``) → :class:`sim.kinematic.CarRoute` (SI, rad)."""
+def car_route_of(scene: Any) -> speed_profile.CarRoute:
+    """``[initial]`` + ``route`` (or ``[[waypoints]]``) → :class:`sim.speed_profile.CarRoute` (SI, rad)."""
     if scene.waypoints:
-        return k.waypoint_route(waypoint_route_of(scene))
+        return waypoints.waypoint_route(waypoint_route_of(scene))
     segs: list[Any] = []
     for s in scene.route or []:
         opt: dict[str, Any] = {}
         if s.segment == "static":
-            segs.append(k.Static(duration_s=s.duration_s))
+            segs.append(speed_profile.Static(duration_s=s.duration_s))
         elif s.segment == "straight":
             if s.accel_mps2 is not None:
                 opt["accel_mps2"] = s.accel_mps2
             if s.grade_pct is not None:
                 opt["grade_rad"] = math.atan(s.grade_pct / 100.0)
-            segs.append(k.Straight(s.speed_mps, duration_s=s.duration_s, length_m=s.length_m, **opt))
+            segs.append(
+                speed_profile.Straight(s.speed_mps, duration_s=s.duration_s, length_m=s.length_m, **opt)
+            )
         elif s.segment == "turn":
             if s.ramp_s is not None:
                 opt["ramp_s"] = s.ramp_s
             if s.accel_mps2 is not None:
                 opt["accel_mps2"] = s.accel_mps2
             segs.append(
-                k.Turn(s.angle_deg * DEG, s.yaw_rate_dps * DEG, speed_mps=s.speed_mps, **opt)  # type: ignore[operator]
+                speed_profile.Turn(s.angle_deg * DEG, s.yaw_rate_dps * DEG, speed_mps=s.speed_mps, **opt)  # type: ignore[operator]
             )
         else:
             if s.accel_mps2 is not None:
                 opt["decel_mps2"] = s.accel_mps2
-            segs.append(k.Stop(duration_s=s.duration_s or 0.0, **opt))
+            segs.append(speed_profile.Stop(duration_s=s.duration_s or 0.0, **opt))
     i = scene.initial
-    return k.CarRoute(
+    return speed_profile.CarRoute(
         segments=tuple(segs),
         lat_rad=i.lat_deg * DEG,
         lon_rad=i.lon_deg * DEG,
@@ -148,13 +150,13 @@ def car_route_of(scene: Any) -> k.CarRoute:
 MAX_LATLON_DIST_M = 20_000.0
 
 
-def waypoint_route_of(scene: Any) -> k.WaypointRoute:
-    """``[initial]`` + ``[[waypoints]]`` + ``[drive]`` → :class:`sim.kinematic.WaypointRoute` (SI, rad).
+def waypoint_route_of(scene: Any) -> waypoints.WaypointRoute:
+    """``[initial]`` + ``[[waypoints]]`` + ``[drive]`` → :class:`sim.waypoints.WaypointRoute` (SI, rad).
 
     Points given as lat/lon are mapped to E/N m on the tangent plane at the start (the scene's
     Earth model); the first point must be the start, and a lat/lon point must lie within
     MAX_LATLON_DIST_M of it, on the start's side of the pole (|Δlon| ≤ 90°), where the car reaches
-    it within sim.kinematic.MAX_LATLON_ERROR_M of its lat/lon (`latlon_landing_error_m`). A
+    it within sim.waypoints.MAX_LATLON_ERROR_M of its lat/lon (`latlon_landing_error_m`). A
     waypoint route starts at rest ([initial] speed_mps 0), level and unrolled (pitch_deg, roll_deg
     0), along its first leg (heading_deg absent, else it must agree).
     """
@@ -171,7 +173,7 @@ def waypoint_route_of(scene: Any) -> k.WaypointRoute:
             if abs(wrap_pi((w.lon_deg - i.lon_deg) * DEG)) > 90.0 * DEG:
                 raise HilnavError(f"waypoints[{j}]: lat/lon is across the pole from the start "
                                   "(|Δlon| > 90°); give the point as e_m/n_m or split the route")
-            e, n = k.geodetic_to_local_en(w.lat_deg * DEG, w.lon_deg * DEG, lat0, lon0, i.h_m, earth)
+            e, n = waypoints.geodetic_to_local_en(w.lat_deg * DEG, w.lon_deg * DEG, lat0, lon0, i.h_m, earth)
             if j == 0:
                 if math.hypot(e, n) > 0.01:
                     raise HilnavError(f"waypoints[0]: the first point is the start: it must be [initial] "
@@ -184,23 +186,23 @@ def waypoint_route_of(scene: Any) -> k.WaypointRoute:
             geo.append(j)
         else:
             e, n = float(w.e_m or 0.0), float(w.n_m or 0.0)
-        pts.append(k.Waypoint(e, n, speed_mps=w.speed_mps, stop_s=w.stop_s,
+        pts.append(waypoints.Waypoint(e, n, speed_mps=w.speed_mps, stop_s=w.stop_s,
                               corner_speed_mps=w.corner_speed_mps))
     if geo:
-        land = k.latlon_landing_error_m(np.array([(p.e_m, p.n_m) for p in pts]), lat0, i.h_m, earth)
+        land = waypoints.latlon_landing_error_m(np.array([(p.e_m, p.n_m) for p in pts]), lat0, i.h_m, earth)
         worst = max(geo, key=lambda j: land[j])
-        if land[worst] > k.MAX_LATLON_ERROR_M:
+        if land[worst] > waypoints.MAX_LATLON_ERROR_M:
             raise HilnavError(
                 f"waypoints[{worst}]: the car would reach this lat/lon point ≈ {land[worst]:.2f} m east/west"
                 " of its coordinates (the ENU route maps back to lat/lon along the way: tan φ0 / R · ∫ n de),"
-                f" more than {k.MAX_LATLON_ERROR_M:g} m; give it as e_m/n_m or stay nearer the start")
-    limits = k.DriveLimits(
+                f" more than {waypoints.MAX_LATLON_ERROR_M:g} m; give it as e_m/n_m or stay nearer the start")
+    limits = waypoints.DriveLimits(
         speed_mps=d.speed_mps, lat_accel_mps2=d.lat_accel_mps2, accel_mps2=d.accel_mps2,
         decel_mps2=d.decel_mps2, yaw_accel_radps2=d.yaw_accel_dps2 * DEG,
         max_yaw_rate_radps=d.max_yaw_rate_dps * DEG, stop_turn_speed_mps=d.stop_turn_speed_mps,
         max_cut_m=d.max_cut_m, close=d.close,
     )
-    wr = k.WaypointRoute(tuple(pts), lat_rad=lat0, lon_rad=lon0, h_m=i.h_m, limits=limits)
+    wr = waypoints.WaypointRoute(tuple(pts), lat_rad=lat0, lon_rad=lon0, h_m=i.h_m, limits=limits)
     if "heading_deg" in i.model_fields_set and len(pts) > 1:
         b = math.degrees(math.atan2(pts[1].e_m - pts[0].e_m, pts[1].n_m - pts[0].n_m))
         if abs(wrap_pi((i.heading_deg - b) * DEG)) > 0.01 * DEG:
@@ -227,7 +229,7 @@ class Car(VehicleKind):
         if scene.drive is not None and not scene.waypoints:
             raise ValueError("[drive] is for a [[waypoints]] route: add [[waypoints]] or drop it")
         try:  # the planner's own checks, so `hilnav sim check` catches what render would reject
-            k.compile_route(car_route_of(scene))
+            speed_profile.compile_route(car_route_of(scene))
         except HilnavError as exc:
             msg = str(exc)
             if scene.waypoints:  # the planner names the SI fields of DriveLimits; the file has these
@@ -238,5 +240,5 @@ class Car(VehicleKind):
                 raise ValueError(f"key {head!r}: {rest}") from None
             raise ValueError(f"key {'waypoints' if scene.waypoints else 'route'!r}: {msg}") from None
 
-    def run(self, scene: Any) -> k.CarRun:
-        return k.CarRun(car_route_of(scene), dt_ns=scene.dt_ns)
+    def run(self, scene: Any) -> kinematic.CarRun:
+        return kinematic.CarRun(car_route_of(scene), dt_ns=scene.dt_ns)
