@@ -16,7 +16,8 @@ import numpy as np
 from bench._timing import emit, median_time
 from nav.frames import attitude_error
 from nav.strapdown import InsState, run_free_ins
-from sim.ideal_sensors import geodetic, ideal_gnss, ideal_imu
+from sim.geodetic import geodetic
+from sim.ideal_sensors import ideal_gnss, ideal_imu
 from sim.kinematic import car_trajectory
 from sim.scene import load_scene
 from sim.speed_profile import CarRoute

@@ -86,17 +86,11 @@ from nav.frames import attitude_error
 from sim import trim
 from sim.aircraft import load_aircraft
 from sim.flight import FlightRun
-from sim.ideal_sensors import (
-    CONTINUOUS,
-    Geodetic,
-    _body_signals,
-    _geodetic_kernel,
-    _sample,
-    _window_integrals,
-    geodetic,
-    ideal_imu,
-)
+from sim.geodetic import Geodetic, _body_signals, _geodetic_kernel, geodetic
+from sim.ideal_sensors import ideal_imu
+from sim.increments import CONTINUOUS, _window_integrals
 from sim.render import render_scene
+from sim.sampling import _sample
 from sim.scene import Scene, load_scene, merge_edit
 from sim.trajectory import Trajectory
 from sim.vehicles.cessna import CONTROL_RATE_HZ

@@ -4,7 +4,7 @@ Pipeline (docs/scenes.md, "What render writes"), every stage chunk by chunk (``i
 default 60 s), so memory is bounded by the chunk, not by the scene's length:
 
     per chunk:  vehicle samples (sim.vehicles.source: the scene's vehicle kind, whatever it is)
-                  ─▶ geodetic position (sim.ideal_sensors.geodetic, resumed from its carry)
+                  ─▶ geodetic position (sim.geodetic.geodetic, resumed from its carry)
                   ─▶ ideal IMU (Δθ/Δv per 10 ms, 600 Hz samples) and GNSS (sim.ideal_sensors)
                   ─▶ errors (sim.errors.ImuErrorStream / GnssErrorStream)   only if a model is named
                   ─▶ wire encoders (daq.hg1700, daq.can_profile, daq.nmea, daq.ubx)
@@ -179,7 +179,7 @@ class TrajectoryBuffer:
 
     def need(self, t_a: int, t_b: int, timer: _Timer) -> None:
         """Make the window around [t_a, t_b] available; drop samples before it."""
-        from sim.ideal_sensors import Geodetic, geodetic
+        from sim.geodetic import Geodetic, geodetic
 
         k0, k1 = self.indices(t_a, t_b)
         if k1 >= self.hi:
@@ -205,7 +205,7 @@ class TrajectoryBuffer:
         assert self.lo <= k0 and k1 < self.hi, (self.lo, k0, k1, self.hi)
 
     def window(self, t_a: int, t_b: int) -> _Window:
-        from sim.ideal_sensors import Geodetic
+        from sim.geodetic import Geodetic
 
         k0, k1 = self.indices(t_a, t_b)
         i0, i1 = k0 - self.lo, k1 + 1 - self.lo
@@ -663,7 +663,7 @@ class _Pipeline:
 
     def write_truth(self, w: Any, ch: Chunk, ideal: ImuStreams | None, imu_truth: dict[str, np.ndarray],
                     gnss_ideal: Any, gnss_truth: dict[str, np.ndarray]) -> None:
-        from sim.ideal_sensors import dcm_to_quat_fast, truth_at
+        from sim.sampling import dcm_to_quat_fast, truth_at
 
         cfg = self.scene.outputs.truth
         assert cfg is not None

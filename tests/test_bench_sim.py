@@ -9,7 +9,7 @@ import pytest
 from bench import sim as bench_sim
 from bench._timing import baseline_run
 from nav.exceptions import HilnavError
-from sim.ideal_sensors import geodetic
+from sim.geodetic import geodetic
 
 SUFFIXES = ("pos_err_m", "vel_err_mps", "att_err_rad", "dtheta_err_rad", "dv_err_mps", "flight_s",
             "ideal_imu_s", "steps_per_s")

@@ -16,20 +16,11 @@ from nav.constants import DEG, G0, OMEGA_EARTH, R_EARTH
 from nav.earth import SPHERE, WGS84, specific_force_l
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error, dcm_to_quat, euler_to_dcm, rotvec_to_dcm
-from sim.ideal_sensors import (
-    Geodetic,
-    body_signals,
-    body_signals_reference,
-    dcm_to_quat_fast,
-    geodetic,
-    ideal_gnss,
-    ideal_imu,
-    imu_increments,
-    imu_increments_split,
-    integrate_windows,
-    truth_at,
-)
+from sim.geodetic import Geodetic, body_signals, body_signals_reference, geodetic
+from sim.ideal_sensors import ideal_gnss, ideal_imu, imu_increments, imu_increments_split
+from sim.increments import integrate_windows
 from sim.kinematic import StaticScene, car_trajectory, static_trajectory
+from sim.sampling import dcm_to_quat_fast, truth_at
 from sim.scene import load_scene
 from sim.speed_profile import CarRoute, Static, Stop, Straight, Turn, compile_route, evaluate
 from sim.trajectory import Trajectory
@@ -725,14 +716,15 @@ def test_render_shortcuts_give_the_same_bits_as_the_general_paths():
     increments == imu_increments' columns (with breaks); truth_at(views=True) == its gathered
     copies; dcm_to_quat_fast of a strided view == of a contiguous copy."""
     from sim import ideal_sensors as ids
+    from sim import increments as inc
 
     rng = np.random.default_rng(4)
     dt, n = 2_500_000, 801
     for offs in (np.sort(rng.integers(0, (n - 1) * dt + 1, 500)), rng.integers(0, (n - 1) * dt + 1, 500),
                  np.arange(0, (n - 1) * dt + 1, 1_666_667), np.array([0, (n - 1) * dt, 3, 3, (n - 1) * dt])):
         for every, phase in ((0, 0), (4, 1), (6, 5), (1, 0)):
-            ks, ss, rs = ids._locate_all(offs.astype(np.int64), dt, n, every, phase)
-            ref = [ids._locate(int(o), dt, n) for o in offs]
+            ks, ss, rs = inc._locate_all(offs.astype(np.int64), dt, n, every, phase)
+            ref = [inc._locate(int(o), dt, n) for o in offs]
             assert ks.tolist() == [k for k, _ in ref] and ss.tolist() == [s for _, s in ref]
             assert rs.tolist() == [(k + phase) % every if every else 0 for k, _ in ref]
     tr = CIRCLE.trajectory(dt, 2.0)
@@ -757,21 +749,22 @@ def test_sample_kernel_equals_the_term_by_term_reference():
     """_sample's unrolled 2-, 3- and 4-node sums give the bits of the plain loop (v = w0·f0; v +=
     w1·f1; …), here in Python from the same node and weight functions, for breaks that leave
     segments of 2, 3 and 4+ nodes (JUMP and CONTINUOUS) and times on and between samples."""
-    from sim import ideal_sensors as ids
+    from sim import increments as inc
+    from sim import sampling as smp
 
     rng = np.random.default_rng(9)
     dt, n = 5_000_000, 60
     f = rng.normal(size=(n, 6))
     t = np.concatenate([np.sort(rng.integers(0, (n - 1) * dt + 1, 300)), np.arange(0, (n - 1) * dt + 1, dt)])
-    for every, phase, kind in ((2, 0, ids.JUMP), (2, 1, ids.CONTINUOUS), (3, 2, ids.JUMP), (0, 0, 0),
-                               (5, 0, ids.CONTINUOUS), (1, 0, ids.JUMP)):
-        got = ids._sample(f, dt, t, every, phase, kind)
+    for every, phase, kind in ((2, 0, inc.JUMP), (2, 1, inc.CONTINUOUS), (3, 2, inc.JUMP), (0, 0, 0),
+                               (5, 0, inc.CONTINUOUS), (1, 0, inc.JUMP)):
+        got = smp._sample(f, dt, t, every, phase, kind)
         for q, off in enumerate(t):
-            k, s = ids._locate(int(off), dt, n)
+            k, s = inc._locate(int(off), dt, n)
             if every > 0 and s == 0.0 and k > 0 and (k + phase) % every == 0:
                 k, s = k - 1, 1.0
-            j0, mm = ids._nodes(k, n, every, phase, kind)
-            w = ids._basis_m(mm, k - j0 + s)
+            j0, mm = inc._nodes(k, n, every, phase, kind)
+            w = inc._basis_m(mm, k - j0 + s)
             for c in range(6):
                 v = w[0] * f[j0, c]
                 for i in range(1, mm):

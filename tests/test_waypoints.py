@@ -288,7 +288,7 @@ def test_builtin_waypoint_scene(tmp_path: Path):
     """The built-in route: its length and duration, corners of both signs passing within the
     default max_cut_m of their junctions (the trajectory's closest approach), two stops where
     asked, closure on the start in ENU; its lat/lon ends where latlon_landing_error_m predicts."""
-    from sim.ideal_sensors import geodetic
+    from sim.geodetic import geodetic
 
     sc = load_scene("car-waypoints").scene
     wr = waypoint_route_of(sc)
@@ -323,7 +323,7 @@ def test_latlon_waypoints_match_the_local_ones_and_land_on_their_coordinates(tmp
     """lat/lon points convert on the scene's Earth model at the start; the GNSS truth of the car
     standing on a straight-through stop point lands off that point's lat/lon by the path-dependent
     tan φ0 / R · ∫ n de of latlon_landing_error_m (1500 m north, then 900 m east: 0.235 m east)."""
-    from sim.ideal_sensors import geodetic
+    from sim.geodetic import geodetic
     from sim.vehicles.car import car_route_of
 
     lat0, lon0, h0 = 48.0 * DEG, 11.0 * DEG, 520.0
