@@ -85,7 +85,7 @@ def ingest_run(
     from daq.hg1700 import decode_buffer
     from daq.logger import Logger
     from daq.recording import RecordingReader
-    from daq.sources import parse_can_spec, parse_serial_spec
+    from daq.source_specs import parse_can_spec, parse_serial_spec
     from hilnav.testing import can_traffic, hg1700_traffic, save_frames, start_peer
 
     tmp = Path(workdir or tempfile.mkdtemp(prefix="hilnav-ingest-"))

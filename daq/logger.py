@@ -28,7 +28,8 @@ from typing import Any, TextIO
 import numpy as np
 
 from daq.clock import HostClock
-from daq.sources import CanSource, CanSpec, SerialSpec, Source, make_source
+from daq.source_specs import CanSpec, SerialSpec
+from daq.sources import CanSource, Source, make_source
 from nav.exceptions import HilnavError
 
 STATUS_PERIOD_S = 1.0

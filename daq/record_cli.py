@@ -71,7 +71,7 @@ def register_record(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def specs_from_args(args: argparse.Namespace) -> list:
-    from daq.sources import parse_can_spec, parse_serial_spec
+    from daq.source_specs import parse_can_spec, parse_serial_spec
 
     specs: list = [parse_serial_spec(t) for t in args.serial]
     specs += [parse_can_spec(t) for t in args.can]

@@ -528,7 +528,7 @@ def test_info_and_export_decode_can_imu_with_the_profile_the_source_names(tmp_pa
     ],
 )
 def test_bad_user_mapping_is_one_line(tmp_path, capsys, toml, needle) -> None:
-    from daq.sources import parse_can_spec
+    from daq.source_specs import parse_can_spec
 
     p = tmp_path / "c.mcap"
     _can_imu_recording(p, {})

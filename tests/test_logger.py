@@ -28,7 +28,7 @@ from daq.hg1700 import decode_buffer
 from daq.logger import Logger, status_stream
 from daq.record_cli import main as record_main
 from daq.recording import RecordingReader
-from daq.sources import parse_serial_spec
+from daq.source_specs import parse_serial_spec
 from hilnav.testing import PtyLink, can_traffic, gnss_mixed_traffic, hg1700_traffic, save_frames, start_peer
 from nav.exceptions import HilnavError
 
@@ -508,7 +508,7 @@ def test_virtual_can_through_the_logger_keeps_python_cans_time_stamp(tmp_path):
     """In-process python-can virtual bus: frames, host times and python-can's own time stamps in the file."""
     import can
 
-    from daq.sources import parse_can_spec
+    from daq.source_specs import parse_can_spec
 
     chan = f"lg{time.monotonic_ns()}"
     lg = Logger(tmp_path / "v.mcap", [parse_can_spec(f"v=virtual:{chan}")], duration_s=1.5)
@@ -582,7 +582,7 @@ def test_readers_keep_reading_while_the_writer_is_stalled(tmp_path):
 def _virtual_logger(tmp_path: Path, send_frames, duration_s: float = 1.5):
     import can
 
-    from daq.sources import parse_can_spec
+    from daq.source_specs import parse_can_spec
 
     chan = f"lg{time.monotonic_ns()}"
     lg = Logger(tmp_path / "v.mcap", [parse_can_spec(f"v=virtual:{chan}")], duration_s=duration_s)

@@ -14,16 +14,8 @@ from hypothesis import strategies as st
 
 from daq.clock import HostClock
 from daq.hg1700 import decode_buffer
-from daq.sources import (
-    FLAG_ERROR,
-    FLAG_EXTENDED,
-    FLAG_REMOTE,
-    FLAG_RX,
-    CanSource,
-    SerialSource,
-    parse_can_spec,
-    parse_serial_spec,
-)
+from daq.source_specs import parse_can_spec, parse_serial_spec
+from daq.sources import FLAG_ERROR, FLAG_EXTENDED, FLAG_REMOTE, FLAG_RX, CanSource, SerialSource
 from hilnav.testing import PtyLink, hg1700_traffic
 from nav.exceptions import HilnavError
 
