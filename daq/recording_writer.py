@@ -3,7 +3,7 @@
 Wire data and truth are buffered per channel and stored as *blocks* (one MCAP message holds
 many frames/reads plus an int64 time and offset per piece), cut so that a block never spans
 more than ``block_s`` seconds of its own time stamps. The MCAP writer renders into an
-in-memory sink; this class alone writes the file descriptor, so it always knows the last
+in-memory sink; daq.recording_file alone writes the file descriptor, so it always knows the last
 offset that ends on a complete record. ``flush()`` (called by the logger about once a second,
 and automatically by any ``write_*`` once ``flush_interval_s`` of wall time has passed)
 emits every pending block, closes the MCAP chunk, writes it and fsyncs: a writer killed
@@ -24,7 +24,6 @@ import datetime as _dt
 import json
 import os
 import re
-import struct
 import threading
 import time
 from collections.abc import Sequence
@@ -38,6 +37,7 @@ from mcap.writer import LIBRARY_IDENTIFIER
 
 from daq import foxglove
 from daq.mcap_writer import COMPRESSIONS, McapWriter
+from daq.recording_file import RecordingFile
 from daq.recording_format import (
     BLOCK_ENCODING,
     CAN_EXTENDED,
@@ -64,9 +64,6 @@ except PackageNotFoundError:  # source tree without installation
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.\-]{0,63}$")
 _ARRAY_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-#: DataEnd (crc 0) + Footer (no summary) + magic: the smallest valid end of an MCAP file
-_MINIMAL_TAIL = struct.pack("<BQI", 0x0F, 4, 0) + struct.pack("<BQQQI", 0x02, 20, 0, 0, 0) + _MCAP_MAGIC
 _EVENT_LEVELS = {
     "disk-full": 4,
     "write-error": 4,
@@ -77,38 +74,6 @@ _EVENT_LEVELS = {
     "frames-dropped": 3,
     "write-refused": 3,
 }
-
-
-#: the one call that writes the file (a module attribute so a test can stand in a failing disk)
-_os_write = os.write
-#: pieces at least this long are written without being joined to their neighbours, bytes
-_DIRECT_WRITE = 16_384
-#: buffers per os.writev call (0: no writev on this system)
-_IOV_MAX = min(1024, os.sysconf("SC_IOV_MAX")) if hasattr(os, "writev") and hasattr(os, "sysconf") else 0
-
-
-class _Sink:
-    """Target of the MCAP writer: keeps whole records (by reference) until drained."""
-
-    def __init__(self) -> None:
-        self.parts: list[bytes | bytearray | memoryview] = []
-        self.pos = 0
-
-    def write(self, data: bytes | bytearray | memoryview) -> int:
-        self.parts.append(data)
-        self.pos += len(data)
-        return len(data)
-
-    def write_parts(self, parts: list[bytes | bytearray | memoryview], nbytes: int) -> None:
-        """``write`` of each of ``parts`` (``nbytes`` long in all), in one call."""
-        self.parts.extend(parts)
-        self.pos += nbytes
-
-    def tell(self) -> int:
-        return self.pos
-
-    def flush(self) -> None:
-        pass
 
 
 @dataclass
@@ -197,17 +162,10 @@ class RecordingWriter:
         self._block_ns = round(block_s * 1e9)
         self._max_block_bytes = int(max_block_bytes)
         self._fsync = fsync
-        self._broken: str | None = None
         self._closed = False
-        try:
-            self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        except OSError as exc:
-            raise HilnavError(f"cannot create recording {self.path}: {exc.strerror}") from None
-        self._written = 0  # file offset that ends on a complete record
-        self._durable_t_ns = -1
+        self._file = RecordingFile(self.path)
         self._emitted_t_ns = -1
-        self._sink = _Sink()
-        self._mcap = McapWriter(self._sink, chunk_size=chunk_size, compression=compression)
+        self._mcap = McapWriter(self._file.sink, chunk_size=chunk_size, compression=compression)
         self._mcap.start(profile=PROFILE, library=f"hilnav {_VERSION}; {LIBRARY_IDENTIFIER}")
         self._mcap.add_metadata(
             META_HILNAV,
@@ -225,7 +183,7 @@ class RecordingWriter:
         self._sources: dict[str, str] = {}  # name -> kind
         self._json_channels: dict[str, int] = {}  # topic -> channel id
         self._schemas: dict[str, int] = {}
-        self._drain()
+        self._file.drain()
         self._last_flush = time.monotonic()
         self._dirty = False
         self._stop = threading.Event()
@@ -241,7 +199,7 @@ class RecordingWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if not self._closed and self._broken is None:
+        if not self._closed and self._file.broken is None:
             self.close()
 
     # ------------------------------------------------------------------ sources & metadata
@@ -286,7 +244,7 @@ class RecordingWriter:
                     "channel_id": str(cid),
                 },
             )
-            self._drain()
+            self._file.drain()
 
     def set_metadata(self, name: str, values: dict[str, str]) -> None:
         """Add a metadata record (str→str); names starting with "hilnav" are reserved."""
@@ -295,14 +253,14 @@ class RecordingWriter:
             if not isinstance(name, str) or not name or name.startswith("hilnav"):
                 raise HilnavError(f"metadata name {name!r} invalid (non-empty, not starting with 'hilnav')")
             self._mcap.add_metadata(name, _str_dict(values, f"metadata {name!r}"))
-            self._drain()
+            self._file.drain()
 
     def _add_metadata_record(self, name: str, values: dict[str, str]) -> None:
         """Any metadata record, reserved names included (copying tools: view, recover)."""
         with self._lock:
             self._check_open()
             self._mcap.add_metadata(str(name), _str_dict(values, f"metadata {name!r}"))
-            self._drain()
+            self._file.drain()
 
     def attach(self, name: str, data: bytes, media_type: str) -> None:
         """Store a file (scene, error model) as an MCAP attachment."""
@@ -314,7 +272,7 @@ class RecordingWriter:
             self._mcap.add_attachment(
                 create_time=now, log_time=now, name=str(name), media_type=str(media_type), data=bytes(data)
             )
-            self._drain()
+            self._file.drain()
 
     # ------------------------------------------------------------------ wire data
     def _source(self, source: str, block: str, where: str) -> _Channel:
@@ -568,7 +526,7 @@ class RecordingWriter:
                         f"write_decoded({name!r}): message at t={ti} ns holds NaN or infinity (not JSON)"
                     ) from None
                 self._mcap.add_message(cid, ti, js.encode(), ti)
-            self._drain()
+            self._file.drain()
             self._maybe_autoflush()
 
     def write_location_fix(
@@ -613,7 +571,7 @@ class RecordingWriter:
             msg = foxglove.log_message(t, _EVENT_LEVELS.get(kind, 2), f"{kind}: {text}", str(source))
             msg.update(source=str(source), kind=str(kind), text=str(text))
             self._mcap.add_message(cid, t, json.dumps(msg, allow_nan=False).encode(), t)
-            self._drain()
+            self._file.drain()
             self._maybe_autoflush()
 
     # ------------------------------------------------------------------ flush / close
@@ -634,10 +592,10 @@ class RecordingWriter:
             for ch in self._channels.values():
                 self._emit(ch, force=True)
             self._mcap.flush()
-            self._drain()
+            self._file.drain()
             if self._fsync:
-                self._io(os.fsync, self._fd)
-            self._durable_t_ns = self._emitted_t_ns
+                self._file.fsync()
+            self._file.durable_t_ns = self._emitted_t_ns
             self._last_flush = time.monotonic()
             self._dirty = False
 
@@ -646,12 +604,12 @@ class RecordingWriter:
         period = self._flush_interval / 2
         while not self._stop.wait(period):
             with self._lock:
-                if self._closed or self._broken is not None:
+                if self._closed or self._file.broken is not None:
                     return
                 if self._dirty and time.monotonic() - self._last_flush >= period:
                     try:
                         self.flush()
-                    except HilnavError:  # recorded in self._broken; the next write_* raises it
+                    except HilnavError:  # recorded in self._file.broken; the next write_* raises it
                         return
 
     def close(self) -> None:
@@ -666,16 +624,16 @@ class RecordingWriter:
             for ch in self._channels.values():
                 self._emit(ch, force=True)
             self._mcap.finish()
-            self._drain()
+            self._file.drain()
             if self._fsync:
-                self._io(os.fsync, self._fd)
-            os.close(self._fd)
+                self._file.fsync()
+            self._file.close()
             self._closed = True
 
     # ------------------------------------------------------------------ internals
     def _check_open(self) -> None:
-        if self._broken is not None:
-            raise HilnavError(f"recording {self.path} was stopped: {self._broken}")
+        if self._file.broken is not None:
+            raise HilnavError(f"recording {self.path} was stopped: {self._file.broken}")
         if self._closed:
             raise HilnavError(f"recording {self.path} is already closed")
 
@@ -702,8 +660,8 @@ class RecordingWriter:
         self._dirty = True
         if time.monotonic() - self._last_flush >= self._flush_interval:
             self.flush()
-        elif self._sink.parts:
-            self._drain()
+        elif self._file.sink.parts:
+            self._file.drain()
 
     def _emit(self, ch: _Channel, force: bool) -> None:
         """Cut the pending rows into blocks (span < block_s, size ≤ max_block_bytes) and add them."""
@@ -760,98 +718,6 @@ class RecordingWriter:
         last = int(t[i1 - 1])
         if last > self._emitted_t_ns:
             self._emitted_t_ns = last
-        if self._sink.parts:
-            self._drain()
+        if self._file.sink.parts:
+            self._file.drain()
 
-    def _io(self, fn: Any, *args: Any) -> Any:
-        try:
-            return fn(*args)
-        except OSError as exc:
-            self._fail(exc)
-
-    def _drain(self) -> None:
-        """Write the sink's complete records to the file; on error salvage and raise.
-
-        Large pieces (block payloads) are written as they are, runs of small ones (record
-        headers) joined first: no copy of the bulk data, a few write calls per block.
-        """
-        parts = self._sink.parts
-        if not parts:
-            return
-        self._sink.parts = []
-        small: list[bytes | bytearray | memoryview] = []
-        total = 0
-        try:
-            if _os_write is os.write and _IOV_MAX:  # the OS's own write: gather the pieces (writev)
-                self._written += self._writev_all(parts, self._sink.pos - self._written)
-                return
-            for p in parts:
-                if len(p) < _DIRECT_WRITE:
-                    small.append(p)
-                    continue
-                if small:
-                    total += self._write_all(b"".join(small))
-                    small = []
-                total += self._write_all(p)
-            if small:
-                total += self._write_all(b"".join(small))
-        except OSError as exc:
-            self._fail(exc)
-        self._written += total
-
-    def _writev_all(self, parts: list, expected: int) -> int:
-        """Write the pieces in order with os.writev (≤ IOV_MAX per call, no joins); a short write
-        goes on piece by piece. ``expected``: their total length (checked per call)."""
-        done = 0
-        for i in range(0, len(parts), _IOV_MAX):
-            batch = parts[i : i + _IOV_MAX]
-            want = expected if len(parts) <= _IOV_MAX else sum(len(p) for p in batch)
-            got = os.writev(self._fd, batch)
-            done += got
-            if got < want:  # partial (e.g. the disk filled up): finish this batch piece by piece
-                for p in batch:
-                    if got >= len(p):
-                        got -= len(p)
-                        continue
-                    done += self._write_all(memoryview(p).cast("B")[got:])
-                    got = 0
-        return done
-
-    def _write_all(self, data: bytes | bytearray | memoryview) -> int:
-        view = memoryview(data).cast("B")
-        done = 0
-        try:
-            while done < len(view):
-                done += _os_write(self._fd, view[done:])
-        finally:
-            view.release()
-        return done
-
-    def _fail(self, exc: OSError) -> None:
-        """Cut the file back to its last complete record, end it validly, mark broken, raise."""
-        self._sink.parts = []
-        tail_ok = False
-        try:
-            os.ftruncate(self._fd, self._written)
-            os.lseek(self._fd, self._written, os.SEEK_SET)
-            try:
-                os.write(self._fd, _MINIMAL_TAIL)
-                tail_ok = True
-            except OSError:
-                os.ftruncate(self._fd, self._written)
-            os.fsync(self._fd)
-        except OSError:
-            pass
-        try:
-            os.close(self._fd)
-        except OSError:
-            pass
-        what = "disk full" if exc.errno in (28, 122, 27) else f"write error ({exc.strerror})"
-        kept = (
-            f"data up to the last flush (t={self._durable_t_ns} ns) is kept"
-            if self._durable_t_ns >= 0
-            else "no wire data had been flushed yet"
-        )
-        how = "the file was closed and stays readable" if tail_ok else "run `hilnav log recover` on it"
-        self._broken = f"{what} while writing {self.path}; {kept}; {how}"
-        raise HilnavError(self._broken) from None

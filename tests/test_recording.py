@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from mcap.writer import Writer as McapWriter
 
-import daq.recording_writer as rw
+import daq.recording_file as rw
 from daq.recording import (
     CAN_ERROR,
     CAN_EXTENDED,
