@@ -529,23 +529,10 @@ class RecordingWriter:
             self._file.drain()
             self._maybe_autoflush()
 
-    def write_location_fix(
-        self,
-        name: str,
-        t_ns: np.ndarray,
-        lat_deg: np.ndarray,
-        lon_deg: np.ndarray,
-        alt_m: np.ndarray,
-        cov_enu_m2: np.ndarray | None = None,
-        frame_id: str = "gnss",
-    ) -> None:
-        """GNSS fixes as foxglove.LocationFix (degrees, metres, ENU covariance m²)."""
-        self.write_decoded(
-            name,
-            "foxglove.LocationFix",
-            t_ns,
-            foxglove.location_fixes(t_ns, lat_deg, lon_deg, alt_m, cov_enu_m2, frame_id),
-        )
+    def write_location_fix(self, name: str, t_ns: np.ndarray, *fix: Any, **options: Any) -> None:
+        """GNSS fixes as foxglove.LocationFix: ``fix`` and ``options`` are those of
+        :func:`daq.foxglove.location_fixes` after ``t_ns`` (lat_deg, lon_deg, alt_m, cov_enu_m2, frame_id)."""
+        self.write_decoded(name, "foxglove.LocationFix", t_ns, foxglove.location_fixes(t_ns, *fix, **options))
 
     def write_pose(
         self, name: str, t_ns: np.ndarray, pos_enu_m: np.ndarray, q_bl: np.ndarray, frame_id: str = "enu"

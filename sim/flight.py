@@ -53,6 +53,7 @@ After editing kernel code or slot constants in those modules, delete
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -484,15 +485,8 @@ def simulate_flight(
     pilot_schedule: list | None,
     wind: WindModel | None = None,
     *,
-    rate_hz: float = 400.0,
-    integrator: str = "rk4",
     duration_s: float = 60.0,
-    seed: int = 0,
-    gains: AutopilotGains | None = None,
-    store_every: int = 1,
-    control_rate_hz: float = 100.0,
-    t0_ns: int = 0,
-    origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    **run: Any,
 ) -> Trajectory:
     """Fly the aircraft from initial_state under the scripted pilot (or with the initial
     controls held fixed if pilot_schedule is None) through the wind, for duration_s.
@@ -503,13 +497,12 @@ def simulate_flight(
     The pilot and autopilot run every round(rate_hz/control_rate_hz) steps, i.e. at
     ``control_rate_hz`` when it divides rate_hz (a digital autopilot: controls held between
     updates; every step if rate_hz is lower), so the flown path does not depend on the
-    internal rate beyond the integration error. One :class:`FlightRun` advanced once.
+    internal rate beyond the integration error. One :class:`FlightRun` advanced once; ``run``:
+    its keywords (rate_hz 400, integrator "rk4", seed 0, gains, store_every 1, control_rate_hz 100,
+    t0_ns 0, origin (0, 0, 0), exact_density False).
     """
-    run = FlightRun(
-        aircraft, initial_state, pilot_schedule, wind, rate_hz=rate_hz, integrator=integrator, seed=seed,
-        gains=gains, store_every=store_every, control_rate_hz=control_rate_hz, t0_ns=t0_ns, origin=origin,
-    )  # fmt: skip
+    flight = FlightRun(aircraft, initial_state, pilot_schedule, wind, **run)
     if not (math.isfinite(duration_s) and 0 < duration_s <= 100 * 3600):
         raise HilnavError(f"duration_s must be in (0, 360000] s, got {duration_s}")
-    n_samples = round(duration_s * NS_PER_S) // run.sample_dt_ns
-    return run.advance(n_samples + 1)
+    n_samples = round(duration_s * NS_PER_S) // flight.sample_dt_ns
+    return flight.advance(n_samples + 1)
