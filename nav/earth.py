@@ -122,7 +122,7 @@ class Earth:
         return np.stack([-vn / (rm + h), ve / (rn + h), ve * np.tan(lat) / (rn + h)], axis=-1)
 
     def omega_l(self, v_enu: np.ndarray, lat: np.ndarray | float, h: np.ndarray | float) -> np.ndarray:
-        """Absolute rate of the ENU frame ω_L = Ω_ie + ω_EL in ENU, rad/s (method.md §1.4)."""
+        """Absolute rate of the ENU frame ω_L = Ω_ie + ω_EL in ENU, rad/s (docs/method.md §6)."""
         return self.omega_ie_l(lat) + self.omega_el_l(v_enu, lat, h)
 
     def position_rates(
@@ -147,7 +147,7 @@ def specific_force_l(
 ) -> np.ndarray:
     """Ideal specific force in ENU, m/s²: f = dV/dt + (2Ω_ie + ω_EL) × V + (0, 0, g).
 
-    ``dv_dt`` is the analytic derivative of the ENU velocity relative to Earth (method.md §1.4).
+    ``dv_dt`` is the analytic derivative of the ENU velocity relative to Earth (docs/method.md §6).
     """
     v = np.asarray(v_enu, dtype=float)
     w = 2.0 * earth.omega_ie_l(lat) + earth.omega_el_l(v, lat, h)
@@ -159,7 +159,7 @@ def specific_force_l(
 def gyro_rate_b(
     c_bl: np.ndarray, omega_bl_b: np.ndarray, omega_l: np.ndarray
 ) -> np.ndarray:
-    """Ideal gyro output ω_B = ω_{B−L} + C_L^B ω_L in body axes, rad/s (method.md §1.4).
+    """Ideal gyro output ω_B = ω_{B−L} + C_L^B ω_L in body axes, rad/s (docs/method.md §6).
 
     ``c_bl``: C_B^L, shape (..., 3, 3); ``omega_bl_b``: body rate relative to L in B;
     ``omega_l``: absolute rate of L in L.

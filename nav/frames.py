@@ -204,7 +204,7 @@ def orthogonality_error(c: np.ndarray) -> np.ndarray:
 def attitude_error(c_est: np.ndarray, c_true: np.ndarray) -> np.ndarray:
     """Small-angle attitude error Φ (rad, in L) with C_est = exp(−[Φ×]) C_true; shape (..., 3).
 
-    Uses the seed's sign: Ĉ = (I − [Φ×]) C (method.md §2.3).
+    Uses the seed's sign: Ĉ = (I − [Φ×]) C (docs/method.md §1).
     """
     d = np.asarray(c_true, float) @ np.swapaxes(np.asarray(c_est, float), -1, -2)
     return dcm_to_rotvec(d)

@@ -9,7 +9,7 @@ relative to L, ω_{B−L} (dC_B^L/dt = C_B^L [ω_{B−L}×]). :func:`reference` 
   the spherical- or WGS-84-Earth ENU INS equations), h, v_ENU, C_B^L;
 - exact increments Δθ_k = ∫ω_B dt, Δv_k = ∫f_B dt over each interval (body axes, non-rotated
   integrals, as an IMU outputs them), with ω_B = ω_{B−L} + C_L^B ω_L and
-  f_B = C_L^B (dV/dt + (2Ω_ie + ω_EL)×V + g·up)  (method.md §1.4).
+  f_B = C_L^B (dV/dt + (2Ω_ie + ω_EL)×V + g·up)  (docs/method.md §6).
 
 Motions: :class:`Stationary`, :class:`ClimbingTurn` (steady coordinated turn with constant
 flight-path angle; S1), :class:`Oscillation` (classical coning, sculling, or both).

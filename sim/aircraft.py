@@ -6,7 +6,7 @@ reference, with a comment per key). Units are SI, named in the keys (``_m2``, ``
 
 Aerodynamic derivatives are per rad in the usual aero axes (x forward, y right, z down;
 p, q, r roll/pitch/yaw rates); rate terms are normalised by b/(2V) for p and r, by c̄/(2V)
-for q and α̇. sim/flight.py maps them onto the seed's body axes (X right wing, Y forward,
+for q and α̇. sim/aero.py maps them onto the seed's body axes (X right wing, Y forward,
 Z up) with p = ω_YB, q = ω_XB, r = −ω_ZB; moments (L roll right-wing-down +, M pitch
 nose-up +, N yaw nose-right +) become M^B = (M, L, −N). Inertia: J^B = [[I_yy, 0, 0],
 [0, I_xx, I_xz], [0, I_xz, I_zz]]. Surface signs are LaRCsim's: δE > 0 nose-down,
@@ -120,7 +120,7 @@ class Yaw(_Model):
 
 
 class Aero(_Model):
-    #: |α| up to which the linear derivatives are used as they are (see sim/flight.py: beyond
+    #: |α| up to which the linear derivatives are used as they are (see sim/aero.py: beyond
     #: it the α terms see a bounded, 2π-periodic effective α; reversed flow is mirrored)
     alpha_linear_max_deg: Annotated[float, Field(gt=0.0, lt=90.0)] = 20.0
     lift: Lift
@@ -270,7 +270,7 @@ MAX_ETA_POINTS = 8
 MAX_WHEELS = 4
 WHEEL_STRIDE = 7
 
-# parameter-vector slots (read by sim.flight's numba kernel)
+# parameter-vector slots (read by the flight kernels: sim.aero, sim.propulsion, sim.gear, sim.rigid_body)
 P_S, P_B, P_C, P_MASS, P_JX, P_JY, P_JZ, P_JYZ = range(8)
 P_PMAX, P_TSTATIC, P_NETA = 8, 9, 10
 P_ETA_V = 11

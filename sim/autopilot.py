@@ -1,4 +1,4 @@
-"""Autopilot: the seed's control laws (method.md §1.3) with trim terms, turns and the pilot's modes.
+"""Autopilot: the seed's control laws (docs/method.md §4) with trim terms, turns and the pilot's modes.
 
 Seed laws, in LaRCsim surface signs (δE > 0 nose-down, δA > 0 right-wing-up, δR > 0 nose-left):
 

@@ -1,4 +1,4 @@
-"""Earth-rate and transport terms: a flat-Earth `Trajectory` on the Earth model (method.md §1.4).
+"""Earth-rate and transport terms: a flat-Earth `Trajectory` on the Earth model (docs/method.md §6).
 
 1. Latitude/longitude on the Earth model from the flat-Earth velocity, φ̇ = V_N/(R_M+h),
    λ̇ = V_E/((R_N+h) cos φ), by the Hermite-corrected trapezoid rule (4th order, uses the
@@ -222,7 +222,7 @@ def geodetic(
 
 
 def body_signals(traj: Trajectory, geo: Geodetic, earth: Earth) -> tuple[np.ndarray, np.ndarray]:
-    """(ω_B rad/s, f_B m/s²) in body axes at the internal samples (method.md §1.4); numba."""
+    """(ω_B rad/s, f_B m/s²) in body axes at the internal samples (docs/method.md §6); numba."""
     sig = _body_signals(traj, geo, earth)
     return sig[:, :3], sig[:, 3:]
 

@@ -1,4 +1,4 @@
-"""Ideal sensor outputs from a `Trajectory` (method.md §1.4): IMU increments, 600 Hz samples, GNSS.
+"""Ideal sensor outputs from a `Trajectory` (docs/method.md §6): IMU increments, 600 Hz samples, GNSS.
 
 The stages, all at the trajectory's internal rate (samples t_k = t0 + k·dt): the trajectory on
 the Earth model with the Earth-rate and transport terms (sim.geodetic: latitude/longitude, ω_B,

@@ -1,4 +1,4 @@
-"""Equations of motion: 6-DOF rigid body over a flat, non-rotating Earth (method.md §1.3), numba-compiled.
+"""Equations of motion: 6-DOF rigid body over a flat, non-rotating Earth (docs/method.md §4), numba-compiled.
 
 State x (sim.flight_state): r^L, V^L, C_B^L, ω. Equations:
 

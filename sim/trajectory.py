@@ -3,7 +3,7 @@
 Samples at the scene's internal rate on an integer-ns time grid t_k = t0_ns + k·dt_ns.
 Position is the flat-Earth displacement from the origin in the local ENU frame (the seed's
 flat, non-rotating-Earth model); `sim.ideal_sensors` maps it onto latitude/longitude on the
-sphere and adds Earth rate, transport rate and Coriolis terms (method.md §1.4).
+sphere and adds Earth rate, transport rate and Coriolis terms (docs/method.md §6).
 """
 
 from __future__ import annotations

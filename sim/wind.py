@@ -1,6 +1,6 @@
 """Wind: mean wind (optional log-law shear) + a 3-axis random process, exactly discretised.
 
-W^L(t) = W̄(h) + w(t), ENU, m/s; the aircraft sees V_TAS = V − W (method.md §1.3).
+W^L(t) = W̄(h) + w(t), ENU, m/s; the aircraft sees V_TAS = V − W (docs/method.md §5).
 
 Turbulence options (``turbulence``):
 

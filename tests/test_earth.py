@@ -1,4 +1,4 @@
-"""nav.earth: radii, gravity, the ENU frame rate ω_L and the ideal-sensor formulas (method.md §1.4)."""
+"""nav.earth: radii, gravity, the ENU frame rate ω_L and the ideal-sensor formulas (docs/method.md §6)."""
 
 from __future__ import annotations
 

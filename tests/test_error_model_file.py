@@ -84,7 +84,7 @@ def test_builtin_profile_has_method_defaults() -> None:
     assert m.gyro.wave is not None and m.gyro.wave.step_interval_s == 300.0
     assert m.gyro.wave.bias_sigma_deg_per_h == (1.0, 1.0, 1.0)
     assert m.gyro.continuous is not None and m.gyro.continuous.tau_cor_s == 600.0
-    # 0.125 °/√h = 3.636e-5 rad/√s; 0.065 ft/s/√h = 3.302e-4 m/s/√s (method.md §3.1)
+    # 0.125 °/√h = 3.636e-5 rad/√s; 0.065 ft/s/√h = 3.302e-4 m/s/√s (docs/method.md §7)
     arw = m.gyro.arw_rad_per_sqrt_s()
     assert arw is not None and arw[0] == pytest.approx(3.636e-5, rel=1e-3)
     vrw = m.accel.vrw_si()

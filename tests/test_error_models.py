@@ -1,4 +1,4 @@
-"""Statistics of the generated error processes (method.md §3.4 S8, S9; Allan deviation levels).
+"""Statistics of the generated error processes (docs/method.md §9 S8, S9; Allan deviation levels).
 
 Statistical bounds: every Monte Carlo comparison uses the standard error estimated from
 independent runs (or axes) and a bound of Z = 4.5 standard errors — a two-sided false-alarm

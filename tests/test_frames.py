@@ -38,7 +38,7 @@ def _random_rotvecs(n: int, max_angle: float = math.pi) -> np.ndarray:
     return axis * rng.uniform(0.0, max_angle, size=(n, 1))
 
 
-# ---- sign conventions (method.md §1.2) -------------------------------------------------------------
+# ---- sign conventions (docs/method.md §1) -------------------------------------------------------------
 
 
 def test_heading_90_points_forward_east():

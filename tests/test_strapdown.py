@@ -1,6 +1,6 @@
 """Free strapdown INS (nav.strapdown) against exact analytic motions (nav.motion).
 
-Criteria from method.md §3.4 (S1–S3) and peers.md §6 (coning/sculling orders).
+Criteria from docs/method.md §9 (S1–S3) and peers.md §6 (coning/sculling orders).
 """
 
 from __future__ import annotations

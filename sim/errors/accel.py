@@ -1,4 +1,4 @@
-"""Accelerometer bias of method.md §1.5 c: a constant per run (identified value or random).
+"""Accelerometer bias of docs/method.md §7: a constant per run (identified value or random).
 
 δf = δf_BIAS + w; δf_BIAS = bias_mps2 (identified), or ~ N(0, bias_sigma_mps2²) per axis and run.
 The white part w and the optional extension terms are in :mod:`sim.errors.imu_terms`.

@@ -1,4 +1,4 @@
-"""GNSS receiver errors (method.md §1.5 d, §2.12): delay, velocity noise, position noise, outages.
+"""GNSS receiver errors (docs/method.md §7): delay, velocity noise, position noise, outages.
 
     V_G(t) = V(t − τ) + w,   w white per epoch, σ per E/N/Up axis
     P_G(t) = P(t − τ) + p,   p first-order Gauss–Markov per E/N/Up axis (σ, τ_COR), exact AR(1)

@@ -1,4 +1,4 @@
-"""Gyro bias models of method.md §1.5: the wave model and the continuous model (per axis, SI).
+"""Gyro bias models of docs/method.md §7: the wave model and the continuous model (per axis, SI).
 
 Wave:        δω_BIAS(t) = b_0 + Σ_{k: t_k ≤ t} c_k,  b_0 ~ N(0, σ_0²), c_k ~ N(M[c], σ²[c]),
              steps at t_k = φ + (k−1)Δt (φ = Δt, i.e. n(t) = ⌊t/Δt⌋, or φ ~ U(0, Δt] with random_phase)

@@ -71,7 +71,7 @@ class _Strict(BaseModel):
 
 # ----------------------------------------------------------------------------------- gyro terms
 class GyroWave(_Strict):
-    """Wave model (method §1.5 a): piecewise-constant bias with steps every Δt."""
+    """Wave model (docs/method.md §7): piecewise-constant bias with steps every Δt."""
 
     bias_sigma_deg_per_h: Sigma3  #: run-to-run σ of δω_BIAS(0)
     #: Δt between impulses (≤ MAX_SECONDS)
@@ -82,7 +82,7 @@ class GyroWave(_Strict):
 
 
 class GyroContinuous(_Strict):
-    """Continuous model (method §1.5 b): δω_0 + δω_t·t + Gauss–Markov δω̃."""
+    """Continuous model (docs/method.md §7): δω_0 + δω_t·t + Gauss–Markov δω̃."""
 
     bias_sigma_deg_per_h: Sigma3 = (0.0, 0.0, 0.0)  #: σ of the random constant δω_0
     trend_sigma_deg_per_h_per_h: Sigma3 = (0.0, 0.0, 0.0)  #: σ of the random slope δω_t
