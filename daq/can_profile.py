@@ -509,13 +509,21 @@ class CanProfile:
             ci = idx[closing][cyc_all[idx[closing]] >= 0]  # a closing frame ends its cycle: one per cycle
             t_close[cyc_all[ci]] = frames.t_ns[ci]
         out["t_ns"] = t_close
+        t_first = np.full(ncyc, -1, np.int64)
+        if frames.t_ns is not None and ncyc:
+            fi = np.flatnonzero(cyc_all >= 0)
+            tf = np.full(ncyc, np.iinfo(np.int64).max, np.int64)
+            np.minimum.at(tf, cyc_all[fi], np.asarray(frames.t_ns, np.int64)[fi])
+            t_first = np.where(tf == np.iinfo(np.int64).max, -1, tf)
+        out["t_first_ns"] = t_first
         return out
 
     def decode_inertial(self, frames: CanFrames) -> dict[str, np.ndarray]:
         """CanFrames (any mix of IDs) → per-cycle arrays: ``dtheta_rad`` (K, 3), ``dv_mps`` (K, 3),
         ``counter``, ``status1``, ``status2`` (int64), ``complete`` (bool: all frames of the cycle
         present; missing values NaN/0), ``counter_gap`` (int64: cycles the counter skipped since
-        the previous cycle with a counter), ``t_ns`` (time of the closing frame, −1 if none).
+        the previous cycle with a counter), ``t_ns`` (time of the closing frame, −1 if none),
+        ``t_first_ns`` (time of the cycle's first frame, −1 without frame times).
 
         Frames of a cycle are sent in :attr:`inertial_messages` order, which is also the built-in
         DBC's id order, so CAN arbitration keeps it on the bus. A cycle ends with its closing

@@ -9,14 +9,17 @@ One file per source or channel, in ``out_dir``:
   (SI columns such as ``rate_x_rps``, ``dv_x_mps``; ``t_ns`` = time of the piece holding the
   frame's last byte, i.e. when it was completely received / its scheduled time).
 - ``<source>_imu.npz|.csv`` for CAN sources whose settings name a CAN profile (``dbc`` or
-  ``profile``; or ``--dbc``/``--mapping``): 100 Hz cycles decoded with ``daq.can_profile``
+  ``profile``; or ``--dbc``/``--mapping``): 100 Hz cycles decoded with :func:`daq.decode.can_cycles`
   (``dtheta_x_rad``…, ``dv_x_mps``…, ``counter``, ``complete``, ``counter_gap``, ``t_ns`` of the
   closing frame). CAN FD frames: ``data`` (N, 64), ``dlc`` = byte length, CSV ``is_fd``.
 - ``<source>_sentences.csv`` for GNSS sources: each NMEA sentence (text) or UBX frame (hex)
   with its ``t_ns``.
-- ``<source>_fix.npz|.csv`` for GNSS sources: solutions in SI from NMEA GGA (+RMC/ZDA date, RMC
-  velocity) and UBX NAV-PVT (``t_gps_ns``, ``t_ns`` receive time for NAV-PVT else −1, ``source``
-  0 NMEA / 1 NAV-PVT, ``lat_rad``, ``lon_rad``, ``h_ell_m``, ``h_msl_m``, ``vel_e_mps``…).
+- ``<source>_fix.npz|.csv`` for GNSS sources: one row per navigation epoch from
+  :func:`daq.decode.decode_gnss` (NMEA GGA + RMC/ZDA date + RMC/VTG velocity, UBX NAV-PVT;
+  both of one epoch merged): ``t_ns`` the epoch's own time mapped to the recording clock,
+  ``t_gps_ns`` as stated, ``source`` 0 NMEA / 1 NAV-PVT, ``lat_rad``, ``lon_rad``, ``h_ell_m``,
+  ``h_msl_m``, ``vel_e_mps``…, ``valid``, ``n_sat``, ``receive_t_ns`` (stored time of the
+  epoch's first message). Malformed messages are counted and skipped, never fatal.
 - ``truth_<channel>.npz|.csv``: truth arrays; CSV columns expand vectors with the axis in the
   name (``vel_enu_mps`` → ``vel_e_mps, vel_n_mps, vel_u_mps``; ``omega_bl_b_rps`` →
   ``omega_bl_b_x_rps``…; quaternions ``q_bl`` → ``q_bl_0…3``).
@@ -33,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from daq.decode import can_cycles, decode_gnss, piece_time, serial_frames
 from daq.recording_format import CAN_BRS, CAN_ERROR, CAN_ESI, CAN_EXTENDED, CAN_FD, CAN_REMOTE, CAN_RX
 from daq.recording_reader import RecordingReader
 from nav.exceptions import HilnavError
@@ -81,21 +85,9 @@ def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
             w.writerow([v for p in pieces for v in p[i]])
 
 
-def _piece_time(piece_off: np.ndarray, piece_t: np.ndarray, byte_pos: np.ndarray) -> np.ndarray:
-    """Time of the stored piece that holds each byte position."""
-    return piece_t[np.searchsorted(piece_off, byte_pos, side="right") - 1]
-
-
-def _imu_frames(data: bytes, off: np.ndarray, t: np.ndarray, settings: dict) -> dict[str, np.ndarray] | None:
-    try:
-        from daq.hg1700 import CONTROL_LEN, INERTIAL_LEN, MSG_INERTIAL, decode_buffer
-    except ImportError:  # serial codec not available: raw export only
-        return None
-    frames, _ = decode_buffer(data, settings.get("profile", "hg1700-ag58"))
-    d = frames.to_dict()
-    length = np.where(frames.msg_id == MSG_INERTIAL, INERTIAL_LEN, CONTROL_LEN)
-    tf = _piece_time(off, t, frames.offset + length - 1) if len(frames) else np.zeros(0, np.int64)
-    return {"t_ns": tf, **d}
+def _imu_frames(data: bytes, off: np.ndarray, t: np.ndarray, settings: dict) -> dict[str, np.ndarray]:
+    """Every message of an imu-serial source (:func:`daq.decode.serial_frames`; also used by daq.view)."""
+    return serial_frames(data, off, t, settings.get("profile", "hg1700-ag58"))[0]
 
 
 def _xyz(name: str, a: np.ndarray, unit: str) -> dict[str, np.ndarray]:
@@ -106,13 +98,8 @@ def _can_imu(
     c: dict[str, np.ndarray], settings: dict, dbc: Any = None, mapping: Any = None
 ) -> dict[str, np.ndarray] | None:
     """IMU cycles of a CAN source in SI (native axes), via the CAN profile it names (or dbc/mapping)."""
-    from daq.can_profile import frames_of, profile_for
-
-    prof, _ = profile_for(settings, dbc, mapping)
-    if prof is None:
-        return None
-    d = prof.decode_inertial(frames_of(c))
-    if not d:
+    d, _, _ = can_cycles(c, settings, dbc, mapping)
+    if d is None:
         return None
     return {
         "t_ns": d["t_ns"],
@@ -126,50 +113,26 @@ def _can_imu(
     }
 
 
-def _gnss_decoded(
-    data: bytes, off: np.ndarray, t: np.ndarray, settings: dict
-) -> dict[str, np.ndarray] | None:
-    """GNSS solutions in SI: NMEA GGA (+RMC/ZDA date, RMC velocity) and UBX NAV-PVT epochs.
-
-    ``source`` 0 = NMEA, 1 = NAV-PVT; ``t_ns`` = receive time of the piece holding the NAV-PVT frame
-    (−1 for NMEA epochs, whose time is ``t_gps_ns``); lat/lon rad, heights m, velocity ENU m/s
-    (NMEA: up NaN).
-    """
-    from daq.gnss_stream import split_gnss
-    from daq.gps_time import DEFAULT_LEAP_S
-    from daq.nmea import decode_nmea
-    from daq.ubx import NAV_PVT_LEN, decode_nav_pvt
-
-    leap = int(settings.get("leap_seconds", DEFAULT_LEAP_S))
-    pieces, _ = split_gnss(data)
-    nmea = [p.data for p in pieces if p.kind == "nmea"]
-    pvt = [
-        p for p in pieces if p.kind == "ubx" and p.data[2:4] == b"\x01\x07" and len(p.data) == 8 + NAV_PVT_LEN
-    ]
-    parts = []
-    if nmea:
-        try:
-            g = decode_nmea(nmea, leap)
-        except HilnavError:
-            g = None
-        if g is not None and g["t_gps_ns"].size:
-            g["t_ns"] = np.full(g["t_gps_ns"].size, -1, np.int64)
-            g["source"] = np.zeros(g["t_gps_ns"].size, np.int64)
-            parts.append(g)
-    if pvt:
-        u = decode_nav_pvt(b"".join(p.data[6:-2] for p in pvt), leap)
-        last = np.array([p.offset + len(p.data) - 1 for p in pvt], np.int64)
-        u["t_ns"] = _piece_time(off, t, last)
-        u["source"] = np.ones(len(pvt), np.int64)
-        parts.append(u)
-    if not parts:
+def _gnss_table(r: RecordingReader, name: str) -> dict[str, np.ndarray] | None:
+    """GNSS epochs in SI (:func:`daq.decode.decode_gnss`): ``t_ns`` the epoch's own time on the
+    recording clock, ``t_gps_ns`` as stated, ``source`` 0 NMEA / 1 NAV-PVT, ``receive_t_ns``."""
+    g = decode_gnss(r, name)
+    if not len(g):
         return None
-    keys = ("t_ns", "t_gps_ns", "source", "lat_rad", "lon_rad", "h_ell_m", "h_msl_m")
-    out = {k: np.concatenate([p[k] for p in parts]) for k in keys}
-    v = np.concatenate([p["vel_enu_mps"] for p in parts])
-    out.update({f"vel_{c}_mps": v[:, i] for i, c in enumerate("enu")})
-    order = np.argsort(out["t_gps_ns"], kind="stable")
-    return {k: a[order] for k, a in out.items()}
+    v = g.vel_enu_mps
+    return {
+        "t_ns": g.t_ns,
+        "t_gps_ns": g.t_gps_ns,
+        "source": g.kind.astype(np.int64),
+        "lat_rad": g.lat_rad,
+        "lon_rad": g.lon_rad,
+        "h_ell_m": g.h_ell_m,
+        "h_msl_m": g.h_msl_m,
+        **{f"vel_{c}_mps": v[:, i] for i, c in enumerate("enu")},
+        "valid": g.valid,
+        "n_sat": g.n_sat,
+        "receive_t_ns": g.receive_t_ns,
+    }
 
 
 def export(
@@ -252,18 +215,11 @@ def export(
             )
             written.append(p)
         if src.kind == "imu-serial":
-            imu = _imu_frames(data, off, t, src.settings)
-            if imu is not None:
-                p = out / f"{name}_imu.{fmt}"
-                if fmt == "npz":
-                    _savez(p, imu)
-                else:
-                    _write_csv(p, {k: v.astype(np.int64) if v.dtype == bool else v for k, v in imu.items()})
-                written.append(p)
+            written.append(_table(out / f"{name}_imu.{fmt}", _imu_frames(data, off, t, src.settings), fmt))
         else:
             if fmt == "csv":
                 written.append(_export_sentences(data, off, t, out / f"{name}_sentences.csv"))
-            fix = _gnss_decoded(data, off, t, src.settings) if src.kind.startswith("gnss") else None
+            fix = _gnss_table(r, name) if src.kind.startswith("gnss") else None
             if fix is not None:
                 written.append(_table(out / f"{name}_fix.{fmt}", fix, fmt))
     for ch in r.truth_channels:
@@ -304,7 +260,7 @@ def _export_sentences(data: bytes, off: np.ndarray, t: np.ndarray, p: Path) -> P
 
     pieces, _ = split_gnss(data)
     pos = np.array([q.offset + len(q.data) - 1 for q in pieces], np.int64)
-    tq = _piece_time(off, t, pos) if pieces else np.zeros(0, np.int64)
+    tq = piece_time(off, t, pos) if pieces else np.zeros(0, np.int64)
     with open(p, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t_ns", "offset", "kind", "text_or_hex"])

@@ -1,8 +1,8 @@
 """Streaming splitter of a GNSS byte stream that may interleave NMEA 0183 sentences and UBX frames.
 
 Scans left to right. ``$`` starts an NMEA candidate that must end in LF within
-:data:`MAX_NMEA_LEN` bytes, consist of printable ASCII, and end ``*hh`` + CR LF (CR
-optional) with the right XOR checksum; ``B5 62`` starts a UBX candidate whose length
+:data:`MAX_NMEA_LEN` bytes, consist of printable ASCII without a further ``$`` or ``*``, and
+end ``*hh`` + CR LF (CR optional) with the right XOR checksum; ``B5 62`` starts a UBX candidate whose length
 field is ≤ :data:`MAX_UBX_PAYLOAD` and whose Fletcher checksum matches. A failed
 candidate is counted (``nmea_bad`` / ``ubx_bad_checksum``) and the scan resumes one byte
 later, so a valid message hidden behind garbage is still found. Bytes outside accepted
@@ -15,14 +15,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from daq.nmea import nmea_checksum
+from daq.nmea import nmea_problem
 from daq.ubx import ubx_checksum
 
 __all__ = ["MAX_NMEA_LEN", "MAX_UBX_PAYLOAD", "GnssPiece", "GnssSplitter", "GnssStats", "split_gnss"]
 
 MAX_NMEA_LEN = 128  #: longest accepted sentence incl. ``$`` and CR LF (the standard says 82)
 MAX_UBX_PAYLOAD = 8192  #: longest accepted UBX payload, bytes
-_HEX = b"0123456789ABCDEFabcdef"
 
 
 @dataclass(frozen=True)
@@ -48,17 +47,8 @@ class GnssStats:
 
 
 def _nmea_ok(s: bytes) -> bool:
-    """s: ``$`` … LF."""
-    end = len(s) - 1
-    if end >= 1 and s[end - 1] == 13:
-        end -= 1
-    star = end - 3
-    if star < 1 or s[star] != 0x2A or s[star + 1] not in _HEX or s[star + 2] not in _HEX:
-        return False
-    body = s[1:star]
-    if any(x < 32 or x > 126 or x == 0x24 for x in body):
-        return False
-    return nmea_checksum(body) == int(s[star + 1 : star + 3], 16)
+    """s: ``$`` … LF (the checks of :func:`daq.nmea.nmea_problem`)."""
+    return nmea_problem(s) is None
 
 
 class GnssSplitter:
