@@ -57,7 +57,10 @@ class ClockFit:
 
 
 @numba.njit(cache=True)
-def _pass1(counter, inertial, modulus, every):  # pragma: no cover - compiled
+def _pass1(counter, inertial, t, modulus, every):  # pragma: no cover - compiled
+    """Smallest counter-consistent steps; a step the message type forces to be longer (an inertial
+    message off its slot) is moved back to the largest receive-time jump since the previous
+    inertial message — where the messages were lost — so that every slot stays ≡ true (mod lcm)."""
     n = counter.size
     k = np.empty(n, np.int64)
     bad = 0
@@ -76,11 +79,13 @@ def _pass1(counter, inertial, modulus, every):  # pragma: no cover - compiled
         k0 = np.int64(counter[0] % modulus)
         bad += 1
     k[0] = k0
+    li = 0 if inertial[0] else -1
     for i in range(1, n):
         d = (np.int64(counter[i]) - np.int64(counter[i - 1])) % modulus
         if d == 0:
             d = modulus
-        kk = k[i - 1] + d
+        k_min = k[i - 1] + d
+        kk = k_min
         ok = False
         for _ in range(tries):
             if ((kk % every) == last) == inertial[i]:
@@ -88,9 +93,21 @@ def _pass1(counter, inertial, modulus, every):  # pragma: no cover - compiled
                 break
             kk += modulus
         if not ok:
-            kk = k[i - 1] + d
+            kk = k_min
             bad += 1
+        bump = kk - k_min
+        if bump > 0 and i - max(li, 0) > 1:
+            j = i
+            best = t[i] - t[i - 1]
+            for q in range(max(li + 1, 1), i):
+                if t[q] - t[q - 1] > best:
+                    best = t[q] - t[q - 1]
+                    j = q
+            for q in range(j, i):
+                k[q] += bump
         k[i] = kk
+        if inertial[i]:
+            li = i
     return k, bad
 
 
@@ -173,10 +190,10 @@ def assign_slots(
     """
     c = np.ascontiguousarray(counter, np.int64)
     ins = np.ascontiguousarray(inertial, np.bool_)
-    k, bad = _pass1(c, ins, int(modulus), int(every))
+    t = np.asarray(t_ns, np.int64)
+    k, bad = _pass1(c, ins, t, int(modulus), int(every))
     if k.size < 2:
         return k, int(bad)
-    t = np.asarray(t_ns, np.int64)
     t_rel = (t - t[0]).astype(np.float64)
     spacing = modulus * every // gcd(modulus, every) if ins.any() else modulus
     w = max(2, round(window_s * rate_hz))
@@ -243,8 +260,8 @@ def envelope_fit(nominal_ns: np.ndarray, t_ns: np.ndarray, method: str = "lower-
             drift = (y[j] - y[i]) / (x[j] - x[i])
             a = y[i] - drift * x[i]
     res = y - (a + drift * x)
-    off = d0 + a
-    return ClockFit(round(off), float(drift * 1e6), float(np.sqrt(np.mean(res**2))), int(n), method,
+    # the offset as int + int: a float at 1e18 ns has 256 ns steps
+    return ClockFit(d0 + round(a), float(drift * 1e6), float(np.sqrt(np.mean(res**2))), int(n), method,
                     int(x0[0]), float(res.max()))
 
 
