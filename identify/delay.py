@@ -1,0 +1,68 @@
+"""GNSS delay τ and velocity noise σ_w from the loops' mismatch (method: m ≈ δV_INS + τ·a − w).
+
+The INS velocity error δV_INS is slow (loop bandwidth ≈ 1/T_c), so after the same zero-phase
+high-pass of the per-epoch mismatch m = V̂ − Ṽ_G and of the INS acceleration a (Butterworth
+order 2 at f_c = 1/T_c Hz), the least-squares slope over E and N pooled is the residual delay
+τ̂ = Σ m̃·ã / Σ ã², and σ̂_w = std(m̃ − τ̂ ã) per epoch. Run with the loops already compensating
+a delay τ_0, the total is τ_0 + τ̂ (the identification iterates: pass 1 at τ = 0, pass 2 at τ̂).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from identify.loop import LoopLog
+from nav.constants import NS_PER_S
+from nav.exceptions import HilnavError
+
+
+@dataclass(frozen=True)
+class DelayNoise:
+    """delay_s: residual delay found in this pass (add the pass's compensation for the total);
+    delay_se_s: its standard error; vel_sigma_mps: per-epoch white velocity noise (horizontal);
+    n_epochs: epochs used; accel_rms_mps2: rms of the high-passed acceleration (excitation)."""
+
+    delay_s: float
+    delay_se_s: float
+    vel_sigma_mps: float
+    n_epochs: int
+    accel_rms_mps2: float
+
+
+def estimate_delay(log: LoopLog, *, skip_s: float) -> DelayNoise:
+    """Delay and noise from the epochs after ``skip_s`` (s after the start)."""
+    t = (log.epoch_t_ns - log.t_ns[0]) / NS_PER_S
+    ok = np.isfinite(log.mismatch).all(1) & (t >= 0)
+    if ok.sum() < 50:
+        raise HilnavError(f"too few GNSS epochs inside the run ({int(ok.sum())}) for the delay estimate")
+    idx = np.flatnonzero(ok)
+    m = log.mismatch[idx]
+    a = log.epoch_accel[idx]
+    te = t[idx]
+    dt = float(np.median(np.diff(te)))
+    fs = 1.0 / dt
+    fc = 1.0 / log.gains.t_c_s
+    if fc >= 0.45 * fs:
+        raise HilnavError(
+            f"GNSS rate {fs:g} Hz is too low for the delay estimate at T_c = {log.gains.t_c_s:g} s"
+        )
+    sos = butter(2, fc, btype="highpass", fs=fs, output="sos")
+    if len(te) < 30:
+        raise HilnavError("too few GNSS epochs for the delay estimate")
+    mh = sosfiltfilt(sos, m, axis=0)
+    ah = sosfiltfilt(sos, a, axis=0)
+    use = te >= skip_s
+    mh, ah = mh[use], ah[use]
+    saa = float(np.sum(ah * ah))
+    if saa <= 0:
+        raise HilnavError("no accelerations in the drive: the GNSS delay cannot be estimated")
+    tau = float(np.sum(mh * ah) / saa)
+    r = mh - tau * ah
+    sigma = float(np.std(r))
+    # the residual is close to white at the epoch rate: se of the slope
+    se = sigma / math.sqrt(saa)
+    return DelayNoise(tau, se, sigma, int(use.sum()), float(np.sqrt(np.mean(ah * ah))))
