@@ -4,11 +4,16 @@
   (the reader sees EIO, as with an unplugged USB adapter) and makes a fresh pty behind the same
   symlink.
 - ``python -m hilnav.testing serial-writer``: a separate process that feeds frames (bytes +
-  offsets from an ``.npz``) through a pty at a byte rate on an absolute schedule, optionally
-  dropping the pty mid-run, and saves every frame's send time (CLOCK_MONOTONIC ns).
+  offsets from an ``.npz``) through a pty at a byte rate on an absolute schedule (or at the
+  frames' own ``due_ns`` times), optionally splitting frames across writes and dropping the pty
+  mid-run, and saves every frame's send time (CLOCK_MONOTONIC ns).
 - ``python -m hilnav.testing slcan-peer``: a separate process that plays a USB-CAN adapter speaking
   the slcan (LAWICEL) ASCII protocol on the pty master: answers ``C``/``S8``/``O``/``V``…, and
-  once opened sends frames as ``t``/``T`` lines at a frame rate, saving their send times.
+  once opened sends frames as ``t``/``T`` lines at a frame rate (or at their ``due_ns`` times),
+  saving their send times.
+- :func:`logged_car_recording`: a rendered car drive played through those peers into a real
+  ``hilnav daq record`` process — a logged recording with read-time jitter, split reads and a
+  dropped frame, for tests of the decoders and the identifier.
 - :func:`hg1700_traffic`, :func:`can_traffic`: deterministic test traffic (seeded).
 
 Peers print ``ready <path>`` on stdout when the port exists and start sending when ``--go-file``
@@ -195,8 +200,11 @@ def serial_writer(args: argparse.Namespace) -> int:
     link = PtyLink(args.link)
     print(f"ready {args.link}", flush=True)
     _wait_go(args.go_file)
-    # frame k is due when its last byte would have left a UART at rate_bps (integer ns)
-    due = np.asarray(ends, dtype=np.int64) * NS // int(args.rate_bps)
+    if "due_ns" in z.files:  # the device's own schedule (e.g. a render's piece times), ns after the go
+        due = np.asarray(z["due_ns"], dtype=np.int64)
+    else:  # frame k is due when its last byte would have left a UART at rate_bps (integer ns)
+        due = np.asarray(ends, dtype=np.int64) * NS // int(args.rate_bps)
+    split_every = int(args.split_every)
     sent = np.full(n, -1, dtype=np.int64)
     drop_at = int(args.drop_after_s * NS) if args.drop_after_s else None
     quiet_ns = int(args.quiet_before_drop_s * NS)
@@ -219,7 +227,17 @@ def serial_writer(args: argparse.Namespace) -> int:
                 print(f"reopened {k}", flush=True)
                 continue
             j = int(np.searchsorted(due, now, side="right"))
-            if j > k:
+            if j > k and split_every:  # frame by frame, every split_every-th in two writes 0.3 ms apart
+                for q in range(k, j):
+                    sent[q] = time.monotonic_ns()
+                    a, b = int(offsets[q]), int(ends[q])
+                    if q % split_every == split_every - 1 and b - a > 1:
+                        link.write_all(memoryview(data)[a : (a + b) // 2])
+                        time.sleep(0.0003)
+                        a = (a + b) // 2
+                    link.write_all(memoryview(data)[a:b])
+                k = j
+            elif j > k:
                 sent[k:j] = time.monotonic_ns()  # stamped before the write: no reader can precede it
                 link.write_all(memoryview(data)[offsets[k] : ends[j - 1]])
                 k = j
@@ -254,12 +272,15 @@ def slcan_peer(args: argparse.Namespace) -> int:
     k = 0
     t_end_idle = None
     period_ns = NS / float(args.rate_fps)
+    due = None
+    if "due_ns" in z.files:  # each frame's own send time (ns after the open), instead of a frame rate
+        due = np.asarray(z["due_ns"], dtype=np.int64)
     group = max(1, int(args.group))
     try:
         while True:
             now = time.monotonic_ns()
             if opened and k < n:
-                due_k = t_open + int(k * period_ns)
+                due_k = t_open + (int(due[k]) if due is not None else int(k * period_ns))
                 timeout = max(0.0, (due_k - now) / NS) if due_k > now else 0.0
             else:
                 timeout = 0.05
@@ -280,7 +301,8 @@ def slcan_peer(args: argparse.Namespace) -> int:
                         _wait_go(args.go_file)
                         if not opened:
                             opened = True
-                            t_open = time.monotonic_ns() + int(args.start_delay_s * NS) - int(k * period_ns)
+                            done_ns = int(due[k]) if due is not None and k < n else int(k * period_ns)
+                            t_open = time.monotonic_ns() + int(args.start_delay_s * NS) - done_ns
                     elif cmd.startswith("C"):
                         opened = False
                     elif cmd.startswith("V"):
@@ -292,7 +314,10 @@ def slcan_peer(args: argparse.Namespace) -> int:
                     link.write_all(reply)
             now = time.monotonic_ns()
             if opened and k < n:
-                j = min(n, max(k, int((now - t_open) // period_ns) + 1))
+                if due is not None:
+                    j = max(k, int(np.searchsorted(due, now - t_open, side="right")))
+                else:
+                    j = min(n, max(k, int((now - t_open) // period_ns) + 1))
                 j = min(j, k + group * 64)
                 if j > k:
                     sent[k:j] = time.monotonic_ns()  # stamped before the write
@@ -312,6 +337,212 @@ def slcan_peer(args: argparse.Namespace) -> int:
         link.unlink()
     print(f"done {k}", flush=True)
     return 0
+
+
+# --------------------------------------------------------------------------- logged drive
+
+
+def logged_car_recording(
+    out_path: str | Path,
+    scene: str = "car-loop",
+    duration_s: float = 6.0,
+    drop_frame: bool = True,
+    *,
+    timeout_s: float = 60.0,
+) -> Path:
+    """A logged recording of a rendered car drive: ``hilnav sim render SCENE`` for ``duration_s``,
+    then its IMU wire bytes played through a pty by a ``serial-writer`` peer on the render's own
+    schedule (every 7th frame split across two writes, and — with ``drop_frame`` — the inertial
+    frame in the middle of the drive left out), its GNSS bytes through another pty, and its CAN
+    IMU frames (if the render has a CAN source) through an ``slcan-peer`` pty, all into a real
+    ``hilnav daq record`` process. Plays in real time (``duration_s`` + ~2 s).
+
+    Returns the logged recording's path; beside it ``<stem>.rendered.mcap`` (the render) and
+    ``<stem>.json`` (``rendered``, ``dropped_inertial_frame`` — index among the render's inertial
+    frames, or null — and the source names).
+    """
+    import json
+
+    from daq.recording import RecordingReader
+
+    out = Path(out_path)
+    work = out.with_name(out.stem + "_peers")
+    work.mkdir(parents=True, exist_ok=True)
+    rendered = out.with_name(out.stem + ".rendered.mcap")
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hilnav",
+            "sim",
+            "render",
+            scene,
+            "-o",
+            str(rendered),
+            "--duration",
+            str(duration_s),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
+    if r.returncode != 0:
+        raise RuntimeError(f"render of {scene} failed: {r.stderr[-500:]}")
+    rec = RecordingReader(rendered)
+    kinds = {n: s.kind for n, s in rec.sources.items()}
+    imu = next(n for n, k in kinds.items() if k == "imu-serial")
+    gnss = next(n for n, k in kinds.items() if k.startswith("gnss"))
+    can = next((n for n, k in kinds.items() if k == "can"), None)
+    profile = rec.sources[imu].settings.get("profile", "hg1700-ag58")
+    data, off, t = rec.read_bytes(imu)
+    ends = np.append(off[1:], len(data))
+    keep = np.ones(len(off), bool)
+    dropped = None
+    if drop_frame:  # the render starts at slot 0: message 6f + 5 is inertial frame f
+        dropped = int(len(off) // 12)
+        keep[6 * dropped + 5] = False
+    sel = np.flatnonzero(keep)
+    imu_data = b"".join(data[int(off[i]) : int(ends[i])] for i in sel)
+    imu_off = np.concatenate([[0], np.cumsum((ends - off)[sel])[:-1]]).astype(np.int64)
+    np.savez(work / "imu.npz", data=np.frombuffer(imu_data, np.uint8), offsets=imu_off, due_ns=t[sel])
+    gd, goff, gt = rec.read_bytes(gnss)
+    np.savez(work / "gnss.npz", data=np.frombuffer(gd, np.uint8), offsets=goff, due_ns=gt)
+    go = work / "go"
+    go.unlink(missing_ok=True)
+    peers: list[subprocess.Popen] = []
+    logger = None
+    try:
+        peers.append(
+            start_peer(
+                [
+                    "serial-writer",
+                    "--link",
+                    str(work / "ttyIMU"),
+                    "--frames",
+                    str(work / "imu.npz"),
+                    "--sent",
+                    str(work / "imu_sent.npz"),
+                    "--go-file",
+                    str(go),
+                    "--split-every",
+                    "7",
+                    "--linger-s",
+                    str(timeout_s),
+                ]
+            )
+        )
+        peers.append(
+            start_peer(
+                [
+                    "serial-writer",
+                    "--link",
+                    str(work / "ttyGNSS"),
+                    "--frames",
+                    str(work / "gnss.npz"),
+                    "--sent",
+                    str(work / "gnss_sent.npz"),
+                    "--go-file",
+                    str(go),
+                    "--linger-s",
+                    str(timeout_s),
+                ]
+            )
+        )
+        proto = {"gnss-nmea": "nmea", "gnss-ubx": "ubx"}.get(kinds[gnss], "mixed")
+        args = [
+            "-o",
+            str(out),
+            "--quiet",
+            "--note",
+            f"logged_car_recording of {scene} ({duration_s} s)",
+            "--serial",
+            f"{imu}={work / 'ttyIMU'}@921600:profile={profile}",
+            "--gnss",
+            f"{gnss}={work / 'ttyGNSS'}@115200:proto={proto}",
+        ]
+        if can is not None:
+            c = rec.read_can(can)
+            np.savez(
+                work / "can.npz",
+                arb_id=c["arb_id"],
+                dlc=c["dlc"],
+                data=c["data"][:, :8],
+                flags=c["flags"] & 1,
+                due_ns=c["t_ns"],
+            )
+            peers.append(
+                start_peer(
+                    [
+                        "slcan-peer",
+                        "--link",
+                        str(work / "ttyCAN"),
+                        "--frames",
+                        str(work / "can.npz"),
+                        "--sent",
+                        str(work / "can_sent.npz"),
+                        "--go-file",
+                        str(go),
+                        "--start-delay-s",
+                        "0",
+                        "--linger-s",
+                        str(timeout_s),
+                    ]
+                )
+            )
+            dbc = rec.sources[can].settings.get("dbc", "hg1700")
+            args += ["--can", f"{can}=slcan:{work / 'ttyCAN'}@1000000:sleep_after_open=0,dbc={dbc}"]
+        logger = subprocess.Popen(
+            [sys.executable, "-m", "daq.record_cli", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        t_end = time.monotonic() + timeout_s
+        while not out.exists():
+            if logger.poll() is not None:
+                raise RuntimeError(
+                    f"logger exited early ({logger.returncode}): {logger.stderr.read()[-500:]}"
+                )
+            if time.monotonic() > t_end:
+                raise RuntimeError("logger did not start")
+            time.sleep(0.01)
+        time.sleep(0.3)  # the reader threads start right after the file's header is written
+        go.touch()
+        for peer in peers:
+            assert peer.stdout is not None
+            r_, _, _ = select.select([peer.stdout], [], [], timeout_s)
+            line = peer.stdout.readline() if r_ else ""
+            if not line.startswith("sent"):
+                raise RuntimeError(f"test peer did not finish sending: {line!r}")
+        time.sleep(0.3)  # the last reads reach the file
+        logger.send_signal(signal.SIGINT)
+        _, err = logger.communicate(timeout=timeout_s)
+        if logger.returncode != 0:
+            raise RuntimeError(f"logger failed ({logger.returncode}): {err[-500:]}")
+    finally:
+        for proc in [*peers, *([logger] if logger is not None else [])]:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.communicate(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.communicate()
+    out.with_name(out.stem + ".json").write_text(
+        json.dumps(
+            {
+                "rendered": str(rendered),
+                "dropped_inertial_frame": dropped,
+                "imu": imu,
+                "gnss": gnss,
+                "can": can,
+                "scene": scene,
+                "duration_s": duration_s,
+            }
+        )
+    )
+    return out
 
 
 # --------------------------------------------------------------------------- process helpers
@@ -360,6 +591,12 @@ def main(argv: list[str] | None = None) -> int:
         "--quiet-before-drop-s", type=float, default=0.0, help="send nothing this long before the drop"
     )
     w.add_argument("--linger-s", type=float, default=0.5)
+    w.add_argument(
+        "--split-every",
+        type=int,
+        default=0,
+        help="write frame by frame, every N-th in two writes 0.3 ms apart (0: whole bursts)",
+    )
     w.set_defaults(func=serial_writer)
     s = sub.add_parser("slcan-peer")
     s.add_argument("--link", required=True)
