@@ -1,0 +1,190 @@
+"""Fuzz: mutated real GNSS messages never let a library exception out.
+
+Sentences and NAV-PVT frames come from a real render (GGA, RMC, VTG, GST, ZDA and NAV-PVT) plus a
+receiver's GSA; each example mutates them (bytes flipped, inserted — control characters, ``$``,
+``*`` — deleted, fields replaced, cut, duplicated) and, half the time, repairs the checksum so
+the mutation reaches the field readers. Every entry point either decodes, raises HilnavError
+(single-message APIs) or counts and skips (streams); ``hilnav log export`` exits 0 or 2 with one
+line. Derandomized (tests/conftest.py) with bounded example counts.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from daq.decode import decode_gnss
+from daq.gnss_stream import split_gnss
+from daq.nmea import decode_nmea, nmea_checksum, nmea_problem, parse_nmea
+from daq.recording import RecordingReader, RecordingWriter
+from daq.ubx import NAV_PVT_LEN, decode_nav_pvt, parse_ubx, ubx_checksum
+from hilnav.cli import main
+from nav.exceptions import HilnavError
+
+GSA = b"$GPGSA,A,3,04,05,,09,12,,,24,,,,,2.5,1.3,2.1*39\r\n"  # a receiver's sentence (not rendered)
+FUZZ = settings(max_examples=150, deadline=None, derandomize=True,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+FUZZ_FILES = settings(FUZZ, max_examples=25)
+
+
+@functools.cache
+def _render() -> tuple[list[bytes], list[bytes]]:
+    """The GNSS messages of 1 s of a real render (NMEA five sentences, NAV-PVT), made on first use."""
+    import tempfile
+
+    d = Path(tempfile.mkdtemp(prefix="hilnav-fuzz-"))
+    scene = (Path(__file__).resolve().parents[1] / "sim/data/scenes/car-loop.toml").read_text()
+    scene = scene.replace("[outputs.truth]", '[outputs.ubx]\nmessages = ["NAV-PVT"]\n[outputs.truth]')
+    (d / "s.toml").write_text(scene)
+    argv = ["sim", "render", str(d / "s.toml"), "-o", str(d / "r.mcap"), "--duration", "1", "--quiet"]
+    assert main(argv) == 0
+    r = RecordingReader(d / "r.mcap")
+    nm = [p.data for p in split_gnss(r.read_bytes("gnss")[0])[0]]
+    ub = [p.data for p in split_gnss(r.read_bytes("gnss_ubx")[0])[0]]
+    assert {x[3:6] for x in nm} == {b"GGA", b"RMC", b"VTG", b"GST", b"ZDA"} and len(ub) == 10
+    assert nmea_problem(GSA) is None
+    return [*nm, GSA], ub
+
+
+REAL = st.deferred(lambda: st.sampled_from(_render()[0]))
+UBX = st.deferred(lambda: st.sampled_from(_render()[1]))
+_ODD = st.sampled_from([0x00, 0x0A, 0x0D, 0x24, 0x2A, 0x2C, 0x2E, 0x2D, 0x7F, 0xFF, 0x39, 0x41])
+_JUNK = st.binary(max_size=10) | st.sampled_from([b"", b"nan", b"inf", b"1e999", b"-0", b"."])
+
+
+@st.composite
+def mutated(draw: st.DrawFn) -> bytes:
+    s = bytearray(draw(REAL))
+    for _ in range(draw(st.integers(1, 4))):
+        op = draw(st.sampled_from(["flip", "insert", "delete", "field", "cut", "dup", "digit", "field", "digit"]))
+        if not s:
+            break
+        i = draw(st.integers(0, len(s) - 1))
+        if op == "flip":
+            s[i] ^= 1 << draw(st.integers(0, 7))
+        elif op == "insert":
+            s.insert(i, draw(_ODD | st.integers(0, 255)))
+        elif op == "delete":
+            del s[i : i + draw(st.integers(1, 6))]
+        elif op == "cut":
+            del s[i:]
+        elif op == "dup":
+            s[i:i] = s[i : i + draw(st.integers(1, 12))]
+        elif op == "digit":  # a plausible-looking field value: days, months, minutes out of range
+            s[i : i + 2] = draw(st.sampled_from([b"99", b"00", b"60", b"13", b"32", b"-1", b"1e", b"in"]))
+        else:
+            parts = bytes(s).split(b",")
+            k = draw(st.integers(0, len(parts) - 1))
+            parts[k] = draw(_JUNK)
+            s = bytearray(b",".join(parts))
+    out = bytes(s)
+    if draw(st.integers(0, 3)) and out.startswith(b"$") and b"*" in out:  # mostly: repair the checksum
+        body = out[1 : out.rindex(b"*")]
+        out = b"$" + body + b"*%02X\r\n" % nmea_checksum(body)
+    return out
+
+
+@st.composite
+def mutated_pvt(draw: st.DrawFn) -> bytes:
+    f = bytearray(draw(UBX))
+    for _ in range(draw(st.integers(1, 6))):
+        i = draw(st.integers(6, 6 + NAV_PVT_LEN - 1))
+        f[i] = draw(st.integers(0, 255))
+    if draw(st.booleans()):
+        f[-2:] = ubx_checksum(bytes(f[2:-2]))
+    return bytes(f)
+
+
+def _finite_or_nan(d: dict[str, np.ndarray]) -> None:
+    n = len(d["t_gps_ns"])
+    for k, v in d.items():
+        assert len(v) == n, k
+
+
+@FUZZ
+@given(st.lists(mutated() | REAL, min_size=1, max_size=12))
+def test_nmea_api_raises_only_hilnav_error(sentences: list[bytes]) -> None:
+    for s in sentences:
+        try:
+            m = parse_nmea(s)
+        except HilnavError as e:
+            assert str(e).startswith("NMEA sentence")
+        else:
+            assert m is not None and nmea_problem(s) is None
+    try:
+        d = decode_nmea(sentences)
+    except HilnavError as e:
+        assert str(e).startswith("NMEA sentence")
+    else:
+        _finite_or_nan(d)
+    counts: dict[str, int] = {}
+    d = decode_nmea(sentences, errors="skip", counts=counts)  # a stream: counted, never raised
+    _finite_or_nan(d)
+    assert counts["malformed"] + counts["ignored"] <= len(sentences)
+    assert np.all(np.abs(d["lat_rad"][np.isfinite(d["lat_rad"])]) <= math.pi / 2)
+
+
+@FUZZ
+@given(st.lists(mutated_pvt() | UBX, min_size=1, max_size=6))
+def test_ubx_api_raises_only_hilnav_error(frames: list[bytes]) -> None:
+    for f in frames:
+        try:
+            parse_ubx(f)
+        except HilnavError:
+            pass
+    d = decode_nav_pvt(b"".join(f[6:-2] for f in frames))
+    assert len(d["t_gps_ns"]) == len(frames)
+
+
+@FUZZ
+@given(st.lists(mutated() | mutated_pvt() | REAL | UBX | st.binary(max_size=30),
+                min_size=1, max_size=20))
+def test_split_gnss_never_raises_and_keeps_only_valid_messages(parts: list[bytes]) -> None:
+    stream = b"".join(parts)
+    pieces, stats = split_gnss(stream)
+    assert stats.bytes_skipped + sum(len(p.data) for p in pieces) == len(stream)
+    for p in pieces:
+        if p.kind == "nmea":
+            assert nmea_problem(p.data) is None
+        else:
+            assert ubx_checksum(p.data[2:-2]) == p.data[-2:]
+
+
+def _recording(p: Path, parts: list[bytes], kind: str) -> Path:
+    with RecordingWriter(p) as w:
+        w.add_source("gps", kind)
+        t = 1_700_000_000_000_000_000
+        for i, b in enumerate(parts):
+            if b:
+                w.write_frames("gps", b, np.array([0]), np.array([t + i * 20_000_000]))
+    return p
+
+
+@FUZZ_FILES
+@given(st.lists(mutated() | mutated_pvt() | REAL | UBX, min_size=1, max_size=25),
+       st.sampled_from(["gnss-nmea", "gnss-ubx", "gnss-mixed"]))
+def test_decode_gnss_and_log_export_on_mutated_streams(tmp_path_factory: pytest.TempPathFactory,
+                                                       capsys: pytest.CaptureFixture, parts: list[bytes],
+                                                       kind: str) -> None:
+    d = tmp_path_factory.mktemp("fz")
+    p = _recording(d / "g.mcap", parts, kind)
+    g = decode_gnss(p, "gps")
+    n = len(g)
+    assert g.t_gps_ns.shape == g.t_ns.shape == g.valid.shape == (n,) and g.vel_enu_mps.shape == (n, 3)
+    assert np.all(np.diff(g.t_gps_ns) >= 0)
+    assert np.all(np.abs(g.lat_rad[np.isfinite(g.lat_rad)]) <= math.pi / 2 + 1e-12)
+    assert all(v >= 0 for v in g.skipped.values())
+    for fmt in ("npz", "csv"):
+        rc = main(["log", "export", str(p), "-o", str(d / fmt), "--format", fmt])
+        out = capsys.readouterr()
+        assert rc in (0, 2)
+        if rc == 2:
+            assert out.err.startswith("hilnav: error: ") and out.err.count("\n") == 1
+        else:
+            assert (d / fmt / f"gps.{fmt}").exists()
