@@ -73,9 +73,12 @@ class GnssSplitter:
         out: list[GnssPiece] = []
         i = 0  # everything before i is decided
         st = self.stats
+        d = u = -2  # next '$' / 0xB5 at or after i (-1: none left); searched again only once passed
         while i < n:
-            d = buf.find(b"$", i)
-            u = buf.find(b"\xb5", i)
+            if d != -1 and d < i:
+                d = buf.find(b"$", i)
+            if u != -1 and u < i:
+                u = buf.find(b"\xb5", i)  # absent in a pure NMEA stream: one scan, not one per sentence
             j = min(x for x in (d, u, n) if x >= 0)
             self._skip(j - i)
             i = j
