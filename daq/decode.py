@@ -337,7 +337,7 @@ def decode_gnss(reader: RecordingReader | str | os.PathLike, source: str) -> Gns
     GPS time; see the module doc."""
     from daq.gnss_stream import split_gnss
     from daq.gps_time import DEFAULT_LEAP_S
-    from daq.nmea import decode_nmea
+    from daq.nmea import decode_nmea_buffer
     from daq.ubx import NAV_PVT_LEN, decode_nav_pvt
 
     r = _reader(reader)
@@ -358,7 +358,9 @@ def decode_gnss(reader: RecordingReader | str | os.PathLike, source: str) -> Gns
     parts: list[dict[str, np.ndarray]] = []
     if nmea_i:
         cnt: dict[str, int] = {}
-        g = decode_nmea([pieces[i].data for i in nmea_i], leap, errors="skip", counts=cnt)
+        a = np.array([pieces[i].offset for i in nmea_i], np.int64)
+        e = a + np.array([len(pieces[i].data) for i in nmea_i], np.int64)
+        g = decode_nmea_buffer(data, a, e, leap, errors="skip", counts=cnt)
         skipped.update(nmea_malformed=cnt["malformed"], nmea_ignored=cnt["ignored"],
                        nmea_undated=cnt["undated"])
         m = len(g["t_gps_ns"])

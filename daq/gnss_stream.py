@@ -157,8 +157,35 @@ class GnssSplitter:
         return out
 
 
+def _split_clean_nmea(data: bytes) -> tuple[list[GnssPiece], GnssStats] | None:
+    """Fast path of :func:`split_gnss` for a buffer of nothing but well-formed NMEA sentences
+    back to back (a render, a clean log): found and checked in bulk; None for anything else."""
+    import numpy as np
+
+    from daq import nmea_parse
+
+    if not data or b"\xb5" in data:
+        return None
+    b = np.frombuffer(data, np.uint8)
+    dollar = np.flatnonzero(b == 0x24)
+    lf = np.flatnonzero(b == 0x0A)
+    if (len(dollar) == 0 or len(dollar) != len(lf) or dollar[0] != 0 or lf[-1] != len(b) - 1
+            or not np.array_equal(dollar[1:], lf[:-1] + 1) or np.any(lf - dollar + 1 > MAX_NMEA_LEN)):
+        return None
+    end = lf - (b[np.maximum(lf - 1, 0)] == 0x0D)
+    status, _, _, _ = nmea_parse.read_sentences(b, dollar, end)
+    if np.any(status == nmea_parse.BAD_FRAME):
+        return None
+    stop = (lf + 1).tolist()
+    pieces = [GnssPiece("nmea", data[a:e], a) for a, e in zip(dollar.tolist(), stop, strict=True)]
+    return pieces, GnssStats(nmea=len(pieces))
+
+
 def split_gnss(data: bytes | bytearray | memoryview) -> tuple[list[GnssPiece], GnssStats]:
     """Whole-buffer split: (pieces, stats)."""
+    fast = _split_clean_nmea(bytes(data))
+    if fast is not None:
+        return fast
     s = GnssSplitter()
     out = s.feed(data) + s.finish()
     return out, s.stats

@@ -1,4 +1,4 @@
-"""NMEA 0183 sentences: byte-exact batch generation (GGA, RMC, VTG, GST, ZDA) and parsing via pynmeagps.
+"""NMEA 0183 sentences: byte-exact batch generation (GGA, RMC, VTG, GST, ZDA); reading re-exported.
 
 Generation rounds every quantity once in numpy to an integer count of its last printed
 digit and a numba kernel (:mod:`daq.nmea_format`) writes the ASCII, byte-identical to the
@@ -23,13 +23,13 @@ Formatting, identical for every sentence of a batch:
 - ZDA: time, day and month two digits, year four digits, local zone ``00,00``.
 
 Speeds and course come from the ENU velocity: SOG = |v_EN|, COG = atan2(v_E, v_N).
+
+Reading (:func:`nmea_problem`, :func:`parse_nmea`, :func:`decode_nmea`) lives in
+:mod:`daq.nmea_read` and is re-exported here.
 """
 
 from __future__ import annotations
 
-import datetime as _dt
-import math
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -37,12 +37,22 @@ from typing import Any
 import numpy as np
 
 from daq.gps_time import DEFAULT_LEAP_S, gps_to_utc_ns, utc_fields
+from daq.nmea_read import (
+    NmeaFieldError,
+    decode_nmea,
+    decode_nmea_buffer,
+    nmea_checksum,
+    nmea_problem,
+    parse_nmea,
+)
 from nav.constants import KNOT, NS_PER_S
 from nav.exceptions import HilnavError
 
 __all__ = [
     "SENTENCES",
+    "NmeaFieldError",
     "decode_nmea",
+    "decode_nmea_buffer",
     "nmea_checksum",
     "nmea_problem",
     "nmea_sentences",
@@ -51,7 +61,6 @@ __all__ = [
 ]
 
 SENTENCES = ("GGA", "RMC", "VTG", "GST", "ZDA")
-_EPOCH_DATE = _dt.date(1970, 1, 1)
 _POS_MODE = {0: "N", 1: "A", 2: "D", 4: "R", 5: "F", 6: "E"}
 _MODE_ASCII = np.zeros(max(_POS_MODE) + 1, np.int64)  # quality → ASCII posMode, 0 where invalid
 _MODE_ASCII[list(_POS_MODE)] = [ord(c) for c in _POS_MODE.values()]
@@ -63,17 +72,6 @@ _FIXED_SOURCE = (
     ("sigma_enu_m", "σ north"), ("sigma_enu_m", "σ east"), ("sigma_enu_m", "σ up"),
 )  # fmt: skip
 _T_LIMIT_NS = 2**62  # |t_gps_ns| bound (±146 years): every int64 step of the time arithmetic stays exact
-
-
-def nmea_checksum(body: bytes) -> int:
-    """XOR of the bytes between ``$`` and ``*`` (pass just those)."""
-    x = int.from_bytes(body, "little")
-    w = 8 * len(body)
-    while w > 8:  # fold the byte lanes onto each other: XOR of every byte, ~log2(len) big-int steps
-        h = (w + 8) // 16 * 8
-        x = (x & ((1 << h) - 1)) ^ (x >> h)
-        w = h
-    return x
 
 
 def split_offsets(buf: bytes, offsets: np.ndarray) -> list[bytes]:
@@ -404,305 +402,3 @@ def _frame(bodies: list[str]) -> tuple[bytes, np.ndarray]:
     out[end - 2] = 13
     out[end - 1] = 10
     return out.tobytes(), offsets
-
-
-_HEXDIGITS = frozenset(b"0123456789ABCDEFabcdef")
-_BAD_BODY = re.compile(rb"[^\x20-\x23\x25-\x29\x2b-\x7e]")  #: control, non-ASCII, '$' or '*'
-
-
-def nmea_problem(sentence: bytes) -> str | None:
-    """Why ``sentence`` is no well-formed NMEA 0183 sentence (None when it is one).
-
-    Checked over the sentence's actual bytes: ``$`` first, then printable ASCII with no further
-    ``$`` or ``*`` up to the one ``*``, two hex digits, then nothing or CR LF / LF; the checksum
-    (XOR of the bytes between ``$`` and ``*``) must match.
-    """
-    s = bytes(sentence)
-    if s.endswith(b"\r\n"):
-        s = s[:-2]
-    elif s.endswith(b"\n"):
-        s = s[:-1]
-    if not s.startswith(b"$"):
-        return "does not start with '$'"
-    star = len(s) - 3
-    if star < 1 or s[star] != 0x2A or s[star + 1] not in _HEXDIGITS or s[star + 2] not in _HEXDIGITS:
-        return "does not end in '*' and two hex digits of checksum"
-    body = s[1:star]
-    bad = _BAD_BODY.search(body)
-    if bad is not None:
-        j, x = bad.start(), body[bad.start()]
-        if x < 32 or x > 126:
-            return f"control or non-ASCII byte 0x{x:02x} at position {j + 1}"
-        return f"{chr(x)!r} inside the sentence at position {j + 1}"
-    got, want = nmea_checksum(body), int(s[star + 1 : star + 3], 16)
-    if got != want:
-        return f"checksum {want:02X} does not match its bytes ({got:02X})"
-    return None
-
-
-def _where(sentence: bytes) -> str:
-    return f"NMEA sentence {bytes(sentence)[:24]!r}…"
-
-
-def parse_nmea(sentence: bytes) -> Any:
-    """One sentence → ``pynmeagps.NMEAMessage``; HilnavError if malformed (checksum over the
-    sentence's actual bytes, no control characters, no embedded ``$``, see :func:`nmea_problem`;
-    GGA/RMC/ZDA/VTG fields as :func:`decode_nmea` reads them: times of day, calendar dates, numbers)."""
-    from pynmeagps import NMEAReader
-    from pynmeagps.exceptions import NMEAMessageError, NMEAParseError, NMEAStreamError, NMEATypeError
-
-    if not isinstance(sentence, bytes | bytearray | memoryview):
-        raise HilnavError(f"NMEA sentence: expected bytes, got {type(sentence).__name__}")
-    try:
-        _epoch_fields(*_read_sentence(sentence))  # the fields the decoders read: times, dates, numbers
-    except NmeaFieldError as e:
-        msg = str(e)
-        raise HilnavError(msg if msg.startswith("NMEA sentence") else f"{_where(sentence)}: {msg}") from None
-    try:
-        m = NMEAReader.parse(bytes(sentence), validate=1)
-    except (NMEAParseError, NMEAMessageError, NMEATypeError, NMEAStreamError, ValueError, TypeError,
-            IndexError, KeyError, OverflowError, AttributeError) as e:
-        raise HilnavError(f"{_where(sentence)}: {' '.join(str(e).split())}") from None
-    if m is None:
-        raise HilnavError(f"{_where(sentence)}: not a sentence pynmeagps can parse")
-    return m
-
-
-class NmeaFieldError(HilnavError):
-    """A well-framed sentence whose field cannot be read (counted as malformed in streams)."""
-
-
-_NUM = re.compile(r"-?(?:\d+\.?\d*|\.\d+)\Z")
-_UINT = re.compile(r"\d+\Z")
-
-
-def _f(v: str, what: str) -> float:
-    """A numeric field: '' → NaN; anything but a plain decimal number raises."""
-    if v == "":
-        return math.nan
-    if not _NUM.match(v):
-        raise NmeaFieldError(f"{what} {v!r} is not a number")
-    x = float(v)
-    if not math.isfinite(x):
-        raise NmeaFieldError(f"{what} {v!r} is out of range")
-    return x
-
-
-def _i(v: str, what: str, lo: int, hi: int, empty: int = -1) -> int:
-    if v == "":
-        return empty
-    if not _UINT.match(v) or not lo <= int(v) <= hi:
-        raise NmeaFieldError(f"{what} {v!r} is not a whole number in [{lo}, {hi}]")
-    return int(v)
-
-
-def _tod_ns(v: str) -> int | None:
-    """``hhmmss[.s…]`` → ns after midnight (None when empty); 23:59:60 (a leap second) allowed."""
-    if v == "":
-        return None
-    if len(v) < 6 or not v[:6].isdigit() or not v.isascii() or (len(v) > 6 and not (
-            v[6] == "." and (len(v) == 7 or v[7:].isdigit()) and len(v) <= 16)):
-        raise NmeaFieldError(f"time {v!r} is not hhmmss.ss")
-    hh, mm, ss = int(v[0:2]), int(v[2:4]), int(v[4:6])
-    if hh > 23 or mm > 59 or ss > 60:
-        raise NmeaFieldError(f"time {v!r} is no time of day")
-    frac = v[7:]
-    ns = int((frac + "000000000")[:9]) if frac else 0
-    return ((hh * 60 + mm) * 60 + ss) * NS_PER_S + ns
-
-
-def _angle(v: str, hemi: str, deg_digits: int, pos: str, neg: str, limit: float, what: str) -> float:
-    if v == "" and hemi == "":
-        return math.nan
-    if hemi not in (pos, neg) or len(v) < deg_digits + 2 or not v[:deg_digits].isdigit():
-        raise NmeaFieldError(f"{what} {v!r},{hemi!r} is not d{'d' * (deg_digits - 1)}mm.mmm,{pos}|{neg}")
-    minutes = _f(v[deg_digits:], what)
-    if not 0.0 <= minutes < 60.0:
-        raise NmeaFieldError(f"{what} {v!r}: minutes outside [0, 60)")
-    a = int(v[:deg_digits]) + minutes / 60.0
-    if a > limit:
-        raise NmeaFieldError(f"{what} {v!r}: beyond {limit:g}°")
-    return -a if hemi == neg else a
-
-
-def _date(day: int, month: int, year: int, what: str) -> _dt.date:
-    try:
-        return _dt.date(year, month, day)
-    except ValueError:
-        raise NmeaFieldError(f"{what} {day:02d}.{month:02d}.{year:04d} is no calendar date") from None
-
-
-def _field(f: list[str], i: int) -> str:
-    return f[i] if i < len(f) else ""
-
-
-def _read_sentence(s: bytes) -> tuple[str, list[str]]:
-    """Checked sentence → (message ID, fields after the address); HilnavError if malformed."""
-    why = nmea_problem(s)
-    if why is not None:
-        raise HilnavError(f"{_where(s)}: {why}")
-    body = bytes(s).rstrip(b"\r\n")[1:-3].decode("ascii")
-    f = body.split(",")
-    addr = f[0]
-    if not addr.isalnum():
-        raise NmeaFieldError(f"{_where(s)}: address {addr!r} is not talker + sentence ID")
-    return (addr[2:] if len(addr) == 5 and not addr.startswith("P") else addr), f[1:]
-
-
-def _epoch_fields(mid: str, f: list[str]) -> dict[str, Any]:
-    """The fields of one GGA/RMC/ZDA/VTG sentence that the epoch decoder uses."""
-    if mid == "GGA":
-        return {
-            "tod": _tod_ns(_field(f, 0)),
-            "lat": _angle(_field(f, 1), _field(f, 2), 2, "N", "S", 90.0, "latitude"),
-            "lon": _angle(_field(f, 3), _field(f, 4), 3, "E", "W", 180.0, "longitude"),
-            "q": _i(_field(f, 5), "quality", 0, 9, 0),
-            "nsv": _i(_field(f, 6), "numSV", 0, 999, -1),
-            "hdop": _f(_field(f, 7), "HDOP"),
-            "h": _f(_field(f, 8), "altitude"),
-            "sep": _f(_field(f, 10), "geoid separation"),
-        }
-    if mid == "RMC":
-        d = _field(f, 8)
-        date = None
-        if d != "":
-            if len(d) != 6 or not d.isdigit():
-                raise NmeaFieldError(f"date {d!r} is not ddmmyy")
-            date = _date(int(d[0:2]), int(d[2:4]), 2000 + int(d[4:6]), "date")
-        st = _field(f, 1)
-        if st not in ("A", "V", ""):
-            raise NmeaFieldError(f"status {st!r} is not A or V")
-        return {"tod": _tod_ns(_field(f, 0)), "ok": st == "A", "date": date,
-                "sog": _f(_field(f, 6), "speed") * KNOT, "cog": _f(_field(f, 7), "course")}
-    if mid == "ZDA":
-        day, mon, yr = _field(f, 1), _field(f, 2), _field(f, 3)
-        date = None
-        if day or mon or yr:
-            date = _date(_i(day, "day", 1, 31), _i(mon, "month", 1, 12), _i(yr, "year", 1980, 2099), "date")
-        return {"tod": _tod_ns(_field(f, 0)), "date": date}
-    if mid == "VTG":
-        return {"sog": _f(_field(f, 4), "speed") * KNOT, "cog": _f(_field(f, 0), "course")}
-    return {}
-
-
-def decode_nmea(
-    sentences: Any, leap_s: int = DEFAULT_LEAP_S, *, errors: str = "raise",
-    counts: dict[str, int] | None = None,
-) -> dict[str, np.ndarray]:
-    """GGA + RMC/ZDA (+VTG) sentences (any talker; others ignored) → per-epoch SI arrays.
-
-    An epoch is one UTC time of day carried by a GGA; its date comes from an RMC or ZDA of
-    the same time, else from the latest date seen (epochs before any date are dropped).
-    Keys: ``t_gps_ns`` (int64, via ``leap_s``), ``lat_rad``, ``lon_rad``, ``h_msl_m``,
-    ``h_ell_m`` (MSL + geoid separation), ``vel_enu_mps`` (N, 3) from RMC speed/course, else
-    from a VTG after the GGA (up and missing values NaN), ``quality``, ``num_sv`` (int64, −1
-    unknown), ``hdop``, ``valid`` (quality > 0 and no RMC status V), ``sentence_index`` (int64:
-    the first sentence of the epoch that carries its time).
-
-    ``errors="raise"``: a malformed sentence (framing, checksum, control characters, a field
-    that is no number/time/calendar date …) raises HilnavError naming it; ``errors="skip"``
-    counts it in ``counts`` (keys ``malformed``, ``ignored`` for other sentence types,
-    ``undated`` epochs) and goes on. Fields are read by this module (pynmeagps is ~50x slower
-    per sentence); :func:`parse_nmea` gives a full pynmeagps message of one sentence.
-    """
-    from daq.gps_time import utc_to_gps_ns
-
-    if errors not in ("raise", "skip"):
-        raise HilnavError(f"decode_nmea: errors={errors!r}, allowed: raise, skip")
-    cnt = counts if counts is not None else {}
-    for key in ("malformed", "ignored", "undated"):
-        cnt.setdefault(key, 0)
-    if isinstance(sentences, bytes | bytearray | str):
-        raise HilnavError("decode_nmea: pass a sequence of sentences (bytes each), not one buffer")
-    gga: list[tuple[int, int, dict[str, Any], Any]] = []  # (sequence, time of day ns, fields, date so far)
-    rmc: dict[int, tuple[int, dict[str, Any]]] = {}
-    vtg: dict[int, tuple[int, dict[str, Any]]] = {}  # by the GGA sequence number it follows
-    dates: dict[int, tuple[int, Any]] = {}  # time of day → (sequence, date) of the latest RMC/ZDA
-    last_date = None
-    last_gga = -1
-    for k, s in enumerate(sentences):
-        try:
-            if not isinstance(s, bytes | bytearray | memoryview):
-                raise HilnavError(f"NMEA sentence {k}: expected bytes, got {type(s).__name__}")
-            mid, f = _read_sentence(s)
-            if mid not in ("GGA", "RMC", "ZDA", "VTG"):
-                cnt["ignored"] += 1
-                continue
-            v = _epoch_fields(mid, f)
-        except NmeaFieldError as e:
-            if errors == "raise":
-                msg = str(e)
-                raise HilnavError(msg if msg.startswith("NMEA sentence") else f"{_where(s)}: {msg}") from None
-            cnt["malformed"] += 1
-            continue
-        except HilnavError:
-            if errors == "raise":
-                raise
-            cnt["malformed"] += 1
-            continue
-        if mid == "VTG":
-            if last_gga >= 0:
-                vtg.setdefault(last_gga, (k, v))
-            continue
-        tod = v["tod"]
-        if tod is None:
-            continue
-        if mid == "GGA":
-            gga.append((k, tod, v, last_date))
-            last_gga = k
-            continue
-        if mid == "RMC":
-            rmc[tod] = (k, v)
-        d = v["date"]
-        if d is not None:
-            dates[tod] = (k, d)
-            last_date = d
-    cols: dict[str, list[Any]] = {
-        k: [] for k in ("t", "lat", "lon", "h", "sep", "q", "nsv", "hdop", "ve", "vn", "ok", "idx")
-    }
-    near = 16  # sentences of one epoch lie within this many of each other
-    for k, tod, g, before in gga:
-        same = dates.get(tod)
-        d = same[1] if same is not None and abs(same[0] - k) <= near else before
-        if d is None:
-            cnt["undated"] += 1
-            continue
-        first = k
-        if same is not None and abs(same[0] - k) <= near:
-            first = min(first, same[0])
-        cols["t"].append((d - _EPOCH_DATE).days * 86_400 * NS_PER_S + tod)
-        cols["lat"].append(g["lat"])
-        cols["lon"].append(g["lon"])
-        cols["h"].append(g["h"])
-        cols["sep"].append(0.0 if math.isnan(g["sep"]) else g["sep"])
-        cols["q"].append(g["q"])
-        cols["nsv"].append(g["nsv"])
-        cols["hdop"].append(g["hdop"])
-        rr = rmc.get(tod)
-        r = rr[1] if rr is not None and abs(rr[0] - k) <= near else None
-        if r is not None:
-            first = min(first, rr[0])  # type: ignore[index]
-        src = r if r is not None else (vtg[k][1] if k in vtg and vtg[k][0] - k <= near else None)
-        sog = src["sog"] if src is not None else math.nan
-        cog = math.radians(src["cog"]) if src is not None else math.nan
-        cols["ve"].append(sog * math.sin(cog))
-        cols["vn"].append(sog * math.cos(cog))
-        cols["ok"].append(g["q"] > 0 and (r is None or r["ok"]))
-        cols["idx"].append(first)
-    n = len(cols["t"])
-    h = np.array(cols["h"], float)
-    return {
-        "t_gps_ns": utc_to_gps_ns(np.array(cols["t"], np.int64), leap_s),
-        "lat_rad": np.radians(np.array(cols["lat"], float)),
-        "lon_rad": np.radians(np.array(cols["lon"], float)),
-        "h_msl_m": h,
-        "h_ell_m": h + np.array(cols["sep"], float),
-        "vel_enu_mps": np.stack(
-            [np.array(cols["ve"], float), np.array(cols["vn"], float), np.full(n, np.nan)], axis=1
-        ).reshape(n, 3),
-        "quality": np.array(cols["q"], np.int64),
-        "num_sv": np.array(cols["nsv"], np.int64),
-        "hdop": np.array(cols["hdop"], float),
-        "valid": np.array(cols["ok"], bool),
-        "sentence_index": np.array(cols["idx"], np.int64),
-    }

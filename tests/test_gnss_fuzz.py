@@ -54,6 +54,7 @@ def _render() -> tuple[list[bytes], list[bytes]]:
 
 REAL = st.deferred(lambda: st.sampled_from(_render()[0]))
 UBX = st.deferred(lambda: st.sampled_from(_render()[1]))
+_OPS = ["flip", "insert", "delete", "field", "cut", "dup", "digit", "field", "digit"]  # fields twice as often
 _ODD = st.sampled_from([0x00, 0x0A, 0x0D, 0x24, 0x2A, 0x2C, 0x2E, 0x2D, 0x7F, 0xFF, 0x39, 0x41])
 _JUNK = st.binary(max_size=10) | st.sampled_from([b"", b"nan", b"inf", b"1e999", b"-0", b"."])
 
@@ -62,7 +63,7 @@ _JUNK = st.binary(max_size=10) | st.sampled_from([b"", b"nan", b"inf", b"1e999",
 def mutated(draw: st.DrawFn) -> bytes:
     s = bytearray(draw(REAL))
     for _ in range(draw(st.integers(1, 4))):
-        op = draw(st.sampled_from(["flip", "insert", "delete", "field", "cut", "dup", "digit", "field", "digit"]))
+        op = draw(st.sampled_from(_OPS))
         if not s:
             break
         i = draw(st.integers(0, len(s) - 1))
@@ -188,3 +189,81 @@ def test_decode_gnss_and_log_export_on_mutated_streams(tmp_path_factory: pytest.
             assert out.err.startswith("hilnav: error: ") and out.err.count("\n") == 1
         else:
             assert (d / fmt / f"gps.{fmt}").exists()
+
+
+def _reference_read(s: bytes) -> tuple[int, int, dict]:
+    """(status, kind, fields) by the per-sentence reference reader of daq.nmea_read."""
+    from daq import nmea_parse as npz
+    from daq.nmea_read import NmeaFieldError, _epoch_fields, _read_sentence
+
+    if nmea_problem(s) is not None:
+        return npz.BAD_FRAME, -1, {}
+    try:
+        mid, f = _read_sentence(s)
+        kind = {"GGA": npz.GGA, "RMC": npz.RMC, "ZDA": npz.ZDA, "VTG": npz.VTG}.get(mid, npz.OTHER)
+        return npz.OK, kind, _epoch_fields(mid, f)
+    except NmeaFieldError:
+        return npz.BAD_FIELD, -1, {}
+
+
+def _same(a: float, b: float) -> bool:
+    return (math.isnan(a) and math.isnan(b)) or a == b
+
+
+@st.composite
+def ordered_stream(draw: st.DrawFn) -> list[bytes]:
+    """A run of the rendered sentences in their order, some dropped, duplicated or mutated."""
+    real = _render()[0][:-1]
+    a = draw(st.integers(0, len(real) - 1))
+    out: list[bytes] = []
+    for s in real[a : a + draw(st.integers(1, 30))]:
+        op = draw(st.sampled_from(["keep", "keep", "keep", "drop", "dup", "mutate"]))
+        if op == "mutate":
+            out.append(draw(mutated()))
+        elif op != "drop":
+            out += [s] * (2 if op == "dup" else 1)
+    return out or real[:1]
+
+
+@FUZZ
+@given(st.lists(mutated() | REAL, min_size=1, max_size=12) | ordered_stream())
+def test_bulk_reader_matches_the_reference_reader(sentences: list[bytes]) -> None:
+    """daq.nmea_parse (compiled, bulk) reads every sentence as the per-sentence reference does."""
+    import datetime as dt
+
+    from daq import nmea_parse as npz
+    from daq.nmea_read import _decode_nmea_reference
+
+    buf = b"".join(sentences)
+    lens = np.array([len(s) for s in sentences], np.int64)
+    a = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+    e = a + lens - np.array([2 if s.endswith(b"\r\n") else 1 if s.endswith(b"\n") else 0 for s in sentences])
+    status, kind, f, iv = npz.read_sentences(np.frombuffer(buf, np.uint8), a, e)
+    for i, s in enumerate(sentences):
+        st_ref, k_ref, v = _reference_read(s)
+        assert status[i] == st_ref, s
+        if st_ref != npz.OK:
+            continue
+        assert kind[i] == k_ref, s
+        tod = v.get("tod")
+        if "tod" in v:
+            assert iv[i, npz.I_TOD] == (-1 if tod is None else tod), s
+        if k_ref == npz.GGA:
+            for key, col in (("lat", npz.F_LAT), ("lon", npz.F_LON), ("hdop", npz.F_HDOP), ("h", npz.F_H),
+                             ("sep", npz.F_SEP)):
+                assert _same(f[i, col], v[key]), (s, key)
+            assert (iv[i, npz.I_Q], iv[i, npz.I_NSV]) == (v["q"], v["nsv"]), s
+        if k_ref in (npz.RMC, npz.VTG):
+            assert _same(f[i, npz.F_SOG], v["sog"]) and _same(f[i, npz.F_COG], v["cog"]), s
+        if k_ref in (npz.RMC, npz.ZDA):
+            d = v["date"]
+            assert iv[i, npz.I_DAYS] == (npz.NO_DAYS if d is None else (d - dt.date(1970, 1, 1)).days), s
+        if k_ref == npz.RMC:
+            assert iv[i, npz.I_OK] == int(v["ok"]), s
+    c1: dict[str, int] = {}
+    c2: dict[str, int] = {}
+    new = decode_nmea(sentences, errors="skip", counts=c1)
+    ref = _decode_nmea_reference(sentences, errors="skip", counts=c2)
+    assert c1 == c2
+    for key, x in ref.items():
+        assert np.array_equal(new[key], x, equal_nan=x.dtype.kind == "f"), key
