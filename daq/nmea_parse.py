@@ -201,6 +201,14 @@ def _angle(b, a, e, ha, he, dd, pos, neg, limit):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _fld(fa, fe, m, q):  # pragma: no cover - compiled
+    """[start, end) of field q (1 = first after the address), empty when the sentence has fewer."""
+    if m >= q:
+        return fa[q], fe[q]
+    return 0, 0
+
+
+@numba.njit(cache=True)
 def read_sentences(b, starts, ends):  # pragma: no cover - compiled
     """Per sentence ``b[starts[i]:ends[i]]`` (``$`` … checksum digits): (status int8, kind int8,
     f float64 (n, 7) by F_*, iv int64 (n, 5) by I_*)."""
@@ -270,45 +278,41 @@ def read_sentences(b, starts, ends):  # pragma: no cover - compiled
             continue
         m = min(nf, _MAXF) - 1  # fields after the address: j → (fa[j + 1], fe[j + 1])
         ok = True
-        if k == GGA:
-            ta = fa[1] if m > 0 else 0
-            te = fe[1] if m > 0 else 0
+        if k != VTG:  # the time of day, first field of GGA, RMC and ZDA
+            ta, te = _fld(fa, fe, m, 1)
             r, t = _tod(b, ta, te)
             ok &= r
             iv[s, I_TOD] = t
-            va, ve = (fa[2], fe[2]) if m >= 2 else (0, 0)
-            ha, he = (fa[3], fe[3]) if m >= 3 else (0, 0)
+        if k == GGA:
+            va, ve = _fld(fa, fe, m, 2)
+            ha, he = _fld(fa, fe, m, 3)
             r, v = _angle(b, va, ve, ha, he, 2, 78, 83, 90.0)  # ddmm.mmm, N/S
             ok &= r
             f[s, F_LAT] = v
-            va, ve = (fa[4], fe[4]) if m >= 4 else (0, 0)
-            ha, he = (fa[5], fe[5]) if m >= 5 else (0, 0)
+            va, ve = _fld(fa, fe, m, 4)
+            ha, he = _fld(fa, fe, m, 5)
             r, v = _angle(b, va, ve, ha, he, 3, 69, 87, 180.0)  # dddmm.mmm, E/W
             ok &= r
             f[s, F_LON] = v
-            va, ve = (fa[6], fe[6]) if m >= 6 else (0, 0)
+            va, ve = _fld(fa, fe, m, 6)
             r, v = _uint(b, va, ve, 0, 9, 0)
             ok &= r
             iv[s, I_Q] = v
-            va, ve = (fa[7], fe[7]) if m >= 7 else (0, 0)
+            va, ve = _fld(fa, fe, m, 7)
             r, v = _uint(b, va, ve, 0, 999, -1)
             ok &= r
             iv[s, I_NSV] = v
             for col, q in ((F_HDOP, 8), (F_H, 9), (F_SEP, 11)):
-                va, ve = (fa[q], fe[q]) if m >= q else (0, 0)
+                va, ve = _fld(fa, fe, m, q)
                 r, v = _num(b, va, ve)
                 ok &= r
                 f[s, col] = v
         elif k == RMC:
-            ta, te = (fa[1], fe[1]) if m >= 1 else (0, 0)
-            r, t = _tod(b, ta, te)
-            ok &= r
-            iv[s, I_TOD] = t
-            va, ve = (fa[2], fe[2]) if m >= 2 else (0, 0)
+            va, ve = _fld(fa, fe, m, 2)
             if ve - va > 1 or (ve - va == 1 and b[va] != 65 and b[va] != 86):
                 ok = False
             iv[s, I_OK] = 1 if (ve - va == 1 and b[va] == 65) else 0
-            va, ve = (fa[9], fe[9]) if m >= 9 else (0, 0)
+            va, ve = _fld(fa, fe, m, 9)
             if ve > va:
                 good = ve - va == 6
                 for i in range(va, ve):
@@ -323,18 +327,14 @@ def read_sentences(b, starts, ends):  # pragma: no cover - compiled
                     iv[s, I_DAYS] = dy
                 ok &= good
             for col, q, fac in ((F_SOG, 7, KNOT), (F_COG, 8, 1.0)):
-                va, ve = (fa[q], fe[q]) if m >= q else (0, 0)
+                va, ve = _fld(fa, fe, m, q)
                 r, v = _num(b, va, ve)
                 ok &= r
                 f[s, col] = v * fac
         elif k == ZDA:
-            ta, te = (fa[1], fe[1]) if m >= 1 else (0, 0)
-            r, t = _tod(b, ta, te)
-            ok &= r
-            iv[s, I_TOD] = t
-            da, de = (fa[2], fe[2]) if m >= 2 else (0, 0)
-            ma, me = (fa[3], fe[3]) if m >= 3 else (0, 0)
-            ya, ye = (fa[4], fe[4]) if m >= 4 else (0, 0)
+            da, de = _fld(fa, fe, m, 2)
+            ma, me = _fld(fa, fe, m, 3)
+            ya, ye = _fld(fa, fe, m, 4)
             if de > da or me > ma or ye > ya:
                 r1, dd_ = _uint(b, da, de, 1, 31, -1)
                 r2, mo = _uint(b, ma, me, 1, 12, -1)
@@ -347,7 +347,7 @@ def read_sentences(b, starts, ends):  # pragma: no cover - compiled
                     ok = False
         else:  # VTG
             for col, q, fac in ((F_COG, 1, 1.0), (F_SOG, 5, KNOT)):
-                va, ve = (fa[q], fe[q]) if m >= q else (0, 0)
+                va, ve = _fld(fa, fe, m, q)
                 r, v = _num(b, va, ve)
                 ok &= r
                 f[s, col] = v * fac

@@ -230,22 +230,8 @@ def _decode_nmea_reference(
     sentences: Any, leap_s: int = DEFAULT_LEAP_S, *, errors: str = "raise",
     counts: dict[str, int] | None = None,
 ) -> dict[str, np.ndarray]:
-    """GGA + RMC/ZDA (+VTG) sentences (any talker; others ignored) → per-epoch SI arrays.
-
-    An epoch is one UTC time of day carried by a GGA; its date comes from an RMC or ZDA of
-    the same time, else from the latest date seen (epochs before any date are dropped).
-    Keys: ``t_gps_ns`` (int64, via ``leap_s``), ``lat_rad``, ``lon_rad``, ``h_msl_m``,
-    ``h_ell_m`` (MSL + geoid separation), ``vel_enu_mps`` (N, 3) from RMC speed/course, else
-    from a VTG after the GGA (up and missing values NaN), ``quality``, ``num_sv`` (int64, −1
-    unknown), ``hdop``, ``valid`` (quality > 0 and no RMC status V), ``sentence_index`` (int64:
-    the first sentence of the epoch that carries its time).
-
-    ``errors="raise"``: a malformed sentence (framing, checksum, control characters, a field
-    that is no number/time/calendar date …) raises HilnavError naming it; ``errors="skip"``
-    counts it in ``counts`` (keys ``malformed``, ``ignored`` for other sentence types,
-    ``undated`` epochs) and goes on. Fields are read by this module (pynmeagps is ~50x slower
-    per sentence); :func:`parse_nmea` gives a full pynmeagps message of one sentence.
-    """
+    """:func:`decode_nmea` sentence by sentence in Python (same arguments, same result): the
+    original implementation, kept as the test oracle of the bulk reader (~50x slower)."""
     from daq.gps_time import utc_to_gps_ns
 
     if errors not in ("raise", "skip"):
