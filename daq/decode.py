@@ -324,8 +324,9 @@ def decode_imu(reader: RecordingReader | str | os.PathLike, source: str, dbc: An
 
 
 def _pvt_ok(raw: np.ndarray) -> np.ndarray:
-    """NAV-PVT rows whose UTC date/time fields are in range (a checksum-valid frame can hold any)."""
-    return ((raw["year"] >= 1980) & (raw["year"] <= 2099) & (raw["month"] >= 1) & (raw["month"] <= 12)
+    """NAV-PVT rows whose UTC date and time the receiver marks valid (``valid`` bits 0, 1) and
+    whose date/time/position fields are in range (a checksum-valid frame can hold any)."""
+    return (((raw["valid"] & 0x03) == 0x03) & (raw["year"] >= 1980) & (raw["year"] <= 2099) & (raw["month"] >= 1) & (raw["month"] <= 12)
             & (raw["day"] >= 1) & (raw["day"] <= 31) & (raw["hour"] <= 23) & (raw["min"] <= 59)
             & (raw["sec"] <= 60) & (np.abs(raw["nano"].astype(np.int64)) < NS)
             & (np.abs(raw["lat"].astype(np.int64)) <= 900_000_000)

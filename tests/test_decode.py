@@ -223,3 +223,33 @@ def test_export_counts_and_skips_the_bad_sentences(tmp_path: Path, capsys: pytes
     g = decode_gnss(p, "gps")
     assert sum(g.skipped[k] for k in ("nmea_bad", "nmea_malformed", "bytes_skipped")) >= 1
     capsys.readouterr()
+
+
+def test_can_imu_cycles_lost_beyond_the_counter_period_and_jittered_receive_times(tmp_path: Path) -> None:
+    """CAN cycles received with host jitter; one cycle lost, and 3.01 s lost (the 8-bit counter wraps)."""
+    from daq.can_profile import CanProfile
+
+    prof = CanProfile()
+    m = 1200
+    rng = np.random.default_rng(9)
+    dth, dv = rng.normal(0, 1e-4, (m, 3)), rng.normal(0, 1e-3, (m, 3))
+    k = len(prof.inertial_messages)
+    t_send = T0 + (np.arange(m, dtype=np.int64) + 1)[:, None] * 10_000_000 + np.arange(k) * 135_000
+    fr = prof.encode_inertial(dth, dv, carry=False, t_ns=t_send.reshape(-1))
+    lost = np.zeros(m, bool)
+    lost[100] = True
+    lost[500:801] = True  # 301 cycles: more than one counter period (256)
+    keep = np.repeat(~lost, k)
+    fr = fr.take(np.flatnonzero(keep))
+    rx = np.maximum.accumulate(fr.t_ns + rng.integers(30_000, 2_000_000, len(fr)))
+    with RecordingWriter(tmp_path / "c.mcap") as w:
+        w.add_source("bus", "can", settings={"dbc": "hg1700"})
+        w.write_can("bus", rx, fr.arb_id, fr.dlc, fr.data, np.zeros(len(fr), np.uint8))
+    imu = decode_imu(tmp_path / "c.mcap", "bus")
+    idx = np.flatnonzero(~lost)
+    assert len(imu) == len(idx) and np.array_equal(imu.index, idx - idx[0])
+    assert np.flatnonzero(imu.gap_before).tolist() == [100, 499] and imu.skipped["inertial_lost"] == 302
+    assert np.array_equal(imu.dtheta_rad, np.round(dth[idx] / 2.0**-33) * 2.0**-33)
+    e = imu.t_ns - t_send[idx, 0]
+    assert e.min() >= 0 and e.max() < 100_000  # at the fastest reception, never before the cycle began
+    assert imu.clock is not None and abs(imu.clock.drift_ppm) < 5
