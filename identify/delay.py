@@ -63,6 +63,15 @@ def estimate_delay(log: LoopLog, *, skip_s: float) -> DelayNoise:
     tau = float(np.sum(mh * ah) / saa)
     r = mh - tau * ah
     sigma = float(np.std(r))
-    # the residual is close to white at the epoch rate: se of the slope
-    se = sigma / math.sqrt(saa)
+    # standard error: the residual holds the INS velocity error, correlated over ~T_c, so the
+    # score Σ r·ã is summed over blocks of 2 T_c (batch means) instead of assuming white noise
+    g = np.sum(r * ah, axis=1)
+    blk = max(1, round(2.0 * log.gains.t_c_s * fs))
+    nb = len(g) // blk
+    if nb >= 4:
+        sums = g[: nb * blk].reshape(nb, blk).sum(1)
+        var_score = float(np.sum(sums**2)) * len(g) / (nb * blk)
+    else:
+        var_score = sigma**2 * saa
+    se = max(math.sqrt(var_score) / saa, sigma / math.sqrt(saa))
     return DelayNoise(tau, se, sigma, int(use.sum()), float(np.sqrt(np.mean(ah * ah))))

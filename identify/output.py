@@ -46,7 +46,10 @@ def summary(idn: Identification) -> dict[str, Any]:
         "gyro_bias_se_deg_per_h": gse,
         "accel_bias_mps2": [_f(f.value("accel_x")), _f(f.value("accel_y"))] if acc_ok else None,
         "accel_bias_se_mps2": [_f(f.std("accel_x")), _f(f.std("accel_y"))] if acc_ok else None,
-        "azimuth_error0_deg": _f((f.value("azimuth0") or 0.0) + idn.heading_correction_rad, DEG)
+        "azimuth_error0_deg": _f(
+            (f.value("azimuth0") or 0.0) + idn.heading_correction_rad + idn.settings.heading_offset_deg * DEG,
+            DEG,
+        )
         if f.observable.get("azimuth", False)
         else None,
         "azimuth_error0_se_deg": _f(f.std("azimuth0"), DEG),

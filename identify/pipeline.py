@@ -50,6 +50,8 @@ class Settings:
     seed: int = 0
     estimate_delay: bool = True
     delay_s: float | None = None  #: fixed delay (no estimate)
+    #: start the loops with this extra heading error (what-if / the gyrocompass check S11)
+    heading_offset_deg: float = 0.0
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -103,13 +105,20 @@ class Identification:
     pass_history: list[dict[str, float]] = field(default_factory=list)
 
 
-def _run(inp: IdentInputs, s: Settings, delay_s: float, heading: float) -> LoopLog:
+def _run(inp: IdentInputs, s: Settings, delay_s: float, heading: float, fit: Fit | None = None) -> LoopLog:
+    """One run of the corrected INS; with ``fit``, on increments compensated by its biases."""
     gains = triple_pole_gains(s.t_c_s, inp.earth.radius_m, inp.earth.g_mps2)
     init = initial_state(inp, heading_correction_rad=heading)
+    dth, dv = inp.dtheta, inp.dv
+    if fit is not None:
+        b = np.array([fit.value(f"gyro_{a}") or 0.0 for a in "xyz"])
+        f = np.array([fit.value("accel_x") or 0.0, fit.value("accel_y") or 0.0, 0.0])
+        dth = dth - b * inp.dt_s
+        dv = dv - f * inp.dt_s
     return run_aided_ins(
         inp.imu_t_ns,
-        inp.dtheta,
-        inp.dv,
+        dth,
+        dv,
         inp.dt_s,
         inp.gnss_t_ns,
         inp.gnss_vel,
@@ -138,17 +147,26 @@ def identify(
             f"{need:.0f} s (the loops' settling {skip:.0f} s + one {s.window_s:g}-s window)"
         )
     tau = s.delay_s if s.delay_s is not None else 0.0
-    heading = 0.0
+    heading = -settings.heading_offset_deg * DEG
     dn: DelayNoise | None = None
     history: list[dict[str, float]] = []
     filters = None
     passes = 0
+    seg = static_segment(inp)
+    al = allan(inp, seg) if seg is not None else None
+    psd_min = float(np.mean(al.arw_rad_per_sqrt_s[:2])) ** 2 if al is not None else 0.0
     for passes in range(1, MAX_PASSES + 1):
         log = _run(inp, s, tau, heading)
         if filters is None:
             filters = LoopFilters.from_gains(log.gains, 1.0 / s.log_rate_hz)
-        fit = regress(log, filters, rate_radps=inp.earth.rate_radps, skip_s=skip)
-        dn = estimate_delay(log, skip_s=skip)
+        fit = regress(log, filters, rate_radps=inp.earth.rate_radps, skip_s=skip, psd_min=psd_min)
+        # the delay from a run on bias-compensated increments: the biases' own velocity transients
+        # in turns are correlated with the acceleration and would bias τ̂ (by ≈ 6 ms on the test route)
+        dn = (
+            estimate_delay(_run(inp, s, tau, heading, fit), skip_s=skip)
+            if s.estimate_delay
+            else estimate_delay(log, skip_s=skip)
+        )
         az = fit.value("azimuth0") or 0.0
         history.append(
             {
@@ -164,14 +182,21 @@ def identify(
         if s.estimate_delay and s.delay_s is None and abs(dn.delay_s) > DELAY_TOL_S and passes < MAX_PASSES:
             tau += dn.delay_s
             moved = True
-        if fit.observable.get("azimuth", False) and abs(az) > HEADING_TOL and passes < MAX_PASSES:
+        az_se = fit.std("azimuth0") or math.inf
+        if (
+            fit.observable.get("azimuth", False)
+            and abs(az) > max(HEADING_TOL, 3.0 * az_se)
+            and passes < MAX_PASSES
+        ):
             heading += az
             moved = True
         if not moved:
             break
     assert filters is not None and dn is not None
     notes: list[str] = []
-    wfit = regress(log, filters, rate_radps=inp.earth.rate_radps, skip_s=skip, window_s=s.window_s)
+    wfit = regress(
+        log, filters, rate_radps=inp.earth.rate_radps, skip_s=skip, window_s=s.window_s, psd_min=psd_min
+    )
     jn = [n for n in wfit.names if n.startswith("gyro_x_w")]
     jj = len(jn)
     wb = np.array([[wfit.value(f"gyro_x_w{j}"), wfit.value(f"gyro_y_w{j}")] for j in range(jj)])
@@ -191,9 +216,7 @@ def identify(
         floor_win[a] = float(np.mean(np.diag(cv)))
     source = "covariance"
     # white noise: Allan on the static segment; loop-residual cross-check (var ν = 3aN/16)
-    seg = static_segment(inp)
-    al = allan(inp, seg) if seg is not None else None
-    arw_loop = float(math.sqrt(np.mean(fit.noise_psd)))
+    arw_loop = float(math.sqrt(fit.noise_psd_residual))
     arw = float(np.mean(al.arw_rad_per_sqrt_s[:2])) if al is not None else arw_loop
     if al is None:
         notes.append(

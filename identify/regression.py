@@ -21,7 +21,7 @@ Standard errors: the residual is gyro white noise filtered by H (coloured), so t
 the estimate is the sandwich (AᵀA)⁻¹ Aᵀ Σ A (AᵀA)⁻¹ with Σ = (N/T)·H Hᵀ per channel, computed
 exactly by filtering the columns backwards through H; N, the noise PSD, is estimated per
 channel from the residual (var = (N/T)·Σh²). A parameter whose standard error — with N at least
-:data:`N_FLOOR` — exceeds :data:`OBSERVABLE_SE` is reported as unobservable and left out of a
+:data:`N_FLOOR` (ARW 0.1 °/√h) — exceeds :data:`OBSERVABLE_SE` is reported as unobservable and left out of a
 second fit (e.g. the accelerometer biases of a drive without turns).
 """
 
@@ -39,9 +39,10 @@ from nav.constants import DEG, DEG_PER_SQRT_H
 from nav.exceptions import HilnavError
 
 DEG_PER_H = DEG / 3600.0
-#: noise PSD used at least when judging observability (ARW 0.01 °/√h): a noise-free
-#: synthetic run must still call a regressor that is ≈ 0 unobservable
-N_FLOOR = (0.01 * DEG_PER_SQRT_H) ** 2
+#: noise PSD used at least when judging observability (ARW 0.1 °/√h, a navigation-grade-to-tactical
+#: IMU): observability is a property of the drive, so a noise-free synthetic run must still call a
+#: regressor unobservable that a real IMU's noise would swamp
+N_FLOOR = (0.1 * DEG_PER_SQRT_H) ** 2
 #: a parameter whose standard error exceeds this cannot be told from its typical size
 OBSERVABLE_SE = {
     "gyro_xy": 1.0 * DEG_PER_H,
@@ -211,6 +212,7 @@ class Fit:
     design: Design
     solve: np.ndarray = field(repr=False)  #: (p, 2·n_rows) least-squares operator on the stacked rows
     cov: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))  #: (p, p) sandwich
+    noise_psd_residual: float = 0.0  #: N from the residual alone (the ARW cross-check), rad²/s
 
     def value(self, name: str) -> float | None:
         return float(self.theta[self.names.index(name)]) if name in self.names else None
@@ -219,25 +221,46 @@ class Fit:
         return float(self.se[self.names.index(name)]) if name in self.names else None
 
 
-def _sandwich(
-    a_e: np.ndarray,
-    a_n: np.ndarray,
-    rows: np.ndarray,
-    m_inv: np.ndarray,
-    filters: LoopFilters,
-    psd: np.ndarray,
-) -> np.ndarray:
-    """Cov(θ̂) for residual e_c = H{w_c}, var(w_c) = N_c/T, restricted to the fit rows."""
-    t = filters.t_log_s
-    meat = np.zeros_like(m_inv)
-    for a_c, n_c in ((a_e, psd[0]), (a_n, psd[1])):
-        full = np.where(rows[:, None], a_c, 0.0)
-        back = filters.H(full[::-1])[::-1]  # Hᵀ A (anti-causal filtering)
-        meat += (n_c / t) * (back.T @ back)
-    return m_inv @ meat @ m_inv
+def _sandwich(solve: np.ndarray, rows: np.ndarray, filters: LoopFilters, psd: np.ndarray) -> np.ndarray:
+    """Cov(θ̂) = Σ_c (N_c/T)·(W_c S H)(W_c S H)ᵀ for residual e_c = H{w_c}, var(w_c) = N_c/T, where
+    W_c are the least-squares weights of channel c's fit rows (S: the rows in the full log)."""
+    n_rows = int(rows.sum())
+    cov = np.zeros((solve.shape[0], solve.shape[0]))
+    for k, n_c in enumerate(psd):
+        full = np.zeros((len(rows), solve.shape[0]))
+        full[rows] = solve[:, k * n_rows : (k + 1) * n_rows].T
+        g = filters.H(full[::-1])[::-1]  # Hᵀ Sᵀ W_cᵀ (anti-causal filtering)
+        cov += (n_c / filters.t_log_s) * (g.T @ g)
+    return cov
 
 
-def solve_design(nu: np.ndarray, d: Design, filters: LoopFilters) -> Fit:
+def _noise_psd(
+    res: np.ndarray, d: Design, rows: np.ndarray, solve: np.ndarray, filters: LoopFilters
+) -> float:
+    """Gyro white-noise PSD N (rad²/s) from the fit residual, corrected for what the fit absorbs:
+    E‖r‖² = (N/T)·[tr(S H Hᵀ Sᵀ) − tr(P S H Hᵀ Sᵀ)], P = A·solve, both channels pooled. The
+    residual's correlation time (~3 T_c) leaves few independent samples per parameter, so the plain
+    residual variance is far too low (by 2–4× on a 30-min drive)."""
+    n_rows = int(rows.sum())
+    x = np.zeros(len(rows))
+    x[0] = 1.0
+    h2 = np.cumsum(filters.H(x) ** 2)  # Σ_{k≤t} h_k²: the variance of e_t from a zero start
+    t_idx = np.flatnonzero(rows)
+    tr_total = 2.0 * float(np.sum(h2[t_idx]))
+    tr_fit = 0.0
+    for k, a_c in enumerate((d.cols_e, d.cols_n)):
+        full_w = np.zeros((len(rows), solve.shape[0]))
+        full_w[rows] = solve[:, k * n_rows : (k + 1) * n_rows].T
+        g = filters.H(full_w[::-1])[::-1]
+        full_a = np.where(rows[:, None], a_c, 0.0)
+        kk = filters.H(full_a[::-1])[::-1]
+        tr_fit += float(np.sum(g * kk))
+    ss = float(np.nansum(res[rows] ** 2))
+    denom = max(tr_total - tr_fit, 1e-12 * tr_total)
+    return ss * filters.t_log_s / denom
+
+
+def solve_design(nu: np.ndarray, d: Design, filters: LoopFilters, psd_min: float = 0.0) -> Fit:
     """Least squares of the stacked (E, N) ν on the design's columns, with standard errors."""
     rows = d.rows
     nrow = int(rows.sum())
@@ -264,19 +287,19 @@ def solve_design(nu: np.ndarray, d: Design, filters: LoopFilters) -> Fit:
     fitted[:, 0], fitted[:, 1] = fe, fn
     res = nu - fitted
     res[~rows] = np.nan
-    energy = filters.impulse_energy()
-    psd = np.array([np.nanvar(res[:, 0]), np.nanvar(res[:, 1])]) * filters.t_log_s / energy
-    m_inv = (vt.T * sinv**2) @ vt / np.outer(scale, scale)
-    cov = _sandwich(d.cols_e, d.cols_n, rows, m_inv, filters, psd)
-    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    cov_floor = _sandwich(d.cols_e, d.cols_n, rows, m_inv, filters, np.maximum(psd, N_FLOOR))
-    se_floor = np.sqrt(np.maximum(np.diag(cov_floor), 0.0))
+    # N from the residual, at least ``psd_min`` (the static segment's Allan ARW², when known: the
+    # residual of a short drive has few independent samples and comes out low)
+    raw = _noise_psd(res, d, rows, solve, filters)
+    psd = np.full(2, max(raw, psd_min))
+    cov = _sandwich(solve, rows, filters, psd)
+    se = np.sqrt(np.diag(cov))
+    se_floor = np.sqrt(np.diag(_sandwich(solve, rows, filters, np.maximum(psd, N_FLOOR))))
     observable: dict[str, bool] = {}
     for grp, idx in d.groups.items():
         if grp in OBSERVABLE_SE:
             ok = bool(np.all(se_floor[idx] <= OBSERVABLE_SE[grp]) and np.all(sv > tol))
             observable[grp] = ok and bool(np.all(np.isfinite(theta[idx])))
-    return Fit(d.names, theta, se, cond, res, fitted, psd, observable, {}, d, solve, cov)
+    return Fit(d.names, theta, se, cond, res, fitted, psd, observable, {}, d, solve, cov, raw)
 
 
 def yaw_rate_stats(log: LoopLog, rows: np.ndarray) -> tuple[float, int]:
@@ -295,17 +318,26 @@ def yaw_rate_stats(log: LoopLog, rows: np.ndarray) -> tuple[float, int]:
 
 
 def regress(
-    log: LoopLog, filters: LoopFilters, *, rate_radps: float, skip_s: float, window_s: float | None = None
+    log: LoopLog,
+    filters: LoopFilters,
+    *,
+    rate_radps: float,
+    skip_s: float,
+    window_s: float | None = None,
+    psd_min: float = 0.0,
 ) -> Fit:
     """Fit, judge observability per group, refit without the unobservable groups."""
     d = build_design(log, filters, rate_radps=rate_radps, skip_s=skip_s, window_s=window_s)
-    fit = solve_design(log.nu, d, filters)
-    bad = {g for g, ok in fit.observable.items() if not ok and g != "gyro_xy"}
-    if bad:
-        d2 = build_design(log, filters, rate_radps=rate_radps, skip_s=skip_s, window_s=window_s, drop=bad)
-        fit2 = solve_design(log.nu, d2, filters)
-        fit2.observable.update({g: False for g in bad})
-        fit = fit2
+    fit = solve_design(log.nu, d, filters, psd_min)
+    dropped: set[str] = set()
+    for _ in range(len(OBSERVABLE_SE)):  # dropping a group changes the others' standard errors
+        bad = {g for g, ok in fit.observable.items() if not ok and g != "gyro_xy"}
+        if not bad:
+            break
+        dropped |= bad
+        d = build_design(log, filters, rate_radps=rate_radps, skip_s=skip_s, window_s=window_s, drop=dropped)
+        fit = solve_design(log.nu, d, filters, psd_min)
+    fit.observable.update({g: False for g in dropped})
     max_rate, turns = yaw_rate_stats(log, d.rows)
     for g, ok in fit.observable.items():
         if ok:
