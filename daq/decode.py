@@ -60,6 +60,8 @@ __all__ = [
 ]
 
 NS = 1_000_000_000
+#: GNSS epochs (10 Hz, ms of latency jitter) fix the clock drift only over a minute or more
+GNSS_DRIFT_MIN_SPAN_NS = 60 * NS
 IMU_KINDS = ("imu-serial", "can")
 
 
@@ -326,7 +328,8 @@ def decode_imu(reader: RecordingReader | str | os.PathLike, source: str, dbc: An
 def _pvt_ok(raw: np.ndarray) -> np.ndarray:
     """NAV-PVT rows whose UTC date and time the receiver marks valid (``valid`` bits 0, 1) and
     whose date/time/position fields are in range (a checksum-valid frame can hold any)."""
-    return (((raw["valid"] & 0x03) == 0x03) & (raw["year"] >= 1980) & (raw["year"] <= 2099) & (raw["month"] >= 1) & (raw["month"] <= 12)
+    return (((raw["valid"] & 0x03) == 0x03)
+            & (raw["year"] >= 1980) & (raw["year"] <= 2099) & (raw["month"] >= 1) & (raw["month"] <= 12)
             & (raw["day"] >= 1) & (raw["day"] <= 31) & (raw["hour"] <= 23) & (raw["min"] <= 59)
             & (raw["sec"] <= 60) & (np.abs(raw["nano"].astype(np.int64)) < NS)
             & (np.abs(raw["lat"].astype(np.int64)) <= 900_000_000)
@@ -398,7 +401,8 @@ def decode_gnss(reader: RecordingReader | str | os.PathLike, source: str) -> Gns
     rx = e.pop("rx")
     order = np.argsort(e["t_gps_ns"], kind="stable")
     fit = envelope_fit(e["t_gps_ns"][order], rx[order],
-                       "GNSS epoch time (GPS) vs receive time of its first message, lower envelope")
+                       "GNSS epoch time (GPS) vs receive time of its first message, lower envelope",
+                       min_span_ns=GNSS_DRIFT_MIN_SPAN_NS)
     t_ns = np.empty_like(e["t_gps_ns"])
     t_ns[order] = fitted_times(fit, e["t_gps_ns"][order])
     return GnssFixes(t_ns=t_ns, t_gps_ns=e["t_gps_ns"], lat_rad=e["lat_rad"], lon_rad=e["lon_rad"],

@@ -236,12 +236,13 @@ def _lower_hull_edge(x, y):  # pragma: no cover - compiled
 
 
 def envelope_fit(nominal_ns: np.ndarray, t_ns: np.ndarray, method: str = "lower-envelope", *,
-                 fit_drift: bool = True) -> ClockFit:
+                 fit_drift: bool = True, min_span_ns: int = 0) -> ClockFit:
     """Fit ``t ≥ nominal + offset + drift·(nominal − nominal[0])`` from below (see module doc).
 
     ``nominal_ns`` (non-decreasing) the device's own times, ``t_ns`` the receive times; with
-    ``fit_drift=False`` (or under two distinct nominal times) only the offset is fitted
-    (the minimum of ``t − nominal``).
+    ``fit_drift=False``, under two distinct nominal times or a nominal span under
+    ``min_span_ns`` (the slope of a few jittered points over a short span is noise, not drift)
+    only the offset is fitted (the minimum of ``t − nominal``).
     """
     x0 = np.asarray(nominal_ns, np.int64)
     t = np.asarray(t_ns, np.int64)
@@ -254,7 +255,7 @@ def envelope_fit(nominal_ns: np.ndarray, t_ns: np.ndarray, method: str = "lower-
     y = (d - d0).astype(np.float64)
     drift = 0.0
     a = float(y.min())
-    if fit_drift and n >= 2 and x[-1] > x[0]:
+    if fit_drift and n >= 2 and x[-1] > x[0] and x[-1] - x[0] >= min_span_ns:
         i, j = _lower_hull_edge(x, y)
         if x[j] > x[i]:
             drift = (y[j] - y[i]) / (x[j] - x[i])
