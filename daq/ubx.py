@@ -420,10 +420,19 @@ def decode_nav_pvt(payloads: np.ndarray | bytes, leap_s: int = DEFAULT_LEAP_S) -
 
 def parse_ubx(frame: bytes) -> Any:
     """One UBX frame → ``pyubx2.UBXMessage`` (checksum verified); HilnavError if malformed."""
+    import struct
+
     from pyubx2 import UBXReader
     from pyubx2.exceptions import UBXMessageError, UBXParseError, UBXStreamError, UBXTypeError
 
+    if not isinstance(frame, bytes | bytearray | memoryview):
+        raise HilnavError(f"UBX frame: expected bytes, got {type(frame).__name__}")
+    frame = bytes(frame)
     try:
-        return UBXReader.parse(frame, validate=1)
-    except (UBXParseError, UBXMessageError, UBXTypeError, UBXStreamError, ValueError) as e:
-        raise HilnavError(f"UBX frame {frame[:8].hex()}…: {e}") from None
+        m = UBXReader.parse(frame, validate=1)
+    except (UBXParseError, UBXMessageError, UBXTypeError, UBXStreamError, ValueError, TypeError, IndexError,
+            KeyError, OverflowError, AttributeError, struct.error) as e:
+        raise HilnavError(f"UBX frame {frame[:8].hex()}…: {' '.join(str(e).split())}") from None
+    if m is None:
+        raise HilnavError(f"UBX frame {frame[:8].hex()}…: not a frame pyubx2 can parse")
+    return m

@@ -38,7 +38,7 @@ def test_logged_serial_imu_is_the_rendered_one_but_the_dropped_frame(logged: tup
     assert len(off) > 100 and len(data) == 600 * 144 - 44
     assert a.clock is not None and abs(a.clock.drift_ppm) < 200
     d = (a.t_ns - a.t_ns[0]) - np.delete(b.t_ns - b.t_ns[0], f)
-    assert np.abs(d).max() < 2_000_000, "fitted times off the schedule by more than the pty jitter"
+    assert np.abs(d).max() < 500_000, "fitted times off the schedule by more than the pty jitter"
     assert np.all(a.receive_t_ns >= a.t_ns - 1)  # no frame fitted after it was received
     lat = a.receive_t_ns - a.t_ns
     assert np.median(lat) < 20_000_000
@@ -52,7 +52,7 @@ def test_logged_can_imu_and_gnss_epochs_equal_the_rendered(logged: tuple[Path, d
     assert len(ca) == len(cb) == 600 and not ca.gap_before.any()
     assert np.array_equal(ca.dtheta_rad, cb.dtheta_rad) and np.array_equal(ca.dv_mps, cb.dv_mps)
     d = (ca.t_ns - ca.t_ns[0]) - (cb.t_ns - cb.t_ns[0])
-    assert np.abs(d).max() < 2_000_000
+    assert np.abs(d).max() < 500_000
     ga, gb = decode_gnss(log, info["gnss"]), decode_gnss(ren, info["gnss"])
     assert len(ga) == len(gb) == 60
     for k in ("t_gps_ns", "lat_rad", "lon_rad", "h_ell_m", "valid", "n_sat"):
