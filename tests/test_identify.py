@@ -325,3 +325,15 @@ def test_wave_model_steps_noise_free_and_monte_carlo_floor(tmp_path, noisy):
     assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
     # the estimator is unbiased within its Monte Carlo spread
     assert np.all(np.abs(idm.floor.window_mean_err) < 4 * idm.floor.window_err_std / math.sqrt(40))
+
+
+def test_report_html_with_plots(noisy, tmp_path):
+    from identify.report import write_report
+
+    _, idn = noisy
+    page = write_report(idn, tmp_path / "rep")
+    html = page.read_text()
+    for png in ("wave.png", "continuous.png", "allan.png", "mismatch.png", "feedback.png"):
+        assert (tmp_path / "rep" / png).stat().st_size > 5000, png
+        assert png in html
+    assert "gyro_x" in html and "observable" in html
