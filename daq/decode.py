@@ -175,38 +175,39 @@ def _check_source(r: RecordingReader, source: str, kinds: tuple[str, ...], what:
 # ----------------------------------------------------------------------------- IMU
 
 
-def serial_frames(
-    data: bytes, off: np.ndarray, t: np.ndarray, profile: str = "hg1700-ag58"
-) -> tuple[dict[str, np.ndarray], dict[str, int]]:
-    """Every HG1700-style message of a stored byte stream (native axes, SI and raw counts) with
-    ``t_ns`` = stored time of the piece holding its last byte; and the decoder's counters."""
+def _frames_and_times(data: bytes, off: np.ndarray, t: np.ndarray, profile: Any
+                      ) -> tuple[Any, Any, np.ndarray]:
+    """(ImuFrames, DecodeStats, stored time of the piece holding each frame's last byte)."""
     from daq.hg1700 import CONTROL_LEN, INERTIAL_LEN, MSG_INERTIAL, decode_buffer
 
     frames, st = decode_buffer(data, profile)
     length = np.where(frames.msg_id == MSG_INERTIAL, INERTIAL_LEN, CONTROL_LEN)
     tf = piece_time(off, t, frames.offset + length - 1) if len(frames) else np.zeros(0, np.int64)
+    return frames, st, tf
+
+
+def serial_frames(
+    data: bytes, off: np.ndarray, t: np.ndarray, profile: str = "hg1700-ag58"
+) -> tuple[dict[str, np.ndarray], dict[str, int]]:
+    """Every HG1700-style message of a stored byte stream (native axes, SI and raw counts) with
+    ``t_ns`` = stored time of the piece holding its last byte; and the decoder's counters."""
+    frames, st, tf = _frames_and_times(data, off, t, profile)
     return {"t_ns": tf, **frames.to_dict()}, st.as_dict()
 
 
 def _serial_imu(r: RecordingReader, source: str) -> ImuSamples:
-    from daq.hg1700 import MSG_INERTIAL, SLOTS_PER_CYCLE, decode_buffer
+    from daq.hg1700 import MSG_INERTIAL
     from daq.imu_profile import get_profile
 
-    settings = r.sources[source].settings
-    prof = get_profile(settings.get("profile", "hg1700-ag58"))
-    data, off, t = r.read_bytes(source)
-    frames, st = decode_buffer(data, prof)
-    skipped = {k: v for k, v in st.as_dict().items() if k in ("checksum_errors", "bytes_skipped", "resyncs",
-                                                                "truncated", "powerup_frames")}
+    prof = get_profile(r.sources[source].settings.get("profile", "hg1700-ag58"))
+    frames, st, t_rx = _frames_and_times(*r.read_bytes(source), prof)
+    skipped = {k: v for k, v in st.as_dict().items()
+               if k in ("checksum_errors", "bytes_skipped", "resyncs", "truncated", "powerup_frames")}
     n = len(frames)
     every = prof.inertial_every
     if n == 0:
         return _empty_imu(source, prof.name, 1.0 / prof.inertial_rate_hz, skipped)
-    from daq.hg1700 import CONTROL_LEN, INERTIAL_LEN
-
     ins = frames.msg_id == MSG_INERTIAL
-    length = np.where(ins, INERTIAL_LEN, CONTROL_LEN)
-    t_rx = piece_time(off, t, frames.offset + length - 1)
     t_rx = np.maximum.accumulate(t_rx)  # reads are stored in order; guard a stored clock step back
     slots, bad = assign_slots(frames.counter, ins, t_rx, modulus=4, every=every, rate_hz=prof.frame_rate_hz)
     # a slot's message goes out at the slot's end: (k + 1)/rate s after the device's slot 0 began
@@ -216,11 +217,9 @@ def _serial_imu(r: RecordingReader, source: str) -> ImuSamples:
     f_idx = (slots[keep] - (every - 1)) // every
     gap = np.zeros(int(keep.sum()), bool)
     gap[1:] = np.diff(f_idx) > 1
-    lost = int(np.sum(np.maximum(np.diff(slots) - 1, 0))) if n > 1 else 0
     fit = _with_gaps(fit, int(gap.sum()))
-    skipped.update(schedule_mismatch=bad, slots_lost=lost, inertial_lost=int(np.sum(np.diff(f_idx) - 1))
-                   if len(f_idx) > 1 else 0)
-    assert SLOTS_PER_CYCLE == 6 or every != SLOTS_PER_CYCLE
+    skipped.update(schedule_mismatch=bad, slots_lost=int(np.sum(np.maximum(np.diff(slots) - 1, 0))),
+                   inertial_lost=int(np.sum(np.diff(f_idx) - 1)) if len(f_idx) > 1 else 0)
     return ImuSamples(
         t_ns=fitted_times(fit, nominal[keep]),
         dtheta_rad=prof.axes.to_body(frames.dtheta_rad[keep]),

@@ -15,7 +15,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
+import numba
+import numpy as np
+
 from daq.nmea import nmea_problem
+from daq.nmea_parse import frame_ok
 from daq.ubx import ubx_checksum
 
 __all__ = ["MAX_NMEA_LEN", "MAX_UBX_PAYLOAD", "GnssPiece", "GnssSplitter", "GnssStats", "split_gnss"]
@@ -157,11 +161,86 @@ class GnssSplitter:
         return out
 
 
+@numba.njit(cache=True)
+def _split_all(b, max_nmea, max_ubx):  # pragma: no cover - compiled
+    """:meth:`GnssSplitter._run` over a whole buffer (final): (kind 0 NMEA / 1 UBX, offset,
+    length of each message; the GnssStats counters in field order)."""
+    n = b.size
+    most = n // 5 + 1  # the shortest message, "$*hh" LF, has 5 bytes
+    kind = np.empty(most, np.int8)
+    off = np.empty(most, np.int64)
+    ln_out = np.empty(most, np.int64)
+    m = 0
+    nmea = ubx = nmea_bad = ubx_bad_ck = ubx_bad_len = skipped = resyncs = truncated = 0
+    in_gap = False
+    i = 0
+    while i < n:
+        c = b[i]
+        if c != 0x24 and c != 0xB5:
+            skipped += 1
+            if not in_gap:
+                resyncs += 1
+            in_gap = True
+            i += 1
+            continue
+        take = 0
+        if c == 0x24:
+            lf = -1
+            for j in range(i, min(n, i + max_nmea)):
+                if b[j] == 10:
+                    lf = j
+                    break
+            if lf < 0:
+                if n - i < max_nmea:
+                    truncated += 1
+            else:
+                e = lf - 1 if lf - 1 > i and b[lf - 1] == 13 else lf
+                if frame_ok(b, i, e):
+                    take = lf + 1 - i
+                    nmea += 1
+                    kind[m] = 0
+                else:
+                    nmea_bad += 1
+        elif n - i < 6:
+            if n - i >= 2 and b[i + 1] == 0x62:
+                truncated += 1
+        elif b[i + 1] == 0x62:
+            ln = np.int64(b[i + 4]) | (np.int64(b[i + 5]) << 8)
+            if ln > max_ubx:
+                ubx_bad_len += 1
+            elif n - i < 8 + ln:
+                truncated += 1
+            else:
+                ca = 0
+                cb = 0
+                for j in range(i + 2, i + 6 + ln):
+                    ca = (ca + b[j]) & 0xFF
+                    cb = (cb + ca) & 0xFF
+                if ca == b[i + 6 + ln] and cb == b[i + 7 + ln]:
+                    take = 8 + ln
+                    ubx += 1
+                    kind[m] = 1
+                else:
+                    ubx_bad_ck += 1
+        if take:
+            off[m] = i
+            ln_out[m] = take
+            m += 1
+            in_gap = False
+            i += take
+        else:
+            skipped += 1
+            if not in_gap:
+                resyncs += 1
+            in_gap = True
+            i += 1
+    st = np.array([nmea, ubx, nmea_bad, ubx_bad_ck, ubx_bad_len, skipped, resyncs, truncated], np.int64)
+    return kind[:m], off[:m], ln_out[:m], st
+
+
 def _split_clean_nmea(data: bytes) -> tuple[list[GnssPiece], GnssStats] | None:
     """Fast path of :func:`split_gnss` for a buffer of nothing but well-formed NMEA sentences
     back to back (a render, a clean log): found and checked in bulk; None for anything else."""
-    import numpy as np
-
     from daq import nmea_parse
 
     if not data or b"\xb5" in data:
@@ -183,9 +262,12 @@ def _split_clean_nmea(data: bytes) -> tuple[list[GnssPiece], GnssStats] | None:
 
 def split_gnss(data: bytes | bytearray | memoryview) -> tuple[list[GnssPiece], GnssStats]:
     """Whole-buffer split: (pieces, stats)."""
-    fast = _split_clean_nmea(bytes(data))
+    data = bytes(data)
+    fast = _split_clean_nmea(data)
     if fast is not None:
         return fast
-    s = GnssSplitter()
-    out = s.feed(data) + s.finish()
-    return out, s.stats
+    kind, off, ln, st = _split_all(np.frombuffer(data, np.uint8), MAX_NMEA_LEN, MAX_UBX_PAYLOAD)
+    names = ("nmea", "ubx")
+    pieces = [GnssPiece(names[k], data[a : a + n], a)
+              for k, a, n in zip(kind.tolist(), off.tolist(), ln.tolist(), strict=True)]
+    return pieces, GnssStats(*st.tolist())

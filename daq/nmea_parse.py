@@ -39,6 +39,7 @@ __all__ = [
     "RMC",
     "VTG",
     "ZDA",
+    "frame_ok",
     "read_sentences",
 ]
 
@@ -201,6 +202,24 @@ def _angle(b, a, e, ha, he, dd, pos, neg, limit):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def frame_ok(b, a, e):  # pragma: no cover - compiled
+    """Is ``b[a:e]`` ``$`` + printable body without ``$``/``*`` + ``*hh`` with the XOR checksum?"""
+    star = e - 3
+    if e - a < 4 or b[a] != 36 or b[star] != 42:
+        return False
+    h1, h2 = _hexval(b[star + 1]), _hexval(b[star + 2])
+    if h1 < 0 or h2 < 0:
+        return False
+    ck = 0
+    for i in range(a + 1, star):
+        c = b[i]
+        if c < 32 or c > 126 or c == 36 or c == 42:
+            return False
+        ck ^= c
+    return ck == h1 * 16 + h2
+
+
+@numba.njit(cache=True)
 def _fld(fa, fe, m, q):  # pragma: no cover - compiled
     """[start, end) of field q (1 = first after the address), empty when the sentence has fewer."""
     if m >= q:
@@ -224,26 +243,11 @@ def read_sentences(b, starts, ends):  # pragma: no cover - compiled
         iv[s, I_TOD] = -1
         iv[s, I_NSV] = -1
         iv[s, I_DAYS] = NO_DAYS
-        # ---- framing: '$' body '*' hh, body printable without '$' or '*', checksum
+        if not frame_ok(b, a, e):
+            status[s] = BAD_FRAME
+            continue
         star = e - 3
-        if e - a < 4 or b[a] != 36 or b[star] != 42:
-            status[s] = BAD_FRAME
-            continue
-        h1, h2 = _hexval(b[star + 1]), _hexval(b[star + 2])
-        if h1 < 0 or h2 < 0:
-            status[s] = BAD_FRAME
-            continue
-        ck = 0
         bad = False
-        for i in range(a + 1, star):
-            c = b[i]
-            if c < 32 or c > 126 or c == 36 or c == 42:
-                bad = True
-                break
-            ck ^= c
-        if bad or ck != h1 * 16 + h2:
-            status[s] = BAD_FRAME
-            continue
         # ---- fields
         nf = 0
         p = a + 1

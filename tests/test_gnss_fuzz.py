@@ -157,6 +157,25 @@ def test_split_gnss_never_raises_and_keeps_only_valid_messages(parts: list[bytes
             assert ubx_checksum(p.data[2:-2]) == p.data[-2:]
 
 
+@FUZZ
+@given(st.lists(mutated() | mutated_pvt() | REAL | UBX | st.binary(max_size=30), min_size=1, max_size=20),
+       st.lists(st.integers(0, 2000), max_size=6))
+def test_bulk_split_equals_the_streaming_splitter(parts: list[bytes], cuts: list[int]) -> None:
+    """split_gnss (compiled whole-buffer pass, or the clean-NMEA fast path) = GnssSplitter fed in chunks."""
+    from daq.gnss_stream import GnssSplitter
+
+    stream = b"".join(parts)
+    sp = GnssSplitter()
+    got = []
+    a = 0
+    for c in sorted(min(c, len(stream)) for c in cuts):
+        got += sp.feed(stream[a:c])
+        a = c
+    got += sp.feed(stream[a:]) + sp.finish()
+    pieces, stats = split_gnss(stream)
+    assert pieces == got and stats == sp.stats
+
+
 def _recording(p: Path, parts: list[bytes], kind: str) -> Path:
     with RecordingWriter(p) as w:
         w.add_source("gps", kind)
