@@ -17,7 +17,8 @@ receive times into the device's times on the recording clock:
    stall shorter than the window delays a burst of reads but not the envelope after it.
 2. :func:`envelope_fit` — the line ``t = offset + (1 + drift) · nominal`` under all points
    (lower envelope: a message cannot be received before it was sent) that is closest to them on
-   average, i.e. the lower convex hull's edge over the mean nominal time. Its residual is the
+   average, i.e. the lower convex hull's edge over the mean nominal time (its slope bounded by
+   :data:`MAX_DRIFT`: a burst of frames in one read is no clock running fast). Its residual is the
    receive latency above the fastest message. Exactly scheduled times (a rendered recording)
    give the schedule back to the ns.
 
@@ -33,7 +34,9 @@ from math import gcd
 import numba
 import numpy as np
 
-__all__ = ["ClockFit", "assign_slots", "envelope_fit", "fitted_times"]
+__all__ = ["MAX_DRIFT", "ClockFit", "assign_slots", "envelope_fit", "fitted_times"]
+
+MAX_DRIFT = 1e-3  #: largest clock drift fitted (1000 ppm; quartz and host clocks are within ±100 ppm)
 
 
 @dataclass(frozen=True)
@@ -260,6 +263,9 @@ def envelope_fit(nominal_ns: np.ndarray, t_ns: np.ndarray, method: str = "lower-
         if x[j] > x[i]:
             drift = (y[j] - y[i]) / (x[j] - x[i])
             a = y[i] - drift * x[i]
+            if abs(drift) > MAX_DRIFT:  # e.g. one read holding many frames: no clock runs that far off
+                drift = float(np.clip(drift, -MAX_DRIFT, MAX_DRIFT))
+                a = float((y - drift * x).min())  # the best envelope of the largest plausible slope
     res = y - (a + drift * x)
     # the offset as int + int: a float at 1e18 ns has 256 ns steps
     return ClockFit(d0 + round(a), float(drift * 1e6), float(np.sqrt(np.mean(res**2))), int(n), method,

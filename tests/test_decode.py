@@ -253,3 +253,28 @@ def test_can_imu_cycles_lost_beyond_the_counter_period_and_jittered_receive_time
     e = imu.t_ns - t_send[idx, 0]
     assert e.min() >= 0 and e.max() < 100_000  # at the fastest reception, never before the cycle began
     assert imu.clock is not None and abs(imu.clock.drift_ppm) < 5
+
+
+def test_bad_recordings_are_one_clear_error(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    with pytest.raises(HilnavError):
+        decode_recording(junk)
+    p = tmp_path / "can.mcap"
+    with RecordingWriter(p) as w:
+        w.add_source("bus", "can")
+        w.write_can("bus", [T0], [0x123], [8], np.zeros((1, 8), np.uint8), [0])
+    d = decode_recording(p)  # a CAN source naming no profile is no IMU source …
+    assert d.imu is None and d.gnss is None and d.clocks == {}
+    with pytest.raises(HilnavError, match="pass its DBC"):  # … and asked for, it says what is missing
+        decode_imu(p, "bus")
+    data, _ = hg1700_traffic(60)
+    q = _logged(tmp_path / "imu.mcap", [("imu", data, T0)], {"imu": "imu-serial"})
+    d = decode_recording(q)
+    assert d.imu is not None and len(d.imu) == 10 and d.gnss is None
+    c = d.imu.clock  # one read holding all 60 frames: no schedule in the times, the drift stays bounded
+    assert c is not None and c.n == 60 and abs(c.drift_ppm) <= 1000
+    assert np.all(np.abs(np.diff(d.imu.t_ns) - 10_000_000) <= 10_000) and d.imu.t_ns[-1] == T0
+    garbage = _logged(tmp_path / "g.mcap", [("imu", bytes(range(256)) * 4, T0)], {"imu": "imu-serial"})
+    e = decode_imu(garbage, "imu")
+    assert len(e) == 0 and e.skipped["bytes_skipped"] == 1024
