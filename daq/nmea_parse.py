@@ -1,6 +1,6 @@
 """Compiled reader of NMEA 0183 sentences in bulk: framing checks and the GGA/RMC/ZDA/VTG fields.
 
-The same rules as the per-sentence reader in :mod:`daq.nmea` (``nmea_problem``,
+The same rules as the per-sentence reader in :mod:`daq.nmea_read` (``nmea_problem``,
 ``_read_sentence``, ``_epoch_fields``, which stay the reference and give the error texts), over
 a whole buffer at once: ~0.3 µs a sentence instead of ~25 µs, so that a 2 h drive at 10 Hz
 (~300 000 sentences) reads in a fraction of a second.
