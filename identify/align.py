@@ -67,8 +67,15 @@ def first_straight(
     )
 
 
-def initial_state(inp: IdentInputs, *, heading_correction_rad: float = 0.0, level_s: float = 1.0) -> InsState:
-    """The INS state at the start of the first increment (inp.imu_t_ns[0] − dt)."""
+def initial_state(
+    inp: IdentInputs,
+    *,
+    heading_correction_rad: float = 0.0,
+    level_s: float = 1.0,
+    straight: tuple[int, float] | None = None,
+) -> InsState:
+    """The INS state at the start of the first increment (inp.imu_t_ns[0] − dt); ``straight`` is
+    :func:`first_straight`'s result when already known."""
     dt_ns = round(inp.dt_s * NS_PER_S)
     t0 = int(inp.imu_t_ns[0]) - dt_ns
     g_speed = np.hypot(inp.gnss_vel[:, 0], inp.gnss_vel[:, 1])
@@ -82,7 +89,7 @@ def initial_state(inp: IdentInputs, *, heading_correction_rad: float = 0.0, leve
         t_lvl = max(level_s, min(60.0, (inp.gnss_t_ns[i0 + still - 1] - t0) / NS_PER_S))
     nl = max(1, round(t_lvl / inp.dt_s))
     pitch, roll = level(inp.dv[:nl], inp.dt_s)
-    k, course = first_straight(inp.gnss_t_ns, inp.gnss_vel)
+    k, course = straight if straight is not None else first_straight(inp.gnss_t_ns, inp.gnss_vel)
     tk = int(inp.gnss_t_ns[k])
     c0 = euler_to_dcm(0.0, pitch, roll)
     n_imu = int(np.searchsorted(inp.imu_t_ns, tk))

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from identify.align import initial_state
+from identify.align import first_straight, initial_state
 from identify.delay import DelayNoise, estimate_delay
 from identify.fits import ContinuousFit, WaveFit, fit_continuous, fit_wave
 from identify.loop import LoopLog, run_aided_ins, triple_pole_gains
@@ -43,7 +43,7 @@ MODELS = ("wave", "continuous", "both")
 class Settings:
     t_c_s: float = 50.0
     window_s: float = 300.0
-    log_rate_hz: float = 10.0
+    log_rate_hz: float = 2.0  #: the loops' log and the regression's rate (the loops' bandwidth is ~1/T_c)
     skip_tc: float = 3.0  #: the fit starts this many T_c after the start
     model: str = "both"
     mc_runs: int = 0
@@ -105,10 +105,12 @@ class Identification:
     pass_history: list[dict[str, float]] = field(default_factory=list)
 
 
-def _run(inp: IdentInputs, s: Settings, delay_s: float, heading: float, fit: Fit | None = None) -> LoopLog:
+def _run(
+    inp: IdentInputs, s: Settings, delay_s: float, heading: float, fit: Fit | None = None, straight=None
+) -> LoopLog:
     """One run of the corrected INS; with ``fit``, on increments compensated by its biases."""
     gains = triple_pole_gains(s.t_c_s, inp.earth.radius_m, inp.earth.g_mps2)
-    init = initial_state(inp, heading_correction_rad=heading)
+    init = initial_state(inp, heading_correction_rad=heading, straight=straight)
     dth, dv = inp.dtheta, inp.dv
     if fit is not None:
         b = np.array([fit.value(f"gyro_{a}") or 0.0 for a in "xyz"])
@@ -155,15 +157,16 @@ def identify(
     seg = static_segment(inp)
     al = allan(inp, seg) if seg is not None else None
     psd_min = float(np.mean(al.arw_rad_per_sqrt_s[:2])) ** 2 if al is not None else 0.0
+    straight = first_straight(inp.gnss_t_ns, inp.gnss_vel)
     for passes in range(1, MAX_PASSES + 1):
-        log = _run(inp, s, tau, heading)
+        log = _run(inp, s, tau, heading, straight=straight)
         if filters is None:
             filters = LoopFilters.from_gains(log.gains, 1.0 / s.log_rate_hz)
         fit = regress(log, filters, rate_radps=inp.earth.rate_radps, skip_s=skip, psd_min=psd_min)
         # the delay from a run on bias-compensated increments: the biases' own velocity transients
         # in turns are correlated with the acceleration and would bias τ̂ (by ≈ 6 ms on the test route)
         dn = (
-            estimate_delay(_run(inp, s, tau, heading, fit), skip_s=skip)
+            estimate_delay(_run(inp, s, tau, heading, fit, straight), skip_s=skip)
             if s.estimate_delay
             else estimate_delay(log, skip_s=skip)
         )

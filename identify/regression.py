@@ -31,7 +31,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import expm, qr
 from scipy.signal import cont2discrete, lfilter
 
 from identify.loop import Gains, LoopLog
@@ -80,11 +80,19 @@ class LoopFilters:
     def free_responses(self, n: int) -> np.ndarray:
         """(n, 3): ν's response at t_k = k·T to a unit initial δV, Φ and ν."""
         step = expm(self.a_mat * self.t_log_s)
-        out = np.empty((n, 3))
+        blk = 256
+        small = np.empty((blk, 3, 3))  # Ad^r, r < blk
         m = np.eye(3)
-        for k in range(n):
-            out[k] = m[2]
+        for r in range(blk):
+            small[r] = m
             m = m @ step
+        big = m  # Ad^blk
+        out = np.empty((n, 3))
+        row = np.array([0.0, 0.0, 1.0])  # ν's row of Ad^(q·blk), advanced block by block
+        for q in range(0, n, blk):
+            k = min(blk, n - q)
+            out[q : q + k] = np.einsum("j,rjk->rk", row, small[:k])
+            row = row @ big
         return out
 
     def impulse_energy(self, n: int = 200000) -> float:
@@ -221,40 +229,38 @@ class Fit:
         return float(self.se[self.names.index(name)]) if name in self.names else None
 
 
-def _sandwich(solve: np.ndarray, rows: np.ndarray, filters: LoopFilters, psd: np.ndarray) -> np.ndarray:
-    """Cov(θ̂) = Σ_c (N_c/T)·(W_c S H)(W_c S H)ᵀ for residual e_c = H{w_c}, var(w_c) = N_c/T, where
-    W_c are the least-squares weights of channel c's fit rows (S: the rows in the full log)."""
+def _back_weights(solve: np.ndarray, rows: np.ndarray, filters: LoopFilters) -> list[np.ndarray]:
+    """Per channel c: G_c = Hᵀ Sᵀ W_cᵀ (L, p), the least-squares weights of channel c's fit rows
+    (S: the rows in the full log) filtered backwards through H (anti-causal: Hᵀ)."""
     n_rows = int(rows.sum())
-    cov = np.zeros((solve.shape[0], solve.shape[0]))
-    for k, n_c in enumerate(psd):
+    out = []
+    for k in range(2):
         full = np.zeros((len(rows), solve.shape[0]))
         full[rows] = solve[:, k * n_rows : (k + 1) * n_rows].T
-        g = filters.H(full[::-1])[::-1]  # Hᵀ Sᵀ W_cᵀ (anti-causal filtering)
-        cov += (n_c / filters.t_log_s) * (g.T @ g)
-    return cov
+        out.append(np.ascontiguousarray(filters.H(full[::-1])[::-1]))
+    return out
+
+
+def _unit_cov(g: list[np.ndarray], t_log: float) -> np.ndarray:
+    """Cov(θ̂) per unit N for residual e_c = H{w_c}, var(w_c) = N/T: Σ_c (1/T)·G_cᵀ G_c."""
+    return sum(gc.T @ gc for gc in g) / t_log
 
 
 def _noise_psd(
-    res: np.ndarray, d: Design, rows: np.ndarray, solve: np.ndarray, filters: LoopFilters
+    res: np.ndarray, d: Design, rows: np.ndarray, g: list[np.ndarray], filters: LoopFilters
 ) -> float:
     """Gyro white-noise PSD N (rad²/s) from the fit residual, corrected for what the fit absorbs:
     E‖r‖² = (N/T)·[tr(S H Hᵀ Sᵀ) − tr(P S H Hᵀ Sᵀ)], P = A·solve, both channels pooled. The
     residual's correlation time (~3 T_c) leaves few independent samples per parameter, so the plain
     residual variance is far too low (by 2–4× on a 30-min drive)."""
-    n_rows = int(rows.sum())
     x = np.zeros(len(rows))
     x[0] = 1.0
     h2 = np.cumsum(filters.H(x) ** 2)  # Σ_{k≤t} h_k²: the variance of e_t from a zero start
-    t_idx = np.flatnonzero(rows)
-    tr_total = 2.0 * float(np.sum(h2[t_idx]))
+    tr_total = 2.0 * float(np.sum(h2[np.flatnonzero(rows)]))
     tr_fit = 0.0
-    for k, a_c in enumerate((d.cols_e, d.cols_n)):
-        full_w = np.zeros((len(rows), solve.shape[0]))
-        full_w[rows] = solve[:, k * n_rows : (k + 1) * n_rows].T
-        g = filters.H(full_w[::-1])[::-1]
+    for gc, a_c in zip(g, (d.cols_e, d.cols_n), strict=True):
         full_a = np.where(rows[:, None], a_c, 0.0)
-        kk = filters.H(full_a[::-1])[::-1]
-        tr_fit += float(np.sum(g * kk))
+        tr_fit += float(np.sum(gc * filters.H(full_a[::-1])[::-1]))
     ss = float(np.nansum(res[rows] ** 2))
     denom = max(tr_total - tr_fit, 1e-12 * tr_total)
     return ss * filters.t_log_s / denom
@@ -275,11 +281,12 @@ def solve_design(nu: np.ndarray, d: Design, filters: LoopFilters, psd_min: float
     scale = np.sqrt(np.sum(a * a, axis=0))
     scale[scale == 0] = 1.0
     an = a / scale
-    u, sv, vt = np.linalg.svd(an, full_matrices=False)
+    q, r = qr(an, mode="economic")  # A = QR, R = U S Vᵀ: the SVD of A at the cost of a QR
+    ur, sv, vt = np.linalg.svd(r)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
     tol = sv[0] * 1e-13
     sinv = np.where(sv > tol, 1.0 / np.where(sv > tol, sv, 1.0), 0.0)
-    solve = (vt.T * sinv) @ u.T / scale[:, None]
+    solve = (((vt.T * sinv) @ ur.T) @ q.T) / scale[:, None]
     theta = solve @ y
     fitted = np.full((len(rows), 2), np.nan)
     fe = d.cols_e @ theta
@@ -289,11 +296,13 @@ def solve_design(nu: np.ndarray, d: Design, filters: LoopFilters, psd_min: float
     res[~rows] = np.nan
     # N from the residual, at least ``psd_min`` (the static segment's Allan ARW², when known: the
     # residual of a short drive has few independent samples and comes out low)
-    raw = _noise_psd(res, d, rows, solve, filters)
+    g = _back_weights(solve, rows, filters)
+    raw = _noise_psd(res, d, rows, g, filters)
     psd = np.full(2, max(raw, psd_min))
-    cov = _sandwich(solve, rows, filters, psd)
+    unit = _unit_cov(g, filters.t_log_s)
+    cov = psd[0] * unit
     se = np.sqrt(np.diag(cov))
-    se_floor = np.sqrt(np.diag(_sandwich(solve, rows, filters, np.maximum(psd, N_FLOOR))))
+    se_floor = np.sqrt(np.diag(unit) * max(psd[0], N_FLOOR))
     observable: dict[str, bool] = {}
     for grp, idx in d.groups.items():
         if grp in OBSERVABLE_SE:

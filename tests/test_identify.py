@@ -60,7 +60,9 @@ def clean(tmp_path_factory):
 def noisy(tmp_path_factory):
     """30 min, HG1700 noise (ARW 0.125 °/√h, VRW 0.065 ft/s/√h), GNSS τ = 0.1 s, σ_v = 0.05 m/s."""
     tmp = tmp_path_factory.mktemp("noisy")
-    em = dict(arw_deg_per_sqrt_h=0.125, vrw_ft_per_s_per_sqrt_h=0.065, gnss_delay_s=0.1, gnss_vel_sigma_mps=0.05)
+    em = dict(
+        arw_deg_per_sqrt_h=0.125, vrw_ft_per_s_per_sqrt_h=0.065, gnss_delay_s=0.1, gnss_vel_sigma_mps=0.05
+    )
     p = _render(tmp, "noisy", 1800.0, em=em, seed=7, static_s=300.0)
     return p, identify(load_inputs(p))
 
@@ -81,8 +83,14 @@ def test_triple_pole_gains_and_stability_limits():
         triple_pole_gains(0.0, 6_371_000.0, 9.81)
 
 
-def _static_run(seconds: float, bias_b_dph=(0.0, 0.0, 0.0), arw_deg_sqrt_h: float = 0.0, seed: int = 1,
-                heading_deg: float = 0.0, t_c: float = 50.0):
+def _static_run(
+    seconds: float,
+    bias_b_dph=(0.0, 0.0, 0.0),
+    arw_deg_sqrt_h: float = 0.0,
+    seed: int = 1,
+    heading_deg: float = 0.0,
+    t_c: float = 50.0,
+):
     """The aided INS on an ideal static IMU at 55° N (sphere), GNSS velocity 0 at 10 Hz."""
     dt = 0.01
     n = round(seconds / dt)
@@ -92,15 +100,29 @@ def _static_run(seconds: float, bias_b_dph=(0.0, 0.0, 0.0), arw_deg_sqrt_h: floa
     w_b = c.T @ w_l + np.asarray(bias_b_dph) * DPH
     f_b = c.T @ np.array([0.0, 0.0, SPHERE.g_mps2])
     rng = np.random.default_rng(seed)
-    dth = np.tile(w_b * dt, (n, 1)) + rng.standard_normal((n, 3)) * arw_deg_sqrt_h * DEG / 60.0 * math.sqrt(dt)
+    dth = np.tile(w_b * dt, (n, 1)) + rng.standard_normal((n, 3)) * arw_deg_sqrt_h * DEG / 60.0 * math.sqrt(
+        dt
+    )
     dv = np.tile(f_b * dt, (n, 1))
     t = (np.arange(n, dtype=np.int64) + 1) * 10_000_000
     gt = np.arange(1, round(seconds * 10) + 1, dtype=np.int64) * 100_000_000
     m = len(gt)
     init = InsState(lat=lat, lon=0.6, h=100.0, v_enu=np.zeros(3), c_bl=c)
     gains = triple_pole_gains(t_c, SPHERE.radius_m, SPHERE.g_mps2)
-    return run_aided_ins(t, dth, dv, dt, gt, np.zeros((m, 3)), np.full(m, lat), np.full(m, 0.6),
-                         np.full(m, 100.0), init, gains, earth=SPHERE)
+    return run_aided_ins(
+        t,
+        dth,
+        dv,
+        dt,
+        gt,
+        np.zeros((m, 3)),
+        np.full(m, lat),
+        np.full(m, 0.6),
+        np.full(m, 100.0),
+        init,
+        gains,
+        earth=SPHERE,
+    )
 
 
 def test_s4_step_response_95_percent_at_6_3_tc_without_overshoot_and_s5_sign():
@@ -138,7 +160,7 @@ def test_fill_imu_gaps_restores_a_dropped_frame():
     th = np.tile([1e-4, 2e-4, 3e-4], (10, 1))
     keep = np.ones(10, bool)
     keep[4] = False
-    t2, th2, dv2, filled = fill_imu_gaps(t[keep], th[keep], th[keep], 0.01)
+    t2, th2, _dv2, filled = fill_imu_gaps(t[keep], th[keep], th[keep], 0.01)
     assert filled == 1 and np.array_equal(t2, t) and np.allclose(th2, th)
     with pytest.raises(HilnavError, match="IMU gap"):
         fill_imu_gaps(np.array([10, 20, 2_000_000_000], np.int64) * 1, th[:3], th[:3], 1e-8)
@@ -245,7 +267,7 @@ def test_s11_gyrocompass_azimuth_error_is_found_once_the_car_turns(clean):
 
 
 def test_error_model_file_round_trip_into_a_cessna_render(clean, tmp_path):
-    path, idn = clean
+    _path, idn = clean
     out = tmp_path / "errors.toml"
     save_error_model(to_error_model(idn), out)
     m = load_error_model(out)
@@ -267,10 +289,22 @@ def test_cli_run_json(clean, tmp_path, capsys):
     out = tmp_path / "e.toml"
     assert main(["identify", "run", str(path), "-o", str(out), "--json", "--quiet"]) == 0
     d = json.loads(capsys.readouterr().out)
-    for k in ("gyro_bias_deg_per_h", "gyro_bias_se_deg_per_h", "accel_bias_mps2", "accel_bias_se_mps2",
-              "azimuth_error0_deg", "gnss_delay_s", "gnss_vel_sigma_mps", "window_start_s",
-              "window_gyro_bias_deg_per_h", "wave", "continuous", "arw_deg_per_sqrt_h", "vrw_m_per_s_per_sqrt_h",
-              "observability"):
+    for k in (
+        "gyro_bias_deg_per_h",
+        "gyro_bias_se_deg_per_h",
+        "accel_bias_mps2",
+        "accel_bias_se_mps2",
+        "azimuth_error0_deg",
+        "gnss_delay_s",
+        "gnss_vel_sigma_mps",
+        "window_start_s",
+        "window_gyro_bias_deg_per_h",
+        "wave",
+        "continuous",
+        "arw_deg_per_sqrt_h",
+        "vrw_m_per_s_per_sqrt_h",
+        "observability",
+    ):
         assert k in d, k
     assert len(d["gyro_bias_deg_per_h"]) == 3 and len(d["window_gyro_bias_deg_per_h"][0]) == 2
     assert len(d["window_start_s"]) == len(d["window_gyro_bias_deg_per_h"])
