@@ -1,0 +1,167 @@
+"""Benchmark: the identifier on rendered car recordings (600 Hz frames, 100 Hz increments, 10 Hz GNSS).
+
+    python -m bench.identify [--quick] [--json]
+
+The drive: ``identify.drive_plan.scene_toml`` (5-min static start, 15 m/s, 90° turns of both
+signs every 100 s) with HG1700-class errors (wave gyro bias σ_0 = 1 °/h, steps σ[c] = 0.3 °/h every
+300 s, ARW 0.125 °/√h, accel bias (0.003, −0.002) m/s², VRW 0.065 ft/s/√h, GNSS τ = 0.1 s,
+σ_v = 0.05 m/s), rendered once per length into a temporary folder.
+
+Reports (medians of ``--runs`` repeats, each beside the fixed baseline workload of
+``bench._timing.baseline_run``, so a loaded machine can be told from a regression):
+
+- ``identify_2h_s``: the full identification of the 2 h drive without the Monte Carlo floor —
+  loops, delay passes, Picard heading passes, constant and windowed regressions, Allan deviation,
+  wave and continuous fits — on the decoded streams (target ≤ 15 s); ``decode_2h_s``: decoding
+  the recording into those streams (``daq.decode``, timed separately: not the identifier's code);
+  ``identify_2h_over_baseline_ratio``;
+- ``mc_floor_s``: the Monte Carlo noise floor, per 100 runs, on a 2-process pool;
+- ``identify_<L>h_s`` for L = 0.5, 1, 2, 4 h and ``scaling_4h_over_1h`` (near-linear: ≈ 4);
+- the speed/accuracy trade over T_c (20, 50, 100 s) × window (150, 300, 600 s): per pair the
+  time, the constant-fit gyro X/Y error against the recording's realised mean bias, and the rms
+  window-bias error against the realised window means (°/h); pairs with window < 6 T_c are refused
+  by the identifier and reported as null.
+
+``--quick``: lengths 0.25/0.5/1 h (the "2 h" figures then come from 1 h, named ``identify_1h_s``),
+one run, the trade table on 1 h.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from bench._timing import baseline_run, emit
+from daq.recording_reader import RecordingReader
+from identify.drive_plan import error_model_toml, scene_toml
+from identify.montecarlo import noise_floor
+from identify.pipeline import Settings, identify
+from identify.regression import LoopFilters
+from identify.streams import load_inputs
+from nav.constants import DEG
+from nav.exceptions import HilnavError
+from sim.render import render_scene
+from sim.scene import load_scene
+
+DPH = DEG / 3600.0
+
+
+def _render(tmp: Path, hours: float) -> Path:
+    em = tmp / "em.toml"
+    em.write_text(
+        error_model_toml(
+            arw_deg_per_sqrt_h=0.125,
+            vrw_ft_per_s_per_sqrt_h=0.065,
+            gnss_delay_s=0.1,
+            gnss_vel_sigma_mps=0.05,
+            step_interval_s=300.0,
+            step_sigma_deg_per_h=0.3,
+        )
+    )
+    sp = tmp / f"drive-{hours:g}h.toml"
+    sp.write_text(scene_toml(hours * 3600.0, error_model=str(em), seed=3, static_s=300.0))
+    out = tmp / f"drive-{hours:g}h.mcap"
+    render_scene(load_scene(sp), out)
+    return out
+
+
+def _timed(fn, runs: int) -> tuple[float, float, object]:
+    walls, ratios, res = [], [], None
+    for _ in range(runs):
+        b, _ = baseline_run()
+        t = time.perf_counter()
+        res = fn()
+        walls.append(time.perf_counter() - t)
+        ratios.append(walls[-1] / b)
+    return statistics.median(walls), statistics.median(ratios), res
+
+
+def _errors(path: Path, idn) -> tuple[float, float]:
+    e = RecordingReader(path).read_truth("imu_errors")
+    gb = e["gyro_bias_radps"][:, :2]
+    t = (e["t_ns"] - e["t_ns"][0]) / 1e9
+    const = np.array([idn.fit.value("gyro_x"), idn.fit.value("gyro_y")])
+    c_err = float(np.sqrt(np.mean((const - gb.mean(0)) ** 2)) / DPH)
+    w = idn.settings.window_s
+    true_w = np.array([gb[(t >= a) & (t < a + w)].mean(0) for a in idn.window_start_s])
+    we = (idn.window_bias - true_w)[1:-1]  # the first window holds the loops' settling, the last a tail
+    w_err = float(np.sqrt(np.mean(we**2)) / DPH) if len(we) else math.nan
+    return c_err, w_err
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="shorter drives, one run")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--runs", type=int, default=None, help="repeats per timing (default 3, --quick 1)")
+    a = ap.parse_args()
+    runs = a.runs or (1 if a.quick else 3)
+    lengths = (0.25, 0.5, 1.0) if a.quick else (0.5, 1.0, 2.0, 4.0)
+    main_h = 1.0 if a.quick else 2.0
+    res: dict[str, object] = {}
+    with tempfile.TemporaryDirectory() as tmpd:
+        tmp = Path(tmpd)
+        paths = {h: _render(tmp, h) for h in lengths}
+        inputs = {}
+        for h in lengths:
+            wall, _, inp = _timed(lambda h=h: load_inputs(paths[h]), 1 if h != main_h else runs)
+            inputs[h] = inp
+            if h == main_h:
+                res[f"decode_{main_h:g}h_s"] = wall
+        identify(inputs[lengths[0]])  # warm-up: numba caches, imports
+        times = {}
+        for h in lengths:
+            wall, ratio, idn = _timed(lambda h=h: identify(inputs[h]), runs)
+            times[h] = wall
+            res[f"identify_{h:g}h_s"] = wall
+            if h == main_h:
+                res[f"identify_{main_h:g}h_over_baseline_ratio"] = ratio
+                main_idn = idn
+        if 4.0 in times and 1.0 in times:
+            res["scaling_4h_over_1h"] = times[4.0] / times[1.0]
+        else:
+            res[f"scaling_{lengths[-1]:g}h_over_{lengths[-2]:g}h"] = times[lengths[-1]] / times[lengths[-2]]
+        # Monte Carlo floor, per 100 runs, on a 2-process pool
+        filters = LoopFilters.from_gains(main_idn.log.gains, 1.0 / main_idn.settings.log_rate_hz)
+        arw = float(np.mean(main_idn.allan.arw_rad_per_sqrt_s[:2]))
+        with ProcessPoolExecutor(max_workers=2) as ex:
+            noise_floor(
+                main_idn.wfit, main_idn.log.c_bl, filters, arw, runs=4, executor=ex, chunk=2
+            )  # warm-up
+            wall, _, _ = _timed(
+                lambda: noise_floor(main_idn.wfit, main_idn.log.c_bl, filters, arw, runs=100, executor=ex),
+                1 if a.quick else runs,
+            )
+        res["mc_floor_s"] = wall
+        # speed/accuracy trade over T_c and the window
+        for tc in (20.0, 50.0, 100.0):
+            for win in (150.0, 300.0, 600.0):
+                key = f"tc{tc:g}_w{win:g}"
+                try:
+                    s = Settings(t_c_s=tc, window_s=win)
+                except HilnavError:
+                    res[f"{key}_s"] = res[f"{key}_gyro_err_deg_per_h"] = res[
+                        f"{key}_window_err_deg_per_h"
+                    ] = None
+                    continue
+                wall, _, idn = _timed(lambda s=s: identify(inputs[main_h], s), 1)
+                ce, we = _errors(paths[main_h], idn)
+                res[f"{key}_s"] = wall
+                res[f"{key}_gyro_err_deg_per_h"] = ce
+                res[f"{key}_window_err_deg_per_h"] = we
+    b, _bc = baseline_run()
+    res["baseline_wall_s"] = b
+    res["load_average_1min"] = os.getloadavg()[0]
+    emit(res, a.json, 34, "")
+
+
+if __name__ == "__main__":
+    main()
