@@ -338,7 +338,7 @@ def _pvt_ok(raw: np.ndarray) -> np.ndarray:
 def decode_gnss(reader: RecordingReader | str | os.PathLike, source: str) -> GnssFixes:
     """The navigation epochs of one GNSS source (NMEA, UBX or mixed), re-timed by their own
     GPS time; see the module doc."""
-    from daq.gnss_stream import split_gnss
+    from daq.gnss_stream import split_gnss_arrays
     from daq.gps_time import DEFAULT_LEAP_S
     from daq.nmea import decode_nmea_buffer
     from daq.ubx import NAV_PVT_LEN, decode_nav_pvt
@@ -352,18 +352,18 @@ def decode_gnss(reader: RecordingReader | str | os.PathLike, source: str) -> Gns
         raise HilnavError(f"{r.path}: source {source!r}: leap_seconds {settings.get('leap_seconds')!r} "
                           "is not a whole number") from None
     data, off, t = r.read_bytes(source)
-    pieces, st = split_gnss(data)
+    buf = np.frombuffer(data, np.uint8)
+    kind, p_off, p_len, st = split_gnss_arrays(buf)
     sk = st.as_dict()
     skipped = {k: sk[k] for k in ("nmea_bad", "ubx_bad_checksum", "ubx_bad_length", "bytes_skipped",
                                   "resyncs", "truncated")}
-    t_piece = piece_time(off, t, np.array([p.offset + len(p.data) - 1 for p in pieces], np.int64))
-    nmea_i = [i for i, p in enumerate(pieces) if p.kind == "nmea"]
+    t_piece = piece_time(off, t, p_off + p_len - 1)
+    nmea_i = np.flatnonzero(kind == 0)
     parts: list[dict[str, np.ndarray]] = []
-    if nmea_i:
+    if len(nmea_i):
         cnt: dict[str, int] = {}
-        a = np.array([pieces[i].offset for i in nmea_i], np.int64)
-        e = a + np.array([len(pieces[i].data) for i in nmea_i], np.int64)
-        g = decode_nmea_buffer(data, a, e, leap, errors="skip", counts=cnt)
+        g = decode_nmea_buffer(buf, p_off[nmea_i], p_off[nmea_i] + p_len[nmea_i], leap, errors="skip",
+                               counts=cnt)
         skipped.update(nmea_malformed=cnt["malformed"], nmea_ignored=cnt["ignored"],
                        nmea_undated=cnt["undated"])
         m = len(g["t_gps_ns"])
@@ -372,14 +372,15 @@ def decode_gnss(reader: RecordingReader | str | os.PathLike, source: str) -> Gns
                 "t_gps_ns": g["t_gps_ns"], "lat_rad": g["lat_rad"], "lon_rad": g["lon_rad"],
                 "h_ell_m": g["h_ell_m"], "h_msl_m": g["h_msl_m"], "vel_enu_mps": g["vel_enu_mps"],
                 "valid": g["valid"], "n_sat": g["num_sv"], "kind": np.zeros(m, np.int8),
-                "rx": t_piece[np.asarray(nmea_i, np.int64)[g["sentence_index"]]],
+                "rx": t_piece[nmea_i[g["sentence_index"]]],
             })
-    pvt_i = [i for i, p in enumerate(pieces)
-             if p.kind == "ubx" and p.data[2:4] == b"\x01\x07" and len(p.data) == 8 + NAV_PVT_LEN]
-    other_ubx = sum(1 for p in pieces if p.kind == "ubx") - len(pvt_i)
-    skipped["ubx_ignored"] = other_ubx
-    if pvt_i:
-        u = decode_nav_pvt(b"".join(pieces[i].data[6:-2] for i in pvt_i), leap)
+    ubx = np.flatnonzero(kind == 1)
+    is_pvt = ((buf[p_off[ubx] + 2] == 0x01) & (buf[p_off[ubx] + 3] == 0x07) & (p_len[ubx] == 8 + NAV_PVT_LEN)
+              if len(ubx) else np.zeros(0, bool))
+    pvt_i = ubx[is_pvt]
+    skipped["ubx_ignored"] = int(len(ubx) - len(pvt_i))
+    if len(pvt_i):
+        u = decode_nav_pvt(buf[p_off[pvt_i][:, None] + 6 + np.arange(NAV_PVT_LEN)], leap)
         ok = _pvt_ok(u["raw"])
         skipped["ubx_malformed"] = int(np.count_nonzero(~ok))
         m = int(ok.sum())
@@ -389,7 +390,7 @@ def decode_gnss(reader: RecordingReader | str | os.PathLike, source: str) -> Gns
                 "t_gps_ns": u["t_gps_ns"][ok], "lat_rad": u["lat_rad"][ok], "lon_rad": u["lon_rad"][ok],
                 "h_ell_m": u["h_ell_m"][ok], "h_msl_m": u["h_msl_m"][ok], "vel_enu_mps": u["vel_enu_mps"][ok],
                 "valid": fix_ok, "n_sat": u["num_sv"][ok], "kind": np.ones(m, np.int8),
-                "rx": t_piece[np.asarray(pvt_i, np.int64)[ok]],
+                "rx": t_piece[pvt_i[ok]],
             })
     if not parts:
         z = np.zeros(0, np.int64)

@@ -22,7 +22,8 @@ from daq.nmea import nmea_problem
 from daq.nmea_parse import frame_ok
 from daq.ubx import ubx_checksum
 
-__all__ = ["MAX_NMEA_LEN", "MAX_UBX_PAYLOAD", "GnssPiece", "GnssSplitter", "GnssStats", "split_gnss"]
+__all__ = ["MAX_NMEA_LEN", "MAX_UBX_PAYLOAD", "GnssPiece", "GnssSplitter", "GnssStats", "split_gnss",
+           "split_gnss_arrays"]
 
 MAX_NMEA_LEN = 128  #: longest accepted sentence incl. ``$`` and CR LF (the standard says 82)
 MAX_UBX_PAYLOAD = 8192  #: longest accepted UBX payload, bytes
@@ -238,14 +239,13 @@ def _split_all(b, max_nmea, max_ubx):  # pragma: no cover - compiled
     return kind[:m], off[:m], ln_out[:m], st
 
 
-def _split_clean_nmea(data: bytes) -> tuple[list[GnssPiece], GnssStats] | None:
-    """Fast path of :func:`split_gnss` for a buffer of nothing but well-formed NMEA sentences
-    back to back (a render, a clean log): found and checked in bulk; None for anything else."""
+def _split_clean_nmea(b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, GnssStats] | None:
+    """Fast path of :func:`split_gnss_arrays` for a buffer of nothing but well-formed NMEA
+    sentences back to back (a render, a clean log): found and checked in bulk; None otherwise."""
     from daq import nmea_parse
 
-    if not data or b"\xb5" in data:
+    if not len(b) or np.any(b == 0xB5):
         return None
-    b = np.frombuffer(data, np.uint8)
     dollar = np.flatnonzero(b == 0x24)
     lf = np.flatnonzero(b == 0x0A)
     if (len(dollar) == 0 or len(dollar) != len(lf) or dollar[0] != 0 or lf[-1] != len(b) - 1
@@ -255,19 +255,27 @@ def _split_clean_nmea(data: bytes) -> tuple[list[GnssPiece], GnssStats] | None:
     status, _, _, _ = nmea_parse.read_sentences(b, dollar, end)
     if np.any(status == nmea_parse.BAD_FRAME):
         return None
-    stop = (lf + 1).tolist()
-    pieces = [GnssPiece("nmea", data[a:e], a) for a, e in zip(dollar.tolist(), stop, strict=True)]
-    return pieces, GnssStats(nmea=len(pieces))
+    n = len(dollar)
+    return np.zeros(n, np.int8), dollar.astype(np.int64), lf + 1 - dollar, GnssStats(nmea=n)
+
+
+def split_gnss_arrays(data: bytes | bytearray | memoryview | np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, GnssStats]:
+    """Whole-buffer split as arrays: (kind int8 — 0 NMEA, 1 UBX —, byte offset, length of each
+    message, stats); the messages and counters of :class:`GnssSplitter` fed the whole buffer."""
+    b = data if isinstance(data, np.ndarray) else np.frombuffer(bytes(data), np.uint8)
+    fast = _split_clean_nmea(b)
+    if fast is not None:
+        return fast
+    kind, off, ln, st = _split_all(b, MAX_NMEA_LEN, MAX_UBX_PAYLOAD)
+    return kind, off, ln, GnssStats(*st.tolist())
 
 
 def split_gnss(data: bytes | bytearray | memoryview) -> tuple[list[GnssPiece], GnssStats]:
     """Whole-buffer split: (pieces, stats)."""
     data = bytes(data)
-    fast = _split_clean_nmea(data)
-    if fast is not None:
-        return fast
-    kind, off, ln, st = _split_all(np.frombuffer(data, np.uint8), MAX_NMEA_LEN, MAX_UBX_PAYLOAD)
+    kind, off, ln, st = split_gnss_arrays(data)
     names = ("nmea", "ubx")
     pieces = [GnssPiece(names[k], data[a : a + n], a)
               for k, a, n in zip(kind.tolist(), off.tolist(), ln.tolist(), strict=True)]
-    return pieces, GnssStats(*st.tolist())
+    return pieces, st
