@@ -222,8 +222,8 @@ def _serial_imu(r: RecordingReader, source: str) -> ImuSamples:
                    inertial_lost=int(np.sum(np.diff(f_idx) - 1)) if len(f_idx) > 1 else 0)
     return ImuSamples(
         t_ns=fitted_times(fit, nominal[keep]),
-        dtheta_rad=prof.axes.to_body(frames.dtheta_rad[keep]),
-        dv_mps=prof.axes.to_body(frames.dv_mps[keep]),
+        dtheta_rad=prof.axes.to_body(frames.dtheta_counts[keep] * prof.dtheta_lsb_rad),  # kept: valid SI
+        dv_mps=prof.axes.to_body(frames.dv_counts[keep] * prof.dv_lsb_mps),
         dt_s=1.0 / prof.inertial_rate_hz,
         gap_before=gap,
         status1=frames.status1[keep].astype(np.uint16),
