@@ -371,3 +371,51 @@ def test_report_html_with_plots(noisy, tmp_path):
         assert (tmp_path / "rep" / png).stat().st_size > 5000, png
         assert png in html
     assert "gyro_x" in html and "observable" in html
+
+
+def test_gnss_outage_longer_than_2_s_is_refused_with_its_time(tmp_path, capsys):
+    emp = tmp_path / "em.toml"
+    emp.write_text(error_model_toml())
+    sp = tmp_path / "gap.toml"
+    sp.write_text(
+        scene_toml(700.0, error_model=str(emp))
+        + "\n[[sensors.gnss.outages]]\nstart_s = 400\nduration_s = 10\n"
+    )
+    p = tmp_path / "gap.mcap"
+    render_scene(load_scene(sp), p)
+    assert main(["identify", "run", str(p), "-o", str(tmp_path / "o.toml")]) == 2
+    err = capsys.readouterr().err
+    assert "GNSS gap of 10.1 s at t = 399.9 s" in err  # the last epoch before the outage
+
+
+@pytest.mark.slow
+def test_logged_recording_through_ptys_matches_its_render(tmp_path):
+    """A rendered drive played through ptys into a real `hilnav daq record` (receive-time jitter,
+    reads that split frames, one dropped inertial frame): the identification agrees with the one
+    of the render itself. Plays in real time: a 2-min drive, so T_c = 10 s and 60-s windows."""
+    from hilnav.testing import logged_car_recording
+
+    (tmp_path / "em.toml").write_text(error_model_toml(gnss_delay_s=0.1))
+    sp = tmp_path / "drive.toml"
+    sp.write_text(
+        scene_toml(
+            120.0, error_model=str(tmp_path / "em.toml"), static_s=20.0, turn_every_s=25.0, speed_mps=10.0
+        )
+    )
+    logged = logged_car_recording(tmp_path / "logged.mcap", scene=str(sp), duration_s=120.0, timeout_s=200.0)
+    meta = json.loads((tmp_path / "logged.json").read_text())
+    assert meta["dropped_inertial_frame"] is not None
+    s = Settings(t_c_s=10.0, window_s=60.0)
+    rendered_inp = load_inputs(meta["rendered"])
+    logged_inp = load_inputs(logged)
+    assert rendered_inp.imu_filled == 0 and logged_inp.imu_filled == 1  # the dropped frame, filled
+    a, b = identify(rendered_inp, s), identify(logged_inp, s)
+    for ax in "xy":
+        # only the receive times and one filled 10-ms frame differ
+        assert abs(a.fit.value(f"gyro_{ax}") - b.fit.value(f"gyro_{ax}")) / DPH < 0.01
+        assert b.fit.value(f"accel_{ax}") == pytest.approx(a.fit.value(f"accel_{ax}"), rel=0.01)
+    assert abs(b.delay_s - 0.1) < 0.005 and abs(a.delay_s - 0.1) < 0.005
+    gb, ab = _truth(Path(meta["rendered"]))
+    for i, ax in enumerate("xy"):
+        assert abs(b.fit.value(f"gyro_{ax}") - gb.mean(0)[i]) < 3.0 * b.fit.std(f"gyro_{ax}")
+        assert b.fit.value(f"accel_{ax}") == pytest.approx(ab[0, i], rel=0.05)
