@@ -278,3 +278,26 @@ def test_bad_recordings_are_one_clear_error(tmp_path: Path) -> None:
     garbage = _logged(tmp_path / "g.mcap", [("imu", bytes(range(256)) * 4, T0)], {"imu": "imu-serial"})
     e = decode_imu(garbage, "imu")
     assert len(e) == 0 and e.skipped["bytes_skipped"] == 1024
+
+
+def test_gnss_clock_drift_over_minutes_and_offset_only_when_short(tmp_path: Path) -> None:
+    """NAV-PVT epochs received with jitter by a host clock 30 ppm fast: drift found over 3 min; a
+    30 s excerpt is fitted with an offset only (its slope would be noise)."""
+    from daq.ubx import ubx_nav_pvt
+
+    n = 1800  # 3 min at 10 Hz
+    t_gps = 1_450_000_000 * NS + np.arange(n, dtype=np.int64) * 100_000_000
+    z = np.zeros(n)
+    data, off = ubx_nav_pvt(t_gps, z + 0.96, z + 0.65, z + 150.0, np.zeros((n, 3)))
+    host = T0 + np.rint((t_gps - t_gps[0]) * (1 + 30e-6)).astype(np.int64)
+    rng = np.random.default_rng(4)
+    rx = host + 200_000 + rng.integers(0, 3_000_000, n)  # 0.2 ms transfer + up to 3 ms latency
+    ends = np.append(off[1:], len(data))
+    reads = [("gps", data[a:b], int(t)) for a, b, t in zip(off, ends, rx, strict=True)]
+    g = decode_gnss(_logged(tmp_path / "long.mcap", reads, {"gps": "gnss-ubx"}), "gps")
+    assert g.clock is not None and g.clock.drift_ppm == pytest.approx(30.0, abs=3.0)
+    e = g.t_ns - (host + 200_000)
+    assert e.min() >= -100_000 and e.max() < 150_000
+    short = decode_gnss(_logged(tmp_path / "short.mcap", reads[:300], {"gps": "gnss-ubx"}), "gps")
+    assert short.clock is not None and short.clock.drift_ppm == 0.0
+    assert short.clock.offset_ns == int((rx[:300] - t_gps[:300]).min())
