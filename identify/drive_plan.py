@@ -30,6 +30,7 @@ def scene_toml(
     nmea: tuple[str, ...] = ("GGA", "RMC", "ZDA"),
     truth: bool = True,
     imu_can: bool = False,
+    ideal_imu_truth: bool = False,
 ) -> str:
     """A car scene of ``duration_s`` (s): static start, then the reference route."""
     route = [f'  {{ segment = "static", duration_s = {static_s:g} }},'] if static_s > 0 else []
@@ -61,7 +62,7 @@ def scene_toml(
         outs.append('[outputs.imu_can]\ndbc = "hg1700"')
     outs.append("[outputs.nmea]\nsentences = [" + ", ".join(f'"{s}"' for s in nmea) + "]")
     if truth:
-        outs.append("[outputs.truth]\nrate_hz = 10\ntrajectory = false\nideal_imu = false")
+        outs.append(f"[outputs.truth]\nrate_hz = 10\ntrajectory = false\nideal_imu = {str(ideal_imu_truth).lower()}")
     return (
         "route = [\n" + "\n".join(route) + "\n]\n\n"
         f'[scene]\nname = "{name}"\ndescription = "identification drive: static start, 90-deg turns of both '

@@ -419,3 +419,57 @@ def test_logged_recording_through_ptys_matches_its_render(tmp_path):
     for i, ax in enumerate("xy"):
         assert abs(b.fit.value(f"gyro_{ax}") - gb.mean(0)[i]) < 3.0 * b.fit.std(f"gyro_{ax}")
         assert b.fit.value(f"accel_{ax}") == pytest.approx(ab[0, i], rel=0.05)
+
+
+@pytest.mark.slow
+def test_reference_experiment_2_14_exact_biases_on_ideal_increments(tmp_path):
+    """The method's reference experiment: level car at 55° N, 20 Hz GNSS, T_c = 50 s, 40 min,
+    b = (1, −0.7, 0.8) °/h, δf = (0.003, −0.002) m/s², azimuth error 0.5°, no noise — the exact
+    biases added to the render's ideal increments (truth channel ideal_imu); then the same with a
+    GNSS delay of 0.1 s, uncompensated (the accelerometer estimate goes wrong) and compensated."""
+    b = np.array([1.0, -0.7, 0.8]) * DPH
+    df = np.array([0.003, -0.002, 0.0])
+
+    def drive(name: str, delay: float):
+        (tmp_path / f"{name}-em.toml").write_text(
+            error_model_toml(
+                gyro_bias_sigma_deg_per_h=0.0, accel_bias_mps2=(0.0, 0.0, 0.0), gnss_delay_s=delay
+            )
+        )
+        sp = tmp_path / f"{name}.toml"
+        sp.write_text(
+            scene_toml(
+                2400.0,
+                gnss_rate_hz=20,
+                ideal_imu_truth=True,
+                static_s=0.0,
+                error_model=str(tmp_path / f"{name}-em.toml"),
+            )
+        )
+        p = tmp_path / f"{name}.mcap"
+        render_scene(load_scene(sp), p)
+        inp = load_inputs(p)
+        ide = RecordingReader(p).read_truth("ideal_imu")
+        assert np.array_equal(ide["t_ns"], inp.imu_t_ns)  # the decoded frames are the truth's frames
+        inp.dtheta = ide["dtheta_rad"] + b * inp.dt_s
+        inp.dv = ide["dv_mps"] + df * inp.dt_s
+        return inp
+
+    inp = drive("ref", 0.0)
+    init = initial_state(inp)
+    psi0 = math.degrees(math.atan2(init.c_bl[0, 1], init.c_bl[1, 1]))  # the course-based start's error
+    s = summary(identify(inp, Settings(heading_offset_deg=0.5)))
+    for i, tol in enumerate((0.02, 0.02, 0.01)):  # ε_U within 0.01 °/h
+        assert abs(s["gyro_bias_deg_per_h"][i] - b[i] / DPH) < tol
+    for i in range(2):
+        assert s["accel_bias_mps2"][i] == pytest.approx(df[i], rel=0.05)
+    assert s["azimuth_error0_deg"] == pytest.approx(0.5 + psi0, abs=0.01)
+    inp = drive("delay", 0.1)
+    unc = identify(inp, Settings(delay_s=0.0))  # delay left uncompensated
+    comp = identify(inp)
+    assert comp.delay_s == pytest.approx(0.1, abs=0.005)
+    err_unc = abs(unc.fit.value("accel_y") - df[1])
+    err_comp = abs(comp.fit.value("accel_y") - df[1])
+    assert err_unc > 0.2 * abs(df[1]) and err_comp < 0.05 * abs(df[1])  # §2.14: −0.00293 uncompensated
+    for i, ax in enumerate("xy"):
+        assert abs(comp.fit.value(f"gyro_{ax}") - b[i]) / DPH < 0.02
