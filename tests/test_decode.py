@@ -301,3 +301,34 @@ def test_gnss_clock_drift_over_minutes_and_offset_only_when_short(tmp_path: Path
     short = decode_gnss(_logged(tmp_path / "short.mcap", reads[:300], {"gps": "gnss-ubx"}), "gps")
     assert short.clock is not None and short.clock.drift_ppm == 0.0
     assert short.clock.offset_ns == int((rx[:300] - t_gps[:300]).min())
+
+
+def test_imu_time_is_the_end_of_the_increment_against_the_trajectory(tmp_path: Path) -> None:
+    """Independent of how the render labels its truth rows: during a 20 °/s turn with raised-cosine
+    ramps, each decoded Δθ matches the body rate integrated over the 10 ms BEFORE its t_ns (and
+    not the 10 ms after)."""
+    scene = (
+        'route = [{ segment = "straight", speed_mps = 10, duration_s = 3 },\n'
+        '         { segment = "turn", angle_deg = 90, yaw_rate_dps = 20, speed_mps = 10 },\n'
+        '         { segment = "stop", duration_s = 5 }]\n'
+        '[scene]\nname = "turn"\nduration_s = 20\nseed = 5\n'
+        '[vehicle]\nkind = "car"\n[initial]\nlat_deg = 55.0\nlon_deg = 37.0\nh_m = 180.0\n'
+        '[sensors.imu]\n[outputs.imu_serial]\nprofile = "hg1700-ag58"\n[outputs.truth]\nrate_hz = 100\n'
+    )
+    (tmp_path / "turn.toml").write_text(scene)
+    argv = ["sim", "render", str(tmp_path / "turn.toml"), "-o", str(tmp_path / "t.mcap"), "--quiet"]
+    assert main(argv) == 0
+    r = RecordingReader(tmp_path / "t.mcap")
+    imu = decode_imu(r, "imu")
+    tr = r.read_truth("trajectory")
+    t, w = tr["t_ns"], tr["omega_bl_b_radps"]
+    assert np.all(np.diff(t) == 10_000_000) and np.abs(w[:, 2]).max() > 0.3  # the turn happened
+    inner = np.isin(imu.t_ns, t[1:-1])
+    assert inner.sum() >= len(imu) - 2
+    i = np.searchsorted(t, imu.t_ns[inner])
+    d = imu.dtheta_rad[inner]
+    before = 0.5 * (w[i - 1] + w[i]) * 0.01  # trapezoid over [t − 10 ms, t]
+    after = 0.5 * (w[i] + w[i + 1]) * 0.01
+    e_before, e_after = np.abs(d - before).max(), np.abs(d - after).max()
+    assert e_before < 1.5e-6  # Earth rate (7.3e-5 rad/s · 10 ms) + the trapezoid's error
+    assert e_after > 10 * e_before
