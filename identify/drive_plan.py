@@ -62,7 +62,9 @@ def scene_toml(
         outs.append('[outputs.imu_can]\ndbc = "hg1700"')
     outs.append("[outputs.nmea]\nsentences = [" + ", ".join(f'"{s}"' for s in nmea) + "]")
     if truth:
-        outs.append(f"[outputs.truth]\nrate_hz = 10\ntrajectory = false\nideal_imu = {str(ideal_imu_truth).lower()}")
+        outs.append(
+            f"[outputs.truth]\nrate_hz = 10\ntrajectory = false\nideal_imu = {str(ideal_imu_truth).lower()}"
+        )
     return (
         "route = [\n" + "\n".join(route) + "\n]\n\n"
         f'[scene]\nname = "{name}"\ndescription = "identification drive: static start, 90-deg turns of both '

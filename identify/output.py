@@ -216,6 +216,16 @@ def to_error_model(idn: Identification, *, model: str | None = None, name: str =
     notes.append("vertical accelerometer bias not observable (GNSS-aided vertical channel): written 0")
     if idn.delay_s < 0:
         notes.append(f"estimated delay {idn.delay_s:.4f} s < 0: written 0")
+    if w is not None and "wave" in gyro and not np.all(w.identifiable):
+        axes = ", ".join("XY"[i] for i in range(2) if not w.identifiable[i])
+        notes.append(
+            f"wave step sigma of {axes}: not identifiable from the noise floor ({w.floor_source}); "
+            "the upper bound is written"
+        )
+    if c is not None and "continuous" in gyro:
+        for i in range(2):
+            if c.flag[i] != "ok":
+                notes.append(f"tau_cor of {'XY'[i]}: {c.flag[i]} ({c.tau_cor_s[i]:.0f} s)")
     data = {
         "schema": "hilnav-error-model/1",
         "name": name or "identified",

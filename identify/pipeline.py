@@ -79,6 +79,8 @@ class Settings:
         }
         if self.delay_s is not None:
             d["delay_s"] = self.delay_s
+        if self.heading_offset_deg:
+            d["heading_offset_deg"] = self.heading_offset_deg
         return d
 
 

@@ -262,4 +262,12 @@ def load_inputs(
     out.path = str(p)
     out.sha256 = file_sha256(p)
     out.metadata = full
+    if out.imu_filled:
+        out.notes.append(
+            f"{out.imu_filled} missing IMU increment(s) filled with the mean of their neighbours"
+        )
+    for src, counts in (dec.skipped or {}).items():
+        bad = {k: v for k, v in counts.items() if v}
+        if bad:
+            out.notes.append(f"{src}: skipped " + ", ".join(f"{v} {k}" for k, v in bad.items()))
     return out
