@@ -267,7 +267,7 @@ def load_inputs(
             f"{out.imu_filled} missing IMU increment(s) filled with the mean of their neighbours"
         )
     for src, counts in (dec.skipped or {}).items():
-        bad = {k: v for k, v in counts.items() if v}
+        bad = {k: v for k, v in counts.items() if v and "ignored" not in k}  # unused sentence types
         if bad:
             out.notes.append(f"{src}: skipped " + ", ".join(f"{v} {k}" for k, v in bad.items()))
     return out

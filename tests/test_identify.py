@@ -480,3 +480,11 @@ def test_reference_experiment_2_14_exact_biases_on_ideal_increments(tmp_path):
     assert err_unc > 0.2 * abs(df[1]) and err_comp < 0.05 * abs(df[1])  # §2.14: −0.00293 uncompensated
     for i, ax in enumerate("xy"):
         assert abs(comp.fit.value(f"gyro_{ax}") - b[i]) / DPH < 0.02
+
+
+def test_can_imu_source_identifies_like_the_serial_one(tmp_path):
+    p = _render(tmp_path, "can", 700.0, imu_can=True)
+    a = summary(identify(load_inputs(p, imu_source="imu")))
+    b = summary(identify(load_inputs(p, imu_source="imu_can")))
+    assert a["gyro_bias_deg_per_h"] == pytest.approx(b["gyro_bias_deg_per_h"], abs=1e-3)
+    assert a["accel_bias_mps2"] == pytest.approx(b["accel_bias_mps2"], rel=1e-3)
