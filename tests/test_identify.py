@@ -488,3 +488,38 @@ def test_can_imu_source_identifies_like_the_serial_one(tmp_path):
     b = summary(identify(load_inputs(p, imu_source="imu_can")))
     assert a["gyro_bias_deg_per_h"] == pytest.approx(b["gyro_bias_deg_per_h"], abs=1e-3)
     assert a["accel_bias_mps2"] == pytest.approx(b["accel_bias_mps2"], rel=1e-3)
+
+
+N_REAL = 16
+
+
+@pytest.mark.slow
+def test_hg1700_noise_estimator_unbiased_and_standard_errors_match_the_spread(tmp_path):
+    """Sixteen noise realisations (ARW 0.125 °/√h, seeded) on one drive's ideal increments with exact
+    biases: the mean error is within its Monte Carlo spread and the reported standard errors
+    match the spread of the estimates."""
+    (tmp_path / "s.toml").write_text(scene_toml(1800.0, ideal_imu_truth=True, static_s=300.0))
+    p = tmp_path / "r.mcap"
+    render_scene(load_scene(tmp_path / "s.toml"), p)
+    base = load_inputs(p)
+    ide = RecordingReader(p).read_truth("ideal_imu")
+    b = np.array([1.0, -0.7, 0.8]) * DPH
+    df = np.array([0.003, -0.002, 0.0])
+    arw = 0.125 * DEG / 60.0
+    est, se = [], []
+    for k in range(N_REAL):
+        rng = np.random.default_rng(1000 + k)
+        base.dtheta = ide["dtheta_rad"] + b * 0.01 + rng.standard_normal(ide["dtheta_rad"].shape) * arw * 0.1
+        base.dv = ide["dv_mps"] + df * 0.01
+        f = identify(base).fit
+        names = ("gyro_x", "gyro_y", "accel_x", "accel_y")
+        est.append([f.value(n) for n in names])
+        se.append([f.std(n) for n in names])
+    est, se = np.array(est), np.array(se)
+    truth = np.array([b[0], b[1], df[0], df[1]])
+    spread = est.std(0, ddof=1)
+    assert np.all(np.abs(est.mean(0) - truth) < 3.0 * spread / math.sqrt(len(est))), (
+        est.mean(0) - truth
+    ) / spread
+    ratio = se.mean(0) / spread
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
