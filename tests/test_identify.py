@@ -523,3 +523,25 @@ def test_hg1700_noise_estimator_unbiased_and_standard_errors_match_the_spread(tm
     ) / spread
     ratio = se.mean(0) / spread
     assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+
+
+def test_no_gnss_and_foreign_mcap_are_refused(tmp_path, capsys):
+    text = scene_toml(600.0)
+    text = text.replace("[sensors.gnss]\nrate_hz = 10\n", "").replace(
+        '[outputs.nmea]\nsentences = ["GGA", "RMC", "ZDA"]\n', ""
+    )
+    sp = tmp_path / "nognss.toml"
+    sp.write_text(text)
+    p = tmp_path / "nognss.mcap"
+    render_scene(load_scene(sp), p)
+    assert main(["identify", "run", str(p), "-o", str(tmp_path / "o.toml")]) == 2
+    assert "GNSS" in capsys.readouterr().err
+    from mcap.writer import Writer
+
+    foreign = tmp_path / "foreign.mcap"
+    with open(foreign, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.finish()
+    assert main(["identify", "report", str(foreign), "-o", str(tmp_path / "rep")]) == 2
+    assert "not a hilnav recording" in capsys.readouterr().err
