@@ -58,6 +58,10 @@
    measured ~3e-16: the flights are bit-identical, the increments differ by the scaling's rounding).
    ``--json`` prints ONE object with units in the keys.
 3. ``--profile``: cProfile of one render (top functions by cumulative time) on stderr.
+4. ``--earth-compare`` (alone): the cross-country render on the sphere and on WGS-84 (the default),
+   repeats interleaved with a baseline run before each: ``earth_<e>_render_wall_s``,
+   ``earth_<e>_render_x_realtime``, ``earth_<e>_render_wall_over_baseline_ratio`` and the median of
+   the per-repeat ``earth_wgs84_over_sphere_wall_ratio``.
 """
 
 from __future__ import annotations
@@ -160,6 +164,35 @@ def render_speed(duration_s: float, repeats: int, profile: bool = False) -> dict
         out[f"stage_{k}_s"] = statistics.median(st.get(k, 0.0) for st in stages)
     for k in cpu_stages[0]:
         out[f"stage_{k}_cpu_s"] = statistics.median(st.get(k, 0.0) for st in cpu_stages)
+    return out
+
+
+def earth_compare(duration_s: float, repeats: int) -> dict[str, float]:
+    """The cross-country render on each Earth model, repeats interleaved (sphere, WGS-84, sphere, …)
+    with a baseline run before each render: WGS-84 (the default since issue 13) against the seed's
+    sphere on the same machine at the same moment."""
+    scenes = {e: _scene("cessna-cross-country", {"environment": {"earth": e}}) for e in ("sphere", "wgs84")}
+    walls: dict[str, list[float]] = {e: [] for e in scenes}
+    ratios: dict[str, list[float]] = {e: [] for e in scenes}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "xc.mcap"
+        for sc in scenes.values():
+            render_scene(sc, path, duration_s=min(duration_s, 30.0))  # warm-up
+        baseline_run()
+        for _ in range(repeats):
+            for e, sc in scenes.items():
+                path.unlink(missing_ok=True)
+                b, _ = baseline_run()
+                s = render_scene(sc, path, duration_s=duration_s)
+                walls[e].append(s.wall_s)
+                ratios[e].append(s.wall_s / b)
+    out: dict[str, float] = {"earth_compare_duration_s": duration_s, "earth_compare_repeats_count": repeats}
+    for e in scenes:
+        out[f"earth_{e}_render_wall_s"] = statistics.median(walls[e])
+        out[f"earth_{e}_render_x_realtime"] = duration_s / out[f"earth_{e}_render_wall_s"]
+        out[f"earth_{e}_render_wall_over_baseline_ratio"] = statistics.median(ratios[e])
+    out["earth_wgs84_over_sphere_wall_ratio"] = statistics.median(
+        w / s for w, s in zip(walls["wgs84"], walls["sphere"], strict=True))
     return out
 
 
@@ -491,7 +524,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--table-repeats", type=int, default=3, help="runs per table row (median), default 3")
     p.add_argument("--no-table", action="store_true", help="skip the speed/accuracy table")
     p.add_argument("--profile", action="store_true", help="cProfile one render (stderr)")
+    p.add_argument("--earth-compare", action="store_true",
+                   help="only: the render on the sphere and on WGS-84, repeats interleaved")
     a = p.parse_args(argv)
+    if a.earth_compare:
+        cmp = earth_compare(600.0 if a.quick else 3600.0, max(1, a.repeats))
+        if a.json:
+            print(json.dumps(cmp, sort_keys=True))
+        else:
+            for e in ("sphere", "wgs84"):
+                print(f"{e:>6}: median {cmp[f'earth_{e}_render_wall_s']:.2f} s wall = "
+                      f"{cmp[f'earth_{e}_render_x_realtime']:.0f}x real time, "
+                      f"{cmp[f'earth_{e}_render_wall_over_baseline_ratio']:.1f} baseline runs")
+            print(f"wgs84/sphere wall ratio {cmp['earth_wgs84_over_sphere_wall_ratio']:.3f}")
+        return 0
     res = render_speed(600.0 if a.quick else 3600.0, max(1, a.repeats), a.profile)
     rss = (("10min", 600.0), ("30min", 1800.0)) if a.quick else (("1h", 3600.0), ("3h", 10800.0))
     for name, d in rss:

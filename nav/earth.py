@@ -1,7 +1,10 @@
 """Earth model: radii, gravity, and the absolute rate of the ENU frame ω_L.
 
-Spherical Earth (the seed's: R = 6 371 000 m, constant g) by default; WGS-84 radii and
-Somigliana normal gravity as an option. Angles in rad, heights in m, velocities ENU in m/s.
+WGS-84 by default (meridian/prime-vertical radii, Somigliana normal gravity with latitude and
+height, the Earth's rotation): the Earth a navigation computer under test assumes. The sphere
+(the seed's: R = 6 371 000 m, constant g = 9.81 m/s²) stays as an explicit option
+(``Earth(kind="sphere")`` / ``SPHERE``) for reproducing the seed's figures and for analytic tests.
+Angles in rad, heights (above the ellipsoid) in m, velocities ENU in m/s.
 """
 
 from __future__ import annotations
@@ -60,11 +63,12 @@ def gravity_scalar(code: int, g: float, lat: float, h: float) -> float:
 class Earth:
     """Earth model parameters.
 
-    kind: ``"sphere"`` (radius ``radius_m``, gravity ``g_mps2``) or ``"wgs84"``
-    (meridian/prime-vertical radii and Somigliana normal gravity with a free-air term).
+    kind: ``"wgs84"`` (the default: meridian/prime-vertical radii and Somigliana normal gravity
+    with a free-air term; ``radius_m``/``g_mps2`` unused) or ``"sphere"`` (radius ``radius_m``,
+    gravity ``g_mps2``: the seed's model, an explicit option for analytic tests).
     """
 
-    kind: Literal["sphere", "wgs84"] = "sphere"
+    kind: Literal["sphere", "wgs84"] = "wgs84"
     radius_m: float = R_EARTH
     g_mps2: float = G0
     rate_radps: float = OMEGA_EARTH
@@ -138,7 +142,9 @@ class Earth:
         )
 
 
-SPHERE = Earth()
+#: the seed's spherical Earth (R = 6 371 km, g = 9.81 m/s²): an explicit option, not the default
+SPHERE = Earth(kind="sphere")
+#: WGS-84 (the default Earth everywhere)
 WGS84 = Earth(kind="wgs84")
 
 

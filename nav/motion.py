@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nav.constants import DEG, NS_PER_S
-from nav.earth import SPHERE, Earth, gyro_rate_b, specific_force_l
+from nav.earth import WGS84, Earth, gyro_rate_b, specific_force_l
 from nav.exceptions import HilnavError
 from nav.frames import euler_to_dcm, quat_to_dcm
 from nav.strapdown import InsState
@@ -250,7 +250,7 @@ def reference(
     n: int,
     dt_ns: int,
     *,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
     t0_ns: int = 0,
     order: int = 6,
     truth_every: int = 1,

@@ -25,7 +25,7 @@ Attitude is propagated as the quaternion q_B^L (normalised each step) or as C_B^
 (``attitude="dcm"``, re-orthonormalised each step):
 C_B^L(k) = exp(−[ζ×]) · C_B^L(k−1) · exp([φ×]).
 
-Earth: ``nav.earth.Earth`` (spherical by default, WGS-84 radii and normal gravity on request).
+Earth: ``nav.earth.Earth`` (WGS-84 radii and normal gravity by default; the sphere on request).
 The mechanisation is latitude/longitude based: it is undefined at the poles, and a run whose
 latitude reaches ±90° stops with a HilnavError naming the sample.
 
@@ -42,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from nav.constants import NS_PER_S
-from nav.earth import SPHERE, Earth, gravity_scalar, radii_scalar
+from nav.earth import WGS84, Earth, gravity_scalar, radii_scalar
 from nav.exceptions import HilnavError
 from nav.frames import dcm_to_quat, orthogonality_error, quat_to_dcm
 
@@ -434,7 +434,7 @@ def _state_vector(init: InsState, attitude: int, earth: Earth) -> np.ndarray:
 
 
 def initial_state_vector(
-    init: InsState, *, earth: Earth = SPHERE, attitude: str = "quaternion"
+    init: InsState, *, earth: Earth = WGS84, attitude: str = "quaternion"
 ) -> np.ndarray:
     """Validated flat state vector (layout in the module) for driving :func:`ins_step` directly,
     e.g. from an aided INS's own numba loop."""
@@ -463,7 +463,7 @@ def run_free_ins(
     dt_s: float | None = None,
     dt_ns: int | None = None,
     t0_ns: int = 0,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
     algorithm: str = "two-sample",
     attitude: str = "quaternion",
     decimate: int = 1,

@@ -217,7 +217,8 @@ def _wind_model() -> Any:
 class Environment(_Strict):
     """``[environment]``: Earth model; ``[environment.wind]`` (Cessna only): a sim.wind.WindModel."""
 
-    earth: Literal["sphere", "wgs84"] = "sphere"
+    #: WGS-84 by default; "sphere" (R = 6 371 km, g = 9.81) only to reproduce the seed's figures
+    earth: Literal["sphere", "wgs84"] = "wgs84"
     earth_rate: bool = True  #: False only for debugging (gyros then read no Earth rate)
     wind: _wind_model() | None = None  # type: ignore[valid-type]
 

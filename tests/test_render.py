@@ -14,6 +14,7 @@ import pytest
 from daq.hg1700 import decode_buffer
 from daq.recording import RecordingReader
 from hilnav.cli import main
+from nav.earth import WGS84
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error, quat_to_dcm
 from nav.strapdown import InsState, run_free_ins
@@ -239,7 +240,8 @@ def test_recording_contents_static_scene(tmp_path: Path) -> None:
     u = 7.292115e-5
     assert np.allclose(np.hypot(w[:, 0], w[:, 1]), u * np.cos(np.radians(55.0)), rtol=0, atol=1e-12)
     assert np.allclose(w[:, 2], u * np.sin(np.radians(55.0)), rtol=0, atol=1e-12)
-    assert np.allclose(ideal["dv_mps"] / 0.01, [0.0, 0.0, 9.81], rtol=0, atol=1e-9)
+    g = float(WGS84.gravity(np.radians(55.0), 180.0))  # the scene's Earth: WGS-84 normal gravity
+    assert np.allclose(ideal["dv_mps"] / 0.01, [0.0, 0.0, g], rtol=0, atol=1e-9)
     frames, _ = decode_buffer(data)
     ine = frames.is_inertial
     d_err = np.cumsum(frames.dtheta_rad[ine] - ideal["dtheta_rad"] - err["gyro_dtheta_error_rad"], axis=0)

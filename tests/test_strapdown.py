@@ -19,7 +19,9 @@ from nav.frames import attitude_error, euler_to_dcm, orthogonality_error
 from nav.motion import ClimbingTurn, Oscillation, Stationary, coning, coning_sculling, reference, sculling
 from nav.strapdown import InsState, run_free_ins
 
-NON_ROTATING = Earth(rate_radps=0.0)  # isolates body-frame algorithm errors from Earth-rate terms
+# the sphere, not rotating (explicit: analytic Schuler figures g/R): isolates body-frame algorithm
+# errors from Earth-rate terms
+NON_ROTATING = Earth(kind="sphere", rate_radps=0.0)
 MS_100HZ = 10_000_000
 
 
@@ -425,10 +427,13 @@ def test_increments_converge_with_quadrature_order():
     np.testing.assert_allclose(lo.dtheta, hi.dtheta, atol=1e-15, rtol=0)
     np.testing.assert_allclose(lo.dv, hi.dv, atol=1e-14, rtol=0)
     # and they are the integrals: a stationary level IMU reads Earth rate and gravity exactly
-    st = reference(Stationary(lat0=30 * DEG), 3, MS_100HZ)
-    np.testing.assert_allclose(st.dtheta[0] / 0.01, [0.0, SPHERE.rate_radps * math.cos(30 * DEG),
-                                                     SPHERE.rate_radps * math.sin(30 * DEG)], atol=1e-20)
-    np.testing.assert_allclose(st.dv[0] / 0.01, [0.0, 0.0, SPHERE.g_mps2], atol=1e-14)
+    # (the default Earth, WGS-84: Somigliana normal gravity at its latitude and height)
+    still = Stationary(lat0=30 * DEG)
+    st = reference(still, 3, MS_100HZ)
+    np.testing.assert_allclose(st.dtheta[0] / 0.01, [0.0, WGS84.rate_radps * math.cos(30 * DEG),
+                                                     WGS84.rate_radps * math.sin(30 * DEG)], atol=1e-20)
+    g = float(WGS84.gravity(30 * DEG, still.h0))
+    np.testing.assert_allclose(st.dv[0] / 0.01, [0.0, 0.0, g], atol=1e-14)
 
 
 def test_ins_step_is_reusable_from_another_numba_loop(cone_10min):

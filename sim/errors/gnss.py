@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nav.earth import SPHERE, Earth
+from nav.earth import WGS84, Earth
 from nav.exceptions import HilnavError
 from sim.errors.arrays import rows3
 from sim.errors.imu_terms import ar1_irregular
@@ -171,7 +171,7 @@ class GnssErrorStream:
         seed: int = 0,
         outages: Sequence[Outage | tuple[float, float]] = (),
         t_ref_ns: int | None = None,
-        earth: Earth = SPHERE,
+        earth: Earth = WGS84,
         where: str = "GnssErrorStream.apply",
     ) -> None:
         check_seed(seed)
@@ -317,7 +317,7 @@ def synthesize_gnss(
     dense: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None,
     outages: Sequence[Outage | tuple[float, float]] = (),
     t_ref_ns: int | None = None,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
 ) -> GnssSynthesis:
     """Corrupt ideal GNSS epochs with the model's [gnss] section (absent → ideal); one chunk of
     :class:`GnssErrorStream`.
