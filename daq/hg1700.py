@@ -38,7 +38,7 @@ import numba
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
-from daq.imu_profile import ImuProfile, get_profile, quantize_with_carry
+from daq.imu_profile import CONTROL_BYTES, INERTIAL_BYTES, ImuProfile, get_profile, quantize_with_carry
 from nav.exceptions import HilnavError
 
 __all__ = [
@@ -63,8 +63,8 @@ __all__ = [
 ADDRESS = 0x0E
 MSG_CONTROL = 0x01
 MSG_INERTIAL = 0x02
-CONTROL_LEN = 20
-INERTIAL_LEN = 44
+CONTROL_LEN = CONTROL_BYTES  # the message lengths live with the profile (its line-rate check uses them)
+INERTIAL_LEN = INERTIAL_BYTES
 SLOTS_PER_CYCLE = 6
 CYCLE_LEN = 5 * CONTROL_LEN + INERTIAL_LEN  # 144 B per 10 ms
 POWERUP_WORD = 0x5555

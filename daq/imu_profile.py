@@ -8,6 +8,13 @@ survey foot) are off by hundreds of Δv counts per frame. The HG4930 Δv weight 
 IMU's own serial output per Honeywell's manual (2⁻²⁷ ft/s); NovAtel's 2⁻²⁹ m/s for HG4930
 AN01/AN04 (protocols.md §1.3) is the scaling of NovAtel's re-encoded logs, not of the IMU wire.
 
+Line: every built-in profile is the HG4930-family asynchronous layout, whose link is RS-422 at
+**1 Mbit/s, 8N1** (Honeywell's HG4930 "Standard" xA51 async manual; the HG1120 uses the same
+link). ``line_rate_bps``/``line_format`` carry it, and the logger (``daq.sources``), the render's
+recording metadata and the replay read the line rate from the profile unless told otherwise (a
+scene's ``[outputs.imu_serial] baud``, a logger spec's ``@BAUD``). The seed's 921 600 baud was a
+PC-UART habit, not the device's rate.
+
 Axes: the codec always carries the IMU's *native* axes. A profile's ``axes`` says which
 signed body axis each native axis measures, e.g. ``("+y", "-x", "+z")``: native X = body Y,
 native Y = −body X, native Z = body Z (body = X right wing, Y forward, Z up).
@@ -101,6 +108,25 @@ class ImuProfile:
     inertial_every: int = 6  #: every 6th slot (index 5, 11, …) is an inertial 0x02 message
     axes: AxisMap = field(default_factory=AxisMap)
     description: str = ""
+    line_rate_bps: int = 1_000_000  #: serial line rate, bit/s (HG4930 async: RS-422 1 Mbit/s)
+    line_format: str = "8N1"  #: data bits, parity, stop bits of the async link
+    line: str = "RS-422 asynchronous"  #: electrical interface of the link
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.line_rate_bps, int) and self.line_rate_bps > 0):
+            raise HilnavError(f"IMU profile {self.name!r}: line_rate_bps must be a positive integer bit/s, "
+                              f"got {self.line_rate_bps!r}")
+        if self.frame_wire_bits_per_s() > self.line_rate_bps:
+            raise HilnavError(
+                f"IMU profile {self.name!r}: {self.frame_wire_bits_per_s()} bit/s of messages do not fit "
+                f"a {self.line_rate_bps} bit/s line"
+            )
+
+    def frame_wire_bits_per_s(self) -> int:
+        """Bits per second the 0x01/0x02 message pattern puts on the wire (10 bits per 8N1 byte)."""
+        per_byte = 1 + int(self.line_format[0]) + (self.line_format[1] != "N") + int(self.line_format[2])
+        per_cycle = (self.inertial_every - 1) * CONTROL_BYTES + INERTIAL_BYTES
+        return per_cycle * per_byte * self.frame_rate_hz // self.inertial_every
 
     @property
     def frame_dt_ns(self) -> int:
@@ -116,6 +142,10 @@ class ImuProfile:
     def inertial_rate_hz(self) -> float:
         return self.frame_rate_hz / self.inertial_every
 
+
+#: message lengths of the HG4930 async layout (0x01 control, 0x02 inertial), bytes
+CONTROL_BYTES = 20
+INERTIAL_BYTES = 44
 
 _CONTROL_RATE = 2.0**-20 * 600.0
 _CONTROL_ACCEL = 2.0**-14 * 600.0 * FT
@@ -161,11 +191,12 @@ def get_profile(profile: str | ImuProfile) -> ImuProfile:
 
 
 def profile_from_config(cfg: Mapping[str, Any], where: str = "imu") -> ImuProfile:
-    """Profile from a config table ``{profile = "hg1700-ag58", axes = ["+y", "-x", "+z"]}``.
+    """Profile from a config table ``{profile = "hg1700-ag58", axes = ["+y", "-x", "+z"]}``
+    (optional ``line_rate_bps``: another line rate than the device family's).
 
     ``where`` names the file/table for error messages.
     """
-    allowed = {"profile", "axes"}
+    allowed = {"profile", "axes", "line_rate_bps"}
     extra = set(cfg) - allowed
     if extra:
         raise HilnavError(f"{where}: unknown key(s) {sorted(extra)}; allowed: {sorted(allowed)}")
@@ -177,6 +208,14 @@ def profile_from_config(cfg: Mapping[str, Any], where: str = "imu") -> ImuProfil
         raise HilnavError(f"{where}.profile: {e}") from None
     if "axes" in cfg:
         prof = replace(prof, axes=AxisMap.from_spec(cfg["axes"], where=f"{where}.axes"))
+    if "line_rate_bps" in cfg:
+        rate = cfg["line_rate_bps"]
+        if isinstance(rate, bool) or not isinstance(rate, int) or rate <= 0:
+            raise HilnavError(f"{where}.line_rate_bps: expected a positive integer bit/s, got {rate!r}")
+        try:
+            prof = replace(prof, line_rate_bps=rate)
+        except HilnavError as e:
+            raise HilnavError(f"{where}.line_rate_bps: {e}") from None
     return prof
 
 

@@ -1,6 +1,6 @@
 """`hilnav daq record`: argument parsing and the handler (the logger lives in ``daq.logger``).
 
-    hilnav daq record -o drive.mcap --serial imu=/dev/ttyUSB0@921600:profile=hg1700-ag58 \\
+    hilnav daq record -o drive.mcap --serial imu=/dev/ttyUSB0@1M:profile=hg1700-ag58 \\
         --can imu_can=slcan:/dev/ttyACM1@1000000 --gnss gps=/dev/ttyACM0@115200:proto=mixed \\
         [--note TEXT] [--duration S] [--quiet] [--overwrite]
 

@@ -62,7 +62,8 @@ SERIAL_FORMATS = {
     "7O1": (7, "O", 1),
 }
 GNSS_PROTOS = {"nmea": "gnss-nmea", "ubx": "gnss-ubx", "mixed": "gnss-mixed"}
-DEFAULT_BAUD = {"imu-serial": 921600, "gnss": 115200}
+#: defaults without @BAUD; an IMU takes its profile's line rate instead (daq.imu_profile)
+DEFAULT_BAUD = {"imu-serial": 1_000_000, "gnss": 115200}
 MAX_BAUD = 16_000_000
 #: python-can interfaces the logger refuses: udp_multicast sends on the machine's LAN interface
 REFUSED_CAN_INTERFACES = {"udp_multicast": "it sends on the LAN interface; use slcan over a pty or socketcan"}
@@ -258,6 +259,10 @@ def parse_serial_spec(text: str, *, gnss: bool = False) -> SerialSpec:
         names = imu_profile_names()
         if profile not in names:
             raise HilnavError(f"{option} {text!r}: unknown profile {profile!r}; allowed: {', '.join(names)}")
+        if rate is None:  # the device family's line rate (HG4930 async: 1 Mbit/s RS-422)
+            from daq.imu_profile import get_profile
+
+            baud = get_profile(profile).line_rate_bps
     return SerialSpec(
         name=name,
         kind=kind,

@@ -791,7 +791,8 @@ class _Pipeline:
         if o.imu_serial:
             p = self.profile
             w.add_source(o.imu_serial.source, "imu-serial", settings={
-                "profile": p.name, "baud": o.imu_serial.baud, "axes": list(p.axes.spec()),
+                "profile": p.name, "baud": o.imu_serial.baud or p.line_rate_bps, "line": p.line,
+                "line_format": p.line_format, "axes": list(p.axes.spec()),
                 "frame_rate_hz": p.frame_rate_hz, "inertial_rate_hz": p.inertial_rate_hz,
                 "mount_deg": s.sensors.imu.mount_deg if s.sensors.imu else None,
             })

@@ -270,7 +270,8 @@ class Sensors(_Strict):
 class ImuSerialOut(_Strict):
     profile: Literal["hg1700-ag58", "hg1700-ag62", "hg4930"] = "hg1700-ag58"
     source: str = "imu"
-    baud: int = Field(default=921_600, gt=0)
+    #: line rate, bit/s; absent: the profile's (daq.imu_profile: 1 Mbit/s RS-422 for the HG4930 async link)
+    baud: int | None = Field(default=None, gt=0)
 
 
 class ImuCanOut(_Strict):

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from daq.clock import HostClock
 from daq.hg1700 import decode_buffer
+from daq.imu_profile import get_profile
 from daq.sources import (
     FLAG_ERROR,
     FLAG_EXTENDED,
@@ -101,7 +102,8 @@ def test_serial_spec_urls_with_colons_and_defaults():
     s = parse_serial_spec("imu=socket://127.0.0.1:7000@1M")
     assert (s.port, s.baud, s.profile) == ("socket://127.0.0.1:7000", 1_000_000, "hg1700-ag58")
     assert parse_serial_spec("x=loop://").port == "loop://"
-    assert parse_serial_spec("x=loop://").baud == 921600  # IMU default
+    assert parse_serial_spec("x=loop://").baud == 1_000_000  # IMU default: the profile's line rate
+    assert parse_serial_spec("x=loop://:profile=hg4930").baud == get_profile("hg4930").line_rate_bps
     g = parse_serial_spec("gps=spy:///dev/ttyACM0?file=/tmp/x.txt@115200:proto=ubx", gnss=True)
     assert (g.port, g.baud, g.kind) == ("spy:///dev/ttyACM0?file=/tmp/x.txt", 115200, "gnss-ubx")
     assert parse_serial_spec("gps=/dev/ttyACM0", gnss=True).kind == "gnss-mixed"
