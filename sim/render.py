@@ -117,7 +117,9 @@ class VehicleSource:
     def take(self, n: int) -> Trajectory:
         n = max(0, min(int(n), self.n_total - self.done))
         if n == 0:
-            return self.run.advance(0) if self.last is None else _slice(self.last, 1, 1)
+            got = self.run.advance(0) if self.last is None else _slice(self.last, 1, 1)
+            got.origin = self.origin
+            return got
         got = self.run.advance(n) if not self.ended else None
         m = 0 if got is None else len(got)
         if m < n:
@@ -139,6 +141,7 @@ class VehicleSource:
             held = _hold(end, n - m)
             got = held if not m else _concat([got, held])  # type: ignore[list-item]
         assert got is not None
+        got.origin = self.origin  # geodetic origin: height above the ellipsoid (vehicle_source)
         self.done += n
         if n:
             self.last = _slice(got, n - 1, n)
@@ -207,7 +210,13 @@ def vehicle_source(scene: Scene) -> VehicleSource:
     """The scene's vehicle (static, car route or Cessna flight) as a :class:`VehicleSource`."""
     kind, n = scene.vehicle.kind, n_samples(scene)
     i = scene.initial
-    origin = (i.lat_deg * DEG, i.lon_deg * DEG, i.h_m)
+    # [initial] h_m is above MSL (a runway's elevation); the geodetic origin's height is above the
+    # ellipsoid: h_m + N (EGM96 on WGS-84, N = 0 on the sphere). The vehicles themselves (the
+    # flight's atmosphere, the car's grade) keep working in MSL heights.
+    from nav.geoid import undulation_for
+
+    n0 = float(undulation_for(scene.environment.geoid_model, i.lat_deg * DEG, i.lon_deg * DEG))
+    origin = (i.lat_deg * DEG, i.lon_deg * DEG, i.h_m + n0)
     if kind == "static":
         return VehicleSource(_StaticRun(scene), n, scene.dt_ns, origin, "static scene", scene)
     if kind == "car":
@@ -677,6 +686,7 @@ class _Pipeline:
         self.can_residual = np.zeros((2, 3))
         pos_sigma = gm.gnss.position if gm is not None and gm.gnss is not None else None
         self.gst_sigma = (0.0, 0.0, 0.0) if pos_sigma is None else tuple(pos_sigma.sigma_m)  # GST = truth σ
+        self.geoid = scene.environment.geoid_model
         c = np.eye(3) if self.mount is None else self.mount
         ct = (self.profile.axes.matrix() @ c).T  # body → IMU mount → native axes
         self.c_native_t: np.ndarray | None = None if np.array_equal(ct, np.eye(3)) else ct
@@ -763,6 +773,24 @@ class _Pipeline:
         meas = _take_gnss(_gnss(gn.t_ns, gn.gps_ns, out.pos_lla, out.vel_enu), out.valid)
         return meas, truth
 
+    def receiver_fields(self, meas: Any, truth: dict[str, np.ndarray]) -> dict[str, Any]:
+        """What the receiver prints beside its fix, per output epoch: MSL height and geoid
+        separation (EGM96 at the reported position), satellite count, HDOP, PDOP and the 1-σ
+        E/N/Up position error (GST, UBX hAcc/vAcc) — from the error model's constellation when it
+        has one (the σ then is the noise applied), else the stated constants of ``[sensors.gnss]``."""
+        from nav.geoid import undulation_for
+
+        g = self.scene.sensors.gnss
+        assert g is not None
+        sep = undulation_for(self.geoid, meas.lat, meas.lon)
+        out: dict[str, Any] = {"geoid_sep_m": sep, "h_msl_m": meas.h - sep, "num_sv": g.num_sv,
+                               "hdop": g.hdop, "pdop": g.pdop, "sigma_enu_m": self.gst_sigma}
+        if "num_sv" in truth:
+            keep = truth["valid"].astype(bool)
+            out.update(num_sv=truth["num_sv"][keep], hdop=truth["hdop"][keep], pdop=truth["pdop"][keep],
+                       sigma_enu_m=truth["pos_sigma_enu_m"][keep])
+        return out
+
     # ---------------------------------------------------------------- recording
     def metadata(self) -> dict[str, str]:
         from nav.version import __version__
@@ -780,6 +808,9 @@ class _Pipeline:
             "vehicle": s.vehicle.kind,
             "integration": f"{s.integration.rate_hz} Hz {s.integration.integrator}",
             "earth": s.environment.earth + ("" if s.environment.earth_rate else " (no Earth rate)"),
+            "geoid": s.environment.geoid_model,
+            "heights": "truth h_m above the ellipsoid (earth = sphere: the sphere); wire heights above MSL "
+                       "(the geoid)",
             "imu_profile": s.outputs.imu_serial.profile if s.outputs.imu_serial else "-",
             "imu_error_model": (s.sensors.imu.error_model or "ideal") if s.sensors.imu else "none",
             "gnss_error_model": (s.sensors.gnss.error_model or "ideal") if s.sensors.gnss else "none",
@@ -871,15 +902,16 @@ class _Pipeline:
                     part, gnss_truth = self.gnss_errors(gnss_ideal)
             leap = self.scene.scene.leap_seconds
             if len(part.t_ns) and (o.nmea or o.ubx):
+                rx = self.receiver_fields(part, gnss_truth)
                 if o.nmea:
                     with self.timer("encode_nmea"):
-                        data, offsets, t_ns = _encode_nmea(part, o.nmea, self.buf.t0_ns, leap, self.gst_sigma)
+                        data, offsets, t_ns = _encode_nmea(part, o.nmea, self.buf.t0_ns, leap, rx)
                     with self.timer("write"):
                         w.write_frames(o.nmea.source, data, offsets, t_ns)
                     self._count(o.nmea.source, len(offsets), len(data))
                 if o.ubx:
                     with self.timer("encode_ubx"):
-                        data, offsets, t_ns = _encode_ubx(part, self.buf.t0_ns, leap, o.ubx.baud)
+                        data, offsets, t_ns = _encode_ubx(part, self.buf.t0_ns, leap, o.ubx.baud, rx)
                     with self.timer("write"):
                         w.write_frames(o.ubx.source, data, offsets, t_ns)
                     self._count(o.ubx.source, len(offsets), len(data))
@@ -945,8 +977,10 @@ class _Pipeline:
                 w.write_truth("imu_errors", t_frame, **per_frame)
         if gnss_ideal is not None and len(gnss_ideal.t_ns) and (cfg.errors or cfg.trajectory):
             gi = gnss_ideal
+            from nav.geoid import undulation_for
+
             arrays = {"gps_ns": gi.gps_ns, "lat_rad": gi.lat, "lon_rad": gi.lon, "h_m": gi.h,
-                      "vel_enu_mps": gi.vel_enu}
+                      "geoid_sep_m": undulation_for(self.geoid, gi.lat, gi.lon), "vel_enu_mps": gi.vel_enu}
             if cfg.errors:
                 arrays.update({k: v for k, v in gnss_truth.items() if len(v) == len(gi.t_ns)})
             w.write_truth("gnss", gi.t_ns - t0, **arrays)
@@ -990,19 +1024,28 @@ def _wire_times(tag_ns: np.ndarray, offsets: np.ndarray, n_bytes: int, per_epoch
 
 
 def _encode_nmea(gn: Any, cfg: Any, t0_ns: int, leap_s: int,
-                 sigma_enu_m: Any) -> tuple[bytes, np.ndarray, np.ndarray]:
+                 rx: dict[str, Any]) -> tuple[bytes, np.ndarray, np.ndarray]:
     from daq.nmea import nmea_sentences
 
-    data, off = nmea_sentences(gn.gps_ns, gn.lat, gn.lon, gn.h, gn.vel_enu, which=tuple(cfg.sentences),
-                               talker=cfg.talker, leap_s=leap_s, sigma_enu_m=sigma_enu_m)
+    sig = rx["sigma_enu_m"]
+    data, off = nmea_sentences(gn.gps_ns, gn.lat, gn.lon, rx["h_msl_m"], gn.vel_enu,
+                               which=tuple(cfg.sentences),
+                               talker=cfg.talker, leap_s=leap_s, num_sv=rx["num_sv"], hdop=rx["hdop"],
+                               geoid_sep_m=rx["geoid_sep_m"], sigma_enu_m=sig,
+                               rms_m=np.sqrt(np.sum(np.square(sig), axis=-1)))
     t = _wire_times(gn.t_ns - t0_ns, off, len(data), len(cfg.sentences), cfg.baud)
     return data, off, t
 
 
-def _encode_ubx(gn: Any, t0_ns: int, leap_s: int, baud: int) -> tuple[bytes, np.ndarray, np.ndarray]:
+def _encode_ubx(gn: Any, t0_ns: int, leap_s: int, baud: int,
+                rx: dict[str, Any]) -> tuple[bytes, np.ndarray, np.ndarray]:
     from daq.ubx import ubx_nav_pvt
 
-    data, off = ubx_nav_pvt(gn.gps_ns, gn.lat, gn.lon, gn.h, gn.vel_enu, leap_s=leap_s)
+    sig = np.broadcast_to(rx["sigma_enu_m"], (len(gn.t_ns), 3))
+    data, off = ubx_nav_pvt(gn.gps_ns, gn.lat, gn.lon, gn.h, gn.vel_enu, h_msl_m=rx["h_msl_m"],
+                            leap_s=leap_s,
+                            num_sv=rx["num_sv"], pdop=rx["pdop"], h_acc_m=np.hypot(sig[:, 0], sig[:, 1]),
+                            v_acc_m=sig[:, 2])
     return data, off, _wire_times(gn.t_ns - t0_ns, off, len(data), 1, baud)
 
 

@@ -219,8 +219,23 @@ class Environment(_Strict):
 
     #: WGS-84 by default; "sphere" (R = 6 371 km, g = 9.81) only to reproduce the seed's figures
     earth: Literal["sphere", "wgs84"] = "wgs84"
+    #: heights above MSL on the wire (and [initial] h_m) through this geoid; absent: "egm96" on
+    #: WGS-84, "none" (N = 0) on the sphere (nav.geoid)
+    geoid: Literal["egm96", "none"] | None = None
     earth_rate: bool = True  #: False only for debugging (gyros then read no Earth rate)
     wind: _wind_model() | None = None  # type: ignore[valid-type]
+
+    @property
+    def geoid_model(self) -> str:
+        """The geoid in use: ``geoid``, or by default "egm96" on WGS-84 and "none" on the sphere."""
+        return self.geoid or ("egm96" if self.earth == "wgs84" else "none")
+
+    @model_validator(mode="after")
+    def _geoid_fits_the_earth(self) -> Environment:
+        if self.geoid == "egm96" and self.earth != "wgs84":
+            raise ValueError("geoid 'egm96' is referred to the WGS-84 ellipsoid: use earth = 'wgs84', "
+                             "or geoid = 'none' on the sphere")
+        return self
 
 
 # --------------------------------------------------------------------------- sensors
@@ -252,6 +267,10 @@ class GnssSensor(_Strict):
     stream: str = "gnss"
     #: outage events (with or without an error model; they add to the model's [[gnss.outages]])
     outages: list[GnssOutage] = Field(default_factory=list)
+    #: stated receiver status when the error model has no [gnss.constellation] (which varies them)
+    num_sv: int = Field(default=10, ge=4, le=64)
+    hdop: float = Field(default=0.9, gt=0, le=50)
+    pdop: float = Field(default=1.5, gt=0, le=50)
 
     @field_validator("rate_hz")
     @classmethod

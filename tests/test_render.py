@@ -17,6 +17,7 @@ from hilnav.cli import main
 from nav.earth import WGS84
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error, quat_to_dcm
+from nav.geoid import undulation_m
 from nav.strapdown import InsState, run_free_ins
 from sim.render import MARGIN_STEPS as MARGIN
 from sim.render import render_scene, vehicle_source, vehicle_trajectory
@@ -201,7 +202,11 @@ def test_toggling_wind_leaves_the_gnss_and_imu_noise_realisations_unchanged(tmp_
     gw, gc = rw.read_truth("gnss"), rc.read_truth("gnss")
     assert not np.array_equal(gw["vel_enu_mps"], gc["vel_enu_mps"])  # the wind did move the aircraft
     assert np.array_equal(gw["vel_noise_enu_mps"], gc["vel_noise_enu_mps"])
-    assert np.array_equal(gw["pos_noise_enu_m"], gc["pos_noise_enu_m"])
+    # the position noise is σ·DOP(t)/DOP_ref times the same realisation; the DOPs follow where the
+    # aircraft is (the wind moved it by metres): the realisation, noise/σ(t), is the same
+    np.testing.assert_allclose(gw["pos_noise_enu_m"] / gw["pos_sigma_enu_m"],
+                               gc["pos_noise_enu_m"] / gc["pos_sigma_enu_m"], rtol=1e-12, atol=0)
+    assert not np.array_equal(gw["pos_sigma_enu_m"], gc["pos_sigma_enu_m"])
     ew, ec = rw.read_truth("imu_errors"), rc.read_truth("imu_errors")
     assert np.array_equal(ew["gyro_bias_radps"], ec["gyro_bias_radps"])
     assert np.array_equal(ew["accel_bias_mps2"], ec["accel_bias_mps2"])
@@ -240,7 +245,8 @@ def test_recording_contents_static_scene(tmp_path: Path) -> None:
     u = 7.292115e-5
     assert np.allclose(np.hypot(w[:, 0], w[:, 1]), u * np.cos(np.radians(55.0)), rtol=0, atol=1e-12)
     assert np.allclose(w[:, 2], u * np.sin(np.radians(55.0)), rtol=0, atol=1e-12)
-    g = float(WGS84.gravity(np.radians(55.0), 180.0))  # the scene's Earth: WGS-84 normal gravity
+    # the scene's Earth: WGS-84 normal gravity at 180 m MSL = 180 m + N(EGM96) above the ellipsoid
+    g = float(WGS84.gravity(np.radians(55.0), 180.0 + undulation_m(np.radians(55.0), np.radians(37.0))))
     assert np.allclose(ideal["dv_mps"] / 0.01, [0.0, 0.0, g], rtol=0, atol=1e-9)
     frames, _ = decode_buffer(data)
     ine = frames.is_inertial

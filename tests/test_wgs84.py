@@ -16,6 +16,7 @@ import pytest
 
 from daq.recording_reader import RecordingReader
 from nav.earth import SPHERE, WGS84, Earth
+from nav.geoid import undulation_m
 from sim.ideal_sensors import ideal_imu
 from sim.render import render_scene
 from sim.scene import Scene, builtin_scenes, load_scene
@@ -62,12 +63,15 @@ def test_static_wgs84_scene_reads_somigliana_gravity_and_earth_rate(tmp_path: Pa
     rec = RecordingReader(out)
     assert rec.metadata["recording"]["earth"] == "wgs84"
     ini = load_scene("static").scene.initial
-    lat, h = math.radians(ini.lat_deg), ini.h_m
+    # [initial] h_m is above MSL: the IMU sits h_m + N (EGM96) above the ellipsoid
+    lat, lon = math.radians(ini.lat_deg), math.radians(ini.lon_deg)
+    h = ini.h_m + float(undulation_m(lat, lon))
+    np.testing.assert_allclose(rec.read_truth("trajectory")["h_m"], h, rtol=0, atol=1e-9)
     ideal = rec.read_truth("ideal_imu")
     g = float(somigliana(lat, h))
     # the published k, m are rounded: derived from γ_e, γ_p and the defining constants they agree to 5e-12
     assert g == pytest.approx(float(somigliana(lat, h, derived=True)), rel=5e-12, abs=0)
-    assert g == pytest.approx(9.8145177, abs=1e-7)  # 55° N, 180 m: 4.5e-3 m/s² above the sphere's 9.81
+    assert g == pytest.approx(9.8144713, abs=1e-7)  # 55° N, 195 m: 4.5e-3 m/s² above the sphere's 9.81
     # heading 0, level: body X east, Y north, Z up; the increments over 10 ms, as rates
     acc = ideal["dv_mps"] / 0.01
     rate = ideal["dtheta_rad"] / 0.01

@@ -4,7 +4,11 @@
     P_G(t) = P(t − τ) + p,   p first-order Gauss–Markov per E/N/Up axis (σ, τ_COR), exact AR(1)
                              with the actual epoch spacing, stationary start
 Outages are time intervals [start, end) from the start of the run (scene events): epochs inside
-are flagged ``valid = False`` (``GnssSynthesis.kept()`` drops them). Position noise in metres
+are flagged ``valid = False`` (``GnssSynthesis.kept()`` drops them). With ``[gnss.constellation]``
+(:mod:`sim.errors.constellation`) each epoch also gets its satellite count and DOPs (truth
+``num_sv``, ``hdop``, ``vdop``, ``pdop``), the position noise is scaled per axis by
+DOP_axis/ref_dop_axis (truth ``pos_sigma_enu_m`` = the scaled σ), and an epoch with fewer than four
+satellites in view is not a fix (``valid = False``). Position noise in metres
 is mapped onto latitude/longitude with the Earth model's radii of curvature.
 
 :class:`GnssErrorStream` applies the model to consecutive chunks of epochs with the state
@@ -194,6 +198,12 @@ class GnssErrorStream:
                 for a, s in zip(GNSS_AXES, cfg.position.sigma_m, strict=True)
             ]
         self.pos_x = np.zeros(3)
+        self.geometry = None
+        if cfg is not None and cfg.constellation is not None:
+            from sim.errors.constellation import ConstellationGeometry
+
+            self.geometry = ConstellationGeometry(cfg.constellation, seed)
+            self.ref_dop = np.array(cfg.constellation.ref_dop_enu, dtype=float)
         self.hist: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
         self.dense_mode: bool | None = None
 
@@ -278,6 +288,16 @@ class GnssErrorStream:
             wn = np.column_stack([s * st.normals(n) for s, st in self.vel]) if n else np.zeros((0, 3))
             out_vel = out_vel + wn
             truth["vel_noise_enu_mps"] = wn
+        scale = None
+        if self.geometry is not None:  # visibility and DOPs at the receiver's (delayed) truth
+            d = self.geometry.dops(t, out_pos[:, 0], out_pos[:, 1], out_pos[:, 2])
+            fix = d.num_sv >= 4
+            valid &= fix  # fewer than 4 satellites: no fix, the epoch is not output
+            scale = np.ones((n, 3))
+            scale[fix] = np.column_stack([d.edop, d.ndop, d.vdop])[fix] / self.ref_dop
+            truth.update(num_sv=d.num_sv, hdop=d.hdop, vdop=d.vdop, pdop=d.pdop)
+            sig = np.zeros(3) if cfg.position is None else np.array(cfg.position.sigma_m)
+            truth["pos_sigma_enu_m"] = sig * scale
         if self.pos:
             assert cfg.position is not None
             p = np.empty((n, 3))
@@ -288,6 +308,8 @@ class GnssErrorStream:
                 for i, (s, st) in enumerate(self.pos):
                     x = float(self.pos_x[i])
                     self.pos_x[i] = ar1_irregular(st.normals(n), dt, s, tau, x, started, p[:, i])
+                if scale is not None:  # σ·DOP/DOP_ref: the noise the printed σ and DOPs describe
+                    p *= scale
             rm, rn = self.earth.radii(out_pos[:, 0])
             h = out_pos[:, 2]
             dlla = np.column_stack(

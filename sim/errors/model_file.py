@@ -250,10 +250,25 @@ class GnssPosition(_Strict):
     tau_cor_s: PosSeconds
 
 
+class Constellation(_Strict):
+    """``[gnss.constellation]``: a seeded GPS-like constellation (sim.errors.constellation) whose
+    visibility and DOPs give the satellite count, HDOP/VDOP/PDOP and the GST σ per epoch; the
+    position noise σ scales by DOP_axis / ref_dop_axis."""
+
+    planes: Annotated[int, Field(ge=1, le=12)] = 6
+    per_plane: Annotated[int, Field(ge=1, le=12)] = 5
+    inclination_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = 55.0
+    elevation_mask_deg: Annotated[float, Field(ge=0, le=60, allow_inf_nan=False)] = 10.0
+    slot_jitter_deg: Annotated[float, Field(ge=0, le=30, allow_inf_nan=False)] = 10.0
+    #: the E, N, Up DOPs at which ``[gnss.position] sigma_m`` holds
+    ref_dop_enu: tuple[Positive, Positive, Positive] = (0.6, 0.7, 1.6)
+
+
 class Gnss(_Strict):
     delay_s: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.0  #: V_G(t) = V(t − τ)
     vel_sigma_mps: Sigma3 | None = None  #: white velocity noise per epoch, E, N, Up
     position: GnssPosition | None = None
+    constellation: Constellation | None = None
     outages: list[Outage] = Field(default_factory=list)
 
 

@@ -1,0 +1,103 @@
+"""GNSS satellite visibility and dilution of precision: a seeded GPS-like constellation.
+
+The model (error-model file ``[gnss.constellation]``, :class:`sim.errors.model_file.Constellation`):
+``planes`` orbital planes (ascending nodes spaced 360°/planes) of ``per_plane`` satellites on
+circular orbits of semi-major axis 26 559.7 km (a 12-sidereal-hour period, the GPS orbit) at
+``inclination_deg``; slots spaced evenly along each plane, neighbouring planes offset by
+360°/(planes·per_plane). The seed rotates the whole pattern (one uniform node angle and one
+uniform argument of latitude, the named stream ``gnss/constellation``) and moves each
+satellite off its slot by up to ±``slot_jitter_deg`` (uniform), so that each seed flies another
+geometry. A satellite is visible at an epoch when its elevation above the receiver's local
+horizon (WGS-84 geodetic up) is at least ``elevation_mask_deg``. With the visible satellites' unit
+line-of-sight vectors e_i (ENU) the geometry matrix has rows (−e_i, 1); Q = (GᵀG)⁻¹ gives
+EDOP = √Q_EE, NDOP = √Q_NN, VDOP = √Q_UU, HDOP = √(Q_EE + Q_NN), PDOP = √(HDOP² + VDOP²).
+Fewer than 4 visible satellites: no fix (DOPs are +inf).
+
+The GNSS position noise the error model applies is σ_axis · DOP_axis(t) / ref_dop_axis
+(``ref_dop_enu``: the geometry the model's ``[gnss.position] sigma_m`` refers to), so the
+satellite count, the DOPs and the GST σ a receiver prints describe the noise actually in the
+fix (``sim.errors.gnss``). Earth rotation enters the receiver-to-satellite geometry (the
+satellites are propagated in inertial space, the receiver rotates with the Earth); time is the
+scene's clock (ns since its start), so the geometry depends only on the seed and the trajectory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nav.constants import DEG, OMEGA_EARTH, WGS84_A, WGS84_E2
+from sim.errors.streams import Stream
+
+#: GPS: semi-major axis, m (IS-GPS-200 nominal), and Earth's gravitational constant, m³/s²
+GPS_A_M = 26_559_700.0
+GM_EARTH = 3.986005e14
+
+
+@dataclass(frozen=True)
+class Dops:
+    """Per-epoch visibility and DOPs: num_sv (M,) int; edop, ndop, vdop, hdop, pdop (M,)."""
+
+    num_sv: np.ndarray
+    edop: np.ndarray
+    ndop: np.ndarray
+    vdop: np.ndarray
+    hdop: np.ndarray
+    pdop: np.ndarray
+
+
+class ConstellationGeometry:
+    """The seeded satellites of one run; :meth:`dops` at epochs and receiver positions."""
+
+    def __init__(self, cfg: object, seed: int) -> None:
+        planes, per = int(cfg.planes), int(cfg.per_plane)  # type: ignore[attr-defined]
+        st = Stream(seed, "gnss/constellation")
+        raan0, u0 = 2 * np.pi * st.uniform(), 2 * np.pi * st.uniform()
+        jit = float(cfg.slot_jitter_deg) * DEG  # type: ignore[attr-defined]
+        n = planes * per
+        p = np.repeat(np.arange(planes), per)
+        s = np.tile(np.arange(per), planes)
+        self.raan = raan0 + 2 * np.pi * p / planes
+        jitter = np.array([(2.0 * st.uniform() - 1.0) * jit for _ in range(n)])
+        self.u0 = u0 + 2 * np.pi * s / per + 2 * np.pi * p / n + jitter
+        self.inc = float(cfg.inclination_deg) * DEG  # type: ignore[attr-defined]
+        self.rate = np.sqrt(GM_EARTH / GPS_A_M**3)  # rad/s along the orbit
+        self.sin_mask = np.sin(float(cfg.elevation_mask_deg) * DEG)  # type: ignore[attr-defined]
+
+    def satellites_ecef(self, t_s: np.ndarray) -> np.ndarray:
+        """Satellite positions in ECEF (M, n, 3), m, at times t_s (M,) s."""
+        u = self.u0[None, :] + self.rate * t_s[:, None]
+        om = self.raan[None, :] - OMEGA_EARTH * t_s[:, None]  # the node in the rotating frame
+        cu, su, co, so = np.cos(u), np.sin(u), np.cos(om), np.sin(om)
+        ci, si = np.cos(self.inc), np.sin(self.inc)
+        return GPS_A_M * np.stack([cu * co - su * ci * so, cu * so + su * ci * co, su * si], axis=-1)
+
+    def dops(self, t_ns: np.ndarray, lat: np.ndarray, lon: np.ndarray, h: np.ndarray) -> Dops:
+        """Visibility and DOPs at epochs t_ns (M,) of receivers at geodetic lat, lon (rad), h (m)."""
+        t_s = np.asarray(t_ns, dtype=np.int64) * 1e-9
+        m = len(t_s)
+        if m == 0:
+            z = np.zeros(0)
+            return Dops(np.zeros(0, np.int64), z, z, z, z, z)
+        sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+        rn = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sl * sl)
+        rx = np.stack([(rn + h) * cl * co, (rn + h) * cl * so, (rn * (1.0 - WGS84_E2) + h) * sl], axis=-1)
+        d = self.satellites_ecef(t_s) - rx[:, None, :]
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        sl, cl, so, co = sl[:, None], cl[:, None], so[:, None], co[:, None]
+        dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
+        e = -so * dx + co * dy
+        nn = -sl * co * dx - sl * so * dy + cl * dz
+        u = cl * co * dx + cl * so * dy + sl * dz
+        vis = u >= self.sin_mask
+        g = np.stack([-e, -nn, -u, np.ones_like(e)], axis=-1) * vis[..., None]
+        a = np.einsum("mki,mkj->mij", g, g)
+        num = vis.sum(axis=1)
+        ok = num >= 4
+        q = np.full((m, 4, 4), np.inf)
+        if ok.any():
+            q[ok] = np.linalg.inv(a[ok])
+        qe, qn, qu = q[:, 0, 0], q[:, 1, 1], q[:, 2, 2]
+        hd = np.sqrt(qe + qn)
+        return Dops(num.astype(np.int64), np.sqrt(qe), np.sqrt(qn), np.sqrt(qu), hd, np.sqrt(hd**2 + qu))
