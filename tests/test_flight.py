@@ -13,16 +13,8 @@ from nav.exceptions import HilnavError
 from nav.frames import dcm_to_euler, dcm_to_rotvec, euler_to_dcm
 from sim.aircraft import aircraft_from_dict, load_aircraft
 from sim.atmosphere import cas_from_tas
-from sim.flight import (
-    FlightRun,
-    InitialState,
-    gear_modes,
-    longitudinal_modes,
-    on_runway,
-    simulate_flight,
-    state_from_trim,
-    trim,
-)
+from sim.flight import FlightRun, simulate_flight
+from sim.trim import InitialState, gear_modes, longitudinal_modes, on_runway, state_from_trim, trim
 
 FPM = FT / 60.0
 MTOW_KG = 2400 * 0.45359237
@@ -517,8 +509,8 @@ def test_builtin_cessna_scenes_fly_to_the_end_and_stop(name) -> None:
     """The whole scene at its own rate (cross-country 4500 s at 200 Hz ≈ 2 s, pattern 1200 s at
     1 kHz ≈ 2 s): no HilnavError, and it ends parked — on the ground, ground speed < 0.1 m/s and
     the attitude steady (pitch and roll within 1° of their median) over the last 60 s."""
-    from sim.render import vehicle_trajectory
     from sim.scene import load_scene
+    from sim.vehicles.source import vehicle_trajectory
 
     sc = load_scene(name).scene
     tr = vehicle_trajectory(sc)
