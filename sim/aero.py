@@ -109,7 +109,10 @@ def add_aero(
         pr, qr, rr = wy, wx, -wz
         cl = min(max(p[P_CL0] + p[P_CLA] * ae + p[P_CLDE] * de, p[P_CLMIN]), p[P_CLMAX])
         lift = qs * cl + qsc2v * p[P_CLQ] * qr
-        drag = qs * (p[P_CD0] + p[P_CDK] * cl * cl + p[P_CDDE] * abs(u[X_DE]) + p[P_CDB] * abs(beta))
+        # the polar is in the wing-body C_L (of α), as JSBSim's C_D(α): the elevator's lift has its
+        # own drag term C_D^δE |δE|
+        clw = min(max(p[P_CL0] + p[P_CLA] * ae, p[P_CLMIN]), p[P_CLMAX])
+        drag = qs * (p[P_CD0] + p[P_CDK] * clw * clw + p[P_CDDE] * abs(u[X_DE]) + p[P_CDB] * abs(beta))
         side = qs * (p[P_CYB] * beta + p[P_CYDR] * dr) + qsb2v * (p[P_CYP] * pr + p[P_CYR] * rr)
         l_roll = qs * p[P_B] * (p[P_CRB] * beta + p[P_CRDA] * da + p[P_CRDR] * dr) + qsb2v * p[P_B] * (
             p[P_CRP] * pr + p[P_CRR] * rr

@@ -48,11 +48,76 @@ class Geometry(_Model):
 
 
 class MassProps(_Model):
+    """Mass and inertia about the CG (as flown: with a ``[balance]`` table, of the loading)."""
+
     mass_kg: Pos
     ixx_roll_kgm2: Pos
     iyy_pitch_kgm2: Pos
     izz_yaw_kgm2: Pos
     ixz_kgm2: Fin = 0.0
+
+
+Vec3 = tuple[Fin, Fin, Fin]
+
+
+class Station(_Model):
+    """A point mass of the loading (pilot, passenger, fuel, baggage) at its structural position."""
+
+    name: str
+    position_m: Vec3  #: structural frame: x aft of the datum, y right, z up, m
+    mass_kg: NonNeg = 0.0  #: the default loading
+    max_kg: Pos = 1e6  #: a loading above it is refused (seat, tank, compartment limit)
+
+
+class Balance(_Model):
+    """``[balance]``: the weight-and-balance of the aircraft (as a POH's, or JSBSim's mass_balance).
+
+    Positions are in the aircraft's structural frame (x aft of the datum, y right, z up, m). The
+    empty aircraft's mass, CG and inertia about that CG, plus the stations' point masses, give the
+    flown mass, CG and inertia (parallel-axis theorem). The aerodynamic coefficients hold about
+    ``aero_reference_m``; thrust acts forward along the body axis through ``thrust_point_m``. The
+    gear's ``position_b_m`` are measured from the CG of the *default* loading."""
+
+    empty_mass_kg: Pos
+    empty_cg_m: Vec3
+    empty_ixx_roll_kgm2: Pos  #: about the empty CG
+    empty_iyy_pitch_kgm2: Pos
+    empty_izz_yaw_kgm2: Pos
+    empty_ixz_kgm2: Fin = 0.0
+    aero_reference_m: Vec3
+    thrust_point_m: Vec3
+    stations: list[Station] = Field(default_factory=list)
+
+    def flown(self, loading: dict[str, float] | None = None) -> tuple[MassProps, np.ndarray]:
+        """(mass properties about the CG, CG in the structural frame m) of ``loading`` (station
+        name → kg; absent stations keep their default). HilnavError names a bad station."""
+        load = {st.name: st.mass_kg for st in self.stations}
+        for k, v in (loading or {}).items():
+            if k not in load:
+                raise HilnavError(f"loading: unknown station {k!r}; allowed: {', '.join(load)}")
+            st = next(s for s in self.stations if s.name == k)
+            if not (math.isfinite(v) and 0.0 <= v <= st.max_kg):
+                raise HilnavError(f"loading: {k} = {v} kg outside [0, {st.max_kg:g}] kg")
+            load[k] = float(v)
+        pts = [(self.empty_mass_kg, np.array(self.empty_cg_m))]
+        pts += [(load[st.name], np.array(st.position_m)) for st in self.stations]
+        m = sum(w for w, _ in pts)
+        cg = sum(w * r for w, r in pts) / m
+        # structural axes: x aft, y right, z up; J_s about the CG (I_xx about x: roll, I_yy: pitch)
+        j = np.array([[self.empty_ixx_roll_kgm2, 0.0, -self.empty_ixz_kgm2],
+                      [0.0, self.empty_iyy_pitch_kgm2, 0.0],
+                      [-self.empty_ixz_kgm2, 0.0, self.empty_izz_yaw_kgm2]])
+        for w, r in pts:
+            d = r - cg
+            j += w * (float(d @ d) * np.eye(3) - np.outer(d, d))
+        # structural (x aft, z up) and aero (x fwd, z down) axes share I_xx, I_yy, I_zz, I_xz
+        return MassProps(mass_kg=m, ixx_roll_kgm2=j[0, 0], iyy_pitch_kgm2=j[1, 1], izz_yaw_kgm2=j[2, 2],
+                         ixz_kgm2=-j[0, 2]), cg
+
+
+def structural_to_body(d: np.ndarray) -> np.ndarray:
+    """A structural-frame offset (x aft, y right, z up) in the body axes (X right wing, Y fwd, Z up)."""
+    return np.array([d[1], -d[0], d[2]])
 
 
 class Propulsion(_Model):
@@ -177,11 +242,27 @@ class Aircraft(_Model):
     name: str
     source: str = ""
     geometry: Geometry
+    #: as flown; computed from ``balance`` and the loading when the file has a [balance] table
     mass: MassProps
+    balance: Balance | None = None
+    loading: dict[str, float] = Field(default_factory=dict)  #: station → kg (absent: the defaults)
     propulsion: Propulsion
     aero: Aero
     surfaces: Surfaces
     gear: Gear
+
+    @model_validator(mode="before")
+    @classmethod
+    def _mass_from_balance(cls, data: object) -> object:
+        if isinstance(data, dict) and data.get("balance") is not None and data.get("mass") is None:
+            bal = data["balance"]
+            bal = bal if isinstance(bal, Balance) else Balance.model_validate(bal)
+            try:
+                mass, _ = bal.flown(data.get("loading"))
+            except HilnavError as exc:
+                raise ValueError(str(exc)) from None
+            data = {**data, "balance": bal, "mass": mass}
+        return data
 
     @model_validator(mode="after")
     def _inertia(self) -> Aircraft:
@@ -190,8 +271,33 @@ class Aircraft(_Model):
             raise ValueError("mass: inertia tensor is not positive definite (I_xz too large)")
         return self
 
+    def with_loading(self, loading: dict[str, float]) -> Aircraft:
+        """A copy with another loading (station → kg; the others keep their default): mass, CG and
+        inertia from the weight-and-balance (needs a [balance] table)."""
+        if self.balance is None:
+            raise HilnavError(f"aircraft {self.name!r} has no [balance] table: its loading cannot change")
+        data = self.model_dump()
+        data.update(mass=None, loading={**self.loading, **loading})
+        return aircraft_from_dict(data, f"aircraft {self.name!r}")
+
+    def cg_m(self) -> np.ndarray | None:
+        """The flown CG in the structural frame, m (None without a [balance] table)."""
+        return None if self.balance is None else self.balance.flown(self.loading)[1]
+
+    def offsets_b_m(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(aero reference point, thrust point, default-loading CG) relative to the flown CG in body
+        axes, m: zeros without a [balance] table (forces through the CG, the gear as given)."""
+        if self.balance is None:
+            z = np.zeros(3)
+            return z, z.copy(), z.copy()
+        b = self.balance
+        cg = b.flown(self.loading)[1]
+        cg0 = b.flown(None)[1]
+        return (structural_to_body(np.array(b.aero_reference_m) - cg),
+                structural_to_body(np.array(b.thrust_point_m) - cg), structural_to_body(cg0 - cg))
+
     def with_mass(self, mass_kg: float) -> Aircraft:
-        """A copy at another mass (inertia unchanged), e.g. MTOW."""
+        """A copy at another mass (inertia and CG unchanged; ``with_loading`` moves them too)."""
         if not (math.isfinite(mass_kg) and mass_kg > 0):
             raise HilnavError(f"aircraft mass must be > 0 kg, got {mass_kg}")
         return self.model_copy(update={"mass": self.mass.model_copy(update={"mass_kg": float(mass_kg)})})
@@ -252,13 +358,16 @@ class Aircraft(_Model):
             gr.brake_friction,
             gr.friction_speed_mps,
         )
+        r_aero, r_thrust, r_cg0 = self.offsets_b_m()
+        p[P_RA_X : P_RA_X + 3] = r_aero
+        p[P_RT_X : P_RT_X + 3] = r_thrust
         p[P_NWHEELS] = len(gr.wheels)
         for i, w in enumerate(gr.wheels):
             o = P_WHEEL0 + i * WHEEL_STRIDE
-            p[o : o + 3] = w.position_b_m
+            p[o : o + 3] = np.array(w.position_b_m) + r_cg0  # measured from the default loading's CG
             p[o + 3], p[o + 4] = w.spring_n_per_m, w.damper_n_s_per_m
             p[o + 5], p[o + 6] = float(w.steerable), float(w.braked)
-        reach = max(math.sqrt(sum(c * c for c in w.position_b_m)) for w in gr.wheels)
+        reach = max(math.sqrt(sum(c * c for c in np.array(w.position_b_m) + r_cg0)) for w in gr.wheels)
         p[P_GEAR_REACH] = reach * (1.0 + 1e-9) + 1e-6
         p[P_ALPHA_LIN] = a.alpha_linear_max_deg * DEG
         p[P_SEC_ALPHA_LIN] = 1.0 / math.cos(p[P_ALPHA_LIN])
@@ -319,7 +428,10 @@ P_ALPHA_LIN = P_GEAR_REACH + 1
 #: horizontal tyre spring (N/m) and damper (N·s/m) of the static-friction anchors
 P_TYRE_K, P_TYRE_C = P_ALPHA_LIN + 1, P_ALPHA_LIN + 2
 P_SEC_ALPHA_LIN = P_TYRE_C + 1  #: 1/cos(α_lin)
-N_PARAMS = P_SEC_ALPHA_LIN + 1
+#: aerodynamic reference point and thrust point relative to the CG, body axes, m ([balance])
+P_RA_X = P_SEC_ALPHA_LIN + 1
+P_RT_X = P_RA_X + 3
+N_PARAMS = P_RT_X + 3
 
 
 def _loc(err: dict) -> str:

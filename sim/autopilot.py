@@ -2,7 +2,8 @@
 
 Seed laws, in LaRCsim surface signs (δE > 0 nose-down, δA > 0 right-wing-up, δR > 0 nose-left):
 
-    δA = K_A¹ (γ − γ_ref) + K_A² dγ/dt                      roll hold; γ_ref from the heading loop
+    δA = δA⁰ + K_A¹ (γ − γ_ref) + K_A² dγ/dt                roll hold (δA⁰ integral trim term);
+                                                            γ_ref from the heading loop
     δE = δE⁰ + K_E¹ (ϑ − ϑ_cmd) + K_E² dϑ/dt                pitch hold (δE⁰ = integral trim term)
     ϑ_cmd = ϑ⁰ + K_vs (vs_cmd − vs),  vs_cmd = K_h (h_ref − h)  (altitude hold; ϑ⁰ integral trim)
     δT = δT⁰ − K_T (V_IAS − V_IAS^ref)                      IAS hold (δT⁰ integral trim)
@@ -10,7 +11,8 @@ Seed laws, in LaRCsim surface signs (δE > 0 nose-down, δA > 0 right-wing-up, �
 With ϑ⁰ fixed and vs feedback off, the pitch and altitude laws compose to the seed's
 δE = K_E¹ϑ + K_E²ϑ̇ + K_E³(h − h^ORD) with K_E³ = K_E¹·K_vs·K_h. Added for a scripted flight:
 vertical-speed hold, speed-on-pitch (climb at full throttle), flare (vs_cmd ∝ AGL), heading
-hold via γ_ref = K_ψ (ψ_ref − ψ) (bank-limited), a coordinating rudder δR = δR⁰ − K_β β whose
+hold via γ_ref = K_ψ (ψ_ref − ψ) + ∫K_ψⁱ(ψ_ref − ψ) (bank-limited; the integral runs within
+±psi_i_band_rad of the heading, so a turn does not wind it up), a coordinating rudder δR = δR⁰ − K_β β whose
 integral term δR⁰ drives the lateral specific force f_X (the "ball") to zero,
 and on the ground rudder/nose-wheel steering δR = K_g (ψ − ψ_ref) + K_gd r. dϑ/dt and dγ/dt
 are the exact Euler-angle rates from the body rates. The laws run at the control rate
@@ -62,15 +64,16 @@ from sim.pilot import (
 GAIN_NAMES = (
     "k_theta", "k_q", "k_theta_i", "k_h", "vs_max_mps", "k_vs", "k_vs_i", "k_spd", "k_spd_i",
     "k_t", "k_t_i", "k_a1", "k_a2", "k_psi", "k_beta", "k_g", "k_gd", "theta_min_rad", "theta_max_rad",
-    "k_flare", "k_ay_i",
+    "k_flare", "k_ay_i", "k_a_i", "roll_i_band_rad", "k_psi_i", "psi_i_band_rad",
 )
 (G_KTH, G_KQ, G_KTHI, G_KH, G_VSMAX, G_KVS, G_KVSI, G_KSPD, G_KSPDI, G_KT, G_KTI, G_KA1, G_KA2, G_KPSI,
- G_KBETA, G_KG, G_KGD, G_THMIN, G_THMAX, G_KFLARE, G_KAYI) = range(len(GAIN_NAMES))
+ G_KBETA, G_KG, G_KGD, G_THMIN, G_THMAX, G_KFLARE, G_KAYI, G_KAI, G_ROLLBAND, G_KPSII,
+ G_PSIBAND) = range(len(GAIN_NAMES))
 
 # autopilot/pilot state vector slots
 (AP_PHASE, AP_K0, AP_DE_I, AP_TH_I, AP_THR_I, AP_U, _u1, _u2, _u3, _u4, AP_ENTRY, AP_DONE,
- AP_HDG, AP_DR_I, AP_FX, AP_CRASH) = range(16)
-N_AP = 16
+ AP_HDG, AP_DR_I, AP_FX, AP_CRASH, AP_DA_I, AP_PSI_I) = range(18)
+N_AP = 18
 (U_THR, U_DE, U_DA, U_DR, U_BRAKE) = range(5)
 # fmt: on
 
@@ -101,6 +104,10 @@ class AutopilotGains(BaseModel):
     theta_max_rad: float = Field(0.35, gt=0.0)
     k_flare: float = Field(0.08, ge=0.0)  # ϑ_cmd rad per m/s vs error in the flare
     k_ay_i: float = Field(0.05, ge=0.0)  # δR rate per m/s² lateral specific force (ball), rad/(m/s²·s)
+    k_a_i: float = Field(0.3, ge=0.0)  # δA⁰ rate per rad roll error, 1/s (no steady bank error)
+    roll_i_band_rad: float = Field(0.052, gt=0.0)  # the roll integral runs only within ±3° of the bank
+    k_psi_i: float = Field(0.05, ge=0.0)  # γ_ref integral rate per rad heading error, 1/s
+    psi_i_band_rad: float = Field(0.087, gt=0.0)  # the heading integral runs only within ±5°
 
     def array(self) -> np.ndarray:
         return np.array([getattr(self, n) for n in GAIN_NAMES], dtype=float)
@@ -214,13 +221,27 @@ def autopilot_step(
         thr = pf[PF_THR]
     # ---- lateral ----
     lmode = int(pf[PF_LAT])
+    if entry:
+        ap[AP_PSI_I] = 0.0
     if lmode == LM_BANK:
         gam_ref = pf[PF_BANK]
     elif lmode == LM_HEADING:
-        gam_ref = _clip(g[G_KPSI] * wrap_pi(hdg_ref - psi), -pf[PF_BANK_MAX], pf[PF_BANK_MAX])
+        dpsi = wrap_pi(hdg_ref - psi)
+        gam_ref = _clip(g[G_KPSI] * dpsi + ap[AP_PSI_I], -pf[PF_BANK_MAX], pf[PF_BANK_MAX])
+        if abs(dpsi) < g[G_PSIBAND]:  # integral only near the heading (no wind-up in a turn)
+            ap[AP_PSI_I] = _clip(ap[AP_PSI_I] + g[G_KPSII] * dpsi * dt, -0.1, 0.1)
     else:
         gam_ref = 0.0
-    da = g[G_KA1] * (gam - gam_ref) + g[G_KA2] * gamdot
+    e_roll = gam - gam_ref
+    # δA⁰ carries over phase changes (the aileron trim of the flight condition; a new bank
+    # target acts through the proportional term, the surface rate limit keeps it smooth)
+    if lmode == LM_GROUND:
+        ap[AP_DA_I] = 0.0
+    da = ap[AP_DA_I] + g[G_KA1] * e_roll + g[G_KA2] * gamdot
+    if lmode != LM_GROUND and abs(e_roll) < g[G_ROLLBAND]:
+        # δA⁰: the aileron a steady bank needs (roll due to yaw rate, sideslip); only near the
+        # commanded bank, so a roll into a turn does not wind it up
+        ap[AP_DA_I] = _clip(ap[AP_DA_I] + g[G_KAI] * e_roll * dt, -p[P_DA_MAX], p[P_DA_MAX])
     if lmode == LM_GROUND:
         dr = g[G_KG] * wrap_pi(psi - hdg_ref) + g[G_KGD] * r_yaw
         ap[AP_DR_I] = dr + g[G_KBETA] * beta  # tracks, for a bumpless lift-off

@@ -1,4 +1,4 @@
-"""Engine and propeller: thrust along the body Y axis through the CG.
+"""Engine and propeller: thrust along the body Y axis (through the thrust point: sim.rigid_body).
 
 T = δT·lapse(σ)·min(T_static, η(V)·P_max/V), lapse = (σ − 0.12)/0.88 (the piston engine's
 power lapse with density ratio σ = ρ/ρ₀), η(V) the propeller efficiency interpolated in the

@@ -5,7 +5,9 @@ State x (sim.flight_state): r^L, V^L, C_B^L, ω. Equations:
     dr/dt = V,   m dV/dt = C_B^L (F_aero + T + R_gear)^B + m (0, 0, −g),
     dC/dt = C [ω×] (Poisson),   J dω/dt = M^B − ω × J ω,
 
-with the forces of sim.aero, sim.propulsion and sim.gear. The α̇ terms are exact: α̇ depends on
+with the forces of sim.aero, sim.propulsion and sim.gear; the aerodynamic forces act at the
+aerodynamic reference point and the thrust along the body axis through the thrust point, both
+CG-relative (sim.aircraft's [balance]: M += r_a × F_a + r_t × T). The α̇ terms are exact: α̇ depends on
 the lift, which depends on α̇; the linear loop is solved in closed form,
 α̇ = α̇₀/(1 + q̄S(c̄/2V)C_L^α̇/(m V_c)), α̇₀ the kinematic α̇ from all other forces (the wind is
 held over a control step, so dW/dt does not enter).
@@ -32,6 +34,8 @@ from sim.aircraft import (
     P_JYZ,
     P_JZ,
     P_MASS,
+    P_RA_X,
+    P_RT_X,
 )
 from sim.flight_state import A_ALPHA, A_ALPHADOT, A_BETA, A_GROUND, A_TAS, N_STATE, X_THR
 from sim.gear import add_gear
@@ -52,11 +56,19 @@ def deriv(
     v2 = bx * bx + by * by + bz * bz
     v = math.sqrt(v2)
     m = p[P_MASS]
-    fx, fy, fz = 0.0, thrust_n(p, u[X_THR], v, rho), 0.0
-    mx, my, mz = 0.0, 0.0, 0.0
     fx, fy, fz, mx, my, mz, alpha, beta, kad, vc, sa, ca, qsc2v, fad = add_aero(
-        p, u, bx, by, bz, v, v2, rho, wx, wy, wz, fx, fy, fz, mx, my, mz
+        p, u, bx, by, bz, v, v2, rho, wx, wy, wz, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     )
+    # the coefficients hold about the aerodynamic reference point r_a (CG-relative): M += r_a × F_a
+    rax, ray, raz = p[P_RA_X], p[P_RA_X + 1], p[P_RA_X + 2]
+    mx += ray * fz - raz * fy
+    my += raz * fx - rax * fz
+    mz += rax * fy - ray * fx
+    # thrust T along +Y_B through the thrust point r_t: M += r_t × (0, T, 0)
+    thrust = thrust_n(p, u[X_THR], v, rho)
+    fy += thrust
+    mx -= p[P_RT_X + 2] * thrust
+    mz += p[P_RT_X] * thrust
     fx, fy, fz, mx, my, mz, ground = add_gear(x, u, p, fx, fy, fz, mx, my, mz)
     im = 1.0 / m
     ax = (c00 * fx + c01 * fy + c02 * fz) * im
@@ -72,7 +84,7 @@ def deriv(
         ax += (c01 * sa + c02 * ca) * dl
         ay += (c11 * sa + c12 * ca) * dl
         az += (c21 * sa + c22 * ca) * dl
-        mx += qsc2v * p[P_C] * p[P_CMAD] * alphadot * fad
+        mx += qsc2v * p[P_C] * p[P_CMAD] * alphadot * fad + m * dl * (ray * ca - raz * sa)  # + r_a × ΔL
     jx, jy, jz, jyz = p[P_JX], p[P_JY], p[P_JZ], p[P_JYZ]
     hx, hy, hz = jx * wx, jy * wy + jyz * wz, jyz * wy + jz * wz
     tx = mx - (wy * hz - wz * hy)

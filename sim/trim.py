@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
+from nav.constants import DEG
 from nav.exceptions import HilnavError
 from nav.frames import dcm_to_euler, euler_to_dcm
 from sim.aircraft import (
@@ -115,6 +116,14 @@ def trim(
     alpha, de, third = sol.x
     thr, gfp = (third, flight_path_rad) if throttle is None else (throttle, third)
     r = float(np.max(np.abs(sol.fun)))
+    de_min, de_max = aircraft.surfaces.elevator_min_deg * DEG, aircraft.surfaces.elevator_max_deg * DEG
+    if r <= 1e-6 and not (de_min <= de <= de_max):
+        side = "full nose-up" if de < de_min else "full nose-down"
+        raise HilnavError(
+            f"trim: not trimmable at {ias_mps / 0.514444:.0f} KIAS, {alt_msl_m:.0f} m: it needs elevator "
+            f"{math.degrees(de):.1f}°, beyond the {side} stop "
+            f"({aircraft.surfaces.elevator_min_deg:g}…{aircraft.surfaces.elevator_max_deg:g}°)"
+        )
     if r > 1e-6 or not (0.0 <= thr <= 1.0) or not (-0.2 < alpha < 0.35):
         raise HilnavError(
             f"trim: no steady flight at {ias_mps / 0.514444:.0f} KIAS, {alt_msl_m:.0f} m "

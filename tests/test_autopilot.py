@@ -44,7 +44,7 @@ def test_coordinated_turn_rate_matches_g_tan_phi_over_v(ac, cruise_state) -> Non
     v = np.linalg.norm(tr.vel_enu_mps[m], axis=1)
     pred = np.mean(G0 * np.tan(e[m, 2]) / v)
     assert rate == pytest.approx(pred, rel=0.01)
-    assert np.mean(e[m, 2]) == pytest.approx(30 * DEG, abs=1 * DEG)  # P-D roll law: small steady error
+    assert np.mean(e[m, 2]) == pytest.approx(30 * DEG, abs=0.5 * DEG)  # the roll integral: no steady error
     # coordinated: the ball is centred (lateral specific force) and the altitude is held
     fx = np.einsum("ni,ni->n", tr.c_bl[m][:, :, 0], tr.acc_enu_mps2[m] + [0.0, 0.0, G0])
     assert np.max(np.abs(fx)) < 0.02

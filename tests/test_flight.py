@@ -457,7 +457,9 @@ def test_gear_modes_match_the_spring_damper_values_of_the_toml(ac) -> None:
     assert abs(frictionless["roll"].omega_n_rps - roll_wn) < 0.01 * roll_wn, (frictionless, roll_wn)
     assert abs(frictionless["roll"].damping - roll_zeta) < 0.01
     assert 1.5 < abs(lam[0]) / (2 * math.pi) < 2.0 and 0.4 < -lam[0].real / abs(lam[0]) < 0.6
-    assert 1.7 < roll_wn / (2 * math.pi) < 2.1 and 0.3 < roll_zeta < 0.4
+    # the roll inertia of the default 2300 lb loading (1557 slug·ft², wing fuel and four seats):
+    # 1.45 Hz (1.9 Hz with the seed's empty-weight 948 slug·ft²)
+    assert 1.3 < roll_wn / (2 * math.pi) < 1.6 and 0.22 < roll_zeta < 0.32
     braked = gear_modes(ac)
     assert set(braked) == {"heave", "pitch", "roll"}
     assert all(md.damping > 0.2 for md in braked.values()), braked

@@ -23,6 +23,9 @@ CONTROL_RATE_HZ = 100.0
 class CessnaVehicle(Strict):
     kind: Literal["cessna"]
     aircraft: str = "c172p"  #: built-in aircraft name or path to an aircraft TOML
+    #: kg per weight-and-balance station of the aircraft's [balance] (pilot, copilot, rear_left,
+    #: rear_right, baggage, fuel_left, fuel_right for the c172p); absent stations keep their default
+    loading: dict[str, float] | None = None
 
 
 # --------------------------------------------------------------------------- [pilot]
@@ -56,6 +59,12 @@ class Pilot(Strict):
 
 
 # --------------------------------------------------------------------------- scene → flight
+def _aircraft(v: CessnaVehicle) -> Any:
+    """The scene's aircraft at its loading (mass, CG and inertia from the weight and balance)."""
+    ac = load_aircraft(v.aircraft)
+    return ac.with_loading(v.loading) if v.loading else ac
+
+
 def flight_run(scene: Any) -> Any:
     """The Cessna's 6-DOF flight under the scripted pilot (sim.flight.FlightRun), origin at the runway."""
     from sim import trim  # imported when a flight is built (numba kernels, the aircraft tables)
@@ -63,7 +72,7 @@ def flight_run(scene: Any) -> Any:
 
     v, i, p = scene.vehicle, scene.initial, scene.pilot
     assert isinstance(v, CessnaVehicle) and p is not None
-    ac = load_aircraft(v.aircraft)
+    ac = _aircraft(v)
     hdg = i.heading_deg * DEG
     if i.speed_mps > 0:  # airborne start: trimmed straight and level at that IAS
         tr = trim.trim(ac, i.speed_mps, i.h_m + i.agl_m, heading_rad=hdg)
@@ -103,6 +112,10 @@ class Cessna(VehicleKind):
             load_aircraft(scene.vehicle.aircraft)
         except HilnavError as exc:
             raise ValueError(f"key 'vehicle.aircraft': {exc}") from None
+        try:
+            _aircraft(scene.vehicle)
+        except HilnavError as exc:
+            raise ValueError(f"key 'vehicle.loading': {exc}") from None
 
     def run(self, scene: Any) -> Any:
         return flight_run(scene)
