@@ -263,6 +263,8 @@ def _imu_of(traj: Trajectory, every: int) -> tuple[Frames, float]:
     """Ideal IMU of a flight trajectory on its ns grid (control-step breaks every ``every``
     steps, as render) → (frames, wall s)."""
     t1 = time.perf_counter()
+    # the sphere, explicitly: the table compares integrators against a reference run on the same
+    # Earth, so the seed's model keeps the table's figures comparable with earlier sessions
     geo = geodetic(traj, SPHERE)
     imu = ideal_imu(traj, earth=SPHERE, geo=geo, breaks=(every, 0) if every else None)
     return _frames_of(imu, traj), time.perf_counter() - t1

@@ -38,7 +38,7 @@ from numba import njit
 
 from daq.gps_time import DEFAULT_LEAP_S, gps_week_tow, utc_to_gps_ns
 from nav.constants import WGS84_A, WGS84_E2
-from nav.earth import SPHERE, Earth, gravity_scalar, gyro_rate_b, specific_force_l
+from nav.earth import WGS84, Earth, gravity_scalar, gyro_rate_b, specific_force_l
 from nav.exceptions import HilnavError
 from nav.frames import orthogonality_error
 from sim.trajectory import Trajectory
@@ -196,7 +196,7 @@ class Geodetic:
 
 def geodetic(
     traj: Trajectory,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
     *,
     start: tuple[float, float] | None = None,
     resume: GeodeticCarry | None = None,
@@ -1005,7 +1005,7 @@ def body_signals_reference(traj: Trajectory, geo: Geodetic, earth: Earth) -> tup
 def ideal_imu(
     traj: Trajectory,
     *,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
     frame_dt_ns: int = 10_000_000,
     control_sub: int = 6,
     mount: np.ndarray | None = None,
@@ -1110,7 +1110,7 @@ def ideal_gnss(
     lever_arm_b: np.ndarray | None = None,
     utc_start: str | int = "2026-01-01T00:00:00Z",
     leap_seconds: int = DEFAULT_LEAP_S,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
     geo: Geodetic | None = None,
 ) -> IdealGnss:
     """GNSS epochs on the GPS-time grid (multiples of 1/rate_hz s of GPS time) inside the trajectory.

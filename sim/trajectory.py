@@ -2,8 +2,9 @@
 
 Samples at the scene's internal rate on an integer-ns time grid t_k = t0_ns + k·dt_ns.
 Position is the flat-Earth displacement from the origin in the local ENU frame (the seed's
-flat, non-rotating-Earth model); `sim.ideal_sensors` maps it onto latitude/longitude on the
-sphere and adds Earth rate, transport rate and Coriolis terms (method.md §1.4).
+flat, non-rotating-Earth model); `sim.ideal_sensors` maps it onto latitude/longitude on
+the scene's Earth model (WGS-84 by default, or the sphere) and adds Earth rate, transport rate
+and Coriolis terms (method.md §1.4).
 """
 
 from __future__ import annotations

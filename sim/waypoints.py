@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from nav.constants import DEG
-from nav.earth import SPHERE, Earth
+from nav.earth import WGS84, Earth
 from nav.exceptions import HilnavError
 from sim.autopilot import wrap_pi
 from sim.speed_profile import (
@@ -173,9 +173,9 @@ class WaypointPlan:
 
 
 def geodetic_to_local_en(lat_rad: float, lon_rad: float, lat0_rad: float, lon0_rad: float, h0_m: float,
-                         earth: Earth = SPHERE) -> tuple[float, float]:
+                         earth: Earth = WGS84) -> tuple[float, float]:
     """(east, north) m of (lat, lon) from the start (lat0, lon0, h0) on the tangent plane at the
-    start: n = Δφ (R_M + h0), e = Δλ (R_N + h0) cos φ0 with the Earth model's radii at φ0 (sphere
+    start: n = Δφ (R_M + h0), e = Δλ (R_N + h0) cos φ0 with the Earth model's radii at φ0 (WGS-84
     default). First order only: the route is driven in these ENU metres and its lat/lon (GNSS
     truth) follows from integrating the track, so where the car reaches a point depends on the
     path (`latlon_landing_error_m`)."""
@@ -186,7 +186,7 @@ def geodetic_to_local_en(lat_rad: float, lon_rad: float, lat0_rad: float, lon0_r
 
 
 def latlon_landing_error_m(points_en_m: np.ndarray, lat0_rad: float, h0_m: float = 0.0,
-                           earth: Earth = SPHERE) -> np.ndarray:
+                           earth: Earth = WGS84) -> np.ndarray:
     """Predicted east offset (m) of the car's lat/lon from each point's own lat/lon when it reaches
     the point along the polyline ``points_en_m`` (N, 2; ENU m from the start; first order).
 

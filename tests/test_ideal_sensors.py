@@ -16,14 +16,12 @@ from nav.constants import DEG, G0, OMEGA_EARTH, R_EARTH
 from nav.earth import SPHERE, WGS84, specific_force_l
 from nav.exceptions import HilnavError
 from nav.frames import attitude_error, dcm_to_quat, euler_to_dcm, rotvec_to_dcm
+from sim import ideal_sensors
 from sim.ideal_sensors import (
     Geodetic,
     body_signals,
     body_signals_reference,
     dcm_to_quat_fast,
-    geodetic,
-    ideal_gnss,
-    ideal_imu,
     imu_increments,
     imu_increments_split,
     integrate_windows,
@@ -37,6 +35,21 @@ from sim.vehicles.car import car_route_of
 
 U = OMEGA_EARTH
 FRAME = 10_000_000
+
+
+# These tests check the ideal sensors against closed forms of the seed's sphere (R = 6 371 km,
+# g = 9.81 m/s²): the module's functions default to WGS-84, so here the sphere is explicit unless
+# a test names its Earth (the WGS-84 cases pass WGS84; tests/test_wgs84.py covers WGS-84 scenes).
+def geodetic(traj: Trajectory, earth=SPHERE, **kw):
+    return ideal_sensors.geodetic(traj, earth, **kw)
+
+
+def ideal_imu(traj: Trajectory, *, earth=SPHERE, **kw):
+    return ideal_sensors.ideal_imu(traj, earth=earth, **kw)
+
+
+def ideal_gnss(traj: Trajectory, *, earth=SPHERE, **kw):
+    return ideal_sensors.ideal_gnss(traj, earth=earth, **kw)
 
 
 # --------------------------------------------------------------------------- an analytic motion
