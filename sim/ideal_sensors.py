@@ -111,7 +111,10 @@ def _geodetic_kernel(
         rates[0, 0], rates[0, 1] = p0, l0
         first = 1
     c = dt * dt / 12.0
-    iters = 1 if code == 0 else 3  # φ enters φ̇ only through R_M (WGS-84): fixed point
+    # one Hermite correction: on WGS-84 φ enters φ̇ only through R_M, a fixed point contracting by
+    # dt·∂φ̇/∂φ ≈ 4e-13 per pass, so more passes change nothing (3 passes: the same bits over the
+    # 20-min cessna-pattern's 1.2 M samples, at 2.2× the cost of this stage)
+    iters = 1
     for k1 in range(first, n):
         d = d0 + dt * p0 + 0.5 * dt * dt * pp0  # predictor
         ve, vn, vu, ae, an = v[k1, 0], v[k1, 1], v[k1, 2], a[k1, 0], a[k1, 1]

@@ -23,9 +23,11 @@ scene's clock (ns since its start), so the geometry depends only on the seed and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from nav.constants import DEG, OMEGA_EARTH, WGS84_A, WGS84_E2
 from sim.errors.streams import Stream
@@ -76,28 +78,54 @@ class ConstellationGeometry:
     def dops(self, t_ns: np.ndarray, lat: np.ndarray, lon: np.ndarray, h: np.ndarray) -> Dops:
         """Visibility and DOPs at epochs t_ns (M,) of receivers at geodetic lat, lon (rad), h (m)."""
         t_s = np.asarray(t_ns, dtype=np.int64) * 1e-9
-        m = len(t_s)
-        if m == 0:
-            z = np.zeros(0)
-            return Dops(np.zeros(0, np.int64), z, z, z, z, z)
-        sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
-        rn = WGS84_A / np.sqrt(1.0 - WGS84_E2 * sl * sl)
-        rx = np.stack([(rn + h) * cl * co, (rn + h) * cl * so, (rn * (1.0 - WGS84_E2) + h) * sl], axis=-1)
-        d = self.satellites_ecef(t_s) - rx[:, None, :]
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        sl, cl, so, co = sl[:, None], cl[:, None], so[:, None], co[:, None]
-        dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
-        e = -so * dx + co * dy
-        nn = -sl * co * dx - sl * so * dy + cl * dz
-        u = cl * co * dx + cl * so * dy + sl * dz
-        vis = u >= self.sin_mask
-        g = np.stack([-e, -nn, -u, np.ones_like(e)], axis=-1) * vis[..., None]
-        a = np.einsum("mki,mkj->mij", g, g)
-        num = vis.sum(axis=1)
-        ok = num >= 4
-        q = np.full((m, 4, 4), np.inf)
-        if ok.any():
-            q[ok] = np.linalg.inv(a[ok])
-        qe, qn, qu = q[:, 0, 0], q[:, 1, 1], q[:, 2, 2]
-        hd = np.sqrt(qe + qn)
-        return Dops(num.astype(np.int64), np.sqrt(qe), np.sqrt(qn), np.sqrt(qu), hd, np.sqrt(hd**2 + qu))
+        out = np.empty((len(t_s), 6))
+        _dop_kernel(t_s, np.asarray(lat, float), np.asarray(lon, float), np.asarray(h, float), self.u0,
+                    self.raan, self.rate, self.inc, self.sin_mask, out)
+        return Dops(out[:, 0].astype(np.int64), out[:, 1], out[:, 2], out[:, 3], out[:, 4], out[:, 5])
+
+
+@njit(cache=True, fastmath=False)
+def _dop_kernel(t_s: np.ndarray, lat: np.ndarray, lon: np.ndarray, h: np.ndarray, u0: np.ndarray,
+                raan: np.ndarray, rate: float, inc: float, sin_mask: float, out: np.ndarray) -> None:
+    """Per epoch: (number visible, EDOP, NDOP, VDOP, HDOP, PDOP) into ``out`` (M, 6); the same
+    geometry as :meth:`ConstellationGeometry.satellites_ecef`, one epoch at a time."""
+    ci, si = math.cos(inc), math.sin(inc)
+    cu0, su0, cn0, sn0 = np.cos(u0), np.sin(u0), np.cos(raan), np.sin(raan)
+    a = np.empty((4, 4))
+    for k in range(t_s.shape[0]):
+        # u = u0 + rate·t, node = raan − Ω·t by the angle-addition formulas: 4 sines per epoch,
+        # not 4 per satellite
+        cr, sr = math.cos(rate * t_s[k]), math.sin(rate * t_s[k])
+        ce, se = math.cos(OMEGA_EARTH * t_s[k]), math.sin(OMEGA_EARTH * t_s[k])
+        sl, cl, so, co = math.sin(lat[k]), math.cos(lat[k]), math.sin(lon[k]), math.cos(lon[k])
+        rn = WGS84_A / math.sqrt(1.0 - WGS84_E2 * sl * sl)
+        rx, ry, rz = (rn + h[k]) * cl * co, (rn + h[k]) * cl * so, (rn * (1.0 - WGS84_E2) + h[k]) * sl
+        a[:, :] = 0.0
+        nvis = 0
+        for j in range(u0.shape[0]):
+            cu, su = cu0[j] * cr - su0[j] * sr, su0[j] * cr + cu0[j] * sr
+            cw, sw = cn0[j] * ce + sn0[j] * se, sn0[j] * ce - cn0[j] * se
+            dx = GPS_A_M * (cu * cw - su * ci * sw) - rx
+            dy = GPS_A_M * (cu * sw + su * ci * cw) - ry
+            dz = GPS_A_M * (su * si) - rz
+            inv = 1.0 / math.sqrt(dx * dx + dy * dy + dz * dz)
+            dx, dy, dz = dx * inv, dy * inv, dz * inv
+            up = cl * co * dx + cl * so * dy + sl * dz
+            if up < sin_mask:
+                continue
+            nvis += 1
+            g0 = so * dx - co * dy  # −e
+            g1 = sl * co * dx + sl * so * dy - cl * dz  # −n
+            g = (g0, g1, -up, 1.0)
+            for r in range(4):
+                for c in range(4):
+                    a[r, c] += g[r] * g[c]
+        out[k, 0] = nvis
+        if nvis < 4:
+            for i in range(1, 6):
+                out[k, i] = math.inf
+            continue
+        q = np.linalg.inv(a)
+        out[k, 1], out[k, 2], out[k, 3] = math.sqrt(q[0, 0]), math.sqrt(q[1, 1]), math.sqrt(q[2, 2])
+        out[k, 4] = math.sqrt(q[0, 0] + q[1, 1])
+        out[k, 5] = math.sqrt(q[0, 0] + q[1, 1] + q[2, 2])
