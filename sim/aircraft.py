@@ -1,5 +1,11 @@
 """Aircraft data model: pydantic-validated TOML (geometry, mass, inertia, thrust, aero, surfaces, gear).
 
+Mass properties: with a ``[balance]`` table (the c172p's) the mass, CG and inertia follow from
+the empty aircraft plus the stations' point masses of the loading (:class:`Balance`,
+:meth:`Aircraft.with_loading`), and the kernel gets the aerodynamic reference point and the
+thrust point as CG-relative arms (``P_RA_X``, ``P_RT_X``); without one, ``[mass]`` gives them
+directly and forces act through the CG.
+
 Another aircraft is a new TOML file, not new code (``sim/data/aircraft/c172p.toml`` is the
 reference, with a comment per key). Units are SI, named in the keys (``_m2``, ``_kg``,
 ``_kgm2``, ``_n_per_m``), except control-surface limits, which are in degrees (``_deg``).
