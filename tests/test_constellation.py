@@ -117,3 +117,24 @@ def test_receiver_prints_the_applied_sigma_and_geometry(tmp_path: Path) -> None:
     assert pvt.pDOP == pytest.approx(tr["pdop"][keep][0], abs=0.006)
     assert pvt.hAcc / 1000 == pytest.approx(math.hypot(sig[0, 0], sig[0, 1]), abs=0.001)
     assert pvt.vAcc / 1000 == pytest.approx(sig[0, 2], abs=0.001)
+
+
+def test_dops_per_second_do_not_depend_on_the_chunks() -> None:
+    model = load_error_model("hg1700-ag58")
+    assert model.gnss is not None  # no receiver delay: the geometry is evaluated at pos itself
+    model = model.model_copy(update={"gnss": model.gnss.model_copy(update={"delay_s": 0.0})})
+    t = np.arange(1, 601, dtype=np.int64) * 100_000_000  # 10 Hz for 60 s
+    n = len(t)
+    pos = np.column_stack([np.full(n, math.radians(48.0)), np.linspace(0.1, 0.1001, n), np.full(n, 500.0)])
+    vel = np.zeros((n, 3))
+    whole = GnssErrorStream(model, seed=9).apply(t, pos, vel).truth
+    s = GnssErrorStream(model, seed=9)
+    parts = [s.apply(t[a:b], pos[a:b], vel[a:b]).truth for a, b in ((0, 137), (137, 138), (138, n))]
+    for k in ("num_sv", "hdop", "pdop", "pos_sigma_enu_m", "pos_noise_enu_m"):
+        np.testing.assert_array_equal(np.concatenate([p[k] for p in parts]), whole[k])
+    # held within each second, at the geometry of the second's first epoch
+    sec = t // 10**9
+    g = ConstellationGeometry(model.gnss.constellation, 9)  # type: ignore[union-attr]
+    first = np.flatnonzero(np.concatenate([[True], sec[1:] != sec[:-1]]))
+    d = g.dops(t[first], pos[first, 0], pos[first, 1], pos[first, 2])
+    np.testing.assert_array_equal(whole["pdop"], np.repeat(d.pdop, np.diff(np.append(first, n))))

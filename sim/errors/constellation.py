@@ -13,7 +13,8 @@ line-of-sight vectors e_i (ENU) the geometry matrix has rows (−e_i, 1); Q = (G
 EDOP = √Q_EE, NDOP = √Q_NN, VDOP = √Q_UU, HDOP = √(Q_EE + Q_NN), PDOP = √(HDOP² + VDOP²).
 Fewer than 4 visible satellites: no fix (DOPs are +inf).
 
-The GNSS position noise the error model applies is σ_axis · DOP_axis(t) / ref_dop_axis
+``sim.errors.gnss`` evaluates the geometry at the first epoch of each second and holds it for that
+second's epochs. The GNSS position noise the error model applies is σ_axis · DOP_axis(t) / ref_dop_axis
 (``ref_dop_enu``: the geometry the model's ``[gnss.position] sigma_m`` refers to), so the
 satellite count, the DOPs and the GST σ a receiver prints describe the noise actually in the
 fix (``sim.errors.gnss``). Earth rotation enters the receiver-to-satellite geometry (the

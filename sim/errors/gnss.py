@@ -27,6 +27,7 @@ import numpy as np
 from nav.earth import WGS84, Earth
 from nav.exceptions import HilnavError
 from sim.errors.arrays import rows3
+from sim.errors.constellation import Dops
 from sim.errors.imu_terms import ar1_irregular
 from sim.errors.model_file import ErrorModel, Outage
 from sim.errors.streams import Stream, check_seed
@@ -204,6 +205,8 @@ class GnssErrorStream:
 
             self.geometry = ConstellationGeometry(cfg.constellation, seed)
             self.ref_dop = np.array(cfg.constellation.ref_dop_enu, dtype=float)
+        #: (second index, num_sv, edop, ndop, vdop, hdop, pdop) of the last second evaluated
+        self.dop_carry: np.ndarray | None = None
         self.hist: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
         self.dense_mode: bool | None = None
 
@@ -233,6 +236,29 @@ class GnssErrorStream:
         pos, vel = np.concatenate([h[1][:k], pos]), np.concatenate([h[2][:k], vel])
         acc = None if acc is None or h[3] is None else np.concatenate([h[3][:k], acc])
         return t, pos, vel, acc
+
+    def _dops_per_second(self, t: np.ndarray, pos: np.ndarray) -> Dops:
+        """The geometry at the first epoch of each second of the run's clock, held for that second
+        (the satellites move < 0.01° a second as seen from the receiver; evaluating every 10 Hz
+        epoch cost 6 % of a render); carried across chunks, so the cut does not matter."""
+        n = len(t)
+        sec = t // 1_000_000_000
+        cols = np.empty((n, 6))
+        if n == 0:
+            return Dops(np.zeros(0, np.int64), *(np.zeros(0) for _ in range(5)))
+        carried = self.dop_carry is not None and sec[0] == self.dop_carry[0]
+        starts = np.concatenate([[True], sec[1:] != sec[:-1]])  # a new second begins here
+        gid = np.cumsum(starts) - 1  # each epoch's second, 0 = the chunk's first
+        first = np.flatnonzero(starts)[1:] if carried else np.flatnonzero(starts)
+        assert self.geometry is not None
+        d = self.geometry.dops(t[first], pos[first, 0], pos[first, 1], pos[first, 2])
+        vals = np.column_stack([d.num_sv, d.edop, d.ndop, d.vdop, d.hdop, d.pdop])
+        if carried:
+            assert self.dop_carry is not None
+            vals = np.vstack([self.dop_carry[1:], vals])
+        cols[:] = vals[gid]
+        self.dop_carry = np.concatenate([[sec[-1]], cols[-1]])
+        return Dops(cols[:, 0].astype(np.int64), cols[:, 1], cols[:, 2], cols[:, 3], cols[:, 4], cols[:, 5])
 
     def apply(
         self,
@@ -290,7 +316,7 @@ class GnssErrorStream:
             truth["vel_noise_enu_mps"] = wn
         scale = None
         if self.geometry is not None:  # visibility and DOPs at the receiver's (delayed) truth
-            d = self.geometry.dops(t, out_pos[:, 0], out_pos[:, 1], out_pos[:, 2])
+            d = self._dops_per_second(t, out_pos)
             fix = d.num_sv >= 4
             valid &= fix  # fewer than 4 satellites: no fix, the epoch is not output
             scale = np.ones((n, 3))
