@@ -420,10 +420,14 @@ def row(label: str, integ: str, hz: int, duration_s: float, index: bool | None =
         fr, t_id = _imu_of(traj, every)
         return fr, t_fl, t_id
     spf = hz // 100
+    # the render's geodetic origin: the scene's MSL height + the geoid undulation (sim.vehicles.source)
+    origin = vehicle_source(scene).origin if scene is not None else None
     run = make(spf)
     t0 = time.perf_counter()
     steps = every_step(run, n)
     t_fl = time.perf_counter() - t0
+    if origin is not None:
+        steps.origin = origin
     t1 = time.perf_counter()
     fr = index_grid_imu(steps, hz, every)
     t_id = time.perf_counter() - t1
@@ -433,7 +437,7 @@ def row(label: str, integ: str, hz: int, duration_s: float, index: bool | None =
     _check_stride(steps, stored, spf)
     nb = len(fr.h)
     fr = dataclasses.replace(
-        fr, pos_enu=stored.pos_enu_m[:nb], h=stored.origin[2] + stored.pos_enu_m[:nb, 2],
+        fr, pos_enu=stored.pos_enu_m[:nb], h=steps.origin[2] + stored.pos_enu_m[:nb, 2],
         vel_enu=stored.vel_enu_mps[:nb], c_bl=stored.c_bl[:nb],
     )
     return fr, t_fl, t_id
