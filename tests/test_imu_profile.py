@@ -11,7 +11,7 @@ import pytest
 from daq.hg1700 import CONTROL_LEN, INERTIAL_LEN
 from daq.imu_profile import PROFILES, get_profile, profile_from_config
 from daq.recording_reader import RecordingReader
-from daq.sources import parse_serial_spec
+from daq.source_specs import parse_serial_spec
 from nav.exceptions import HilnavError
 from sim.render import render_scene
 from sim.scene import Scene, load_scene
