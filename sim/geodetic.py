@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from nav.constants import WGS84_A, WGS84_E2
-from nav.earth import SPHERE, Earth, gravity_scalar, gyro_rate_b, specific_force_l
+from nav.earth import WGS84, Earth, gravity_scalar, gyro_rate_b, specific_force_l
 from nav.exceptions import HilnavError
 from sim.trajectory import Trajectory
 
@@ -91,7 +91,10 @@ def _geodetic_kernel(
         rates[0, 0], rates[0, 1] = p0, l0
         first = 1
     c = dt * dt / 12.0
-    iters = 1 if code == 0 else 3  # φ enters φ̇ only through R_M (WGS-84): fixed point
+    # one Hermite correction: on WGS-84 φ enters φ̇ only through R_M, a fixed point contracting by
+    # dt·∂φ̇/∂φ ≈ 4e-13 per pass, so more passes change nothing (3 passes: the same bits over the
+    # 20-min cessna-pattern's 1.2 M samples, at 2.2× the cost of this stage)
+    iters = 1
     for k1 in range(first, n):
         d = d0 + dt * p0 + 0.5 * dt * dt * pp0  # predictor
         ve, vn, vu, ae, an = v[k1, 0], v[k1, 1], v[k1, 2], a[k1, 0], a[k1, 1]
@@ -176,7 +179,7 @@ class Geodetic:
 
 def geodetic(
     traj: Trajectory,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
     *,
     start: tuple[float, float] | None = None,
     resume: GeodeticCarry | None = None,

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from daq.gps_time import DEFAULT_LEAP_S, gps_week_tow, utc_to_gps_ns
-from nav.earth import SPHERE, Earth
+from nav.earth import WGS84, Earth
 from nav.exceptions import HilnavError
 from nav.frames import orthogonality_error
 from sim.geodetic import Geodetic, _body_signals, geodetic
@@ -152,7 +152,7 @@ def imu_increments_split(
 def ideal_imu(
     traj: Trajectory,
     *,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
     frame_dt_ns: int = 10_000_000,
     control_sub: int = 6,
     mount: np.ndarray | None = None,
@@ -257,7 +257,7 @@ def ideal_gnss(
     lever_arm_b: np.ndarray | None = None,
     utc_start: str | int = "2026-01-01T00:00:00Z",
     leap_seconds: int = DEFAULT_LEAP_S,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
     geo: Geodetic | None = None,
 ) -> IdealGnss:
     """GNSS epochs on the GPS-time grid (multiples of 1/rate_hz s of GPS time) inside the trajectory.

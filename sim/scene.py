@@ -100,9 +100,25 @@ def _wind_model() -> Any:
 class Environment(_Strict):
     """``[environment]``: Earth model; ``[environment.wind]`` (Cessna only): a sim.wind.WindModel."""
 
-    earth: Literal["sphere", "wgs84"] = "sphere"
+    #: WGS-84 by default; "sphere" (R = 6 371 km, g = 9.81) only to reproduce the seed's figures
+    earth: Literal["sphere", "wgs84"] = "wgs84"
+    #: heights above MSL on the wire (and [initial] h_m) through this geoid; absent: "egm96" on
+    #: WGS-84, "none" (N = 0) on the sphere (nav.geoid)
+    geoid: Literal["egm96", "none"] | None = None
     earth_rate: bool = True  #: False only for debugging (gyros then read no Earth rate)
     wind: _wind_model() | None = None  # type: ignore[valid-type]
+
+    @property
+    def geoid_model(self) -> str:
+        """The geoid in use: ``geoid``, or by default "egm96" on WGS-84 and "none" on the sphere."""
+        return self.geoid or ("egm96" if self.earth == "wgs84" else "none")
+
+    @model_validator(mode="after")
+    def _geoid_fits_the_earth(self) -> Environment:
+        if self.geoid == "egm96" and self.earth != "wgs84":
+            raise ValueError("geoid 'egm96' is referred to the WGS-84 ellipsoid: use earth = 'wgs84', "
+                             "or geoid = 'none' on the sphere")
+        return self
 
 
 # --------------------------------------------------------------------------- sensors
@@ -134,6 +150,10 @@ class GnssSensor(_Strict):
     stream: str = "gnss"
     #: outage events (with or without an error model; they add to the model's [[gnss.outages]])
     outages: list[GnssOutage] = Field(default_factory=list)
+    #: stated receiver status when the error model has no [gnss.constellation] (which varies them)
+    num_sv: int = Field(default=10, ge=4, le=64)
+    hdop: float = Field(default=0.9, gt=0, le=50)
+    pdop: float = Field(default=1.5, gt=0, le=50)
 
     @field_validator("rate_hz")
     @classmethod
@@ -152,7 +172,8 @@ class Sensors(_Strict):
 class ImuSerialOut(_Strict):
     profile: Literal["hg1700-ag58", "hg1700-ag62", "hg4930"] = "hg1700-ag58"
     source: str = "imu"
-    baud: int = Field(default=921_600, gt=0)
+    #: line rate, bit/s; absent: the profile's (daq.imu_profile: 1 Mbit/s RS-422 for the HG4930 async link)
+    baud: int | None = Field(default=None, gt=0)
 
 
 class ImuCanOut(_Strict):

@@ -4,7 +4,11 @@
     P_G(t) = P(t − τ) + p,   p first-order Gauss–Markov per E/N/Up axis (σ, τ_COR), exact AR(1)
                              with the actual epoch spacing, stationary start
 Outages are time intervals [start, end) from the start of the run (scene events): epochs inside
-are flagged ``valid = False`` (``GnssSynthesis.kept()`` drops them). Position noise in metres
+are flagged ``valid = False`` (``GnssSynthesis.kept()`` drops them). With ``[gnss.constellation]``
+(:mod:`sim.errors.constellation`) each epoch also gets its satellite count and DOPs (truth
+``num_sv``, ``hdop``, ``vdop``, ``pdop``), the position noise is scaled per axis by
+DOP_axis/ref_dop_axis (truth ``pos_sigma_enu_m`` = the scaled σ), and an epoch with fewer than four
+satellites in view is not a fix (``valid = False``). Position noise in metres
 is mapped onto latitude/longitude with the Earth model's radii of curvature.
 
 :class:`GnssErrorStream` applies the model to consecutive chunks of epochs with the state
@@ -20,9 +24,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nav.earth import SPHERE, Earth
+from nav.earth import WGS84, Earth
 from nav.exceptions import HilnavError
 from sim.errors.arrays import rows3
+from sim.errors.constellation import Dops
 from sim.errors.imu_terms import ar1_irregular
 from sim.errors.model_file import ErrorModel, Outage
 from sim.errors.streams import Stream, check_seed
@@ -171,7 +176,7 @@ class GnssErrorStream:
         seed: int = 0,
         outages: Sequence[Outage | tuple[float, float]] = (),
         t_ref_ns: int | None = None,
-        earth: Earth = SPHERE,
+        earth: Earth = WGS84,
         where: str = "GnssErrorStream.apply",
     ) -> None:
         check_seed(seed)
@@ -194,6 +199,14 @@ class GnssErrorStream:
                 for a, s in zip(GNSS_AXES, cfg.position.sigma_m, strict=True)
             ]
         self.pos_x = np.zeros(3)
+        self.geometry = None
+        if cfg is not None and cfg.constellation is not None:
+            from sim.errors.constellation import ConstellationGeometry
+
+            self.geometry = ConstellationGeometry(cfg.constellation, seed)
+            self.ref_dop = np.array(cfg.constellation.ref_dop_enu, dtype=float)
+        #: (second index, num_sv, edop, ndop, vdop, hdop, pdop) of the last second evaluated
+        self.dop_carry: np.ndarray | None = None
         self.hist: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
         self.dense_mode: bool | None = None
 
@@ -223,6 +236,29 @@ class GnssErrorStream:
         pos, vel = np.concatenate([h[1][:k], pos]), np.concatenate([h[2][:k], vel])
         acc = None if acc is None or h[3] is None else np.concatenate([h[3][:k], acc])
         return t, pos, vel, acc
+
+    def _dops_per_second(self, t: np.ndarray, pos: np.ndarray) -> Dops:
+        """The geometry at the first epoch of each second of the run's clock, held for that second
+        (the satellites move < 0.01° a second as seen from the receiver; evaluating every 10 Hz
+        epoch cost 6 % of a render); carried across chunks, so the cut does not matter."""
+        n = len(t)
+        sec = t // 1_000_000_000
+        cols = np.empty((n, 6))
+        if n == 0:
+            return Dops(np.zeros(0, np.int64), *(np.zeros(0) for _ in range(5)))
+        carried = self.dop_carry is not None and sec[0] == self.dop_carry[0]
+        starts = np.concatenate([[True], sec[1:] != sec[:-1]])  # a new second begins here
+        gid = np.cumsum(starts) - 1  # each epoch's second, 0 = the chunk's first
+        first = np.flatnonzero(starts)[1:] if carried else np.flatnonzero(starts)
+        assert self.geometry is not None
+        d = self.geometry.dops(t[first], pos[first, 0], pos[first, 1], pos[first, 2])
+        vals = np.column_stack([d.num_sv, d.edop, d.ndop, d.vdop, d.hdop, d.pdop])
+        if carried:
+            assert self.dop_carry is not None
+            vals = np.vstack([self.dop_carry[1:], vals])
+        cols[:] = vals[gid]
+        self.dop_carry = np.concatenate([[sec[-1]], cols[-1]])
+        return Dops(cols[:, 0].astype(np.int64), cols[:, 1], cols[:, 2], cols[:, 3], cols[:, 4], cols[:, 5])
 
     def apply(
         self,
@@ -278,6 +314,16 @@ class GnssErrorStream:
             wn = np.column_stack([s * st.normals(n) for s, st in self.vel]) if n else np.zeros((0, 3))
             out_vel = out_vel + wn
             truth["vel_noise_enu_mps"] = wn
+        scale = None
+        if self.geometry is not None:  # visibility and DOPs at the receiver's (delayed) truth
+            d = self._dops_per_second(t, out_pos)
+            fix = d.num_sv >= 4
+            valid &= fix  # fewer than 4 satellites: no fix, the epoch is not output
+            scale = np.ones((n, 3))
+            scale[fix] = np.column_stack([d.edop, d.ndop, d.vdop])[fix] / self.ref_dop
+            truth.update(num_sv=d.num_sv, hdop=d.hdop, vdop=d.vdop, pdop=d.pdop)
+            sig = np.zeros(3) if cfg.position is None else np.array(cfg.position.sigma_m)
+            truth["pos_sigma_enu_m"] = sig * scale
         if self.pos:
             assert cfg.position is not None
             p = np.empty((n, 3))
@@ -288,6 +334,8 @@ class GnssErrorStream:
                 for i, (s, st) in enumerate(self.pos):
                     x = float(self.pos_x[i])
                     self.pos_x[i] = ar1_irregular(st.normals(n), dt, s, tau, x, started, p[:, i])
+                if scale is not None:  # σ·DOP/DOP_ref: the noise the printed σ and DOPs describe
+                    p *= scale
             rm, rn = self.earth.radii(out_pos[:, 0])
             h = out_pos[:, 2]
             dlla = np.column_stack(
@@ -317,7 +365,7 @@ def synthesize_gnss(
     dense: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None,
     outages: Sequence[Outage | tuple[float, float]] = (),
     t_ref_ns: int | None = None,
-    earth: Earth = SPHERE,
+    earth: Earth = WGS84,
 ) -> GnssSynthesis:
     """Corrupt ideal GNSS epochs with the model's [gnss] section (absent → ideal); one chunk of
     :class:`GnssErrorStream`.

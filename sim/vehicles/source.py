@@ -47,7 +47,9 @@ class VehicleSource:
     def take(self, n: int) -> Trajectory:
         n = max(0, min(int(n), self.n_total - self.done))
         if n == 0:
-            return self.run.advance(0) if self.last is None else slice_trajectory(self.last, 1, 1)
+            got = self.run.advance(0) if self.last is None else slice_trajectory(self.last, 1, 1)
+            got.origin = self.origin
+            return got
         got = self.run.advance(n) if not self.ended else None
         m = 0 if got is None else len(got)
         if m < n:
@@ -64,6 +66,7 @@ class VehicleSource:
             held = hold_at_rest(end, n - m)
             got = held if not m else concat_trajectories([got, held])  # type: ignore[list-item]
         assert got is not None
+        got.origin = self.origin  # the geodetic origin: height above the ellipsoid (vehicle_source)
         self.done += n
         if n:
             self.last = slice_trajectory(got, n - 1, n)
@@ -73,8 +76,14 @@ class VehicleSource:
 def vehicle_source(scene: Any) -> VehicleSource:
     """The scene's vehicle (whatever its kind) as a :class:`VehicleSource`."""
     kind, i = vehicle_kind(scene.vehicle.kind), scene.initial
+    # [initial] h_m is above MSL (a runway's elevation); the geodetic origin's height is above the
+    # ellipsoid: h_m + N (EGM96 on WGS-84, N = 0 on the sphere). The vehicles themselves (the
+    # flight's atmosphere, the car's grade) keep working in MSL heights.
+    from nav.geoid import undulation_for
+
+    n0 = float(undulation_for(scene.environment.geoid_model, i.lat_deg * DEG, i.lon_deg * DEG))
     return VehicleSource(kind.run(scene), n_samples(scene), scene.dt_ns,
-                         (i.lat_deg * DEG, i.lon_deg * DEG, i.h_m), kind.what, kind.rest_fix,
+                         (i.lat_deg * DEG, i.lon_deg * DEG, i.h_m + n0), kind.what, kind.rest_fix,
                          scene.scene.duration_s, kind.control_every(scene))
 
 
