@@ -61,7 +61,8 @@ def test_rendered_gnss_epochs_carry_their_tag_on_the_scene_clock(car: Path) -> N
     for src, kind in (("gnss", 0), ("gnss_ubx", 1)):
         g = decode_gnss(r, src)
         assert np.array_equal(g.t_ns, tr["t_ns"]) and np.array_equal(g.t_gps_ns, tr["gps_ns"])
-        assert np.all(g.kind == kind) and g.valid.all() and np.all(g.n_sat == 10)
+        # the satellite count the receiver reports is the render's constellation model's, epoch by epoch
+        assert np.all(g.kind == kind) and g.valid.all() and np.array_equal(g.n_sat, tr["num_sv"])
         assert g.clock is not None and g.clock.drift_ppm == 0.0 and g.clock.residual_max_ns == 0.0
         # measured = truth + the rendered position noise (≤ a few m) and velocity noise
         dn = (g.lat_rad - tr["lat_rad"]) * 6.4e6
