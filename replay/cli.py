@@ -51,6 +51,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     help="print a status line every S seconds (0: only at the end)")
     pl.set_defaults(func=_play)
 
+    from replay.daemon_cli import register_serve  # part B: the daemon
+
+    register_serve(s)
+
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
