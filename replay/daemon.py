@@ -103,6 +103,7 @@ class Daemon:
                               on_change=self._job_changed)
         self.live: dict[str, Any] = {}  # id -> replay.session.Session
         self._recording_of: dict[str, Path] = {}  # id -> recording path of a live session
+        self._faults: dict[str, list] = {}  # id -> the live fault set (JSON) of a live session
         self.latest: dict[str, dict] = {}  # id -> latest status snapshot
         self._lock = threading.RLock()
         self._info_cache: dict[str, tuple[tuple[int, int], dict]] = {}
@@ -223,12 +224,15 @@ class Daemon:
             shutil.rmtree(run_dir, ignore_errors=True)
             raise
         st = session.status()
+        plan = _jsonable(plan)
+        plan["source_kinds"] = {k: v.get("kind") for k, v in self.recording_summary(name)["sources"].items()}
         self.store.add_session(sid, name, {"recording": name, **request}, dict(session.ports),
-                               _jsonable(plan), st.get("state", "ready"))
+                               plan, st.get("state", "ready"))
         self.store.add_event("session", sid, "created", detail={"ports": dict(session.ports)})
         with self._lock:
             self.live[sid] = session
             self._recording_of[sid] = path
+            self._faults[sid] = list(req.get("faults") or [])
             self.latest[sid] = st
         self._record_status(sid, session, force=True)
         if autostart:
@@ -248,6 +252,7 @@ class Daemon:
                 row["status"] = self.latest[sid]
                 row["state"] = self.latest[sid].get("state", row["state"])
             row["live"] = sid in self.live
+            row["faults"] = self._faults.get(sid, row["request"].get("faults", []))
         return row
 
     def list_sessions(self) -> list[dict]:
@@ -283,6 +288,8 @@ class Daemon:
             s.seek(t_s)
         elif cmd == "faults":
             s.set_faults(faults or [])
+            with self._lock:
+                self._faults[sid] = [_jsonable(f) for f in faults or []]
             self.store.add_event("session", sid, "faults_set",
                                  detail={"faults": [_jsonable(f) for f in faults or []]})
         else:
@@ -295,6 +302,7 @@ class Daemon:
         with self._lock:
             s = self.live.pop(sid, None)
             self._recording_of.pop(sid, None)
+            self._faults.pop(sid, None)
         if s is not None:
             try:
                 s.close()

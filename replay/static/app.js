@@ -1,0 +1,341 @@
+// hilnav replay status page: sessions, live send-time error and frame-rate plots, counters per
+// output, start/pause/resume/stop/seek, fault toggles. Plain JS, no network but the daemon.
+"use strict";
+
+const COMMON_FAULTS = ["drop", "corrupt_checksum", "split", "delay", "duplicate"];
+const IMU_FAULTS = ["status_fail", "stuck_axis", "saturate_axis"];
+const GNSS_FAULTS = ["gnss_outage", "position_jump"];
+const COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b"];
+const HISTORY_S = 60;
+
+const state = { sessions: [], selected: null, detail: null, history: {}, faults: {}, events: [] };
+const $ = (id) => document.getElementById(id);
+
+async function api(method, path, body) {
+  const opts = { method, headers: {}, credentials: "same-origin" };
+  if (body !== undefined) {
+    opts.headers["Content-Type"] = "application/json";
+    opts.body = JSON.stringify(body);
+  }
+  const r = await fetch(path.replace(/^\//, ""), opts);
+  const text = await r.text();
+  const data = text ? JSON.parse(text) : null;
+  if (!r.ok) throw new Error((data && data.detail) || `${r.status} ${r.statusText}`);
+  return data;
+}
+
+function say(msg, isError) {
+  const m = $("message");
+  m.textContent = msg;
+  m.className = isError ? "error" : "";
+}
+
+function fmt(v, digits = 0) {
+  if (v === null || v === undefined) return "–";
+  return typeof v === "number" ? v.toLocaleString("en-US", { maximumFractionDigits: digits }) : String(v);
+}
+
+// ------------------------------------------------------------------ sessions list
+async function refreshSessions() {
+  state.sessions = await api("GET", "/sessions");
+  const tb = $("sessions").querySelector("tbody");
+  tb.replaceChildren();
+  for (const s of state.sessions) {
+    const tr = document.createElement("tr");
+    tr.dataset.id = s.id;
+    if (s.id === state.selected) tr.className = "selected";
+    tr.innerHTML = `<td>${s.id}</td><td></td><td><span class="badge ${s.state}">${s.state}</span></td>`;
+    tr.children[1].textContent = s.recording;
+    tr.addEventListener("click", () => select(s.id));
+    tb.appendChild(tr);
+  }
+}
+
+async function refreshRecordings() {
+  const recs = await api("GET", "/recordings");
+  const sel = $("new-recording");
+  const keep = sel.value;
+  sel.replaceChildren();
+  for (const r of recs) {
+    if (r.error) continue;
+    const o = document.createElement("option");
+    o.value = r.name;
+    o.textContent = `${r.name} (${fmt(r.duration_s, 1)} s)`;
+    sel.appendChild(o);
+  }
+  if (keep) sel.value = keep;
+}
+
+async function createSession(ev) {
+  ev.preventDefault();
+  const f = ev.target;
+  const outputs = [];
+  if (f["out-imu"].checked) outputs.push({ name: "imu", kind: "pty" });
+  if (f["out-gnss"].checked) outputs.push({ name: "gnss", kind: "pty" });
+  if (f["out-can"].checked) outputs.push({ name: "can", kind: "slcan-pty" });
+  try {
+    const s = await api("POST", "/sessions", {
+      recording: $("new-recording").value, outputs,
+      rate: parseFloat($("new-rate").value), loop: $("new-loop").checked,
+    });
+    say(`session ${s.id} created`);
+    await refreshSessions();
+    await select(s.id);
+  } catch (e) { say(e.message, true); }
+}
+
+// ------------------------------------------------------------------ one session
+async function select(id) {
+  state.selected = id;
+  state.history = {};
+  state.events = [];
+  for (const tr of $("sessions").querySelectorAll("tbody tr")) tr.className = tr.dataset.id === id ? "selected" : "";
+  try {
+    state.detail = await api("GET", `/sessions/${id}`);
+    state.faults = {};
+    for (const f of state.detail.faults || []) {
+      state.faults[`${f.output}:${f.kind}`] = f;
+    }
+    state.events = (await api("GET", `/sessions/${id}/events`)).slice(-100);
+  } catch (e) { say(e.message, true); return; }
+  $("empty").hidden = true;
+  $("detail").hidden = false;
+  renderFaults();
+  renderDetail();
+  renderEvents();
+}
+
+function outputKinds(name) {
+  const d = state.detail;
+  const plan = (d.plan && d.plan.outputs && d.plan.outputs[name]) || {};
+  const srcKinds = (plan.sources || []).map((s) => ((d.plan && d.plan.source_kinds) || {})[s] || "");
+  const kinds = plan.kind === "can" || plan.kind === "slcan-pty"
+    ? COMMON_FAULTS.filter((k) => k !== "split") : [...COMMON_FAULTS];
+  if (srcKinds.some((k) => k === "imu-serial" || k === "can")) kinds.push(...IMU_FAULTS);
+  if (srcKinds.some((k) => k.startsWith("gnss"))) kinds.push(...GNSS_FAULTS);
+  return kinds;
+}
+
+function renderFaults() {
+  const box = $("faults");
+  box.replaceChildren();
+  const outs = Object.keys((state.detail.plan && state.detail.plan.outputs) || state.detail.ports || {});
+  for (const out of outs) {
+    const div = document.createElement("div");
+    div.className = "out";
+    div.innerHTML = `<b></b>`;
+    div.firstChild.textContent = out;
+    for (const kind of outputKinds(out)) {
+      const lab = document.createElement("label");
+      const cb = document.createElement("input");
+      cb.type = "checkbox";
+      cb.id = `fault-${out}-${kind}`;
+      cb.checked = `${out}:${kind}` in state.faults;
+      cb.addEventListener("change", () => toggleFault(out, kind, cb));
+      lab.append(cb, ` ${kind}`);
+      div.appendChild(lab);
+    }
+    box.appendChild(div);
+  }
+}
+
+async function toggleFault(output, kind, cb) {
+  const key = `${output}:${kind}`;
+  const next = { ...state.faults };
+  if (cb.checked) {
+    next[key] = { output, kind, probability: parseFloat($("fault-p").value), seed: 1 };
+  } else {
+    delete next[key];
+  }
+  try {
+    state.detail = await api("PUT", `/sessions/${state.selected}/faults`, { faults: Object.values(next) });
+    state.faults = next;
+    say(`${kind} on ${output} ${cb.checked ? "on" : "off"}`);
+    renderDetail();
+  } catch (e) {
+    cb.checked = !cb.checked;
+    say(e.message, true);
+  }
+}
+
+async function command(cmd, body) {
+  if (!state.selected) return;
+  try {
+    state.detail = await api("POST", `/sessions/${state.selected}/${cmd}`, body);
+    say(`${cmd}: ${state.detail.state}`);
+    renderDetail();
+    refreshSessions();
+  } catch (e) { say(e.message, true); }
+}
+
+async function deleteSession() {
+  if (!state.selected) return;
+  try {
+    await api("DELETE", `/sessions/${state.selected}`);
+    say(`session ${state.selected} deleted`);
+    state.selected = null;
+    $("detail").hidden = true;
+    $("empty").hidden = false;
+    refreshSessions();
+  } catch (e) { say(e.message, true); }
+}
+
+function renderDetail() {
+  const d = state.detail;
+  if (!d) return;
+  const st = d.status || {};
+  const s = st.state || d.state;
+  $("d-id").textContent = d.id;
+  $("d-state").textContent = s;
+  $("d-state").className = `badge ${s}`;
+  $("d-recording").textContent = `${d.recording} · rate ${fmt(st.rate ?? d.request.rate ?? 1, 2)}` +
+    `${d.request.loop ? " · loop" : ""}`;
+  const dur = st.duration_s || 0;
+  $("d-progress").max = dur || 1;
+  $("d-progress").value = st.position_s || 0;
+  $("d-position").textContent = `${fmt(st.position_s, 2)} / ${fmt(dur, 2)} s`;
+  $("d-loops").textContent = st.loop_count ? `loop ${st.loop_count}` : "";
+  const can = (c) => ({
+    start: ["ready"], pause: ["running"], resume: ["paused"], stop: ["ready", "running", "paused"],
+    seek: ["ready", "running", "paused"],
+  }[c].includes(s) && d.live);
+  for (const c of ["start", "pause", "resume", "stop", "seek"]) $(`btn-${c}`).disabled = !can(c);
+  const ports = $("d-ports");
+  ports.replaceChildren();
+  for (const [name, path] of Object.entries(d.ports || {})) {
+    const li = document.createElement("li");
+    li.textContent = `${name}: ${path}`;
+    ports.appendChild(li);
+  }
+  const tb = $("counters").querySelector("tbody");
+  tb.replaceChildren();
+  Object.entries(st.outputs || {}).forEach(([name, o], i) => {
+    const tr = document.createElement("tr");
+    tr.dataset.output = name;
+    const e = o.send_err_us || {};
+    const cells = [name, fmt(o.frames), fmt(o.bytes), fmt(o.unsent), fmt(o.late), fmt(e.p50, 1), fmt(e.p99, 1),
+      fmt(e.max, 1), fmt(o.faults_injected), o.reader_connected ? "connected" : "–"];
+    for (const c of cells) {
+      const td = document.createElement("td");
+      td.textContent = c;
+      tr.appendChild(td);
+    }
+    tr.children[0].style.color = COLORS[i % COLORS.length];
+    tb.appendChild(tr);
+  });
+  const errs = $("d-errors");
+  errs.replaceChildren();
+  for (const m of st.errors || []) {
+    const li = document.createElement("li");
+    li.textContent = m;
+    errs.appendChild(li);
+  }
+}
+
+function renderEvents() {
+  const ol = $("d-events");
+  ol.replaceChildren();
+  for (const e of state.events.slice(-100).reverse()) {
+    const li = document.createElement("li");
+    const t = e.recording_s !== null && e.recording_s !== undefined ? `${e.recording_s.toFixed(3)} s ` : "";
+    li.textContent = `${t}${e.kind}${e.output ? " " + e.output : ""} ${JSON.stringify(e.detail || {})}`;
+    ol.appendChild(li);
+  }
+}
+
+// ------------------------------------------------------------------ plots
+function addSample(st) {
+  const now = performance.now() / 1000;
+  for (const [name, o] of Object.entries(st.outputs || {})) {
+    const h = (state.history[name] = state.history[name] || []);
+    const prev = h[h.length - 1];
+    let rate = null;
+    if (prev && now > prev.t && o.frames >= prev.frames) rate = (o.frames - prev.frames) / (now - prev.t);
+    h.push({ t: now, frames: o.frames || 0, p99: (o.send_err_us || {}).p99, rate });
+    while (h.length && h[0].t < now - HISTORY_S) h.shift();
+  }
+}
+
+function plot(canvas, key) {
+  const ctx = canvas.getContext("2d");
+  const W = canvas.width, H = canvas.height, L = 48, B = 18;
+  ctx.clearRect(0, 0, W, H);
+  const now = performance.now() / 1000;
+  let ymax = 0;
+  for (const h of Object.values(state.history)) for (const p of h) if (p[key] != null) ymax = Math.max(ymax, p[key]);
+  ymax = ymax > 0 ? ymax * 1.15 : 1;
+  ctx.strokeStyle = "#ccc"; ctx.fillStyle = "#666"; ctx.font = "11px sans-serif"; ctx.lineWidth = 1;
+  for (let i = 0; i <= 4; i++) {
+    const y = 4 + (H - B - 8) * (1 - i / 4);
+    ctx.beginPath(); ctx.moveTo(L, y); ctx.lineTo(W - 4, y); ctx.stroke();
+    ctx.fillText(fmt(ymax * i / 4, ymax < 10 ? 1 : 0), 2, y + 4);
+  }
+  ctx.fillText(`-${HISTORY_S} s`, L, H - 4); ctx.fillText("now", W - 28, H - 4);
+  const x = (t) => L + (W - 4 - L) * (1 - (now - t) / HISTORY_S);
+  const y = (v) => 4 + (H - B - 8) * (1 - v / ymax);
+  Object.entries(state.history).forEach(([name, h], i) => {
+    ctx.strokeStyle = COLORS[i % COLORS.length]; ctx.lineWidth = 1.5; ctx.beginPath();
+    let started = false;
+    for (const p of h) {
+      if (p[key] == null) continue;
+      if (!started) { ctx.moveTo(x(p.t), y(p[key])); started = true; } else ctx.lineTo(x(p.t), y(p[key]));
+    }
+    ctx.stroke();
+    ctx.fillStyle = COLORS[i % COLORS.length];
+    ctx.fillText(name, L + 6 + 50 * i, 14);
+  });
+}
+
+function drawPlots() {
+  if (state.detail) {
+    plot($("plot-err"), "p99");
+    plot($("plot-rate"), "rate");
+  }
+  requestAnimationFrame(() => setTimeout(drawPlots, 250));
+}
+
+// ------------------------------------------------------------------ live status (SSE)
+function connect() {
+  const es = new EventSource("events");
+  es.onopen = () => { $("live").textContent = "live"; $("live").className = "badge online"; };
+  es.onerror = () => { $("live").textContent = "offline"; $("live").className = "badge offline"; };
+  es.addEventListener("status", (ev) => {
+    const m = JSON.parse(ev.data);
+    const row = state.sessions.find((s) => s.id === m.session);
+    if (row && row.state !== m.status.state) refreshSessions();
+    if (m.session !== state.selected || !state.detail) return;
+    state.detail.status = m.status;
+    state.detail.state = m.status.state;
+    addSample(m.status);
+    renderDetail();
+  });
+  es.addEventListener("event", (ev) => {
+    const m = JSON.parse(ev.data);
+    if (m.session !== state.selected) return;
+    state.events.push(m);
+    renderEvents();
+  });
+  es.addEventListener("job", (ev) => {
+    const j = JSON.parse(ev.data).job;
+    if (j.state === "succeeded") refreshRecordings();
+  });
+}
+
+async function init() {
+  try {
+    const h = await api("GET", "/health");
+    $("health").textContent = `hilnav ${h.version} · ${h.data_dir}`;
+  } catch (e) { $("health").textContent = e.message; }
+  $("new-session").addEventListener("submit", createSession);
+  for (const c of ["start", "pause", "resume", "stop"]) $(`btn-${c}`).addEventListener("click", () => command(c));
+  $("btn-seek").addEventListener("click", () => command("seek", { t_s: parseFloat($("seek-t").value) }));
+  $("btn-delete").addEventListener("click", deleteSession);
+  await Promise.all([refreshSessions(), refreshRecordings()]);
+  const want = new URLSearchParams(location.search).get("session");
+  if (want) await select(want);
+  connect();
+  drawPlots();
+  setInterval(() => refreshSessions().catch(() => {}), 5000);
+}
+
+init();
