@@ -206,7 +206,6 @@ class Daemon:
     def create_session(self, request: dict) -> dict:
         """Build and validate a session (ports are created, readers can attach); not started."""
         from replay.config import SessionConfig
-        from replay.plan import validate
         from replay.session import Session
 
         req = dict(request)
@@ -218,14 +217,15 @@ class Daemon:
         run_dir.mkdir(parents=True)
         try:
             config = SessionConfig(recording=path, run_dir=run_dir, **req)
-            plan = validate(config)
-            session = Session(config, on_event=lambda e, sid=sid: self._on_event(sid, e))
+            session = Session(config, on_event=lambda e, sid=sid: self._on_event(sid, e))  # validates
+            plan = session.plan
         except BaseException:
             shutil.rmtree(run_dir, ignore_errors=True)
             raise
         st = session.status()
         plan = _jsonable(plan)
         plan["source_kinds"] = {k: v.get("kind") for k, v in self.recording_summary(name)["sources"].items()}
+        plan["fault_kinds"] = fault_kinds(plan)
         self.store.add_session(sid, name, {"recording": name, **request}, dict(session.ports),
                                plan, st.get("state", "ready"))
         self.store.add_event("session", sid, "created", detail={"ports": dict(session.ports)})
@@ -355,6 +355,20 @@ class Daemon:
             for sid, s in live:
                 with contextlib.suppress(Exception):
                     self._record_status(sid, s)
+
+
+def fault_kinds(plan: dict) -> dict[str, list[str]]:
+    """Per output, the fault kinds its streams take (the page's toggles; replay.plan has the rule)."""
+    from replay.config import FAULT_KINDS, GNSS_FAULTS, IMU_FAULTS
+
+    out = {}
+    for name, o in (plan.get("outputs") or {}).items():
+        kinds = {plan["source_kinds"].get(s) or "" for s in o.get("sources", [])}
+        out[name] = [k for k in FAULT_KINDS
+                     if not (k in IMU_FAULTS and "imu-serial" not in kinds)
+                     and not (k in GNSS_FAULTS and not any(x.startswith("gnss") for x in kinds))
+                     and not (k == "split" and o.get("kind") in ("can", "slcan-pty"))]
+    return out
 
 
 def _jsonable(obj: Any) -> Any:

@@ -200,7 +200,6 @@ def test_a_damaged_file_in_the_data_dir_is_listed_with_its_error(tmp_path: Path,
 # --------------------------------------------------------------------------- jobs
 
 
-@pytest.mark.slow
 def test_render_job_runs_in_a_worker_with_progress_and_history_survives_restart(tmp_path: Path) -> None:
     data = tmp_path / "data"
     with daemon_server(data) as (_d, url), client(url) as c:

@@ -3,8 +3,6 @@
 "use strict";
 
 const COMMON_FAULTS = ["drop", "corrupt_checksum", "split", "delay", "duplicate"];
-const IMU_FAULTS = ["status_fail", "stuck_axis", "saturate_axis"];
-const GNSS_FAULTS = ["gnss_outage", "position_jump"];
 const COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b"];
 const HISTORY_S = 60;
 
@@ -106,14 +104,9 @@ async function select(id) {
 }
 
 function outputKinds(name) {
-  const d = state.detail;
-  const plan = (d.plan && d.plan.outputs && d.plan.outputs[name]) || {};
-  const srcKinds = (plan.sources || []).map((s) => ((d.plan && d.plan.source_kinds) || {})[s] || "");
-  const kinds = plan.kind === "can" || plan.kind === "slcan-pty"
-    ? COMMON_FAULTS.filter((k) => k !== "split") : [...COMMON_FAULTS];
-  if (srcKinds.some((k) => k === "imu-serial" || k === "can")) kinds.push(...IMU_FAULTS);
-  if (srcKinds.some((k) => k.startsWith("gnss"))) kinds.push(...GNSS_FAULTS);
-  return kinds;
+  // the fault kinds this output's streams take, as the daemon lists them in the session's plan
+  const fk = (state.detail.plan && state.detail.plan.fault_kinds) || {};
+  return fk[name] || COMMON_FAULTS;
 }
 
 function renderFaults() {
