@@ -1,0 +1,267 @@
+"""Output ports of a replay session: pseudo-terminals, serial devices/URLs, python-can buses.
+
+Every write is non-blocking: a slow or absent reader never stalls the scheduler or another output.
+
+- :class:`PtyPort`: a raw pty whose slave is reachable at a stable symlink (like socat's
+  ``link=``). The session keeps the slave open itself, so a reader that closes and re-opens the
+  link never gets EIO; to serve a re-connecting reader from "now" rather than with stale bytes, the
+  port watches the slave's input queue (``FIONREAD``): bytes left unread for ``stale_s`` mean no one
+  is reading, so they are discarded (``tcflush``) and counted as unsent, and the port reports the
+  reader as gone until the queue drains again.
+- :class:`SerialPort`: a device or any pyserial URL (``socket://``, ``rfc2217://``…); on a device the
+  UART output queue (``TIOCOUTQ``) is watched the same way.
+- :class:`CanPort`: any python-can interface (``socketcan:can0``); ``send(timeout=0)`` errors
+  (ENOBUFS on a full SocketCAN queue) count the frame as unsent instead of aborting.
+- the virtual CAN adapter (:class:`replay.slcan_adapter.SlcanAdapter`) is a :class:`PtyPort` that
+  speaks slcan.
+"""
+
+from __future__ import annotations
+
+import array
+import contextlib
+import errno
+import fcntl
+import os
+import termios
+import tty
+from pathlib import Path
+from typing import Any
+
+from nav.exceptions import HilnavError
+
+NS = 1_000_000_000
+N_TTY_BUF = 4095  # what FIONREAD on a pty slave can report at most
+SETTLE_NS = 3_000_000  # after a write, the reader queue count lags this long at most
+
+
+def _inq(fd: int, req: int = termios.FIONREAD) -> int:
+    buf = array.array("i", [0])
+    try:
+        fcntl.ioctl(fd, req, buf, True)
+    except OSError:
+        return 0
+    return int(buf[0])
+
+
+class Port:
+    """Common counters and reader state of an output port."""
+
+    kind = "?"
+
+    def __init__(self, name: str, stale_s: float) -> None:
+        self.name = name
+        self.path = ""
+        self.stale_ns = int(stale_s * NS)
+        self.reader_connected: bool | None = None
+        self.unsent_bytes = 0
+        self.events: list[tuple[str, str]] = []  # (kind, detail), drained by the engine
+        self._last_empty = 0
+        self._expect = 0
+        self._last_write = 0
+        self._pending = b""
+
+    def _set_connected(self, value: bool, why: str) -> None:
+        if self.reader_connected is not value:
+            if self.reader_connected is not None or value:
+                self.events.append(("reader-connected" if value else "reader-disconnected", why))
+            self.reader_connected = value
+
+    def write(self, data: bytes, now_ns: int) -> bool:
+        """Queue ``data`` without blocking; False if it (or part of it) could not be sent."""
+        raise NotImplementedError
+
+    def poll(self, now_ns: int) -> None:
+        """Housekeeping between sends (read commands from a client, check the reader)."""
+
+    def close(self) -> None:
+        pass
+
+
+class PtyPort(Port):
+    """A raw pseudo-terminal with a stable symlink; non-blocking writes to the master."""
+
+    kind = "pty"
+
+    def __init__(self, name: str, link: str | Path, stale_s: float = 0.25) -> None:
+        super().__init__(name, stale_s)
+        self.link = Path(link)
+        self.link.parent.mkdir(parents=True, exist_ok=True)
+        if self.link.exists() and not self.link.is_symlink():
+            raise HilnavError(f"output {name}: {self.link} exists and is not a symlink; choose another path")
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave, termios.TCSANOW)
+        attrs = termios.tcgetattr(self.slave)
+        attrs[3] &= ~termios.ECHO
+        termios.tcsetattr(self.slave, termios.TCSANOW, attrs)
+        os.set_blocking(self.master, False)
+        self.device = os.ttyname(self.slave)
+        tmp = self.link.with_name(self.link.name + f".tmp{os.getpid()}")
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        os.symlink(self.device, tmp)
+        os.replace(tmp, self.link)
+        self.path = str(self.link)
+
+    def backlog(self) -> int:
+        """Bytes written but not yet read by a reader of the slave."""
+        return _inq(self.slave) + len(self._pending)
+
+    def _check_reader(self, now_ns: int) -> None:
+        """A reader is there when the queue shrank since our last write; gone when bytes stayed
+        unread (no progress) for stale_s. FIONREAD counts at most the line discipline's 4 KiB."""
+        q = _inq(self.slave)
+        if q < self._expect and now_ns - self._last_write < SETTLE_NS:
+            return  # the kernel moves written bytes to the reader's queue asynchronously: not yet
+        if q < self._expect or q == 0:
+            if q < self._expect:
+                self._set_connected(True, "reading")
+            self._last_empty = now_ns
+        elif now_ns - self._last_empty > self.stale_ns:
+            # nobody has read for stale_s: drop what is queued so a reader that comes back gets "now"
+            with contextlib.suppress(termios.error, OSError):
+                termios.tcflush(self.slave, termios.TCIFLUSH)
+            self.unsent_bytes += q + len(self._pending)
+            self._pending = b""
+            self._last_empty = now_ns
+            q = 0
+            self._set_connected(False, f"{self._expect} bytes unread for {self.stale_ns / 1e9:g} s")
+        self._expect = q
+
+    def write(self, data: bytes, now_ns: int) -> bool:
+        self._check_reader(now_ns)
+        ok = self._write(data)
+        self._expect = min(self._expect + len(data), N_TTY_BUF)
+        self._last_write = now_ns
+        return ok
+
+    def _write(self, data: bytes) -> bool:
+        if self._pending:  # the rest of an earlier frame goes first, so no frame is cut short
+            try:
+                n = os.write(self.master, self._pending)
+            except BlockingIOError:
+                n = 0
+            self._pending = self._pending[n:]
+            if self._pending:
+                self.unsent_bytes += len(data)
+                return False
+        try:
+            n = os.write(self.master, data)
+        except BlockingIOError:
+            n = 0
+        except OSError as exc:
+            if exc.errno in (errno.EIO, errno.EAGAIN):
+                n = 0
+            else:
+                raise
+        if n == 0:
+            self.unsent_bytes += len(data)
+            return False
+        if n < len(data):
+            self._pending = bytes(data[n:])
+        return True
+
+    def poll(self, now_ns: int) -> None:
+        if self._pending:
+            with contextlib.suppress(BlockingIOError):
+                n = os.write(self.master, self._pending)
+                self._pending = self._pending[n:]
+                self._expect = min(self._expect + n, N_TTY_BUF)
+        self._check_reader(now_ns)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            if self.link.is_symlink() and os.readlink(self.link) == self.device:
+                self.link.unlink()
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self.master = self.slave = -1
+
+
+class SerialPort(Port):
+    """A serial device or pyserial URL at a baud rate; non-blocking writes."""
+
+    kind = "serial"
+
+    def __init__(self, name: str, target: str, baud: int, stale_s: float = 0.25) -> None:
+        super().__init__(name, stale_s)
+        import serial
+
+        try:
+            self.ser = serial.serial_for_url(target, baudrate=baud, timeout=0, write_timeout=0)
+        except (serial.SerialException, ValueError, OSError) as exc:
+            raise HilnavError(f"output {name}: cannot open {target} at {baud} baud: {exc}") from None
+        self.fd: int | None = None
+        fileno = getattr(self.ser, "fileno", None)
+        if fileno is not None and target.split("://")[0] not in ("socket", "rfc2217", "loop"):
+            with contextlib.suppress(Exception):
+                self.fd = int(fileno())
+                os.set_blocking(self.fd, False)
+        self.path = target
+
+    def write(self, data: bytes, now_ns: int) -> bool:
+        if self.fd is not None:
+            q = _inq(self.fd, termios.TIOCOUTQ)
+            if q == 0:
+                self._last_empty = now_ns
+            elif now_ns - self._last_empty > self.stale_ns:
+                with contextlib.suppress(termios.error, OSError):
+                    termios.tcflush(self.fd, termios.TCOFLUSH)
+                self.unsent_bytes += q
+                self._last_empty = now_ns
+            try:
+                n = os.write(self.fd, data)
+            except BlockingIOError:
+                n = 0
+        else:
+            try:
+                n = self.ser.write(data) or 0
+            except Exception:  # pyserial's URL handlers raise their own timeout/socket errors
+                n = 0
+        if n < len(data):
+            self.unsent_bytes += len(data) - n
+            return False
+        return True
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.ser.close()
+
+
+class CanPort(Port):
+    """A python-can bus; frames are sent with ``timeout=0`` and failures counted, never raised."""
+
+    kind = "can"
+
+    def __init__(self, name: str, target: str, bitrate: int, stale_s: float = 0.25) -> None:
+        super().__init__(name, stale_s)
+        import can
+
+        interface, _, channel = target.partition(":")
+        if not interface or not channel:
+            raise HilnavError(
+                f"output {name}: CAN target {target!r} must be '<python-can interface>:<channel>', "
+                f"e.g. socketcan:can0"
+            )
+        kw: dict[str, Any] = {"interface": interface, "channel": channel}
+        if interface not in ("virtual",):
+            kw["bitrate"] = bitrate
+        try:
+            self.bus = can.Bus(**kw)
+        except Exception as exc:  # python-can raises per-interface errors (and ImportErrors)
+            raise HilnavError(f"output {name}: cannot open CAN bus {target}: {exc}") from None
+        self.path = target
+        self._can = can
+        self.reader_connected = None
+
+    def send_frame(self, msg: Any) -> bool:
+        try:
+            self.bus.send(msg, timeout=0)
+        except self._can.CanError:
+            return False
+        return True
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.bus.shutdown()

@@ -1,0 +1,492 @@
+"""The scheduler loop of a replay session's process (see :mod:`replay.engine` for the design).
+
+:func:`main` is the process entry point: it opens the ports, reports ``("ready", ports, info)`` on
+its pipe, then obeys commands (``start``, ``pause``, ``resume``, ``stop``, ``seek``, ``faults``,
+``status``, ``close``) and sends ``("event", dict)`` and ``("status", dict)`` messages back.
+"""
+
+from __future__ import annotations
+
+import array
+import contextlib
+import heapq
+import os
+import queue
+import resource
+import select
+import sys
+import time
+import traceback
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from replay.config import FaultSpec, SessionConfig
+from replay.engine import (
+    HOUSEKEEP_MIN_NS,
+    LEAD_NS,
+    NS,
+    STATUS_NS,
+    Feeder,
+    OutSlot,
+    Segment,
+    enable_realtime,
+    open_port,
+)
+from replay.faults import FaultSet
+from replay.outputs import CanPort, PtyPort
+from replay.slcan_adapter import SlcanAdapter, slcan_line
+
+mono = time.monotonic_ns
+
+
+class Scheduler:
+    def __init__(
+        self, config: SessionConfig, plan: dict[str, Any], conn: Any, send_log: str | None = None
+    ) -> None:
+        self.config = config
+        self.plan = plan
+        self.conn = conn
+        self.fd = conn.fileno()
+        run_dir = Path(config.run_dir or Path.cwd())
+        self.slots: list[OutSlot] = []
+        try:
+            for i, o in enumerate(config.outputs):
+                po = dict(plan["outputs"][o.name])
+                po["pace_bytes"] = o.pace_bytes
+                port = open_port(o, po, run_dir, config.stale_s)
+                self.slots.append(OutSlot(i, o.name, port, po, o.kind in ("can", "slcan-pty")))
+        except Exception:
+            self.close_ports()
+            raise
+        self.set_faults(config.faults, log=False)
+        self.feeder = Feeder(config, plan, self.slots)
+        self.state = "ready"
+        self.gen = 0
+        self.rate = float(config.rate)
+        self.inv_rate = 1.0 / self.rate
+        self.anchor_mono = 0
+        self.anchor_rec = 0
+        self.offset = 0
+        self.loop_count = 0
+        self.pos_rec = plan["start_ns"]
+        self.errors: list[str] = []
+        self.started_at: str | None = None
+        self.seg: Segment | None = None
+        self.idx = 0
+        self.feeder_done = False
+        self.delayed: list[tuple] = []  # (deadline, seq, out, piece, t_rec, starts a frame)
+        self._seq = 0
+        self.margin = config.spin_us * 1000
+        self.overshoot = array.array("q", [0] * 256)
+        self.n_over = 0
+        self.late_ns = 500_000
+        self.last_status = 0
+        self.send_log_path = send_log
+        self.log_out = array.array("b")
+        self.log_sched = array.array("q")
+        self.log_sent = array.array("q")
+        self.log_rec = array.array("q")
+        self.realtime: dict[str, Any] = {}
+        self._cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+        self._wall0 = mono()
+        self._last_poll = 0
+
+    # ------------------------------------------------------------------ messages
+    def send(self, msg: tuple) -> None:
+        with contextlib.suppress(BrokenPipeError, OSError):
+            self.conn.send(msg)
+
+    def event(self, kind: str, output: str | None, detail: str, t_rec: int | None = None) -> None:
+        self.send(
+            (
+                "event",
+                {
+                    "t_ns": time.time_ns(),
+                    "recording_s": round((t_rec if t_rec is not None else self.pos_rec) / NS, 6),
+                    "kind": kind,
+                    "output": output,
+                    "detail": detail,
+                },
+            )
+        )
+
+    def status(self) -> dict[str, Any]:
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        wall = max(mono() - self._wall0, 1) / NS
+        cpu = (ru.ru_utime + ru.ru_stime) - (self._cpu0.ru_utime + self._cpu0.ru_stime)
+        return {
+            "state": self.state,
+            "position_s": round(self.pos_rec / NS, 6),
+            "duration_s": self.plan["duration_s"],
+            "rate": self.rate,
+            "fast": self.config.fast,
+            "loop": self.config.loop,
+            "loop_count": self.loop_count,
+            "timing": self.config.timing,
+            "outputs": {s.name: s.status() for s in self.slots},
+            "errors": list(self.errors[-20:]),
+            "started_at": self.started_at,
+            "realtime": self.realtime,
+            "spin_margin_us": round(self.margin / 1e3, 1),
+            "cpu_percent": round(100.0 * cpu / wall, 1),
+            "pid": os.getpid(),
+        }
+
+    def push_status(self) -> None:
+        self.last_status = mono()
+        self.send(("status", self.status()))
+
+    def drain_port_events(self) -> None:
+        for s in self.slots:
+            while s.port.events:
+                kind, detail = s.port.events.pop(0)
+                self.event(kind, s.name, detail)
+            while s.faults.events:
+                kind, detail = s.faults.events.pop(0)
+                self.event(kind, s.name, detail)
+
+    # ------------------------------------------------------------------ commands
+    def set_faults(self, faults: list[FaultSpec], log: bool = True) -> None:
+        for s in self.slots:
+            injected = s.faults.injected
+            s.faults = FaultSet([f for f in faults if f.output == s.name])
+            s.faults.injected = injected
+        if log:
+            self.event(
+                "faults",
+                None,
+                f"{len(faults)} fault(s) set: " + ", ".join(f"{f.output}:{f.kind}" for f in faults),
+            )
+
+    def set_state(self, state: str, detail: str = "") -> None:
+        if state != self.state:
+            self.state = state
+            self.event("state", None, state + (f": {detail}" if detail else ""))
+
+    def restart_feed(self, start_ns: int, powerup: bool = False) -> None:
+        self.gen += 1
+        self.seg = None
+        self.idx = 0
+        self.feeder_done = False
+        self.delayed.clear()
+        while True:
+            try:
+                self.feeder.q.get_nowait()
+            except queue.Empty:
+                break
+        self.feeder.restart(self.gen, start_ns, 0, powerup)
+        self.loop_count = 0
+        self.offset = 0
+
+    def anchor(self, rec_ns: int, lead_ns: int = LEAD_NS) -> None:
+        self.anchor_rec = rec_ns
+        self.anchor_mono = mono() + lead_ns
+
+    def command(self, msg: tuple) -> bool:
+        """Handle one command; False when the process should exit."""
+        cmd = msg[0]
+        if cmd == "start":
+            if self.state in ("ready", "stopped", "finished"):
+                start = self.plan["start_ns"]
+                pu = bool(self.config.powerup)
+                self.restart_feed(start, pu)
+                self.anchor(start - (int(self.config.powerup_s * NS) if pu else 0))
+                self.pos_rec = start
+                self.started_at = datetime.now(UTC).isoformat(timespec="milliseconds")
+                self.set_state("running")
+        elif cmd == "pause":
+            if self.state == "running":
+                self.pos_rec = self.current_rec()
+                self.set_state("paused")
+        elif cmd == "resume":
+            if self.state == "paused":
+                self.anchor(self.pos_rec + self.offset, 0)
+                self.set_state("running")
+        elif cmd == "stop":
+            if self.state in ("running", "paused"):
+                self.set_state("stopped")
+        elif cmd == "seek":
+            t_ns = round(float(msg[1]) * NS)
+            t_ns = min(max(t_ns, self.plan["first_ns"]), self.plan["last_ns"])
+            self.restart_feed(t_ns)
+            self.pos_rec = t_ns
+            self.anchor(t_ns)
+            self.event("seek", None, f"to {t_ns / NS:.3f} s")
+            if self.state in ("stopped", "finished", "ready"):
+                self.set_state("paused")
+        elif cmd == "faults":
+            self.set_faults([FaultSpec.model_validate(f) for f in msg[1]])
+        elif cmd == "status":
+            pass
+        elif cmd == "close":
+            return False
+        self.push_status()
+        return True
+
+    def read_commands(self) -> bool:
+        while self.conn.poll():
+            try:
+                msg = self.conn.recv()
+            except (EOFError, OSError):
+                return False
+            if not self.command(msg):
+                return False
+        return True
+
+    # ------------------------------------------------------------------ timing
+    def current_rec(self) -> int:
+        if self.state != "running":
+            return self.pos_rec
+        return self.anchor_rec + int((mono() - self.anchor_mono) * self.rate) - self.offset
+
+    def deadline(self, t_eff: int) -> int:
+        return self.anchor_mono + int((t_eff - self.anchor_rec) * self.inv_rate)
+
+    def idle(self, until: int | None, now: int) -> bool:
+        """Housekeeping if there is time, then wait on the command pipe until ``until``."""
+        if until is None or until - now > HOUSEKEEP_MIN_NS or now - self._last_poll > 50_000_000:
+            self._last_poll = now
+            for s in self.slots:
+                s.port.poll(now)
+            self.drain_port_events()
+            if now - self.last_status > STATUS_NS:
+                self.push_status()
+            now = mono()
+        timeout = 0.05 if until is None else max(0.0, (until - now) / NS)
+        r, _, _ = select.select([self.fd], [], [], min(timeout, 0.05))
+        if r:
+            return self.read_commands()
+        if until is not None and timeout < 0.05:
+            over = mono() - until
+            self.overshoot[self.n_over % 256] = over
+            self.n_over += 1
+            if self.n_over % 256 == 0 and self.config.timing == "spin":
+                p99 = int(np.percentile(np.frombuffer(self.overshoot, np.int64), 99))
+                self.margin = min(max(p99 + 30_000, 30_000), self.config.spin_us * 1000)
+        return True
+
+    # ------------------------------------------------------------------ sending
+    def next_segment(self) -> bool:
+        """Move to the next segment; False if none is ready yet."""
+        while True:
+            try:
+                item = self.feeder.q.get_nowait()
+            except queue.Empty:
+                return False
+            if isinstance(item, Segment):
+                if item.gen != self.gen:
+                    continue
+                self.seg, self.idx = item, 0
+                return True
+            kind, gen = item[0], item[1]
+            if gen != self.gen:
+                continue
+            if kind == "end":
+                self.feeder_done = True
+                return False
+            if kind == "loop":
+                self.loop_count = item[2]
+                self.event("loop", None, f"pass {item[2] + 1}")
+                continue
+            if kind == "error":
+                self.errors.append(item[2])
+                self.set_state("error", item[2])
+                return False
+
+    def send_piece(self, s: OutSlot, piece: Any, first: bool, deadline: int, t_rec: int) -> None:
+        port = s.port
+        if s.is_can:
+            data = self._encode_can(s, piece)
+        else:
+            data = piece
+        if self.config.fast and s.wait_room and isinstance(port, PtyPort):
+            t_end = mono() + port.stale_ns
+            while port.backlog() > 32768 and mono() < t_end:
+                select.select([], [], [], 0.001)
+        now = mono()
+        if isinstance(port, CanPort):
+            ok = port.send_frame(data)
+        else:
+            ok = port.write(data, now)
+        err = now - deadline
+        if ok:
+            if first:
+                s.frames += 1
+            s.bytes += len(data) if not isinstance(port, CanPort) else int(piece[1])
+            s.note(err, self.late_ns)
+        elif first:
+            s.unsent += 1
+        if self.send_log_path is not None and first:
+            self.log_out.append(s.index)
+            self.log_sched.append(deadline)
+            self.log_sent.append(now if ok else -1)
+            self.log_rec.append(t_rec)
+
+    def _encode_can(self, s: OutSlot, frame: Any) -> Any:
+        arb, dlc, data, flags = frame
+        if isinstance(s.port, SlcanAdapter):
+            return slcan_line(arb, dlc, data, flags)
+        import can
+
+        return can.Message(
+            arbitration_id=arb,
+            is_extended_id=bool(flags & 1),
+            dlc=dlc,
+            data=data[:dlc],
+            is_remote_frame=bool(flags & 2),
+            is_fd=bool(flags & 16),
+            bitrate_switch=bool(flags & 32),
+        )
+
+    def dispatch(self, s: OutSlot, piece: Any, first: bool, deadline: int, t_rec: int) -> None:
+        if s.faults:
+            rep = s.faults.apply(t_rec, piece, s.is_can)
+            if rep is not None:
+                for k, (delay, p, start) in enumerate(rep):  # [] : dropped (counted as a fault)
+                    if delay == 0 and k == 0:
+                        self.send_piece(s, p, first and start, deadline, t_rec)
+                    else:
+                        self._seq += 1
+                        heapq.heappush(
+                            self.delayed, (deadline + delay, self._seq, s.index, p, t_rec, first and start)
+                        )
+                return
+        self.send_piece(s, piece, first, deadline, t_rec)
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> None:
+        self.feeder.start()
+        self.realtime = enable_realtime(self.config.realtime)
+        spin = self.config.timing == "spin"
+        fast = self.config.fast
+        alive = True
+        while alive:
+            if self.state != "running":
+                alive = self.idle(None, mono())
+                continue
+            seg = self.seg
+            if seg is None or self.idx >= seg.n:
+                if not self.next_segment():
+                    if self.feeder_done and not self.delayed:
+                        self.pos_rec = min(self.pos_rec, self.plan["last_ns"])
+                        self.set_state("finished")
+                        self.push_status()
+                        continue
+                    if self.state != "running":
+                        continue
+                    if not self.delayed:
+                        alive = self.idle(mono() + 2_000_000, mono())
+                        continue
+                seg = self.seg
+            # the next send: from the segment or a delayed/split piece, whichever is due first
+            use_delayed = False
+            if seg is not None and self.idx < seg.n:
+                t_eff = seg.ts[self.idx]
+                dl = mono() if fast else self.deadline(t_eff)
+                if self.delayed and self.delayed[0][0] < dl:
+                    use_delayed = True
+                    dl = self.delayed[0][0]
+            elif self.delayed:
+                use_delayed = True
+                dl = self.delayed[0][0]
+            else:
+                continue
+            now = mono()
+            if dl - now > self.margin:
+                alive = self.idle(dl - self.margin if spin else dl, now)
+                if spin or mono() < dl:
+                    continue
+            if spin:
+                while mono() < dl:
+                    pass
+            if use_delayed:
+                d, _, out, piece, t_rec, start = heapq.heappop(self.delayed)
+                self.send_piece(self.slots[out], piece, start, d, t_rec)
+                continue
+            assert seg is not None
+            i = self.idx
+            self.idx = i + 1
+            self.offset = seg.offset
+            t_rec = seg.ts[i] - seg.offset
+            self.pos_rec = t_rec
+            if fast:
+                self.anchor_mono, self.anchor_rec = dl, seg.ts[i]
+            self.dispatch(self.slots[seg.outs[i]], seg.items[i], seg.firsts[i], dl, t_rec)
+            if fast and (i & 255) == 0:
+                alive = self.idle(mono(), mono())
+        self.shutdown()
+
+    def save_send_log(self) -> None:
+        if self.send_log_path is None:
+            return
+        tmp = self.send_log_path + ".tmp.npz"
+        np.savez(
+            tmp,
+            out=np.frombuffer(self.log_out, np.int8),
+            sched_ns=np.frombuffer(self.log_sched, np.int64),
+            sent_ns=np.frombuffer(self.log_sent, np.int64),
+            rec_ns=np.frombuffer(self.log_rec, np.int64),
+            names=np.array([s.name for s in self.slots]),
+        )
+        os.replace(tmp, self.send_log_path)
+
+    def close_ports(self) -> None:
+        for s in self.slots:
+            with contextlib.suppress(Exception):
+                s.port.close()
+
+    def shutdown(self) -> None:
+        if self.state in ("running", "paused"):
+            self.set_state("stopped", "closed")
+        self.feeder.close()
+        with contextlib.suppress(Exception):
+            self.save_send_log()
+        self.send(("status", self.status()))
+        self.close_ports()
+        self.send(("closed",))
+
+
+def main(fd: int) -> None:
+    """Process entry point (``python -m replay.scheduler FD``, started by replay.session.Session)."""
+    sys.setswitchinterval(0.0002)  # the feeder thread yields the GIL quickly to the scheduler
+    from multiprocessing.connection import Connection
+
+    conn = Connection(fd)
+    try:
+        config_json, plan, send_log = conn.recv()
+    except (EOFError, OSError):
+        return
+    try:
+        config = SessionConfig.model_validate(config_json)
+        sched = Scheduler(config, plan, conn, send_log)
+    except Exception as exc:
+        conn.send(
+            (
+                "failed",
+                f"{exc}" if exc.__class__.__name__ == "HilnavError" else f"{type(exc).__name__}: {exc}",
+            )
+        )
+        return
+    conn.send(
+        (
+            "ready",
+            {s.name: s.port.path for s in sched.slots},
+            {s.name: getattr(s.port, "device", s.port.path) for s in sched.slots},
+        )
+    )
+    try:
+        sched.run()
+    except Exception as exc:
+        traceback.print_exc(file=sys.stderr)
+        with contextlib.suppress(Exception):
+            sched.errors.append(f"scheduler: {type(exc).__name__}: {exc}")
+            sched.state = "error"
+            sched.send(("status", sched.status()))
+            sched.shutdown()
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]))
