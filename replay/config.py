@@ -34,6 +34,14 @@ IMU_FAULTS = ("status_fail", "stuck_axis", "saturate_axis")
 GNSS_FAULTS = ("gnss_outage", "position_jump")
 
 
+def default_run_dir() -> Path:
+    """Where default pty links are made: ``$XDG_RUNTIME_DIR/hilnav-replay`` or ``/tmp/hilnav-replay``."""
+    import os
+    import tempfile
+
+    return Path(os.environ.get("XDG_RUNTIME_DIR") or tempfile.gettempdir()) / "hilnav-replay"
+
+
 class ReplayConfigError(HilnavError):
     """A session request that cannot run; the message says what to fix."""
 
@@ -93,7 +101,7 @@ class SessionConfig(pydantic.BaseModel):
     powerup: bool = False  # IMU power-up pattern at session start
     powerup_s: float = pydantic.Field(default=0.4, ge=0, le=10)  # how long the pattern lasts
     faults: list[FaultSpec] = []
-    run_dir: Path | None = None  # where default pty links are made
+    run_dir: Path | None = None  # where default pty links are made (default: default_run_dir())
     spin_us: int = pydantic.Field(default=300, ge=0, le=20_000)  # spin this long before a deadline
     max_load: float = pydantic.Field(default=0.8, gt=0, le=1.0)  # refuse a line/bus above this load
     stale_s: float = pydantic.Field(default=0.25, gt=0, le=60)  # unread this long: reader is gone

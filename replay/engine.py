@@ -167,7 +167,8 @@ class Feeder(threading.Thread):
         self.reader = RecordingReader(config.recording)
         self.q: queue.Queue = queue.Queue(maxsize=6)
         self.sources = list(plan["mapping"])
-        self.loop_len = int(plan["last_ns"] - plan["start_ns"] + plan["tail_ns"])
+        # a pass lasts from its first piece to one period of the fastest source after its last
+        self.loop_len = int(plan["last_ns"] - max(plan["start_ns"], plan["first_ns"]) + plan["tail_ns"])
         self._cv = threading.Condition()
         self._request: tuple[int, int, int, bool] | None = None  # gen, start_ns, loop_k, powerup
         self._gen = -1

@@ -114,7 +114,7 @@ class PtyPort(Port):
         if q < self._expect and now_ns - self._last_write < SETTLE_NS:
             return  # the kernel moves written bytes to the reader's queue asynchronously: not yet
         if q < self._expect or q == 0:
-            if q < self._expect:
+            if q < self._expect and q < N_TTY_BUF - 256:  # near full, the count is not exact
                 self._set_connected(True, "reading")
             self._last_empty = now_ns
         elif now_ns - self._last_empty > self.stale_ns:

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from replay.config import FaultSpec, SessionConfig
+from replay.config import FaultSpec, SessionConfig, default_run_dir
 from replay.engine import (
     HOUSEKEEP_MIN_NS,
     LEAD_NS,
@@ -50,7 +50,7 @@ class Scheduler:
         self.plan = plan
         self.conn = conn
         self.fd = conn.fileno()
-        run_dir = Path(config.run_dir or Path.cwd())
+        run_dir = Path(config.run_dir or default_run_dir())
         self.slots: list[OutSlot] = []
         try:
             for i, o in enumerate(config.outputs):
@@ -132,6 +132,7 @@ class Scheduler:
             "realtime": self.realtime,
             "spin_margin_us": round(self.margin / 1e3, 1),
             "cpu_percent": round(100.0 * cpu / wall, 1),
+            "max_rss_mb": round(ru.ru_maxrss / 1024.0, 1),
             "pid": os.getpid(),
         }
 
