@@ -93,6 +93,7 @@ class OutSlot:
         self.max_err = 0
         self.faults = FaultSet([])
         self.wait_room = isinstance(port, PtyPort)
+        self.busy_until = 0  # monotonic ns: a split frame's rest is due then, later pieces wait
 
     def note(self, err_ns: int, late_ns: int) -> None:
         self.err[self.n_err % RING] = err_ns

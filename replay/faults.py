@@ -298,7 +298,7 @@ class FaultSet:
             kind, p = f.spec.kind, f.spec.params
             cur = out if out is not None else [(0, piece, True)]
             self.injected += 1
-            if f.end_ns is None:  # windows log their start/end; single hits each
+            if f.end_ns is None or f.rng is not None:  # scheduled windows log start/end; hits each
                 self.events.append(("fault", f"{kind} at {t_rec / NS:.6f} s"))
             if kind in ("drop", "gnss_outage"):
                 return []

@@ -173,6 +173,8 @@ class Scheduler:
         self.idx = 0
         self.feeder_done = False
         self.delayed.clear()
+        for sl in self.slots:
+            sl.busy_until = 0
         while True:
             try:
                 self.feeder.q.get_nowait()
@@ -343,6 +345,10 @@ class Scheduler:
         )
 
     def dispatch(self, s: OutSlot, piece: Any, first: bool, deadline: int, t_rec: int) -> None:
+        if s.busy_until > deadline:  # a split frame's second part is still to come: the line is FIFO
+            self._seq += 1
+            heapq.heappush(self.delayed, (s.busy_until, self._seq, s.index, piece, t_rec, first))
+            return
         if s.faults:
             rep = s.faults.apply(t_rec, piece, s.is_can)
             if rep is not None:
@@ -354,6 +360,8 @@ class Scheduler:
                         heapq.heappush(
                             self.delayed, (deadline + delay, self._seq, s.index, p, t_rec, first and start)
                         )
+                        if not start:  # the rest of a split frame: hold the frames behind it
+                            s.busy_until = max(s.busy_until, deadline + delay)
                 return
         self.send_piece(s, piece, first, deadline, t_rec)
 
@@ -405,7 +413,11 @@ class Scheduler:
                     pass
             if use_delayed:
                 d, _, out, piece, t_rec, start = heapq.heappop(self.delayed)
-                self.send_piece(self.slots[out], piece, start, d, t_rec)
+                slot = self.slots[out]
+                if not start or d >= slot.busy_until:
+                    self.send_piece(slot, piece, start, d, t_rec)
+                else:
+                    self.dispatch(slot, piece, start, d, t_rec)
                 continue
             assert seg is not None
             i = self.idx
