@@ -41,7 +41,8 @@ def served(tmp_path_factory):
         F(output="imu", kind="duplicate", at_s=0.9),
         F(output="imu", kind="status_fail", at_s=1.0, duration_s=0.2),
         F(output="imu", kind="stuck_axis", at_s=1.4, duration_s=0.2, params={"axis": 1}),
-        F(output="imu", kind="saturate_axis", at_s=1.8, duration_s=0.2, params={"sensor": "accel", "axis": 2}),
+        F(output="imu", kind="saturate_axis", at_s=1.8, duration_s=0.2,
+          params={"sensor": "accel", "axis": 2}),
         F(output="imu", kind="corrupt_checksum", at_s=2.2, duration_s=0.5, probability=0.05, seed=3),
         F(output="gnss", kind="gnss_outage", at_s=1.0, duration_s=0.5),
         F(output="gnss", kind="position_jump", at_s=2.0, duration_s=0.5, params={"north_m": 100.0}),
@@ -83,7 +84,7 @@ def test_drop_corrupt_split_delay_duplicate(served):
     assert data.count(delayed) == 1 and data.find(delayed) > data.find(after)  # overtaken: 8 ms late
     dup = frames[_at(frames, 0.9)][1]
     assert data.count(dup) == 2
-    f, stats = decode_buffer(data)
+    _f, stats = decode_buffer(data)
     assert stats.checksum_errors >= 1
     logged = {e["detail"].split(" at ")[0] for e in events if e["kind"] in ("fault", "fault-start")}
     assert {"drop", "corrupt_checksum", "split", "delay", "duplicate", "status_fail", "stuck_axis",
@@ -95,7 +96,7 @@ def _decoded_by_time(src, data: bytes):
     """Reader frames (decoded) with the recording time of the source frame they carry."""
     sf, _ = decode_buffer(src["imu"][0])
     t = src["imu"][2]
-    rf, stats = decode_buffer(data)
+    rf, _stats = decode_buffer(data)
     # the accelerometer counts and the counter bits identify a frame whatever else a fault changed
     key = lambda fr, i: (fr.accel_counts[i, :2].tobytes(), int(fr.msg_id[i]), int(fr.status1[i]) & 3)  # noqa: E731
     where = {key(sf, i): t[i] for i in range(len(sf))}
@@ -124,8 +125,8 @@ def test_status_stuck_and_saturated_axes(served):
 
 
 def test_random_faults_are_seeded_and_logged(served):
-    src, imu, _, _, events = served
-    rf, stats = decode_buffer(imu["data"].tobytes())
+    _src, imu, _, _, events = served
+    _rf, stats = decode_buffer(imu["data"].tobytes())
     hits = [e for e in events if e["kind"] == "fault" and e["detail"].startswith("corrupt_checksum")]
     randoms = [e for e in hits if float(e["detail"].split(" at ")[1].rstrip(" s")) >= 2.2]
     assert 5 <= len(randoms) <= 35  # 5 % of 300 frames
