@@ -300,10 +300,12 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
         return Response(status_code=204)
 
     @app.get("/sessions/{sid}/events", tags=["sessions"])
-    def session_events(sid: str, after: int = Query(0, ge=0), limit: int = Query(1000, ge=1, le=10_000)
+    def session_events(sid: str, after: int = Query(0, ge=0, description="only events after this seq"),
+                       limit: int = Query(1000, ge=1, le=10_000),
+                       newest: bool = Query(False, description="the newest `limit` events, not the first"),
                        ) -> list[dict]:
         """The session's event log (state changes, faults injected, errors, readers), oldest first."""
-        return daemon.events("session", sid, after, limit)
+        return daemon.events("session", sid, after, limit, newest)
 
     # ------------------------------------------------------------------ jobs
     @app.post("/jobs", tags=["jobs"], status_code=202)

@@ -314,12 +314,14 @@ class Daemon:
         self.store.delete_session(sid)
         shutil.rmtree(self.runs / sid, ignore_errors=True)
 
-    def events(self, owner: str, oid: str, after: int = 0, limit: int = 1000) -> list[dict]:
+    def events(
+        self, owner: str, oid: str, after: int = 0, limit: int = 1000, newest: bool = False
+    ) -> list[dict]:
         if owner == "session":
             self._session_row(oid)
         elif self.store.job(oid) is None:
             raise LookupError(f"job {oid!r} not found; GET /jobs lists them")
-        return self.store.events(owner, oid, after, limit)
+        return self.store.events(owner, oid, after, limit, newest=newest)
 
     # ------------------------------------------------------------------ status plumbing
     def _on_event(self, sid: str, e: dict) -> None:

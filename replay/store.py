@@ -227,11 +227,17 @@ class Store:
         )
         return int(cur.lastrowid or 0)
 
-    def events(self, owner: str, owner_id: str, after: int = 0, limit: int = 1000) -> list[dict[str, Any]]:
+    def events(
+        self, owner: str, owner_id: str, after: int = 0, limit: int = 1000, *, newest: bool = False
+    ) -> list[dict[str, Any]]:
+        """Events after sequence number ``after``, oldest first: the first ``limit`` (or the newest)."""
         rows = self._all(
-            "SELECT * FROM events WHERE owner=? AND owner_id=? AND seq>? ORDER BY seq LIMIT ?",
+            f"SELECT * FROM events WHERE owner=? AND owner_id=? AND seq>? ORDER BY seq "
+            f"{'DESC' if newest else ''} LIMIT ?",
             (owner, owner_id, after, limit),
         )
+        if newest:
+            rows.reverse()
         return [
             {
                 "seq": r["seq"],

@@ -121,6 +121,9 @@ def test_store_closes_what_a_dead_daemon_left_live(tmp_path: Path) -> None:
     assert s.job("j1")["state"] == "failed" and "restarted" in s.job("j1")["error"]
     ev = s.events("session", "s1")
     assert [e["kind"] for e in ev] == ["fault", "state"]
+    assert [e["kind"] for e in s.events("session", "s1", limit=1, newest=True)] == ["state"]
+    assert [e["kind"] for e in s.events("session", "s1", limit=1)] == ["fault"]
+    assert s.events("session", "s1", after=ev[0]["seq"]) == ev[1:]
     assert ev[0]["recording_s"] == 1.5 and ev[0]["output"] == "imu" and ev[0]["detail"] == {"kind": "drop"}
     assert "restarted" in ev[1]["detail"]["reason"]
     s.delete_session("s2")

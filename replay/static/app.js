@@ -4,7 +4,10 @@
 
 const COMMON_FAULTS = ["drop", "corrupt_checksum", "split", "delay", "duplicate"];
 const COLORS = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b"];
-const HISTORY_S = 60;
+const HISTORY_S = 60; // plots show at most the last minute
+const MIN_SPAN_S = 10;
+const MAX_EVENTS = 5000;
+const RATE_WINDOW_S = 1.0;
 
 const state = { sessions: [], selected: null, detail: null, history: {}, faults: {}, events: [] };
 const $ = (id) => document.getElementById(id);
@@ -94,7 +97,7 @@ async function select(id) {
     for (const f of state.detail.faults || []) {
       state.faults[`${f.output}:${f.kind}`] = f;
     }
-    state.events = (await api("GET", `/sessions/${id}/events`)).slice(-100);
+    state.events = (await api("GET", `/sessions/${id}/events?limit=${MAX_EVENTS}&newest=true`)).slice(-MAX_EVENTS);
   } catch (e) { say(e.message, true); return; }
   $("empty").hidden = true;
   $("detail").hidden = false;
@@ -226,24 +229,39 @@ function renderDetail() {
 }
 
 function renderEvents() {
+  // newest first; a run of the same kind on the same output (e.g. random drops) is one line
+  const groups = [];
+  for (const e of state.events) {
+    const g = groups[groups.length - 1];
+    if (g && g.kind === e.kind && g.output === e.output && e.kind !== "state") {
+      g.n++; g.last = e;
+    } else groups.push({ kind: e.kind, output: e.output, first: e, last: e, n: 1 });
+  }
   const ol = $("d-events");
   ol.replaceChildren();
-  for (const e of state.events.slice(-100).reverse()) {
+  const t = (e) => (e.recording_s !== null && e.recording_s !== undefined ? `${e.recording_s.toFixed(3)} s` : "");
+  for (const g of groups.slice(-100).reverse()) {
     const li = document.createElement("li");
-    const t = e.recording_s !== null && e.recording_s !== undefined ? `${e.recording_s.toFixed(3)} s ` : "";
-    li.textContent = `${t}${e.kind}${e.output ? " " + e.output : ""} ${JSON.stringify(e.detail || {})}`;
+    const where = `${g.kind}${g.output ? " " + g.output : ""}`;
+    li.textContent = g.n === 1 ? `${t(g.first)} ${where} ${JSON.stringify(g.first.detail || {})}`
+      : `${t(g.first)}–${t(g.last)} ${where} ×${g.n}, last ${JSON.stringify(g.last.detail || {})}`;
     ol.appendChild(li);
   }
 }
 
 // ------------------------------------------------------------------ plots
 function addSample(st) {
+  // one point per status snapshot; the frame rate over the last second of snapshots
   const now = performance.now() / 1000;
   for (const [name, o] of Object.entries(st.outputs || {})) {
     const h = (state.history[name] = state.history[name] || []);
-    const prev = h[h.length - 1];
     let rate = null;
-    if (prev && now > prev.t && o.frames >= prev.frames) rate = (o.frames - prev.frames) / (now - prev.t);
+    for (let i = h.length - 1; i >= 0; i--) {
+      if (now - h[i].t >= RATE_WINDOW_S || i === 0) {
+        if (now > h[i].t && (o.frames || 0) >= h[i].frames) rate = ((o.frames || 0) - h[i].frames) / (now - h[i].t);
+        break;
+      }
+    }
     h.push({ t: now, frames: o.frames || 0, p99: (o.send_err_us || {}).p99, rate });
     while (h.length && h[0].t < now - HISTORY_S) h.shift();
   }
@@ -254,8 +272,14 @@ function plot(canvas, key) {
   const W = canvas.width, H = canvas.height, L = 48, B = 18;
   ctx.clearRect(0, 0, W, H);
   const now = performance.now() / 1000;
-  let ymax = 0;
-  for (const h of Object.values(state.history)) for (const p of h) if (p[key] != null) ymax = Math.max(ymax, p[key]);
+  let ymax = 0, t0 = now;
+  for (const h of Object.values(state.history)) {
+    for (const p of h) {
+      if (p[key] != null) ymax = Math.max(ymax, p[key]);
+      t0 = Math.min(t0, p.t);
+    }
+  }
+  const span = Math.min(HISTORY_S, Math.max(MIN_SPAN_S, now - t0));
   ymax = ymax > 0 ? ymax * 1.15 : 1;
   ctx.strokeStyle = "#ccc"; ctx.fillStyle = "#666"; ctx.font = "11px sans-serif"; ctx.lineWidth = 1;
   for (let i = 0; i <= 4; i++) {
@@ -263,8 +287,8 @@ function plot(canvas, key) {
     ctx.beginPath(); ctx.moveTo(L, y); ctx.lineTo(W - 4, y); ctx.stroke();
     ctx.fillText(fmt(ymax * i / 4, ymax < 10 ? 1 : 0), 2, y + 4);
   }
-  ctx.fillText(`-${HISTORY_S} s`, L, H - 4); ctx.fillText("now", W - 28, H - 4);
-  const x = (t) => L + (W - 4 - L) * (1 - (now - t) / HISTORY_S);
+  ctx.fillText(`-${span.toFixed(0)} s`, L, H - 4); ctx.fillText("now", W - 28, H - 4);
+  const x = (t) => L + (W - 4 - L) * (1 - (now - t) / span);
   const y = (v) => 4 + (H - B - 8) * (1 - v / ymax);
   Object.entries(state.history).forEach(([name, h], i) => {
     ctx.strokeStyle = COLORS[i % COLORS.length]; ctx.lineWidth = 1.5; ctx.beginPath();
@@ -306,6 +330,7 @@ function connect() {
     const m = JSON.parse(ev.data);
     if (m.session !== state.selected) return;
     state.events.push(m);
+    if (state.events.length > MAX_EVENTS) state.events.splice(0, state.events.length - MAX_EVENTS);
     renderEvents();
   });
   es.addEventListener("job", (ev) => {
