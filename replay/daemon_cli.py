@@ -47,6 +47,8 @@ def register_serve(s: argparse._SubParsersAction) -> None:
     sv.add_argument("--main-job", action="store_true",
                     help="also serve the built-in Cessna pattern looping on imu/gnss ptys and a virtual "
                     "CAN adapter (rendered on first use)")
+    sv.add_argument("--main-job-duration", type=float, default=None, metavar="S",
+                    help="render only the first S seconds of the pattern (a quick look; default: all 20 min)")
     sv.add_argument("--log-level", default="warning", choices=("debug", "info", "warning", "error"))
     sv.set_defaults(func=serve)
 
@@ -101,7 +103,7 @@ def serve(args: argparse.Namespace) -> int:
         print(f"timing: {realtime_report()}", flush=True)
         if args.main_job:
             try:
-                main_job(daemon, url)
+                main_job(daemon, url, args.main_job_duration)
             except Exception as exc:  # report and keep serving: the API is still useful
                 print(f"hilnav: error: main job: {exc}", file=sys.stderr, flush=True)
 
@@ -128,12 +130,18 @@ def _builtin_scene_text(name: str) -> str:
     return path.read_text()
 
 
-def main_job(daemon: object, url: str) -> dict:
-    """Render (first use) and serve the Cessna pattern looping on imu/gnss ptys and an slcan adapter."""
+def main_job(daemon: object, url: str, duration_s: float | None = None) -> dict:
+    """Render (first use) and serve the Cessna pattern looping on imu/gnss ptys and an slcan adapter.
+
+    The ports are at stable paths, ``<data dir>/ports/{imu,gnss,can}``.
+    """
     from replay.daemon import Daemon
 
     assert isinstance(daemon, Daemon)
-    rec = daemon.recordings / MAIN_RECORDING
+    if duration_s is not None and not 0 < duration_s <= 36_000:
+        raise HilnavError(f"--main-job-duration {duration_s:g}: must be in (0, 36000] s")
+    name = MAIN_RECORDING if duration_s is None else MAIN_RECORDING.replace(".mcap", f"-{duration_s:g}s.mcap")
+    rec = daemon.recordings / name
     if not rec.is_file():
         scene_dir = daemon.data_dir / "scenes"
         scene_dir.mkdir(exist_ok=True)
@@ -144,7 +152,7 @@ def main_job(daemon: object, url: str) -> dict:
         scene.write_text(text)
         print(f"main job: rendering the {MAIN_SCENE} scene into {rec} (first use, a few minutes) …",
               flush=True)
-        job = daemon.jobs.submit_scene_file(scene, MAIN_RECORDING)
+        job = daemon.jobs.submit_scene_file(scene, name, duration_s)
         last = -1.0
         while True:
             j = daemon.store.job(job["id"]) or {}
@@ -157,15 +165,18 @@ def main_job(daemon: object, url: str) -> dict:
             time.sleep(0.5)
         if j["state"] != "succeeded":
             raise HilnavError(f"render job {j['state']}: {j.get('error')}")
+    ports_dir = daemon.data_dir / "ports"
+    ports_dir.mkdir(exist_ok=True)
     session = daemon.create_session({
-        "recording": MAIN_RECORDING,
-        "outputs": [{"name": "imu", "kind": "pty"}, {"name": "gnss", "kind": "pty"},
-                    {"name": "can", "kind": "slcan-pty"}],
+        "recording": name,
+        "outputs": [{"name": "imu", "kind": "pty", "target": str(ports_dir / "imu")},
+                    {"name": "gnss", "kind": "pty", "target": str(ports_dir / "gnss")},
+                    {"name": "can", "kind": "slcan-pty", "target": str(ports_dir / "can")}],
         "loop": True,
         "autostart": True,
     })
     ports = session["ports"]
-    print(f"main job: session {session['id']} serving {MAIN_RECORDING} looping at real time", flush=True)
+    print(f"main job: session {session['id']} serving {name} looping at real time; connect to", flush=True)
     for name, path in ports.items():
         how = {"imu": "HG1700-style serial frames, e.g. `python -m serial.tools.miniterm` or your INS",
                "gnss": "NMEA/UBX, e.g. `gpsd -N -n " + str(path) + "`",

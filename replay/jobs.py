@@ -168,11 +168,14 @@ class JobRunner:
         plan = kind.plan(req, self.recordings, self.work, jid)
         return self._enqueue(jid, req.kind, req.model_dump(), plan)  # type: ignore[attr-defined]
 
-    def submit_scene_file(self, scene: Path, out: str) -> dict:
+    def submit_scene_file(self, scene: Path, out: str, duration_s: float | None = None) -> dict:
         """Render a scene FILE the daemon wrote itself (the API only takes built-in scene names)."""
         dest = resolve_in(self.recordings, out)
-        plan = Plan(_cli("sim", "render", str(scene), "-o", str(dest)), {}, {"recording": out})
-        return self._enqueue(uuid.uuid4().hex[:12], "render", {"scene_file": str(scene), "out": out}, plan)
+        argv = _cli("sim", "render", str(scene), "-o", str(dest))
+        if duration_s is not None:
+            argv += ["--duration", repr(float(duration_s))]
+        req = {"scene_file": str(scene), "out": out, "duration_s": duration_s}
+        return self._enqueue(uuid.uuid4().hex[:12], "render", req, Plan(argv, {}, {"recording": out}))
 
     def _enqueue(self, jid: str, kind: str, request: dict, plan: Plan) -> dict:
         self.store.add_job(jid, kind, request)

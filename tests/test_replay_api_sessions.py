@@ -308,3 +308,63 @@ def test_hilnav_replay_serve_prints_its_url_needs_its_token_and_keeps_history(
     finally:
         p.send_signal(signal.SIGINT)
         p.communicate(timeout=30)
+
+
+@pytest.mark.slow
+def test_main_job_serves_the_pattern_on_stable_ports_until_ctrl_c(tmp_path: Path) -> None:
+    """`hilnav replay serve --main-job` (what `make run` runs), with a short pattern: it renders on
+    first use through a job, prints where to connect, serves imu/gnss ptys and the slcan adapter."""
+    import can
+
+    data = tmp_path / "data"
+    argv = [sys.executable, "-m", "hilnav", "replay", "serve", "--main-job", "--main-job-duration", "5",
+            "--port", "0", "--data-dir", str(data)]
+
+    def start() -> tuple[subprocess.Popen, list[str]]:
+        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+        lines: list[str] = []
+        while not lines or "status page" not in lines[-1]:
+            line = p.stdout.readline()  # type: ignore[union-attr]
+            assert line, (lines, p.stderr.read())  # type: ignore[union-attr]
+            lines.append(line)
+        return p, lines
+
+    p, lines = start()
+    try:
+        text = "".join(lines)
+        assert "rendering the cessna-pattern scene" in text and "looping at real time" in text
+        ports = {ln.split()[0]: ln.split()[1] for ln in lines if ln.startswith("  ") and "/ports/" in ln}
+        assert ports == {n: str(data.resolve() / "ports" / n) for n in ("imu", "gnss", "can")}
+        url = lines[0].split()[3]
+        assert lines[-1].split()[2] == url
+        reader = PtyReader(ports["imu"])
+        reader.start()
+        greader = PtyReader(ports["gnss"])
+        greader.start()
+        bus = can.Bus(interface="slcan", channel=ports["can"], bitrate=1_000_000)
+        try:
+            ids = set()
+            t_end = time.monotonic() + 1.5
+            while time.monotonic() < t_end:
+                m = bus.recv(0.2)
+                if m is not None:
+                    ids.add(m.arbitration_id)
+        finally:
+            bus.shutdown()
+        reader.close()
+        greader.close()
+        assert ids == {0x123, 0x124, 0x125, 0x126}
+        served = RecordingReader(data / "recordings" / "cessna-pattern-can-5s.mcap")
+        data_imu, _o, _t = served.read_bytes("imu")
+        got = bytes(reader.data)
+        assert len(got) > 15_000 and got[:44] in data_imu  # whole frames of the recording, from "now"
+        assert b"$GPGGA," in bytes(greader.data)
+    finally:
+        p.send_signal(signal.SIGINT)
+        _out, err = p.communicate(timeout=30)
+    assert p.returncode == 0 and "Traceback" not in err, err
+    assert not Path(ports["imu"]).exists()
+    p, lines = start()  # the second time the recording is there: no render
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=30)
+    assert not any("rendering" in ln for ln in lines)
