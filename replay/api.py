@@ -25,6 +25,7 @@ from fastapi import Body, FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sse_starlette.sse import EventSourceResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -35,7 +36,7 @@ from replay.api_metrics import registry_for
 from replay.config import FaultSpec, OutputSpec, SessionConfig
 from replay.daemon import Daemon, StateError
 from replay.jobs import IdentifyJob, RenderJob
-from replay.security import check_name, token_ok
+from replay.security import check_name, host_ok, token_ok
 
 log = logging.getLogger("hilnav.replay.api")
 STATIC = Path(__file__).with_name("static")
@@ -84,6 +85,9 @@ def _loc(loc: tuple | list) -> str:
 def _validation_message(errors: list[dict]) -> str:
     parts = []
     for e in errors[:8]:
+        if tuple(e.get("loc", ())) == ("body",) and isinstance(e.get("input"), (bytes, str)):
+            return ("invalid request: the body must be a JSON object sent with 'Content-Type: "
+                    "application/json' — see /docs for the schema")
         got = e.get("input")
         shown = "" if e.get("type") == "missing" else f" (got {json.dumps(got, default=str)[:60]})"
         parts.append(f"{_loc(e.get('loc', ()))}: {e.get('msg', 'invalid')}{shown}")
@@ -110,7 +114,7 @@ def _check_targets(daemon: Daemon, outputs: list[OutputSpec]) -> None:
 
 def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
     """The FastAPI application serving ``daemon``; with ``token`` every request must carry it."""
-    app = FastAPI(
+    app = FastAPIOffline(  # /docs and /redoc with their files served here: no CDN, works offline
         title="hilnav replay daemon",
         version=__version__,
         description="Real-time replay of hilnav recordings over serial and CAN: recordings, sessions, "
@@ -165,7 +169,24 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
         return err(500, f"internal error ({type(exc).__name__}: {exc}); "
                         "this is a hilnav bug, please report it")
 
-    # ------------------------------------------------------------------ token
+    # ------------------------------------------------------------------ host/origin, token
+    @app.middleware("http")
+    async def _guard(request: Request, call_next: Any) -> Response:
+        """Without a token the API is for this machine only: a Host or Origin naming another
+        machine (DNS rebinding, another site's page in the operator's browser) is refused."""
+        if not token:
+            host = request.headers.get("host", "")
+            origin = request.headers.get("origin")
+            if not host_ok(host):
+                return JSONResponse({"detail": f"Host {host!r} is not a loopback name; without a token the "
+                                               "daemon answers only to localhost/127.0.0.1/[::1]"},
+                                    status_code=421)
+            if origin not in (None, "null") and not host_ok(origin.split("://", 1)[-1]):
+                return JSONResponse({"detail": f"cross-site request from {origin!r} refused; use the "
+                                               "daemon's own page or a client that is not a browser"},
+                                    status_code=403)
+        return await call_next(request)
+
     if token:
         @app.middleware("http")
         async def _auth(request: Request, call_next: Any) -> Response:

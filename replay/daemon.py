@@ -98,6 +98,8 @@ class Daemon:
                 raise HilnavError(f"--data-dir {str(d)!r}: cannot create it ({exc.strerror})") from None
         self.upload_limit = upload_limit
         self.store = Store(self.data_dir / "replay.sqlite")
+        for stale in self.runs.iterdir():  # no session is live at start: a killed daemon's port folders
+            shutil.rmtree(stale, ignore_errors=True)
         self.broadcast = Broadcast()
         self.jobs = JobRunner(self.store, self.recordings, self.data_dir / "jobs",
                               on_change=self._job_changed)

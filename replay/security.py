@@ -40,6 +40,21 @@ def is_loopback(host: str) -> bool:
     return bool(addrs) and all(ipaddress.ip_address(a.split("%")[0]).is_loopback for a in addrs)
 
 
+def host_ok(host: str) -> bool:
+    """True if a Host header (``name[:port]``, ``[v6]:port``) names this machine's loopback."""
+    h = host.strip()
+    if h.startswith("["):
+        h = h[1:h.find("]")] if "]" in h else h[1:]
+    elif h.count(":") == 1:
+        h = h.split(":", 1)[0]
+    if h.lower() in ("localhost", "localhost."):
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False
+
+
 def load_token(token_file: str | os.PathLike | None = None, env: dict[str, str] | None = None) -> str | None:
     """The bearer token from ``token_file`` (first line) or the environment; None when neither is set."""
     env = os.environ if env is None else env

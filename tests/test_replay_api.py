@@ -357,3 +357,33 @@ def test_walking_the_openapi_schema_with_bad_requests_never_gives_500(tmp_path: 
         assert c.get("/nope").json()["detail"].startswith("no such endpoint GET /nope")
         r = c.delete("/health")
         assert r.status_code == 405 and "not allowed" in r.json()["detail"]
+
+
+def test_without_a_token_only_this_machine_may_ask(tmp_path: Path) -> None:
+    """DNS rebinding (a foreign Host) and other sites' pages (a foreign Origin) are refused."""
+    for h in ("127.0.0.1:8470", "localhost", "LOCALHOST:1", "[::1]:8470", "127.1.2.3"):
+        assert security.host_ok(h), h
+    for h in ("evil.example", "evil.example:8470", "10.0.0.1:80", "[2001:db8::1]:80", "", "127.0.0.1.evil"):
+        assert not security.host_ok(h), h
+    with daemon_server(tmp_path / "data") as (_d, url), client(url) as c:
+        r = c.get("/health", headers={"Host": "evil.example:8470"})
+        assert r.status_code == 421 and "not a loopback name" in r.json()["detail"]
+        r = c.post("/jobs", json={"kind": "render", "scene": "static", "out": "a.mcap"},
+                   headers={"Origin": "http://evil.example"})
+        assert r.status_code == 403 and "cross-site" in r.json()["detail"]
+        assert c.get("/jobs").json() == []
+        assert c.get("/health", headers={"Origin": url}).status_code == 200
+        # a form-style body is not taken as JSON (no cross-site 'simple request' can act)
+        r = c.post("/jobs", content=b'{"kind": "render", "scene": "static", "out": "a.mcap"}',
+                   headers={"Content-Type": "text/plain"})
+        assert r.status_code == 422 and "Content-Type: application/json" in r.json()["detail"]
+        assert c.get("/jobs").json() == []
+
+
+def test_api_docs_work_offline(tmp_path: Path) -> None:
+    with daemon_server(tmp_path / "data") as (_d, url), client(url) as c:
+        page = c.get("/docs").text
+        assert "cdn" not in page.lower() and "/static-offline-docs/swagger-ui-bundle.js" in page
+        js = c.get("/static-offline-docs/swagger-ui-bundle.js")
+        assert js.status_code == 200 and len(js.content) > 100_000
+        assert c.get("/openapi.json").json()["info"]["title"] == "hilnav replay daemon"
