@@ -36,19 +36,12 @@ from replay.api_metrics import registry_for
 from replay.config import FaultSpec, OutputSpec, SessionConfig
 from replay.daemon import Daemon, StateError
 from replay.jobs import IdentifyJob, RenderJob
-from replay.security import check_name, host_ok, token_ok
+from replay.security import RecordingName, host_ok, token_ok
 
 log = logging.getLogger("hilnav.replay.api")
 STATIC = Path(__file__).with_name("static")
 TOKEN_COOKIE = "hilnav_replay_token"
 UPLOAD_CHUNK = 1 << 20
-
-
-def _recording_name(v: str) -> str:
-    try:
-        return check_name(v)
-    except HilnavError as exc:
-        raise ValueError(str(exc)) from None
 
 
 #: a session request: SessionConfig's fields (kept in step with it), the recording by its name in
@@ -57,7 +50,7 @@ SessionRequest = pydantic.create_model(
     "SessionRequest",
     __config__=pydantic.ConfigDict(extra="forbid"),
     __doc__="A session: which recording, which ports, which source goes where, how to pace it.",
-    recording=(Annotated[str, pydantic.AfterValidator(_recording_name)],
+    recording=(RecordingName,
                pydantic.Field(description="recording name in the data directory (GET /recordings)")),
     autostart=(bool, pydantic.Field(False, description="start at once (else POST .../start)")),
     **{k: (f.annotation, f) for k, f in SessionConfig.model_fields.items()

@@ -29,8 +29,7 @@ from typing import Any, Literal
 
 import pydantic
 
-from nav.exceptions import HilnavError
-from replay.security import check_name, resolve_in
+from replay.security import RecordingName, resolve_in
 from replay.store import Store
 
 PROGRESS_RE = re.compile(rb"(\d+)\s*/\s*(\d+)\s+\w+|(\d+(?:\.\d+)?)\s*%")
@@ -44,7 +43,7 @@ class RenderJob(pydantic.BaseModel):
     model_config = pydantic.ConfigDict(extra="forbid")
     kind: Literal["render"] = "render"
     scene: str = pydantic.Field(description="built-in scene name (`hilnav sim scenes`), e.g. cessna-pattern")
-    out: str = pydantic.Field(description="recording name to create, e.g. pattern.mcap")
+    out: RecordingName = pydantic.Field(description="recording name to create, e.g. pattern.mcap")
     seed: int | None = pydantic.Field(None, ge=0, le=2**63 - 1)
     duration_s: float | None = pydantic.Field(None, gt=0, le=36_000)
     overwrite: bool = False
@@ -57,29 +56,13 @@ class RenderJob(pydantic.BaseModel):
                              "see `hilnav sim scenes`")
         return v
 
-    @pydantic.field_validator("out")
-    @classmethod
-    def _out(cls, v: str) -> str:
-        try:
-            return check_name(v)
-        except HilnavError as exc:
-            raise ValueError(str(exc)) from None
-
 
 class IdentifyJob(pydantic.BaseModel):
     """Identify the sensor-error statistics of a recording (``hilnav identify run``)."""
 
     model_config = pydantic.ConfigDict(extra="forbid")
     kind: Literal["identify"] = "identify"
-    recording: str = pydantic.Field(description="recording name in the data directory")
-
-    @pydantic.field_validator("recording")
-    @classmethod
-    def _rec(cls, v: str) -> str:
-        try:
-            return check_name(v)
-        except HilnavError as exc:
-            raise ValueError(str(exc)) from None
+    recording: RecordingName = pydantic.Field(description="recording name in the data directory")
 
 
 JobRequest = RenderJob | IdentifyJob

@@ -18,6 +18,9 @@ import os
 import re
 import socket
 from pathlib import Path
+from typing import Annotated
+
+import pydantic
 
 from nav.exceptions import HilnavError
 
@@ -117,6 +120,17 @@ def check_name(name: str) -> str:
             "or '-' ending in '.mcap' (at most 128 characters, no '/', no '..', not starting with '.')"
         )
     return name
+
+
+def _name_value(v: str) -> str:
+    try:
+        return check_name(v)
+    except HilnavError as exc:  # as a pydantic error: a 422 naming the field
+        raise ValueError(str(exc)) from None
+
+
+#: a request field holding a recording name (validated by :func:`check_name`)
+RecordingName = Annotated[str, pydantic.AfterValidator(_name_value)]
 
 
 def resolve_in(directory: Path, name: str) -> Path:

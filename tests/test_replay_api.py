@@ -6,17 +6,15 @@ recordings are real MCAP files rendered by `hilnav sim render`.
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import httpx
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
-from test_replay_api_helpers import REPO, client, daemon_server, render, wait_for
+from test_replay_api_helpers import REPO, SSEReader, client, daemon_server, render, wait_for
 
 from nav.exceptions import HilnavError
 from replay import security
@@ -290,29 +288,13 @@ def test_metrics_parse_as_prometheus_text(tmp_path: Path, rec: Path) -> None:
 def test_sse_streams_job_changes(tmp_path: Path, rec: Path) -> None:
     with daemon_server(tmp_path / "data") as (d, url), client(url) as c:
         (d.recordings / "a.mcap").write_bytes(rec.read_bytes())
-        got: list[dict] = []
-        ready = threading.Event()
-
-        def listen() -> None:
-            with httpx.stream("GET", url + "/events", timeout=30) as r:
-                assert r.headers["content-type"].startswith("text/event-stream")
-                ready.set()
-                event = None
-                for line in r.iter_lines():
-                    if line.startswith("event:"):
-                        event = line.split(":", 1)[1].strip()
-                    elif line.startswith("data:") and event == "job":
-                        msg = json.loads(line.split(":", 1)[1])
-                        got.append(msg["job"])
-                        if msg["job"]["state"] == "failed":
-                            return
-
-        t = threading.Thread(target=listen, daemon=True)
+        t = SSEReader(url + "/events", "job", lambda m: m["job"]["state"] == "failed")
         t.start()
-        assert ready.wait(10)
+        assert t.ready.wait(10) and t.content_type.startswith("text/event-stream")
         jid = c.post("/jobs", json={"kind": "identify", "recording": "a.mcap"}).json()["id"]
         t.join(30)
         assert not t.is_alive()
+        got = [m["job"] for m in t.got]
         assert [j["id"] for j in got] == [jid] * len(got)
         assert got[0]["state"] == "queued" and got[-1]["state"] == "failed"
         assert "running" in [j["state"] for j in got]

@@ -4,6 +4,7 @@ in a thread, and small real recordings rendered by the CLI."""
 from __future__ import annotations
 
 import contextlib
+import json
 import subprocess
 import sys
 import threading
@@ -73,6 +74,32 @@ def wait_for(pred, timeout: float = 20.0, every: float = 0.1):
         if time.monotonic() - t0 > timeout:
             raise AssertionError(f"condition not met within {timeout} s")
         time.sleep(every)
+
+
+class SSEReader(threading.Thread):
+    """Reads a server-sent-event stream with httpx in a thread: the data of each ``event`` kind
+    message, until ``stop(data)`` is true. ``ready`` is set once the response headers arrived."""
+
+    def __init__(self, url: str, event: str, stop, params: dict | None = None) -> None:
+        super().__init__(daemon=True)
+        self.url, self.event, self.stop, self.params = url, event, stop, params
+        self.got: list[dict] = []
+        self.content_type = ""
+        self.ready = threading.Event()
+
+    def run(self) -> None:
+        with httpx.stream("GET", self.url, params=self.params, timeout=30) as r:
+            self.content_type = r.headers["content-type"]
+            self.ready.set()
+            event = None
+            for line in r.iter_lines():
+                if line.startswith("event:"):
+                    event = line.split(":", 1)[1].strip()
+                elif line.startswith("data:") and event == self.event:
+                    msg = json.loads(line.split(":", 1)[1])
+                    self.got.append(msg)
+                    if self.stop(msg):
+                        return
 
 
 def client(url: str, token: str | None = None) -> httpx.Client:

@@ -5,7 +5,6 @@ history after a restart, and `hilnav replay serve` as a subprocess."""
 
 from __future__ import annotations
 
-import json
 import os
 import select
 import signal
@@ -18,7 +17,7 @@ from pathlib import Path
 import httpx
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
-from test_replay_api_helpers import REPO, client, daemon_server, render_with_can, wait_for
+from test_replay_api_helpers import REPO, SSEReader, client, daemon_server, render_with_can, wait_for
 
 from daq.recording import RecordingReader
 
@@ -210,29 +209,15 @@ def test_sse_metrics_and_history_after_a_restart(tmp_path: Path, rec: Path) -> N
         live_sid = c.post("/sessions", json={"recording": "a.mcap", "outputs": OUTPUTS, "rate": 2.0}).json()[
             "id"
         ]
-        statuses: list[dict] = []
-        ready = threading.Event()
-
-        def listen() -> None:
-            with httpx.stream("GET", url + "/events", params={"session": done_sid}, timeout=30) as r:
-                ready.set()
-                event = None
-                for line in r.iter_lines():
-                    if line.startswith("event:"):
-                        event = line.split(":", 1)[1].strip()
-                    elif line.startswith("data:") and event == "status":
-                        m = json.loads(line.split(":", 1)[1])
-                        assert m["session"] == done_sid
-                        statuses.append(m["status"])
-                        if m["status"]["state"] == "finished":
-                            return
-
-        t = threading.Thread(target=listen, daemon=True)
+        t = SSEReader(url + "/events", "status", lambda m: m["status"]["state"] == "finished",
+                      params={"session": done_sid})
         t.start()
-        assert ready.wait(10)
+        assert t.ready.wait(10)
         assert c.post(f"/sessions/{done_sid}/start").status_code == 200
         assert c.post(f"/sessions/{live_sid}/start").status_code == 200
         t.join(30)
+        assert {m["session"] for m in t.got} == {done_sid}
+        statuses = [m["status"] for m in t.got]
         assert not t.is_alive() and statuses[0]["state"] == "ready" and statuses[-1]["state"] == "finished"
         assert "running" in [s["state"] for s in statuses]
         final = c.get(f"/sessions/{done_sid}").json()["status"]
