@@ -186,6 +186,11 @@ function renderDetail() {
   $("d-state").className = `badge ${s}`;
   $("d-recording").textContent = `${d.recording} · rate ${fmt(st.rate ?? d.request.rate ?? 1, 2)}` +
     `${d.request.loop ? " · loop" : ""}`;
+  const rt = st.realtime || {};
+  const yes = (v) => (v ? "yes" : "no");
+  $("d-realtime").textContent = st.realtime ? `timing: SCHED_FIFO ${yes(rt.sched_fifo)}, memory locked ` +
+    `${yes(rt.mlockall)}${st.cpu_percent != null ? `, CPU ${fmt(st.cpu_percent, 0)} %` : ""}` +
+    `${(rt.notes || []).length ? " — " + rt.notes.join("; ") : ""}` : "";
   const dur = st.duration_s || 0;
   $("d-progress").max = dur || 1;
   $("d-progress").value = st.position_s || 0;
