@@ -218,7 +218,9 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
         return daemon.list_recordings()
 
     @app.get("/recordings/{name}", tags=["recordings"])
-    def show_recording(name: str, decode: bool = Query(True, description="run the codecs (slower)")) -> dict:
+    def show_recording(name: str, decode: bool = Query(
+            False, description="add the full `hilnav log info` report with the codecs (reads the whole file)")
+                       ) -> dict:
         """One recording's summary; with decode, the full `hilnav log info` report under `info`."""
         return daemon.recording_summary(name, decode=decode)
 

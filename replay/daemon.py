@@ -139,9 +139,9 @@ class Daemon:
         return p
 
     def recording_summary(self, name: str, *, decode: bool = False) -> dict:
-        """``hilnav log info`` of one recording (cached by size and mtime); decode=True adds the codecs."""
-        from daq.log_info import recording_info
-
+        """A recording's summary (cached by size and mtime): per source its kind, blocks, pieces or
+        frames, bytes, span and rate, read block by block (memory stays bounded for a 10 h file);
+        with ``decode`` also the full ``hilnav log info`` report (codecs, gaps) under ``info``."""
         p = self._existing(name)
         st = p.stat()
         key = (st.st_size, st.st_mtime_ns)
@@ -149,22 +149,12 @@ class Daemon:
         hit = self._info_cache.get(ck)
         if hit and hit[0] == key:
             return hit[1]
-        info = recording_info(p, decode=decode)
-        info["file"] = name
-        summary = {
-            "name": name,
-            "bytes": info["bytes"],
-            "modified": st.st_mtime,
-            "duration_s": max((s.get("duration_s") or 0.0 for s in info["sources"].values()), default=0.0),
-            "sources": {
-                k: {kk: v.get(kk) for kk in ("kind", "pieces", "frames", "pieces_per_s", "frames_per_s",
-                                             "duration_s", "data_bytes", "gaps", "decoded") if kk in v}
-                for k, v in info["sources"].items()
-            },
-            "metadata": info["metadata"].get("recording", {}),
-            "events": len(info["events"]),
-        }
+        summary = {"name": name, "bytes": st.st_size, "modified": st.st_mtime, **scan_recording(p)}
         if decode:
+            from daq.log_info import recording_info
+
+            info = recording_info(p, decode=True)
+            info["file"] = name
             summary["info"] = info
         self._info_cache[ck] = (key, summary)
         return summary
@@ -180,11 +170,10 @@ class Daemon:
         return out
 
     def validate_upload(self, tmp: Path, name: str) -> dict:
-        """Check an uploaded file is a finished hilnav recording with sources; HilnavError naming why."""
-        from daq.log_info import recording_info
-
+        """Check an uploaded file is a finished hilnav recording with sources, every block read and
+        checked (CRCs, columns); HilnavError naming why."""
         try:
-            info = recording_info(tmp, decode=False)
+            info = scan_recording(tmp)
         except HilnavError as exc:
             raise HilnavError(str(exc).replace(str(tmp), f"upload {name!r}")) from None
         if not info["sources"]:
@@ -359,6 +348,40 @@ class Daemon:
             for sid, s in live:
                 with contextlib.suppress(Exception):
                     self._record_status(sid, s)
+
+
+def scan_recording(path: Path) -> dict[str, Any]:
+    """Per-source counts, bytes and time span of a recording, read block by block (CRC-checked)."""
+    from daq.recording_reader import RecordingReader
+
+    r = RecordingReader(path)
+    acc: dict[str, dict[str, Any]] = {
+        n: {"kind": src.kind, "settings": src.settings, "blocks": 0, "count": 0, "data_bytes": 0,
+            "first_ns": None, "last_ns": None}
+        for n, src in r.sources.items()
+    }
+    for blk in r.iter_blocks():
+        a = acc[blk.source]
+        t = blk.t_ns
+        if t.size == 0:
+            continue
+        a["blocks"] += 1
+        a["count"] += int(t.size)
+        a["data_bytes"] += int(blk.arrays["data"].size) if blk.block == "bytes" else int(t.size) * 8
+        a["first_ns"] = int(t[0]) if a["first_ns"] is None else min(a["first_ns"], int(t[0]))
+        a["last_ns"] = int(t[-1]) if a["last_ns"] is None else max(a["last_ns"], int(t[-1]))
+    sources = {}
+    for n, a in acc.items():
+        span = (a["last_ns"] - a["first_ns"]) / 1e9 if a["first_ns"] is not None else 0.0
+        count = a.pop("count")
+        what = "frames" if a["kind"] == "can" else "pieces"
+        sources[n] = {**a, what: count, "duration_s": span,
+                      f"{what}_per_s": (count - 1) / span if span > 0 and count > 1 else None}
+    return {
+        "duration_s": max((s["duration_s"] for s in sources.values()), default=0.0),
+        "sources": sources,
+        "metadata": r.metadata.get("recording", {}),
+    }
 
 
 def fault_kinds(plan: dict) -> dict[str, list[str]]:

@@ -144,7 +144,7 @@ def test_recordings_upload_list_show_delete(tmp_path: Path, rec: Path) -> None:
         assert s["sources"]["imu"]["pieces"] == 2400 and s["duration_s"] == pytest.approx(4.0, abs=0.01)
         assert (d.recordings / "pattern.mcap").read_bytes() == rec.read_bytes()
         assert [x["name"] for x in c.get("/recordings").json()] == ["pattern.mcap"]
-        full = c.get("/recordings/pattern.mcap").json()
+        full = c.get("/recordings/pattern.mcap", params={"decode": True}).json()
         assert full["info"]["sources"]["imu"]["decoded"]["checksum_errors"] == 0
         assert full["info"]["sources"]["imu"]["decoded"]["frames"] == 2400
         # again: a clash, unless asked to overwrite
@@ -161,10 +161,13 @@ def test_recordings_upload_list_show_delete(tmp_path: Path, rec: Path) -> None:
 
 def test_bad_uploads_are_refused_with_why_and_leave_nothing(tmp_path: Path, rec: Path) -> None:
     data = rec.read_bytes()
+    mid = len(data) // 2
+    flipped = data[:mid] + bytes([data[mid] ^ 0xFF]) + data[mid + 1:]  # one bit pattern in a chunk
     with daemon_server(tmp_path / "data", upload_limit=len(data) + 10) as (d, url), client(url) as c:
         cases = [
             ("junk.mcap", b"hello, not a recording" * 10, 400, "not an MCAP file"),
             ("cut.mcap", data[: len(data) // 2], 400, "not finished"),
+            ("flipped.mcap", flipped, 400, "crc validation failed"),
             ("empty.mcap", b"", 400, "empty"),
             ("big.mcap", data + b"x" * 100, 413, "over the limit"),
         ]
@@ -218,7 +221,7 @@ def test_render_job_runs_in_a_worker_with_progress_and_history_survives_restart(
         assert progress == [0.5, 1.0]  # 2 chunks of 60 s, parsed from the command's progress bar
         states = [e["detail"]["state"] for e in ev if e["kind"] == "state"]
         assert states == ["queued", "running", "succeeded"]
-        s = c.get("/recordings/p.mcap", params={"decode": False}).json()
+        s = c.get("/recordings/p.mcap").json()
         assert s["duration_s"] == pytest.approx(61, abs=0.01)
         # the same output again: refused before it runs
         r = c.post("/jobs", json={"kind": "render", "scene": "cessna-pattern", "out": "p.mcap"})
