@@ -104,7 +104,7 @@ class SessionConfig(pydantic.BaseModel):
     run_dir: Path | None = None  # where default pty links are made (default: default_run_dir())
     spin_us: int = pydantic.Field(default=300, ge=0, le=20_000)  # spin this long before a deadline
     max_load: float = pydantic.Field(default=0.8, gt=0, le=1.0)  # refuse a line/bus above this load
-    stale_s: float = pydantic.Field(default=0.25, gt=0, le=60)  # unread this long: reader is gone
+    stale_s: float = pydantic.Field(default=0.5, gt=0, le=60)  # unread this long: reader is gone
     realtime: bool = True  # try SCHED_FIFO + mlockall (reported in status)
 
     @pydantic.model_validator(mode="after")

@@ -76,10 +76,10 @@ class Fault:
         return v
 
 
-def make_faults(specs: list[FaultSpec]) -> list[Fault]:
+def make_faults(specs: list[FaultSpec], origin_ns: int = 0) -> list[Fault]:
     out = []
     for s in specs:
-        start = None if s.at_s is None else round(s.at_s * NS)
+        start = None if s.at_s is None else origin_ns + round(s.at_s * NS)
         dur = s.duration_s if s.duration_s is not None else WINDOW_DEFAULT_S.get(s.kind)
         end = None if (start is None or dur is None) else start + round(dur * NS)
         rng = None
@@ -251,8 +251,9 @@ def _ubx_jump(piece: bytes, dn: float, de: float) -> bytes:
 class FaultSet:
     """The live faults of one output; :meth:`apply` rewrites one piece."""
 
-    def __init__(self, specs: list[FaultSpec]) -> None:
-        self.faults = make_faults(specs)
+    def __init__(self, specs: list[FaultSpec], origin_ns: int = 0) -> None:
+        self.origin = origin_ns
+        self.faults = make_faults(specs, origin_ns)
         self.injected = 0
         self.events: list[tuple[str, str]] = []  # (kind, detail) to log
 
@@ -277,7 +278,10 @@ class FaultSet:
                     if not inside:
                         f.hold.clear()
                     self.events.append(
-                        ("fault-start" if inside else "fault-end", f"{s.kind} at {t_rec / NS:.3f} s")
+                        (
+                            "fault-start" if inside else "fault-end",
+                            f"{s.kind} at {(t_rec - self.origin) / NS:.3f} s",
+                        )
                     )
                 if not inside:
                     return False
@@ -299,7 +303,7 @@ class FaultSet:
             cur = out if out is not None else [(0, piece, True)]
             self.injected += 1
             if f.end_ns is None or f.rng is not None:  # scheduled windows log start/end; hits each
-                self.events.append(("fault", f"{kind} at {t_rec / NS:.6f} s"))
+                self.events.append(("fault", f"{kind} at {(t_rec - self.origin) / NS:.6f} s"))
             if kind in ("drop", "gnss_outage"):
                 return []
             if kind == "duplicate":

@@ -19,6 +19,7 @@ Every write is non-blocking: a slow or absent reader never stalls the scheduler 
 from __future__ import annotations
 
 import array
+import collections
 import contextlib
 import errno
 import fcntl
@@ -57,8 +58,10 @@ class Port:
         self.unsent_bytes = 0
         self.events: list[tuple[str, str]] = []  # (kind, detail), drained by the engine
         self._last_empty = 0
-        self._expect = 0
-        self._last_write = 0
+        self._recent: collections.deque[tuple[int, int]] = collections.deque()
+        self._recent_bytes = 0
+        self._aged = 0  # bytes written more than SETTLE_NS ago since the last flush
+        self._since_ok = 0  # bytes written since the reader was last seen keeping up
         self._pending = b""
 
     def _set_connected(self, value: bool, why: str) -> None:
@@ -83,7 +86,7 @@ class PtyPort(Port):
 
     kind = "pty"
 
-    def __init__(self, name: str, link: str | Path, stale_s: float = 0.25) -> None:
+    def __init__(self, name: str, link: str | Path, stale_s: float = 0.5) -> None:
         super().__init__(name, stale_s)
         self.link = Path(link)
         self.link.parent.mkdir(parents=True, exist_ok=True)
@@ -108,31 +111,42 @@ class PtyPort(Port):
         return _inq(self.slave) + len(self._pending)
 
     def _check_reader(self, now_ns: int) -> None:
-        """A reader is there when the queue shrank since our last write; gone when bytes stayed
-        unread (no progress) for stale_s. FIONREAD counts at most the line discipline's 4 KiB."""
+        """A reader is there when the queue holds less than what was written over SETTLE_NS ago
+        (the kernel moves written bytes to the reader's queue asynchronously, so the newest may
+        not be counted yet); it is gone when no such progress shows for stale_s: what is queued
+        then is discarded and counted."""
+        recent = self._recent
+        while recent and now_ns - recent[0][0] > SETTLE_NS:
+            n = recent.popleft()[1]
+            self._recent_bytes -= n
+            self._aged += n
         q = _inq(self.slave)
-        if q < self._expect and now_ns - self._last_write < SETTLE_NS:
-            return  # the kernel moves written bytes to the reader's queue asynchronously: not yet
-        if q < self._expect or q == 0:
-            if q < self._expect and q < N_TTY_BUF - 256:  # near full, the count is not exact
-                self._set_connected(True, "reading")
+        if q < min(self._aged, N_TTY_BUF - 256):  # bytes written > SETTLE_NS ago were taken: a reader
+            self._set_connected(True, "reading")
+            self._last_empty = now_ns
+            self._aged = q  # from now on, what is queued counts as old and unread
+            self._since_ok = q + self._recent_bytes
+        elif q == 0 and self._aged == 0:  # nothing old to read
             self._last_empty = now_ns
         elif now_ns - self._last_empty > self.stale_ns:
-            # nobody has read for stale_s: drop what is queued so a reader that comes back gets "now"
+            # nobody has read for stale_s: drop what is queued so a reader that comes back gets "now";
+            # FIONREAD stops at the line discipline's 4 KiB, so count what was written since then
             with contextlib.suppress(termios.error, OSError):
                 termios.tcflush(self.slave, termios.TCIFLUSH)
-            self.unsent_bytes += q + len(self._pending)
+            lost = max(q, self._since_ok) if q >= N_TTY_BUF - 256 else q
+            self.unsent_bytes += lost + len(self._pending)
             self._pending = b""
             self._last_empty = now_ns
-            q = 0
-            self._set_connected(False, f"{self._expect} bytes unread for {self.stale_ns / 1e9:g} s")
-        self._expect = q
+            recent.clear()
+            self._recent_bytes = self._aged = self._since_ok = 0
+            self._set_connected(False, f"{lost} bytes unread for {self.stale_ns / 1e9:g} s")
 
     def write(self, data: bytes, now_ns: int) -> bool:
         self._check_reader(now_ns)
         ok = self._write(data)
-        self._expect = min(self._expect + len(data), N_TTY_BUF)
-        self._last_write = now_ns
+        self._recent.append((now_ns, len(data)))
+        self._recent_bytes += len(data)
+        self._since_ok += len(data)
         return ok
 
     def _write(self, data: bytes) -> bool:
@@ -166,7 +180,6 @@ class PtyPort(Port):
             with contextlib.suppress(BlockingIOError):
                 n = os.write(self.master, self._pending)
                 self._pending = self._pending[n:]
-                self._expect = min(self._expect + n, N_TTY_BUF)
         self._check_reader(now_ns)
 
     def close(self) -> None:
@@ -184,7 +197,7 @@ class SerialPort(Port):
 
     kind = "serial"
 
-    def __init__(self, name: str, target: str, baud: int, stale_s: float = 0.25) -> None:
+    def __init__(self, name: str, target: str, baud: int, stale_s: float = 0.5) -> None:
         super().__init__(name, stale_s)
         import serial
 
@@ -234,7 +247,7 @@ class CanPort(Port):
 
     kind = "can"
 
-    def __init__(self, name: str, target: str, bitrate: int, stale_s: float = 0.25) -> None:
+    def __init__(self, name: str, target: str, bitrate: int, stale_s: float = 0.5) -> None:
         super().__init__(name, stale_s)
         import can
 

@@ -20,6 +20,10 @@ Default mapping (when the request gives none for a source): a source goes to the
 same name; else an ``imu-serial`` source to the output named ``imu``, a ``gnss-*`` source to the
 output named ``gnss``, a ``can`` source to the output named ``can`` or to the only CAN output.
 Sources left unmapped are not played (listed in the plan).
+
+Recording times (``start_s``, ``seek``, fault ``at_s``, status ``position_s``) are seconds from
+the recording's time origin (:func:`time_origin`): 0 of the scene clock for a rendered recording,
+the first piece for a logged one (whose times are host UTC nanoseconds).
 """
 
 from __future__ import annotations
@@ -36,11 +40,18 @@ from replay.config import GNSS_FAULTS, IMU_FAULTS, OutputSpec, ReplayConfigError
 
 NS = 1_000_000_000
 SAMPLE_S = 60.0
+DAY_NS = 86_400 * NS
 SERIAL_KINDS = ("pty", "serial")
 CAN_KINDS = ("can", "slcan-pty")
 DEFAULT_BAUD = {"imu-serial": 921_600}  # gnss: 115200
 DEFAULT_BITRATE = 1_000_000
 UNENFORCED_CAN = ("virtual",)
+
+
+def time_origin(first_ns: int) -> int:
+    """Recording time 0: the scene clock's zero for a rendered recording (its pieces start near 0),
+    the first piece for a logged one (host UTC nanoseconds)."""
+    return 0 if first_ns < DAY_NS else int(first_ns)
 
 
 def can_frame_bits(dlc: np.ndarray, flags: np.ndarray) -> np.ndarray:
@@ -218,23 +229,28 @@ def validate(config: SessionConfig) -> dict[str, Any]:
             f"{', '.join(f'{k} [{v}]' for k, v in sorted(kinds.items()))}; outputs: "
             f"{', '.join(outputs)}); name outputs imu/gnss/can or give a mapping"
         )
-    start_ns = round(config.start_s * NS)
     firsts, lasts = [], []
-    srcs: dict[str, dict[str, Any]] = {}
+    ends: dict[str, tuple[int | None, int | None]] = {}
     for src in mapping:
-        first, last = _source_end(reader, src)
+        first, last = ends[src] = _source_end(reader, src)
         if first is not None:
             firsts.append(first)
             lasts.append(last)
-        info = _sample(reader, src, kinds[src], max(start_ns, first or 0))
-        info.update(output=mapping[src], first_ns=first, last_ns=last)
-        srcs[src] = info
     if not lasts:
         raise ReplayConfigError(f"recording {config.recording}: the mapped sources hold no data")
     rec_first, rec_last = min(firsts), max(lasts)
+    origin = time_origin(rec_first)
+    start_ns = origin + round(config.start_s * NS)
+    srcs: dict[str, dict[str, Any]] = {}
+    for src in mapping:
+        first, last = ends[src]
+        info = _sample(reader, src, kinds[src], max(start_ns, first or 0))
+        info.update(output=mapping[src], first_ns=first, last_ns=last)
+        srcs[src] = info
     if start_ns > rec_last:
         raise ReplayConfigError(
-            f"start_s {config.start_s:g} is after the end of the recording ({rec_last / NS:.3f} s)"
+            f"start_s {config.start_s:g} is after the end of the recording "
+            f"({(rec_last - origin) / NS:.3f} s)"
         )
     periods = [s["period_ns"] for s in srcs.values() if s["period_ns"] > 0]
     tail_ns = min(periods) if periods else 0
@@ -253,13 +269,13 @@ def validate(config: SessionConfig) -> dict[str, Any]:
         if not mine:
             warnings.append(f"output {name!r} gets no source")
         if o.kind in SERIAL_KINDS:
-            baud, origin, fmt = _serial_baud(
+            baud, baud_from, fmt = _serial_baud(
                 o, [reader.sources[s].settings for s in mine], [kinds[s] for s in mine]
             )
             bpb = bits_per_byte(fmt)
             bps = sum(srcs[s]["bytes_per_s"] for s in mine)
             load1 = bps * bpb / baud
-            entry.update(baud=baud, baud_from=origin, line_format=fmt, bytes_per_s=bps, bits_per_byte=bpb)
+            entry.update(baud=baud, baud_from=baud_from, line_format=fmt, bytes_per_s=bps, bits_per_byte=bpb)
             what = f"{bps:.0f} B/s × {bpb} bits at {baud} baud {fmt}"
         else:
             bitrate = o.bitrate or DEFAULT_BITRATE
@@ -313,7 +329,8 @@ def validate(config: SessionConfig) -> dict[str, Any]:
         "outputs": plan_outputs,
         "first_ns": rec_first,
         "last_ns": rec_last,
-        "start_ns": max(start_ns, 0),
+        "start_ns": max(start_ns, rec_first),
+        "origin_ns": origin,
         "tail_ns": tail_ns,
         "duration_s": (rec_last - rec_first + tail_ns) / NS,
         "warnings": warnings,

@@ -49,8 +49,13 @@ def parse_port(name: str, text: str) -> OutputSpec:
             raise ReplayConfigError(f"--can {text}: a CAN output is slcan-pty or <interface>:<channel>")
         if not can and kind != "pty":
             raise ReplayConfigError(f"--{name} {text}: slcan-pty is for --can")
-        return OutputSpec(name=name, kind=kind, target=link or None, baud=None if can else rate,
-                          bitrate=rate if can else None)
+        return OutputSpec(
+            name=name,
+            kind=kind,
+            target=link or None,
+            baud=None if can else rate,
+            bitrate=rate if can else None,
+        )
     if can:
         if ":" not in t:
             raise ReplayConfigError(
@@ -84,9 +89,13 @@ def parse_fault(text: str) -> FaultSpec:
             params[k] = val
     try:
         return FaultSpec(
-            output=m["out"], kind=m["kind"], at_s=None if m["at"] is None else float(m["at"]),
+            output=m["out"],
+            kind=m["kind"],
+            at_s=None if m["at"] is None else float(m["at"]),
             duration_s=None if m["dur"] is None else float(m["dur"]),
-            probability=None if m["p"] is None else float(m["p"]), seed=seed, params=params,
+            probability=None if m["p"] is None else float(m["p"]),
+            seed=seed,
+            params=params,
         )
     except pydantic.ValidationError as exc:
         raise config_error(exc, f"--fault {text!r}") from None
@@ -120,8 +129,16 @@ def build_config(args: argparse.Namespace) -> SessionConfig:
     faults = [parse_fault(f) for f in args.fault]
     try:
         return SessionConfig(
-            recording=Path(args.recording), outputs=outputs, mapping=mapping, rate=args.rate, fast=args.fast,
-            loop=args.loop, start_s=args.start, timing=args.timing, powerup=args.powerup, faults=faults,
+            recording=Path(args.recording),
+            outputs=outputs,
+            mapping=mapping,
+            rate=args.rate,
+            fast=args.fast,
+            loop=args.loop,
+            start_s=args.start,
+            timing=args.timing,
+            powerup=args.powerup,
+            faults=faults,
             run_dir=Path(args.run_dir) if args.run_dir else None,
         )
     except pydantic.ValidationError as exc:
@@ -156,8 +173,11 @@ def play(args: argparse.Namespace) -> int:
 
     def on_event(e: dict) -> None:
         if e["kind"] not in ("state",):
-            print(f"[{e['recording_s']:10.3f} s] {e['kind']} {e.get('output') or ''} {e['detail']}",
-                  file=sys.stderr, flush=True)
+            print(
+                f"[{e['recording_s']:10.3f} s] {e['kind']} {e.get('output') or ''} {e['detail']}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     session = Session(config, on_event=on_event)
     stop = {"flag": False}
@@ -180,9 +200,12 @@ def play(args: argparse.Namespace) -> int:
         st = session.status(fresh=True)
         rt = st.get("realtime", rt)
         notes = "; ".join(rt.get("notes", []))
-        print(f"playing {config.recording} at rate {config.rate:g}{' (fast)' if config.fast else ''}"
-              f"{' looping' if config.loop else ''}; SCHED_FIFO {'on' if rt.get('sched_fifo') else 'off'}"
-              f"{f' ({notes})' if notes else ''}", flush=True)
+        print(
+            f"playing {config.recording} at rate {config.rate:g}{' (fast)' if config.fast else ''}"
+            f"{' looping' if config.loop else ''}; SCHED_FIFO {'on' if rt.get('sched_fifo') else 'off'}"
+            f"{f' ({notes})' if notes else ''}",
+            flush=True,
+        )
         last = time.monotonic()
         while not stop["flag"]:
             if session.wait(0.2):

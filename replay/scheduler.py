@@ -36,7 +36,7 @@ from replay.engine import (
     open_port,
 )
 from replay.faults import FaultSet
-from replay.outputs import CanPort, PtyPort
+from replay.outputs import SETTLE_NS, CanPort, PtyPort
 from replay.slcan_adapter import SlcanAdapter, slcan_line
 
 mono = time.monotonic_ns
@@ -105,7 +105,9 @@ class Scheduler:
                 "event",
                 {
                     "t_ns": time.time_ns(),
-                    "recording_s": round((t_rec if t_rec is not None else self.pos_rec) / NS, 6),
+                    "recording_s": round(
+                        ((t_rec if t_rec is not None else self.pos_rec) - self.plan["origin_ns"]) / NS, 6
+                    ),
                     "kind": kind,
                     "output": output,
                     "detail": detail,
@@ -119,7 +121,7 @@ class Scheduler:
         cpu = (ru.ru_utime + ru.ru_stime) - (self._cpu0.ru_utime + self._cpu0.ru_stime)
         return {
             "state": self.state,
-            "position_s": round(self.pos_rec / NS, 6),
+            "position_s": round((self.pos_rec - self.plan["origin_ns"]) / NS, 6),
             "duration_s": self.plan["duration_s"],
             "rate": self.rate,
             "fast": self.config.fast,
@@ -153,7 +155,7 @@ class Scheduler:
     def set_faults(self, faults: list[FaultSpec], log: bool = True) -> None:
         for s in self.slots:
             injected = s.faults.injected
-            s.faults = FaultSet([f for f in faults if f.output == s.name])
+            s.faults = FaultSet([f for f in faults if f.output == s.name], self.plan["origin_ns"])
             s.faults.injected = injected
         if log:
             self.event(
@@ -212,7 +214,7 @@ class Scheduler:
             if self.state in ("running", "paused"):
                 self.set_state("stopped")
         elif cmd == "seek":
-            t_ns = round(float(msg[1]) * NS)
+            t_ns = self.plan["origin_ns"] + round(float(msg[1]) * NS)
             t_ns = min(max(t_ns, self.plan["first_ns"]), self.plan["last_ns"])
             self.restart_feed(t_ns)
             self.pos_rec = t_ns
@@ -365,6 +367,18 @@ class Scheduler:
                 return
         self.send_piece(s, piece, first, deadline, t_rec)
 
+    def drain(self) -> None:
+        """At the end: give readers up to stale_s to take what is still queued on the ptys."""
+        t_end = mono() + int(self.config.stale_s * NS)
+        select.select([], [], [], SETTLE_NS / NS)  # the last bytes reach the readers' queues
+        while mono() < t_end:
+            ports = [s.port for s in self.slots if isinstance(s.port, PtyPort)]
+            if all(p.backlog() == 0 or p.reader_connected is False for p in ports):
+                break
+            for p in ports:
+                p.poll(mono())
+            select.select([], [], [], 0.002)
+
     # ------------------------------------------------------------------ main loop
     def run(self) -> None:
         self.feeder.start()
@@ -380,6 +394,7 @@ class Scheduler:
             if seg is None or self.idx >= seg.n:
                 if not self.next_segment():
                     if self.feeder_done and not self.delayed:
+                        self.drain()
                         self.pos_rec = min(self.pos_rec, self.plan["last_ns"])
                         self.set_state("finished")
                         self.push_status()

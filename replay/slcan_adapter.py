@@ -64,7 +64,7 @@ class SlcanAdapter(PtyPort):
 
     kind = "slcan-pty"
 
-    def __init__(self, name: str, link: str | Path, bitrate: int = 1_000_000, stale_s: float = 0.25) -> None:
+    def __init__(self, name: str, link: str | Path, bitrate: int = 1_000_000, stale_s: float = 0.5) -> None:
         super().__init__(name, link, stale_s)
         self.bitrate = bitrate
         self.client_bitrate: int | None = None
@@ -139,16 +139,11 @@ class SlcanAdapter(PtyPort):
             self._command(cmd.strip(b"\n"))
         if len(self._rx) > 4096:
             self._rx.clear()
-        if self.opened:
+        if self.opened:  # a stalled client loses frames (counted) but the channel stays open
             super().poll(now_ns)
-            if self.reader_connected is False:
-                self.opened = False  # the client went away without closing: wait for a new O
 
     def write(self, data: bytes, now_ns: int) -> bool:
         if not self.opened:
             self.unsent_bytes += len(data)
             return False
-        ok = super().write(data, now_ns)
-        if self.reader_connected is False:
-            self.opened = False
-        return ok
+        return super().write(data, now_ns)

@@ -41,19 +41,32 @@ def served(tmp_path_factory):
         F(output="imu", kind="duplicate", at_s=0.9),
         F(output="imu", kind="status_fail", at_s=1.0, duration_s=0.2),
         F(output="imu", kind="stuck_axis", at_s=1.4, duration_s=0.2, params={"axis": 1}),
-        F(output="imu", kind="saturate_axis", at_s=1.8, duration_s=0.2,
-          params={"sensor": "accel", "axis": 2}),
+        F(
+            output="imu",
+            kind="saturate_axis",
+            at_s=1.8,
+            duration_s=0.2,
+            params={"sensor": "accel", "axis": 2},
+        ),
         F(output="imu", kind="corrupt_checksum", at_s=2.2, duration_s=0.5, probability=0.05, seed=3),
         F(output="gnss", kind="gnss_outage", at_s=1.0, duration_s=0.5),
         F(output="gnss", kind="position_jump", at_s=2.0, duration_s=0.5, params={"north_m": 100.0}),
     ]
-    cfg = SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty"),
-                                                 OutputSpec(name="gnss", kind="pty")],
-                        run_dir=tmp, rate=2.0, faults=faults)
+    cfg = SessionConfig(
+        recording=path,
+        outputs=[OutputSpec(name="imu", kind="pty"), OutputSpec(name="gnss", kind="pty")],
+        run_dir=tmp,
+        rate=2.0,
+        faults=faults,
+    )
     events: list[dict] = []
     with Session(cfg, on_event=events.append) as s:
-        readers = [start_reader(["pty-reader", "--port", s.ports[n], "--out", str(tmp / f"{n}.npz"),
-                                 "--idle-s", "0.6"]) for n in ("imu", "gnss")]
+        readers = [
+            start_reader(
+                ["pty-reader", "--port", s.ports[n], "--out", str(tmp / f"{n}.npz"), "--idle-s", "0.6"]
+            )
+            for n in ("imu", "gnss")
+        ]
         time.sleep(0.2)
         s.start()
         assert s.wait(20)
@@ -87,8 +100,18 @@ def test_drop_corrupt_split_delay_duplicate(served):
     _f, stats = decode_buffer(data)
     assert stats.checksum_errors >= 1
     logged = {e["detail"].split(" at ")[0] for e in events if e["kind"] in ("fault", "fault-start")}
-    assert {"drop", "corrupt_checksum", "split", "delay", "duplicate", "status_fail", "stuck_axis",
-            "saturate_axis", "gnss_outage", "position_jump"} <= logged
+    assert {
+        "drop",
+        "corrupt_checksum",
+        "split",
+        "delay",
+        "duplicate",
+        "status_fail",
+        "stuck_axis",
+        "saturate_axis",
+        "gnss_outage",
+        "position_jump",
+    } <= logged
     assert st["outputs"]["imu"]["faults_injected"] > 5
 
 

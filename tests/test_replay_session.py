@@ -98,12 +98,14 @@ def test_pty_and_slcan_streams_equal_the_recording(rec, tmp_path):
 
 def test_pause_resume_seek_and_loop_keep_the_time_line(rec, tmp_path):
     path, _src = rec
-    cfg = SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path,
-                        rate=2.0, loop=True)
+    cfg = SessionConfig(
+        recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path, rate=2.0, loop=True
+    )
     log = tmp_path / "send.npz"
     with Session(cfg, send_log=str(log)) as s:
-        reader = start_reader(["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz"),
-                               "--idle-s", "0.7"])
+        reader = start_reader(
+            ["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz"), "--idle-s", "0.7"]
+        )
         s.start()
         time.sleep(0.5)
         s.pause()
@@ -140,11 +142,13 @@ def test_pause_resume_seek_and_loop_keep_the_time_line(rec, tmp_path):
 
 def test_as_fast_as_possible_delivers_everything(rec, tmp_path):
     path, src = rec
-    cfg = SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path,
-                        fast=True)
+    cfg = SessionConfig(
+        recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path, fast=True
+    )
     with Session(cfg) as s:
-        reader = start_reader(["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz"),
-                               "--idle-s", "0.5"])
+        reader = start_reader(
+            ["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz"), "--idle-s", "0.5"]
+        )
         t0 = time.monotonic()
         s.start()
         assert s.wait(20)
