@@ -84,6 +84,17 @@ ALLOWED = {
 }
 
 
+FINAL = ("stopped", "finished", "error")
+#: a command has taken effect when the session's state satisfies this
+AFTER = {
+    "start": lambda st: st != "ready",
+    "pause": lambda st: st == "paused" or st in FINAL,
+    "resume": lambda st: st != "paused",
+    "stop": lambda st: st in FINAL,
+}
+COMMAND_WAIT_S = 5.0
+
+
 class Daemon:
     """Everything the control API does, on one data directory."""
 
@@ -106,6 +117,7 @@ class Daemon:
         self.live: dict[str, Any] = {}  # id -> replay.session.Session
         self._recording_of: dict[str, Path] = {}  # id -> recording path of a live session
         self._faults: dict[str, list] = {}  # id -> the live fault set (JSON) of a live session
+        self._cmd_locks: dict[str, threading.Lock] = {}
         self.latest: dict[str, dict] = {}  # id -> latest status snapshot
         self._lock = threading.RLock()
         self._info_cache: dict[str, tuple[tuple[int, int], dict]] = {}
@@ -266,8 +278,15 @@ class Daemon:
         return s
 
     def command(self, sid: str, cmd: str, *, t_s: float | None = None, faults: list | None = None) -> dict:
-        """start/pause/resume/stop/seek/faults on a live session, checked against its state."""
+        """start/pause/resume/stop/seek/faults on a live session, checked against its state; one
+        command at a time per session, returning once the session shows its effect."""
         s = self._live(sid)
+        with self._lock:
+            lock = self._cmd_locks.setdefault(sid, threading.Lock())
+        with lock:
+            return self._command(sid, s, cmd, t_s, faults)
+
+    def _command(self, sid: str, s: Any, cmd: str, t_s: float | None, faults: list | None) -> dict:
         state = s.status().get("state")
         if state not in ALLOWED[cmd]:
             raise StateError(f"cannot {cmd} session {sid!r}: it is {state}; {cmd} needs "
@@ -285,8 +304,18 @@ class Daemon:
                                  detail={"faults": [_jsonable(f) for f in faults or []]})
         else:
             getattr(s, cmd)()
+            self._await_state(s, cmd)
         self._record_status(sid, s, force=True)
         return self.get_session(sid)
+
+    @staticmethod
+    def _await_state(s: Any, cmd: str, timeout_s: float = COMMAND_WAIT_S) -> None:
+        """Until the session's snapshot shows the command's effect (a status that was on its way
+        when the command was sent may still show the state before)."""
+        done = AFTER[cmd]
+        t_end = time.monotonic() + timeout_s
+        while not done(s.status().get("state")) and time.monotonic() < t_end:
+            time.sleep(0.01)
 
     def delete_session(self, sid: str) -> None:
         self._session_row(sid)
