@@ -153,8 +153,7 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
             msg = f"no such endpoint {request.method} {request.url.path}; the API is listed at /docs"
         elif exc.status_code == 405:
             msg = f"{request.method} is not allowed on {request.url.path}; the API is listed at /docs"
-        return err(exc.status_code, str(msg), ) if exc.headers is None else JSONResponse(
-            {"detail": str(msg)}, status_code=exc.status_code, headers=exc.headers)
+        return JSONResponse({"detail": str(msg)}, status_code=exc.status_code, headers=exc.headers)
 
     @app.exception_handler(Exception)
     async def _bug(request: Request, exc: Exception) -> JSONResponse:  # a bug: say so, never hide it
@@ -174,7 +173,7 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
                 return JSONResponse({"detail": f"Host {host!r} is not a loopback name; without a token the "
                                                "daemon answers only to localhost/127.0.0.1/[::1]"},
                                     status_code=421)
-            if origin not in (None, "null") and not host_ok(origin.split("://", 1)[-1]):
+            if origin is not None and not host_ok(origin.split("://", 1)[-1]):  # "null" too
                 return JSONResponse({"detail": f"cross-site request from {origin!r} refused; use the "
                                                "daemon's own page or a client that is not a browser"},
                                     status_code=403)

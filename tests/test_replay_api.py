@@ -357,6 +357,7 @@ def test_without_a_token_only_this_machine_may_ask(tmp_path: Path) -> None:
                    headers={"Origin": "http://evil.example"})
         assert r.status_code == 403 and "cross-site" in r.json()["detail"]
         assert c.get("/jobs").json() == []
+        assert c.get("/health", headers={"Origin": "null"}).status_code == 403  # a sandboxed frame
         assert c.get("/health", headers={"Origin": url}).status_code == 200
         # a form-style body is not taken as JSON (no cross-site 'simple request' can act)
         r = c.post("/jobs", content=b'{"kind": "render", "scene": "static", "out": "a.mcap"}',
