@@ -10,8 +10,8 @@
   CAN adapter; each received frame is stamped on CLOCK_MONOTONIC when ``recv`` returns it.
 - :func:`arrivals`: for pieces of known sizes, the time the read that completed each one arrived.
 
-Readers print ``ready`` once the port is open and stop after ``--idle-s`` without data (after the
-first byte) or ``--max-s``.
+Readers print ``ready`` once the port is open and stop when the port hangs up (the session closed
+it), after ``--idle-s`` without data (after the first byte) or after ``--max-s``.
 """
 
 from __future__ import annotations
@@ -119,7 +119,9 @@ def pty_reader(args: argparse.Namespace) -> int:
                     b = os.read(fd, 65536)
                 except BlockingIOError:
                     b = b""
-                except OSError:  # the port went away (EIO)
+                except OSError:  # the port went away (EIO: the session closed its pty)
+                    break
+                if not b:  # readable but empty: end of file (hang-up)
                     break
                 tn = time.monotonic_ns()
                 if b:
@@ -220,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     r = sub.add_parser("pty-reader")
     r.add_argument("--port", required=True)
     r.add_argument("--out", required=True)
-    r.add_argument("--idle-s", type=float, default=1.0)
+    r.add_argument("--idle-s", type=float, default=10.0, help="stop after this long without data")
     r.add_argument("--max-s", type=float, default=120.0)
     r.add_argument("--close-after-bytes", type=int, default=0, help="close the port after N bytes …")
     r.add_argument("--closed-s", type=float, default=1.0, help="… for this long, then re-open it")
@@ -229,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--port", required=True)
     c.add_argument("--out", required=True)
     c.add_argument("--bitrate", type=int, default=1_000_000)
-    c.add_argument("--idle-s", type=float, default=1.0)
+    c.add_argument("--idle-s", type=float, default=10.0, help="stop after this long without frames")
     c.add_argument("--max-s", type=float, default=120.0)
     c.set_defaults(func=can_reader)
     args = p.parse_args(argv)

@@ -92,7 +92,6 @@ class OutSlot:
         self.n_err = 0
         self.max_err = 0
         self.faults = FaultSet([])
-        self.wait_room = isinstance(port, PtyPort)
         self.busy_until = 0  # monotonic ns: a split frame's rest is due then, later pieces wait
 
     def note(self, err_ns: int, late_ns: int) -> None:
@@ -176,6 +175,16 @@ class Feeder(threading.Thread):
         self._closed = False
         self.error: str | None = None
         self._can_msg: Any = None
+        self._powerup_frames: dict[str, tuple[bytes, np.ndarray]] = {}
+        if config.powerup:  # encode now: importing the (compiled) encoder takes seconds on a busy host
+            from daq.hg1700 import Hg1700Encoder
+
+            for src in plan["mapping"]:
+                info = self.reader.sources[src]
+                profile = str(info.settings.get("profile", "hg1700-ag58"))
+                if info.kind == "imu-serial" and profile.startswith("hg1700"):
+                    n = round(config.powerup_s * float(info.settings.get("frame_rate_hz", 600)))
+                    self._powerup_frames[src] = Hg1700Encoder(profile).powerup(n)
 
     # ------------------------------------------------------------ control (scheduler thread)
     def restart(self, gen: int, start_ns: int, loop_k: int = 0, powerup: bool = False) -> None:
@@ -253,19 +262,15 @@ class Feeder(threading.Thread):
                 return
 
     def _powerup(self, gen: int, start_ns: int) -> Segment | None:
-        from daq.hg1700 import Hg1700Encoder
-
         ts, outs, items = [], [], []
         dur = int(self.config.powerup_s * NS)
         for src, out in self.plan["mapping"].items():
             info = self.reader.sources[src]
-            if info.kind != "imu-serial" or not str(info.settings.get("profile", "hg1700")).startswith(
-                "hg1700"
-            ):
+            if src not in self._powerup_frames:
                 continue
             rate = float(info.settings.get("frame_rate_hz", 600))
             n = round(self.config.powerup_s * rate)
-            data, offs = Hg1700Encoder(str(info.settings.get("profile", "hg1700-ag58"))).powerup(n)
+            data, offs = self._powerup_frames[src]
             ends = [*offs[1:].tolist(), len(data)]
             for k in range(n):
                 ts.append(start_ns - dur + round(k * NS / rate))

@@ -24,7 +24,9 @@ import contextlib
 import errno
 import fcntl
 import os
+import select
 import termios
+import time
 import tty
 from pathlib import Path
 from typing import Any
@@ -63,6 +65,7 @@ class Port:
         self._aged = 0  # bytes written more than SETTLE_NS ago since the last flush
         self._since_ok = 0  # bytes written since the reader was last seen keeping up
         self._pending = b""
+        self.fast = False  # as-fast-as-possible session: writes wait for room instead (ptys)
 
     def _set_connected(self, value: bool, why: str) -> None:
         if self.reader_connected is not value:
@@ -141,6 +144,34 @@ class PtyPort(Port):
             self._recent_bytes = self._aged = self._since_ok = 0
             self._set_connected(False, f"{lost} bytes unread for {self.stale_ns / 1e9:g} s")
 
+    def write_waiting(self, data: bytes, now_ns: int) -> bool:
+        """As-fast-as-possible mode: write all of ``data``, waiting for room (POLLOUT) while a
+        reader takes the bytes, up to stale_s; then the rest is dropped and counted."""
+        view = memoryview(self._pending + bytes(data))
+        self._pending = b""
+        t_end = now_ns + self.stale_ns
+        waited = False
+        while view:
+            try:
+                n = os.write(self.master, view)
+            except BlockingIOError:
+                n = 0
+            view = view[n:]
+            if not view:
+                break
+            left = (t_end - time.monotonic_ns()) / NS
+            if left <= 0:
+                self.unsent_bytes += len(view)
+                with contextlib.suppress(termios.error, OSError):
+                    termios.tcflush(self.slave, termios.TCIFLUSH)
+                self._set_connected(False, f"no room for {self.stale_ns / 1e9:g} s")
+                return False
+            waited = True
+            select.select([], [self.master], [], min(left, 0.05))
+        if waited:
+            self._set_connected(True, "reading")
+        return True
+
     def write(self, data: bytes, now_ns: int) -> bool:
         self._check_reader(now_ns)
         ok = self._write(data)
@@ -176,6 +207,8 @@ class PtyPort(Port):
         return True
 
     def poll(self, now_ns: int) -> None:
+        if self.fast:  # write_waiting is the reader check
+            return
         if self._pending:
             with contextlib.suppress(BlockingIOError):
                 n = os.write(self.master, self._pending)

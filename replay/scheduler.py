@@ -40,6 +40,7 @@ from replay.outputs import SETTLE_NS, CanPort, PtyPort
 from replay.slcan_adapter import SlcanAdapter, slcan_line
 
 mono = time.monotonic_ns
+DRAIN_S = 2.0
 
 
 class Scheduler:
@@ -61,6 +62,8 @@ class Scheduler:
         except Exception:
             self.close_ports()
             raise
+        for sl in self.slots:
+            sl.port.fast = bool(config.fast)
         self.set_faults(config.faults, log=False)
         self.feeder = Feeder(config, plan, self.slots)
         self.state = "ready"
@@ -185,6 +188,15 @@ class Scheduler:
         self.feeder.restart(self.gen, start_ns, 0, powerup)
         self.loop_count = 0
         self.offset = 0
+        self.prime()
+
+    def prime(self, timeout_s: float = 10.0) -> None:
+        """Wait for the feeder's first segment, so the time line is anchored once sends can start
+        (reading and decoding the first blocks must not make the first pieces late)."""
+        t_end = mono() + int(timeout_s * NS)
+        while mono() < t_end and self.seg is None and not self.feeder_done and self.state != "error":
+            if not self.next_segment():
+                select.select([], [], [], 0.001)
 
     def anchor(self, rec_ns: int, lead_ns: int = LEAD_NS) -> None:
         self.anchor_rec = rec_ns
@@ -219,7 +231,7 @@ class Scheduler:
             self.restart_feed(t_ns)
             self.pos_rec = t_ns
             self.anchor(t_ns)
-            self.event("seek", None, f"to {t_ns / NS:.3f} s")
+            self.event("seek", None, f"to {(t_ns - self.plan['origin_ns']) / NS:.3f} s")
             if self.state in ("stopped", "finished", "ready"):
                 self.set_state("paused")
         elif cmd == "faults":
@@ -307,20 +319,26 @@ class Scheduler:
             data = self._encode_can(s, piece)
         else:
             data = piece
-        if self.config.fast and s.wait_room and isinstance(port, PtyPort):
-            t_end = mono() + port.stale_ns
-            while port.backlog() > 32768 and mono() < t_end:
-                select.select([], [], [], 0.001)
+        now = mono()
+        if self.config.fast and isinstance(port, PtyPort) and not s.is_can:
+            # as fast as the reader takes it: wait for room rather than drop (up to stale_s)
+            ok = port.write_waiting(data, now)
+            self._account(s, piece, data, ok, first, deadline, now, t_rec)
+            return
         now = mono()
         if isinstance(port, CanPort):
             ok = port.send_frame(data)
         else:
             ok = port.write(data, now)
+        self._account(s, piece, data, ok, first, deadline, now, t_rec)
+
+    def _account(self, s: OutSlot, piece: Any, data: Any, ok: bool, first: bool, deadline: int, now: int,
+                 t_rec: int) -> None:
         err = now - deadline
         if ok:
             if first:
                 s.frames += 1
-            s.bytes += len(data) if not isinstance(port, CanPort) else int(piece[1])
+            s.bytes += len(data) if not isinstance(s.port, CanPort) else int(piece[1])
             s.note(err, self.late_ns)
         elif first:
             s.unsent += 1
@@ -368,12 +386,12 @@ class Scheduler:
         self.send_piece(s, piece, first, deadline, t_rec)
 
     def drain(self) -> None:
-        """At the end: give readers up to stale_s to take what is still queued on the ptys."""
-        t_end = mono() + int(self.config.stale_s * NS)
+        """At the end: give connected readers up to DRAIN_S to take what is still queued on the ptys."""
+        t_end = mono() + int(max(self.config.stale_s, DRAIN_S) * NS)
         select.select([], [], [], SETTLE_NS / NS)  # the last bytes reach the readers' queues
         while mono() < t_end:
             ports = [s.port for s in self.slots if isinstance(s.port, PtyPort)]
-            if all(p.backlog() == 0 or p.reader_connected is False for p in ports):
+            if all(p.backlog() == 0 or p.reader_connected is not True for p in ports):
                 break
             for p in ports:
                 p.poll(mono())

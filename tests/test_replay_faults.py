@@ -63,7 +63,7 @@ def served(tmp_path_factory):
     with Session(cfg, on_event=events.append) as s:
         readers = [
             start_reader(
-                ["pty-reader", "--port", s.ports[n], "--out", str(tmp / f"{n}.npz"), "--idle-s", "0.6"]
+                ["pty-reader", "--port", s.ports[n], "--out", str(tmp / f"{n}.npz")]
             )
             for n in ("imu", "gnss")
         ]

@@ -163,7 +163,7 @@ def test_logger_records_the_served_streams_back_and_the_log_replays(tmp_path):
     assert plan["mapping"] == {"imu": "imu", "gps": "gnss", "bus": "can"}
     with Session(SessionConfig(recording=back, outputs=outs[:1], run_dir=tmp_path / "run2", rate=2.0)) as s2:
         rd = start_reader(
-            ["pty-reader", "--port", s2.ports["imu"], "--out", str(tmp_path / "r.npz"), "--idle-s", "0.6"]
+            ["pty-reader", "--port", s2.ports["imu"], "--out", str(tmp_path / "r.npz")]
         )
         s2.start()
         assert s2.wait(20)
@@ -204,7 +204,7 @@ def test_play_command_prints_its_ports_and_serves(tmp_path):
     ports = dict(x.split(": ", 1) for x in (ln.strip() for ln in lines))
     assert ports["imu"].startswith(str(tmp_path / "imu")) and ports["gnss"].startswith(str(tmp_path / "gps0"))
     rd = start_reader(
-        ["pty-reader", "--port", str(tmp_path / "gps0"), "--out", str(tmp_path / "g.npz"), "--idle-s", "0.6"]
+        ["pty-reader", "--port", str(tmp_path / "gps0"), "--out", str(tmp_path / "g.npz")]
     )
     out, err = p.communicate(timeout=30)
     rd.wait(20)
@@ -238,8 +238,6 @@ def test_reader_that_disconnects_gets_the_stream_from_now(tmp_path):
                 "20000",
                 "--closed-s",
                 "1.0",
-                "--idle-s",
-                "0.6",
             ]
         )
         s.start()
@@ -264,8 +262,9 @@ def test_reader_that_disconnects_gets_the_stream_from_now(tmp_path):
     kinds = [e["kind"] for e in events]
     i = kinds.index("reader-disconnected")
     assert "reader-connected" in kinds[i:]
-    # what the absent reader missed is counted, to the byte
-    assert st["outputs"]["imu"]["unsent_bytes"] == len(data) - len(got) > 5000
+    # what the absent reader missed is counted (to the frame that was in flight when it left)
+    assert abs(st["outputs"]["imu"]["unsent_bytes"] - (len(data) - len(got))) <= 44
+    assert len(data) - len(got) > 5000
 
 
 def test_powerup_pattern_precedes_the_recording(tmp_path):
@@ -281,7 +280,7 @@ def test_powerup_pattern_precedes_the_recording(tmp_path):
     )
     with Session(cfg) as s:
         rd = start_reader(
-            ["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz"), "--idle-s", "0.5"]
+            ["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz")]
         )
         s.start()
         assert s.wait(20)

@@ -57,8 +57,8 @@ def test_pty_and_slcan_streams_equal_the_recording(rec, tmp_path):
         s.start()
         assert s.wait(30)
         st = s.status(fresh=True)
-        for p in readers.values():
-            _finish(p)
+    for p in readers.values():  # the readers end when the session closes its ports
+        _finish(p)
     assert st["state"] == "finished", st
     for name in ("imu", "gnss"):
         z = np.load(tmp_path / f"{name}.npz")
@@ -89,9 +89,10 @@ def test_pty_and_slcan_streams_equal_the_recording(rec, tmp_path):
     arr = arrivals(z["read_offsets"], z["read_t"], ends) - sched
     assert (arr > 0).all()  # a frame cannot arrive before it was due
     assert np.median(arr) < 2e6  # VM-tolerant: the median frame arrives within 2 ms
-    # and the arrival error does not grow over the run (no drift at the receiver either)
-    slope = np.polyfit((sched - sched[0]) / NS, arr / 1e3, 1)[0]
-    assert abs(slope) < 200, slope  # µs per s
+    # and the arrival error does not grow over the run (no drift at the receiver either):
+    # medians of the first and the last second agree within 1 ms on a loaded VM
+    first, last = arr[:600], arr[-600:]
+    assert abs(np.median(last) - np.median(first)) < 1e6, (np.median(first), np.median(last))
     kinds = [e["kind"] for e in events]
     assert "state" in kinds and "reader-connected" in kinds
 
@@ -104,7 +105,7 @@ def test_pause_resume_seek_and_loop_keep_the_time_line(rec, tmp_path):
     log = tmp_path / "send.npz"
     with Session(cfg, send_log=str(log)) as s:
         reader = start_reader(
-            ["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz"), "--idle-s", "0.7"]
+            ["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz")]
         )
         s.start()
         time.sleep(0.5)
@@ -147,7 +148,7 @@ def test_as_fast_as_possible_delivers_everything(rec, tmp_path):
     )
     with Session(cfg) as s:
         reader = start_reader(
-            ["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz"), "--idle-s", "0.5"]
+            ["pty-reader", "--port", s.ports["imu"], "--out", str(tmp_path / "r.npz")]
         )
         t0 = time.monotonic()
         s.start()
