@@ -96,6 +96,9 @@ def _check_targets(daemon: Daemon, outputs: list[OutputSpec]) -> None:
             if not p.is_absolute():
                 raise HilnavError(f"output {o.name!r}: target {o.target!r} must be an absolute path "
                                   "(or leave it out for <run dir>/<name>)")
+            if not p.parent.is_dir():
+                raise HilnavError(f"output {o.name!r}: target {o.target!r}: folder {str(p.parent)!r} "
+                                  "does not exist; the daemon makes links, not folders — create it first")
             if p.exists() and not p.is_symlink():
                 raise HilnavError(f"output {o.name!r}: target {o.target!r} exists and is not a symlink; "
                                   "the daemon only replaces its own links — pick a free path")

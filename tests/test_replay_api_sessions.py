@@ -142,6 +142,8 @@ def test_session_requests_that_cannot_run_get_4xx_saying_what_to_fix(served, tmp
         ({**base, "faults": [{"output": "imu", "kind": "drop"}]}, 422, "give at_s"),
         ({**base, "outputs": [{"name": "imu", "kind": "pty", "target": str(regular)}]}, 400, "not a symlink"),
         ({**base, "outputs": [{"name": "imu", "kind": "pty", "target": "rel/link"}]}, 400, "absolute path"),
+        ({**base, "outputs": [{"name": "imu", "kind": "pty", "target": str(tmp_path / "no/such/link")}]}, 400,
+         "create it first"),
         ({**base, "run_dir": "/tmp"}, 422, "run_dir"),
         ({**base, "surprise": 1}, 422, "surprise"),
     ]
