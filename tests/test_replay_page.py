@@ -87,6 +87,10 @@ def test_operator_clicks_a_session_through_start_pause_fault_stop(tmp_path: Path
             page.wait_for_selector("#d-state:text('paused')")
             assert c.get(f"/sessions/{sid}").json()["state"] == "paused"
             assert page.is_disabled("#btn-pause") and page.is_enabled("#btn-resume")
+            page.fill("#seek-t", "2.5")
+            page.click("#btn-seek")
+            page.wait_for_selector("#d-position:text('2.5 /')")
+            assert c.get(f"/sessions/{sid}").json()["status"]["position_s"] == 2.5
 
             page.fill("#fault-p", "0.5")
             page.check("#fault-imu-drop")
