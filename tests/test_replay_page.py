@@ -116,6 +116,13 @@ def test_operator_clicks_a_session_through_start_pause_fault_stop(tmp_path: Path
             page.evaluate("command('start')")  # what the (disabled) Start button would send
             page.wait_for_selector("#message.error")
             assert "start needs ready" in page.inner_text("#message")
+            # a job from the page: its failure (an unknown scene) is shown with the command's reason
+            page.fill("#job-scene", "no-such-scene")
+            page.fill("#job-out", "x.mcap")
+            page.click("#render")
+            page.wait_for_selector("#jobs .badge.failed", timeout=30_000)
+            assert "no-such-scene" in page.inner_text("#message")
+            assert [j["state"] for j in c.get("/jobs").json()] == ["failed"]
             events = page.inner_text("#d-events")
             assert "paused" in events and "stopped" in events
             assert errors == []

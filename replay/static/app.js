@@ -85,6 +85,36 @@ async function createSession(ev) {
   } catch (e) { say(e.message, true); }
 }
 
+// ------------------------------------------------------------------ jobs
+async function refreshJobs() {
+  const jobs = await api("GET", "/jobs");
+  const tb = $("jobs").querySelector("tbody");
+  tb.replaceChildren();
+  for (const j of jobs.slice(0, 10)) {
+    const tr = document.createElement("tr");
+    tr.dataset.id = j.id;
+    const what = j.kind === "render" ? `render ${j.request.scene || j.request.scene_file} → ${j.request.out}`
+      : `${j.kind} ${j.request.recording || ""}`;
+    tr.innerHTML = `<td></td><td><span class="badge ${j.state}">${j.state}</span></td><td></td>`;
+    tr.children[0].textContent = what;
+    tr.children[2].textContent = j.progress != null ? `${Math.round(100 * j.progress)} %` : "";
+    tr.title = j.error || j.message || "";
+    tb.appendChild(tr);
+  }
+}
+
+async function submitRender(ev) {
+  ev.preventDefault();
+  const body = { kind: "render", scene: $("job-scene").value, out: $("job-out").value };
+  const dur = parseFloat($("job-duration").value);
+  if (!Number.isNaN(dur)) body.duration_s = dur;
+  try {
+    const j = await api("POST", "/jobs", body);
+    say(`job ${j.id} queued`);
+    refreshJobs();
+  } catch (e) { say(e.message, true); }
+}
+
 // ------------------------------------------------------------------ one session
 async function select(id) {
   state.selected = id;
@@ -340,7 +370,9 @@ function connect() {
   });
   es.addEventListener("job", (ev) => {
     const j = JSON.parse(ev.data).job;
+    refreshJobs();
     if (j.state === "succeeded") refreshRecordings();
+    if (j.state === "failed") say(`job ${j.id} failed: ${j.error}`, true);
   });
 }
 
@@ -350,10 +382,11 @@ async function init() {
     $("health").textContent = `hilnav ${h.version} · ${h.data_dir}`;
   } catch (e) { $("health").textContent = e.message; }
   $("new-session").addEventListener("submit", createSession);
+  $("new-job").addEventListener("submit", submitRender);
   for (const c of ["start", "pause", "resume", "stop"]) $(`btn-${c}`).addEventListener("click", () => command(c));
   $("btn-seek").addEventListener("click", () => command("seek", { t_s: parseFloat($("seek-t").value) }));
   $("btn-delete").addEventListener("click", deleteSession);
-  await Promise.all([refreshSessions(), refreshRecordings()]);
+  await Promise.all([refreshSessions(), refreshRecordings(), refreshJobs()]);
   const want = new URLSearchParams(location.search).get("session");
   if (want) await select(want);
   connect();
