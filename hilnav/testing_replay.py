@@ -98,8 +98,17 @@ def _open_raw(path: str) -> int:
     return fd
 
 
+def _realtime(args: argparse.Namespace) -> None:
+    """--rt: run the receiver SCHED_FIFO (priority 40, below a session's scheduler) when permitted,
+    so a loaded host does not add its scheduling delay to what the receiver measures."""
+    if getattr(args, "rt", False):
+        with contextlib.suppress(PermissionError, OSError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+
+
 def pty_reader(args: argparse.Namespace) -> int:
     """Read a port until idle; save data (uint8), read offsets and read times (CLOCK_MONOTONIC ns)."""
+    _realtime(args)
     chunks: list[bytes] = []
     t_reads: list[int] = []
     offs: list[int] = []
@@ -159,6 +168,7 @@ def can_reader(args: argparse.Namespace) -> int:
     """python-can's slcan client on ``--port``: save arb_id, dlc, data, extended, recv time."""
     import can
 
+    _realtime(args)
     bus = can.Bus(interface="slcan", channel=args.port, bitrate=args.bitrate, sleep_after_open=0)
     arb, dlc, data, ext, t = [], [], [], [], []
     print("ready", flush=True)
@@ -226,6 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--max-s", type=float, default=120.0)
     r.add_argument("--close-after-bytes", type=int, default=0, help="close the port after N bytes …")
     r.add_argument("--closed-s", type=float, default=1.0, help="… for this long, then re-open it")
+    r.add_argument("--rt", action="store_true", help="SCHED_FIFO 40 when permitted")
     r.set_defaults(func=pty_reader)
     c = sub.add_parser("can-reader")
     c.add_argument("--port", required=True)
@@ -233,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--bitrate", type=int, default=1_000_000)
     c.add_argument("--idle-s", type=float, default=10.0, help="stop after this long without frames")
     c.add_argument("--max-s", type=float, default=120.0)
+    c.add_argument("--rt", action="store_true", help="SCHED_FIFO 40 when permitted")
     c.set_defaults(func=can_reader)
     args = p.parse_args(argv)
     import signal

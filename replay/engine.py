@@ -48,10 +48,12 @@ LEAD_NS = 20_000_000  # first send this long after start: ports and feeder are r
 STATUS_NS = 200_000_000  # status snapshot period
 HOUSEKEEP_MIN_NS = 900_000  # only do housekeeping when the next send is this far away
 PACE_CHUNK_NS = 100_000  # pace_bytes: one write per ~100 µs of line time
+SCHED_PRIORITY = 50  # SCHED_FIFO priority of the scheduler thread
+FEEDER_PRIORITY = 45  # ... and of the feeder thread (below the scheduler)
 
 
 def enable_realtime(enable: bool) -> dict[str, Any]:
-    """SCHED_FIFO 50 for the calling thread, mlockall, timer slack 1 ns: what took effect and why not."""
+    """SCHED_FIFO for the calling thread, mlockall, timer slack 1 ns: what took effect and why not."""
     info: dict[str, Any] = {"sched_fifo": False, "mlockall": False, "timerslack_ns": None, "notes": []}
     libc = None
     with contextlib.suppress(OSError):
@@ -63,7 +65,7 @@ def enable_realtime(enable: bool) -> dict[str, Any]:
         info["notes"].append("real-time scheduling not requested")
         return info
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(SCHED_PRIORITY))
         info["sched_fifo"] = True
     except (PermissionError, OSError) as exc:
         info["notes"].append(f"SCHED_FIFO not permitted ({exc.strerror or exc}); normal scheduling")
@@ -216,6 +218,11 @@ class Feeder(threading.Thread):
 
     # ------------------------------------------------------------ production
     def run(self) -> None:
+        if self.config.realtime:
+            # the feeder holds the GIL while it decodes: were it preempted by ordinary processes then,
+            # the real-time scheduler thread would wait for it (priority inversion)
+            with contextlib.suppress(PermissionError, OSError):
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FEEDER_PRIORITY))
         try:
             while True:
                 with self._cv:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import array
 import contextlib
+import gc
 import heapq
 import os
 import queue
@@ -41,6 +42,7 @@ from replay.slcan_adapter import SlcanAdapter, slcan_line
 
 mono = time.monotonic_ns
 DRAIN_S = 2.0
+GC_NS = 2 * NS
 
 
 class Scheduler:
@@ -96,6 +98,7 @@ class Scheduler:
         self._cpu0 = resource.getrusage(resource.RUSAGE_SELF)
         self._wall0 = mono()
         self._last_poll = 0
+        self._last_gc = 0
 
     # ------------------------------------------------------------------ messages
     def send(self, msg: tuple) -> None:
@@ -271,6 +274,9 @@ class Scheduler:
             self.drain_port_events()
             if now - self.last_status > STATUS_NS:
                 self.push_status()
+            elif now - self._last_gc > GC_NS and (until is None or until - now > 3 * HOUSEKEEP_MIN_NS):
+                self._last_gc = now
+                gc.collect(1)  # the young generations only, in a gap (automatic GC is off: see main)
             now = mono()
         timeout = 0.05 if until is None else max(0.0, (until - now) / NS)
         r, _, _ = select.select([self.fd], [], [], min(timeout, 0.05))
@@ -498,6 +504,9 @@ class Scheduler:
 def main(fd: int) -> None:
     """Process entry point (``python -m replay.scheduler FD``, started by replay.session.Session)."""
     sys.setswitchinterval(0.0002)  # the feeder thread yields the GIL quickly to the scheduler
+    # a full cyclic collection walks every object (the feeder's segments: ~10⁵) and stopped sends
+    # for tens of ms; reference counting frees the steady-state garbage, idle() collects the young
+    gc.disable()
     from multiprocessing.connection import Connection
 
     conn = Connection(fd)
