@@ -12,6 +12,7 @@ import argparse
 import importlib.util
 import os
 import resource
+import socket
 import sys
 import threading
 import time
@@ -107,15 +108,24 @@ def serve(args: argparse.Namespace) -> int:
             except Exception as exc:  # report and keep serving: the API is still useful
                 print(f"hilnav: error: main job: {exc}", file=sys.stderr, flush=True)
 
+    sock = socket.socket(socket.AF_INET6 if ":" in args.host else socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((args.host, args.port))
+    except OSError as exc:
+        sock.close()
+        daemon.close()
+        raise HilnavError(f"--host {args.host} --port {args.port}: cannot listen there ({exc.strerror}); "
+                          "is another daemon running? pick another --port (0: any free one)") from None
     threading.Thread(target=announce, name="announce", daemon=True).start()
     try:
-        server.run()
+        server.run(sockets=[sock])
     except KeyboardInterrupt:
         pass
     finally:
         daemon.close()
     if not server.started:
-        raise HilnavError(f"could not serve on {args.host}:{args.port} (is the port in use? try --port 0)")
+        raise HilnavError(f"could not serve on {args.host}:{args.port}; see the messages above")
     print("hilnav replay daemon stopped; sessions closed, history kept in "
           f"{daemon.data_dir / 'replay.sqlite'}", flush=True)
     return 0

@@ -83,6 +83,22 @@ def test_serve_refuses_a_non_loopback_address_without_token(tmp_path: Path) -> N
     assert "Traceback" not in r.stderr
 
 
+def test_serve_on_a_port_in_use_says_so_in_one_line(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        argv = [sys.executable, "-m", "hilnav", "replay", "serve", "--port", str(port),
+                "--data-dir", str(tmp_path)]
+        r = subprocess.run(argv, capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        f"hilnav: error: --host 127.0.0.1 --port {port}: cannot listen there (Address already in use); "
+        "is another daemon running? pick another --port (0: any free one)"]
+
+
 def test_every_request_needs_the_token_when_one_is_set(tmp_path: Path) -> None:
     with daemon_server(tmp_path, token=TOKEN) as (_d, url):
         for path in ("/health", "/recordings", "/sessions", "/metrics", "/docs", "/openapi.json", "/",
