@@ -109,8 +109,8 @@ class Store:
         q = ",".join("?" * len(LIVE_SESSION_STATES))
         for r in self._all(f"SELECT id FROM sessions WHERE state IN ({q})", LIVE_SESSION_STATES):
             self._exec("UPDATE sessions SET state='stopped', updated_at=? WHERE id=?", (now, r["id"]))
-            self.add_event("session", r["id"], "state", detail={
-                "state": "stopped", "reason": "the daemon restarted while this session was live"})
+            self.add_event("session", r["id"], "state", detail={  # as the session's own state events
+                "message": "stopped", "reason": "the daemon restarted while this session was live"})
         q = ",".join("?" * len(LIVE_JOB_STATES))
         for r in self._all(f"SELECT id FROM jobs WHERE state IN ({q})", LIVE_JOB_STATES):
             self._exec(

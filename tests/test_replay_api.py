@@ -139,7 +139,7 @@ def test_store_closes_what_a_dead_daemon_left_live(tmp_path: Path) -> None:
     assert [e["kind"] for e in s.events("session", "s1", limit=1)] == ["fault"]
     assert s.events("session", "s1", after=ev[0]["seq"]) == ev[1:]
     assert ev[0]["recording_s"] == 1.5 and ev[0]["output"] == "imu" and ev[0]["detail"] == {"kind": "drop"}
-    assert "restarted" in ev[1]["detail"]["reason"]
+    assert ev[1]["detail"]["message"] == "stopped" and "restarted" in ev[1]["detail"]["reason"]
     s.delete_session("s2")
     assert s.session("s2") is None and [r["id"] for r in s.sessions()] == ["s1"]
     with pytest.raises(KeyError):
