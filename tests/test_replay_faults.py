@@ -13,7 +13,7 @@ from daq.hg1700 import decode_buffer
 from daq.nmea import nmea_checksum
 from hilnav.testing_replay import start_reader, write_replay_recording
 from replay.faults import _jump_nmea
-from replay.session import FaultSpec, OutputSpec, Session, SessionConfig
+from replay.session import FAULT_KINDS, FaultSpec, OutputSpec, Session, SessionConfig
 
 NS = 1_000_000_000
 F = FaultSpec
@@ -100,18 +100,7 @@ def test_drop_corrupt_split_delay_duplicate(served):
     _f, stats = decode_buffer(data)
     assert stats.checksum_errors >= 1
     logged = {e["detail"].split(" at ")[0] for e in events if e["kind"] in ("fault", "fault-start")}
-    assert {
-        "drop",
-        "corrupt_checksum",
-        "split",
-        "delay",
-        "duplicate",
-        "status_fail",
-        "stuck_axis",
-        "saturate_axis",
-        "gnss_outage",
-        "position_jump",
-    } <= logged
+    assert set(FAULT_KINDS) <= logged  # every kind, each logged with its time
     assert st["outputs"]["imu"]["faults_injected"] > 5
 
 
