@@ -35,7 +35,7 @@ from nav.exceptions import HilnavError
 
 NS = 1_000_000_000
 N_TTY_BUF = 4095  # what FIONREAD on a pty slave can report at most
-SETTLE_NS = 3_000_000  # after a write, the reader queue count lags this long at most
+SETTLE_NS = 20_000_000  # after a write, the reader queue count may lag (a kernel worker moves the bytes)
 
 
 def _inq(fd: int, req: int = termios.FIONREAD) -> int:

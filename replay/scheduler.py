@@ -15,6 +15,7 @@ import os
 import queue
 import resource
 import select
+import signal
 import sys
 import time
 import traceback
@@ -503,6 +504,9 @@ class Scheduler:
 
 def main(fd: int) -> None:
     """Process entry point (``python -m replay.scheduler FD``, started by replay.session.Session)."""
+    # Ctrl-C in a terminal reaches the whole process group: the controller stops the session and
+    # closes it (removing its ports); the session process must not die half-way on its own
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     sys.setswitchinterval(0.0002)  # the feeder thread yields the GIL quickly to the scheduler
     # a full cyclic collection walks every object (the feeder's segments: ~10⁵) and stopped sends
     # for tens of ms; reference counting frees the steady-state garbage, idle() collects the young

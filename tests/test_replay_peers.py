@@ -21,7 +21,7 @@ from daq.hg1700 import decode_buffer
 from daq.recording import RecordingReader
 from hilnav.testing_replay import start_reader, write_replay_recording
 from replay.engine import Feeder, OutSlot, Segment
-from replay.outputs import PtyPort
+from replay.outputs import SETTLE_NS, PtyPort
 from replay.session import OutputSpec, Session, SessionConfig, validate
 
 NS = 1_000_000_000
@@ -262,8 +262,10 @@ def test_reader_that_disconnects_gets_the_stream_from_now(tmp_path):
     kinds = [e["kind"] for e in events]
     i = kinds.index("reader-disconnected")
     assert "reader-connected" in kinds[i:]
-    # what the absent reader missed is counted (to the frame that was in flight when it left)
-    assert abs(st["outputs"]["imu"]["unsent_bytes"] - (len(data) - len(got))) <= 44
+    # what the absent reader missed is counted, to within what was written in the last SETTLE_NS
+    # before it left (the kernel's hand-over window, where reading and not reading look alike)
+    window = 14_400 * SETTLE_NS / NS + 44
+    assert abs(st["outputs"]["imu"]["unsent_bytes"] - (len(data) - len(got))) <= window
     assert len(data) - len(got) > 5000
 
 
