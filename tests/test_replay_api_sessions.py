@@ -66,8 +66,9 @@ class PtyReader(threading.Thread):
 
 
 def test_session_lifecycle_over_http_with_a_reader_checking_the_bytes(served, rec: Path) -> None:
+    # real time: the 4 s recording cannot finish between the commands even on a loaded machine
     d, _url, c = served
-    r = c.post("/sessions", json={"recording": "a.mcap", "outputs": OUTPUTS, "rate": 4.0})
+    r = c.post("/sessions", json={"recording": "a.mcap", "outputs": OUTPUTS, "rate": 1.0})
     assert r.status_code == 201, r.text
     s = r.json()
     sid = s["id"]
@@ -208,7 +209,7 @@ def test_sse_metrics_and_history_after_a_restart(tmp_path: Path, rec: Path) -> N
         done_sid = c.post("/sessions", json={"recording": "a.mcap", "outputs": OUTPUTS, "fast": True}).json()[
             "id"
         ]
-        live_sid = c.post("/sessions", json={"recording": "a.mcap", "outputs": OUTPUTS, "rate": 2.0}).json()[
+        live_sid = c.post("/sessions", json={"recording": "a.mcap", "outputs": OUTPUTS, "loop": True}).json()[
             "id"
         ]
         t = SSEReader(url + "/events", "status", lambda m: m["status"]["state"] == "finished",
