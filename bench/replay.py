@@ -91,7 +91,7 @@ def _arrivals_pty(npz: Path, data: bytes, offs: np.ndarray, sched: np.ndarray) -
     pos, t_arr, lost = 0, [], 0
     for i in range(offs.size):
         piece = data[offs[i] : ends[i]]
-        j = got.find(piece, pos)
+        j = got.find(piece, pos, pos + 65536 + len(piece))  # a lost piece must not rescan the rest
         if j < 0:
             lost += 1
             continue
