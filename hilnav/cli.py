@@ -16,7 +16,7 @@ from hilnav import __version__
 from nav.exceptions import HilnavError
 
 #: packages whose ``cli.register`` adds sub-commands, in help order
-COMMAND_MODULES = ("hilnav.demo", "daq.cli", "sim.cli", "identify.cli", "replay.cli")
+COMMAND_MODULES = ("hilnav.demo", "daq.cli", "sim.cli", "identify.cli", "replay.cli", "hilnav.batch_cli")
 
 
 def build_parser() -> argparse.ArgumentParser:
