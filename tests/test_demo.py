@@ -19,7 +19,7 @@ def test_demo_short_loop_writes_one_report(tmp_path, capsys):
         assert f"[{k}/6]" in text  # progress, step by step
     assert "arw_deg_per_sqrt_h = 0.125" in text  # the true parameters are printed
     assert re.search(r"gyro bias x\s+identified\s+\S+ ± \S+\s+true", text)
-    assert "imu → imu: served 259200, logged 259200 (byte for byte)" in text  # 180 s × 600 × 24 B
+    assert "imu → imu: served 2592000, logged 2592000 (byte for byte)" in text  # 180 s × 600 × 24 B
     page = out / "report" / "index.html"
     assert text.strip().splitlines()[-1].endswith(f"report: {page.resolve()}")
     html = page.read_text()
