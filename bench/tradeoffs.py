@@ -244,7 +244,7 @@ def _plot(name: str, title: str, series: list[tuple[str, list[float], list[float
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for label, x, y, notes in series:
-        ax.plot(x, y, "o-" if len(x) > 1 else "o", label=label)
+        ax.plot(x, y, "o", label=label)
         for xi, yi, n in zip(x, y, notes, strict=True):
             ax.annotate(n, (xi, yi), fontsize=7, xytext=(3, 3), textcoords="offset points")
     if logx:
