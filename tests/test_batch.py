@@ -113,7 +113,7 @@ def test_dask_local_cluster_gives_the_same_bytes_and_numbers(drives, tmp_path, c
     distributed = pytest.importorskip("distributed")
     sp, paths = drives
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster:  # fmt: skip
+                                  dashboard_address="127.0.0.1:0") as cluster:  # fmt: skip
         addr = cluster.scheduler_address
         assert addr.startswith("tcp://127.0.0.1:")
         out = tmp_path / "dask"
