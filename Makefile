@@ -1,4 +1,4 @@
-# hilnav — two entry points: `make run` (main job) and `make test` (whole suite).
+# hilnav — two entry points: `make run` (the main job: the replay daemon serving the built-in Cessna pattern) and `make test` (whole suite).
 # Each creates or updates the virtual environment in .venv itself.
 PY ?= python3.11
 VENV := .venv
@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/hilnav demo
+	$(BIN)/hilnav replay serve --main-job --data-dir out/replay
 
 test: $(STAMP)
 	$(BIN)/ruff check .
