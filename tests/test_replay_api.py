@@ -260,7 +260,8 @@ def test_failing_jobs_say_why(tmp_path: Path, rec: Path) -> None:
         ji, ju = done[ident["id"]], done[unknown["id"]]
         assert ji["state"] == "failed"
         # the identifier's own one-line reason reaches the job (this pattern has NMEA and UBX GNSS sources)
-        assert "`hilnav identify run` exited 2" in ji["error"] and "name the one to use" in ji["error"], ji["error"]
+        assert "`hilnav identify run` exited 2" in ji["error"], ji["error"]
+        assert "name the one to use" in ji["error"], ji["error"]
         assert ju["state"] == "failed" and "no-such-scene" in ju["error"] and "exited 2" in ju["error"]
         assert not (d.recordings / "x.mcap").exists()
         r = c.post("/jobs", json={"kind": "identify", "recording": "missing.mcap"})
