@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from daq.imu_profile import PROFILES
 from daq.recording import RecordingReader
 from daq.recording_format import BYTES_KINDS, CAN_EXTENDED, CAN_FD
 from nav.exceptions import HilnavError
@@ -43,7 +44,7 @@ SAMPLE_S = 60.0
 DAY_NS = 86_400 * NS
 SERIAL_KINDS = ("pty", "serial")
 CAN_KINDS = ("can", "slcan-pty")
-DEFAULT_BAUD = {"imu-serial": 921_600}  # gnss: 115200
+DEFAULT_BAUD = {"imu-serial": 1_000_000}  # the HG4930-family async link; gnss: 115200
 DEFAULT_BITRATE = 1_000_000
 UNENFORCED_CAN = ("virtual",)
 
@@ -172,10 +173,14 @@ def _serial_baud(o: OutputSpec, settings: list[dict], kinds: list[str]) -> tuple
         return o.baud, "output", "8N1"
     fmt = "8N1"
     for s in settings:
-        fmt = str(s.get("format", fmt))
+        fmt = str(s.get("format") or s.get("line_format") or fmt)
         for key in ("baud", "baud_bps"):
             if isinstance(s.get(key), int) and s[key] > 0:
                 return int(s[key]), "recording", fmt
+    for s in settings:  # no stated rate: the line rate of the IMU profile the source names
+        if s.get("profile") in PROFILES:
+            prof = PROFILES[s["profile"]]
+            return prof.line_rate_bps, "profile", prof.line_format
     for k in kinds:
         if k in DEFAULT_BAUD:
             return DEFAULT_BAUD[k], "default", fmt

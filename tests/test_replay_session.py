@@ -204,3 +204,21 @@ def test_bad_recording_is_a_config_error(tmp_path):
     bad.write_bytes(b"not an mcap file at all")
     with pytest.raises(ReplayConfigError, match=r"recording: .*not an MCAP file"):
         Session(SessionConfig(recording=bad, outputs=[OutputSpec(name="imu", kind="pty")]))
+
+
+def test_an_imu_source_without_a_stated_baud_gets_its_profile_line_rate(tmp_path):
+    """A recording that names its IMU profile but no baud is planned at the profile's line rate
+    (HG4930-family async link: 1 Mbit/s), not at a guessed PC-UART rate."""
+    from daq.imu_profile import PROFILES
+    from daq.recording import RecordingWriter
+
+    path = tmp_path / "nobaud.mcap"
+    with RecordingWriter(path, fsync=False, autoflush=False) as w:
+        w.add_source("imu", "imu-serial", settings={"frame_rate_hz": 600, "profile": "hg1700-ag58"})
+        for k in range(1200):  # 2 s of 24-byte slots at 600 Hz: 144 kbit/s
+            w.write_bytes("imu", b"\x00" * 24, k * 1_000_000_000 // 600)
+    plan = validate(SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty")]))
+    imu = plan["outputs"]["imu"]
+    assert imu["baud_from"] == "profile"
+    assert imu["baud"] == PROFILES["hg1700-ag58"].line_rate_bps == 1_000_000
+    assert imu["load"] == pytest.approx(0.144, rel=0.01)
