@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "play",
         help="serve REC once (no API): ptys / serial ports / CAN at the recorded times",
         description="Serve a recording's serial and CAN streams at their recorded times. PORT forms: "
-        "'pty' (a pseudo-terminal with a stable link), 'pty:/path/link', '/dev/ttyX@921600' or any "
+        "'pty' (a pseudo-terminal with a stable link), 'pty:/path/link', '/dev/ttyX@1000000' or any "
         "pyserial URL with @BAUD; CAN: 'slcan-pty' (a virtual CAN adapter speaking slcan on a pty), "
         "'slcan-pty:/path/link', 'socketcan:can0' or any '<python-can interface>:<channel>'.",
     )

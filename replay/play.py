@@ -1,7 +1,7 @@
 """`hilnav replay play REC`: one replay session from the command line, no API (like gpsfake).
 
 Port forms (``--imu``/``--gnss``/``--can``): ``pty`` (a pseudo-terminal at
-``<run dir>/<imu|gnss>``), ``pty:/path/link``, ``/dev/ttyUSB0@921600`` or any pyserial URL with
+``<run dir>/<imu|gnss>``), ``pty:/path/link``, ``/dev/ttyUSB0@1000000`` or any pyserial URL with
 ``@BAUD``; CAN: ``slcan-pty`` (the virtual CAN adapter at ``<run dir>/can``),
 ``slcan-pty:/path/link``, ``socketcan:can0`` or any ``<python-can interface>:<channel>``, with
 an optional ``@BITRATE``. Without any of the three, every source kind in the recording gets its
@@ -63,7 +63,7 @@ def parse_port(name: str, text: str) -> OutputSpec:
             )
         return OutputSpec(name=name, kind="can", target=t, bitrate=rate)
     if not rate:
-        raise ReplayConfigError(f"--{name} {text}: a serial port needs its baud rate, e.g. {t}@921600")
+        raise ReplayConfigError(f"--{name} {text}: a serial port needs its baud rate, e.g. {t}@1000000")
     return OutputSpec(name=name, kind="serial", target=t, baud=rate)
 
 
