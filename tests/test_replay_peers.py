@@ -217,7 +217,7 @@ def test_play_command_prints_its_ports_and_serves(tmp_path):
         capture_output=True,
         text=True,
     )
-    assert bad.returncode == 2 and "needs its baud rate, e.g. /dev/ttyS0@921600" in bad.stderr
+    assert bad.returncode == 2 and "needs its baud rate, e.g. /dev/ttyS0@1000000" in bad.stderr
 
 
 def test_reader_that_disconnects_gets_the_stream_from_now(tmp_path):
