@@ -33,6 +33,18 @@ def level(dv: np.ndarray, dt_s: float) -> tuple[float, float]:
     return pitch, roll
 
 
+def _is_straight(t_ns: np.ndarray, course: np.ndarray, tol_rad: float) -> bool:
+    """A straight: the course's least-squares trend over the segment turns less than ``tol_rad`` and
+    what is left about the trend is noise (rms < 2 tol), not a slalom. The trend, not the peak-to-peak
+    course, because GNSS velocity noise alone (0.05 m/s at 10 m/s: 0.3 deg per epoch) spreads the
+    epochs' courses over degrees; the mean course of a straight is still good to σ/√N."""
+    t = (t_ns - t_ns[0]) / NS_PER_S
+    a = np.vstack([np.ones_like(t), t]).T
+    coef, *_ = np.linalg.lstsq(a, course, rcond=None)
+    resid = course - a @ coef
+    return bool(abs(coef[1]) * (t[-1] - t[0]) < tol_rad and np.sqrt(np.mean(resid**2)) < 2.0 * tol_rad)
+
+
 def first_straight(
     t_ns: np.ndarray,
     vel: np.ndarray,
@@ -56,9 +68,9 @@ def first_straight(
         if k >= n:
             break
         seg = slice(j, k + 1)
-        if fast[seg].all() and np.ptp(course[seg]) < math.radians(tol_deg):
+        if fast[seg].all() and _is_straight(t_ns[seg], course[seg], math.radians(tol_deg)):
             mid = (j + k) // 2
-            return mid, float(np.mean(course[seg]))
+            return mid, math.remainder(float(np.mean(course[seg])), math.tau)  # in (-π, π]
         j += 1
     raise HilnavError(
         f"no motion: the GNSS speed never stays above {min_speed_mps:g} m/s on a straight "
