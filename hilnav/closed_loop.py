@@ -10,13 +10,16 @@ Faster than real time. A session at rate r sends the recording's time line r tim
 logger's host clock (the times it stores) runs r times faster than the IMU's and the GNSS
 receiver's own clocks — which the decoder would (rightly) refuse as a 100 000 ppm drift.
 :func:`retime` writes a copy of the logged recording with every time stretched back by r about the
-first piece, so it is the recording a real-time replay would have produced, up to the host's
-receive-time jitter divided by r. The wire bytes are not touched.
+first piece (exact integer ns), so it is the recording a real-time replay would have produced —
+except that the host's receive-time jitter is stretched by r as well (a 0.2-ms scheduling delay at
+rate 2.5 reads as 0.5 ms), so a faster replay exercises the decoder's time fit with more jitter,
+never less. The wire bytes are not touched.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import signal
 import subprocess
 import sys
@@ -45,11 +48,99 @@ class Served:
     events: list[dict] = field(default_factory=list)  #: the session's event log
 
 
-def _sources(rec_path: Path) -> dict[str, str]:
-    """Rendered source name → kind."""
-    from daq.recording_reader import RecordingReader
+@dataclass(frozen=True)
+class DriveSources:
+    """A rendered drive's sources as the logger records them: the IMU serial source and its
+    profile, the GNSS source and its protocol, the CAN IMU source (if any) and its DBC."""
 
-    return {n: s.kind for n, s in RecordingReader(rec_path).sources.items()}
+    imu: str
+    profile: str
+    gnss: str
+    proto: str
+    can: str | None = None
+    dbc: str | None = None
+
+    @classmethod
+    def of(cls, recording: str | Path) -> DriveSources:
+        from daq.recording_reader import RecordingReader
+
+        srcs = RecordingReader(recording).sources
+        kinds = {n: s.kind for n, s in srcs.items()}
+        imu = next((n for n, k in kinds.items() if k == "imu-serial"), None)
+        gnss = next((n for n, k in kinds.items() if k.startswith("gnss")), None)
+        can = next((n for n, k in kinds.items() if k == "can"), None)
+        if imu is None or gnss is None:
+            raise HilnavError(f"{recording}: needs an imu-serial and a GNSS source, has {kinds}")
+        return cls(
+            imu=imu,
+            profile=str(srcs[imu].settings.get("profile", "hg1700-ag58")),
+            gnss=gnss,
+            proto={"gnss-nmea": "nmea", "gnss-ubx": "ubx"}.get(kinds[gnss], "mixed"),
+            can=can,
+            dbc=None if can is None else str(srcs[can].settings.get("dbc", "hg1700")),
+        )
+
+
+def logger_argv(
+    out: str | Path,
+    src: DriveSources,
+    *,
+    imu_port: str,
+    gnss_port: str,
+    can_port: str | None = None,
+    note: str = "",
+) -> list[str]:
+    """The ``hilnav daq record`` command line (``python -m daq.record_cli``) recording ``src``'s
+    sources from these ports into ``out``: the IMU serial at 921600 baud with its profile, the GNSS
+    at 115200 with its protocol, the CAN IMU (when ``src`` has one and ``can_port`` is given) as an
+    slcan adapter at 1 Mbit/s with its DBC."""
+    args = [sys.executable, "-m", "daq.record_cli", "-o", str(out), "--quiet", "--note", note,
+            "--serial", f"{src.imu}={imu_port}@921600:profile={src.profile}",
+            "--gnss", f"{src.gnss}={gnss_port}@115200:proto={src.proto}"]  # fmt: skip
+    if src.can is not None and can_port is not None:
+        args += ["--can", f"{src.can}=slcan:{can_port}@1000000:sleep_after_open=0,dbc={src.dbc}"]
+    return args
+
+
+class LoggerProcess:
+    """A running ``hilnav daq record`` process (a context manager that never leaves it behind).
+
+    ``wait_ready`` returns once the recording's file exists (and ``ready()`` holds), plus the
+    moment its reader threads need; ``stop`` ends it as Ctrl-C would and returns its stderr."""
+
+    def __init__(self, argv: list[str], out: str | Path):
+        self.out = Path(out)
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def wait_ready(self, timeout_s: float = 60.0, ready=lambda: True) -> None:
+        t_end = time.monotonic() + timeout_s
+        while not (self.out.exists() and ready()):
+            if self.proc.poll() is not None:
+                err = self.proc.stderr.read()[-500:] if self.proc.stderr else ""
+                raise HilnavError(f"the logger exited early ({self.proc.returncode}): {err}")
+            if time.monotonic() > t_end:
+                raise HilnavError(f"the logger did not open its ports within {timeout_s:g} s")
+            time.sleep(0.01)
+        time.sleep(0.3)  # the logger's reader threads start right after its file header
+
+    def stop(self, timeout_s: float = 60.0) -> str:
+        self.proc.send_signal(signal.SIGINT)
+        _, err = self.proc.communicate(timeout=timeout_s)
+        if self.proc.returncode != 0:
+            raise HilnavError(f"the logger failed ({self.proc.returncode}): {err[-500:]}")
+        return err
+
+    def __enter__(self) -> LoggerProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.communicate(timeout=10)
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.communicate()
 
 
 def serve_and_record(
@@ -64,58 +155,32 @@ def serve_and_record(
     """Serve ``recording`` (a render with an ``imu-serial``, a ``gnss-*`` and optionally a ``can``
     source) at ``rate`` × real time over two ptys and the virtual CAN adapter, into a real
     ``hilnav daq record`` process writing ``logged``."""
-    from daq.recording_reader import RecordingReader
     from replay.session import OutputSpec, Session, SessionConfig
 
     recording, logged = Path(recording), Path(logged)
     work = Path(work_dir) if work_dir is not None else logged.with_name(logged.stem + "_ports")
     work.mkdir(parents=True, exist_ok=True)
-    rec = RecordingReader(recording)
-    kinds = {n: s.kind for n, s in rec.sources.items()}
-    imu = next((n for n, k in kinds.items() if k == "imu-serial"), None)
-    gnss = next((n for n, k in kinds.items() if k.startswith("gnss")), None)
-    can = next((n for n, k in kinds.items() if k == "can"), None)
-    if imu is None or gnss is None:
-        raise HilnavError(f"{recording}: needs an imu-serial and a GNSS source to serve, has {kinds}")
+    src = DriveSources.of(recording)
     outputs = [OutputSpec(name="imu", kind="pty"), OutputSpec(name="gnss", kind="pty")]
-    mapping = {imu: "imu", gnss: "gnss"}
-    if can is not None:
+    mapping = {src.imu: "imu", src.gnss: "gnss"}
+    if src.can is not None:
         outputs.append(OutputSpec(name="can", kind="slcan-pty"))
-        mapping[can] = "can"
+        mapping[src.can] = "can"
     cfg = SessionConfig(recording=recording, outputs=outputs, mapping=mapping, run_dir=work, rate=rate)
-    profile = rec.sources[imu].settings.get("profile", "hg1700-ag58")
-    proto = {"gnss-nmea": "nmea", "gnss-ubx": "ubx"}.get(kinds[gnss], "mixed")
     logged.unlink(missing_ok=True)
     events: list[dict] = []
     with Session(cfg, on_event=events.append) as s:
-        args = [
-            "-o", str(logged), "--quiet", "--note", f"closed loop: {recording.name} served at rate {rate:g}",
-            "--serial", f"{imu}={s.ports['imu']}@921600:profile={profile}",
-            "--gnss", f"{gnss}={s.ports['gnss']}@115200:proto={proto}",
-        ]  # fmt: skip
-        if can is not None:
-            dbc = rec.sources[can].settings.get("dbc", "hg1700")
-            args += ["--can", f"{can}=slcan:{s.ports['can']}@1000000:sleep_after_open=0,dbc={dbc}"]
-        logger = subprocess.Popen(
-            [sys.executable, "-m", "daq.record_cli", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        try:
-            t_end = time.monotonic() + 60.0
-            while True:  # the logger has opened every port (the CAN client its channel)
-                if logger.poll() is not None:
-                    err = logger.stderr.read()[-500:] if logger.stderr else ""
-                    raise HilnavError(f"the logger exited early ({logger.returncode}): {err}")
-                st = s.status(fresh=True)
-                ready = logged.exists() and (can is None or st["outputs"].get("can", {}).get("channel_open"))
-                if ready:
-                    break
-                if time.monotonic() > t_end:
-                    raise HilnavError("the logger did not open the ports within 60 s")
-                time.sleep(0.05)
-            time.sleep(0.3)  # the logger's reader threads start right after its file header
+        argv = logger_argv(logged, src, imu_port=s.ports["imu"], gnss_port=s.ports["gnss"],
+                           can_port=s.ports.get("can"),
+                           note=f"closed loop: {recording.name} served at rate {rate:g}")  # fmt: skip
+        with LoggerProcess(argv, logged) as logger:
+
+            def can_open() -> bool:  # the logger's CAN client has opened its channel
+                return src.can is None or bool(
+                    s.status(fresh=True)["outputs"].get("can", {}).get("channel_open")
+                )
+
+            logger.wait_ready(60.0, can_open)
             progress(f"serve: {recording.name} at {rate:g}× real time on {', '.join(s.ports.values())}")
             t0 = time.monotonic()
             s.start()
@@ -124,17 +189,7 @@ def serve_and_record(
             wall = time.monotonic() - t0
             status = s.status(fresh=True)
             time.sleep(0.5)  # the last reads reach the logger's file
-            logger.send_signal(signal.SIGINT)
-            _, err = logger.communicate(timeout=60)
-            if logger.returncode != 0:
-                raise HilnavError(f"the logger failed ({logger.returncode}): {err[-500:]}")
-        finally:
-            if logger.poll() is None:
-                logger.terminate()
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    logger.communicate(timeout=10)
-                if logger.poll() is None:
-                    logger.kill()
+            err = logger.stop()
     if status.get("state") != "finished":
         state, why = status.get("state"), status.get("error")
         raise HilnavError(f"the replay session ended {state!r}, not finished: {why}")
@@ -180,10 +235,22 @@ def compare(rendered: str | Path, logged: str | Path) -> Comparison:
 
 def retime(logged: str | Path, out: str | Path, rate: float) -> Path:
     """A copy of ``logged`` with every stored time stretched by ``rate`` about the first piece
-    (see the module doc); sources, settings, metadata and events are kept."""
+    (see the module doc); sources, settings, metadata and events are kept, the wire bytes untouched.
+
+    Exact in integer ns: ``rate`` is taken as the fraction p/q nearest to it (q ≤ 1000, so 2.5 is
+    5/2 exactly) and a time t becomes t0 + round((t − t0)·p/q) with ties away from zero — no float
+    rounding, whatever the recording's length or epoch."""
+    from fractions import Fraction
+
     from daq.recording_reader import RecordingReader
     from daq.recording_writer import RecordingWriter
 
+    if not (math.isfinite(rate) and rate > 0):
+        raise HilnavError(f"retime: the rate must be a positive number, got {rate!r}")
+    frac = Fraction(rate).limit_denominator(1000)
+    p, q = frac.numerator, frac.denominator
+    if p == 0:
+        raise HilnavError(f"retime: rate {rate!r} is too small (it rounds to 0 at q ≤ 1000)")
     r = RecordingReader(logged)
     out = Path(out)
     out.unlink(missing_ok=True)
@@ -196,10 +263,17 @@ def retime(logged: str | Path, out: str | Path, rate: float) -> Path:
             t0 = int(t[0]) if t0 is None else min(t0, int(t[0]))
     if t0 is None:
         raise HilnavError(f"{logged}: nothing was recorded")
+    times = [d["t_ns"] if r.sources[n].kind == "can" else d[2] for n, d in data.items()]
+    events = r.events()
+    span = max([int(np.abs(np.asarray(t, np.int64) - t0).max()) for t in times if len(t)]
+               + [abs(int(e.t_ns) - t0) for e in events])  # fmt: skip
+    if 2 * span * p + q >= 2**63:
+        raise HilnavError(f"retime: {span / NS:.0f} s × {frac} does not fit 64-bit integer ns")
 
     def stretch(t: np.ndarray) -> np.ndarray:
-        rel = np.asarray(t, np.int64) - t0
-        return t0 + np.rint(rel.astype(np.float64) * rate).astype(np.int64)
+        rel = (np.asarray(t, np.int64) - t0) * p
+        # round(rel / q), half away from zero, in integers: ⌊(2|rel| + q) / 2q⌋ with rel's sign
+        return t0 + np.sign(rel) * ((2 * np.abs(rel) + q) // (2 * q))
 
     meta = {k: v for k, v in r.metadata.items() if not k.startswith("hilnav")}
     with RecordingWriter(out, fsync=False) as w:
@@ -217,7 +291,7 @@ def retime(logged: str | Path, out: str | Path, rate: float) -> Path:
                 d, off, t = data[name]
                 if len(t):
                     w.write_frames(name, d, off, stretch(t))
-        for e in r.events():
+        for e in events:
             w.write_event(e.source, int(stretch(np.array([e.t_ns]))[0]), e.kind, e.text)
     return out
 
@@ -258,13 +332,15 @@ def render_drive(
 
 
 #: the error parameters of the loop's car drive: HG1700-class gyro bias (1 °/h σ, drawn per axis),
-#: ARW 0.125 °/√h, accelerometer bias (3, −2, 0) mm/s², VRW 0.065 ft/s/√h, GNSS delay 0.1 s
+#: ARW 0.125 °/√h, accelerometer bias (3, −2, 0) mm/s², VRW 0.065 ft/s/√h, and a receiver's
+#: GNSS velocity: 0.1 s delay, 0.05 m/s white noise per axis and epoch
 HG1700_CLASS: dict[str, Any] = {
     "gyro_bias_sigma_deg_per_h": 1.0,
     "arw_deg_per_sqrt_h": 0.125,
     "accel_bias_mps2": (0.003, -0.002, 0.0),
     "vrw_ft_per_s_per_sqrt_h": 0.065,
     "gnss_delay_s": 0.1,
+    "gnss_vel_sigma_mps": 0.05,
 }
 
 

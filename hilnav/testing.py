@@ -348,6 +348,7 @@ def logged_car_recording(
     duration_s: float = 6.0,
     drop_frame: bool = True,
     *,
+    rate: float = 1.0,
     timeout_s: float = 60.0,
 ) -> Path:
     """A logged recording of a rendered car drive: ``hilnav sim render SCENE`` for ``duration_s``,
@@ -355,47 +356,39 @@ def logged_car_recording(
     schedule (every 7th frame split across two writes, and — with ``drop_frame`` — the inertial
     frame in the middle of the drive left out), its GNSS bytes through another pty, and its CAN
     IMU frames (if the render has a CAN source) through an ``slcan-peer`` pty, all into a real
-    ``hilnav daq record`` process. Plays in real time (``duration_s`` + ~2 s).
+    ``hilnav daq record`` process (started by :mod:`hilnav.closed_loop`, as the closed loop does).
+    Plays ``rate`` × real time (``duration_s / rate`` + ~2 s); at ``rate`` ≠ 1 the logger's host
+    clock is compressed by ``rate``: :func:`hilnav.closed_loop.retime` the result to identify it.
 
     Returns the logged recording's path; beside it ``<stem>.rendered.mcap`` (the render) and
     ``<stem>.json`` (``rendered``, ``dropped_inertial_frame`` — index among the render's inertial
-    frames, or null — and the source names).
+    frames, or null — the source names and ``rate``).
     """
     import json
 
     from daq.recording import RecordingReader
+    from hilnav.closed_loop import DriveSources, LoggerProcess, logger_argv
 
     out = Path(out_path)
     work = out.with_name(out.stem + "_peers")
     work.mkdir(parents=True, exist_ok=True)
     rendered = out.with_name(out.stem + ".rendered.mcap")
     r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "hilnav",
-            "sim",
-            "render",
-            scene,
-            "-o",
-            str(rendered),
-            "--duration",
-            str(duration_s),
-            "--quiet",
-        ],
+        [sys.executable, "-m", "hilnav", "sim", "render", scene, "-o", str(rendered),
+         "--duration", str(duration_s), "--quiet"],
         capture_output=True,
         text=True,
         timeout=timeout_s,
-    )
+    )  # fmt: skip
     if r.returncode != 0:
         raise RuntimeError(f"render of {scene} failed: {r.stderr[-500:]}")
     rec = RecordingReader(rendered)
-    kinds = {n: s.kind for n, s in rec.sources.items()}
-    imu = next(n for n, k in kinds.items() if k == "imu-serial")
-    gnss = next(n for n, k in kinds.items() if k.startswith("gnss"))
-    can = next((n for n, k in kinds.items() if k == "can"), None)
-    profile = rec.sources[imu].settings.get("profile", "hg1700-ag58")
-    data, off, t = rec.read_bytes(imu)
+    src = DriveSources.of(rendered)
+
+    def due(t_ns: np.ndarray) -> np.ndarray:  # the render's times on a clock ``rate`` × faster
+        return np.asarray(t_ns, np.int64) if rate == 1.0 else np.rint(t_ns / rate).astype(np.int64)
+
+    data, off, t = rec.read_bytes(src.imu)
     ends = np.append(off[1:], len(data))
     keep = np.ones(len(off), bool)
     dropped = None
@@ -405,123 +398,48 @@ def logged_car_recording(
     sel = np.flatnonzero(keep)
     imu_data = b"".join(data[int(off[i]) : int(ends[i])] for i in sel)
     imu_off = np.concatenate([[0], np.cumsum((ends - off)[sel])[:-1]]).astype(np.int64)
-    np.savez(work / "imu.npz", data=np.frombuffer(imu_data, np.uint8), offsets=imu_off, due_ns=t[sel])
-    gd, goff, gt = rec.read_bytes(gnss)
-    np.savez(work / "gnss.npz", data=np.frombuffer(gd, np.uint8), offsets=goff, due_ns=gt)
+    np.savez(work / "imu.npz", data=np.frombuffer(imu_data, np.uint8), offsets=imu_off, due_ns=due(t[sel]))
+    gd, goff, gt = rec.read_bytes(src.gnss)
+    np.savez(work / "gnss.npz", data=np.frombuffer(gd, np.uint8), offsets=goff, due_ns=due(gt))
     go = work / "go"
     go.unlink(missing_ok=True)
     peers: list[subprocess.Popen] = []
-    logger = None
+    linger = ["--linger-s", str(timeout_s)]
     try:
         peers.append(
-            start_peer(
-                [
-                    "serial-writer",
-                    "--link",
-                    str(work / "ttyIMU"),
-                    "--frames",
-                    str(work / "imu.npz"),
-                    "--sent",
-                    str(work / "imu_sent.npz"),
-                    "--go-file",
-                    str(go),
-                    "--split-every",
-                    "7",
-                    "--linger-s",
-                    str(timeout_s),
-                ]
-            )
-        )
+            start_peer(["serial-writer", "--link", str(work / "ttyIMU"), "--frames", str(work / "imu.npz"),
+                        "--sent", str(work / "imu_sent.npz"), "--go-file", str(go), "--split-every", "7",
+                        *linger])
+        )  # fmt: skip
         peers.append(
-            start_peer(
-                [
-                    "serial-writer",
-                    "--link",
-                    str(work / "ttyGNSS"),
-                    "--frames",
-                    str(work / "gnss.npz"),
-                    "--sent",
-                    str(work / "gnss_sent.npz"),
-                    "--go-file",
-                    str(go),
-                    "--linger-s",
-                    str(timeout_s),
-                ]
-            )
-        )
-        proto = {"gnss-nmea": "nmea", "gnss-ubx": "ubx"}.get(kinds[gnss], "mixed")
-        args = [
-            "-o",
-            str(out),
-            "--quiet",
-            "--note",
-            f"logged_car_recording of {scene} ({duration_s} s)",
-            "--serial",
-            f"{imu}={work / 'ttyIMU'}@921600:profile={profile}",
-            "--gnss",
-            f"{gnss}={work / 'ttyGNSS'}@115200:proto={proto}",
-        ]
-        if can is not None:
-            c = rec.read_can(can)
-            np.savez(
-                work / "can.npz",
-                arb_id=c["arb_id"],
-                dlc=c["dlc"],
-                data=c["data"][:, :8],
-                flags=c["flags"] & 1,
-                due_ns=c["t_ns"],
-            )
+            start_peer(["serial-writer", "--link", str(work / "ttyGNSS"), "--frames", str(work / "gnss.npz"),
+                        "--sent", str(work / "gnss_sent.npz"), "--go-file", str(go), *linger])
+        )  # fmt: skip
+        if src.can is not None:
+            c = rec.read_can(src.can)
+            np.savez(work / "can.npz", arb_id=c["arb_id"], dlc=c["dlc"], data=c["data"][:, :8],
+                     flags=c["flags"] & 1, due_ns=due(c["t_ns"]))  # fmt: skip
             peers.append(
-                start_peer(
-                    [
-                        "slcan-peer",
-                        "--link",
-                        str(work / "ttyCAN"),
-                        "--frames",
-                        str(work / "can.npz"),
-                        "--sent",
-                        str(work / "can_sent.npz"),
-                        "--go-file",
-                        str(go),
-                        "--start-delay-s",
-                        "0",
-                        "--linger-s",
-                        str(timeout_s),
-                    ]
-                )
-            )
-            dbc = rec.sources[can].settings.get("dbc", "hg1700")
-            args += ["--can", f"{can}=slcan:{work / 'ttyCAN'}@1000000:sleep_after_open=0,dbc={dbc}"]
-        logger = subprocess.Popen(
-            [sys.executable, "-m", "daq.record_cli", *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        t_end = time.monotonic() + timeout_s
-        while not out.exists():
-            if logger.poll() is not None:
-                raise RuntimeError(
-                    f"logger exited early ({logger.returncode}): {logger.stderr.read()[-500:]}"
-                )
-            if time.monotonic() > t_end:
-                raise RuntimeError("logger did not start")
-            time.sleep(0.01)
-        time.sleep(0.3)  # the reader threads start right after the file's header is written
-        go.touch()
-        for peer in peers:
-            assert peer.stdout is not None
-            r_, _, _ = select.select([peer.stdout], [], [], timeout_s)
-            line = peer.stdout.readline() if r_ else ""
-            if not line.startswith("sent"):
-                raise RuntimeError(f"test peer did not finish sending: {line!r}")
-        time.sleep(0.3)  # the last reads reach the file
-        logger.send_signal(signal.SIGINT)
-        _, err = logger.communicate(timeout=timeout_s)
-        if logger.returncode != 0:
-            raise RuntimeError(f"logger failed ({logger.returncode}): {err[-500:]}")
+                start_peer(["slcan-peer", "--link", str(work / "ttyCAN"), "--frames", str(work / "can.npz"),
+                            "--sent", str(work / "can_sent.npz"), "--go-file", str(go),
+                            "--start-delay-s", "0", *linger])
+            )  # fmt: skip
+        note = f"logged_car_recording of {scene} ({duration_s} s, rate {rate:g})"
+        argv = logger_argv(out, src, imu_port=str(work / "ttyIMU"), gnss_port=str(work / "ttyGNSS"),
+                           can_port=str(work / "ttyCAN"), note=note)  # fmt: skip
+        with LoggerProcess(argv, out) as logger:
+            logger.wait_ready(timeout_s)
+            go.touch()
+            for peer in peers:
+                assert peer.stdout is not None
+                r_, _, _ = select.select([peer.stdout], [], [], timeout_s)
+                line = peer.stdout.readline() if r_ else ""
+                if not line.startswith("sent"):
+                    raise RuntimeError(f"test peer did not finish sending: {line!r}")
+            time.sleep(0.3)  # the last reads reach the file
+            logger.stop(timeout_s)
     finally:
-        for proc in [*peers, *([logger] if logger is not None else [])]:
+        for proc in peers:
             if proc.poll() is None:
                 proc.terminate()
                 try:
@@ -534,11 +452,12 @@ def logged_car_recording(
             {
                 "rendered": str(rendered),
                 "dropped_inertial_frame": dropped,
-                "imu": imu,
-                "gnss": gnss,
-                "can": can,
+                "imu": src.imu,
+                "gnss": src.gnss,
+                "can": src.can,
                 "scene": scene,
                 "duration_s": duration_s,
+                "rate": rate,
             }
         )
     )

@@ -12,6 +12,8 @@ import pytest
 from daq.log_info import recording_info
 from daq.recording_reader import RecordingReader
 from hilnav.closed_loop import compare, identify_json, render_drive, retime, serve_and_record, true_errors
+from nav.constants import NS_PER_S as NS_
+from nav.exceptions import HilnavError
 
 RATE = 2.5  # × real time: 120 s of drive in 48 s (rate 4 lost a 0.1-s logger stall on the loaded 2-core VM)
 
@@ -61,3 +63,51 @@ def test_closed_loop_render_serve_record_identify(tmp_path):
     # HG1700-class uncertainty on a 2-min drive: realistic, not vanishing
     assert 0.1 < got["gyro_bias_se_deg_per_h"][0] < 10.0
     assert np.isfinite(got["accel_bias_se_mps2"]).all()
+
+
+def test_retime_stretches_every_time_exactly_in_integer_ns(tmp_path):
+    """A logger at rate r stores host times r × compressed; retime maps t → t0 + round((t − t0)·r)
+    exactly (integers, no float rounding, even on a 2026 epoch and hours of span), CAN frames and
+    events too; the wire bytes, sources and metadata are kept."""
+    from daq.recording_writer import RecordingWriter
+
+    t0 = 1_779_264_000_123_456_789  # 2026, ns since 1970: float64 would lose the last digits
+    rng = np.random.default_rng(5)
+    t_imu = t0 + np.sort(rng.integers(0, 4 * 3600 * NS_, 500)).astype(np.int64)
+    t_imu[0] = t0 + 1  # the first piece is not t0 (the CAN one is)
+    t_can = t0 + np.sort(rng.integers(0, 4 * 3600 * NS_, 40)).astype(np.int64)
+    t_can[0] = t0
+    frames = rng.integers(0, 256, 500 * 24, dtype=np.uint8).tobytes()
+    src = tmp_path / "fast.mcap"
+    with RecordingWriter(src, fsync=False) as w:
+        w.set_metadata("recording", {"note": "at rate 2.5"})
+        w.add_source("imu", "imu-serial", settings={"profile": "hg1700-ag58"})
+        w.add_source("can", "can", settings={"dbc": "hg1700"})
+        w.write_frames("imu", frames, np.arange(500, dtype=np.int64) * 24, t_imu)
+        w.write_can("can", t_can, np.full(40, 0x100), np.full(40, 8), np.zeros((40, 8), np.uint8))
+        w.write_event("imu", int(t_imu[7]) + 3, "source-lost", "unplugged")
+
+    def expect(t: np.ndarray, p: int, q: int) -> list[int]:  # Python's exact integers
+        out = []
+        for x in t.tolist():
+            d = (x - t0) * p
+            out.append(t0 + (1 if d >= 0 else -1) * ((2 * abs(d) + q) // (2 * q)))
+        return out
+
+    for rate, (p, q) in ((2.5, (5, 2)), (4.0, (4, 1)), (1 / 3, (1, 3))):
+        out = retime(src, tmp_path / f"slow-{rate:.3f}.mcap", rate)
+        r = RecordingReader(out)
+        d, off, t = r.read_bytes("imu")
+        assert d == frames and off.tolist() == (np.arange(500) * 24).tolist()
+        assert t.dtype == np.int64 and t.tolist() == expect(t_imu, p, q)
+        assert r.read_can("can")["t_ns"].tolist() == expect(t_can, p, q)
+        (ev,) = [e for e in r.events() if e.kind == "source-lost"]
+        assert ev.t_ns == expect(np.array([int(t_imu[7]) + 3]), p, q)[0] and ev.text == "unplugged"
+        assert r.sources["imu"].settings["profile"] == "hg1700-ag58"
+        assert r.metadata["recording"]["note"] == "at rate 2.5"
+        assert r.metadata["recording"]["retimed_rate"] == f"{rate:g}"
+    # 2.5 × (t_imu − t0): exactly the half-ns ties are rounded away from zero
+    r = RecordingReader(tmp_path / "slow-2.500.mcap")
+    assert r.read_bytes("imu")[2][0] == t0 + 3  # 1 ns × 2.5 = 2.5 → 3
+    with pytest.raises(HilnavError, match="positive"):
+        retime(src, tmp_path / "x.mcap", 0.0)
