@@ -75,3 +75,32 @@ def estimate_delay(log: LoopLog, *, skip_s: float) -> DelayNoise:
         var_score = sigma**2 * saa
     se = max(math.sqrt(var_score) / saa, sigma / math.sqrt(saa))
     return DelayNoise(tau, se, sigma, int(use.sum()), float(np.sqrt(np.mean(ah * ah))))
+
+
+#: the accepted range of the loops' delay gain κ (below: the secant is not trusted, κ = 1)
+KAPPA_RANGE = (0.5, 1.2)
+
+
+def combine_passes(passes: list[tuple[float, DelayNoise]]) -> tuple[float, float, float]:
+    """The total delay and its standard error from the passes: (compensation τ_k, its residual).
+
+    A pass run at compensation τ measures a residual r(τ) = κ·(τ* − τ): κ < 1 because the loops
+    absorb part of a delay's velocity signature τ·a into the INS velocity error, which the
+    estimator then does not see (κ ≈ 0.91 at T_c = 10 s on the reference route). The passes' last
+    two distinct compensations give κ = (r_{k−1} − r_k) / (τ_k − τ_{k−1}) (a secant on the same
+    data, so the noise nearly cancels), and τ* = τ_k + r_k/κ with standard error se(r_k)/κ. With a
+    single compensation κ is unknown and taken as 1. Reporting τ_k alone (the compensation of the
+    last pass, without its residual) was off by up to the iteration's 1-ms stop tolerance.
+
+    Returns (τ*, se, κ)."""
+    if not passes:
+        raise HilnavError("no identification pass gave a delay estimate")
+    tau_k, dn_k = passes[-1]
+    kappa = 1.0
+    prev = [(t, d) for t, d in passes[:-1] if abs(t - tau_k) > 1e-9]
+    if prev:
+        tau_j, dn_j = prev[-1]
+        k = (dn_j.delay_s - dn_k.delay_s) / (tau_k - tau_j)
+        if KAPPA_RANGE[0] <= k <= KAPPA_RANGE[1]:
+            kappa = float(k)
+    return tau_k + dn_k.delay_s / kappa, dn_k.delay_se_s / kappa, kappa

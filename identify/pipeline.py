@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from identify.align import first_straight, initial_state
-from identify.delay import DelayNoise, estimate_delay
+from identify.delay import DelayNoise, combine_passes, estimate_delay
 from identify.fits import ContinuousFit, WaveFit, fit_continuous, fit_wave
 from identify.loop import LoopLog, run_aided_ins, triple_pole_gains
 from identify.montecarlo import FloorResult, noise_floor
@@ -154,6 +154,7 @@ def identify(
     heading = -settings.heading_offset_deg * DEG
     dn: DelayNoise | None = None
     history: list[dict[str, float]] = []
+    delays: list[tuple[float, DelayNoise]] = []  # (compensation, its residual) per pass
     filters = None
     passes = 0
     seg = static_segment(inp)
@@ -172,6 +173,7 @@ def identify(
             if s.estimate_delay
             else estimate_delay(log, skip_s=skip)
         )
+        delays.append((tau, dn))
         az = fit.value("azimuth0") or 0.0
         history.append(
             {
@@ -198,6 +200,10 @@ def identify(
         if not moved:
             break
     assert filters is not None and dn is not None
+    delay_total = tau
+    if s.estimate_delay and s.delay_s is None:  # the last residual too, scaled by the loops' gain
+        delay_total, delay_se, _ = combine_passes(delays)
+        dn = replace(dn, delay_se_s=delay_se)
     notes: list[str] = []
     wfit = regress(
         log, filters, rate_radps=inp.earth.rate_radps, skip_s=skip, window_s=s.window_s, psd_min=psd_min
@@ -245,7 +251,7 @@ def identify(
         log=log,
         fit=fit,
         wfit=wfit,
-        delay_s=tau,
+        delay_s=delay_total,
         delay=dn,
         heading_correction_rad=heading,
         passes=passes,
