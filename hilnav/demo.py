@@ -7,7 +7,8 @@
     3. identify the error statistics from that recording; identified against true values
     4. render the Cessna 172P pattern with the identified error model
     5. navigate a free INS on its decoded wire bytes against truth and GNSS
-    6. write ``<out>/report/index.html`` (plots beside it) and print where it is
+    6. write ``<out>/report/index.html`` (plots beside it, and ``report.json``: the same numbers
+       for other tools) and print where it is
 
 The pieces of steps 1–3 are :mod:`hilnav.closed_loop` (shared with the end-to-end test).
 """
@@ -15,6 +16,7 @@ The pieces of steps 1–3 are :mod:`hilnav.closed_loop` (shared with the end-to-
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -65,8 +67,15 @@ def run(args: argparse.Namespace) -> int:
     step_navigate(out, flight, report)
     report["wall_s"] = time.perf_counter() - t_all
     page = write_report(out / "report", report)
+    text = json.dumps(report, indent=1, default=_plain)
+    (out / "report" / "report.json").write_text(text, encoding="utf-8")
     print(f"demo: done in {report['wall_s']:.0f} s; report: {page.resolve()}")
     return 0
+
+
+def _plain(x: Any) -> Any:
+    """numpy scalars and paths for the JSON copy of the report."""
+    return x.item() if hasattr(x, "item") else str(x)
 
 
 def _say(msg: str) -> None:
@@ -116,7 +125,7 @@ def step_serve(out: Path, drive: Path, args: argparse.Namespace, report: dict) -
 
 def step_identify(out: Path, drive: Path, logged: Path, args: argparse.Namespace, report: dict) -> Path:
     """3. Identify from the logged recording; against the truth."""
-    from hilnav.closed_loop import true_errors
+    from hilnav.closed_loop import HG1700_CLASS, true_errors
     from identify.output import summary, to_error_model
     from identify.pipeline import Settings, identify
     from identify.report import write_report as identify_report
@@ -139,9 +148,12 @@ def step_identify(out: Path, drive: Path, logged: Path, args: argparse.Namespace
     for i, ax in enumerate("xy"):
         rows.append(_row(f"accel bias {ax}", s["accel_bias_mps2"][i], s["accel_bias_se_mps2"][i],
                          truth["accel_bias_mps2"][i], "m/s²"))  # fmt: skip
-    rows.append(_row("GNSS delay", s["gnss_delay_s"], s["gnss_delay_se_s"], 0.1, "s"))
+    true = HG1700_CLASS
+    rows.append(_row("GNSS delay", s["gnss_delay_s"], s["gnss_delay_se_s"], true["gnss_delay_s"], "s"))
+    rows.append(_row("GNSS velocity noise", s["gnss_vel_sigma_mps"], None, true["gnss_vel_sigma_mps"], "m/s"))
     if s.get("arw_deg_per_sqrt_h"):
-        rows.append(_row("ARW (mean of axes)", float(np.mean(s["arw_deg_per_sqrt_h"])), None, 0.125, "°/√h"))
+        arw = float(np.mean(s["arw_deg_per_sqrt_h"]))
+        rows.append(_row("ARW (mean of axes)", arw, None, true["arw_deg_per_sqrt_h"], "°/√h"))
     for r in rows:
         _say(f"      {r['name']:<20} identified {r['value_s']:>12} ± {r['se_s']:<10} true {r['truth_s']:>12} "
              f"{r['unit']}  {r['verdict']}")  # fmt: skip
