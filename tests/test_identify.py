@@ -391,11 +391,18 @@ def test_gnss_outage_longer_than_2_s_is_refused_with_its_time(tmp_path, capsys):
     assert "GNSS gap of 10.1 s at t = 399.9 s" in err  # the last epoch before the outage
 
 
+#: the logged drive is played this many times faster than real time (and re-timed before decoding)
+LOGGED_RATE = 2.5
+
+
 @pytest.mark.slow
 def test_logged_recording_through_ptys_matches_its_render(tmp_path):
     """A rendered drive played through ptys into a real `hilnav daq record` (receive-time jitter,
     reads that split frames, one dropped inertial frame): the identification agrees with the one
-    of the render itself. Plays in real time: a 2-min drive, so T_c = 10 s and 60-s windows."""
+    of the render itself. A 2-min drive (T_c = 10 s, 60-s windows) played at 2.5 × real time and
+    re-timed (hilnav.closed_loop.retime), as the closed loop does: the host's receive jitter is
+    stretched by 2.5 on the recording's time line, so the decoder's time fit gets more, not less."""
+    from hilnav.closed_loop import retime
     from hilnav.testing import logged_car_recording
 
     (tmp_path / "em.toml").write_text(error_model_toml(gnss_delay_s=0.1))
@@ -405,9 +412,12 @@ def test_logged_recording_through_ptys_matches_its_render(tmp_path):
             120.0, error_model=str(tmp_path / "em.toml"), static_s=20.0, turn_every_s=25.0, speed_mps=10.0
         )
     )
-    logged = logged_car_recording(tmp_path / "logged.mcap", scene=str(sp), duration_s=120.0, timeout_s=200.0)
+    fast = logged_car_recording(
+        tmp_path / "logged.mcap", scene=str(sp), duration_s=120.0, rate=LOGGED_RATE, timeout_s=200.0
+    )
     meta = json.loads((tmp_path / "logged.json").read_text())
-    assert meta["dropped_inertial_frame"] is not None
+    assert meta["dropped_inertial_frame"] is not None and meta["rate"] == LOGGED_RATE
+    logged = retime(fast, tmp_path / "logged-retimed.mcap", LOGGED_RATE)
     s = Settings(t_c_s=10.0, window_s=60.0)
     rendered_inp = load_inputs(meta["rendered"])
     logged_inp = load_inputs(logged)
@@ -420,7 +430,8 @@ def test_logged_recording_through_ptys_matches_its_render(tmp_path):
     assert abs(a.delay_s - 0.1) < 0.005  # S7 on the render
     # the logged delay also holds the GNSS-vs-IMU clock mapping of the logged chain (lower
     # envelopes of their read times, daq.decode): measured 1.7 ms on an idle machine, 5.4 ms
-    # with the whole test suite running beside it
+    # with the whole test suite running beside it, in real time
+    print(f"logged - rendered delay: {(b.delay_s - a.delay_s) * 1e3:.2f} ms")
     assert abs(b.delay_s - a.delay_s) < 0.010
     gb, ab = _truth(Path(meta["rendered"]))
     for i, ax in enumerate("xy"):
