@@ -5,6 +5,8 @@
     ``hilnav daq record`` process on those ports) → compare (the wire bytes) → identify
 
 Used by ``hilnav demo`` and the end-to-end test; everything goes through the real ports.
+The logger's start-up (:class:`DriveSources`, :func:`logger_argv`, :class:`LoggerProcess`) is also
+the one the test peers' logged drive (``hilnav.testing.logged_car_recording``) uses.
 
 Faster than real time. A session at rate r sends the recording's time line r times faster, so the
 logger's host clock (the times it stores) runs r times faster than the IMU's and the GNSS
