@@ -3,6 +3,7 @@
     run the corrected INS with Ṽ_G(t + τ̂) → ν, Ĉ, f̂_h, m, a
     τ̂, σ̂_w from (m, a); constant-bias regression → b_X, b_Y, b_Z, δf_X, δf_Y, Φ_U0
     repeat (≤ MAX_PASSES) while τ̂ moved by > 1 ms or |Φ̂_U0| > HEADING_TOL (heading ← heading − Φ̂_U0)
+    the delay reported: the passes' fixed point τ_k + r_k/κ (identify.delay.combine_passes)
     windowed regression → window biases; noise floor (covariance, or Monte Carlo)
     wave and continuous fits; ARW/VRW by Allan deviation on the static segment; loop-residual
     cross-check of the ARW
