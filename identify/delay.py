@@ -4,7 +4,8 @@ The INS velocity error δV_INS is slow (loop bandwidth ≈ 1/T_c), so after the 
 high-pass of the per-epoch mismatch m = V̂ − Ṽ_G and of the INS acceleration a (Butterworth
 order 2 at f_c = 1/T_c Hz), the least-squares slope over E and N pooled is the residual delay
 τ̂ = Σ m̃·ã / Σ ã², and σ̂_w = std(m̃ − τ̂ ã) per epoch. Run with the loops already compensating
-a delay τ_0, the total is τ_0 + τ̂ (the identification iterates: pass 1 at τ = 0, pass 2 at τ̂).
+a delay τ_0, the total is τ_0 + τ̂ (the identification iterates: pass 1 at τ = 0, pass 2 at τ̂);
+:func:`combine_passes` turns the passes into the reported delay, the fixed point of the iteration.
 """
 
 from __future__ import annotations
@@ -18,6 +19,9 @@ from scipy.signal import butter, sosfiltfilt
 from identify.loop import LoopLog
 from nav.constants import NS_PER_S
 from nav.exceptions import HilnavError
+
+#: batch-means blocks (of T_c) needed to trust the standard error without the white-noise floor
+MIN_BLOCKS = 8
 
 
 @dataclass(frozen=True)
@@ -63,17 +67,24 @@ def estimate_delay(log: LoopLog, *, skip_s: float) -> DelayNoise:
     tau = float(np.sum(mh * ah) / saa)
     r = mh - tau * ah
     sigma = float(np.std(r))
-    # standard error: the residual holds the INS velocity error, correlated over ~T_c, so the
-    # score Σ r·ã is summed over blocks of 2 T_c (batch means) instead of assuming white noise
+    # standard error by batch means: the score Σ r·ã summed over blocks of T_c. Not the white-noise
+    # σ/√Σã²: the loops pull V̂ towards the GNSS noise at frequencies below ~1/T_c, where ã has its
+    # power, so the residual is not white there (that formula overstated the spread of τ̂ by ~20 %
+    # on the reference route; blocks of 2 T_c, fewer of them, understated it by ~12 %). The least
+    # squares fit makes the block sums add to zero: one degree of freedom, nb/(nb − 1). With fewer
+    # than MIN_BLOCKS blocks the white-noise value is the floor.
     g = np.sum(r * ah, axis=1)
-    blk = max(1, round(2.0 * log.gains.t_c_s * fs))
+    blk = max(1, round(log.gains.t_c_s * fs))
     nb = len(g) // blk
+    white = sigma / math.sqrt(saa)
     if nb >= 4:
         sums = g[: nb * blk].reshape(nb, blk).sum(1)
-        var_score = float(np.sum(sums**2)) * len(g) / (nb * blk)
+        var_score = float(np.sum(sums**2)) * len(g) / (nb * blk) * nb / (nb - 1)
+        se = math.sqrt(var_score) / saa
+        if nb < MIN_BLOCKS:
+            se = max(se, white)
     else:
-        var_score = sigma**2 * saa
-    se = max(math.sqrt(var_score) / saa, sigma / math.sqrt(saa))
+        se = white
     return DelayNoise(tau, se, sigma, int(use.sum()), float(np.sqrt(np.mean(ah * ah))))
 
 
