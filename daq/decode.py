@@ -6,7 +6,9 @@ One public layer shared by ``hilnav log export``, the identifier and the replay 
   DBC/profile → :class:`ImuSamples`, one row per Δθ/Δv increment in body axes.
 - :func:`decode_gnss` — an NMEA, UBX or mixed source → :class:`GnssFixes`, one row per
   navigation epoch (NMEA GGA + RMC/ZDA/VTG and UBX NAV-PVT of the same epoch merged).
-- :func:`decode_recording` — both, sources picked automatically when there is one of a kind.
+- :func:`decode_recording` — both, sources picked automatically when there is one of a kind; of
+  several GNSS sources the UBX one (NAV-PVT: 3-D velocity with accuracy), then a mixed one, then
+  NMEA (:func:`pick_gnss_source`).
 
 Times. A recording stores each stored piece's time: in a rendered recording the scheduled send
 time of each message, in a logged one the host time at which the *read* holding the piece
@@ -55,6 +57,7 @@ __all__ = [
     "decode_recording",
     "gnss_sources",
     "imu_sources",
+    "pick_gnss_source",
     "piece_time",
     "serial_frames",
 ]
@@ -121,6 +124,7 @@ class DecodedRecording:
     clocks: dict[str, ClockFit]  #: per source
     skipped: dict[str, dict[str, int]]  #: per source: malformed/bad-checksum/unknown, counted and skipped
     metadata: dict[str, str]  #: recording metadata flattened to "record.key" (e.g. gnss.lever_arm_b_m)
+    gnss_choice: str = ""  #: why ``gnss`` is the source it is (named, the only one, preferred over …)
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -456,11 +460,50 @@ def _flat_metadata(r: RecordingReader) -> dict[str, str]:
     return out
 
 
+#: GNSS source kinds by preference when a recording has several: a UBX NAV-PVT stream carries the
+#: 3-D velocity at 1 mm/s with the receiver's speed and position accuracy; a mixed stream may carry
+#: NAV-PVT beside NMEA (the decoder prefers the NAV-PVT row of an epoch); NMEA only the 2-D speed
+#: over ground and course at the sentence's precision
+GNSS_PREFERENCE = ("gnss-ubx", "gnss-mixed", "gnss-nmea")
+_GNSS_WHY = {
+    "gnss-ubx": "UBX NAV-PVT carries the 3-D velocity and its accuracy",
+    "gnss-mixed": "a mixed stream may carry UBX NAV-PVT (3-D velocity and its accuracy) beside NMEA",
+    "gnss-nmea": "NMEA",
+}
+
+
+def pick_gnss_source(r: RecordingReader, name: str | None = None) -> tuple[str | None, str]:
+    """(the GNSS source to decode, why it was chosen): ``name`` when given; the only GNSS source;
+    or, among several, the single one of the most preferred kind (:data:`GNSS_PREFERENCE`: UBX,
+    then mixed, then NMEA). Several of the most preferred kind: HilnavError listing the candidates."""
+    names = gnss_sources(r)
+    if name is not None:
+        return _pick(r, name, names, "GNSS"), "named by the caller"
+    if not names:
+        return None, "no GNSS source"
+    if len(names) == 1:
+        return names[0], "the recording's only GNSS source"
+    rank = {k: i for i, k in enumerate(GNSS_PREFERENCE)}
+    kinds = {n: r.sources[n].kind for n in names}
+    best = min(rank.get(k, len(rank)) for k in kinds.values())
+    top = [n for n in names if rank.get(kinds[n], len(rank)) == best]
+    listing = ", ".join(f"{n} [{kinds[n]}]" for n in names)
+    if len(top) > 1:
+        raise HilnavError(
+            f"{r.path}: {len(names)} GNSS sources ({listing}) and {len(top)} of them of the preferred kind "
+            f"{kinds[top[0]]}; name the one to use (identify/export: --gnss-source NAME)"
+        )
+    others = ", ".join(f"{n} [{kinds[n]}]" for n in names if n != top[0])
+    return top[0], f"preferred over {others}: {_GNSS_WHY.get(kinds[top[0]], kinds[top[0]])}"
+
+
 def decode_recording(path: str | os.PathLike, imu_source: str | None = None, gnss_source: str | None = None,
                      dbc: Any = None, mapping: Any = None) -> DecodedRecording:
     """Decode a recording's IMU and GNSS source (each picked automatically when the recording has
     exactly one of its kind — a CAN source counts as IMU when a CAN profile is known for it, and
-    one serial IMU beside CAN ones is taken; otherwise HilnavError lists them)."""
+    one serial IMU beside CAN ones is taken; of several GNSS sources the UBX one, see
+    :func:`pick_gnss_source`; otherwise HilnavError lists them). ``DecodedRecording.gnss_choice``
+    says why the GNSS source was taken."""
     r = RecordingReader(path)
     imus = [n for n in imu_sources(r) if r.sources[n].kind != "can" or dbc is not None or mapping is not None
             or r.sources[n].settings.get("dbc") or r.sources[n].settings.get("profile")]
@@ -468,7 +511,7 @@ def decode_recording(path: str | os.PathLike, imu_source: str | None = None, gns
     if imu_source is None and len(imus) > 1 and len(serial) == 1:
         imus = serial  # one serial IMU beside CAN copies of it (a render's outputs): the serial one
     imu_name = _pick(r, imu_source, imu_sources(r) if imu_source else imus, "IMU")
-    gnss_name = _pick(r, gnss_source, gnss_sources(r), "GNSS")
+    gnss_name, why = pick_gnss_source(r, gnss_source)
     imu = decode_imu(r, imu_name, dbc, mapping) if imu_name else None
     gnss = decode_gnss(r, gnss_name) if gnss_name else None
     clocks: dict[str, ClockFit] = {}
@@ -478,4 +521,4 @@ def decode_recording(path: str | os.PathLike, imu_source: str | None = None, gns
             skipped[s.source] = dict(s.skipped)
             if s.clock is not None:
                 clocks[s.source] = s.clock
-    return DecodedRecording(Path(path), imu, gnss, clocks, skipped, _flat_metadata(r))
+    return DecodedRecording(Path(path), imu, gnss, clocks, skipped, _flat_metadata(r), why)

@@ -115,6 +115,7 @@ def _run(args: argparse.Namespace) -> int:
         print(
             f"identified {args.recording}: gyro bias [{gb}] °/h, delay {s['gnss_delay_s']:.3f} s; wrote {out}"
         )
+        print(f"sources: IMU {s['imu_source']}, GNSS {s['gnss_source']} ({s['gnss_source_reason']})")
     return 0
 
 

@@ -40,6 +40,9 @@ def summary(idn: Identification) -> dict[str, Any]:
     out: dict[str, Any] = {
         "recording": idn.inputs.path,
         "recording_sha256": idn.inputs.sha256,
+        "imu_source": idn.inputs.imu_source or None,
+        "gnss_source": idn.inputs.gnss_source or None,
+        "gnss_source_reason": idn.inputs.gnss_source_reason or None,
         "duration_s": idn.inputs.duration_s,
         "settings": idn.settings.as_dict(),
         "gyro_bias_deg_per_h": gb,
@@ -210,6 +213,9 @@ def to_error_model(idn: Identification, *, model: str | None = None, name: str =
         gnss["vel_sigma_mps"] = float(idn.delay.vel_sigma_mps)
         unc["gnss"] = {"delay_s": float(idn.delay.delay_se_s)}
     settings = {k: v for k, v in s.as_dict().items() if isinstance(v, str | int | float | bool)}
+    for key in ("imu_source", "gnss_source"):  # which of the recording's sources were used
+        if getattr(idn.inputs, key):
+            settings[key] = getattr(idn.inputs, key)
     notes = list(idn.notes)
     if not f.observable.get("accel", False):
         notes.append(f.reasons.get("accel", "accelerometer biases unobservable"))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,9 @@ class IdentInputs:
     sha256: str = ""
     notes: list[str] = field(default_factory=list)
     metadata: dict[str, Any] = field(default_factory=dict)
+    imu_source: str = ""  #: the recording's source the increments came from
+    gnss_source: str = ""  #: the recording's source the GNSS epochs came from
+    gnss_source_reason: str = ""  #: why that one (named, the only one, UBX preferred over NMEA)
 
     @property
     def duration_s(self) -> float:
@@ -232,7 +236,16 @@ def load_inputs(
     from daq.recording_reader import RecordingReader
 
     p = Path(path)
-    dec = decode_recording(p, imu_source=imu_source, gnss_source=gnss_source)
+    # the file's SHA-256 (for the provenance) on a second thread while the streams decode: hashlib
+    # releases the GIL, so the extra read of the file costs no wall time on a two-core machine
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        sha = pool.submit(file_sha256, p)
+        try:
+            dec = decode_recording(p, imu_source=imu_source, gnss_source=gnss_source)
+        except BaseException:
+            sha.cancel()
+            raise
+        digest = sha.result()
     imu, gnss = dec.imu, dec.gnss
     if imu is None or len(imu.t_ns) < 2:
         raise HilnavError(f"{p}: no IMU increments (no inertial frames decoded): nothing can be identified")
@@ -260,8 +273,9 @@ def load_inputs(
         gnss_valid=valid,
     )
     out.path = str(p)
-    out.sha256 = file_sha256(p)
+    out.sha256 = digest
     out.metadata = full
+    out.imu_source, out.gnss_source, out.gnss_source_reason = imu.source, gnss.source, dec.gnss_choice
     if out.imu_filled:
         out.notes.append(
             f"{out.imu_filled} missing IMU increment(s) filled with the mean of their neighbours"

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq.decode import decode_gnss, decode_imu, decode_recording
+from daq.decode import decode_gnss, decode_imu, decode_recording, pick_gnss_source
 from daq.gnss_stream import split_gnss
 from daq.recording import RecordingReader, RecordingWriter
 from daq.schedule import assign_slots, envelope_fit, fitted_times
@@ -74,12 +74,29 @@ def test_rendered_gnss_epochs_carry_their_tag_on_the_scene_clock(car: Path) -> N
         assert g.skipped.get("nmea_ignored", 0) == (len(g) if kind == 0 else 0)
 
 
-def test_decode_recording_picks_sources_and_lists_them_when_ambiguous(car: Path) -> None:
-    with pytest.raises(HilnavError, match=r"2 GNSS sources \(gnss, gnss_ubx\); name the one"):
-        decode_recording(car)
+def test_decode_recording_picks_sources_and_lists_them_when_ambiguous(car: Path, tmp_path: Path) -> None:
+    # NMEA and UBX of one receiver: NAV-PVT (3-D velocity with accuracy) is taken, and it says so
+    d = decode_recording(car)
+    assert d.gnss is not None and d.gnss.source == "gnss_ubx" and np.all(d.gnss.kind == 1)
+    assert d.gnss_choice.startswith("preferred over gnss [gnss-nmea]") and "NAV-PVT" in d.gnss_choice
+    n = decode_recording(car, gnss_source="gnss")  # the override
+    assert n.gnss is not None and n.gnss.source == "gnss" and n.gnss_choice == "named by the caller"
+    assert np.all(n.gnss.kind == 0) and len(n.gnss) == len(d.gnss)
     d = decode_recording(car, gnss_source="gnss_ubx")
     assert d.imu is not None and d.imu.source == "imu"  # the serial IMU beside its CAN copy
     assert d.gnss is not None and d.gnss.source == "gnss_ubx" and set(d.clocks) == {"imu", "gnss_ubx"}
+    # a mixed stream ranks above NMEA; two of the best kind cannot be told apart: both listed
+    two = _logged(tmp_path / "two.mcap", [], {"rx1": "gnss-ubx", "rx2": "gnss-ubx", "nm": "gnss-nmea"})
+    with pytest.raises(HilnavError, match=r"3 GNSS sources \(rx1 \[gnss-ubx\], rx2 \[gnss-ubx\], "
+                       r"nm \[gnss-nmea\]\) and 2 of them of the preferred kind gnss-ubx; name the one"):
+        decode_recording(two)
+    mixed = _logged(tmp_path / "mixed.mcap", [], {"nm": "gnss-nmea", "mx": "gnss-mixed"})
+    assert pick_gnss_source(RecordingReader(mixed)) == (
+        "mx", "preferred over nm [gnss-nmea]: a mixed stream may carry UBX NAV-PVT (3-D velocity and its "
+        "accuracy) beside NMEA")
+    assert pick_gnss_source(RecordingReader(two), "rx2") == ("rx2", "named by the caller")
+    one = _logged(tmp_path / "one.mcap", [], {"nm": "gnss-nmea"})
+    assert pick_gnss_source(RecordingReader(one)) == ("nm", "the recording's only GNSS source")
     assert d.metadata["recording.scene"] == "car-loop" and "gnss.lever_arm_b_m" not in d.metadata
     with pytest.raises(HilnavError, match="no source 'nope'"):
         decode_recording(car, imu_source="nope")

@@ -259,9 +259,9 @@ def test_failing_jobs_say_why(tmp_path: Path, rec: Path) -> None:
                                      not in ("queued", "running") and x, timeout=60, every=0.2)
         ji, ju = done[ident["id"]], done[unknown["id"]]
         assert ji["state"] == "failed"
-        # the identifier's own one-line reason reaches the job (this pattern has NMEA and UBX GNSS sources)
+        # the identifier's own one-line reason reaches the job (a 4-s pattern is too short to identify)
         assert "`hilnav identify run` exited 2" in ji["error"], ji["error"]
-        assert "name the one to use" in ji["error"], ji["error"]
+        assert "too short for the window" in ji["error"], ji["error"]
         assert ju["state"] == "failed" and "no-such-scene" in ju["error"] and "exited 2" in ju["error"]
         assert not (d.recordings / "x.mcap").exists()
         r = c.post("/jobs", json={"kind": "identify", "recording": "missing.mcap"})
