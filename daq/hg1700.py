@@ -36,7 +36,6 @@ from dataclasses import dataclass, field, fields
 
 import numba
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from daq.imu_profile import CONTROL_BYTES, INERTIAL_BYTES, ImuProfile, get_profile, quantize_with_carry
 from nav.exceptions import HilnavError
@@ -587,13 +586,18 @@ class ImuFrames:
 
 
 @numba.njit(cache=True)
-def _select(pos, length, ok, n, final, in_gap):  # pragma: no cover - compiled
-    """Greedy left-to-right choice among candidate headers (sorted positions).
+def _scan(b, final, in_gap, address, control_id, control_len, inertial_id, inertial_len):  # pragma: no cover
+    """Greedy left-to-right scan for messages: a header (``address``, message id) whose 16-bit word
+    sum checks is taken and the scan resumes after it; a header whose checksum fails is skipped
+    byte by byte. One pass, the checksums computed only where the scan looks.
 
-    Returns (accepted candidate indices, checksum errors, bytes skipped, resyncs,
-    truncated, stop, in_gap): bytes before ``stop`` are decided; the rest must wait for more data.
+    Returns (accepted positions, their ids, checksum errors, bytes skipped, resyncs, truncated,
+    stop, in_gap): bytes before ``stop`` are decided; the rest must wait for more data (a message
+    cut off at the end, unless ``final``, where it counts as truncated).
     """
-    acc = np.empty(len(pos), np.int64)
+    n = b.size
+    acc = np.empty(n // control_len + 1, np.int64)
+    ids = np.empty(n // control_len + 1, np.uint8)
     na = 0
     cks = 0
     skipped = 0
@@ -601,50 +605,84 @@ def _select(pos, length, ok, n, final, in_gap):  # pragma: no cover - compiled
     truncated = 0
     end = 0
     stop = n
-    for i in range(len(pos)):
-        p = pos[i]
-        if p < end:
+    p = 0
+    while p < n:
+        if b[p] != address:
+            p += 1
             continue
-        ln = length[i]
+        ln = 0
+        mid = 0
+        if p + 1 < n:
+            mid = b[p + 1]
+            if mid == control_id:
+                ln = control_len
+            elif mid == inertial_id:
+                ln = inertial_len
+            else:
+                p += 1
+                continue
         if ln == 0 or p + ln > n:
             if final:
                 truncated += 1
+                p += 1
                 continue
             stop = p
             break
-        if not ok[i]:
+        nw = ln // 2
+        sm = 0
+        for k in range(nw - 1):
+            sm += np.int64(b[p + 2 * k]) | (np.int64(b[p + 2 * k + 1]) << 8)
+        last = np.int64(b[p + ln - 2]) | (np.int64(b[p + ln - 1]) << 8)
+        if (sm & 0xFFFF) != last:
             cks += 1
+            p += 1
             continue
         if p > end:
             skipped += p - end
             if not in_gap:
                 resyncs += 1
         in_gap = False
-        acc[na] = i
+        acc[na] = p
+        ids[na] = mid
         na += 1
         end = p + ln
+        p = end
     if stop > end:
         skipped += stop - end
         if not in_gap:
             resyncs += 1
         in_gap = True
-    return acc[:na], cks, skipped, resyncs, truncated, stop, in_gap
+    return acc[:na], ids[:na], cks, skipped, resyncs, truncated, stop, in_gap
 
 
-def _checksums_ok(b: np.ndarray, pos: np.ndarray, nwords: int) -> np.ndarray:
-    """For frames of ``nwords`` u16 words starting at byte positions ``pos`` (all complete)."""
-    ok = np.zeros(len(pos), dtype=bool)
-    nb = len(b)
-    for parity in (0, 1):
-        sel = np.flatnonzero((pos & 1) == parity)
-        if not len(sel):
-            continue
-        m = (nb - parity) // 2
-        w = b[parity : parity + 2 * m].view("<u2")
-        g = sliding_window_view(w, nwords)[pos[sel] >> 1]  # (k, nwords) copy, no k×nwords index array
-        s = g[:, :-1].sum(axis=1, dtype=np.uint32) & 0xFFFF
-        ok[sel] = s == g[:, -1]
-    return ok
+@numba.njit(cache=True)
+def _i16(b, p):  # pragma: no cover - compiled
+    v = np.int64(b[p]) | (np.int64(b[p + 1]) << 8)
+    return v - 65536 if v >= 32768 else v
+
+
+@numba.njit(cache=True)
+def _gather_kernel(b, pos, ids, rate, accel, st1, st2, dth, dv, inertial_id):  # pragma: no cover - compiled
+    """Fields of each message at ``pos`` (little-endian): 3 rate + 3 accel int16 at byte 2, the
+    two status words at 14 and 16; on inertial messages 6 int32 (Δθ, Δv) at byte 18."""
+    for i in range(pos.size):
+        p = pos[i]
+        for a in range(3):
+            rate[i, a] = _i16(b, p + 2 + 2 * a)
+            accel[i, a] = _i16(b, p + 8 + 2 * a)
+        st1[i] = np.int64(b[p + 14]) | (np.int64(b[p + 15]) << 8)
+        st2[i] = np.int64(b[p + 16]) | (np.int64(b[p + 17]) << 8)
+        if ids[i] == inertial_id:
+            for a in range(6):
+                q = p + 18 + 4 * a
+                v = (np.int64(b[q]) | (np.int64(b[q + 1]) << 8) | (np.int64(b[q + 2]) << 16)
+                     | (np.int64(b[q + 3]) << 24))
+                if v >= 2147483648:
+                    v -= 4294967296
+                if a < 3:
+                    dth[i, a] = v
+                else:
+                    dv[i, a - 3] = v
 
 
 def _gather_frames(b: np.ndarray, pos: np.ndarray, ids: np.ndarray, base: int, prof: ImuProfile) -> ImuFrames:
@@ -660,20 +698,9 @@ def _gather_frames(b: np.ndarray, pos: np.ndarray, ids: np.ndarray, base: int, p
         np.zeros((n, 3), np.int32),
         np.zeros((n, 3), np.int32),
     )
-    for mid, ln in ((MSG_CONTROL, CONTROL_LEN), (MSG_INERTIAL, INERTIAL_LEN)):
-        sel = np.flatnonzero(ids == mid)
-        if not len(sel):
-            continue
-        raw = sliding_window_view(b, ln)[pos[sel]]  # (k, ln) uint8
-        head = np.ascontiguousarray(raw[:, 2:18]).view("<i2")  # (k, 8)
-        fr.rate_counts[sel] = head[:, 0:3]
-        fr.accel_counts[sel] = head[:, 3:6]
-        fr.status1[sel] = head[:, 6].view(np.uint16)
-        fr.status2[sel] = head[:, 7].view(np.uint16)
-        if mid == MSG_INERTIAL:
-            d = np.ascontiguousarray(raw[:, 18:42]).view("<i4")
-            fr.dtheta_counts[sel] = d[:, 0:3]
-            fr.dv_counts[sel] = d[:, 3:6]
+    if n:
+        _gather_kernel(b, np.ascontiguousarray(pos, np.int64), fr.msg_id, fr.rate_counts, fr.accel_counts,
+                       fr.status1, fr.status2, fr.dtheta_counts, fr.dv_counts, MSG_INERTIAL)
     return fr
 
 
@@ -687,22 +714,10 @@ def _decode(
     n = len(b)
     if n == 0:
         return ImuFrames.empty(prof), DecodeStats(), 0, in_gap
-    hdr = np.flatnonzero(b[:-1] == ADDRESS)
-    nxt = b[hdr + 1]
-    hdr = hdr[(nxt == MSG_CONTROL) | (nxt == MSG_INERTIAL)]
-    ids = b[hdr + 1]
-    length = np.where(ids == MSG_CONTROL, CONTROL_LEN, INERTIAL_LEN).astype(np.int64)
-    if b[-1] == ADDRESS:  # header cut after its first byte
-        hdr = np.append(hdr, n - 1)
-        ids = np.append(ids, 0).astype(np.uint8)
-        length = np.append(length, 0)
-    ok = np.zeros(len(hdr), dtype=bool)
-    complete = (length > 0) & (hdr + length <= n)
-    for mid, ln in ((MSG_CONTROL, CONTROL_LEN), (MSG_INERTIAL, INERTIAL_LEN)):
-        sel = np.flatnonzero(complete & (ids == mid))
-        ok[sel] = _checksums_ok(b, hdr[sel], ln // 2)
-    acc, cks, skipped, resyncs, trunc, stop, in_gap = _select(hdr, length, ok, n, final, in_gap)
-    frames = _gather_frames(b, hdr[acc], ids[acc], base, prof)
+    acc, ids, cks, skipped, resyncs, trunc, stop, in_gap = _scan(
+        b, final, in_gap, ADDRESS, MSG_CONTROL, CONTROL_LEN, MSG_INERTIAL, INERTIAL_LEN
+    )
+    frames = _gather_frames(b, acc, ids, base, prof)
     st = DecodeStats(
         frames=len(acc),
         control_frames=int(np.count_nonzero(frames.msg_id == MSG_CONTROL)),
