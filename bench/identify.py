@@ -10,20 +10,23 @@ signs every 100 s) with HG1700-class errors (wave gyro bias σ_0 = 1 °/h, steps
 Reports (medians of ``--runs`` repeats, each beside the fixed baseline workload of
 ``bench._timing.baseline_run``, so a loaded machine can be told from a regression):
 
-- ``identify_2h_s``: the full identification of the 2 h drive without the Monte Carlo floor —
-  loops, delay passes, Picard heading passes, constant and windowed regressions, Allan deviation,
-  wave and continuous fits — on the decoded streams (target ≤ 15 s); ``decode_2h_s``: decoding
-  the recording into those streams (``daq.decode``, timed separately: not the identifier's code);
+- ``identify_2h_s``: the full identification of the 2 h recording without the Monte Carlo floor,
+  from the file — decoding it (``identify.streams.load_inputs``: ``daq.decode`` and the file's
+  SHA-256), loops, delay passes, Picard heading passes, constant and windowed regressions, Allan
+  deviation, wave and continuous fits (target ≤ 15 s); ``decode_2h_s``: the decoding alone;
+  ``identify_2h_from_streams_s``: the identification alone, on decoded streams;
   ``identify_2h_over_baseline_ratio``;
 - ``mc_floor_s``: the Monte Carlo noise floor, per 100 runs, on a 2-process pool;
-- ``identify_<L>h_s`` for L = 0.5, 1, 2, 4 h and ``scaling_4h_over_1h`` (near-linear: ≈ 4);
+- ``identify_streams_<L>h_s`` (the identification on decoded streams) for L = 0.5, 1, 2, 4 h and
+  ``scaling_4h_over_1h`` (near-linear: ≈ 4);
 - the speed/accuracy trade over T_c (20, 50, 100 s) × window (150, 300, 600 s): per pair the
   time, the constant-fit gyro X/Y error against the recording's realised mean bias, and the rms
   window-bias error against the realised window means (°/h); pairs with window < 6 T_c are refused
   by the identifier and reported as null.
 
 ``--quick``: lengths 0.25/0.5/1 h (the "2 h" figures then come from 1 h, named ``identify_1h_s``),
-one run, the trade table on 1 h.
+one run, the trade table on 1 h. ``load_average_1min`` is read before and after the timings
+(``load_average_1min_start``, ``load_average_1min``): the machine's load beside the baseline.
 """
 
 from __future__ import annotations
@@ -107,24 +110,23 @@ def main() -> None:
     lengths = (0.25, 0.5, 1.0) if a.quick else (0.5, 1.0, 2.0, 4.0)
     main_h = 1.0 if a.quick else 2.0
     res: dict[str, object] = {}
+    res["load_average_1min_start"] = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
         paths = {h: _render(tmp, h) for h in lengths}
-        inputs = {}
-        for h in lengths:
-            wall, _, inp = _timed(lambda h=h: load_inputs(paths[h]), 1 if h != main_h else runs)
-            inputs[h] = inp
-            if h == main_h:
-                res[f"decode_{main_h:g}h_s"] = wall
-        identify(inputs[lengths[0]])  # warm-up: numba caches, imports
+        identify(load_inputs(paths[lengths[0]]))  # warm-up: numba caches, imports
+        inputs = {h: load_inputs(paths[h]) for h in lengths}
+        m = f"{main_h:g}h"
+        res[f"decode_{m}_s"], _, _ = _timed(lambda: load_inputs(paths[main_h]), runs)
+        wall, ratio, main_idn = _timed(lambda: identify(load_inputs(paths[main_h])), runs)
+        res[f"identify_{m}_s"] = wall
+        res[f"identify_{m}_over_baseline_ratio"] = ratio
         times = {}
         for h in lengths:
-            wall, ratio, idn = _timed(lambda h=h: identify(inputs[h]), runs)
+            wall, _, _idn = _timed(lambda h=h: identify(inputs[h]), runs)
             times[h] = wall
-            res[f"identify_{h:g}h_s"] = wall
-            if h == main_h:
-                res[f"identify_{main_h:g}h_over_baseline_ratio"] = ratio
-                main_idn = idn
+            res[f"identify_streams_{h:g}h_s"] = wall
+        res[f"identify_{m}_from_streams_s"] = times[main_h]
         if 4.0 in times and 1.0 in times:
             res["scaling_4h_over_1h"] = times[4.0] / times[1.0]
         else:
