@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import allantools
 import numpy as np
+from scipy.stats import chi2
 
 from identify.streams import IdentInputs
 from nav.constants import DEG_PER_SQRT_H, NS_PER_S
@@ -133,3 +134,13 @@ def allan(inp: IdentInputs, seg: tuple[int, int]) -> AllanResult:
         vrw_m_per_s_per_sqrt_s=acc_a[j] * sq,
         vrw_ci=aci_a[j] * sq,
     )
+
+
+def loop_arw_interval(psd_rad2_per_s: float, dof: float, ci: float = 0.683) -> tuple[float, float]:
+    """Confidence interval (rad/√s) of the ARW from the loop residual: N̂ ≈ N·χ²_ν/ν with ν the
+    residual's equivalent degrees of freedom (``Fit.noise_psd_dof``), so N lies in
+    [ν N̂/χ²_ν(1 − α/2), ν N̂/χ²_ν(α/2)] with probability ``ci``."""
+    if not (psd_rad2_per_s > 0 and math.isfinite(dof) and dof > 0):
+        return (math.nan, math.nan)
+    lo_q, hi_q = chi2.ppf([0.5 + 0.5 * ci, 0.5 - 0.5 * ci], dof)
+    return (math.sqrt(dof * psd_rad2_per_s / lo_q), math.sqrt(dof * psd_rad2_per_s / hi_q))

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from identify.noise import loop_arw_interval
 from identify.pipeline import Identification
 from nav.constants import DEG, DEG_PER_SQRT_H
 from nav.version import __version__
@@ -67,6 +68,10 @@ def summary(idn: Identification) -> dict[str, Any]:
         "arw_ci_deg_per_sqrt_h": ((idn.allan.arw_ci / DEG_PER_SQRT_H).tolist() if idn.allan else None),
         "vrw_m_per_s_per_sqrt_h": ((idn.allan.vrw_m_per_s_per_sqrt_s * 60.0).tolist() if idn.allan else None),
         "arw_from_loop_residual_deg_per_sqrt_h": idn.arw_from_loop_rad_per_sqrt_s / DEG_PER_SQRT_H,
+        "arw_from_loop_residual_ci_deg_per_sqrt_h": [
+            _f(x, DEG_PER_SQRT_H) for x in loop_arw_interval(f.noise_psd_residual, f.noise_psd_dof)
+        ],
+        "arw_from_loop_residual_dof": _f(f.noise_psd_dof),
         "static_segment_s": ([idn.allan.start_s, idn.allan.duration_s] if idn.allan else None),
         "condition_number": f.condition,
         "passes": idn.passes,

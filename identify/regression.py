@@ -221,6 +221,8 @@ class Fit:
     solve: np.ndarray = field(repr=False)  #: (p, 2·n_rows) least-squares operator on the stacked rows
     cov: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))  #: (p, p) sandwich
     noise_psd_residual: float = 0.0  #: N from the residual alone (the ARW cross-check), rad²/s
+    #: equivalent degrees of freedom of ``noise_psd_residual`` (N̂ ≈ N·χ²_ν/ν; ≈ 13 on 30 min, T_c 50 s)
+    noise_psd_dof: float = math.inf
 
     def value(self, name: str) -> float | None:
         return float(self.theta[self.names.index(name)]) if name in self.names else None
@@ -248,14 +250,21 @@ def _unit_cov(g: list[np.ndarray], t_log: float) -> np.ndarray:
 
 def _noise_psd(
     res: np.ndarray, d: Design, rows: np.ndarray, g: list[np.ndarray], filters: LoopFilters
-) -> float:
+) -> tuple[float, float]:
     """Gyro white-noise PSD N (rad²/s) from the fit residual, corrected for what the fit absorbs:
     E‖r‖² = (N/T)·[tr(S H Hᵀ Sᵀ) − tr(P S H Hᵀ Sᵀ)], P = A·solve, both channels pooled. The
     residual's correlation time (~3 T_c) leaves few independent samples per parameter, so the plain
-    residual variance is far too low (by 2–4× on a 30-min drive)."""
+    residual variance is far too low (by 2–4× on a 30-min drive).
+
+    Also returns the estimate's equivalent degrees of freedom ν (N̂ ≈ N·χ²_ν/ν): a series of n
+    samples of H-filtered white noise has var(Σe²) = 2σ⁴·n·Σ_k ρ_k² (ρ: the autocorrelation of
+    H's impulse response), i.e. n/Σρ² degrees of freedom per channel, of which the fit takes the
+    fraction tr(PΣ)/tr(Σ). On a 30-min drive with T_c = 50 s, ν ≈ 13 (Monte Carlo: 13–18): N̂
+    scatters by ≈ ±37 % (the ARW by ±18 %) from drive to drive, unbiased."""
     x = np.zeros(len(rows))
     x[0] = 1.0
-    h2 = np.cumsum(filters.H(x) ** 2)  # Σ_{k≤t} h_k²: the variance of e_t from a zero start
+    hh = filters.H(x)
+    h2 = np.cumsum(hh**2)  # Σ_{k≤t} h_k²: the variance of e_t from a zero start
     tr_total = 2.0 * float(np.sum(h2[np.flatnonzero(rows)]))
     tr_fit = 0.0
     for gc, a_c in zip(g, (d.cols_e, d.cols_n), strict=True):
@@ -263,7 +272,15 @@ def _noise_psd(
         tr_fit += float(np.sum(gc * filters.H(full_a[::-1])[::-1]))
     ss = float(np.nansum(res[rows] ** 2))
     denom = max(tr_total - tr_fit, 1e-12 * tr_total)
-    return ss * filters.t_log_s / denom
+    # autocorrelation of h (its tail below 1e-9 of the peak dropped): Σ_k ρ_k² over all lags
+    keep = hh[: max(2, int(np.flatnonzero(np.abs(hh) > 1e-9 * np.abs(hh).max())[-1]) + 1)]
+    nfft = 1 << int(2 * len(keep) - 1).bit_length()
+    spec = np.abs(np.fft.rfft(keep, nfft)) ** 2
+    ac = np.fft.irfft(spec, nfft)
+    ac = np.concatenate([ac[: len(keep)], ac[nfft - len(keep) + 1 :]])
+    rho2 = float(np.sum(ac**2) / ac[0] ** 2)
+    dof = 2.0 * int(rows.sum()) / rho2 * (denom / tr_total)
+    return ss * filters.t_log_s / denom, float(max(dof, 1.0))
 
 
 def solve_design(nu: np.ndarray, d: Design, filters: LoopFilters, psd_min: float = 0.0) -> Fit:
@@ -297,7 +314,7 @@ def solve_design(nu: np.ndarray, d: Design, filters: LoopFilters, psd_min: float
     # N from the residual, at least ``psd_min`` (the static segment's Allan ARW², when known: the
     # residual of a short drive has few independent samples and comes out low)
     g = _back_weights(solve, rows, filters)
-    raw = _noise_psd(res, d, rows, g, filters)
+    raw, dof = _noise_psd(res, d, rows, g, filters)
     psd = np.full(2, max(raw, psd_min))
     unit = _unit_cov(g, filters.t_log_s)
     cov = psd[0] * unit
@@ -308,7 +325,7 @@ def solve_design(nu: np.ndarray, d: Design, filters: LoopFilters, psd_min: float
         if grp in OBSERVABLE_SE:
             ok = bool(np.all(se_floor[idx] <= OBSERVABLE_SE[grp]) and np.all(sv > tol))
             observable[grp] = ok and bool(np.all(np.isfinite(theta[idx])))
-    return Fit(d.names, theta, se, cond, res, fitted, psd, observable, {}, d, solve, cov, raw)
+    return Fit(d.names, theta, se, cond, res, fitted, psd, observable, {}, d, solve, cov, raw, dof)
 
 
 def yaw_rate_stats(log: LoopLog, rows: np.ndarray) -> tuple[float, int]:
