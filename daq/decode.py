@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 
 from daq.recording_reader import RecordingReader
@@ -130,10 +131,29 @@ class DecodedRecording:
 # ----------------------------------------------------------------------------- helpers
 
 
+@numba.njit(cache=True)
+def _piece_index_sorted(piece_off, byte_pos):  # pragma: no cover - compiled
+    """searchsorted(piece_off, byte_pos, "right") − 1 clipped at 0, for non-decreasing byte_pos:
+    one merge pass instead of a binary search per position."""
+    out = np.empty(byte_pos.size, np.int64)
+    j = 0
+    m = piece_off.size
+    for i in range(byte_pos.size):
+        while j < m and piece_off[j] <= byte_pos[i]:
+            j += 1
+        out[i] = j - 1 if j > 0 else 0
+    return out
+
+
 def piece_time(piece_off: np.ndarray, piece_t: np.ndarray, byte_pos: np.ndarray) -> np.ndarray:
     """Stored time of the piece holding each byte position (int64)."""
     if len(piece_off) == 0:
         return np.zeros(len(byte_pos), np.int64)
+    pos = np.asarray(byte_pos)
+    off = np.asarray(piece_off)
+    if pos.dtype.kind in "iu" and off.dtype.kind in "iu" and len(pos) and np.all(pos[1:] >= pos[:-1]):
+        idx = _piece_index_sorted(off.astype(np.int64, copy=False), pos.astype(np.int64, copy=False))
+        return piece_t[idx]
     return piece_t[np.maximum(np.searchsorted(piece_off, byte_pos, side="right") - 1, 0)]
 
 

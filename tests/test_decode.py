@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq.decode import decode_gnss, decode_imu, decode_recording, pick_gnss_source
+from daq.decode import decode_gnss, decode_imu, decode_recording, pick_gnss_source, piece_time
 from daq.gnss_stream import split_gnss
 from daq.recording import RecordingReader, RecordingWriter
 from daq.schedule import assign_slots, envelope_fit, fitted_times
@@ -350,3 +350,20 @@ def test_imu_time_is_the_end_of_the_increment_against_the_trajectory(tmp_path: P
     e_before, e_after = np.abs(d - before).max(), np.abs(d - after).max()
     assert e_before < 1.5e-6  # Earth rate (7.3e-5 rad/s · 10 ms) + the trapezoid's error
     assert e_after > 10 * e_before
+
+
+def test_piece_time_merge_equals_the_binary_search() -> None:
+    """piece_time's one-pass merge (sorted positions) gives what a binary search per byte gives:
+    the piece holding the byte, the first piece for bytes before it, any order of positions."""
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        m = int(rng.integers(0, 30))
+        off = np.sort(rng.integers(0, 100, m))  # repeated offsets: empty pieces
+        t = rng.integers(0, 10**9, m)
+        pos = np.sort(rng.integers(-5, 120, int(rng.integers(0, 50))))
+        if rng.random() < 0.2:
+            pos = pos[::-1].copy()
+        idx = np.maximum(np.searchsorted(off, pos, side="right") - 1, 0)
+        ref = t[idx] if m else np.zeros(len(pos), np.int64)
+        got = piece_time(off, t, pos)
+        assert got.dtype == ref.dtype and np.array_equal(got, ref), (off, pos)
