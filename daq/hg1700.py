@@ -735,7 +735,7 @@ def _counter_gaps(counter: np.ndarray, prev: int | None) -> int:
     c = counter.astype(np.int64)
     if prev is not None and len(c):
         c = np.concatenate([[prev], c])
-    return int(np.count_nonzero((np.diff(c) % 4) != 1))
+    return int(np.count_nonzero((np.diff(c) & 3) != 1))  # & 3 is the non-negative residue mod 4
 
 
 def decode_buffer(
