@@ -511,7 +511,7 @@ def pick_gnss_source(r: RecordingReader, name: str | None = None) -> tuple[str |
     if len(top) > 1:
         raise HilnavError(
             f"{r.path}: {len(names)} GNSS sources ({listing}) and {len(top)} of them of the preferred kind "
-            f"{kinds[top[0]]}; name the one to use (identify/export: --gnss-source NAME)"
+            f"{kinds[top[0]]}; name the one to use (hilnav identify: --gnss-source NAME)"
         )
     others = ", ".join(f"{n} [{kinds[n]}]" for n in names if n != top[0])
     return top[0], f"preferred over {others}: {_GNSS_WHY.get(kinds[top[0]], kinds[top[0]])}"
