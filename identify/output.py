@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from identify.noise import loop_arw_interval
 from identify.pipeline import Identification
 from nav.constants import DEG, DEG_PER_SQRT_H
 from nav.version import __version__
@@ -40,6 +41,9 @@ def summary(idn: Identification) -> dict[str, Any]:
     out: dict[str, Any] = {
         "recording": idn.inputs.path,
         "recording_sha256": idn.inputs.sha256,
+        "imu_source": idn.inputs.imu_source or None,
+        "gnss_source": idn.inputs.gnss_source or None,
+        "gnss_source_reason": idn.inputs.gnss_source_reason or None,
         "duration_s": idn.inputs.duration_s,
         "settings": idn.settings.as_dict(),
         "gyro_bias_deg_per_h": gb,
@@ -64,6 +68,10 @@ def summary(idn: Identification) -> dict[str, Any]:
         "arw_ci_deg_per_sqrt_h": ((idn.allan.arw_ci / DEG_PER_SQRT_H).tolist() if idn.allan else None),
         "vrw_m_per_s_per_sqrt_h": ((idn.allan.vrw_m_per_s_per_sqrt_s * 60.0).tolist() if idn.allan else None),
         "arw_from_loop_residual_deg_per_sqrt_h": idn.arw_from_loop_rad_per_sqrt_s / DEG_PER_SQRT_H,
+        "arw_from_loop_residual_ci_deg_per_sqrt_h": [
+            _f(x, DEG_PER_SQRT_H) for x in loop_arw_interval(f.noise_psd_residual, f.noise_psd_dof)
+        ],
+        "arw_from_loop_residual_dof": _f(f.noise_psd_dof),
         "static_segment_s": ([idn.allan.start_s, idn.allan.duration_s] if idn.allan else None),
         "condition_number": f.condition,
         "passes": idn.passes,
@@ -210,6 +218,9 @@ def to_error_model(idn: Identification, *, model: str | None = None, name: str =
         gnss["vel_sigma_mps"] = float(idn.delay.vel_sigma_mps)
         unc["gnss"] = {"delay_s": float(idn.delay.delay_se_s)}
     settings = {k: v for k, v in s.as_dict().items() if isinstance(v, str | int | float | bool)}
+    for key in ("imu_source", "gnss_source"):  # which of the recording's sources were used
+        if getattr(idn.inputs, key):
+            settings[key] = getattr(idn.inputs, key)
     notes = list(idn.notes)
     if not f.observable.get("accel", False):
         notes.append(f.reasons.get("accel", "accelerometer biases unobservable"))
