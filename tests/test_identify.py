@@ -18,6 +18,7 @@ from hilnav.cli import main
 from identify.align import initial_state
 from identify.drive_plan import error_model_toml, scene_toml
 from identify.loop import run_aided_ins, triple_pole_gains
+from identify.noise import loop_arw_interval
 from identify.output import summary, to_error_model
 from identify.pipeline import Settings, identify
 from identify.streams import fill_imu_gaps, load_inputs
@@ -245,7 +246,11 @@ def test_allan_arw_vrw_on_the_static_start(noisy):
     assert np.allclose(al.arw_deg_per_sqrt_h, 0.125, rtol=0.12)
     assert np.all(al.arw_ci[:, 0] < al.arw_rad_per_sqrt_s) and np.all(al.arw_rad_per_sqrt_s < al.arw_ci[:, 1])
     assert np.allclose(al.vrw_ft_per_s_per_sqrt_h, 0.065, rtol=0.15)
-    # loop-residual cross-check: the same order (the fit absorbs part of it: low)
+    # loop-residual cross-check: unbiased but resting on few equivalent degrees of freedom (the
+    # residual is correlated over ~3 T_c), so one drive's value scatters by ~20 %: the Allan ARW
+    # must lie inside the loop estimate's 99.7 % chi-square interval
+    lo, hi = loop_arw_interval(idn.fit.noise_psd_residual, idn.fit.noise_psd_dof, ci=0.997)
+    assert lo < np.mean(al.arw_rad_per_sqrt_s[:2]) < hi, (lo, hi, al.arw_rad_per_sqrt_s)
     assert 0.5 < idn.arw_from_loop_rad_per_sqrt_s / np.mean(al.arw_rad_per_sqrt_s[:2]) < 1.2
 
 
