@@ -299,7 +299,7 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
     _cmd("start", "Start sending (from the session's start_s).")
     _cmd("pause", "Pause: the outputs stay open, nothing is sent.")
     _cmd("resume", "Resume a paused session where it paused.")
-    _cmd("stop", "Stop for good (the ports stay until the session is deleted).")
+    _cmd("stop", "Stop for good; the ports are then released (on_end=release) or kept until DELETE (hold).")
 
     @app.post("/sessions/{sid}/seek", tags=["sessions"])
     def seek_session(sid: str, req: SeekRequest) -> dict:

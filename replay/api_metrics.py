@@ -23,7 +23,9 @@ JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 _COUNTERS = (
     ("frames", "hilnav_replay_frames_sent", "Frames sent per output"),
     ("bytes", "hilnav_replay_bytes_sent", "Bytes sent per output"),
-    ("unsent", "hilnav_replay_unsent_frames", "Frames that could not be sent (slow or absent reader)"),
+    ("unsent", "hilnav_replay_unsent_frames",
+     "Frames not delivered: not written (no room) or discarded unread (stale-reader flush)"),
+    ("unsent_bytes", "hilnav_replay_unsent_bytes", "Bytes not delivered (as unsent frames)"),
     ("late", "hilnav_replay_late_frames", "Frames sent later than the late threshold"),
     ("faults_injected", "hilnav_replay_faults_injected", "Faults injected per output"),
 )
@@ -36,9 +38,10 @@ class DaemonCollector(Collector):
     def collect(self) -> Iterator[Metric]:
         d = self.daemon
         with d._lock:
-            latest = {sid: st for sid, st in d.latest.items() if sid in d.live}
+            latest = dict(d.latest)  # live sessions and those ended since the start, until deleted
         states = Counter(st.get("state", "unknown") for st in latest.values())
-        g = GaugeMetricFamily("hilnav_replay_sessions", "Live sessions by state", labels=["state"])
+        g = GaugeMetricFamily("hilnav_replay_sessions", "Sessions of this daemon run by state (live or "
+                              "ended, until deleted)", labels=["state"])
         for s in SESSION_STATES:
             g.add_metric([s], states.get(s, 0))
         yield g

@@ -106,6 +106,10 @@ class SessionConfig(pydantic.BaseModel):
     max_load: float = pydantic.Field(default=0.8, gt=0, le=1.0)  # refuse a line/bus above this load
     stale_s: float = pydantic.Field(default=0.5, gt=0, le=60)  # unread this long: reader is gone
     realtime: bool = True  # try SCHED_FIFO + mlockall (reported in status)
+    #: when the session ends (finished, stopped or failed): "release" ends its process and closes
+    #: its ports (a reader sees the link hang up and vanish, as when gpsfake exits); "hold" keeps the
+    #: ports open and silent until the session is closed/deleted (the reader never sees EIO)
+    on_end: Literal["release", "hold"] = "release"
 
     @pydantic.model_validator(mode="after")
     def _unique(self) -> SessionConfig:

@@ -84,17 +84,6 @@ ALLOWED = {
 }
 
 
-FINAL = ("stopped", "finished", "error")
-#: a command has taken effect when the session's state satisfies this
-AFTER = {
-    "start": lambda st: st != "ready",
-    "pause": lambda st: st == "paused" or st in FINAL,
-    "resume": lambda st: st != "paused",
-    "stop": lambda st: st in FINAL,
-}
-COMMAND_WAIT_S = 5.0
-
-
 class Daemon:
     """Everything the control API does, on one data directory."""
 
@@ -226,9 +215,7 @@ class Daemon:
             shutil.rmtree(run_dir, ignore_errors=True)
             raise
         st = session.status()
-        plan = _jsonable(plan)
-        plan["source_kinds"] = {k: v.get("kind") for k, v in self.recording_summary(name)["sources"].items()}
-        plan["fault_kinds"] = fault_kinds(plan)
+        plan = _jsonable(plan)  # with fault_kinds per output (replay.plan has the rule)
         self.store.add_session(sid, name, {"recording": name, **request}, dict(session.ports),
                                plan, st.get("state", "ready"))
         self.store.add_event("session", sid, "created", detail={"ports": dict(session.ports)})
@@ -271,10 +258,10 @@ class Daemon:
     def _live(self, sid: str) -> Any:
         with self._lock:
             s = self.live.get(sid)
-        if s is None:
+        if s is None or getattr(s, "released", False):
             row = self._session_row(sid)
-            raise StateError(f"session {sid!r} is {row['state']} and no longer live (history only); "
-                             "create a new session to play again")
+            raise StateError(f"session {sid!r} is {row['state']} and no longer live (its ports are "
+                             "released; history only); create a new session to play again")
         return s
 
     def command(self, sid: str, cmd: str, *, t_s: float | None = None, faults: list | None = None) -> dict:
@@ -287,35 +274,30 @@ class Daemon:
             return self._command(sid, s, cmd, t_s, faults)
 
     def _command(self, sid: str, s: Any, cmd: str, t_s: float | None, faults: list | None) -> dict:
+        from replay.session import CommandError
+
         state = s.status().get("state")
         if state not in ALLOWED[cmd]:
             raise StateError(f"cannot {cmd} session {sid!r}: it is {state}; {cmd} needs "
                              f"{' or '.join(ALLOWED[cmd])}")
-        if cmd == "seek":
-            dur = self.latest.get(sid, {}).get("duration_s")
-            if t_s is None or t_s < 0 or (dur is not None and t_s > dur):
-                raise HilnavError(f"seek t_s={t_s}: must be within 0 .. {dur} s of the recording")
-            s.seek(t_s)
-        elif cmd == "faults":
-            s.set_faults(faults or [])
-            with self._lock:
-                self._faults[sid] = [_jsonable(f) for f in faults or []]
-            self.store.add_event("session", sid, "faults_set",
-                                 detail={"faults": [_jsonable(f) for f in faults or []]})
-        else:
-            getattr(s, cmd)()
-            self._await_state(s, cmd)
+        try:
+            if cmd == "seek":
+                dur = self.latest.get(sid, {}).get("duration_s")
+                if t_s is None or t_s < 0 or (dur is not None and t_s > dur):
+                    raise HilnavError(f"seek t_s={t_s}: must be within 0 .. {dur} s of the recording")
+                s.seek(t_s)
+            elif cmd == "faults":
+                s.set_faults(faults or [])
+                with self._lock:
+                    self._faults[sid] = [_jsonable(f) for f in faults or []]
+                self.store.add_event("session", sid, "faults_set",
+                                     detail={"faults": [_jsonable(f) for f in faults or []]})
+            else:  # returns once the process acknowledged it: the snapshot shows its effect
+                getattr(s, cmd)()
+        except CommandError as exc:
+            raise StateError(f"session {sid!r}: {exc}") from None
         self._record_status(sid, s, force=True)
         return self.get_session(sid)
-
-    @staticmethod
-    def _await_state(s: Any, cmd: str, timeout_s: float = COMMAND_WAIT_S) -> None:
-        """Until the session's snapshot shows the command's effect (a status that was on its way
-        when the command was sent may still show the state before)."""
-        done = AFTER[cmd]
-        t_end = time.monotonic() + timeout_s
-        while not done(s.status().get("state")) and time.monotonic() < t_end:
-            time.sleep(0.01)
 
     def delete_session(self, sid: str) -> None:
         self._session_row(sid)
@@ -377,6 +359,22 @@ class Daemon:
             for sid, s in live:
                 with contextlib.suppress(Exception):
                     self._record_status(sid, s)
+                if getattr(s, "released", False):
+                    self._retire(sid, s)
+
+    def _retire(self, sid: str, s: Any) -> None:
+        """A session that ended with on_end="release": its process and ports are gone; it leaves
+        the live set (status, events and counters stay: store, /sessions, /metrics until DELETE)."""
+        with self._lock:
+            if self.live.get(sid) is not s:
+                return
+            del self.live[sid]
+            self._recording_of.pop(sid, None)
+            self._cmd_locks.pop(sid, None)
+        with contextlib.suppress(Exception):
+            s.close()
+        self._record_status(sid, s, force=True)
+        shutil.rmtree(self.runs / sid, ignore_errors=True)
 
 
 def scan_recording(path: Path) -> dict[str, Any]:
@@ -411,20 +409,6 @@ def scan_recording(path: Path) -> dict[str, Any]:
         "sources": sources,
         "metadata": r.metadata.get("recording", {}),
     }
-
-
-def fault_kinds(plan: dict) -> dict[str, list[str]]:
-    """Per output, the fault kinds its streams take (the page's toggles; replay.plan has the rule)."""
-    from replay.config import FAULT_KINDS, GNSS_FAULTS, IMU_FAULTS
-
-    out = {}
-    for name, o in (plan.get("outputs") or {}).items():
-        kinds = {plan["source_kinds"].get(s) or "" for s in o.get("sources", [])}
-        out[name] = [k for k in FAULT_KINDS
-                     if not (k in IMU_FAULTS and "imu-serial" not in kinds)
-                     and not (k in GNSS_FAULTS and not any(x.startswith("gnss") for x in kinds))
-                     and not (k == "split" and o.get("kind") in ("can", "slcan-pty"))]
-    return out
 
 
 def _jsonable(obj: Any) -> Any:

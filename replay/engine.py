@@ -116,7 +116,9 @@ class OutSlot:
             "port": self.port.path,
             "frames": self.frames,
             "bytes": self.bytes,
-            "unsent": self.unsent,
+            # not delivered: not written (no room), or discarded unread by the stale-reader flush
+            "unsent": self.unsent + self.port.unsent_frames,
+            "unsent_flushed": self.port.unsent_frames,
             "unsent_bytes": self.port.unsent_bytes,
             "late": self.late,
             "send_err_us": {

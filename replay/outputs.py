@@ -58,6 +58,11 @@ class Port:
         self.stale_ns = int(stale_s * NS)
         self.reader_connected: bool | None = None
         self.unsent_bytes = 0
+        #: frames (whole or in part) discarded unread by a stale-reader flush; frames not written at
+        #: all are the engine's count (the status' ``unsent`` is the sum)
+        self.unsent_frames = 0
+        self._written = 0  # bytes accepted for the line so far (written or pending)
+        self._starts: collections.deque[int] = collections.deque()  # _written at recent frame starts
         self.events: list[tuple[str, str]] = []  # (kind, detail), drained by the engine
         self._last_empty = 0
         self._recent: collections.deque[tuple[int, int]] = collections.deque()
@@ -73,9 +78,33 @@ class Port:
                 self.events.append(("reader-connected" if value else "reader-disconnected", why))
             self.reader_connected = value
 
-    def write(self, data: bytes, now_ns: int) -> bool:
-        """Queue ``data`` without blocking; False if it (or part of it) could not be sent."""
+    def write(self, data: bytes, now_ns: int, first: bool = True) -> bool:
+        """Queue ``data`` (``first``: it starts a frame) without blocking; False if it (or part of
+        it) could not be sent."""
         raise NotImplementedError
+
+    def _accepted(self, n: int, first: bool) -> None:
+        """``n`` bytes went to the line (``first``: they start a frame): noted for the flush count."""
+        if first:
+            self._starts.append(self._written)
+            if len(self._starts) > 65_536:
+                self._starts.popleft()
+        self._written += n
+
+    def _frames_in(self, lo: int, hi: int) -> int:
+        """Frames with a byte in the line's byte range [lo, hi)."""
+        if hi <= lo:
+            return 0
+        n = sum(1 for x in self._starts if lo <= x < hi)
+        if not any(x == lo for x in self._starts) and any(x < lo for x in self._starts):
+            n += 1  # the frame that began before lo runs into the range
+        return n
+
+    def _read_upto(self, pos: int) -> None:
+        """The reader has taken the line up to byte ``pos``: forget the frames it finished."""
+        st = self._starts
+        while len(st) > 1 and st[1] <= pos:
+            st.popleft()
 
     def poll(self, now_ns: int) -> None:
         """Housekeeping between sends (read commands from a client, check the reader)."""
@@ -129,6 +158,7 @@ class PtyPort(Port):
             self._last_empty = now_ns
             self._aged = q  # from now on, what is queued counts as old and unread
             self._since_ok = q + self._recent_bytes
+            self._read_upto(self._written - len(self._pending) - self._since_ok)
         elif q == 0 and self._aged == 0:  # nothing old to read
             self._last_empty = now_ns
         elif now_ns - self._last_empty > self.stale_ns:
@@ -138,6 +168,12 @@ class PtyPort(Port):
                 termios.tcflush(self.slave, termios.TCIFLUSH)
             lost = max(q, self._since_ok) if q >= N_TTY_BUF - 256 else q
             self.unsent_bytes += lost + len(self._pending)
+            # the frames in what was dropped: the queued bytes (older than the newest SETTLE_NS,
+            # which are still on their way) and the pending rest of a frame
+            end_q = self._written - len(self._pending) - self._recent_bytes
+            self.unsent_frames += self._frames_in(end_q - lost, end_q) + self._frames_in(
+                self._written - len(self._pending), self._written)
+            self._read_upto(self._written)
             self._pending = b""
             self._last_empty = now_ns
             recent.clear()
@@ -172,9 +208,11 @@ class PtyPort(Port):
             self._set_connected(True, "reading")
         return True
 
-    def write(self, data: bytes, now_ns: int) -> bool:
+    def write(self, data: bytes, now_ns: int, first: bool = True) -> bool:
         self._check_reader(now_ns)
         ok = self._write(data)
+        if ok:
+            self._accepted(len(data), first)
         self._recent.append((now_ns, len(data)))
         self._recent_bytes += len(data)
         self._since_ok += len(data)
@@ -246,15 +284,18 @@ class SerialPort(Port):
                 os.set_blocking(self.fd, False)
         self.path = target
 
-    def write(self, data: bytes, now_ns: int) -> bool:
+    def write(self, data: bytes, now_ns: int, first: bool = True) -> bool:
         if self.fd is not None:
             q = _inq(self.fd, termios.TIOCOUTQ)
             if q == 0:
                 self._last_empty = now_ns
+                self._read_upto(self._written)
             elif now_ns - self._last_empty > self.stale_ns:
                 with contextlib.suppress(termios.error, OSError):
                     termios.tcflush(self.fd, termios.TCOFLUSH)
                 self.unsent_bytes += q
+                self.unsent_frames += self._frames_in(self._written - q, self._written)
+                self._read_upto(self._written)
                 self._last_empty = now_ns
             try:
                 n = os.write(self.fd, data)
@@ -268,6 +309,7 @@ class SerialPort(Port):
         if n < len(data):
             self.unsent_bytes += len(data) - n
             return False
+        self._accepted(n, first)
         return True
 
     def close(self) -> None:

@@ -37,7 +37,7 @@ from daq.imu_profile import PROFILES
 from daq.recording import RecordingReader
 from daq.recording_format import BYTES_KINDS, CAN_EXTENDED, CAN_FD
 from nav.exceptions import HilnavError
-from replay.config import GNSS_FAULTS, IMU_FAULTS, OutputSpec, ReplayConfigError, SessionConfig
+from replay.config import FAULT_KINDS, GNSS_FAULTS, IMU_FAULTS, OutputSpec, ReplayConfigError, SessionConfig
 
 NS = 1_000_000_000
 SAMPLE_S = 60.0
@@ -315,15 +315,9 @@ def validate(config: SessionConfig) -> dict[str, Any]:
         plan_outputs[name] = entry
     for f in config.faults:
         o = outputs[f.output]
-        mine_kinds = {kinds[s] for s, out in mapping.items() if out == f.output}
-        if f.kind in IMU_FAULTS and "imu-serial" not in mine_kinds:
-            problems.append(
-                f"fault {f.kind} on {f.output!r}: that output carries no HG1700-style IMU serial stream"
-            )
-        if f.kind in GNSS_FAULTS and not any(k.startswith("gnss") for k in mine_kinds):
-            problems.append(f"fault {f.kind} on {f.output!r}: that output carries no GNSS stream")
-        if f.kind in ("split",) and o.kind in CAN_KINDS:
-            problems.append(f"fault split on {f.output!r}: a CAN frame cannot be split; use a serial output")
+        why = fault_problem(f.kind, o.kind, {kinds[s] for s, out in mapping.items() if out == f.output})
+        if why:
+            problems.append(f"fault {f.kind} on {f.output!r}: {why}")
     if problems:
         raise ReplayConfigError("; ".join(problems))
     return {
@@ -340,4 +334,27 @@ def validate(config: SessionConfig) -> dict[str, Any]:
         "duration_s": (rec_last - rec_first + tail_ns) / NS,
         "warnings": warnings,
         "block_max_span_ns": reader.block_max_span_ns,
+        "source_kinds": {src: kinds[src] for src in kinds},
+        #: per output, the fault kinds its streams take (the page's toggles)
+        "fault_kinds": {
+            name: fault_kinds_for(o.kind, {kinds[s] for s, out in mapping.items() if out == name})
+            for name, o in outputs.items()
+        },
     }
+
+
+def fault_problem(kind: str, output_kind: str, source_kinds: set[str]) -> str | None:
+    """Why a fault of ``kind`` cannot be injected on an output of ``output_kind`` carrying sources
+    of ``source_kinds`` (None: it can). The one rule the planner, the API and the page follow."""
+    if kind in IMU_FAULTS and "imu-serial" not in source_kinds:
+        return "that output carries no HG1700-style IMU serial stream"
+    if kind in GNSS_FAULTS and not any(k.startswith("gnss") for k in source_kinds):
+        return "that output carries no GNSS stream"
+    if kind == "split" and output_kind in CAN_KINDS:
+        return "a CAN frame cannot be split; use a serial output"
+    return None
+
+
+def fault_kinds_for(output_kind: str, source_kinds: set[str]) -> list[str]:
+    """The fault kinds (in FAULT_KINDS order) an output of this kind and these sources takes."""
+    return [k for k in FAULT_KINDS if fault_problem(k, output_kind, source_kinds) is None]

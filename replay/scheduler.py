@@ -145,9 +145,10 @@ class Scheduler:
             "pid": os.getpid(),
         }
 
-    def push_status(self) -> None:
+    def push_status(self, ack: int | None = None) -> None:
+        """Send a snapshot; ``ack``: the id of the command it follows (the controller waits for it)."""
         self.last_status = mono()
-        self.send(("status", self.status()))
+        self.send(("status", self.status(), ack))
 
     def drain_port_events(self) -> None:
         for s in self.slots:
@@ -206,7 +207,7 @@ class Scheduler:
         self.anchor_rec = rec_ns
         self.anchor_mono = mono() + lead_ns
 
-    def command(self, msg: tuple) -> bool:
+    def command(self, msg: tuple, ack: int | None = None) -> bool:
         """Handle one command; False when the process should exit."""
         cmd = msg[0]
         if cmd == "start":
@@ -244,7 +245,7 @@ class Scheduler:
             pass
         elif cmd == "close":
             return False
-        self.push_status()
+        self.push_status(ack)
         return True
 
     def read_commands(self) -> bool:
@@ -253,7 +254,10 @@ class Scheduler:
                 msg = self.conn.recv()
             except (EOFError, OSError):
                 return False
-            if not self.command(msg):
+            ack = None
+            if msg[0] == "#":  # ("#", id, command): the status sent after it carries the id
+                ack, msg = msg[1], msg[2]
+            if not self.command(msg, ack):
                 return False
         return True
 
@@ -336,7 +340,7 @@ class Scheduler:
         if isinstance(port, CanPort):
             ok = port.send_frame(data)
         else:
-            ok = port.write(data, now)
+            ok = port.write(data, now, first)
         self._account(s, piece, data, ok, first, deadline, now, t_rec)
 
     def _account(self, s: OutSlot, piece: Any, data: Any, ok: bool, first: bool, deadline: int, now: int,

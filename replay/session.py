@@ -2,10 +2,17 @@
 
 :class:`Session` validates the request (:func:`validate`), starts the session's own process (a
 fresh interpreter running :func:`replay.scheduler.main`, joined by a socket pair), which creates
-the ports at once so readers can attach before :meth:`Session.start`; commands go over the socket,
-status snapshots come back a few times a second and after every command, and each event-log
-entry is handed to ``on_event`` (from the controller's reader thread) as
+the ports at once so readers can attach before :meth:`Session.start`. Each command goes over the
+socket with its own id (``("#", id, command)``); the process answers with the status snapshot it
+takes right after handling it, tagged with that id, and the command returns that snapshot (a
+periodic snapshot already on its way does not count). Snapshots also come a few times a second,
+and each event-log entry is handed to ``on_event`` (from the controller's reader thread) as
 ``{"t_ns", "recording_s", "kind", "output", "detail"}``.
+
+When the session ends (finished, stopped, error), ``config.on_end`` decides what happens to the
+ports: ``"release"`` (default) ends the process, which closes them (a reader sees the link hang up
+and the symlink vanish; the last status and the event log stay readable here); ``"hold"`` keeps
+them open and silent until :meth:`Session.close`.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
 
+from nav.exceptions import HilnavError
 from replay.config import (
     FAULT_KINDS,
     FaultSpec,
@@ -33,6 +41,7 @@ from replay.plan import validate
 
 __all__ = [
     "FAULT_KINDS",
+    "CommandError",
     "FaultSpec",
     "OutputSpec",
     "ReplayConfigError",
@@ -43,6 +52,13 @@ __all__ = [
 ]
 
 FINAL_STATES = ("finished", "stopped", "error")
+#: how long a command waits for its acknowledgement (start first waits for the recording's first
+#: block, up to 10 s on a loaded host)
+COMMAND_TIMEOUT_S = 15.0
+
+
+class CommandError(HilnavError):
+    """A command the session's process did not take: it has ended, or did not answer in time."""
 
 
 class Session:
@@ -62,7 +78,11 @@ class Session:
         self.ports: dict[str, str] = {}
         self.devices: dict[str, str] = {}
         self._status: dict[str, Any] = {"state": "ready", "outputs": {}}
-        self._seq = 0
+        self._next_id = 0  # the last command id sent
+        self._acked = 0  # the last command id the process acknowledged
+        self._releasing = False
+        #: True once the session ended with on_end="release" and its process and ports are gone
+        self.released = False
         self._cv = threading.Condition()
         self._lock = threading.Lock()
         self._closed = False
@@ -97,7 +117,7 @@ class Session:
         self.ports, self.devices = msg[1], msg[2]
         self._reader = threading.Thread(target=self._read_loop, name="replay-session-reader", daemon=True)
         self._reader.start()
-        self._command(("status",))
+        self.status(fresh=True)
 
     # ------------------------------------------------------------------ plumbing
     def _alive(self) -> bool:
@@ -107,6 +127,14 @@ class Session:
         with contextlib.suppress(Exception):
             self._proc.kill()
             self._proc.wait(5)
+
+    def _send(self, msg: tuple) -> bool:
+        with self._lock:
+            try:
+                self._conn.send(msg)
+            except (BrokenPipeError, OSError):
+                return False
+        return True
 
     def _read_loop(self) -> None:
         while True:
@@ -118,62 +146,95 @@ class Session:
             if kind == "status":
                 with self._cv:
                     self._status = msg[1]
-                    self._seq += 1
+                    if len(msg) > 2 and msg[2] is not None:
+                        self._acked = max(self._acked, int(msg[2]))
                     self._cv.notify_all()
+                if (self.config.on_end == "release" and msg[1].get("state") in FINAL_STATES
+                        and not self._releasing):
+                    self._releasing = True  # the process closes its ports and exits; status stays
+                    self._send(("close",))
             elif kind == "event":
-                self.events.append(msg[1])
-                if len(self.events) > 10_000:
-                    del self.events[:1000]
-                if self.on_event is not None:
-                    with contextlib.suppress(Exception):
-                        self.on_event(msg[1])
+                self._event(msg[1])
             elif kind == "closed":
                 break
         with self._cv:
             if self._status.get("state") not in FINAL_STATES:
                 self._status = {**self._status, "state": "stopped"}
             self._closed = True
-            self._seq += 1
             self._cv.notify_all()
+        if self._releasing:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self._proc.wait(10)
+            if self._alive():
+                self._kill()
+            self.released = True
+            self._event({"t_ns": time.time_ns(), "recording_s": self._status.get("position_s"),
+                         "kind": "ports-released", "output": None,
+                         "detail": f"session {self._status.get('state')}, on_end=release: ports "
+                                   f"{', '.join(self.ports.values())} closed, process ended"})
 
-    def _command(self, msg: tuple, wait_s: float = 5.0) -> dict[str, Any]:
+    def _event(self, e: dict) -> None:
+        self.events.append(e)
+        if len(self.events) > 10_000:
+            del self.events[:1000]
+        if self.on_event is not None:
+            with contextlib.suppress(Exception):
+                self.on_event(e)
+
+    def _command(self, msg: tuple, timeout_s: float | None = None) -> dict[str, Any]:
+        """Send a command with its own id; return the snapshot the process sent after handling it
+        (not any snapshot that happened to be on its way). CommandError if the process ended first
+        or did not answer within ``timeout_s``."""
+        what = msg[0]
+        if timeout_s is None:
+            timeout_s = COMMAND_TIMEOUT_S
         with self._cv:
-            seq = self._seq
-        if self._closed:
-            return self.status()
-        with self._lock:
+            if self._closed:
+                raise CommandError(f"cannot {what}: the session has ended ({self._status.get('state')}) "
+                                   "and its process is gone")
+        with self._lock:  # ids leave in the order they were given: an ack covers every earlier id
+            self._next_id += 1
+            cid = self._next_id
             try:
-                self._conn.send(msg)
+                self._conn.send(("#", cid, msg))
             except (BrokenPipeError, OSError):
-                return self.status()
-        t_end = time.monotonic() + wait_s
+                raise CommandError(f"cannot {what}: the session's process has ended") from None
+        t_end = time.monotonic() + timeout_s
         with self._cv:
-            while self._seq == seq and not self._closed:
+            while self._acked < cid:
+                if self._closed:
+                    raise CommandError(f"{what}: the session's process ended before it took the command "
+                                       f"(state {self._status.get('state')})")
                 left = t_end - time.monotonic()
                 if left <= 0:
-                    break
+                    raise CommandError(f"{what}: the session's process did not acknowledge within "
+                                       f"{timeout_s:g} s (an overloaded host?); it is "
+                                       f"{self._status.get('state')} — check its status and try again")
                 self._cv.wait(left)
-            return dict(self._status)
+            st = dict(self._status)
+        st["ports"] = dict(self.ports)
+        return st
 
     # ------------------------------------------------------------------ the interface
-    def start(self) -> None:
-        self._command(("start",))
+    def start(self) -> dict[str, Any]:
+        """Start sending; returns the status right after the process started."""
+        return self._command(("start",))
 
-    def pause(self) -> None:
-        self._command(("pause",))
+    def pause(self) -> dict[str, Any]:
+        return self._command(("pause",))
 
-    def resume(self) -> None:
-        self._command(("resume",))
+    def resume(self) -> dict[str, Any]:
+        return self._command(("resume",))
 
-    def stop(self) -> None:
-        self._command(("stop",))
+    def stop(self) -> dict[str, Any]:
+        return self._command(("stop",))
 
-    def seek(self, t_s: float) -> None:
+    def seek(self, t_s: float) -> dict[str, Any]:
         if not (t_s >= 0):
             raise ReplayConfigError(f"seek: time {t_s!r} must be a recording time ≥ 0 s")
-        self._command(("seek", float(t_s)))
+        return self._command(("seek", float(t_s)))
 
-    def set_faults(self, faults: list[FaultSpec]) -> None:
+    def set_faults(self, faults: list[FaultSpec]) -> dict[str, Any]:
         """Replace the live fault set (validated against the outputs first)."""
         names = {o.name for o in self.config.outputs}
         for f in faults:
@@ -183,12 +244,14 @@ class Session:
                 )
         validate(self.config.model_copy(update={"faults": list(faults)}))
         self.config = self.config.model_copy(update={"faults": list(faults)})
-        self._command(("faults", [f.model_dump(mode="json") for f in faults]))
+        return self._command(("faults", [f.model_dump(mode="json") for f in faults]))
 
     def status(self, fresh: bool = False) -> dict[str, Any]:
-        """The latest snapshot (``fresh``: ask the process for a new one first)."""
+        """The latest snapshot (``fresh``: ask the process for a new one first; the latest if it
+        has ended or does not answer in 2 s)."""
         if fresh and not self._closed:
-            return self._command(("status",), 2.0)
+            with contextlib.suppress(CommandError):
+                return self._command(("status",), 2.0)
         with self._cv:
             st = dict(self._status)
         st["ports"] = dict(self.ports)

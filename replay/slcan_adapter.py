@@ -142,8 +142,8 @@ class SlcanAdapter(PtyPort):
         if self.opened:  # a stalled client loses frames (counted) but the channel stays open
             super().poll(now_ns)
 
-    def write(self, data: bytes, now_ns: int) -> bool:
+    def write(self, data: bytes, now_ns: int, first: bool = True) -> bool:
         if not self.opened:
             self.unsent_bytes += len(data)
             return False
-        return super().write(data, now_ns)
+        return super().write(data, now_ns, first)
