@@ -166,11 +166,13 @@ class PtyPort(Port):
             # FIONREAD stops at the line discipline's 4 KiB, so count what was written since then
             with contextlib.suppress(termios.error, OSError):
                 termios.tcflush(self.slave, termios.TCIFLUSH)
-            lost = max(q, self._since_ok) if q >= N_TTY_BUF - 256 else q
+            full = q >= N_TTY_BUF - 256
+            lost = max(q, self._since_ok) if full else q
             self.unsent_bytes += lost + len(self._pending)
-            # the frames in what was dropped: the queued bytes (older than the newest SETTLE_NS,
-            # which are still on their way) and the pending rest of a frame
-            end_q = self._written - len(self._pending) - self._recent_bytes
+            # the frames in the same bytes: those written since the reader was last seen (the
+            # queue was full) or those queued (older than the newest SETTLE_NS, still on their
+            # way), and the pending rest of a frame
+            end_q = self._written - len(self._pending) - (0 if full else self._recent_bytes)
             self.unsent_frames += self._frames_in(end_q - lost, end_q) + self._frames_in(
                 self._written - len(self._pending), self._written)
             self._read_upto(self._written)

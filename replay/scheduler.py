@@ -220,8 +220,8 @@ class Scheduler:
                 self.started_at = datetime.now(UTC).isoformat(timespec="milliseconds")
                 self.set_state("running")
         elif cmd == "pause":
-            if self.state == "running":
-                self.pos_rec = self.current_rec()
+            if self.state == "running":  # not before what was sent (a pause in the start lead)
+                self.pos_rec = max(self.current_rec(), self.pos_rec)
                 self.set_state("paused")
         elif cmd == "resume":
             if self.state == "paused":
