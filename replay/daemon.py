@@ -310,8 +310,9 @@ class Daemon:
                 s.close()
             finally:
                 self._record_status(sid, s, force=True)
-                with self._lock:
-                    self.latest.pop(sid, None)
+        with self._lock:
+            self.latest.pop(sid, None)  # a released session's counters leave /metrics too
+            self._cmd_locks.pop(sid, None)
         self.store.add_event("session", sid, "deleted")
         self.store.delete_session(sid)
         shutil.rmtree(self.runs / sid, ignore_errors=True)

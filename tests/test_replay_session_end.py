@@ -77,11 +77,12 @@ class LinkReader(threading.Thread):
 
 
 def _alive(pid: int) -> bool:
+    """The process runs (a zombie waiting for its reaper has ended)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
         return False
-    return True
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def test_release_at_the_end_hangs_up_the_reader_and_ends_the_process(rec, tmp_path):
