@@ -71,19 +71,65 @@ class FaultsRequest(pydantic.BaseModel):
 JobBody = Annotated[RenderJob | IdentifyJob, pydantic.Field(discriminator="kind")]
 
 
+class ErrorBody(pydantic.BaseModel):
+    """Every error response: what was wrong and how to fix it."""
+    detail: str = pydantic.Field(description="what was wrong and how to fix it")
+    errors: list[dict[str, Any]] | None = pydantic.Field(
+        None, description="validation errors (422 only): the field path, message and type of each")
+
+
+_WHY = {
+    400: "the request is well-formed but cannot be carried out (a bad recording, a session that "
+         "does not fit, a seek outside the recording)",
+    401: "missing or wrong bearer token (a daemon with a token)",
+    403: "a cross-site request (an Origin naming another site)",
+    404: "no such recording, session or job",
+    409: "the current state does not allow it, or the name is taken",
+    413: "the upload is over the daemon's limit",
+    421: "a Host header that is not a loopback name (a daemon without a token)",
+    422: "the request does not match the schema (the message names each field)",
+}
+#: responses any operation can give (the guard and the token check run before every handler)
+COMMON_ERRORS = (401, 403, 421, 422)
+
+
+def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """The documented error responses of an operation: ``codes`` and the common ones."""
+    return {c: {"model": ErrorBody, "description": _WHY[c]} for c in sorted({*codes, *COMMON_ERRORS})}
+
+
 def _loc(loc: tuple | list) -> str:
     return ".".join(str(p) for p in loc) or "request"
+
+
+def _error_text(e: dict) -> str:
+    """One validation error as what to fix."""
+    kind = e.get("type", "")
+    ctx = e.get("ctx") or {}
+    msg = str(e.get("msg", "invalid")).removeprefix("Value error, ")
+    if kind == "missing":
+        return "required field missing"
+    if kind == "extra_forbidden":
+        return "unknown field; remove it"
+    if kind == "union_tag_not_found":
+        return f"a {ctx.get('discriminator', 'kind')} field is required, telling which request this is"
+    if kind == "union_tag_invalid":
+        return f"{ctx.get('discriminator', 'kind')} must be one of {ctx.get('expected_tags', '?')}"
+    if kind in ("model_attributes_type", "dict_type", "model_type"):
+        return "must be a JSON object"
+    return msg
 
 
 def _validation_message(errors: list[dict]) -> str:
     parts = []
     for e in errors[:8]:
-        if tuple(e.get("loc", ())) == ("body",) and isinstance(e.get("input"), (bytes, str)):
+        loc = tuple(e.get("loc", ()))
+        if loc == ("body",) and (isinstance(e.get("input"), (bytes, str)) or e.get("type") == "missing"):
             return ("invalid request: the body must be a JSON object sent with 'Content-Type: "
                     "application/json' — see /docs for the schema")
         got = e.get("input")
         shown = "" if e.get("type") == "missing" else f" (got {json.dumps(got, default=str)[:60]})"
-        parts.append(f"{_loc(e.get('loc', ()))}: {e.get('msg', 'invalid')}{shown}")
+        parts.append(f"{_loc(loc)}: {_error_text(e)}{shown}")
     more = f"; and {len(errors) - 8} more" if len(errors) > 8 else ""
     return "invalid request: " + "; ".join(parts) + more + " — see /docs for the schema"
 
@@ -199,7 +245,7 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
             return response
 
     # ------------------------------------------------------------------ health, metrics
-    @app.get("/health", tags=["daemon"])
+    @app.get("/health", tags=["daemon"], responses=errors())
     def health() -> dict:
         """Liveness and a few counts."""
         with daemon._lock:
@@ -208,28 +254,29 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
                 "uptime_s": round(__import__("time").time() - daemon.started_at, 3),
                 "live_sessions": live, "auth": bool(token), "upload_limit_bytes": daemon.upload_limit}
 
-    @app.get("/metrics", tags=["daemon"], response_class=PlainTextResponse)
+    @app.get("/metrics", tags=["daemon"], response_class=PlainTextResponse, responses=errors())
     def metrics() -> Response:
         """Sessions, outputs and jobs in the Prometheus text format."""
         return Response(generate_latest(registry), media_type=CONTENT_TYPE_LATEST)
 
     # ------------------------------------------------------------------ recordings
-    @app.get("/recordings", tags=["recordings"])
+    @app.get("/recordings", tags=["recordings"], responses=errors())
     def list_recordings() -> list[dict]:
         """Recordings in the data directory with their `hilnav log info` summaries."""
         return daemon.list_recordings()
 
-    @app.get("/recordings/{name}", tags=["recordings"])
-    def show_recording(name: str, decode: bool = Query(
+    @app.get("/recordings/{name}", tags=["recordings"], responses=errors(400, 404))
+    def show_recording(name: RecordingName, decode: bool = Query(
             False, description="add the full `hilnav log info` report with the codecs (reads the whole file)")
                        ) -> dict:
         """One recording's summary; with decode, the full `hilnav log info` report under `info`."""
         return daemon.recording_summary(name, decode=decode)
 
-    @app.put("/recordings/{name}", tags=["recordings"], status_code=201, openapi_extra={
+    @app.put("/recordings/{name}", tags=["recordings"], status_code=201, responses=errors(400, 409, 413),
+             openapi_extra={
         "requestBody": {"required": True, "content": {"application/octet-stream": {
             "schema": {"type": "string", "format": "binary"}}}}})
-    async def upload_recording(name: str, request: Request,
+    async def upload_recording(name: RecordingName, request: Request,
                                overwrite: bool = Query(False, description="replace an existing recording"),
                                ) -> JSONResponse:
         """Upload a recording as the raw request body (`curl -T rec.mcap URL/recordings/rec.mcap`).
@@ -264,25 +311,25 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
         summary = await asyncio.to_thread(daemon.recording_summary, name)
         return JSONResponse(summary, status_code=201)
 
-    @app.delete("/recordings/{name}", tags=["recordings"], status_code=204)
-    def delete_recording(name: str) -> Response:
+    @app.delete("/recordings/{name}", tags=["recordings"], status_code=204, responses=errors(404, 409))
+    def delete_recording(name: RecordingName) -> Response:
         """Delete a recording (refused while a live session plays it)."""
         daemon.delete_recording(name)
         return Response(status_code=204)
 
     # ------------------------------------------------------------------ sessions
-    @app.post("/sessions", tags=["sessions"], status_code=201)
+    @app.post("/sessions", tags=["sessions"], status_code=201, responses=errors(400, 404))
     def create_session(req: SessionRequest) -> dict:  # type: ignore[valid-type]
         """Create a session: validates the mapping and line/bus loads, creates the ports (not started)."""
         _check_targets(daemon, req.outputs)  # type: ignore[attr-defined]
         return daemon.create_session(req.model_dump(mode="json", exclude_unset=True))  # type: ignore[attr-defined]
 
-    @app.get("/sessions", tags=["sessions"])
+    @app.get("/sessions", tags=["sessions"], responses=errors())
     def list_sessions() -> list[dict]:
         """Sessions, newest first, live ones with their current status; history survives restarts."""
         return daemon.list_sessions()
 
-    @app.get("/sessions/{sid}", tags=["sessions"])
+    @app.get("/sessions/{sid}", tags=["sessions"], responses=errors(404))
     def show_session(sid: str) -> dict:
         """State, position; per output frames, bytes, unsent, late, send-time error p50/p99/max, faults;
         errors."""
@@ -294,30 +341,30 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
 
         handler.__doc__ = doc
         handler.__name__ = f"{name}_session"
-        app.post(f"/sessions/{{sid}}/{name}", tags=["sessions"])(handler)
+        app.post(f"/sessions/{{sid}}/{name}", tags=["sessions"], responses=errors(404, 409))(handler)
 
     _cmd("start", "Start sending (from the session's start_s).")
     _cmd("pause", "Pause: the outputs stay open, nothing is sent.")
     _cmd("resume", "Resume a paused session where it paused.")
     _cmd("stop", "Stop for good; the ports are then released (on_end=release) or kept until DELETE (hold).")
 
-    @app.post("/sessions/{sid}/seek", tags=["sessions"])
+    @app.post("/sessions/{sid}/seek", tags=["sessions"], responses=errors(400, 404, 409))
     def seek_session(sid: str, req: SeekRequest) -> dict:
         """Continue from recording time t_s."""
         return daemon.command(sid, "seek", t_s=req.t_s)
 
-    @app.put("/sessions/{sid}/faults", tags=["sessions"])
+    @app.put("/sessions/{sid}/faults", tags=["sessions"], responses=errors(400, 404, 409))
     def set_faults(sid: str, req: FaultsRequest) -> dict:
         """Replace the session's live fault set (the page's fault toggles)."""
         return daemon.command(sid, "faults", faults=req.faults)
 
-    @app.delete("/sessions/{sid}", tags=["sessions"], status_code=204)
+    @app.delete("/sessions/{sid}", tags=["sessions"], status_code=204, responses=errors(404))
     def delete_session(sid: str) -> Response:
         """Stop a session, remove its ports and hide it from lists (its events stay in the history)."""
         daemon.delete_session(sid)
         return Response(status_code=204)
 
-    @app.get("/sessions/{sid}/events", tags=["sessions"])
+    @app.get("/sessions/{sid}/events", tags=["sessions"], responses=errors(404))
     def session_events(sid: str, after: int = Query(0, ge=0, description="only events after this seq"),
                        limit: int = Query(1000, ge=1, le=10_000),
                        newest: bool = Query(False, description="the newest `limit` events, not the first"),
@@ -326,16 +373,16 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
         return daemon.events("session", sid, after, limit, newest)
 
     # ------------------------------------------------------------------ jobs
-    @app.post("/jobs", tags=["jobs"], status_code=202)
+    @app.post("/jobs", tags=["jobs"], status_code=202, responses=errors(400, 404, 409))
     def submit_job(req: Annotated[JobBody, Body()]) -> dict:
         """Render a built-in scene into a recording, or identify a recording, in a worker process."""
         return daemon.jobs.submit(req)
 
-    @app.get("/jobs", tags=["jobs"])
+    @app.get("/jobs", tags=["jobs"], responses=errors())
     def list_jobs() -> list[dict]:
         return daemon.store.jobs()
 
-    @app.get("/jobs/{jid}", tags=["jobs"])
+    @app.get("/jobs/{jid}", tags=["jobs"], responses=errors(404))
     def show_job(jid: str) -> dict:
         """State, progress (0..1), last progress line, result or error."""
         job = daemon.store.job(jid)
@@ -343,19 +390,19 @@ def create_app(daemon: Daemon, *, token: str | None = None) -> FastAPI:
             raise LookupError(f"job {jid!r} not found; GET /jobs lists them")
         return job
 
-    @app.post("/jobs/{jid}/cancel", tags=["jobs"])
+    @app.post("/jobs/{jid}/cancel", tags=["jobs"], responses=errors(404, 409))
     def cancel_job(jid: str) -> dict:
         try:
             return daemon.jobs.cancel(jid)
         except RuntimeError as exc:
             raise StateError(str(exc)) from None
 
-    @app.get("/jobs/{jid}/events", tags=["jobs"])
+    @app.get("/jobs/{jid}/events", tags=["jobs"], responses=errors(404))
     def job_events(jid: str) -> list[dict]:
         return daemon.events("job", jid)
 
     # ------------------------------------------------------------------ live status (SSE)
-    @app.get("/events", tags=["daemon"])
+    @app.get("/events", tags=["daemon"], responses=errors(404))
     async def events(request: Request, session: str | None = Query(None, description="only this session")
                      ) -> EventSourceResponse:
         """Server-sent events: `status` snapshots of live sessions (a few per second), `event`

@@ -65,7 +65,11 @@ class OutputSpec(pydantic.BaseModel):
 class FaultSpec(pydantic.BaseModel):
     """One fault: scheduled (``at_s`` [+ ``duration_s``]) or random per frame (``probability``, seeded)."""
 
-    model_config = pydantic.ConfigDict(extra="forbid")
+    # the schema says what the validator below checks: at_s or probability is given (not null)
+    model_config = pydantic.ConfigDict(extra="forbid", json_schema_extra={"anyOf": [
+        {"required": ["at_s"], "properties": {"at_s": {"type": "number"}}},
+        {"required": ["probability"], "properties": {"probability": {"type": "number"}}},
+    ]})
 
     output: str
     kind: FaultKind

@@ -26,7 +26,11 @@ from nav.exceptions import HilnavError
 
 TOKEN_ENV = "HILNAV_REPLAY_TOKEN"
 MIN_TOKEN_CHARS = 16
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,122}\.mcap$")
+#: a recording file name: dot-separated parts of letters, digits, '_', '-' (the first starting with
+#: a letter or digit), ending in ".mcap"; at most NAME_MAX characters (so no '/', no '..')
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]*(\.[A-Za-z0-9_-]+)*\.mcap$"
+NAME_MAX = 128
+NAME_RE = re.compile(NAME_PATTERN)
 
 
 def is_loopback(host: str) -> bool:
@@ -114,7 +118,7 @@ def token_ok(expected: str, authorization: str | None, query_token: str | None) 
 
 def check_name(name: str) -> str:
     """``name`` if it is an acceptable recording file name, else HilnavError saying the rule."""
-    if not NAME_RE.fullmatch(name) or ".." in name:
+    if not NAME_RE.fullmatch(name) or len(name) > NAME_MAX:
         raise HilnavError(
             f"recording name {name!r} is not allowed: use one file name of letters, digits, '.', '_' "
             "or '-' ending in '.mcap' (at most 128 characters, no '/', no '..', not starting with '.')"
@@ -130,7 +134,8 @@ def _name_value(v: str) -> str:
 
 
 #: a request field holding a recording name (validated by :func:`check_name`)
-RecordingName = Annotated[str, pydantic.AfterValidator(_name_value)]
+RecordingName = Annotated[str, pydantic.AfterValidator(_name_value), pydantic.WithJsonSchema(
+    {"type": "string", "pattern": NAME_PATTERN, "maxLength": NAME_MAX, "examples": ["pattern.mcap"]})]
 
 
 def resolve_in(directory: Path, name: str) -> Path:

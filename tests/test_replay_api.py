@@ -200,10 +200,10 @@ def test_bad_uploads_are_refused_with_why_and_leave_nothing(tmp_path: Path, rec:
         assert r.status_code == 413
         for name in ("..%2F..%2Fetc%2Fpasswd", "a.txt", ".x.mcap", "..mcap"):
             r = c.put(f"/recordings/{name}", content=data)
-            assert r.status_code in (400, 404), (name, r.status_code)
+            assert r.status_code in (404, 422), (name, r.status_code)
             assert r.json()["detail"]
         r = c.get("/recordings/..%2Fsecret.mcap")
-        assert r.status_code in (400, 404) and r.status_code != 200
+        assert r.status_code in (404, 422) and r.status_code != 200
         assert os.listdir(d.recordings) == []
 
 
@@ -326,21 +326,25 @@ def test_sse_streams_job_changes(tmp_path: Path, rec: Path) -> None:
 # --------------------------------------------------------------------------- no request gives a 500
 
 
+# what schemathesis (tests/test_replay_api_schema.py) does not send: bodies that are not JSON or
+# have no content type, path values that try to escape or carry NUL bytes, garbage query values
 BAD_VALUES = ["nope", "..%2F..%2Fetc", "x" * 300, "%00", "-1"]
-BAD_BODIES: list = [None, {}, [], "not json", {"kind": 5}, {"outputs": "x"}, {"t_s": "soon"},
-                    {"faults": [{"output": "imu", "kind": "melt"}]}, {"t_s": -1}, 12]
+BAD_BODIES: list = [None, "not json", "{\"truncated\": ", 12]
 
 
-def test_walking_the_openapi_schema_with_bad_requests_never_gives_500(tmp_path: Path, rec: Path) -> None:
-    """Every path and method of the schema, every bad path value and body: a 4xx with a detail."""
+def test_malformed_requests_get_a_4xx_saying_what_to_fix(tmp_path: Path, rec: Path) -> None:
+    """Every path and method of the schema with each bad path value, raw body and query value: a
+    4xx whose detail is a sentence, never a 500."""
     with daemon_server(tmp_path / "data") as (d, url), client(url) as c:
         (d.recordings / "a.mcap").write_bytes(rec.read_bytes())
         schema = c.get("/openapi.json").json()
         n = 0
+        details: set[str] = set()
         for path, methods in schema["paths"].items():
+            if path == "/events":
+                continue  # a stream, tested in the SSE tests
             for method, op in methods.items():
-                has_params = "{" in path
-                for value in BAD_VALUES if has_params else [None]:
+                for value in BAD_VALUES if "{" in path else [None]:
                     p = path
                     for prm in op.get("parameters", []):
                         if prm["in"] == "path":
@@ -348,18 +352,27 @@ def test_walking_the_openapi_schema_with_bad_requests_never_gives_500(tmp_path: 
                     for body in BAD_BODIES if method in ("post", "put") else [None]:
                         kw = {"content": body} if isinstance(body, str) else (
                             {"json": body} if body is not None else {})
-                        if path == "/events":
-                            continue  # a stream, tested above
                         r = c.request(method.upper(), p, params={"after": "x", "limit": 0,
                                                                   "decode": "maybe"} if body else None, **kw)
                         n += 1
                         assert r.status_code < 500, (method, p, body, r.text)
                         if r.status_code >= 400:
-                            assert r.json()["detail"], (method, p, body)
-        assert n > 200
+                            detail = r.json()["detail"]
+                            assert isinstance(detail, str) and len(detail) > 25, (method, p, body, detail)
+                            details.add(detail.split(":")[0])
+        assert n > 100
         assert c.get("/nope").json()["detail"].startswith("no such endpoint GET /nope")
         r = c.delete("/health")
         assert r.status_code == 405 and "not allowed" in r.json()["detail"]
+        # spot checks of what the messages say
+        r = c.post("/sessions", content="not json", headers={"Content-Type": "application/json"})
+        assert r.status_code == 422 and "JSON" in r.json()["detail"] and "/docs" in r.json()["detail"]
+        r = c.get("/recordings/..%2Fetc%2Fpasswd")
+        assert r.status_code in (404, 422)
+        r = c.get("/recordings/a..b.mcap")
+        assert r.status_code == 422 and "is not allowed: use one file name" in r.json()["detail"]
+        r = c.get("/sessions/x/events", params={"limit": 0})
+        assert r.status_code == 422 and "limit" in r.json()["detail"]
 
 
 def test_without_a_token_only_this_machine_may_ask(tmp_path: Path) -> None:

@@ -159,7 +159,7 @@ def test_session_requests_that_cannot_run_get_4xx_saying_what_to_fix(served, tmp
     for body, status, words in (
         ({"t_s": 99}, 400, "within 0 .."),
         ({"t_s": -1}, 422, "t_s"),
-        ({}, 422, "t_s: Field required"),
+        ({}, 422, "t_s: required field missing"),
     ):
         r = c.post(f"/sessions/{sid}/seek", json=body)
         assert r.status_code == status and words in r.json()["detail"], (body, r.text)
