@@ -233,3 +233,32 @@ def test_frames_discarded_by_the_stale_reader_flush_are_counted(rec, tmp_path):
     # and the frames the cuts split (which the reader cannot decode either)
     assert abs((offs.size - st["unsent"]) - n_got) <= window / 20 + 4, (offs.size, st["unsent"], n_got)
     assert abs(st["unsent_flushed"] - st["unsent_bytes"] / 24) <= window / 20 + 4
+
+
+def test_play_exits_at_the_end_or_holds_the_ports_until_a_signal(rec, tmp_path):
+    import subprocess
+    import sys
+
+    path, _src = rec
+    base = [sys.executable, "-m", "hilnav", "replay", "play", str(path), "--rate", "4",
+            "--imu", f"pty:{tmp_path / 'imu'}"]
+    done = subprocess.run(base, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "finished" in done.stdout.splitlines()[-1] and not (tmp_path / "imu").exists()
+    p = subprocess.Popen([*base, "--hold"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        while not lines or "holding the ports open" not in lines[-1]:
+            line = p.stdout.readline()  # type: ignore[union-attr]
+            assert line, (lines, p.stderr.read())  # type: ignore[union-attr]
+            lines.append(line)
+        assert "finished" in lines[-2]
+        time.sleep(0.5)
+        assert (tmp_path / "imu").is_symlink() and p.poll() is None  # still there, still running
+        p.send_signal(signal.SIGTERM)
+        _out, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err
+    assert not (tmp_path / "imu").exists()

@@ -235,7 +235,7 @@ function renderDetail() {
   ports.replaceChildren();
   for (const [name, path] of Object.entries(d.ports || {})) {
     const li = document.createElement("li");
-    li.textContent = `${name}: ${path}`;
+    li.textContent = d.live ? `${name}: ${path}` : `${name}: ${path} (released)`;
     ports.appendChild(li);
   }
   const tb = $("counters").querySelector("tbody");
@@ -251,6 +251,9 @@ function renderDetail() {
       td.textContent = c;
       tr.appendChild(td);
     }
+    // unsent: frames not written (no room) plus frames the stale-reader flush discarded unread
+    tr.children[3].title = `${fmt(o.unsent_flushed)} discarded unread (stale reader), ` +
+      `${fmt(o.unsent_bytes)} bytes`;
     tr.children[0].style.color = COLORS[i % COLORS.length];
     tb.appendChild(tr);
   });
