@@ -115,7 +115,8 @@ def test_operator_clicks_a_session_through_start_pause_fault_stop(tmp_path: Path
             # a refused command is shown with the daemon's reason
             page.evaluate("command('start')")  # what the (disabled) Start button would send
             page.wait_for_selector("#message.error")
-            assert "start needs ready" in page.inner_text("#message")
+            # (the session released its ports when it stopped: on_end "release", the default)
+            assert "no longer live" in page.inner_text("#message")
             # a job from the page: its failure (an unknown scene) is shown with the command's reason
             page.fill("#job-scene", "no-such-scene")
             page.fill("#job-out", "x.mcap")

@@ -78,6 +78,7 @@ async function createSession(ev) {
     const s = await api("POST", "/sessions", {
       recording: $("new-recording").value, outputs,
       rate: parseFloat($("new-rate").value), loop: $("new-loop").checked,
+      on_end: $("new-hold").checked ? "hold" : "release",
     });
     say(`session ${s.id} created`);
     await refreshSessions();
