@@ -222,3 +222,24 @@ def test_an_imu_source_without_a_stated_baud_gets_its_profile_line_rate(tmp_path
     assert imu["baud_from"] == "profile"
     assert imu["baud"] == PROFILES["hg1700-ag58"].line_rate_bps == 1_000_000
     assert imu["load"] == pytest.approx(0.144, rel=0.01)
+
+
+def test_the_fault_kinds_the_plan_offers_are_exactly_those_it_accepts(rec):
+    """One rule (replay.plan.fault_problem): the page's toggles (plan["fault_kinds"]) and the
+    planner's refusals agree for every output and fault kind."""
+    from replay.config import FAULT_KINDS
+
+    path, _ = rec
+    cfg = SessionConfig(recording=path, outputs=_outputs(Path("/tmp")))
+    plan = validate(cfg)
+    assert plan["source_kinds"] == {"imu": "imu-serial", "gnss": "gnss-nmea", "can": "can"}
+    assert "stuck_axis" in plan["fault_kinds"]["imu"] and "gnss_outage" in plan["fault_kinds"]["gnss"]
+    for out in ("imu", "gnss", "can"):
+        for kind in FAULT_KINDS:
+            f = FaultSpec(output=out, kind=kind, at_s=1.0)
+            try:
+                validate(cfg.model_copy(update={"faults": [f]}))
+                accepted = True
+            except ReplayConfigError:
+                accepted = False
+            assert accepted == (kind in plan["fault_kinds"][out]), (out, kind)
