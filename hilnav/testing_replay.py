@@ -207,6 +207,15 @@ def can_reader(args: argparse.Namespace) -> int:
     return 0
 
 
+def process_running(pid: int) -> bool:
+    """True while process ``pid`` runs (a zombie waiting for its reaper has ended)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
 def start_reader(argv: list[str], timeout_s: float = 30.0) -> object:
     """Start ``python -m hilnav.testing_replay ARGV`` and wait for ``ready``."""
     import subprocess

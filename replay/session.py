@@ -167,11 +167,11 @@ class Session:
                 self._proc.wait(10)
             if self._alive():
                 self._kill()
-            self.released = True
             self._event({"t_ns": time.time_ns(), "recording_s": self._status.get("position_s"),
                          "kind": "ports-released", "output": None,
                          "detail": f"session {self._status.get('state')}, on_end=release: ports "
                                    f"{', '.join(self.ports.values())} closed, process ended"})
+            self.released = True  # after the event: whoever sees this flag finds the event logged
 
     def _event(self, e: dict) -> None:
         self.events.append(e)

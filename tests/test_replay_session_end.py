@@ -21,7 +21,7 @@ import pytest
 
 import replay.session as session_mod
 from daq.hg1700 import decode_buffer
-from hilnav.testing_replay import write_replay_recording
+from hilnav.testing_replay import process_running, write_replay_recording
 from replay.outputs import SETTLE_NS
 from replay.session import CommandError, OutputSpec, Session, SessionConfig
 
@@ -76,13 +76,15 @@ class LinkReader(threading.Thread):
         os.close(self.fd)
 
 
-def _alive(pid: int) -> bool:
-    """The process runs (a zombie waiting for its reaper has ended)."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except FileNotFoundError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+def _play_to_end(s: Session) -> tuple[LinkReader, int]:
+    """A reader on the session's imu link, the session started and played to its end; (reader,
+    the session process's pid)."""
+    reader = LinkReader(s.ports["imu"])
+    reader.start()
+    pid = s.status(fresh=True)["pid"]
+    s.start()
+    assert s.wait(20)
+    return reader, pid
 
 
 def test_release_at_the_end_hangs_up_the_reader_and_ends_the_process(rec, tmp_path):
@@ -93,18 +95,14 @@ def test_release_at_the_end_hangs_up_the_reader_and_ends_the_process(rec, tmp_pa
     events: list[dict] = []
     with Session(cfg, on_event=events.append) as s:
         link = s.ports["imu"]
-        reader = LinkReader(link)
-        reader.start()
-        pid = s.status(fresh=True)["pid"]
-        s.start()
-        assert s.wait(20)
+        reader, pid = _play_to_end(s)
         reader.join(10)
         assert reader.hangup in ("EIO", "EOF"), reader.hangup  # the link hung up on its own
         assert not Path(link).exists()  # and is gone
         t0 = time.monotonic()
-        while _alive(pid) and time.monotonic() - t0 < 10:
+        while (process_running(pid) or not s.released) and time.monotonic() - t0 < 10:
             time.sleep(0.05)
-        assert not _alive(pid) and s.released
+        assert not process_running(pid) and s.released
         st = s.status()  # the last status stays readable
         assert st["state"] == "finished" and st["outputs"]["imu"]["frames"] == src["imu"][1].size
         with pytest.raises(CommandError, match="has ended"):
@@ -122,15 +120,11 @@ def test_hold_keeps_the_ports_open_and_silent_until_close(rec, tmp_path):
                         rate=3.0, on_end="hold")
     s = Session(cfg)
     link = s.ports["imu"]
-    reader = LinkReader(link)
-    reader.start()
-    pid = s.status(fresh=True)["pid"]
-    s.start()
-    assert s.wait(20)
+    reader, pid = _play_to_end(s)
     time.sleep(1.0)  # well past the end: the reader has seen neither a hang-up nor new bytes
     n = len(reader.data)
     assert reader.hangup is None and reader.is_alive()
-    assert Path(link).is_symlink() and _alive(pid) and not s.released
+    assert Path(link).is_symlink() and process_running(pid) and not s.released
     assert s.status(fresh=True)["state"] == "finished"  # the process still answers
     time.sleep(0.3)
     assert len(reader.data) == n == len(src["imu"][0])
