@@ -36,6 +36,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     pl.add_argument("--rate", type=float, default=1.0, help="rate factor (1.0 = real time)")
     pl.add_argument("--fast", action="store_true", help="as fast as possible (no pacing)")
     pl.add_argument("--loop", action="store_true", help="start again at the end, forever")
+    pl.add_argument("--hold", action="store_true",
+                    help="at the end keep the ports open (silent) until Ctrl-C, so a reader never sees "
+                    "the link hang up (default: exit at the end, like gpsfake)")
     pl.add_argument("--start", type=float, default=0.0, metavar="S", help="start at recording time S")
     pl.add_argument("--timing", choices=("spin", "sleep"), default="spin", help="pacing mode")
     pl.add_argument("--pace-bytes", action="store_true", help="ptys: pace byte by byte at the baud")

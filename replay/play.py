@@ -140,6 +140,7 @@ def build_config(args: argparse.Namespace) -> SessionConfig:
             powerup=args.powerup,
             faults=faults,
             run_dir=Path(args.run_dir) if args.run_dir else None,
+            on_end="hold" if getattr(args, "hold", False) else "release",
         )
     except pydantic.ValidationError as exc:
         raise config_error(exc) from None
@@ -213,6 +214,11 @@ def play(args: argparse.Namespace) -> int:
             if args.status_every > 0 and time.monotonic() - last >= args.status_every:
                 last = time.monotonic()
                 print(status_line(session.status()), flush=True)
+        if config.on_end == "hold" and not stop["flag"]:
+            print(status_line(session.status()), flush=True)
+            print("holding the ports open (silent); Ctrl-C releases them", flush=True)
+            while not stop["flag"]:
+                time.sleep(0.2)
     except KeyboardInterrupt:
         pass
     finally:
