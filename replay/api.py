@@ -18,7 +18,7 @@ import logging
 import os
 import secrets
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import pydantic
 from fastapi import Body, FastAPI, Query, Request
@@ -34,7 +34,7 @@ from nav.exceptions import HilnavError
 from nav.version import __version__
 from replay.api_metrics import registry_for
 from replay.config import FaultSpec, OutputSpec, SessionConfig
-from replay.daemon import Daemon, StateError
+from replay.daemon import DEFAULT_ON_END, Daemon, StateError
 from replay.jobs import IdentifyJob, RenderJob
 from replay.security import RecordingName, host_ok, token_ok
 
@@ -54,7 +54,11 @@ SessionRequest = pydantic.create_model(
                pydantic.Field(description="recording name in the data directory (GET /recordings)")),
     autostart=(bool, pydantic.Field(False, description="start at once (else POST .../start)")),
     **{k: (f.annotation, f) for k, f in SessionConfig.model_fields.items()
-       if k not in ("recording", "run_dir")},
+       if k not in ("recording", "run_dir", "on_end")},
+    on_end=(Literal["release", "hold"], pydantic.Field(
+        DEFAULT_ON_END, description="at the end (finished, stopped, failed): release the ports (the "
+        "session's process exits, a reader sees the link hang up; status and events stay) or hold them "
+        "open and silent until DELETE")),
 )
 
 

@@ -112,8 +112,10 @@ class SessionConfig(pydantic.BaseModel):
     realtime: bool = True  # try SCHED_FIFO + mlockall (reported in status)
     #: when the session ends (finished, stopped or failed): "release" ends its process and closes
     #: its ports (a reader sees the link hang up and vanish, as when gpsfake exits); "hold" keeps the
-    #: ports open and silent until the session is closed/deleted (the reader never sees EIO)
-    on_end: Literal["release", "hold"] = "release"
+    #: ports open and silent until the session is closed/deleted (the reader never sees EIO). The
+    #: daemon's API and `hilnav replay play` default to "release"; a Session made in Python holds
+    #: its ports until Session.close() unless told otherwise
+    on_end: Literal["release", "hold"] = "hold"
 
     @pydantic.model_validator(mode="after")
     def _unique(self) -> SessionConfig:

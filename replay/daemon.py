@@ -34,6 +34,9 @@ from replay.store import Store
 DEFAULT_UPLOAD_LIMIT = 4 * 1024**3  # 4 GiB: a 10 h recording of the full rig fits
 STATUS_PERIOD_S = 0.25
 STORE_PERIOD_S = 2.0
+#: what a daemon session does with its ports at the end unless the request says: release them (a
+#: long-running daemon keeps no idle process or pty per finished run; "hold" on request)
+DEFAULT_ON_END = "release"
 
 
 class StateError(RuntimeError):
@@ -208,7 +211,7 @@ class Daemon:
         run_dir = self.runs / sid
         run_dir.mkdir(parents=True)
         try:
-            config = SessionConfig(recording=path, run_dir=run_dir, **req)
+            config = SessionConfig(recording=path, run_dir=run_dir, **{"on_end": DEFAULT_ON_END, **req})
             session = Session(config, on_event=lambda e, sid=sid: self._on_event(sid, e))  # validates
             plan = session.plan
         except BaseException:

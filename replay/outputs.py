@@ -95,9 +95,15 @@ class Port:
         """Frames with a byte in the line's byte range [lo, hi)."""
         if hi <= lo:
             return 0
-        n = sum(1 for x in self._starts if lo <= x < hi)
-        if not any(x == lo for x in self._starts) and any(x < lo for x in self._starts):
-            n += 1  # the frame that began before lo runs into the range
+        n = 0
+        for x in reversed(self._starts):  # newest first: the range is at the new end
+            if x >= hi:
+                continue
+            if x < lo:
+                return n + 1  # the frame that began before lo runs into the range
+            n += 1
+            if x == lo:
+                return n
         return n
 
     def _read_upto(self, pos: int) -> None:
