@@ -90,8 +90,7 @@ def _play_to_end(s: Session) -> tuple[LinkReader, int]:
 def test_release_at_the_end_hangs_up_the_reader_and_ends_the_process(rec, tmp_path):
     path, src = rec
     cfg = SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path,
-                        rate=3.0)
-    assert cfg.on_end == "release"  # the default, like gpsfake exiting at the end
+                        rate=3.0, on_end="release")  # the daemon's and play's default
     events: list[dict] = []
     with Session(cfg, on_event=events.append) as s:
         link = s.ports["imu"]
