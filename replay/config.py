@@ -65,7 +65,11 @@ class OutputSpec(pydantic.BaseModel):
 class FaultSpec(pydantic.BaseModel):
     """One fault: scheduled (``at_s`` [+ ``duration_s``]) or random per frame (``probability``, seeded)."""
 
-    model_config = pydantic.ConfigDict(extra="forbid")
+    # the schema says what the validator below checks: at_s or probability is given (not null)
+    model_config = pydantic.ConfigDict(extra="forbid", json_schema_extra={"anyOf": [
+        {"required": ["at_s"], "properties": {"at_s": {"type": "number"}}},
+        {"required": ["probability"], "properties": {"probability": {"type": "number"}}},
+    ]})
 
     output: str
     kind: FaultKind
@@ -106,6 +110,12 @@ class SessionConfig(pydantic.BaseModel):
     max_load: float = pydantic.Field(default=0.8, gt=0, le=1.0)  # refuse a line/bus above this load
     stale_s: float = pydantic.Field(default=0.5, gt=0, le=60)  # unread this long: reader is gone
     realtime: bool = True  # try SCHED_FIFO + mlockall (reported in status)
+    #: when the session ends (finished, stopped or failed): "release" ends its process and closes
+    #: its ports (a reader sees the link hang up and vanish, as when gpsfake exits); "hold" keeps the
+    #: ports open and silent until the session is closed/deleted (the reader never sees EIO). The
+    #: daemon's API and `hilnav replay play` default to "release"; a Session made in Python holds
+    #: its ports until Session.close() unless told otherwise
+    on_end: Literal["release", "hold"] = "hold"
 
     @pydantic.model_validator(mode="after")
     def _unique(self) -> SessionConfig:
