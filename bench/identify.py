@@ -15,7 +15,11 @@ Reports (medians of ``--runs`` repeats, each beside the fixed baseline workload 
   wave and continuous fits — on the decoded streams (target ≤ 15 s); ``decode_2h_s``: decoding
   the recording into those streams (``daq.decode``, timed separately: not the identifier's code);
   ``identify_2h_over_baseline_ratio``;
-- ``mc_floor_s``: the Monte Carlo noise floor, per 100 runs, on a 2-process pool;
+- ``mc_floor_s``: the Monte Carlo noise floor in its default mode (full), s per 100 runs on a fresh
+  2-process pool; ``mc_floor_linear_s`` the linear mode's (100 runs measured) and
+  ``mc_floor_full_s`` the full mode's, *scaled* to 100 runs from ``mc_floor_full_measured_runs``
+  runs (``--mc-full-runs``, default 10: a full run costs about one identification);
+  ``--mc-only`` renders just the main drive and reports only these;
 - ``identify_<L>h_s`` for L = 0.5, 1, 2, 4 h and ``scaling_4h_over_1h`` (near-linear: ≈ 4);
 - the speed/accuracy trade over T_c (20, 50, 100 s) × window (150, 300, 600 s): per pair the
   time, the constant-fit gyro X/Y error against the recording's realised mean bias, and the rms
@@ -42,7 +46,6 @@ import numpy as np
 from bench._timing import baseline_run, emit
 from daq.recording_reader import RecordingReader
 from identify.drive_plan import error_model_toml, scene_toml
-from identify.montecarlo import noise_floor
 from identify.pipeline import Settings, identify
 from identify.regression import LoopFilters
 from identify.streams import load_inputs
@@ -97,15 +100,66 @@ def _errors(path: Path, idn) -> tuple[float, float]:
     return c_err, w_err
 
 
+def _mc_floor(inp, idn, runs: int, full_runs: int) -> dict[str, float]:
+    """The Monte Carlo floor's wall time per 100 runs on a fresh 2-process pool (its start-up and the
+    workers' route rebuild included), both modes: linear measured over 100 runs, full over
+    ``full_runs`` runs and scaled to 100 (``mc_floor_full_s``; ``mc_floor_s`` is the default mode's)."""
+    s_lin = Settings(mc_runs=100, mc_mode="linear")
+    s_full = Settings(mc_runs=full_runs, mc_mode="full")
+
+    def floor(s: Settings):
+        with ProcessPoolExecutor(max_workers=2) as ex:
+            return _floor_only(inp, idn, s, ex)
+
+    floor(Settings(mc_runs=4, mc_mode="full"))  # warm-up: numba caches, imports
+    lin, _, _ = _timed(lambda: floor(s_lin), runs)
+    full, _, _ = _timed(lambda: floor(s_full), runs)
+    return {
+        "mc_floor_linear_s": lin,
+        "mc_floor_full_s": full * 100.0 / full_runs,
+        "mc_floor_full_measured_runs": float(full_runs),
+        "mc_floor_s": full * 100.0 / full_runs,
+        "mc_floor_full_over_linear_ratio": full * 100.0 / full_runs / lin,
+    }
+
+
+def _floor_only(inp, idn, s: Settings, ex):
+    """The floor of an identification already made (what ``identify`` adds for ``--mc N``)."""
+    from identify.montecarlo import full_floor, linear_floor
+    from identify.pipeline import StartPoint, _mc_errors
+
+    if s.mc_mode == "linear":
+        filters = LoopFilters.from_gains(idn.log.gains, 1.0 / idn.settings.log_rate_hz)
+        arw = float(np.mean(idn.allan.arw_rad_per_sqrt_s[:2]))
+        return linear_floor(idn.wfit, idn.log.c_bl, filters, arw, runs=s.mc_runs, executor=ex)
+    errs = _mc_errors(idn.fit, idn.allan, idn.arw_from_loop_rad_per_sqrt_s, idn.delay, idn.delay_s, [])
+    psd = float(np.mean(idn.allan.arw_rad_per_sqrt_s[:2])) ** 2
+    return full_floor(
+        inp, idn.log, errs, idn.settings, StartPoint(idn.delay_s, psd), runs=s.mc_runs, executor=ex
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter drives, one run")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--runs", type=int, default=None, help="repeats per timing (default 3, --quick 1)")
+    ap.add_argument("--mc-full-runs", type=int, default=10,
+                    help="runs of the full Monte Carlo floor timed (scaled to 100; default 10)")  # fmt: skip
+    ap.add_argument("--mc-only", action="store_true", help="only the Monte Carlo floor on the main drive")
     a = ap.parse_args()
     runs = a.runs or (1 if a.quick else 3)
-    lengths = (0.25, 0.5, 1.0) if a.quick else (0.5, 1.0, 2.0, 4.0)
     main_h = 1.0 if a.quick else 2.0
+    lengths = (0.25, 0.5, 1.0) if a.quick else (0.5, 1.0, 2.0, 4.0)
+    if a.mc_only:
+        with tempfile.TemporaryDirectory() as tmpd:
+            inp = load_inputs(_render(Path(tmpd), main_h))
+        idn = identify(inp)
+        out = _mc_floor(inp, idn, runs, a.mc_full_runs)
+        out[f"mc_drive_{main_h:g}h_s"] = inp.duration_s
+        out["load_average_1min"] = os.getloadavg()[0]
+        emit(out, a.json, 34, "")
+        return
     res: dict[str, object] = {}
     with tempfile.TemporaryDirectory() as tmpd:
         tmp = Path(tmpd)
@@ -129,18 +183,7 @@ def main() -> None:
             res["scaling_4h_over_1h"] = times[4.0] / times[1.0]
         else:
             res[f"scaling_{lengths[-1]:g}h_over_{lengths[-2]:g}h"] = times[lengths[-1]] / times[lengths[-2]]
-        # Monte Carlo floor, per 100 runs, on a 2-process pool
-        filters = LoopFilters.from_gains(main_idn.log.gains, 1.0 / main_idn.settings.log_rate_hz)
-        arw = float(np.mean(main_idn.allan.arw_rad_per_sqrt_s[:2]))
-        with ProcessPoolExecutor(max_workers=2) as ex:
-            noise_floor(
-                main_idn.wfit, main_idn.log.c_bl, filters, arw, runs=4, executor=ex, chunk=2
-            )  # warm-up
-            wall, _, _ = _timed(
-                lambda: noise_floor(main_idn.wfit, main_idn.log.c_bl, filters, arw, runs=100, executor=ex),
-                1 if a.quick else runs,
-            )
-        res["mc_floor_s"] = wall
+        res.update(_mc_floor(inputs[main_h], main_idn, 1 if a.quick else runs, a.mc_full_runs))
         # speed/accuracy trade over T_c and the window
         for tc in (20.0, 50.0, 100.0):
             for win in (150.0, 300.0, 600.0):

@@ -35,6 +35,14 @@ def _common(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="Monte Carlo runs for the noise floor (default 0: floor from the covariance)",
     )
+    p.add_argument(
+        "--mc-mode",
+        choices=("full", "linear"),
+        default="full",
+        help="Monte Carlo floor: full (the whole pipeline on synthetic drives along the recording's "
+        "route; default) or linear (the loops' linear error model; ~40x faster, no accelerometer/GNSS "
+        "noise)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo streams")
     p.add_argument(
         "--delay", type=float, default=None, metavar="S", help="use this GNSS delay instead of estimating it"
@@ -82,6 +90,7 @@ def _identify(args: argparse.Namespace):
         window_s=args.window,
         model=args.model,
         mc_runs=args.mc,
+        mc_mode=args.mc_mode,
         seed=args.seed,
         delay_s=args.delay,
     )

@@ -1,31 +1,63 @@
 """Monte Carlo noise floor of the window biases (wave model) and of the continuous model.
 
-Each run drives the loops' linear error model — the same discrete loop transfer H the regression
-uses — along the recording's own attitude history Ĉ(t) (same route, T_c and windows) with a
-synthetic gyro white noise of the identified ARW on a *constant* bias, and passes the resulting
-feedback signals through the same least-squares operator as the real ones. What the window
-biases then vary is the estimation noise alone: σ²_floor = E[var(c_j)] of the steps, and the
-noise variance of one window value (the continuous model's R̂(0) floor). A constant bias enters
-the linear model exactly, so it is left out of the runs.
+The floor is the variance the estimation noise alone gives the window biases b̂_j: the runs hold
+a *constant* bias, so whatever the window biases vary is noise — σ²_floor = E[var_j(c_j)] of the
+steps c_j = b̂_j − b̂_{j−1} (the wave model's floor) and E[(b̂_j − b)²] of one window value (the
+continuous model's R̂(0) floor). Two ways to measure it (``Settings.mc_mode``):
+
+``full`` (:func:`full_floor`) — the issue's "same pipeline on synthetic data": the recording's
+route is rebuilt as a smooth car route (:mod:`identify.mc_route`: the aided INS's heading and
+speed history, what is and is not reproduced is listed there), its ideal increments and GNSS
+truth come from ``sim``'s ideal-sensor stage, and each run adds, from its own named streams
+(``sim.errors.streams``: ``identify-mc-<k>/gyro/<axis>/white``, ``…/accel/<axis>/white``,
+``…/gnss/vel/<e|n|u>``), the identified constant gyro and accelerometer biases, white gyro noise of
+the identified ARW and accelerometer noise of the identified VRW on every 100 Hz increment
+(the integral of the 600 Hz white noise over a frame has exactly that variance, so the 600 Hz
+samples are not synthesised), and GNSS velocities delayed by the identified τ̂ with white noise of
+the identified σ_w. Then the real pipeline runs on them (:func:`identify.pipeline.identify`: the
+numba loops, the delay passes, the Picard heading passes, the constant and windowed regressions)
+with the recording's settings, started at the identified delay and with the recording's ARW as the
+noise PSD floor of the observability test; the Allan stage is skipped (not needed for the floor).
+
+``linear`` (:func:`linear_floor`) — the fast option: the loops' *linear* error model — the same
+discrete loop transfer H the regression uses — driven along the recording's logged attitude Ĉ(t)
+with white gyro noise of the identified ARW, through the same least-squares operator as the real
+feedback signals. It leaves out what the linear model does not hold: the accelerometer and GNSS
+noise, the delay and heading estimates, the loops' nonlinearity and their attitude errors in the
+regressors. On an HG1700-class drive the two agree within the Monte Carlo spread
+(``tests/test_identify_mc.py``) at ~1/40 of the cost (``bench/identify.py``: ``mc_floor_*``).
 
 Runs go to an executor (``concurrent.futures.ProcessPoolExecutor`` by default; any executor with
-``submit`` works, e.g. a Dask client's), in chunks, each chunk with its own explicit seed
-(``sim.errors.streams.stream_seed(seed, "identify-mc-<k>")``); the large arrays reach the workers
-through one memory-mapped .npz file, not through pickling.
+``submit``, e.g. a Dask client's, works: :func:`sim.batch.open_executor`), in chunks, every run
+with its own explicit seed, so the floor is the same wherever the chunks ran. Workers get their
+data by value, pickled with the task — the linear floor the (small) attitude rows and the
+least-squares operator, the full floor the route's knots (:class:`identify.mc_route.McRoute`, a few
+arrays per knot) from which each worker process rebuilds the ideal sensors once — never a path to
+a local file, so a Dask cluster without a shared file system runs it as well.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
-import tempfile
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from identify.mc_route import McRoute, ideal_sensors, route_from_log
 from identify.regression import Fit, LoopFilters, _shift_inputs
-from sim.errors.streams import stream_seed
+from identify.streams import IdentInputs, inputs_from_arrays
+from nav.constants import NS_PER_S
+from nav.exceptions import HilnavError
+from sim.errors.streams import Stream, stream_seed
+
+if TYPE_CHECKING:
+    from identify.loop import LoopLog
+    from identify.pipeline import Settings, StartPoint
+
+MODES = ("full", "linear")
 
 
 @dataclass
@@ -39,18 +71,68 @@ class FloorResult:
     window_mean_err: np.ndarray  #: (2,) mean over runs of the mean window error (bias check)
     window_err_std: np.ndarray  #: (2,) std over runs of one window's error
     arw_rad_per_sqrt_s: float
+    mode: str = "linear"  #: "full" or "linear"
+    errors: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0, 2)), repr=False)
+    #: (runs, J, 2) window-bias errors b̂_j − b of every run
+
+    @property
+    def step_var_se(self) -> np.ndarray:
+        """(2,) standard error of ``step_var`` (the runs' spread / √runs)."""
+        return self.step_var_spread / np.sqrt(max(self.runs, 1))
+
+    @property
+    def window_var_se(self) -> np.ndarray:
+        """(2,) standard error of ``window_var`` from the runs' per-run mean squared errors."""
+        per_run = (self.errors**2).mean(1)
+        return per_run.std(0, ddof=1) / np.sqrt(self.runs) if self.runs > 1 else np.full(2, np.inf)
 
 
-def _run_chunk(
-    npz: str, seeds: list[np.random.SeedSequence], arw: float, t_log: float, h: tuple[np.ndarray, np.ndarray]
-) -> np.ndarray:
-    """Window-bias errors (runs, J, 2) for the given seeds."""
+def floor_from_errors(err: np.ndarray, arw: float, mode: str) -> FloorResult:
+    """The floor's statistics from the window-bias errors ``err`` (runs, J, 2) of constant-bias runs."""
+    runs = err.shape[0]
+    steps = np.diff(err, axis=1)
+    sv = steps.var(axis=1, ddof=1) if steps.shape[1] > 1 else np.zeros((runs, 2))
+    return FloorResult(
+        runs=runs,
+        step_var=sv.mean(0),
+        step_var_spread=sv.std(0),
+        window_var=(err**2).mean((0, 1)),
+        window_mean_err=err.mean(1).mean(0),
+        window_err_std=err.std(0).mean(0),
+        arw_rad_per_sqrt_s=float(arw),
+        mode=mode,
+        errors=err,
+    )
+
+
+def _executor(executor: Executor | None) -> tuple[Executor, bool]:
+    if executor is not None:
+        return executor, False
+    return ProcessPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 4))), True
+
+
+def _collect(ex: Executor, own: bool, fn, jobs: list[tuple], progress) -> np.ndarray:
+    try:
+        futs = [ex.submit(fn, *j) for j in jobs]
+        parts = []
+        for f in futs:
+            parts.append(f.result())
+            if progress is not None:
+                progress(len(parts[-1]))
+    finally:
+        if own:
+            ex.shutdown()
+    return np.concatenate(parts)
+
+
+# ------------------------------------------------------------------------------------ linear
+def _linear_chunk(
+    c: np.ndarray, rows: np.ndarray, solve: np.ndarray, seeds: list[np.random.SeedSequence], arw: float,
+    t_log: float, h: tuple[np.ndarray, np.ndarray],
+) -> np.ndarray:  # fmt: skip
+    """Window-bias errors (runs, J, 2) of the linear model for the given seeds (arrays by value)."""
     from scipy.signal import lfilter
 
-    d = np.load(npz, mmap_mode="r")
-    c = np.asarray(d["c"])  # (L, 2, 3) shifted inputs: rows E, N of Ĉ
-    rows = np.asarray(d["rows"])
-    solve = np.asarray(d["solve"])  # (2J, 2n)
     jj = solve.shape[0] // 2
     out = np.empty((len(seeds), jj, 2))
     sig = arw / np.sqrt(t_log)
@@ -67,7 +149,7 @@ def _run_chunk(
     return out
 
 
-def noise_floor(
+def linear_floor(
     fit: Fit,
     c_bl: np.ndarray,
     filters: LoopFilters,
@@ -79,47 +161,114 @@ def noise_floor(
     chunk: int = 25,
     progress=None,
 ) -> FloorResult:
-    """The floor from ``runs`` runs of the windowed fit ``fit`` (columns gyro_x_w*, gyro_y_w*)."""
+    """The linear-model floor from ``runs`` runs of the windowed fit ``fit`` (columns gyro_x_w*,
+    gyro_y_w*) along the logged attitude ``c_bl``; run k's seed is
+    ``stream_seed(seed, "identify-mc-<k>")``."""
+    if runs < 1:
+        raise HilnavError(f"Monte Carlo runs must be ≥ 1, got {runs}")
     names = fit.names
     idx = [i for i, n in enumerate(names) if n.startswith("gyro_x_w") or n.startswith("gyro_y_w")]
-    solve = fit.solve[idx]  # ordered x0, y0, x1, y1, ...
-    c = _shift_inputs(c_bl)[:, :2, :]
-    own = executor is None
-    ex = executor or ProcessPoolExecutor(max_workers=max(1, min(os.cpu_count() or 1, 4)))
-    tmp = tempfile.NamedTemporaryFile(suffix=".npz", delete=False)
-    tmp.close()
-    try:
-        np.savez(tmp.name, c=c, rows=fit.design.rows, solve=solve)
-        seeds = [stream_seed(seed, f"identify-mc-{k}") for k in range(runs)]
-        futs = [
-            ex.submit(
-                _run_chunk,
-                tmp.name,
-                seeds[a : a + chunk],
-                float(arw_rad_per_sqrt_s),
-                filters.t_log_s,
-                filters.h,
+    solve = np.ascontiguousarray(fit.solve[idx])  # ordered x0, y0, x1, y1, ...
+    c = np.ascontiguousarray(_shift_inputs(c_bl)[:, :2, :])
+    rows = np.asarray(fit.design.rows)
+    seeds = [stream_seed(seed, f"identify-mc-{k}") for k in range(runs)]
+    ex, own = _executor(executor)
+    jobs = [
+        (c, rows, solve, seeds[a : a + chunk], float(arw_rad_per_sqrt_s), filters.t_log_s, filters.h)
+        for a in range(0, runs, chunk)
+    ]
+    err = _collect(ex, own, _linear_chunk, jobs, progress)
+    return floor_from_errors(err, arw_rad_per_sqrt_s, "linear")
+
+
+def noise_floor(*args, **kwargs) -> FloorResult:
+    """:func:`linear_floor` (the name before the full-pipeline floor existed)."""
+    return linear_floor(*args, **kwargs)
+
+
+# ------------------------------------------------------------------------------------ full
+@dataclass(frozen=True)
+class McErrors:
+    """What the full floor's runs put on the ideal sensors (SI, body axes X, Y, Z)."""
+
+    gyro_bias_radps: tuple[float, float, float]
+    accel_bias_mps2: tuple[float, float, float]
+    arw_rad_per_sqrt_s: tuple[float, float, float]
+    vrw_mps_per_sqrt_s: tuple[float, float, float]
+    gnss_vel_sigma_mps: float
+    gnss_delay_s: float
+
+
+def synthetic_inputs(route: McRoute, err: McErrors, seed: int, run: int) -> IdentInputs:
+    """Run ``run``'s synthetic recording: the route's ideal increments with constant biases and white
+    noise, GNSS velocity V(t − τ) + noise at the route's epochs (named streams of ``seed``)."""
+    ideal = ideal_sensors(route)
+    n = route.imu_n
+    dt = route.imu_dt_ns / NS_PER_S
+    pre = f"identify-mc-{run}/"
+    dth = ideal.dtheta + np.asarray(err.gyro_bias_radps) * dt
+    dv = ideal.dv + np.asarray(err.accel_bias_mps2) * dt
+    for i, ax in enumerate("xyz"):
+        if err.arw_rad_per_sqrt_s[i] > 0:
+            dth[:, i] += Stream(seed, f"{pre}gyro/{ax}/white").normals(n) * (
+                err.arw_rad_per_sqrt_s[i] * np.sqrt(dt)
             )
-            for a in range(0, runs, chunk)
-        ]
-        parts = []
-        for f in futs:
-            parts.append(f.result())
-            if progress is not None:
-                progress(len(parts[-1]))
-        err = np.concatenate(parts)  # (runs, J, 2)
-    finally:
-        if own:
-            ex.shutdown()
-        Path(tmp.name).unlink(missing_ok=True)
-    steps = np.diff(err, axis=1)
-    sv = steps.var(axis=1, ddof=1) if steps.shape[1] > 1 else np.zeros((runs, 2))
-    return FloorResult(
-        runs=runs,
-        step_var=sv.mean(0),
-        step_var_spread=sv.std(0),
-        window_var=(err**2).mean((0, 1)),
-        window_mean_err=err.mean(1).mean(0),
-        window_err_std=err.std(0).mean(0),
-        arw_rad_per_sqrt_s=float(arw_rad_per_sqrt_s),
-    )
+        if err.vrw_mps_per_sqrt_s[i] > 0:
+            dv[:, i] += Stream(seed, f"{pre}accel/{ax}/white").normals(n) * (
+                err.vrw_mps_per_sqrt_s[i] * np.sqrt(dt)
+            )
+    tags = route.gnss_t_ns
+    lat, lon, h, vel = ideal.gnss(tags - round(err.gnss_delay_s * NS_PER_S))
+    vel = np.array(vel, float)
+    m = len(tags)
+    if err.gnss_vel_sigma_mps > 0:
+        for i, ax in enumerate("enu"):
+            vel[:, i] += Stream(seed, f"{pre}gnss/vel/{ax}").normals(m) * err.gnss_vel_sigma_mps
+    vel[~route.gnss_has_up, 2] = np.nan
+    return inputs_from_arrays(ideal.imu_t_ns, dth, dv, dt, tags, vel, lat, lon, h, earth=route.earth)
+
+
+def _full_chunk(
+    route: McRoute, err: McErrors, settings: Settings, start: StartPoint, seed: int, runs: list[int]
+) -> np.ndarray:
+    """Window-bias errors (runs, J, 2) of the real pipeline on the given runs' synthetic data."""
+    from identify.pipeline import identify
+
+    b = np.asarray(err.gyro_bias_radps[:2])
+    out = []
+    for k in runs:
+        try:
+            idn = identify(synthetic_inputs(route, err, seed, k), settings, start=start)
+        except HilnavError as exc:
+            raise HilnavError(f"Monte Carlo run {k} (seed {seed}) failed: {exc}") from None
+        out.append(idn.window_bias - b)
+    return np.stack(out)
+
+
+def full_floor(
+    inp: IdentInputs,
+    log: LoopLog,
+    err: McErrors,
+    settings: Settings,
+    start: StartPoint,
+    *,
+    runs: int,
+    seed: int = 0,
+    executor: Executor | None = None,
+    chunk: int = 4,
+    progress=None,
+) -> FloorResult:
+    """The full-pipeline floor: ``runs`` runs of :func:`identify.pipeline.identify` (``settings``,
+    no Monte Carlo of their own, started at ``start``) on synthetic drives along ``inp``'s route
+    (rebuilt from the loops' ``log``) with the errors ``err``; run k draws its noise from the named
+    streams ``identify-mc-<k>/…`` of ``seed``."""
+    if runs < 1:
+        raise HilnavError(f"Monte Carlo runs must be ≥ 1, got {runs}")
+    route = route_from_log(log, inp)
+    s = dataclasses.replace(settings, mc_runs=0)
+    ex, own = _executor(executor)
+    jobs = [
+        (route, err, s, start, int(seed), list(range(a, min(a + chunk, runs)))) for a in range(0, runs, chunk)
+    ]
+    out = _collect(ex, own, _full_chunk, jobs, progress)
+    return floor_from_errors(out, float(np.mean(err.arw_rad_per_sqrt_s[:2])), "full")

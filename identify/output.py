@@ -122,6 +122,7 @@ def summary(idn: Identification) -> dict[str, Any]:
     if idn.floor is not None:
         out["monte_carlo"] = {
             "runs": idn.floor.runs,
+            "mode": idn.floor.mode,
             "step_sigma_floor_deg_per_h": (np.sqrt(idn.floor.step_var) / DPH).tolist(),
             "window_sigma_deg_per_h": (np.sqrt(idn.floor.window_var) / DPH).tolist(),
         }

@@ -24,7 +24,8 @@ from identify.align import first_straight, initial_state
 from identify.delay import DelayNoise, estimate_delay
 from identify.fits import ContinuousFit, WaveFit, fit_continuous, fit_wave
 from identify.loop import LoopLog, run_aided_ins, triple_pole_gains
-from identify.montecarlo import FloorResult, noise_floor
+from identify.montecarlo import MODES as MC_MODES
+from identify.montecarlo import FloorResult, McErrors, full_floor, linear_floor
 from identify.noise import AllanResult, allan, static_segment
 from identify.regression import Fit, LoopFilters, regress
 from identify.streams import IdentInputs
@@ -47,6 +48,9 @@ class Settings:
     skip_tc: float = 3.0  #: the fit starts this many T_c after the start
     model: str = "both"
     mc_runs: int = 0
+    #: the Monte Carlo floor: "full" (the whole pipeline on synthetic drives along the recording's
+    #: route) or "linear" (the loops' linear error model along the logged attitude; ~40× faster)
+    mc_mode: str = "full"
     seed: int = 0
     estimate_delay: bool = True
     delay_s: float | None = None  #: fixed delay (no estimate)
@@ -65,6 +69,8 @@ class Settings:
             )
         if self.mc_runs < 0:
             raise HilnavError(f"Monte Carlo runs must be ≥ 0, got {self.mc_runs}")
+        if self.mc_mode not in MC_MODES:
+            raise HilnavError(f"Monte Carlo mode {self.mc_mode!r} unknown; allowed: {', '.join(MC_MODES)}")
 
     def as_dict(self) -> dict[str, Any]:
         d = {
@@ -74,6 +80,7 @@ class Settings:
             "skip_tc": self.skip_tc,
             "model": self.model,
             "mc_runs": self.mc_runs,
+            "mc_mode": self.mc_mode,
             "seed": self.seed,
             "estimate_delay": self.estimate_delay,
         }
@@ -82,6 +89,16 @@ class Settings:
         if self.heading_offset_deg:
             d["heading_offset_deg"] = self.heading_offset_deg
         return d
+
+
+@dataclass(frozen=True)
+class StartPoint:
+    """A warm start of :func:`identify` (the full Monte Carlo floor's runs on synthetic drives): the
+    delay the loops start with, and the gyro noise PSD floor of the observability test (rad²/s, the
+    recording's ARW²) in place of an Allan stage, which is skipped."""
+
+    delay_s: float
+    psd_min: float
 
 
 @dataclass
@@ -139,9 +156,15 @@ def _run(
 
 
 def identify(
-    inp: IdentInputs, settings: Settings = Settings(), *, executor: Executor | None = None, progress=None
+    inp: IdentInputs,
+    settings: Settings = Settings(),
+    *,
+    executor: Executor | None = None,
+    progress=None,
+    start: StartPoint | None = None,
 ) -> Identification:
-    """Identify the sensor-error statistics from ``inp`` (see the module)."""
+    """Identify the sensor-error statistics from ``inp`` (see the module); ``start``: a warm start
+    (no Allan stage, no Monte Carlo floor)."""
     s = settings
     skip = s.skip_tc * s.t_c_s
     need = skip + s.window_s
@@ -150,15 +173,17 @@ def identify(
             f"too short for the window: {inp.duration_s:.0f} s of data, the identification needs at least "
             f"{need:.0f} s (the loops' settling {skip:.0f} s + one {s.window_s:g}-s window)"
         )
-    tau = s.delay_s if s.delay_s is not None else 0.0
+    tau = s.delay_s if s.delay_s is not None else (start.delay_s if start is not None else 0.0)
     heading = -settings.heading_offset_deg * DEG
     dn: DelayNoise | None = None
     history: list[dict[str, float]] = []
     filters = None
     passes = 0
-    seg = static_segment(inp)
+    seg = static_segment(inp) if start is None else None
     al = allan(inp, seg) if seg is not None else None
     psd_min = float(np.mean(al.arw_rad_per_sqrt_s[:2])) ** 2 if al is not None else 0.0
+    if start is not None:
+        psd_min = start.psd_min
     straight = first_straight(inp.gnss_t_ns, inp.gnss_vel)
     for passes in range(1, MAX_PASSES + 1):
         log = _run(inp, s, tau, heading, straight=straight)
@@ -223,16 +248,30 @@ def identify(
     # white noise: Allan on the static segment; loop-residual cross-check (var ν = 3aN/16)
     arw_loop = float(math.sqrt(fit.noise_psd_residual))
     arw = float(np.mean(al.arw_rad_per_sqrt_s[:2])) if al is not None else arw_loop
-    if al is None:
+    if al is None and start is None:
         notes.append(
             "no static segment of ≥ 60 s: ARW/VRW not identified (the Monte Carlo floor uses the "
             "loop-residual ARW)"
         )
     floor: FloorResult | None = None
-    if s.mc_runs > 0:
-        floor = noise_floor(
-            wfit, log.c_bl, filters, arw, runs=s.mc_runs, seed=s.seed, executor=executor, progress=progress
-        )
+    if s.mc_runs > 0 and start is None:
+        if s.mc_mode == "linear":
+            floor = linear_floor(
+                wfit,
+                log.c_bl,
+                filters,
+                arw,
+                runs=s.mc_runs,
+                seed=s.seed,
+                executor=executor,
+                progress=progress,
+            )
+        else:
+            errs = _mc_errors(fit, al, arw, dn, tau, notes)
+            floor = full_floor(
+                inp, log, errs, s, StartPoint(tau, psd_min), runs=s.mc_runs, seed=s.seed, executor=executor,
+                progress=progress,
+            )  # fmt: skip
         floor_step, floor_win, source = floor.step_var, floor.window_var, "monte-carlo"
     wave = fit_wave(wb, s.window_s, floor_step, source) if jj >= 1 else None
     record = float(log.t_s[-1])
@@ -260,3 +299,20 @@ def identify(
         notes=notes + list(inp.notes),
         pass_history=history,
     )
+
+
+def _mc_errors(
+    fit: Fit, al: AllanResult | None, arw_loop: float, dn: DelayNoise, tau: float, notes: list[str]
+) -> McErrors:
+    """The errors of the full floor's synthetic drives: the identified constant biases (0 for an
+    unobservable one), ARW/VRW per axis from the Allan stage (without one: the loop ARW on every
+    gyro, noise-free accelerometers), the GNSS velocity noise and delay."""
+    b = tuple(fit.value(f"gyro_{a}") or 0.0 for a in "xyz")
+    f = (fit.value("accel_x") or 0.0, fit.value("accel_y") or 0.0, 0.0)
+    if al is not None:
+        arw = tuple(float(x) for x in al.arw_rad_per_sqrt_s)
+        vrw = tuple(float(x) for x in al.vrw_m_per_s_per_sqrt_s)
+    else:
+        arw, vrw = (arw_loop,) * 3, (0.0, 0.0, 0.0)
+        notes.append("Monte Carlo floor: no VRW identified, the synthetic accelerometers are noise-free")
+    return McErrors(b, f, arw, vrw, float(dn.vel_sigma_mps), float(tau))  # type: ignore[arg-type]

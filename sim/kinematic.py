@@ -21,7 +21,7 @@ from numba import njit
 
 from nav.exceptions import HilnavError
 from nav.frames import euler_to_dcm
-from sim.speed_profile import DEFAULT_DT_NS, CarRoute, check_positive, compile_route, piece_eval
+from sim.speed_profile import DEFAULT_DT_NS, CarRoute, Pieces, check_positive, compile_route, piece_eval
 from sim.trajectory import Trajectory
 
 
@@ -129,11 +129,15 @@ class CarRun:
     ``samples_done`` counts those handed out; ``pos_m`` is the position at the next sample.
     """
 
-    def __init__(self, route: CarRoute, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: int = 0) -> None:
+    def __init__(
+        self, route: CarRoute, *, dt_ns: int = DEFAULT_DT_NS, t0_ns: int = 0, pieces: Pieces | None = None
+    ) -> None:
+        """``pieces``: an already compiled profile (e.g. one fitted to a recorded drive) used instead
+        of compiling ``route``'s segments; ``route`` then gives only the start point."""
         if not isinstance(dt_ns, int | np.integer) or dt_ns <= 0:
             raise HilnavError(f"car trajectory: dt_ns must be a positive integer, got {dt_ns!r}")
         self.route, self.dt_ns, self.t0_ns = route, int(dt_ns), int(t0_ns)
-        self.pieces = pieces = compile_route(route)
+        self.pieces = pieces = compile_route(route) if pieces is None else pieces
         self.n_samples = pieces.duration_ns // dt_ns + 1
         if self.n_samples < 2:
             raise HilnavError(f"car route lasts {pieces.duration_ns} ns, shorter than one step of {dt_ns} ns")
