@@ -125,17 +125,24 @@ def _mc_floor(inp, idn, runs: int, full_runs: int) -> dict[str, float]:
 
 def _floor_only(inp, idn, s: Settings, ex):
     """The floor of an identification already made (what ``identify`` adds for ``--mc N``)."""
-    from identify.montecarlo import full_floor, linear_floor
-    from identify.pipeline import StartPoint, _mc_errors
+    from identify.montecarlo import StartPoint, full_floor, linear_floor
+    from identify.pipeline import mc_errors
 
     if s.mc_mode == "linear":
         filters = LoopFilters.from_gains(idn.log.gains, 1.0 / idn.settings.log_rate_hz)
         arw = float(np.mean(idn.allan.arw_rad_per_sqrt_s[:2]))
         return linear_floor(idn.wfit, idn.log.c_bl, filters, arw, runs=s.mc_runs, executor=ex)
-    errs = _mc_errors(idn.fit, idn.allan, idn.arw_from_loop_rad_per_sqrt_s, idn.delay, idn.delay_s, [])
+    errs = mc_errors(idn.fit, idn.allan, idn.arw_from_loop_rad_per_sqrt_s, idn.delay, idn.delay_s, [])
     psd = float(np.mean(idn.allan.arw_rad_per_sqrt_s[:2])) ** 2
     return full_floor(
-        inp, idn.log, errs, idn.settings, StartPoint(idn.delay_s, psd), runs=s.mc_runs, executor=ex
+        inp,
+        idn.log,
+        errs,
+        idn.settings,
+        StartPoint(idn.delay_s, psd),
+        pipeline=identify,
+        runs=s.mc_runs,
+        executor=ex,
     )
 
 

@@ -40,9 +40,10 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Callable
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -55,7 +56,6 @@ from sim.errors.streams import Stream, stream_seed
 
 if TYPE_CHECKING:
     from identify.loop import LoopLog
-    from identify.pipeline import Settings, StartPoint
 
 MODES = ("full", "linear")
 
@@ -188,6 +188,16 @@ def noise_floor(*args, **kwargs) -> FloorResult:
 
 # ------------------------------------------------------------------------------------ full
 @dataclass(frozen=True)
+class StartPoint:
+    """A warm start of the pipeline for a full floor's run: the delay the loops start with, and the
+    gyro noise PSD floor of the observability test (rad²/s, the recording's ARW²) in place of an
+    Allan stage, which is skipped."""
+
+    delay_s: float
+    psd_min: float
+
+
+@dataclass(frozen=True)
 class McErrors:
     """What the full floor's runs put on the ideal sensors (SI, body axes X, Y, Z)."""
 
@@ -229,11 +239,11 @@ def synthetic_inputs(route: McRoute, err: McErrors, seed: int, run: int) -> Iden
 
 
 def _full_chunk(
-    route: McRoute, err: McErrors, settings: Settings, start: StartPoint, seed: int, runs: list[int]
-) -> np.ndarray:
-    """Window-bias errors (runs, J, 2) of the real pipeline on the given runs' synthetic data."""
-    from identify.pipeline import identify
-
+    identify: Callable[..., Any], route: McRoute, err: McErrors, settings: Any, start: StartPoint, seed: int,
+    runs: list[int],
+) -> np.ndarray:  # fmt: skip
+    """Window-bias errors (runs, J, 2) of the real pipeline ``identify`` on the given runs' synthetic
+    data (the function travels by reference: its module and name)."""
     b = np.asarray(err.gyro_bias_radps[:2])
     out = []
     for k in runs:
@@ -249,26 +259,29 @@ def full_floor(
     inp: IdentInputs,
     log: LoopLog,
     err: McErrors,
-    settings: Settings,
+    settings: Any,
     start: StartPoint,
     *,
+    pipeline: Callable[..., Any],
     runs: int,
     seed: int = 0,
     executor: Executor | None = None,
     chunk: int = 4,
     progress=None,
 ) -> FloorResult:
-    """The full-pipeline floor: ``runs`` runs of :func:`identify.pipeline.identify` (``settings``,
-    no Monte Carlo of their own, started at ``start``) on synthetic drives along ``inp``'s route
-    (rebuilt from the loops' ``log``) with the errors ``err``; run k draws its noise from the named
-    streams ``identify-mc-<k>/…`` of ``seed``."""
+    """The full-pipeline floor: ``runs`` runs of ``pipeline`` (:func:`identify.pipeline.identify`,
+    passed in so that this module need not import it) with ``settings`` (a
+    :class:`identify.pipeline.Settings`; no Monte Carlo of their own, started at ``start``) on
+    synthetic drives along ``inp``'s route (rebuilt from the loops' ``log``) with the errors
+    ``err``; run k draws its noise from the named streams ``identify-mc-<k>/…`` of ``seed``."""
     if runs < 1:
         raise HilnavError(f"Monte Carlo runs must be ≥ 1, got {runs}")
     route = route_from_log(log, inp)
     s = dataclasses.replace(settings, mc_runs=0)
     ex, own = _executor(executor)
     jobs = [
-        (route, err, s, start, int(seed), list(range(a, min(a + chunk, runs)))) for a in range(0, runs, chunk)
+        (pipeline, route, err, s, start, int(seed), list(range(a, min(a + chunk, runs))))
+        for a in range(0, runs, chunk)
     ]
     out = _collect(ex, own, _full_chunk, jobs, progress)
     return floor_from_errors(out, float(np.mean(err.arw_rad_per_sqrt_s[:2])), "full")

@@ -25,7 +25,7 @@ from identify.delay import DelayNoise, estimate_delay
 from identify.fits import ContinuousFit, WaveFit, fit_continuous, fit_wave
 from identify.loop import LoopLog, run_aided_ins, triple_pole_gains
 from identify.montecarlo import MODES as MC_MODES
-from identify.montecarlo import FloorResult, McErrors, full_floor, linear_floor
+from identify.montecarlo import FloorResult, McErrors, StartPoint, full_floor, linear_floor
 from identify.noise import AllanResult, allan, static_segment
 from identify.regression import Fit, LoopFilters, regress
 from identify.streams import IdentInputs
@@ -89,16 +89,6 @@ class Settings:
         if self.heading_offset_deg:
             d["heading_offset_deg"] = self.heading_offset_deg
         return d
-
-
-@dataclass(frozen=True)
-class StartPoint:
-    """A warm start of :func:`identify` (the full Monte Carlo floor's runs on synthetic drives): the
-    delay the loops start with, and the gyro noise PSD floor of the observability test (rad²/s, the
-    recording's ARW²) in place of an Allan stage, which is skipped."""
-
-    delay_s: float
-    psd_min: float
 
 
 @dataclass
@@ -267,10 +257,10 @@ def identify(
                 progress=progress,
             )
         else:
-            errs = _mc_errors(fit, al, arw, dn, tau, notes)
+            errs = mc_errors(fit, al, arw, dn, tau, notes)
             floor = full_floor(
-                inp, log, errs, s, StartPoint(tau, psd_min), runs=s.mc_runs, seed=s.seed, executor=executor,
-                progress=progress,
+                inp, log, errs, s, StartPoint(tau, psd_min), pipeline=identify, runs=s.mc_runs, seed=s.seed,
+                executor=executor, progress=progress,
             )  # fmt: skip
         floor_step, floor_win, source = floor.step_var, floor.window_var, "monte-carlo"
     wave = fit_wave(wb, s.window_s, floor_step, source) if jj >= 1 else None
@@ -301,7 +291,7 @@ def identify(
     )
 
 
-def _mc_errors(
+def mc_errors(
     fit: Fit, al: AllanResult | None, arw_loop: float, dn: DelayNoise, tau: float, notes: list[str]
 ) -> McErrors:
     """The errors of the full floor's synthetic drives: the identified constant biases (0 for an

@@ -18,7 +18,7 @@ from hilnav.cli import main
 from identify.drive_plan import error_model_toml, scene_toml
 from identify.mc_route import ideal_sensors, route_from_log
 from identify.montecarlo import McErrors, full_floor, linear_floor, synthetic_inputs
-from identify.pipeline import Settings, StartPoint, _mc_errors, identify
+from identify.pipeline import Settings, StartPoint, identify, mc_errors
 from identify.regression import LoopFilters
 from identify.streams import load_inputs
 from nav.constants import DEG
@@ -59,7 +59,7 @@ def drive(tmp_path_factory):
 
 
 def _errors(idn) -> McErrors:
-    return _mc_errors(idn.fit, idn.allan, idn.arw_from_loop_rad_per_sqrt_s, idn.delay, idn.delay_s, [])
+    return mc_errors(idn.fit, idn.allan, idn.arw_from_loop_rad_per_sqrt_s, idn.delay, idn.delay_s, [])
 
 
 def _start(idn) -> StartPoint:
@@ -134,7 +134,9 @@ def test_floors_identical_on_a_process_pool_and_a_dask_local_cluster_with_data_b
     arw = float(np.mean(idn.allan.arw_rad_per_sqrt_s[:2]))
 
     def both(ex):
-        f = full_floor(inp, idn.log, err, SETTINGS, start, runs=4, seed=9, executor=ex, chunk=2)
+        f = full_floor(
+            inp, idn.log, err, SETTINGS, start, pipeline=identify, runs=4, seed=9, executor=ex, chunk=2
+        )
         lin = linear_floor(idn.wfit, idn.log.c_bl, filters, arw, runs=6, seed=9, executor=ex, chunk=3)
         return f, lin
 
