@@ -24,8 +24,10 @@ discrete loop transfer H the regression uses — driven along the recording's lo
 with white gyro noise of the identified ARW, through the same least-squares operator as the real
 feedback signals. It leaves out what the linear model does not hold: the accelerometer and GNSS
 noise, the delay and heading estimates, the loops' nonlinearity and their attitude errors in the
-regressors. On an HG1700-class drive the two agree within the Monte Carlo spread
-(``tests/test_identify_mc.py``) at ~1/40 of the cost (``bench/identify.py``: ``mc_floor_*``).
+regressors. On an HG1700-class drive, where the gyro ARW dominates, the two agree within the Monte
+Carlo spread (``tests/test_identify_mc.py``) and the linear one costs ~1/250 as much
+(``bench/identify.py``: ``mc_floor_*``); with noisier accelerometers it misses their share (VRW 30×
+the HG1700's: the full floor's variance is 2.6× the linear one's).
 
 Runs go to an executor (``concurrent.futures.ProcessPoolExecutor`` by default; any executor with
 ``submit``, e.g. a Dask client's, works: :func:`sim.batch.open_executor`), in chunks, every run

@@ -49,7 +49,8 @@ class Settings:
     model: str = "both"
     mc_runs: int = 0
     #: the Monte Carlo floor: "full" (the whole pipeline on synthetic drives along the recording's
-    #: route) or "linear" (the loops' linear error model along the logged attitude; ~40× faster)
+    #: route) or "linear" (the loops' linear error model along the logged attitude; ~250× cheaper,
+    #: gyro noise only)
     mc_mode: str = "full"
     seed: int = 0
     estimate_delay: bool = True
