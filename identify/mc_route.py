@@ -155,28 +155,29 @@ def route_from_log(log: LoopLog, inp: IdentInputs, *, margin_s: float = MARGIN_S
 
 @dataclass
 class IdealSensors:
-    """Ideal body-axis increments on the route's IMU schedule and GNSS truth at given validity times."""
+    """Ideal body-axis increments on the route's IMU schedule, and the GNSS truth of the route's
+    epochs delayed by ``delay_s`` (the epochs whose validity time t_tag − τ falls inside the route)."""
 
     imu_t_ns: np.ndarray  #: (N,) end of each increment's interval
     dtheta: np.ndarray  #: (N, 3) rad
     dv: np.ndarray  #: (N, 3) m/s
-    traj_t0_ns: int
-    _traj: object
-    _geo: object
-
-    def gnss(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(lat, lon, h, vel_enu) of the route at the instants ``t_ns``."""
-        tr = truth_at(self._traj, self._geo, np.asarray(t_ns, np.int64))  # type: ignore[arg-type]
-        return tr.lat, tr.lon, tr.h, tr.vel_enu
+    delay_s: float
+    gnss_keep: np.ndarray  #: (M,) bool: which of the route's epochs have truth here
+    gnss_lat: np.ndarray
+    gnss_lon: np.ndarray
+    gnss_h: np.ndarray
+    gnss_vel: np.ndarray  #: (M', 3) ENU m/s at t_tag − τ
 
 
-_CACHE: dict[str, IdealSensors] = {}
+_CACHE: dict[tuple[str, float], IdealSensors] = {}
 
 
-def ideal_sensors(route: McRoute) -> IdealSensors:
-    """The route sampled at the increment interval (:class:`sim.kinematic.CarRun`) and its ideal
-    increments (:func:`sim.ideal_sensors.imu_increments`); the last one is kept per process."""
-    key = route.digest()
+def ideal_sensors(route: McRoute, delay_s: float = 0.0) -> IdealSensors:
+    """The route sampled at the increment interval (:class:`sim.kinematic.CarRun`), its ideal
+    increments (:func:`sim.ideal_sensors.imu_increments`) and the GNSS truth V(t_tag − τ)
+    (:func:`sim.sampling.truth_at`); the last result is kept per process (the trajectory itself is
+    not: a worker holds only the increments)."""
+    key = (route.digest(), float(delay_s))
     hit = _CACHE.get(key)
     if hit is not None:
         return hit
@@ -187,13 +188,19 @@ def ideal_sensors(route: McRoute) -> IdealSensors:
     off = route.imu_start_ns - route.t0_ns
     bounds = off + np.arange(route.imu_n + 1, dtype=np.int64) * np.int64(route.imu_dt_ns)
     inc, _ = imu_increments(traj, geo, route.earth, bounds, bounds[-1:].copy())
+    t_valid = route.gnss_t_ns - np.int64(round(delay_s * NS_PER_S))
+    keep = (t_valid >= traj.t0_ns) & (t_valid <= traj.t0_ns + (len(traj) - 1) * traj.dt_ns)
+    tr = truth_at(traj, geo, t_valid[keep])
     out = IdealSensors(
         imu_t_ns=route.t0_ns + bounds[1:],
         dtheta=np.ascontiguousarray(inc[:, :3]),
         dv=np.ascontiguousarray(inc[:, 3:]),
-        traj_t0_ns=route.t0_ns,
-        _traj=traj,
-        _geo=geo,
+        delay_s=float(delay_s),
+        gnss_keep=keep,
+        gnss_lat=np.array(tr.lat),
+        gnss_lon=np.array(tr.lon),
+        gnss_h=np.array(tr.h),
+        gnss_vel=np.array(tr.vel_enu, float),
     )
     _CACHE.clear()
     _CACHE[key] = out

@@ -214,7 +214,7 @@ class McErrors:
 def synthetic_inputs(route: McRoute, err: McErrors, seed: int, run: int) -> IdentInputs:
     """Run ``run``'s synthetic recording: the route's ideal increments with constant biases and white
     noise, GNSS velocity V(t − τ) + noise at the route's epochs (named streams of ``seed``)."""
-    ideal = ideal_sensors(route)
+    ideal = ideal_sensors(route, err.gnss_delay_s)
     n = route.imu_n
     dt = route.imu_dt_ns / NS_PER_S
     pre = f"identify-mc-{run}/"
@@ -222,21 +222,19 @@ def synthetic_inputs(route: McRoute, err: McErrors, seed: int, run: int) -> Iden
     dv = ideal.dv + np.asarray(err.accel_bias_mps2) * dt
     for i, ax in enumerate("xyz"):
         if err.arw_rad_per_sqrt_s[i] > 0:
-            dth[:, i] += Stream(seed, f"{pre}gyro/{ax}/white").normals(n) * (
-                err.arw_rad_per_sqrt_s[i] * np.sqrt(dt)
-            )
+            w = Stream(seed, f"{pre}gyro/{ax}/white").normals(n)
+            dth[:, i] += w * (err.arw_rad_per_sqrt_s[i] * np.sqrt(dt))
         if err.vrw_mps_per_sqrt_s[i] > 0:
-            dv[:, i] += Stream(seed, f"{pre}accel/{ax}/white").normals(n) * (
-                err.vrw_mps_per_sqrt_s[i] * np.sqrt(dt)
-            )
-    tags = route.gnss_t_ns
-    lat, lon, h, vel = ideal.gnss(tags - round(err.gnss_delay_s * NS_PER_S))
-    vel = np.array(vel, float)
+            w = Stream(seed, f"{pre}accel/{ax}/white").normals(n)
+            dv[:, i] += w * (err.vrw_mps_per_sqrt_s[i] * np.sqrt(dt))
+    tags = route.gnss_t_ns[ideal.gnss_keep]
+    vel = ideal.gnss_vel.copy()
     m = len(tags)
     if err.gnss_vel_sigma_mps > 0:
         for i, ax in enumerate("enu"):
             vel[:, i] += Stream(seed, f"{pre}gnss/vel/{ax}").normals(m) * err.gnss_vel_sigma_mps
-    vel[~route.gnss_has_up, 2] = np.nan
+    vel[~route.gnss_has_up[ideal.gnss_keep], 2] = np.nan
+    lat, lon, h = ideal.gnss_lat, ideal.gnss_lon, ideal.gnss_h
     return inputs_from_arrays(ideal.imu_t_ns, dth, dv, dt, tags, vel, lat, lon, h, earth=route.earth)
 
 
