@@ -40,7 +40,7 @@ def _common(p: argparse.ArgumentParser) -> None:
         choices=("full", "linear"),
         default="full",
         help="Monte Carlo floor: full (the whole pipeline on synthetic drives along the recording's "
-        "route; default) or linear (the loops' linear error model; ~250x cheaper, gyro noise only)",
+        "route; default) or linear (the loops' linear error model; ~150x cheaper, gyro noise only)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo streams")
     p.add_argument(

@@ -25,7 +25,7 @@ with white gyro noise of the identified ARW, through the same least-squares oper
 feedback signals. It leaves out what the linear model does not hold: the accelerometer and GNSS
 noise, the delay and heading estimates, the loops' nonlinearity and their attitude errors in the
 regressors. On an HG1700-class drive, where the gyro ARW dominates, the two agree within the Monte
-Carlo spread (``tests/test_identify_mc.py``) and the linear one costs ~1/250 as much
+Carlo spread (``tests/test_identify_mc.py``) and the linear one costs ~1/150 as much
 (``bench/identify.py``: ``mc_floor_*``); with noisier accelerometers it misses their share (VRW 30×
 the HG1700's: the full floor's variance is 2.6× the linear one's).
 

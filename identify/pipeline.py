@@ -49,7 +49,7 @@ class Settings:
     model: str = "both"
     mc_runs: int = 0
     #: the Monte Carlo floor: "full" (the whole pipeline on synthetic drives along the recording's
-    #: route) or "linear" (the loops' linear error model along the logged attitude; ~250× cheaper,
+    #: route) or "linear" (the loops' linear error model along the logged attitude; ~150× cheaper,
     #: gyro noise only)
     mc_mode: str = "full"
     seed: int = 0
