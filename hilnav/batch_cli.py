@@ -2,7 +2,8 @@
 process pool or a Dask cluster (``--scheduler tcp://HOST:8786``, optional extra ``hilnav[dask]``).
 
     hilnav batch render SCENE --seeds 1-100 -o dir/ [--duration S] [--scheduler tcp://…] [--workers N]
-    hilnav batch identify dir/*.mcap [-o summary/] [--tc S] [--window S] [--mc N] [--json] [--scheduler …]
+    hilnav batch identify dir/*.mcap [-o summary/] [--tc S] [--window S] [--mc N] [--mc-mode M]
+        [--json] [--scheduler …]
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--tc", type=float, default=50.0, metavar="S", help="loop time constant, s (default 50)")
     i.add_argument("--window", type=float, default=300.0, metavar="S", help="window, s (default 300)")
     i.add_argument("--mc", type=int, default=0, metavar="N", help="Monte Carlo runs of the noise floor")
+    i.add_argument("--mc-mode", choices=("full", "linear"), default="full",
+                   help="Monte Carlo floor: full pipeline (default) or linear model")  # fmt: skip
     i.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo streams")
     i.add_argument("--json", action="store_true", help="print the summary as JSON")
     common(i)
@@ -84,7 +87,9 @@ def run_identify(args: argparse.Namespace) -> int:
     from nav.exceptions import HilnavError
     from sim.batch import open_executor
 
-    settings = Settings(t_c_s=args.tc, window_s=args.window, mc_runs=args.mc, seed=args.seed)
+    settings = Settings(
+        t_c_s=args.tc, window_s=args.window, mc_runs=args.mc, mc_mode=args.mc_mode, seed=args.seed
+    )
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

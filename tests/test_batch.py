@@ -121,7 +121,8 @@ def test_dask_local_cluster_gives_the_same_bytes_and_numbers(drives, tmp_path, c
                      "--quiet"]) == 0  # fmt: skip
         got = sorted(out.glob("*.mcap"))
         assert [_imu_bytes(p) for p in got] == [_imu_bytes(paths[0]), _imu_bytes(paths[2])]
-        s = Settings(t_c_s=10.0, window_s=60.0, mc_runs=50, seed=4)
+        # the linear floor: the full one through a LocalCluster is tests/test_identify_mc.py's
+        s = Settings(t_c_s=10.0, window_s=60.0, mc_runs=50, seed=4, mc_mode="linear")
         with open_executor(addr) as ex:
             res = identify_many(paths[:2], s, executor=ex)
             # the identifier's Monte Carlo floor through the same executor

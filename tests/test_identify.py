@@ -358,10 +358,11 @@ def test_wave_model_steps_noise_free_and_monte_carlo_floor(tmp_path, noisy):
     w = idn.wave
     assert np.allclose(w.step_mean, steps.mean(0), atol=0.03 * DPH)
     assert np.allclose(np.sqrt(w.step_var_raw), steps.std(0, ddof=1), atol=0.03 * DPH)
-    # Monte Carlo floor of the noisy drive on a process pool: agrees with the covariance floor
+    # the linear Monte Carlo floor of the noisy drive on a process pool agrees with the covariance
+    # floor (both rest on the same linear loop model; the full mode has tests/test_identify_mc.py)
     _, nz = noisy
     with ProcessPoolExecutor(max_workers=2) as ex:
-        idm = identify(nz.inputs, Settings(mc_runs=40, seed=5), executor=ex)
+        idm = identify(nz.inputs, Settings(mc_runs=40, seed=5, mc_mode="linear"), executor=ex)
     assert idm.wave.floor_source == "monte-carlo"
     ratio = idm.floor.step_var / nz.wave.floor_var
     assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
