@@ -16,7 +16,17 @@ Measured per stream (``imu``, ``gnss``, ``can``):
   minus the frame's deadline;
 - ``lost_frames`` (sent by the schedule, never received), ``drift_us_per_10min`` (arrival error:
   median of the last 10 % minus median of the first 10 %, per 10 minutes of run);
-- ``cpu_percent`` of the session process (one core = 100).
+- ``cpu_percent`` of the session process (one core = 100);
+- CAN twice: ``p50_us``… at ``bus.recv()`` of python-can's ``slcan`` client (the mandated receiver;
+  it reads one byte per system call, ~300 µs per frame here) and ``pty_p50_us``… when the frame's
+  line became readable on the pty (its first byte stamped as the same client reads it), which is
+  what the player controls.
+
+``reference``: the floor on this machine at this moment — a minimal sleep-then-spin writer (sleep
+to 200 µs before the deadline, spin, ``os.write``; same privileges) sending the IMU frames into a
+raw pty read by the same receiver, for ``--reference-s`` (default 60 s) after each session.
+``--pin`` puts each timing process on one CPU and its receivers on the others; ``--no-receiver-rt``
+runs the receivers at normal priority.
 
 ``python_can``: the same CAN schedule replayed by python-can's ``can.MessageSync`` (its player's
 pacing) in its own process, writing the same slcan lines into the same kind of virtual adapter and
@@ -29,6 +39,7 @@ scheduling delay to what they measure). Each figure is the median over ``--runs`
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import select
@@ -68,8 +79,14 @@ def _drift(sched: np.ndarray, err: np.ndarray) -> float:
     return round(float(np.median(err[-k:]) - np.median(err[:k])) / 1e3 * 600.0 / max(span, 1e-9), 1)
 
 
-def _start(argv: list[str]) -> subprocess.Popen:
-    p = subprocess.Popen([sys.executable, *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def _start(argv: list[str], stdin: bool = False) -> subprocess.Popen:
+    p = subprocess.Popen(
+        [sys.executable, *argv],
+        stdin=subprocess.PIPE if stdin else None,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert p.stdout is not None
     r, _, _ = select.select([p.stdout], [], [], 60)
     line = p.stdout.readline() if r else ""
@@ -101,25 +118,43 @@ def _arrivals_pty(npz: Path, data: bytes, offs: np.ndarray, sched: np.ndarray) -
     return np.array(t_arr, np.int64), lost
 
 
-def _can_arrivals(npz: Path, fr: dict, sched: np.ndarray) -> tuple[np.ndarray, int]:
+def _can_arrivals(npz: Path, fr: dict, sched: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """(error at ``bus.recv()``, error when the frame's line became readable on the pty, lost)."""
     z = np.load(npz)
     n = fr["arb_id"].size
     # frames carry random data: match them in order by (id, data)
     key = [(int(a), bytes(d)) for a, d in zip(fr["arb_id"], fr["data"], strict=True)]
     got = [(int(a), bytes(d)) for a, d in zip(z["arb_id"], z["data"], strict=True)]
-    err, j = [], 0
+    err, raw, j = [], [], 0
     for i in range(n):
         if j < len(got) and got[j] == key[i]:
             err.append(int(z["recv_t"][j]) - int(sched[i]))
+            raw.append(int(z["raw_t"][j]) - int(sched[i]))
             j += 1
-    return np.array(err, np.int64), n - len(err)
+    return np.array(err, np.int64), np.array(raw, np.int64), n - len(err)
+
+
+def _reader_argv(kind: str, port: str, out: Path, rig: dict[str, bool]) -> list[str]:
+    argv = ["-m", "hilnav.testing_replay", kind, "--port", port, "--out", str(out), "--max-s", "3600"]
+    return [*argv, "--rt"] if rig["receiver_rt"] else argv
+
+
+def _pin(timing_pid: int, receiver_pid: int | None, rig: dict[str, bool]) -> None:
+    """--pin: the timing process (its main thread) on the last CPU, the receivers on the others."""
+    cpus = sorted(os.sched_getaffinity(0))
+    if not rig["pin"] or len(cpus) < 2:
+        return
+    with contextlib.suppress(OSError):
+        os.sched_setaffinity(timing_pid, {cpus[-1]})
+        if receiver_pid is not None:
+            os.sched_setaffinity(receiver_pid, set(cpus[:-1]))
 
 
 def _loadavg() -> float:
     return round(os.getloadavg()[0], 2)
 
 
-def run_session(tmp: Path, rec: Path, src: dict) -> dict[str, Any]:
+def run_session(tmp: Path, rec: Path, src: dict, rig: dict[str, bool]) -> dict[str, Any]:
     from replay.session import OutputSpec, Session, SessionConfig
 
     outs = [
@@ -132,34 +167,11 @@ def run_session(tmp: Path, rec: Path, src: dict) -> dict[str, Any]:
     readers = {}
     with Session(cfg, send_log=str(log)) as s:
         for name in ("imu", "gnss"):
-            readers[name] = _start(
-                [
-                    "-m",
-                    "hilnav.testing_replay",
-                    "pty-reader",
-                    "--port",
-                    s.ports[name],
-                    "--out",
-                    str(tmp / f"{name}.npz"),
-                    "--max-s",
-                    "3600",
-                    "--rt",
-                ]
-            )
-        readers["can"] = _start(
-            [
-                "-m",
-                "hilnav.testing_replay",
-                "can-reader",
-                "--port",
-                s.ports["can"],
-                "--out",
-                str(tmp / "can.npz"),
-                "--max-s",
-                "3600",
-                "--rt",
-            ]
-        )
+            readers[name] = _start(_reader_argv("pty-reader", s.ports[name], tmp / f"{name}.npz", rig))
+        readers["can"] = _start(_reader_argv("can-reader", s.ports["can"], tmp / "can.npz", rig))
+        pid = s.status(fresh=True)["pid"]
+        for p in readers.values():
+            _pin(pid, p.pid, rig)
         t_end = time.monotonic() + 20
         while not s.status(fresh=True)["outputs"]["can"].get("channel_open") and time.monotonic() < t_end:
             time.sleep(0.05)
@@ -176,8 +188,10 @@ def run_session(tmp: Path, rec: Path, src: dict) -> dict[str, Any]:
         m = lg["out"] == names.index(name)
         sched, sent = lg["sched_ns"][m], lg["sent_ns"][m]
         send = _stats_us(sent[sent >= 0] - sched[sent >= 0])
+        extra: dict[str, Any] = {}
         if name == "can":
-            arr, lost = _can_arrivals(tmp / "can.npz", src["can"][0], sched)
+            arr, raw, lost = _can_arrivals(tmp / "can.npz", src["can"][0], sched)
+            extra["pty"] = _stats_us(raw)
         else:
             data, offs, _ = src[name]
             arr, lost = _arrivals_pty(tmp / f"{name}.npz", data, offs, sched)
@@ -187,10 +201,97 @@ def run_session(tmp: Path, rec: Path, src: dict) -> dict[str, Any]:
             "drift_us_per_10min": _drift(sched[: arr.size], arr),
             "send": send,
             "frames": int(m.sum()),
+            **extra,
         }
     res["cpu_percent"] = st.get("cpu_percent")
     res["realtime"] = st.get("realtime", {})
     return res
+
+
+# --------------------------------------------------------------------------- the reference writer
+
+
+def reference_writer(args: argparse.Namespace) -> int:
+    """The floor: the fewest lines that pace the IMU frames with sleep-then-spin into a raw pty.
+
+    Same frames, same kind of pty, same receiver and privileges as the session; no feeder, no
+    status, no faults, no accounting: what is left is the host (wake-up, pty, receiver)."""
+    import tty
+
+    from replay.engine import enable_realtime
+
+    z = np.load(args.frames)
+    data, offs, t = z["data"].tobytes(), z["offs"].tolist(), z["t_ns"].tolist()
+    ends = [*offs[1:], len(data)]
+    pieces = [data[a:b] for a, b in zip(offs, ends, strict=True)]
+    m, sl = os.openpty()
+    tty.setraw(sl)
+    os.set_blocking(m, False)
+    os.symlink(os.ttyname(sl), args.link)
+    print("ready", flush=True)
+    sys.stdin.readline()  # the receiver has opened the pty
+    rt = enable_realtime(True)
+    sched = np.zeros(len(t), np.int64)
+    sent = np.zeros(len(t), np.int64)
+    mono = time.monotonic_ns
+    anchor = mono() + 20_000_000 - t[0]
+    for i, piece in enumerate(pieces):
+        dl = anchor + t[i]
+        wait = dl - 200_000 - mono()
+        if wait > 0:
+            time.sleep(wait / NS)
+        while mono() < dl:
+            pass
+        sent[i] = mono()
+        os.write(m, piece)
+        sched[i] = dl
+    np.savez(args.sent, sched_ns=sched, sent_ns=sent, sched_fifo=rt["sched_fifo"])
+    time.sleep(1.0)
+    os.close(m)
+    os.close(sl)
+    return 0
+
+
+def run_reference(tmp: Path, src: dict, seconds: float, rig: dict[str, bool]) -> dict[str, Any]:
+    data, offs, t = src["imu"]
+    n = int(np.searchsorted(t, t[0] + int(seconds * NS)))
+    frames = tmp / "ref_frames.npz"
+    end = int(offs[n]) if n < offs.size else len(data)
+    np.savez(frames, data=np.frombuffer(data[:end], np.uint8), offs=offs[:n], t_ns=t[:n])
+    link = tmp / "ref_pty"
+    with contextlib.suppress(FileNotFoundError):
+        link.unlink()
+    wr = _start(
+        [
+            "-m",
+            "bench.replay",
+            "reference-writer",
+            "--link",
+            str(link),
+            "--frames",
+            str(frames),
+            "--sent",
+            str(tmp / "ref_sent.npz"),
+        ],
+        stdin=True,
+    )
+    rd = _start(_reader_argv("pty-reader", str(link), tmp / "ref_imu.npz", rig))
+    _pin(wr.pid, rd.pid, rig)
+    assert wr.stdin is not None
+    wr.stdin.write("go\n")
+    wr.stdin.flush()
+    wr.wait()
+    rd.wait(60)
+    z = np.load(tmp / "ref_sent.npz")
+    sched, sent = z["sched_ns"], z["sent_ns"]
+    arr, lost = _arrivals_pty(tmp / "ref_imu.npz", data[:end], offs[:n], sched)
+    return {
+        **_stats_us(arr),
+        "lost_frames": int(lost),
+        "send": _stats_us(sent - sched),
+        "seconds": round((t[n - 1] - t[0]) / NS, 1),
+        "sched_fifo": bool(z["sched_fifo"]),
+    }
 
 
 # --------------------------------------------------------------------------- python-can's player
@@ -234,7 +335,7 @@ def pycan_player(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_pycan(tmp: Path, src: dict) -> dict[str, Any]:
+def run_pycan(tmp: Path, src: dict, rig: dict[str, bool]) -> dict[str, Any]:
     fr, t = src["can"]
     frames = tmp / "pc_frames.npz"
     np.savez(frames, t_ns=t, arb_id=fr["arb_id"], dlc=fr["dlc"], data=fr["data"])
@@ -252,29 +353,18 @@ def run_pycan(tmp: Path, src: dict) -> dict[str, Any]:
             str(tmp / "pc_sent.npz"),
         ]
     )
-    rd = _start(
-        [
-            "-m",
-            "hilnav.testing_replay",
-            "can-reader",
-            "--port",
-            str(link),
-            "--out",
-            str(tmp / "pc_can.npz"),
-            "--max-s",
-            "3600",
-            "--rt",
-        ]
-    )
+    rd = _start(_reader_argv("can-reader", str(link), tmp / "pc_can.npz", rig))
+    _pin(player.pid, rd.pid, rig)
     player.wait()
     rd.wait(60)
     z = np.load(tmp / "pc_sent.npz")
     sent = z["sent_ns"]
     # MessageSync's own time line: the first message's send time + the recorded offsets
     sched = sent[0] + (t - t[0])
-    arr, lost = _can_arrivals(tmp / "pc_can.npz", fr, sched)
+    arr, raw, lost = _can_arrivals(tmp / "pc_can.npz", fr, sched)
     return {
         **_stats_us(arr),
+        "pty": _stats_us(raw),
         "lost_frames": int(lost),
         "drift_us_per_10min": _drift(sched[: arr.size], arr),
         "send": _stats_us(sent - sched),
@@ -282,10 +372,19 @@ def run_pycan(tmp: Path, src: dict) -> dict[str, Any]:
     }
 
 
-def run(quick: bool = False, runs: int = 3, seconds: float | None = None) -> dict[str, Any]:
+def run(
+    quick: bool = False,
+    runs: int = 3,
+    seconds: float | None = None,
+    *,
+    pin: bool = False,
+    receiver_rt: bool = True,
+    reference_s: float = 60.0,
+) -> dict[str, Any]:
     from hilnav.testing_replay import write_replay_recording
 
     dur = seconds or (60.0 if quick else 600.0)
+    rig = {"pin": pin, "receiver_rt": receiver_rt}
     out: list[dict[str, Any]] = []
     loads = []
     with tempfile.TemporaryDirectory(prefix="bench-replay-") as d:
@@ -294,28 +393,42 @@ def run(quick: bool = False, runs: int = 3, seconds: float | None = None) -> dic
         src = write_replay_recording(rec, dur, can_hz=600, block_s=10.0)
         for _ in range(runs):
             loads.append(_loadavg())
-            r = run_session(tmp, rec, src)
-            r["python_can"] = run_pycan(tmp, src)
+            r = run_session(tmp, rec, src, rig)
+            r["python_can"] = run_pycan(tmp, src, rig)
+            r["reference"] = run_reference(tmp, src, min(reference_s, dur), rig)
             out.append(r)
     med = lambda xs: round(statistics.median(xs), 1)  # noqa: E731
-    res: dict[str, Any] = {"seconds": dur, "runs": runs, "load_avg_1min": loads}
-    for name in ("imu", "gnss", "can"):
-        res[name] = {
-            k: med([r[name][k] for r in out])
-            for k in ("p50_us", "p99_us", "max_us", "lost_frames", "drift_us_per_10min")
-        }
-        res[name]["send_p50_us"] = med([r[name]["send"]["p50_us"] for r in out])
-        res[name]["send_p99_us"] = med([r[name]["send"]["p99_us"] for r in out])
-        res[name]["send_max_us"] = med([r[name]["send"]["max_us"] for r in out])
-    res["cpu_percent"] = med([r["cpu_percent"] for r in out])
-    res["python_can"] = {
-        k: med([r["python_can"][k] for r in out])
-        for k in ("p50_us", "p99_us", "max_us", "lost_frames", "drift_us_per_10min")
+    keys = ("p50_us", "p99_us", "max_us", "lost_frames", "drift_us_per_10min")
+    res: dict[str, Any] = {
+        "seconds": dur,
+        "runs": runs,
+        "load_avg_1min": loads,
+        "cpus": len(os.sched_getaffinity(0)),
+        "pinned": pin and len(os.sched_getaffinity(0)) >= 2,
+        "receiver_sched_fifo": receiver_rt,
     }
+    for name in ("imu", "gnss", "can"):
+        res[name] = {k: med([r[name][k] for r in out]) for k in keys}
+        for k in ("p50_us", "p99_us", "max_us"):
+            res[name][f"send_{k}"] = med([r[name]["send"][k] for r in out])
+    res["cpu_percent"] = med([r["cpu_percent"] for r in out])
+    res["python_can"] = {k: med([r["python_can"][k] for r in out]) for k in keys}
     res["python_can"]["send_p99_us"] = med([r["python_can"]["send"]["p99_us"] for r in out])
+    for who, d in (("can", res["can"]), ("python_can", res["python_can"])):
+        src_runs = [r["can"] if who == "can" else r["python_can"] for r in out]
+        for k in ("p50_us", "p99_us", "max_us"):
+            d[f"pty_{k}"] = med([x["pty"][k] for x in src_runs])
     res["can_p99_ratio_to_python_can"] = round(
         res["can"]["p99_us"] / max(res["python_can"]["p99_us"], 1e-9), 3
     )
+    res["can_pty_p99_ratio_to_python_can"] = round(
+        res["can"]["pty_p99_us"] / max(res["python_can"]["pty_p99_us"], 1e-9), 3
+    )
+    res["reference"] = {
+        k: med([r["reference"][k] for r in out]) for k in ("p50_us", "p99_us", "max_us", "lost_frames")
+    }
+    res["reference"]["send_p99_us"] = med([r["reference"]["send"]["p99_us"] for r in out])
+    res["reference"]["seconds"] = out[-1]["reference"]["seconds"]
     res["sched_fifo"] = bool(out[-1]["realtime"].get("sched_fifo"))
     res["python_can_sched_fifo"] = bool(out[-1]["python_can"]["sched_fifo"])
     res["per_run"] = out
@@ -329,14 +442,30 @@ def main() -> None:
     pp.add_argument("--link", required=True)
     pp.add_argument("--frames", required=True)
     pp.add_argument("--sent", required=True)
+    rw = sub.add_parser("reference-writer", help="(internal) the minimal sleep-then-spin pty writer")
+    rw.add_argument("--link", required=True)
+    rw.add_argument("--frames", required=True)
+    rw.add_argument("--sent", required=True)
     ap.add_argument("--quick", action="store_true", help="60 s of traffic instead of 10 minutes")
+    ap.add_argument("--pin", action="store_true", help="timing process on one CPU, receivers on the others")
+    ap.add_argument("--no-receiver-rt", action="store_true", help="receivers at normal priority")
+    ap.add_argument("--reference-s", type=float, default=60.0, help="seconds of the reference writer")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=None, help="override the traffic duration")
     args = ap.parse_args()
     if args.cmd == "pycan-player":
         sys.exit(pycan_player(args))
-    res = run(args.quick, args.runs, args.seconds)
+    if args.cmd == "reference-writer":
+        sys.exit(reference_writer(args))
+    res = run(
+        args.quick,
+        args.runs,
+        args.seconds,
+        pin=args.pin,
+        receiver_rt=not args.no_receiver_rt,
+        reference_s=args.reference_s,
+    )
     if args.json:
         print(json.dumps(res))
     else:

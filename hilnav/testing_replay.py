@@ -7,7 +7,8 @@
   read times); optionally it closes the port for a while and re-opens it (a reader that
   disconnects and comes back).
 - ``python -m hilnav.testing_replay can-reader``: python-can's own ``slcan`` client on the virtual
-  CAN adapter; each received frame is stamped on CLOCK_MONOTONIC when ``recv`` returns it.
+  CAN adapter; each received frame is stamped on CLOCK_MONOTONIC when ``recv`` returns it
+  (``recv_t``) and when its line's first byte was read from the pty (``raw_t``).
 - :func:`arrivals`: for pieces of known sizes, the time the read that completed each one arrived.
 
 Readers print ``ready`` once the port is open and stop when the port hangs up (the session closed
@@ -164,12 +165,42 @@ def pty_reader(args: argparse.Namespace) -> int:
     return 0
 
 
+class _StampedSerial:
+    """python-can's serial object, observed: each frame line's first byte is stamped on
+    CLOCK_MONOTONIC when the client's own ``read(1)`` returns it. The client reads the same bytes
+    with the same calls as without the wrapper; while it waits for the next frame it sits in that
+    ``read``, so the stamp is when the line became readable on the pty (not when ``recv`` returned)."""
+
+    _FRAME = frozenset(b"tTrRdD")
+
+    def __init__(self, ser: object) -> None:
+        object.__setattr__(self, "_ser", ser)
+        object.__setattr__(self, "frame_t", [])
+        object.__setattr__(self, "_at_start", True)
+
+    def read(self, size: int = 1) -> bytes:
+        b = self._ser.read(size)  # type: ignore[attr-defined]
+        if b:
+            if self._at_start and b[0] in self._FRAME:
+                self.frame_t.append(time.monotonic_ns())
+            object.__setattr__(self, "_at_start", b[-1] in (13, 7))
+        return b
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._ser, name)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        setattr(self._ser, name, value)
+
+
 def can_reader(args: argparse.Namespace) -> int:
     """python-can's slcan client on ``--port``: save arb_id, dlc, data, extended, recv time."""
     import can
 
     _realtime(args)
     bus = can.Bus(interface="slcan", channel=args.port, bitrate=args.bitrate, sleep_after_open=0)
+    stamped = _StampedSerial(bus.serialPortOrig)
+    bus.serialPortOrig = stamped
     arb, dlc, data, ext, t = [], [], [], [], []
     print("ready", flush=True)
     t0 = time.monotonic()
@@ -202,6 +233,7 @@ def can_reader(args: argparse.Namespace) -> int:
             data=np.frombuffer(b"".join(data), np.uint8).reshape(-1, 8),
             extended=np.array(ext, bool),
             recv_t=np.array(t, np.int64),
+            raw_t=np.array(stamped.frame_t[: len(t)], np.int64),
         )
     print(f"done {len(t)}", flush=True)
     return 0
