@@ -205,6 +205,8 @@ def run_session(tmp: Path, rec: Path, src: dict, rig: dict[str, bool]) -> dict[s
         }
     res["cpu_percent"] = st.get("cpu_percent")
     res["realtime"] = st.get("realtime", {})
+    res["late_causes"] = st.get("late_causes")
+    res["housekeeping_cost_us"] = st.get("housekeeping_cost_us")
     return res
 
 

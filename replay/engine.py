@@ -3,9 +3,11 @@
 One process per session (started by :class:`replay.session.Session` with the ``spawn`` context),
 so the caller's event loop, GIL and HTTP handling never delay a send. Inside it:
 
-- a *feeder* thread streams the recording block by block (``RecordingReader.iter_blocks``: memory
-  is bounded by a few blocks whatever the recording's length), merges the mapped sources into one
-  time-ordered list of sends and hands it over in segments through a small bounded queue;
+- a *feeder* process (:mod:`replay.feeder`) streams the recording block by block
+  (``RecordingReader.iter_blocks``: memory is bounded by a few blocks whatever the recording's
+  length), merges the mapped sources into one time-ordered list of sends and hands it over in
+  segments of at most 256 sends through a bounded pipe, which the scheduler reads in the gaps
+  between sends;
 - the *scheduler* (main thread) sends each piece at its deadline on CLOCK_MONOTONIC:
   ``deadline = anchor_mono + (t_recording − anchor_recording) / rate``, computed from integers for
   every piece (never accumulated, so it cannot drift); it sleeps in ``select`` on its command pipe
@@ -18,7 +20,7 @@ Pause/resume and seek re-take the anchor; loop plays the recording again with it
 the loop length (last piece − first + one period of the fastest source), anchored to the first
 pass, so loops do not drift either. When permitted, the scheduler thread runs SCHED_FIFO with the
 process memory locked (``mlockall``) and a 1 ns timer slack; ``status()["realtime"]`` says what took
-effect.
+effect. Python's cyclic garbage collector is off in the scheduler (collections in gaps instead).
 """
 
 from __future__ import annotations
@@ -27,17 +29,11 @@ import array
 import contextlib
 import ctypes
 import os
-import queue
-import sys
-import threading
-import traceback
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from daq.recording import RecordingReader
-from replay.config import SessionConfig
 from replay.faults import FaultSet
 from replay.outputs import CanPort, Port, PtyPort, SerialPort
 from replay.slcan_adapter import SlcanAdapter
@@ -47,9 +43,7 @@ RING = 4096  # send-time errors kept per output for p50/p99
 LEAD_NS = 20_000_000  # first send this long after start: ports and feeder are ready
 STATUS_NS = 200_000_000  # status snapshot period
 HOUSEKEEP_MIN_NS = 900_000  # only do housekeeping when the next send is this far away
-PACE_CHUNK_NS = 100_000  # pace_bytes: one write per ~100 µs of line time
 SCHED_PRIORITY = 50  # SCHED_FIFO priority of the scheduler thread
-FEEDER_PRIORITY = 45  # ... and of the feeder thread (below the scheduler)
 
 
 def enable_realtime(enable: bool) -> dict[str, Any]:
@@ -136,245 +130,6 @@ class OutSlot:
                 client_frames=self.port.client_frames,
             )
         return d
-
-
-class Segment:
-    """A time-ordered run of sends: effective recording times, output indices, pieces."""
-
-    __slots__ = ("firsts", "gen", "items", "n", "offset", "outs", "ts")
-
-    def __init__(
-        self, gen: int, offset: int, ts: list[int], outs: list[int], items: list, firsts: list[bool]
-    ) -> None:
-        self.gen, self.offset, self.ts, self.outs, self.items, self.firsts = (
-            gen,
-            offset,
-            ts,
-            outs,
-            items,
-            firsts,
-        )
-        self.n = len(ts)
-
-
-class Feeder(threading.Thread):
-    """Streams the recording into segments (see the module docstring)."""
-
-    def __init__(self, config: SessionConfig, plan: dict[str, Any], slots: list[OutSlot]) -> None:
-        super().__init__(name="replay-feeder", daemon=True)
-        self.config = config
-        self.plan = plan
-        self.slots = slots
-        self.by_name = {s.name: s for s in slots}
-        self.reader = RecordingReader(config.recording)
-        self.q: queue.Queue = queue.Queue(maxsize=6)
-        self.sources = list(plan["mapping"])
-        # a pass lasts from its first piece to one period of the fastest source after its last
-        self.loop_len = int(plan["last_ns"] - max(plan["start_ns"], plan["first_ns"]) + plan["tail_ns"])
-        self._cv = threading.Condition()
-        self._request: tuple[int, int, int, bool] | None = None  # gen, start_ns, loop_k, powerup
-        self._gen = -1
-        self._closed = False
-        self.error: str | None = None
-        self._can_msg: Any = None
-        self._powerup_frames: dict[str, tuple[bytes, np.ndarray]] = {}
-        if config.powerup:  # encode now: importing the (compiled) encoder takes seconds on a busy host
-            from daq.hg1700 import Hg1700Encoder
-
-            for src in plan["mapping"]:
-                info = self.reader.sources[src]
-                profile = str(info.settings.get("profile", "hg1700-ag58"))
-                if info.kind == "imu-serial" and profile.startswith("hg1700"):
-                    n = round(config.powerup_s * float(info.settings.get("frame_rate_hz", 600)))
-                    self._powerup_frames[src] = Hg1700Encoder(profile).powerup(n)
-
-    # ------------------------------------------------------------ control (scheduler thread)
-    def restart(self, gen: int, start_ns: int, loop_k: int = 0, powerup: bool = False) -> None:
-        with self._cv:
-            self._request = (gen, start_ns, loop_k, powerup)
-            self._cv.notify()
-
-    def close(self) -> None:
-        with self._cv:
-            self._closed = True
-            self._cv.notify()
-
-    def _stale(self, gen: int) -> bool:
-        return (
-            self._closed
-            or (self._request is not None and self._request[0] != gen)
-            or (self._request is not None and self._request[0] == gen and False)
-        )
-
-    def _put(self, item: Any, gen: int) -> bool:
-        while True:
-            if self._closed or (self._request is not None):
-                return False
-            try:
-                self.q.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-
-    # ------------------------------------------------------------ production
-    def run(self) -> None:
-        if self.config.realtime:
-            # the feeder holds the GIL while it decodes: were it preempted by ordinary processes then,
-            # the real-time scheduler thread would wait for it (priority inversion)
-            with contextlib.suppress(PermissionError, OSError):
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FEEDER_PRIORITY))
-        try:
-            while True:
-                with self._cv:
-                    while self._request is None and not self._closed:
-                        self._cv.wait()
-                    if self._closed:
-                        return
-                    gen, start_ns, loop_k, powerup = self._request  # type: ignore[misc]
-                    self._request = None
-                self._produce(gen, start_ns, loop_k, powerup)
-        except Exception as exc:  # reported through status; the scheduler stops with state "error"
-            self.error = f"feeder: {type(exc).__name__}: {exc}"
-            traceback.print_exc(file=sys.stderr)
-            with contextlib.suppress(Exception):
-                self.q.put(("error", self._gen, self.error), timeout=1.0)
-
-    def _produce(self, gen: int, start_ns: int, loop_k: int, powerup: bool) -> None:
-        self._gen = gen
-        line_free = [0] * len(self.slots)
-        if powerup:
-            seg = self._powerup(gen, start_ns)
-            if seg is not None and not self._put(seg, gen):
-                return
-        while True:
-            offset = loop_k * self.loop_len
-            pending: list[list] = []  # [t (np int64, effective), out, items, firsts]
-            for blk in self.reader.iter_blocks(self.sources, start_ns):
-                if self._request is not None or self._closed:
-                    return
-                if blk.t_ns.size == 0:
-                    continue
-                t_first = int(blk.t_ns[0]) + offset
-                if not self._emit(gen, offset, pending, t_first):
-                    return
-                pending.append(self._chunk(blk, offset, line_free))
-            if not self._emit(gen, offset, pending, None):
-                return
-            if not self.config.loop:
-                self._put(("end", gen, loop_k), gen)
-                return
-            loop_k += 1
-            start_ns = self.plan["start_ns"]
-            if not self._put(("loop", gen, loop_k), gen):
-                return
-
-    def _powerup(self, gen: int, start_ns: int) -> Segment | None:
-        ts, outs, items = [], [], []
-        dur = int(self.config.powerup_s * NS)
-        for src, out in self.plan["mapping"].items():
-            info = self.reader.sources[src]
-            if src not in self._powerup_frames:
-                continue
-            rate = float(info.settings.get("frame_rate_hz", 600))
-            n = round(self.config.powerup_s * rate)
-            data, offs = self._powerup_frames[src]
-            ends = [*offs[1:].tolist(), len(data)]
-            for k in range(n):
-                ts.append(start_ns - dur + round(k * NS / rate))
-                outs.append(self.by_name[out].index)
-                items.append(data[int(offs[k]) : ends[k]])
-        if not ts:
-            return None
-        order = np.argsort(np.array(ts), kind="stable").tolist()
-        return Segment(
-            gen,
-            0,
-            [ts[i] for i in order],
-            [outs[i] for i in order],
-            [items[i] for i in order],
-            [True] * len(order),
-        )
-
-    def _chunk(self, blk: Any, offset: int, line_free: list[int]) -> list:
-        slot = self.by_name[self.plan["mapping"][blk.source]]
-        t = blk.t_ns.astype(np.int64) + offset
-        rate = self.config.rate
-        if blk.block == "bytes":
-            data = blk.arrays["data"].tobytes()
-            offs = [*blk.offsets.tolist(), len(data)]
-            items = [data[offs[i] : offs[i + 1]] for i in range(t.size)]
-            o = slot.port
-            if isinstance(o, PtyPort) and self.slots[slot.index].plan.get("pace_bytes"):
-                bpb = int(slot.plan.get("bits_per_byte", 10))
-                byte_rec = bpb * NS * rate / float(slot.plan["baud"])  # one byte, in recording ns
-                chunk = max(1, int(PACE_CHUNK_NS * rate / byte_rec))
-                tl, it, fl = [], [], []
-                free = line_free[slot.index]
-                for i, piece in enumerate(items):
-                    t0 = max(int(t[i]), free)
-                    for k in range(0, len(piece), chunk):
-                        tl.append(t0 + int(k * byte_rec))
-                        it.append(piece[k : k + chunk])
-                        fl.append(k == 0)
-                    free = t0 + int(len(piece) * byte_rec)
-                line_free[slot.index] = free
-                return [np.array(tl, np.int64), slot.index, it, fl]
-            return [t, slot.index, items, None]
-        a = blk.arrays
-        arb, dlc, flags = a["arb_id"].tolist(), a["dlc"].tolist(), a["flags"].tolist()
-        raw = a["data"]
-        w = raw.shape[1]
-        rb = raw.tobytes()
-        frames = [(arb[i], dlc[i], rb[i * w : (i + 1) * w], flags[i]) for i in range(t.size)]
-        if isinstance(slot.port, SlcanAdapter) or (slot.port.path or "").startswith("virtual:"):
-            # a virtual bus has no arbitration: pace frames at the bit rate (worst-case stuffing)
-            from replay.plan import can_frame_bits
-
-            bits = can_frame_bits(a["dlc"], a["flags"]).tolist()
-            bit_rec = NS * rate / float(slot.plan.get("bitrate", 1_000_000))
-            free = line_free[slot.index]
-            tl = t.tolist()
-            for i in range(len(tl)):
-                tl[i] = max(tl[i], free)
-                free = tl[i] + int(bits[i] * bit_rec)
-            line_free[slot.index] = free
-            t = np.array(tl, np.int64)
-        return [t, slot.index, frames, None]
-
-    def _emit(self, gen: int, offset: int, pending: list[list], upto: int | None) -> bool:
-        """Merge and hand over every pending send before ``upto`` (all if None)."""
-        heads_t, heads = [], []
-        keep = []
-        for ch in pending:
-            t = ch[0]
-            i = t.size if upto is None else int(np.searchsorted(t, upto, "left"))
-            if i > 0:
-                heads_t.append(t[:i])
-                heads.append((ch[1], ch[2][:i], None if ch[3] is None else ch[3][:i]))
-            if i < t.size:
-                keep.append([t[i:], ch[1], ch[2][i:], None if ch[3] is None else ch[3][i:]])
-        pending[:] = keep
-        if not heads_t:
-            return True
-        ts = np.concatenate(heads_t)
-        outs_all: list[int] = []
-        items_all: list = []
-        firsts_all: list[bool] = []
-        for out, items, firsts in heads:
-            outs_all += [out] * len(items)
-            items_all += items
-            firsts_all += firsts if firsts is not None else [True] * len(items)
-        order = np.argsort(ts, kind="stable")
-        ol = order.tolist()
-        seg = Segment(
-            gen,
-            offset,
-            ts[order].tolist(),
-            [outs_all[i] for i in ol],
-            [items_all[i] for i in ol],
-            [firsts_all[i] for i in ol],
-        )
-        return self._put(seg, gen)
 
 
 def open_port(o: Any, plan_out: dict[str, Any], run_dir: Path, stale_s: float) -> Port:

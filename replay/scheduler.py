@@ -31,19 +31,32 @@ from replay.engine import (
     LEAD_NS,
     NS,
     STATUS_NS,
-    Feeder,
     OutSlot,
-    Segment,
     enable_realtime,
     open_port,
 )
 from replay.faults import FaultSet
+from replay.feeder import LOCAL_MAX, FeederProcess, Segment
 from replay.outputs import SETTLE_NS, CanPort, PtyPort
 from replay.slcan_adapter import SlcanAdapter, slcan_line
 
 mono = time.monotonic_ns
 DRAIN_S = 2.0
-GC_NS = 2 * NS
+GC0_NS = 200_000_000  # collect the youngest generation this often (small, ~0.1 ms) ...
+GC1_NS = 20 * NS  # ... and the next one this often (ms: only in a gap long enough for it)
+PRIME_NS = 300_000_000  # before the time line is anchored, read this far ahead
+LATE_CAUSE_NS = 50_000  # a send this late at its spin point is counted against what preceded it
+# housekeeping steps run in a gap only when its time left exceeds the step's recent cost (µs-decayed
+# maximum, starting from these): a status snapshot near a deadline made the next send ~0.3 ms late
+HK_COST0 = {
+    "margin": 60_000,
+    "poll": 60_000,
+    "fill": 150_000,
+    "status": 600_000,
+    "gc0": 300_000,
+    "gc1": 3_000_000,
+}
+HK_SAFETY_NS = 50_000
 
 
 class Scheduler:
@@ -68,7 +81,11 @@ class Scheduler:
         for sl in self.slots:
             sl.port.fast = bool(config.fast)
         self.set_faults(config.faults, log=False)
-        self.feeder = Feeder(config, plan, self.slots)
+        try:
+            self.feeder = FeederProcess(config, plan, self.slots)
+        except Exception:
+            self.close_ports()
+            raise
         self.state = "ready"
         self.gen = 0
         self.rate = float(config.rate)
@@ -99,7 +116,14 @@ class Scheduler:
         self._cpu0 = resource.getrusage(resource.RUSAGE_SELF)
         self._wall0 = mono()
         self._last_poll = 0
-        self._last_gc = 0
+        self._last_gc = [0, 0]
+        self.hk_cost = dict(HK_COST0)
+        self.late_causes = {"housekeeping": 0, "wake": 0, "send": 0}
+        self._last_what = "wake"
+        self._margin_due = False
+        # warm up what the status snapshot runs (the first np.percentile in a process took ~12 ms)
+        np.percentile(np.zeros(8), [50, 99])
+        self.status()
 
     # ------------------------------------------------------------------ messages
     def send(self, msg: tuple) -> None:
@@ -140,6 +164,8 @@ class Scheduler:
             "started_at": self.started_at,
             "realtime": self.realtime,
             "spin_margin_us": round(self.margin / 1e3, 1),
+            "late_causes": dict(self.late_causes),
+            "housekeeping_cost_us": {k: round(v / 1e3, 1) for k, v in self.hk_cost.items()},
             "cpu_percent": round(100.0 * cpu / wall, 1),
             "max_rss_mb": round(ru.ru_maxrss / 1024.0, 1),
             "pid": os.getpid(),
@@ -184,12 +210,7 @@ class Scheduler:
         self.delayed.clear()
         for sl in self.slots:
             sl.busy_until = 0
-        while True:
-            try:
-                self.feeder.q.get_nowait()
-            except queue.Empty:
-                break
-        self.feeder.restart(self.gen, start_ns, 0, powerup)
+        self.feeder.restart(self.gen, start_ns, 0, powerup)  # older generations still queued are dropped
         self.loop_count = 0
         self.offset = 0
         self.prime()
@@ -201,6 +222,24 @@ class Scheduler:
         while mono() < t_end and self.seg is None and not self.feeder_done and self.state != "error":
             if not self.next_segment():
                 select.select([], [], [], 0.001)
+        # and PRIME_NS ahead: the feeder's first segments come while it still decodes the first
+        # blocks (tens of ms); anchored on the first one alone, the next sends starved (measured:
+        # the second send 41-53 ms late)
+        while self.seg is not None and mono() < t_end and not self._primed():
+            if not self.feeder.fill(1):
+                select.select([], [], [], 0.001)
+
+    def _primed(self) -> bool:
+        if len(self.feeder.local) >= LOCAL_MAX:
+            return True
+        assert self.seg is not None
+        for item in reversed(self.feeder.local):
+            if isinstance(item, Segment):
+                if item.gen == self.gen and item.ts[-1] - self.seg.ts[0] >= PRIME_NS * self.rate:
+                    return True
+            elif item[1] == self.gen:  # the end, a loop or an error
+                return True
+        return False
 
     def anchor(self, rec_ns: int, lead_ns: int = LEAD_NS) -> None:
         self.anchor_rec = rec_ns
@@ -266,6 +305,15 @@ class Scheduler:
     def deadline(self, t_eff: int) -> int:
         return self.anchor_mono + int((t_eff - self.anchor_rec) * self.inv_rate)
 
+    def _hk(self, what: str, until: int | None) -> bool:
+        """May housekeeping step ``what`` start now (before ``until``)?"""
+        return until is None or until - mono() > self.hk_cost[what] + HK_SAFETY_NS
+
+    def _hk_done(self, what: str, t0: int) -> None:
+        dt = mono() - t0
+        c = self.hk_cost[what]
+        self.hk_cost[what] = dt if dt > c else c - (c - dt) // 64  # decaying maximum
+
     def idle(self, until: int | None, now: int) -> bool:
         """Housekeeping if there is time, then wait on the command pipe until ``until``."""
         if until is None or until - now > HOUSEKEEP_MIN_NS or now - self._last_poll > 50_000_000:
@@ -273,31 +321,54 @@ class Scheduler:
             for s in self.slots:
                 s.port.poll(now)
             self.drain_port_events()
-            if now - self.last_status > STATUS_NS:
+            self._hk_done("poll", now)
+            if self._margin_due and self._hk("margin", until):
+                t0 = mono()
+                self._update_margin()
+                self._hk_done("margin", t0)
+            if self._hk("fill", until):
+                t0 = mono()
+                if self.feeder.fill(1 if until is not None else 4):
+                    self._hk_done("fill", t0)
+            if now - self.last_status > STATUS_NS and self._hk("status", until):
+                t0 = mono()
                 self.push_status()
-            elif now - self._last_gc > GC_NS and (until is None or until - now > 3 * HOUSEKEEP_MIN_NS):
-                self._last_gc = now
-                gc.collect(1)  # the young generations only, in a gap (automatic GC is off: see main)
+                self._hk_done("status", t0)
+            else:  # the young generations only, in a gap (automatic GC is off: see main)
+                for g, every in ((1, GC1_NS), (0, GC0_NS)):
+                    what = f"gc{g}"
+                    if now - self._last_gc[g] > every and self._hk(what, until):
+                        t0 = mono()
+                        self._last_gc[g] = self._last_gc[0] = t0
+                        gc.collect(g)
+                        self._hk_done(what, t0)
+                        break
+            self._last_what = "housekeeping"
             now = mono()
         timeout = 0.05 if until is None else max(0.0, (until - now) / NS)
         r, _, _ = select.select([self.fd], [], [], min(timeout, 0.05))
         if r:
             return self.read_commands()
+        self._last_what = "wake"
         if until is not None and timeout < 0.05:
             over = mono() - until
             self.overshoot[self.n_over % 256] = over
             self.n_over += 1
             if self.n_over % 256 == 0 and self.config.timing == "spin":
-                p99 = int(np.percentile(np.frombuffer(self.overshoot, np.int64), 99))
-                self.margin = min(max(p99 + 30_000, 30_000), self.config.spin_us * 1000)
+                self._margin_due = True  # computed in a gap (np.percentile here made a send late)
         return True
+
+    def _update_margin(self) -> None:
+        p99 = sorted(self.overshoot)[253]  # of the last 256 sleeps
+        self.margin = min(max(p99 + 30_000, 30_000), self.config.spin_us * 1000)
+        self._margin_due = False
 
     # ------------------------------------------------------------------ sending
     def next_segment(self) -> bool:
         """Move to the next segment; False if none is ready yet."""
         while True:
             try:
-                item = self.feeder.q.get_nowait()
+                item = self.feeder.get_nowait()
             except queue.Empty:
                 return False
             if isinstance(item, Segment):
@@ -339,8 +410,9 @@ class Scheduler:
             ok = port.write(data, now)
         self._account(s, piece, data, ok, first, deadline, now, t_rec)
 
-    def _account(self, s: OutSlot, piece: Any, data: Any, ok: bool, first: bool, deadline: int, now: int,
-                 t_rec: int) -> None:
+    def _account(
+        self, s: OutSlot, piece: Any, data: Any, ok: bool, first: bool, deadline: int, now: int, t_rec: int
+    ) -> None:
         err = now - deadline
         if ok:
             if first:
@@ -406,7 +478,6 @@ class Scheduler:
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> None:
-        self.feeder.start()
         self.realtime = enable_realtime(self.config.realtime)
         spin = self.config.timing == "spin"
         fast = self.config.fast
@@ -448,9 +519,12 @@ class Scheduler:
                 alive = self.idle(dl - self.margin if spin else dl, now)
                 if spin or mono() < dl:
                     continue
+            if not fast and mono() - dl > LATE_CAUSE_NS:
+                self.late_causes[self._last_what] += 1
             if spin:
                 while mono() < dl:
                     pass
+            self._last_what = "send"
             if use_delayed:
                 d, _, out, piece, t_rec, start = heapq.heappop(self.delayed)
                 slot = self.slots[out]
@@ -507,9 +581,8 @@ def main(fd: int) -> None:
     # Ctrl-C in a terminal reaches the whole process group: the controller stops the session and
     # closes it (removing its ports); the session process must not die half-way on its own
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    sys.setswitchinterval(0.0002)  # the feeder thread yields the GIL quickly to the scheduler
-    # a full cyclic collection walks every object (the feeder's segments: ~10⁵) and stopped sends
-    # for tens of ms; reference counting frees the steady-state garbage, idle() collects the young
+    # a full cyclic collection walks every object and stopped sends for tens of ms; reference
+    # counting frees the steady-state garbage, idle() collects the young generations in gaps
     gc.disable()
     from multiprocessing.connection import Connection
 

@@ -20,7 +20,8 @@ import pytest
 from daq.hg1700 import decode_buffer
 from daq.recording import RecordingReader
 from hilnav.testing_replay import start_reader, write_replay_recording
-from replay.engine import Feeder, OutSlot, Segment
+from replay.engine import OutSlot
+from replay.feeder import Producer, Segment, slot_info
 from replay.outputs import SETTLE_NS, PtyPort
 from replay.session import OutputSpec, Session, SessionConfig, validate
 
@@ -299,23 +300,24 @@ def _feed_peak(path: Path, tmp: Path) -> tuple[int, int]:
     plan = validate(cfg)
     port = PtyPort("imu", tmp / f"imu-{path.stem}")
     slot = OutSlot(0, "imu", port, plan["outputs"]["imu"], False)
+    got = {"n": 0, "end": False}
+
+    def sink(item: object) -> bool:  # the scheduler's side takes each item as it comes
+        if isinstance(item, Segment):
+            got["n"] += item.n
+        elif item[0] == "end":  # type: ignore[index]
+            got["end"] = True
+        return True
+
     try:
         tracemalloc.start()
-        feeder = Feeder(cfg, plan, [slot])
-        feeder.start()
-        feeder.restart(1, plan["start_ns"])
-        n = 0
-        while True:
-            item = feeder.q.get(timeout=30)
-            if isinstance(item, Segment):
-                n += item.n
-            elif item[0] == "end":
-                break
+        Producer(cfg, plan, [slot_info(slot)], sink).produce(1, plan["start_ns"])
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-        feeder.close()
     finally:
         port.close()
+    assert got["end"]
+    n = got["n"]
     return n, peak
 
 
