@@ -173,7 +173,8 @@ class PtyPort(Port):
         return True
 
     def write(self, data: bytes, now_ns: int) -> bool:
-        self._check_reader(now_ns)
+        # the reader check (an ioctl and the queue's book-keeping, 3-25 µs) runs in poll(), between
+        # sends; here only what it needs is noted
         ok = self._write(data)
         self._recent.append((now_ns, len(data)))
         self._recent_bytes += len(data)

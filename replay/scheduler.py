@@ -306,8 +306,13 @@ class Scheduler:
         return self.anchor_mono + int((t_eff - self.anchor_rec) * self.inv_rate)
 
     def _hk(self, what: str, until: int | None) -> bool:
-        """May housekeeping step ``what`` start now (before ``until``)?"""
-        return until is None or until - mono() > self.hk_cost[what] + HK_SAFETY_NS
+        """May housekeeping step ``what`` start now (before ``until``)? A step skipped for want of
+        time has its cost estimate decay (1/256 per skip), so one outlier (a host stall while it
+        ran) does not keep it from running for long."""
+        if until is None or until - mono() > self.hk_cost[what] + HK_SAFETY_NS:
+            return True
+        self.hk_cost[what] -= self.hk_cost[what] >> 8
+        return False
 
     def _hk_done(self, what: str, t0: int) -> None:
         dt = mono() - t0
