@@ -121,6 +121,7 @@ class Scheduler:
         self.late_causes = {"housekeeping": 0, "wake": 0, "send": 0}
         self._last_what = "wake"
         self._margin_due = False
+        self._pre: tuple[Any, bytes] | None = None
         # warm up what the status snapshot runs (the first np.percentile in a process took ~12 ms)
         np.percentile(np.zeros(8), [50, 99])
         self.status()
@@ -433,6 +434,8 @@ class Scheduler:
             self.log_rec.append(t_rec)
 
     def _encode_can(self, s: OutSlot, frame: Any) -> Any:
+        if self._pre is not None and self._pre[0] is frame:  # encoded before the spin
+            return self._pre[1]
         arb, dlc, data, flags = frame
         if isinstance(s.port, SlcanAdapter):
             return slcan_line(arb, dlc, data, flags)
@@ -526,6 +529,12 @@ class Scheduler:
                     continue
             if not fast and mono() - dl > LATE_CAUSE_NS:
                 self.late_causes[self._last_what] += 1
+            if not use_delayed:  # encode a CAN frame before the deadline, not after it (~8 µs)
+                assert seg is not None
+                slot = self.slots[seg.outs[self.idx]]
+                if slot.is_can and isinstance(slot.port, SlcanAdapter):
+                    item = seg.items[self.idx]
+                    self._pre = (item, slcan_line(*item))
             if spin:
                 while mono() < dl:
                     pass

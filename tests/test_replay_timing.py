@@ -159,3 +159,12 @@ def test_the_time_line_is_anchored_with_prime_ns_of_sends_at_hand(rec, tmp_path)
         a.close()
         b.close()
     assert np.isfinite(st["cpu_percent"])
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 101, 4096])
+def test_status_percentiles_equal_numpys(n):
+    from replay.engine import percentiles
+
+    x = np.random.default_rng(n).integers(-50_000, 5_000_000, n)
+    assert np.allclose(percentiles(x, (50, 99)), np.percentile(x, [50, 99]), rtol=0, atol=1e-6)
+    assert percentiles(np.full(7, 3), (0, 100)) == [3.0, 3.0]
