@@ -56,6 +56,13 @@ import numpy as np
 from bench._timing import emit
 
 NS = 1_000_000_000
+BOUNDS = (
+    "send_*: the player's own pacing (time before the write - deadline). Arrival at a pty adds the "
+    "kernel's pty delivery (a normal-priority kernel worker): the reference writer shows that floor "
+    "at this moment. CAN p50/p99/max are at bus.recv() of python-can's slcan client, which reads one "
+    "byte per system call (can_client_us_per_frame_p50 per frame, for both players); CAN pty_* are "
+    "when the frame became readable on the pty, which is what a player controls."
+)
 
 
 def _stats_us(err_ns: np.ndarray) -> dict[str, float]:
@@ -99,7 +106,7 @@ def _start(argv: list[str], stdin: bool = False) -> subprocess.Popen:
 def _arrivals_pty(npz: Path, data: bytes, offs: np.ndarray, sched: np.ndarray) -> tuple[np.ndarray, int]:
     from hilnav.testing_replay import arrivals
 
-    z = np.load(npz)
+    z = dict(np.load(npz))  # once: indexing an NpzFile re-reads the member each time
     got = z["data"].tobytes()
     ends = np.append(offs[1:], len(data))
     if got == data:
@@ -120,16 +127,17 @@ def _arrivals_pty(npz: Path, data: bytes, offs: np.ndarray, sched: np.ndarray) -
 
 def _can_arrivals(npz: Path, fr: dict, sched: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """(error at ``bus.recv()``, error when the frame's line became readable on the pty, lost)."""
-    z = np.load(npz)
+    z = dict(np.load(npz))  # once: indexing an NpzFile re-reads the member each time
     n = fr["arb_id"].size
     # frames carry random data: match them in order by (id, data)
     key = [(int(a), bytes(d)) for a, d in zip(fr["arb_id"], fr["data"], strict=True)]
     got = [(int(a), bytes(d)) for a, d in zip(z["arb_id"], z["data"], strict=True)]
+    recv_t, raw_t, sch = z["recv_t"].tolist(), z["raw_t"].tolist(), sched.tolist()
     err, raw, j = [], [], 0
     for i in range(n):
         if j < len(got) and got[j] == key[i]:
-            err.append(int(z["recv_t"][j]) - int(sched[i]))
-            raw.append(int(z["raw_t"][j]) - int(sched[i]))
+            err.append(recv_t[j] - sch[i])
+            raw.append(raw_t[j] - sch[i])
             j += 1
     return np.array(err, np.int64), np.array(raw, np.int64), n - len(err)
 
@@ -415,7 +423,8 @@ def run(
             res[name][f"send_{k}"] = med([r[name]["send"][k] for r in out])
     res["cpu_percent"] = med([r["cpu_percent"] for r in out])
     res["python_can"] = {k: med([r["python_can"][k] for r in out]) for k in keys}
-    res["python_can"]["send_p99_us"] = med([r["python_can"]["send"]["p99_us"] for r in out])
+    for k in ("p50_us", "p99_us", "max_us"):
+        res["python_can"][f"send_{k}"] = med([r["python_can"]["send"][k] for r in out])
     for who, d in (("can", res["can"]), ("python_can", res["python_can"])):
         src_runs = [r["can"] if who == "can" else r["python_can"] for r in out]
         for k in ("p50_us", "p99_us", "max_us"):
@@ -431,6 +440,16 @@ def run(
     }
     res["reference"]["send_p99_us"] = med([r["reference"]["send"]["p99_us"] for r in out])
     res["reference"]["seconds"] = out[-1]["reference"]["seconds"]
+    # what python-can's slcan client adds per frame between the pty and bus.recv(), both players
+    res["can_client_us_per_frame_p50"] = med([r["can"]["p50_us"] - r["can"]["pty"]["p50_us"] for r in out])
+    res["python_can_client_us_per_frame_p50"] = med(
+        [r["python_can"]["p50_us"] - r["python_can"]["pty"]["p50_us"] for r in out]
+    )
+    res["late_causes"] = {
+        k: sum(int((r.get("late_causes") or {}).get(k, 0)) for r in out)
+        for k in ("wake", "housekeeping", "send")
+    }
+    res["bounds"] = BOUNDS
     res["sched_fifo"] = bool(out[-1]["realtime"].get("sched_fifo"))
     res["python_can_sched_fifo"] = bool(out[-1]["python_can"]["sched_fifo"])
     res["per_run"] = out

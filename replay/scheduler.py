@@ -616,6 +616,10 @@ def main(fd: int) -> None:
             )
         )
         return
+    # what exists now (modules, the ports, the warm-up) lives as long as the process: out of the
+    # collector's generations, so the in-gap collections only walk what came since
+    gc.collect()
+    gc.freeze()
     conn.send(
         (
             "ready",
