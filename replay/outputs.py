@@ -217,7 +217,8 @@ class PtyPort(Port):
         return True
 
     def write(self, data: bytes, now_ns: int, first: bool = True) -> bool:
-        self._check_reader(now_ns)
+        # the reader check (an ioctl and the queue's book-keeping, 3-25 µs) runs in poll(), between
+        # sends; here only what it needs is noted
         ok = self._write(data)
         if ok:
             self._accepted(len(data), first)
