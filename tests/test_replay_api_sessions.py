@@ -200,7 +200,11 @@ def test_faults_toggled_live_are_counted_and_logged(served) -> None:
     assert c.put(f"/sessions/{sid}/faults", json={"faults": []}).json()["faults"] == []
     st = c.post(f"/sessions/{sid}/stop").json()
     assert st["state"] == "stopped"
-    ev = c.get(f"/sessions/{sid}/events").json()
+    # 50 % drops at 4x log more than one page (1000) of events: page through them as a client does
+    ev: list[dict] = []
+    while page := c.get(f"/sessions/{sid}/events", params={"after": ev[-1]["seq"] if ev else 0}).json():
+        ev += page
+    assert len(ev) > 20 and [e["seq"] for e in ev] == sorted({e["seq"] for e in ev})
     assert [e["detail"]["faults"] for e in ev if e["kind"] == "faults_set"][-1] == []
     assert any(e["kind"] not in ("state", "created", "faults_set") and e["output"] == "imu" for e in ev)
 
