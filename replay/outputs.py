@@ -168,25 +168,35 @@ class PtyPort(Port):
         elif q == 0 and self._aged == 0:  # nothing old to read
             self._last_empty = now_ns
         elif now_ns - self._last_empty > self.stale_ns:
-            # nobody has read for stale_s: drop what is queued so a reader that comes back gets "now";
-            # FIONREAD stops at the line discipline's 4 KiB, so count what was written since then
-            with contextlib.suppress(termios.error, OSError):
-                termios.tcflush(self.slave, termios.TCIFLUSH)
-            full = q >= N_TTY_BUF - 256
-            lost = max(q, self._since_ok) if full else q
-            self.unsent_bytes += lost + len(self._pending)
-            # the frames in the same bytes: those written since the reader was last seen (the
-            # queue was full) or those queued (older than the newest SETTLE_NS, still on their
-            # way), and the pending rest of a frame
-            end_q = self._written - len(self._pending) - (0 if full else self._recent_bytes)
-            self.unsent_frames += self._frames_in(end_q - lost, end_q) + self._frames_in(
-                self._written - len(self._pending), self._written)
-            self._read_upto(self._written)
-            self._pending = b""
-            self._last_empty = now_ns
-            recent.clear()
-            self._recent_bytes = self._aged = self._since_ok = 0
+            # nobody has read for stale_s: drop what is queued so a reader that comes back gets "now"
+            lost = self.discard_unread(now_ns, q)
             self._set_connected(False, f"{lost} bytes unread for {self.stale_ns / 1e9:g} s")
+
+    def discard_unread(self, now_ns: int, q: int | None = None) -> int:
+        """Flush what is queued for the reader (``q``: FIONREAD, read here if not given) and the
+        pending rest of a frame, counted as unsent bytes and frames; the bytes counted."""
+        if q is None:
+            q = _inq(self.slave)
+        recent = self._recent
+        # FIONREAD stops at the line discipline's 4 KiB, so count what was written since then
+        with contextlib.suppress(termios.error, OSError):
+            termios.tcflush(self.slave, termios.TCIFLUSH)
+        full = q >= N_TTY_BUF - 256
+        lost = max(q, self._since_ok) if full else q
+        pending = len(self._pending)
+        self.unsent_bytes += lost + pending
+        # the frames in the same bytes: those written since the reader was last seen (the
+        # queue was full) or those queued (older than the newest SETTLE_NS, still on their
+        # way), and the pending rest of a frame
+        end_q = self._written - len(self._pending) - (0 if full else self._recent_bytes)
+        self.unsent_frames += self._frames_in(end_q - lost, end_q) + self._frames_in(
+            self._written - len(self._pending), self._written)
+        self._read_upto(self._written)
+        self._pending = b""
+        self._last_empty = now_ns
+        recent.clear()
+        self._recent_bytes = self._aged = self._since_ok = 0
+        return lost + pending
 
     def write_waiting(self, data: bytes, now_ns: int) -> bool:
         """As-fast-as-possible mode: write all of ``data``, waiting for room (POLLOUT) while a

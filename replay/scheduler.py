@@ -41,7 +41,7 @@ from replay.outputs import SETTLE_NS, CanPort, PtyPort
 from replay.slcan_adapter import SlcanAdapter, slcan_line
 
 mono = time.monotonic_ns
-DRAIN_S = 2.0
+DRAIN_MAX_S = 120.0  # the longest a finished session waits for slow readers to empty the ptys
 GC0_NS = 200_000_000  # collect the youngest generation this often (small, ~0.1 ms) ...
 GC1_NS = 20 * NS  # ... and the next one this often (ms: only in a gap long enough for it)
 PRIME_NS = 300_000_000  # before the time line is anchored, read this far ahead
@@ -477,15 +477,19 @@ class Scheduler:
         self.send_piece(s, piece, first, deadline, t_rec)
 
     def drain(self) -> None:
-        """At the end: give connected readers up to DRAIN_S to take what is still queued on the ptys."""
-        t_end = mono() + int(max(self.config.stale_s, DRAIN_S) * NS)
+        """At the end: connected readers take what is still queued on the ptys for as long as they
+        keep reading. A reader that stops for stale_s is flushed and counted by poll(), as during
+        the session; the wait ends at DRAIN_MAX_S or when a command arrives. What is still queued
+        when a port closes is counted as unsent then (close_ports)."""
+        t_end = mono() + int(DRAIN_MAX_S * NS)
         select.select([], [], [], SETTLE_NS / NS)  # the last bytes reach the readers' queues
-        while mono() < t_end:
-            ports = [s.port for s in self.slots if isinstance(s.port, PtyPort)]
+        ports = [s.port for s in self.slots if isinstance(s.port, PtyPort)]
+        while mono() < t_end and not self.conn.poll():
             if all(p.backlog() == 0 or p.reader_connected is not True for p in ports):
                 break
             for p in ports:
                 p.poll(mono())
+            self.drain_port_events()
             select.select([], [], [], 0.002)
 
     # ------------------------------------------------------------------ main loop
@@ -580,6 +584,14 @@ class Scheduler:
 
     def close_ports(self) -> None:
         for s in self.slots:
+            if isinstance(s.port, PtyPort) and s.port.master >= 0:  # closing discards what is unread
+                with contextlib.suppress(OSError):
+                    n = s.port.discard_unread(mono())
+                    if n:
+                        s.port.events.append(("unread-at-close", f"{n} bytes still queued for the "
+                                                                  "reader were discarded"))
+        self.drain_port_events()
+        for s in self.slots:
             with contextlib.suppress(Exception):
                 s.port.close()
 
@@ -589,8 +601,8 @@ class Scheduler:
         self.feeder.close()
         with contextlib.suppress(Exception):
             self.save_send_log()
+        self.close_ports()  # first: the final status counts what closing them discarded
         self.send(("status", self.status()))
-        self.close_ports()
         self.send(("closed",))
 
 

@@ -255,3 +255,62 @@ def test_play_exits_at_the_end_or_holds_the_ports_until_a_signal(rec, tmp_path):
             p.kill()
     assert p.returncode == 0, err
     assert not (tmp_path / "imu").exists()
+
+
+class SlowReader(LinkReader):
+    """Reads ``chunk`` bytes every ``every_s``: a reader slower than a fast-forwarded stream."""
+
+    def __init__(self, link: str, chunk: int, every_s: float) -> None:
+        super().__init__(link)
+        self.chunk, self.every_s = chunk, every_s
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            time.sleep(self.every_s)
+            try:
+                chunk = os.read(self.fd, self.chunk)
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                self.hangup = errno.errorcode.get(exc.errno or 0, str(exc.errno))
+                return
+            if not chunk:
+                self.hangup = "EOF"
+                return
+            self.data += chunk
+
+
+@pytest.mark.parametrize("chunk,every_s", [(512, 0.004), (1024, 0.1)])
+def test_release_waits_for_a_slow_reader_and_counts_what_it_never_read(rec, tmp_path, chunk, every_s):
+    """At 3x the stream is 43 kB/s; a reader taking 512 B every 4 ms (128 kB/s) keeps up, one taking
+    1 KiB every 100 ms (10 kB/s) falls behind. At the end the session waits while the reader is seen
+    reading, then releases the ports: every byte was either received, in order, or counted."""
+    path, src = rec
+    data = src["imu"][0]
+    n = src["imu"][1].size
+    cfg = SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path,
+                        rate=3.0, on_end="release")
+    with Session(cfg) as s:
+        reader = SlowReader(s.ports["imu"], chunk, every_s)
+        reader.start()
+        s.start()
+        assert s.wait(60)
+        t0 = time.monotonic()
+        while not s.released and time.monotonic() - t0 < 60:
+            time.sleep(0.05)
+        assert s.released
+        st = s.status()["outputs"]["imu"]
+    reader.join(10)
+    reader.close()
+    got = bytes(reader.data)
+    # every frame was written or refused (a full pty), and the refused ones are counted
+    assert st["frames"] + st["unsent"] - st["unsent_flushed"] == n, st
+    if every_s < 0.01:  # it keeps up: all of it, nothing counted
+        assert got == data and st["unsent"] == 0 and st["unsent_bytes"] == 0, st
+    else:
+        missing = len(data) - len(got)
+        assert missing > 20_000 and st["unsent_flushed"] > 0
+        # nothing vanished uncounted; the count can exceed what is missing, because on a pty a
+        # reader slower than the stream keeps the 4 KiB queue full and looks like one that stopped
+        assert st["unsent_bytes"] >= missing - 44, (st, missing)
+        assert data.startswith(got[:4096])  # what it got first is the stream's start, unaltered
