@@ -24,7 +24,10 @@ Measured per stream (``imu``, ``gnss``, ``can``):
 
 ``reference``: the floor on this machine at this moment — a minimal sleep-then-spin writer (sleep
 to 200 µs before the deadline, spin, ``os.write``; same privileges) sending the IMU frames into a
-raw pty read by the same receiver, for ``--reference-s`` (default 60 s) after each session.
+raw pty read by the same receiver, for ``--reference-s`` (default 60 s) after each session;
+``reference_all``: the same loop serving all three streams (IMU and GNSS ptys, CAN through a virtual
+adapter) to the same three receivers, the floor for the session's whole traffic, and the session's
+p99 over it (``imu_p99_over_reference_all``…).
 ``--pin`` puts each timing process on one CPU and its receivers on the others; ``--no-receiver-rt``
 runs the receivers at normal priority.
 
@@ -304,6 +307,124 @@ def run_reference(tmp: Path, src: dict, seconds: float, rig: dict[str, bool]) ->
     }
 
 
+def reference_all_writer(args: argparse.Namespace) -> int:
+    """The floor for the session's whole traffic: the same minimal sleep-then-spin loop pacing the
+    IMU frames, GNSS epochs and CAN frames, merged in time order, into two raw ptys and a virtual
+    CAN adapter — three streams to three receivers, as the session serves them, and nothing else
+    (no feeder, status, faults or accounting)."""
+    import tty
+
+    from replay.engine import enable_realtime
+    from replay.slcan_adapter import SlcanAdapter, slcan_line
+
+    z = dict(np.load(args.frames))
+    ptys, items = {}, []
+    for k, name in enumerate(("imu", "gnss")):
+        data, offs, t = z[f"{name}_data"].tobytes(), z[f"{name}_offs"].tolist(), z[f"{name}_t"].tolist()
+        ends = [*offs[1:], len(data)]
+        m, sl = os.openpty()
+        tty.setraw(sl)
+        os.set_blocking(m, False)
+        os.symlink(os.ttyname(sl), f"{args.link}_{name}")
+        ptys[name] = (m, sl)
+        items += [(ti, k, i, data[a:b]) for i, (ti, a, b) in enumerate(zip(t, offs, ends, strict=True))]
+    adapter = SlcanAdapter("can", f"{args.link}_can", stale_s=10.0)
+    for i, (ti, a, n, d) in enumerate(
+        zip(z["can_t"].tolist(), z["can_arb"], z["can_dlc"], z["can_data"], strict=True)
+    ):
+        items.append((ti, 2, i, slcan_line(int(a), int(n), bytes(d[:n]), 0)))
+    items.sort(key=lambda x: (x[0], x[1]))
+    print("ready", flush=True)
+    sys.stdin.readline()  # the receivers have opened the ptys
+    while not adapter.opened:  # the CAN receiver opens the channel (C, S8, O)
+        adapter.poll(time.monotonic_ns())
+        time.sleep(0.005)
+    time.sleep(0.5)
+    rt = enable_realtime(True)
+    n_of = [sum(1 for x in items if x[1] == k) for k in range(3)]
+    sched = [np.zeros(n, np.int64) for n in n_of]
+    sent = [np.zeros(n, np.int64) for n in n_of]
+    fds = [ptys["imu"][0], ptys["gnss"][0]]
+    mono = time.monotonic_ns
+    anchor = mono() + 20_000_000 - items[0][0]
+    for ti, k, i, piece in items:
+        dl = anchor + ti
+        wait = dl - 200_000 - mono()
+        if wait > 0:
+            time.sleep(wait / NS)
+        while mono() < dl:
+            pass
+        now = mono()
+        if k == 2:
+            adapter.write(piece, now)
+        else:
+            os.write(fds[k], piece)
+        sent[k][i] = now
+        sched[k][i] = dl
+    np.savez(args.sent, **{f"{nm}_sched": sched[k] for k, nm in enumerate(("imu", "gnss", "can"))},
+             **{f"{nm}_sent": sent[k] for k, nm in enumerate(("imu", "gnss", "can"))},
+             sched_fifo=rt["sched_fifo"])
+    time.sleep(1.0)
+    adapter.close()
+    for m, sl in ptys.values():
+        os.close(m)
+        os.close(sl)
+    return 0
+
+
+def run_reference_all(tmp: Path, src: dict, seconds: float, rig: dict[str, bool]) -> dict[str, Any]:
+    cut: dict[str, Any] = {}
+    for name in ("imu", "gnss"):
+        data, offs, t = src[name]
+        n = int(np.searchsorted(t, t[0] + int(seconds * NS)))
+        end = int(offs[n]) if n < offs.size else len(data)
+        cut[name] = (data[:end], offs[:n], t[:n])
+    fr, t = src["can"]
+    nc = int(np.searchsorted(t, t[0] + int(seconds * NS)))
+    frc = {k: v[:nc] for k, v in fr.items()}
+    frames = tmp / "ref3_frames.npz"
+    np.savez(
+        frames,
+        **{f"{k}_data": np.frombuffer(cut[k][0], np.uint8) for k in cut},
+        **{f"{k}_offs": cut[k][1] for k in cut},
+        **{f"{k}_t": cut[k][2] for k in cut},
+        can_t=t[:nc], can_arb=frc["arb_id"], can_dlc=frc["dlc"], can_data=frc["data"],
+    )
+    link = tmp / "ref3"
+    for name in ("imu", "gnss", "can"):
+        with contextlib.suppress(FileNotFoundError):
+            Path(f"{link}_{name}").unlink()
+    wr = _start(
+        ["-m", "bench.replay", "reference-all-writer", "--link", str(link), "--frames", str(frames),
+         "--sent", str(tmp / "ref3_sent.npz")],
+        stdin=True,
+    )
+    rds = [
+        _start(_reader_argv("pty-reader", f"{link}_{nm}", tmp / f"ref3_{nm}.npz", rig))
+        for nm in ("imu", "gnss")
+    ]
+    rds.append(_start(_reader_argv("can-reader", f"{link}_can", tmp / "ref3_can.npz", rig)))
+    for rd in rds:
+        _pin(wr.pid, rd.pid, rig)
+    assert wr.stdin is not None
+    wr.stdin.write("go\n")
+    wr.stdin.flush()
+    wr.wait()
+    for rd in rds:
+        rd.wait(60)
+    z = np.load(tmp / "ref3_sent.npz")
+    res: dict[str, Any] = {"seconds": round(seconds, 1), "sched_fifo": bool(z["sched_fifo"])}
+    for name in ("imu", "gnss"):
+        sched = z[f"{name}_sched"]
+        arr, lost = _arrivals_pty(tmp / f"ref3_{name}.npz", cut[name][0], cut[name][1], sched)
+        res[name] = {**_stats_us(arr), "lost_frames": int(lost), "send": _stats_us(z[f"{name}_sent"] - sched)}
+    sched = z["can_sched"]
+    arr, raw, lost = _can_arrivals(tmp / "ref3_can.npz", frc, sched)
+    res["can"] = {**_stats_us(arr), "pty": _stats_us(raw), "lost_frames": int(lost),
+                  "send": _stats_us(z["can_sent"] - sched)}
+    return res
+
+
 # --------------------------------------------------------------------------- python-can's player
 
 
@@ -406,6 +527,7 @@ def run(
             r = run_session(tmp, rec, src, rig)
             r["python_can"] = run_pycan(tmp, src, rig)
             r["reference"] = run_reference(tmp, src, min(reference_s, dur), rig)
+            r["reference_all"] = run_reference_all(tmp, src, min(reference_s, dur), rig)
             out.append(r)
     med = lambda xs: round(statistics.median(xs), 1)  # noqa: E731
     keys = ("p50_us", "p99_us", "max_us", "lost_frames", "drift_us_per_10min")
@@ -440,6 +562,20 @@ def run(
     }
     res["reference"]["send_p99_us"] = med([r["reference"]["send"]["p99_us"] for r in out])
     res["reference"]["seconds"] = out[-1]["reference"]["seconds"]
+    # the same loop serving all three streams to three receivers: the floor for the session's traffic
+    ra: dict[str, Any] = {"seconds": out[-1]["reference_all"]["seconds"]}
+    for name in ("imu", "gnss", "can"):
+        xs = [r["reference_all"][name] for r in out]
+        ra[name] = {k: med([x[k] for x in xs]) for k in ("p50_us", "p99_us", "max_us", "lost_frames")}
+        ra[name]["send_p99_us"] = med([x["send"]["p99_us"] for x in xs])
+    for k in ("p50_us", "p99_us", "max_us"):
+        ra["can"][f"pty_{k}"] = med([r["reference_all"]["can"]["pty"][k] for r in out])
+    res["reference_all"] = ra
+    res["imu_p99_over_reference_all"] = round(res["imu"]["p99_us"] / max(ra["imu"]["p99_us"], 1e-9), 3)
+    res["gnss_p99_over_reference_all"] = round(res["gnss"]["p99_us"] / max(ra["gnss"]["p99_us"], 1e-9), 3)
+    res["can_pty_p99_over_reference_all"] = round(
+        res["can"]["pty_p99_us"] / max(ra["can"]["pty_p99_us"], 1e-9), 3
+    )
     # what python-can's slcan client adds per frame between the pty and bus.recv(), both players
     res["can_client_us_per_frame_p50"] = med([r["can"]["p50_us"] - r["can"]["pty"]["p50_us"] for r in out])
     res["python_can_client_us_per_frame_p50"] = med(
@@ -467,6 +603,10 @@ def main() -> None:
     rw.add_argument("--link", required=True)
     rw.add_argument("--frames", required=True)
     rw.add_argument("--sent", required=True)
+    ra = sub.add_parser("reference-all-writer", help="(internal) the minimal writer, all three streams")
+    ra.add_argument("--link", required=True)
+    ra.add_argument("--frames", required=True)
+    ra.add_argument("--sent", required=True)
     ap.add_argument("--quick", action="store_true", help="60 s of traffic instead of 10 minutes")
     ap.add_argument("--pin", action="store_true", help="timing process on one CPU, receivers on the others")
     ap.add_argument("--no-receiver-rt", action="store_true", help="receivers at normal priority")
@@ -479,6 +619,8 @@ def main() -> None:
         sys.exit(pycan_player(args))
     if args.cmd == "reference-writer":
         sys.exit(reference_writer(args))
+    if args.cmd == "reference-all-writer":
+        sys.exit(reference_all_writer(args))
     res = run(
         args.quick,
         args.runs,
