@@ -49,13 +49,13 @@ def _cpu(fn, runs: int) -> tuple[float, float, Any]:
 
 
 # ------------------------------------------------------------------ 1. simulator
-def _scene_text(name: str, rate: int, integrator: str) -> str:
+def _scene_text(name: str, rate: int, integrator: str, duration_s: float = 120.0) -> str:
     """A scene with another integrator and rate: the built-in Cessna pattern (its truth has the
     ideal increments by default), or for "car" an identification drive with turns every 20 s."""
     if name == "car":
         from identify.drive_plan import scene_toml
 
-        t = scene_toml(120.0, static_s=10.0, turn_every_s=20.0, ideal_imu_truth=True)
+        t = scene_toml(duration_s, static_s=10.0, turn_every_s=20.0, ideal_imu_truth=True)
     else:
         t = (files("sim") / "data" / "scenes" / f"{name}.toml").read_text(encoding="utf-8")
     t = re.sub(r"(\[integration\][^\[]*?)rate_hz\s*=\s*\d+", rf"\g<1>rate_hz = {rate}", t, count=1, flags=re.S)
@@ -68,7 +68,11 @@ def simulator(tmp: Path, quick: bool, runs: int) -> dict[str, Any]:
     from sim.render import render_scene
     from sim.scene import load_scene
 
-    scenes = {"car": ("car", 300.0 if not quick else 120.0), "aircraft": ("cessna-pattern", 300.0 if not quick else 90.0)}
+    # the pattern's first 90 s in both modes: at 95.7 s the pilot takes a threshold decision (a
+    # mode switch at the step that crosses it), whose time differs by a fraction of a step between
+    # rates, so from then on every setting differs from the 4-kHz reference by the same ~1.3e-4 rad
+    # per frame whatever its integrator: that measures the event's timing, not the integration
+    scenes = {"car": ("car", 300.0 if not quick else 120.0), "aircraft": ("cessna-pattern", 90.0)}
     combos = [("euler", 400), ("rk2", 200), ("rk2", 400), ("rk4", 100), ("rk4", 200), ("rk4", 400), ("rk4", 1000)]
     if quick:
         combos = [("euler", 400), ("rk2", 400), ("rk4", 200), ("rk4", 400), ("rk4", 1000)]
@@ -76,7 +80,7 @@ def simulator(tmp: Path, quick: bool, runs: int) -> dict[str, Any]:
     for kind, (name, dur) in scenes.items():
         def render(integ: str, rate: int, n_runs: int, name: str = name, dur: float = dur) -> tuple[float, dict]:
             sp = tmp / f"{name}-{integ}-{rate}.toml"
-            sp.write_text(_scene_text(name, rate, integ))
+            sp.write_text(_scene_text(name, rate, integ, dur))
             rec = tmp / f"{name}-{integ}-{rate}.mcap"
             scene = load_scene(sp)
 
@@ -293,6 +297,11 @@ def page(res: dict[str, Any], quick: bool) -> str:
         rows = sec["rows"]
         what = "an identification car drive, 90° turns every 20 s" if sec["scene"] == "car" else f"`{sec['scene']}`"
         md.append(f"**{kind}** ({what}, first {sec['duration_s']:g} s)\n")
+        if sec["scene"] != "car":
+            md.append("Only the first 90 s: at 95.7 s the pilot takes a threshold decision at the step that "
+                      "crosses it; its time differs by a fraction of a step between rates, and from then on "
+                      "every setting differs from the reference by the same ~1.3e-4 rad per frame, which "
+                      "measures that event's timing, not the integrator.\n")
         md.append(_table(rows, [("integrator", "integrator", ""), ("rate, Hz", "rate_hz", ""),
                                 ("max Δθ error, rad", "dtheta_err_rad", ".2e"), ("max Δv error, m/s", "dv_err_mps", ".2e"),
                                 ("CPU ms / sim s", "cpu_ms_per_sim_s", ".2f")]))  # fmt: skip
