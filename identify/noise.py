@@ -1,8 +1,10 @@
 """White-noise parameters: ARW and VRW by Allan deviation on a static segment (allantools).
 
 The static segment is the longest stretch where the GNSS speed stays below
-:data:`STATIC_SPEED_MPS` and the gyros see no rotation beyond :data:`STATIC_RATE_RADPS` (1-s
-means); it must last :data:`MIN_STATIC_S`. On it, the overlapping Allan deviation of each gyro
+:data:`STATIC_SPEED_MPS`, the specific force's magnitude stays within :data:`STATIC_SF_MPS2` of
+its still value and the gyros see no rotation beyond :data:`STATIC_RATE_RADPS` (1-s means; for a
+noisier IMU both bounds widen to six robust sigmas of its own 1-s noise on the slow seconds); it
+must last :data:`MIN_STATIC_S`. On it, the overlapping Allan deviation of each gyro
 rate and accelerometer output (Δθ/dt, Δv/dt at the IMU rate) is computed; the white-noise
 coefficient is read on the τ^(−½) asymptote, N = σ_A(τ)·√τ at τ = 1 s, with the χ²
 confidence interval of allantools (Greenhalgh's equivalent degrees of freedom). The full curves
@@ -23,6 +25,7 @@ from nav.constants import DEG_PER_SQRT_H, NS_PER_S
 
 STATIC_SPEED_MPS = 0.3
 STATIC_RATE_RADPS = math.radians(0.05)
+STATIC_SF_MPS2 = 0.02
 MIN_STATIC_S = 60.0
 #: τ at which the white-noise coefficient is read, s
 TAU_WHITE_S = 1.0
@@ -62,18 +65,26 @@ def static_segment(inp: IdentInputs) -> tuple[int, int] | None:
         return None
     rate = inp.dtheta[: n * per].reshape(n, per, 3).sum(1) / (per * inp.dt_s)
     f = inp.dv[: n * per].reshape(n, per, 3).sum(1) / (per * inp.dt_s)
-    # rotation beyond the Earth rate: the 1-s mean rate minus its median over the whole run's still parts
-    rate_dev = np.linalg.norm(rate - np.median(rate, axis=0), axis=1)
     t_mid = inp.imu_t_ns[: n * per : per] + round(0.5 * per * inp.dt_s * NS_PER_S)
     speed = np.hypot(inp.gnss_vel[:, 0], inp.gnss_vel[:, 1])
     sp = np.interp(t_mid, inp.gnss_t_ns, speed)
-    fdev = np.abs(np.linalg.norm(f, axis=1) - np.median(np.linalg.norm(f, axis=1)))
-    still = (sp < STATIC_SPEED_MPS) & (fdev < 0.02)
+    slow = sp < STATIC_SPEED_MPS
+    if slow.sum() * per * inp.dt_s < MIN_STATIC_S:
+        return None
+    # still: the specific force's magnitude and the rate near their values on the slow seconds,
+    # within fixed bounds or, for a noisier IMU, within 6 robust sigmas of the sensors' own 1-s
+    # noise there (MAD), so white noise alone never breaks a static stretch into pieces
+    fn = np.linalg.norm(f, axis=1)
+    fdev = np.abs(fn - np.median(fn[slow]))
+    f_thr = max(STATIC_SF_MPS2, 6.0 * 1.4826 * float(np.median(fdev[slow])))
+    still = slow & (fdev < f_thr)
     # the Earth rate is constant on a still car: require the rate to stay near the still median
     if still.any():
         ref = np.median(rate[still], axis=0)
         rate_dev = np.linalg.norm(rate - ref, axis=1)
-        still &= rate_dev < STATIC_RATE_RADPS
+        # the norm of three axes' noise: its median is ~1.54 sigma, so 4 medians ~ 6 sigma
+        r_thr = max(STATIC_RATE_RADPS, 4.0 * float(np.median(rate_dev[still])))
+        still &= rate_dev < r_thr
     edges = np.flatnonzero(np.diff(np.concatenate([[0], still.astype(int), [0]])))
     if len(edges) == 0:
         return None
