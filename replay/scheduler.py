@@ -41,6 +41,7 @@ from replay.outputs import SETTLE_NS, CanPort, PtyPort
 from replay.slcan_adapter import SlcanAdapter, slcan_line
 
 mono = time.monotonic_ns
+DRAIN_S = 2.0  # at the end, a pty whose queue has not changed for this long (or stale_s) is done
 DRAIN_MAX_S = 120.0  # the longest a finished session waits for slow readers to empty the ptys
 GC0_NS = 200_000_000  # collect the youngest generation this often (small, ~0.1 ms) ...
 GC1_NS = 20 * NS  # ... and the next one this often (ms: only in a gap long enough for it)
@@ -478,14 +479,27 @@ class Scheduler:
 
     def drain(self) -> None:
         """At the end: connected readers take what is still queued on the ptys for as long as they
-        keep reading. A reader that stops for stale_s is flushed and counted by poll(), as during
-        the session; the wait ends at DRAIN_MAX_S or when a command arrives. What is still queued
+        keep taking it. A port whose queue has not changed for max(stale_s, DRAIN_S) is done (a
+        reader that stops is also flushed and counted by poll() after stale_s, as during the
+        session); the wait ends at DRAIN_MAX_S or when a command arrives. What is still queued
         when a port closes is counted as unsent then (close_ports)."""
         t_end = mono() + int(DRAIN_MAX_S * NS)
+        stall_ns = int(max(self.config.stale_s, DRAIN_S) * NS)
         select.select([], [], [], SETTLE_NS / NS)  # the last bytes reach the readers' queues
         ports = [s.port for s in self.slots if isinstance(s.port, PtyPort)]
+        # (backlog, when it last changed): a reader's reads change it (the line discipline's queue
+        # drops, then refills from the pty's buffer), nothing changes it when nobody reads
+        seen = {id(p): (p.backlog(), mono()) for p in ports}
         while mono() < t_end and not self.conn.poll():
-            if all(p.backlog() == 0 or p.reader_connected is not True for p in ports):
+            now = mono()
+            busy = False
+            for p in ports:
+                b = p.backlog()
+                if b != seen[id(p)][0]:
+                    seen[id(p)] = (b, now)
+                if b > 0 and p.reader_connected is True and now - seen[id(p)][1] < stall_ns:
+                    busy = True
+            if not busy:
                 break
             for p in ports:
                 p.poll(mono())

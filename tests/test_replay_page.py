@@ -112,10 +112,12 @@ def test_operator_clicks_a_session_through_start_pause_fault_stop(tmp_path: Path
             assert c.get(f"/sessions/{sid}").json()["state"] == "stopped"
             assert page.is_disabled("#btn-start") and page.is_disabled("#btn-stop")
             page.wait_for_selector(f"#sessions tr[data-id='{sid}'] .badge.stopped")
+            # the session releases its ports once stopped (on_end "release", the default): its process
+            # closes them and exits, which takes a moment after the state shows
+            wait_for(lambda: c.get(f"/sessions/{sid}").json()["live"] is False, timeout=15)
             # a refused command is shown with the daemon's reason
             page.evaluate("command('start')")  # what the (disabled) Start button would send
             page.wait_for_selector("#message.error")
-            # (the session released its ports when it stopped: on_end "release", the default)
             assert "no longer live" in page.inner_text("#message")
             # a job from the page: its failure (an unknown scene) is shown with the command's reason
             page.fill("#job-scene", "no-such-scene")
