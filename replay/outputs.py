@@ -169,39 +169,68 @@ class PtyPort(Port):
             self._last_empty = now_ns
         elif now_ns - self._last_empty > self.stale_ns:
             # nobody has read for stale_s: drop what is queued so a reader that comes back gets "now"
-            lost = self.discard_unread(now_ns, q)
+            lost = self.discard_unread(now_ns)
             self._set_connected(False, f"{lost} bytes unread for {self.stale_ns / 1e9:g} s")
 
-    def discard_unread(self, now_ns: int, q: int | None = None) -> int:
-        """Flush what is queued for the reader (``q``: FIONREAD, read here if not given) and the
-        pending rest of a frame, counted as unsent bytes and frames; the bytes counted."""
-        if q is None:
-            q = _inq(self.slave)
-        recent = self._recent
-        # FIONREAD stops at the line discipline's 4 KiB, so count what was written since then
+    def _read_out(self, budget_s: float = 0.02) -> int:
+        """Read and discard what is queued for the reader, through the session's own slave fd (the
+        queue is shared), until nothing more arrives for 2 ms or ``budget_s`` is spent; then flush
+        any rest. The bytes read: exactly what a reader would have been given."""
+        n = 0
+        t_end = time.monotonic() + budget_s
+        with contextlib.suppress(OSError):
+            os.set_blocking(self.slave, False)
+            while time.monotonic() < t_end:
+                r, _, _ = select.select([self.slave], [], [], 0.002)  # the pty's buffer refills it
+                if not r:
+                    break
+                try:
+                    got = os.read(self.slave, 65536)
+                except BlockingIOError:
+                    continue
+                if not got:
+                    break
+                n += len(got)
         with contextlib.suppress(termios.error, OSError):
             termios.tcflush(self.slave, termios.TCIFLUSH)
-        full = q >= N_TTY_BUF - 256
-        lost = max(q, self._since_ok) if full else q
+        return n
+
+    def discard_unread(self, now_ns: int, exact: bool = False) -> int:
+        """Discard what is queued for the reader and the pending rest of a frame, counted as
+        unsent bytes and as the frames those bytes belong to; the bytes counted.
+
+        ``exact``: read the queue out (a few ms: only where no send waits, at the end of a session
+        or in as-fast-as-possible mode). Otherwise (a stale reader during a timed session) flush it
+        at once and estimate: FIONREAD stops at the line discipline's 4 KiB, so with a full queue
+        what was written since the reader was last seen counts."""
         pending = len(self._pending)
+        end_q = self._written - pending
+        if exact:
+            lost = self._read_out()
+        else:
+            q = _inq(self.slave)
+            with contextlib.suppress(termios.error, OSError):
+                termios.tcflush(self.slave, termios.TCIFLUSH)
+            full = q >= N_TTY_BUF - 256
+            lost = max(q, self._since_ok) if full else q
+            # a queue that is not full lacks the newest SETTLE_NS of writes (still on their way)
+            end_q -= 0 if full else self._recent_bytes
         self.unsent_bytes += lost + pending
-        # the frames in the same bytes: those written since the reader was last seen (the
-        # queue was full) or those queued (older than the newest SETTLE_NS, still on their
-        # way), and the pending rest of a frame
-        end_q = self._written - len(self._pending) - (0 if full else self._recent_bytes)
         self.unsent_frames += self._frames_in(end_q - lost, end_q) + self._frames_in(
-            self._written - len(self._pending), self._written)
+            self._written - pending, self._written)
         self._read_upto(self._written)
         self._pending = b""
         self._last_empty = now_ns
-        recent.clear()
+        self._recent.clear()
         self._recent_bytes = self._aged = self._since_ok = 0
         return lost + pending
 
-    def write_waiting(self, data: bytes, now_ns: int) -> bool:
+    def write_waiting(self, data: bytes, now_ns: int, first: bool = True) -> bool:
         """As-fast-as-possible mode: write all of ``data``, waiting for room (POLLOUT) while a
-        reader takes the bytes, up to stale_s; then the rest is dropped and counted."""
+        reader takes the bytes, up to stale_s; then what is queued and the rest are dropped and
+        counted."""
         view = memoryview(self._pending + bytes(data))
+        total = len(view)
         self._pending = b""
         t_end = now_ns + self.stale_ns
         waited = False
@@ -215,15 +244,20 @@ class PtyPort(Port):
                 break
             left = (t_end - time.monotonic_ns()) / NS
             if left <= 0:
-                self.unsent_bytes += len(view)
-                with contextlib.suppress(termios.error, OSError):
-                    termios.tcflush(self.slave, termios.TCIFLUSH)
+                # nobody reads: drop what is queued (counted exactly, with the frames it held:
+                # earlier frames' bytes and this one's written part) and the rest of this one
+                q = self._read_out()
+                part = total - len(view)
+                self.unsent_bytes += q + len(view)
+                self.unsent_frames += self._frames_in(self._written - max(0, q - part), self._written)
+                self._read_upto(self._written)
                 self._set_connected(False, f"no room for {self.stale_ns / 1e9:g} s")
                 return False
             waited = True
             select.select([], [self.master], [], min(left, 0.05))
         if waited:
             self._set_connected(True, "reading")
+        self._accepted(total, first)
         return True
 
     def write(self, data: bytes, now_ns: int, first: bool = True) -> bool:

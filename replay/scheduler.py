@@ -411,7 +411,7 @@ class Scheduler:
         now = mono()
         if self.config.fast and isinstance(port, PtyPort) and not s.is_can:
             # as fast as the reader takes it: wait for room rather than drop (up to stale_s)
-            ok = port.write_waiting(data, now)
+            ok = port.write_waiting(data, now, first)
             self._account(s, piece, data, ok, first, deadline, now, t_rec)
             return
         now = mono()
@@ -600,7 +600,7 @@ class Scheduler:
         for s in self.slots:
             if isinstance(s.port, PtyPort) and s.port.master >= 0:  # closing discards what is unread
                 with contextlib.suppress(OSError):
-                    n = s.port.discard_unread(mono())
+                    n = s.port.discard_unread(mono(), exact=True)
                     if n:
                         s.port.events.append(("unread-at-close", f"{n} bytes still queued for the "
                                                                   "reader were discarded"))

@@ -314,3 +314,33 @@ def test_release_waits_for_a_slow_reader_and_counts_what_it_never_read(rec, tmp_
         # reader slower than the stream keeps the 4 KiB queue full and looks like one that stopped
         assert st["unsent_bytes"] >= missing - 44, (st, missing)
         assert data.startswith(got[:4096])  # what it got first is the stream's start, unaltered
+
+
+def test_fast_session_counts_every_byte_a_stalled_reader_never_got(rec, tmp_path):
+    """As fast as possible, a reader that stalls for 1.5 s (fd open) after 8 kB: the session waits
+    stale_s for room, then drops what is queued — read out through its own end of the pty, so the
+    count is exact — and at the end (release) discards the rest the same way. Every byte of the
+    stream is either received, in order, or counted: nothing more, nothing less."""
+    path, src = rec
+    data, offs, _t = src["imu"]
+    cfg = SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path,
+                        fast=True, on_end="release", stale_s=0.3)
+    with Session(cfg) as s:
+        reader = LinkReader(s.ports["imu"], pause_after=8000, pause_s=1.5)
+        reader.start()
+        s.start()
+        assert s.wait(60)
+        t0 = time.monotonic()
+        while not s.released and time.monotonic() - t0 < 30:
+            time.sleep(0.05)
+        st = s.status()["outputs"]["imu"]
+    reader.join(10)
+    reader.close()
+    got = bytes(reader.data)
+    assert st["unsent_bytes"] > 0 and len(got) >= 8000
+    assert len(got) + st["unsent_bytes"] == len(data), (len(got), st["unsent_bytes"], len(data))
+    # frames: each is received whole, or counted (a frame cut by a drop counts once, and the
+    # reader cannot decode it either)
+    _f, stats = decode_buffer(got)
+    assert int(stats.frames) + st["unsent"] >= offs.size
+    assert int(stats.frames) + st["unsent"] <= offs.size + 2
