@@ -225,126 +225,52 @@ def run_session(tmp: Path, rec: Path, src: dict, rig: dict[str, bool]) -> dict[s
 
 
 def reference_writer(args: argparse.Namespace) -> int:
-    """The floor: the fewest lines that pace the IMU frames with sleep-then-spin into a raw pty.
+    """The floor: the fewest lines that pace the given streams with sleep-then-spin — IMU frames
+    and GNSS epochs into raw ptys, CAN frames into a virtual adapter — merged in time order.
 
-    Same frames, same kind of pty, same receiver and privileges as the session; no feeder, no
-    status, no faults, no accounting: what is left is the host (wake-up, pty, receiver)."""
-    import tty
-
-    from replay.engine import enable_realtime
-
-    z = np.load(args.frames)
-    data, offs, t = z["data"].tobytes(), z["offs"].tolist(), z["t_ns"].tolist()
-    ends = [*offs[1:], len(data)]
-    pieces = [data[a:b] for a, b in zip(offs, ends, strict=True)]
-    m, sl = os.openpty()
-    tty.setraw(sl)
-    os.set_blocking(m, False)
-    os.symlink(os.ttyname(sl), args.link)
-    print("ready", flush=True)
-    sys.stdin.readline()  # the receiver has opened the pty
-    rt = enable_realtime(True)
-    sched = np.zeros(len(t), np.int64)
-    sent = np.zeros(len(t), np.int64)
-    mono = time.monotonic_ns
-    anchor = mono() + 20_000_000 - t[0]
-    for i, piece in enumerate(pieces):
-        dl = anchor + t[i]
-        wait = dl - 200_000 - mono()
-        if wait > 0:
-            time.sleep(wait / NS)
-        while mono() < dl:
-            pass
-        sent[i] = mono()
-        os.write(m, piece)
-        sched[i] = dl
-    np.savez(args.sent, sched_ns=sched, sent_ns=sent, sched_fifo=rt["sched_fifo"])
-    time.sleep(1.0)
-    os.close(m)
-    os.close(sl)
-    return 0
-
-
-def run_reference(tmp: Path, src: dict, seconds: float, rig: dict[str, bool]) -> dict[str, Any]:
-    data, offs, t = src["imu"]
-    n = int(np.searchsorted(t, t[0] + int(seconds * NS)))
-    frames = tmp / "ref_frames.npz"
-    end = int(offs[n]) if n < offs.size else len(data)
-    np.savez(frames, data=np.frombuffer(data[:end], np.uint8), offs=offs[:n], t_ns=t[:n])
-    link = tmp / "ref_pty"
-    with contextlib.suppress(FileNotFoundError):
-        link.unlink()
-    wr = _start(
-        [
-            "-m",
-            "bench.replay",
-            "reference-writer",
-            "--link",
-            str(link),
-            "--frames",
-            str(frames),
-            "--sent",
-            str(tmp / "ref_sent.npz"),
-        ],
-        stdin=True,
-    )
-    rd = _start(_reader_argv("pty-reader", str(link), tmp / "ref_imu.npz", rig))
-    _pin(wr.pid, rd.pid, rig)
-    assert wr.stdin is not None
-    wr.stdin.write("go\n")
-    wr.stdin.flush()
-    wr.wait()
-    rd.wait(60)
-    z = np.load(tmp / "ref_sent.npz")
-    sched, sent = z["sched_ns"], z["sent_ns"]
-    arr, lost = _arrivals_pty(tmp / "ref_imu.npz", data[:end], offs[:n], sched)
-    return {
-        **_stats_us(arr),
-        "lost_frames": int(lost),
-        "send": _stats_us(sent - sched),
-        "seconds": round((t[n - 1] - t[0]) / NS, 1),
-        "sched_fifo": bool(z["sched_fifo"]),
-    }
-
-
-def reference_all_writer(args: argparse.Namespace) -> int:
-    """The floor for the session's whole traffic: the same minimal sleep-then-spin loop pacing the
-    IMU frames, GNSS epochs and CAN frames, merged in time order, into two raw ptys and a virtual
-    CAN adapter — three streams to three receivers, as the session serves them, and nothing else
-    (no feeder, status, faults or accounting)."""
+    Same frames, same kind of ports, same receivers and privileges as the session; no feeder, no
+    status, no faults, no accounting: what is left is the host (wake-up, pty, receivers)."""
     import tty
 
     from replay.engine import enable_realtime
     from replay.slcan_adapter import SlcanAdapter, slcan_line
 
     z = dict(np.load(args.frames))
-    ptys, items = {}, []
-    for k, name in enumerate(("imu", "gnss")):
+    streams = args.streams.split(",")
+    fds: dict[int, int] = {}
+    slaves, items = [], []
+    for k, name in enumerate(streams):
+        if name == "can":
+            continue
         data, offs, t = z[f"{name}_data"].tobytes(), z[f"{name}_offs"].tolist(), z[f"{name}_t"].tolist()
         ends = [*offs[1:], len(data)]
         m, sl = os.openpty()
         tty.setraw(sl)
         os.set_blocking(m, False)
         os.symlink(os.ttyname(sl), f"{args.link}_{name}")
-        ptys[name] = (m, sl)
+        fds[k] = m
+        slaves.append(sl)
         items += [(ti, k, i, data[a:b]) for i, (ti, a, b) in enumerate(zip(t, offs, ends, strict=True))]
-    adapter = SlcanAdapter("can", f"{args.link}_can", stale_s=10.0)
-    for i, (ti, a, n, d) in enumerate(
-        zip(z["can_t"].tolist(), z["can_arb"], z["can_dlc"], z["can_data"], strict=True)
-    ):
-        items.append((ti, 2, i, slcan_line(int(a), int(n), bytes(d[:n]), 0)))
+    adapter, k_can = None, -1
+    if "can" in streams:
+        k_can = streams.index("can")
+        adapter = SlcanAdapter("can", f"{args.link}_can", stale_s=10.0)
+        for i, (ti, a, n, d) in enumerate(
+            zip(z["can_t"].tolist(), z["can_arb"], z["can_dlc"], z["can_data"], strict=True)
+        ):
+            items.append((ti, k_can, i, slcan_line(int(a), int(n), bytes(d[:n]), 0)))
     items.sort(key=lambda x: (x[0], x[1]))
     print("ready", flush=True)
     sys.stdin.readline()  # the receivers have opened the ptys
-    while not adapter.opened:  # the CAN receiver opens the channel (C, S8, O)
-        adapter.poll(time.monotonic_ns())
-        time.sleep(0.005)
-    time.sleep(0.5)
+    if adapter is not None:
+        while not adapter.opened:  # the CAN receiver opens the channel (C, S8, O)
+            adapter.poll(time.monotonic_ns())
+            time.sleep(0.005)
+        time.sleep(0.5)
     rt = enable_realtime(True)
-    n_of = [sum(1 for x in items if x[1] == k) for k in range(3)]
+    n_of = [sum(1 for x in items if x[1] == k) for k in range(len(streams))]
     sched = [np.zeros(n, np.int64) for n in n_of]
     sent = [np.zeros(n, np.int64) for n in n_of]
-    fds = [ptys["imu"][0], ptys["gnss"][0]]
     mono = time.monotonic_ns
     anchor = mono() + 20_000_000 - items[0][0]
     for ti, k, i, piece in items:
@@ -355,55 +281,57 @@ def reference_all_writer(args: argparse.Namespace) -> int:
         while mono() < dl:
             pass
         now = mono()
-        if k == 2:
-            adapter.write(piece, now)
+        if k == k_can:
+            adapter.write(piece, now)  # type: ignore[union-attr]
         else:
             os.write(fds[k], piece)
         sent[k][i] = now
         sched[k][i] = dl
-    np.savez(args.sent, **{f"{nm}_sched": sched[k] for k, nm in enumerate(("imu", "gnss", "can"))},
-             **{f"{nm}_sent": sent[k] for k, nm in enumerate(("imu", "gnss", "can"))},
-             sched_fifo=rt["sched_fifo"])
+    np.savez(args.sent, **{f"{nm}_sched": sched[k] for k, nm in enumerate(streams)},
+             **{f"{nm}_sent": sent[k] for k, nm in enumerate(streams)}, sched_fifo=rt["sched_fifo"])
     time.sleep(1.0)
-    adapter.close()
-    for m, sl in ptys.values():
-        os.close(m)
-        os.close(sl)
+    if adapter is not None:
+        adapter.close()
+    for fd in [*fds.values(), *slaves]:
+        os.close(fd)
     return 0
 
 
-def run_reference_all(tmp: Path, src: dict, seconds: float, rig: dict[str, bool]) -> dict[str, Any]:
+def run_reference(
+    tmp: Path, src: dict, seconds: float, rig: dict[str, bool], streams: tuple[str, ...]
+) -> dict[str, Any]:
+    """The reference writer on the first ``seconds`` of ``streams`` (of "imu", "gnss", "can"), each
+    to the same kind of receiver as the session's: per stream the arrival and send statistics."""
+    tag = "ref_" + "_".join(streams)
     cut: dict[str, Any] = {}
-    for name in ("imu", "gnss"):
+    arrays: dict[str, np.ndarray] = {}
+    for name in streams:
+        if name == "can":
+            fr, t = src["can"]
+            n = int(np.searchsorted(t, t[0] + int(seconds * NS)))
+            cut["can"] = {k: v[:n] for k, v in fr.items()}
+            arrays.update(can_t=t[:n], can_arb=cut["can"]["arb_id"], can_dlc=cut["can"]["dlc"],
+                          can_data=cut["can"]["data"])  # fmt: skip
+            continue
         data, offs, t = src[name]
         n = int(np.searchsorted(t, t[0] + int(seconds * NS)))
         end = int(offs[n]) if n < offs.size else len(data)
         cut[name] = (data[:end], offs[:n], t[:n])
-    fr, t = src["can"]
-    nc = int(np.searchsorted(t, t[0] + int(seconds * NS)))
-    frc = {k: v[:nc] for k, v in fr.items()}
-    frames = tmp / "ref3_frames.npz"
-    np.savez(
-        frames,
-        **{f"{k}_data": np.frombuffer(cut[k][0], np.uint8) for k in cut},
-        **{f"{k}_offs": cut[k][1] for k in cut},
-        **{f"{k}_t": cut[k][2] for k in cut},
-        can_t=t[:nc], can_arb=frc["arb_id"], can_dlc=frc["dlc"], can_data=frc["data"],
-    )
-    link = tmp / "ref3"
-    for name in ("imu", "gnss", "can"):
+        arrays.update({f"{name}_data": np.frombuffer(data[:end], np.uint8), f"{name}_offs": offs[:n],
+                       f"{name}_t": t[:n]})  # fmt: skip
+    frames = tmp / f"{tag}_frames.npz"
+    np.savez(frames, **arrays)
+    link = tmp / tag
+    for name in streams:
         with contextlib.suppress(FileNotFoundError):
             Path(f"{link}_{name}").unlink()
     wr = _start(
-        ["-m", "bench.replay", "reference-all-writer", "--link", str(link), "--frames", str(frames),
-         "--sent", str(tmp / "ref3_sent.npz")],
+        ["-m", "bench.replay", "reference-writer", "--link", str(link), "--frames", str(frames),
+         "--sent", str(tmp / f"{tag}_sent.npz"), "--streams", ",".join(streams)],
         stdin=True,
-    )
-    rds = [
-        _start(_reader_argv("pty-reader", f"{link}_{nm}", tmp / f"ref3_{nm}.npz", rig))
-        for nm in ("imu", "gnss")
-    ]
-    rds.append(_start(_reader_argv("can-reader", f"{link}_can", tmp / "ref3_can.npz", rig)))
+    )  # fmt: skip
+    kinds = {nm: "can-reader" if nm == "can" else "pty-reader" for nm in streams}
+    rds = [_start(_reader_argv(kinds[nm], f"{link}_{nm}", tmp / f"{tag}_{nm}.npz", rig)) for nm in streams]
     for rd in rds:
         _pin(wr.pid, rd.pid, rig)
     assert wr.stdin is not None
@@ -412,16 +340,17 @@ def run_reference_all(tmp: Path, src: dict, seconds: float, rig: dict[str, bool]
     wr.wait()
     for rd in rds:
         rd.wait(60)
-    z = np.load(tmp / "ref3_sent.npz")
+    z = np.load(tmp / f"{tag}_sent.npz")
     res: dict[str, Any] = {"seconds": round(seconds, 1), "sched_fifo": bool(z["sched_fifo"])}
-    for name in ("imu", "gnss"):
+    for name in streams:
         sched = z[f"{name}_sched"]
-        arr, lost = _arrivals_pty(tmp / f"ref3_{name}.npz", cut[name][0], cut[name][1], sched)
-        res[name] = {**_stats_us(arr), "lost_frames": int(lost), "send": _stats_us(z[f"{name}_sent"] - sched)}
-    sched = z["can_sched"]
-    arr, raw, lost = _can_arrivals(tmp / "ref3_can.npz", frc, sched)
-    res["can"] = {**_stats_us(arr), "pty": _stats_us(raw), "lost_frames": int(lost),
-                  "send": _stats_us(z["can_sent"] - sched)}
+        send = _stats_us(z[f"{name}_sent"] - sched)
+        if name == "can":
+            arr, raw, lost = _can_arrivals(tmp / f"{tag}_can.npz", cut["can"], sched)
+            res[name] = {**_stats_us(arr), "pty": _stats_us(raw), "lost_frames": int(lost), "send": send}
+        else:
+            arr, lost = _arrivals_pty(tmp / f"{tag}_{name}.npz", cut[name][0], cut[name][1], sched)
+            res[name] = {**_stats_us(arr), "lost_frames": int(lost), "send": send}
     return res
 
 
@@ -526,8 +455,8 @@ def run(
             loads.append(_loadavg())
             r = run_session(tmp, rec, src, rig)
             r["python_can"] = run_pycan(tmp, src, rig)
-            r["reference"] = run_reference(tmp, src, min(reference_s, dur), rig)
-            r["reference_all"] = run_reference_all(tmp, src, min(reference_s, dur), rig)
+            r["reference"] = run_reference(tmp, src, min(reference_s, dur), rig, ("imu",))
+            r["reference_all"] = run_reference(tmp, src, min(reference_s, dur), rig, ("imu", "gnss", "can"))
             out.append(r)
     med = lambda xs: round(statistics.median(xs), 1)  # noqa: E731
     keys = ("p50_us", "p99_us", "max_us", "lost_frames", "drift_us_per_10min")
@@ -558,9 +487,9 @@ def run(
         res["can"]["pty_p99_us"] / max(res["python_can"]["pty_p99_us"], 1e-9), 3
     )
     res["reference"] = {
-        k: med([r["reference"][k] for r in out]) for k in ("p50_us", "p99_us", "max_us", "lost_frames")
+        k: med([r["reference"]["imu"][k] for r in out]) for k in ("p50_us", "p99_us", "max_us", "lost_frames")
     }
-    res["reference"]["send_p99_us"] = med([r["reference"]["send"]["p99_us"] for r in out])
+    res["reference"]["send_p99_us"] = med([r["reference"]["imu"]["send"]["p99_us"] for r in out])
     res["reference"]["seconds"] = out[-1]["reference"]["seconds"]
     # the same loop serving all three streams to three receivers: the floor for the session's traffic
     ra: dict[str, Any] = {"seconds": out[-1]["reference_all"]["seconds"]}
@@ -599,14 +528,11 @@ def main() -> None:
     pp.add_argument("--link", required=True)
     pp.add_argument("--frames", required=True)
     pp.add_argument("--sent", required=True)
-    rw = sub.add_parser("reference-writer", help="(internal) the minimal sleep-then-spin pty writer")
+    rw = sub.add_parser("reference-writer", help="(internal) the minimal sleep-then-spin writer")
     rw.add_argument("--link", required=True)
     rw.add_argument("--frames", required=True)
     rw.add_argument("--sent", required=True)
-    ra = sub.add_parser("reference-all-writer", help="(internal) the minimal writer, all three streams")
-    ra.add_argument("--link", required=True)
-    ra.add_argument("--frames", required=True)
-    ra.add_argument("--sent", required=True)
+    rw.add_argument("--streams", default="imu", help="comma-separated: imu, gnss, can")
     ap.add_argument("--quick", action="store_true", help="60 s of traffic instead of 10 minutes")
     ap.add_argument("--pin", action="store_true", help="timing process on one CPU, receivers on the others")
     ap.add_argument("--no-receiver-rt", action="store_true", help="receivers at normal priority")
@@ -619,8 +545,6 @@ def main() -> None:
         sys.exit(pycan_player(args))
     if args.cmd == "reference-writer":
         sys.exit(reference_writer(args))
-    if args.cmd == "reference-all-writer":
-        sys.exit(reference_all_writer(args))
     res = run(
         args.quick,
         args.runs,
