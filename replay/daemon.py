@@ -291,10 +291,10 @@ class Daemon:
                 s.seek(t_s)
             elif cmd == "faults":
                 s.set_faults(faults or [])
+                shown = [_jsonable(f) for f in faults or []]
                 with self._lock:
-                    self._faults[sid] = [_jsonable(f) for f in faults or []]
-                self.store.add_event("session", sid, "faults_set",
-                                     detail={"faults": [_jsonable(f) for f in faults or []]})
+                    self._faults[sid] = shown
+                self.store.add_event("session", sid, "faults_set", detail={"faults": shown})
             else:  # returns once the process acknowledged it: the snapshot shows its effect
                 getattr(s, cmd)()
         except CommandError as exc:

@@ -136,6 +136,7 @@ class PtyPort(Port):
         attrs[3] &= ~termios.ECHO
         termios.tcsetattr(self.slave, termios.TCSANOW, attrs)
         os.set_blocking(self.master, False)
+        os.set_blocking(self.slave, False)  # the session only reads it to discard (_read_out)
         self.device = os.ttyname(self.slave)
         tmp = self.link.with_name(self.link.name + f".tmp{os.getpid()}")
         with contextlib.suppress(FileNotFoundError):
@@ -179,7 +180,6 @@ class PtyPort(Port):
         n = 0
         t_end = time.monotonic() + budget_s
         with contextlib.suppress(OSError):
-            os.set_blocking(self.slave, False)
             while time.monotonic() < t_end:
                 r, _, _ = select.select([self.slave], [], [], 0.002)  # the pty's buffer refills it
                 if not r:
