@@ -280,18 +280,11 @@ class SlowReader(LinkReader):
             self.data += chunk
 
 
-@pytest.mark.parametrize("chunk,every_s", [(512, 0.004), (1024, 0.1)])
-def test_release_waits_for_a_slow_reader_and_counts_what_it_never_read(rec, tmp_path, chunk, every_s):
-    """At 3x the stream is 43 kB/s; a reader taking 512 B every 4 ms (128 kB/s) keeps up, one taking
-    1 KiB every 100 ms (10 kB/s) falls behind. At the end the session waits while the reader is seen
-    reading, then releases the ports: every byte was either received, in order, or counted."""
-    path, src = rec
-    data = src["imu"][0]
-    n = src["imu"][1].size
-    cfg = SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path,
-                        rate=3.0, on_end="release")
+def _play_to_release(cfg: SessionConfig, make_reader) -> tuple[dict, bytes]:
+    """Play ``cfg`` (on_end="release") to its end with ``make_reader(link)`` on its imu link, until
+    the ports are released: (the imu output's final status, the bytes the reader got)."""
     with Session(cfg) as s:
-        reader = SlowReader(s.ports["imu"], chunk, every_s)
+        reader = make_reader(s.ports["imu"])
         reader.start()
         s.start()
         assert s.wait(60)
@@ -302,7 +295,20 @@ def test_release_waits_for_a_slow_reader_and_counts_what_it_never_read(rec, tmp_
         st = s.status()["outputs"]["imu"]
     reader.join(10)
     reader.close()
-    got = bytes(reader.data)
+    return st, bytes(reader.data)
+
+
+@pytest.mark.parametrize("chunk,every_s", [(512, 0.004), (1024, 0.1)])
+def test_release_waits_for_a_slow_reader_and_counts_what_it_never_read(rec, tmp_path, chunk, every_s):
+    """At 3x the stream is 43 kB/s; a reader taking 512 B every 4 ms (128 kB/s) keeps up, one taking
+    1 KiB every 100 ms (10 kB/s) falls behind. At the end the session waits while the reader is seen
+    reading, then releases the ports: every byte was either received, in order, or counted."""
+    path, src = rec
+    data = src["imu"][0]
+    n = src["imu"][1].size
+    cfg = SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path,
+                        rate=3.0, on_end="release")
+    st, got = _play_to_release(cfg, lambda link: SlowReader(link, chunk, every_s))
     # every frame was written or refused (a full pty), and the refused ones are counted
     assert st["frames"] + st["unsent"] - st["unsent_flushed"] == n, st
     if every_s < 0.01:  # it keeps up: all of it, nothing counted
@@ -325,18 +331,7 @@ def test_fast_session_counts_every_byte_a_stalled_reader_never_got(rec, tmp_path
     data, offs, _t = src["imu"]
     cfg = SessionConfig(recording=path, outputs=[OutputSpec(name="imu", kind="pty")], run_dir=tmp_path,
                         fast=True, on_end="release", stale_s=0.3)
-    with Session(cfg) as s:
-        reader = LinkReader(s.ports["imu"], pause_after=8000, pause_s=1.5)
-        reader.start()
-        s.start()
-        assert s.wait(60)
-        t0 = time.monotonic()
-        while not s.released and time.monotonic() - t0 < 30:
-            time.sleep(0.05)
-        st = s.status()["outputs"]["imu"]
-    reader.join(10)
-    reader.close()
-    got = bytes(reader.data)
+    st, got = _play_to_release(cfg, lambda link: LinkReader(link, pause_after=8000, pause_s=1.5))
     assert st["unsent_bytes"] > 0 and len(got) >= 8000
     assert len(got) + st["unsent_bytes"] == len(data), (len(got), st["unsent_bytes"], len(data))
     # frames: each is received whole, or counted (a frame cut by a drop counts once, and the
